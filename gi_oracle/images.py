@@ -1,0 +1,729 @@
+"""Reading and writing the images renderers produce (contract §3).
+
+Everything inside gi-oracle is linear, scene-referred radiance, float32 (H, W, 3), row 0 at the
+top. `write_image` writes that to a file by its extension; `read_image` reads what any student
+renderer writes and hands back linear radiance plus what the file said about itself, so that the
+grader can allow for 8-bit quantisation and clipping.
+
+Formats:
+- OpenEXR (.exr): float32 R, G, B, plus `variance.R/G/B` when a variance image is given. Read: any
+  channel layout (RGB, RGBA, Y, a single channel, layers such as `beauty.R`), half or float,
+  single- or multi-part; `variance.*` / `var.*` layers become the variance image.
+- PFM (.pfm): 'PF' colour or 'Pf' grey, float32, the scale's sign gives the byte order
+  (negative: little-endian), rows stored bottom to top (Paul Debevec's definition).
+- PNG (.png): sRGB-encoded and clipped, 8 bit or 16 bit. Read: grey, grey+alpha, RGB, RGBA,
+  palette, 8 or 16 bit. A gAMA chunk of 1.0 without an sRGB chunk marks linear data.
+- PPM/PGM (.ppm, .pgm): P6/P5 binary and P3/P2 ascii, maxval up to 65535, sRGB-encoded.
+- Radiance RGBE (.hdr, .pic): flat or run-length encoded scanlines, any of the eight
+  orientations of the resolution line, EXPOSURE applied.
+- Anything else Pillow can open (JPEG, BMP, TGA, TIFF...) is read as sRGB 8 bit.
+The format is found from the file's first bytes, so a misnamed file still reads.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import re
+import struct
+import zlib
+
+import numpy as np
+
+from .errors import UsageError
+
+__all__ = ["Image", "read_image", "write_image", "srgb_encode", "srgb_decode", "quantise_srgb"]
+
+
+# ---------------------------------------------------------------------------------------------
+# sRGB transfer function, IEC 61966-2-1:1999
+# ---------------------------------------------------------------------------------------------
+
+def srgb_encode(linear):
+    """Linear → sRGB code value in [0, 1] (IEC 61966-2-1):
+    V = 12.92·L for L ≤ 0.0031308, else V = 1.055·L^(1/2.4) − 0.055. Input is clipped to [0, 1]."""
+    x = np.clip(np.asarray(linear, dtype=np.float64), 0.0, 1.0)
+    v = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
+    return np.where(x >= 1.0, 1.0, v)  # exactly 1 at the top, not 1 − 1e-16
+
+
+def srgb_decode(encoded):
+    """sRGB code value in [0, 1] → linear (IEC 61966-2-1):
+    L = V/12.92 for V ≤ 0.04045, else L = ((V + 0.055)/1.055)^2.4. Input is clipped to [0, 1]."""
+    v = np.clip(np.asarray(encoded, dtype=np.float64), 0.0, 1.0)
+    return np.where(v <= 0.04045, v / 12.92, np.power((v + 0.055) / 1.055, 2.4))
+
+
+def quantise_srgb(linear, bits=8):
+    """Linear radiance → the integer sRGB code values an image of `bits` bits stores
+    (clip to [0, 1], encode, round to nearest)."""
+    top = (1 << bits) - 1
+    return np.rint(srgb_encode(linear) * top).astype(np.uint16 if bits > 8 else np.uint8)
+
+
+# ---------------------------------------------------------------------------------------------
+# The image as read
+# ---------------------------------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class Image:
+    """An image as read from a file.
+
+    rgb:       float32 (H, W, 3) linear radiance, row 0 at the top (grey files replicated).
+    variance:  float32 (H, W, 3) per-pixel variance of the estimate, or None.
+    encoding:  'linear' (EXR, PFM, HDR) or 'srgb' (PNG, PPM, ...): what the file stored.
+    bits:      bits per sample in the file: 8, 16 or 32 (a half-float EXR has bits 16, dtype 'float16').
+    dtype:     'uint8', 'uint16', 'float16', 'float32' or 'rgbe' (Radiance's shared exponent).
+    format:    'exr', 'pfm', 'png', 'ppm', 'hdr' or Pillow's name for anything else.
+    has_alpha: the file had an alpha channel (ignored for the radiance).
+    channels:  the channel names found in the file, in its own words.
+    alpha:     float32 (H, W) alpha or None.
+    """
+
+    rgb: np.ndarray
+    variance: np.ndarray | None
+    encoding: str
+    bits: int
+    format: str
+    has_alpha: bool
+    channels: tuple
+    dtype: str = "float32"
+    alpha: np.ndarray | None = None
+    path: str = ""
+
+    @property
+    def shape(self):
+        return self.rgb.shape
+
+    @property
+    def quantisation_step(self):
+        """One code value of the file's encoding (1/255 for 8 bit), or 0 for float data."""
+        return 0.0 if self.encoding == "linear" or self.bits >= 32 else 1.0 / ((1 << self.bits) - 1)
+
+
+# ---------------------------------------------------------------------------------------------
+# Writing
+# ---------------------------------------------------------------------------------------------
+
+def write_image(path, rgb, variance=None, *, bits=None):
+    """Write linear radiance `rgb` (H, W, 3) to `path`, the format chosen by its extension.
+
+    .exr float32 R, G, B (+ variance.R/G/B); .pfm little-endian, bottom row first; .png sRGB
+    8 bit (bits=16 for 16 bit); .ppm P6 sRGB 8 bit (bits=16 for maxval 65535); .hdr Radiance RGBE
+    (run-length encoded). NaN or infinity raise ValueError: no file should ever hold one.
+    """
+    path = os.fspath(path)
+    rgb = _as_rgb(rgb, "rgb")
+    if variance is not None:
+        variance = _as_rgb(variance, "variance", like=rgb.shape)
+    ext = os.path.splitext(path)[1].lower()
+    if ext == ".exr":
+        _write_exr(path, rgb, variance)
+    elif ext == ".pfm":
+        _write_pfm(path, rgb)
+    elif ext == ".png":
+        _write_png(path, rgb, bits or 8)
+    elif ext in (".ppm", ".pnm"):
+        _write_ppm(path, rgb, bits or 8)
+    elif ext in (".hdr", ".pic", ".rgbe"):
+        _write_hdr(path, rgb)
+    else:
+        raise ValueError(f"{path}: unknown image extension {ext!r} (use .exr, .pfm, .png, .ppm or .hdr)")
+    return path
+
+
+def _as_rgb(a, what, like=None):
+    a = np.asarray(a)
+    if a.ndim == 2:
+        a = np.repeat(a[..., None], 3, axis=2)
+    if a.ndim != 3 or a.shape[2] != 3:
+        raise ValueError(f"{what} must have shape (H, W, 3), got {a.shape}")
+    if like is not None and a.shape != like:
+        raise ValueError(f"{what} has shape {a.shape}, the image {like}")
+    a = a.astype(np.float32)
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{what} holds {int(np.sum(~np.isfinite(a)))} NaN or infinite values")
+    return a
+
+
+def _write_exr(path, rgb, variance):
+    import OpenEXR
+
+    channels = {c: np.ascontiguousarray(rgb[..., k]) for k, c in enumerate("RGB")}
+    if variance is not None:
+        channels.update({f"variance.{c}": np.ascontiguousarray(variance[..., k]) for k, c in enumerate("RGB")})
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    with OpenEXR.File(header, channels) as f:
+        f.write(path)
+
+
+def _write_pfm(path, rgb):
+    h, w, _ = rgb.shape
+    with open(path, "wb") as f:
+        f.write(f"PF\n{w} {h}\n-1.0\n".encode("ascii"))  # negative scale: little-endian
+        f.write(np.ascontiguousarray(rgb[::-1]).astype("<f4").tobytes())  # bottom row first
+
+
+def _png_chunk(kind, data):
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+
+def _write_png(path, rgb, bits):
+    if bits not in (8, 16):
+        raise ValueError("PNG bits must be 8 or 16")
+    h, w, _ = rgb.shape
+    code = quantise_srgb(rgb, bits).astype(">u2" if bits == 16 else np.uint8)
+    rows = code.reshape(h, -1).view(np.uint8).reshape(h, -1)
+    raw = np.concatenate([np.zeros((h, 1), np.uint8), rows], axis=1).tobytes()  # filter 0 on each row
+    data = (b"\x89PNG\r\n\x1a\n"
+            + _png_chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, bits, 2, 0, 0, 0))
+            + _png_chunk(b"sRGB", b"\x00")
+            + _png_chunk(b"IDAT", zlib.compress(raw, 6))
+            + _png_chunk(b"IEND", b""))
+    with open(path, "wb") as f:
+        f.write(data)
+
+
+def _write_ppm(path, rgb, bits):
+    if bits not in (8, 16):
+        raise ValueError("PPM bits must be 8 or 16")
+    h, w, _ = rgb.shape
+    code = quantise_srgb(rgb, bits).astype(">u2" if bits == 16 else np.uint8)
+    with open(path, "wb") as f:
+        f.write(f"P6\n{w} {h}\n{(1 << bits) - 1}\n".encode("ascii"))
+        f.write(code.tobytes())
+
+
+def _rgbe_encode(rgb):
+    """Ward's shared-exponent pixel: m·2^e = max(R, G, B), each channel stored as ⌊v·256/2^e⌋."""
+    rgb = np.maximum(rgb.astype(np.float64), 0.0)
+    peak = rgb.max(axis=-1)
+    mant, exp = np.frexp(peak)
+    out = np.zeros(rgb.shape[:-1] + (4,), np.uint8)
+    ok = peak >= 1e-32
+    scale = np.where(ok, mant * 256.0 / np.where(ok, peak, 1.0), 0.0)
+    out[..., :3] = np.clip(np.floor(rgb * scale[..., None]), 0, 255).astype(np.uint8)
+    out[..., 3] = np.where(ok, np.clip(exp + 128, 0, 255), 0).astype(np.uint8)
+    return out
+
+
+def _rle_component(values):
+    """Radiance's new-style run-length code for one component of one scanline."""
+    out = bytearray()
+    n, i = len(values), 0
+    while i < n:
+        run = 1
+        while i + run < n and run < 127 and values[i + run] == values[i]:
+            run += 1
+        if run >= 4:
+            out += bytes((128 + run, values[i]))
+            i += run
+            continue
+        j = i  # a literal stretch, up to the next run of 4 or 128 values
+        while j < n and j - i < 128:
+            if j + 3 < n and values[j] == values[j + 1] == values[j + 2] == values[j + 3]:
+                break
+            j += 1
+        out.append(j - i)
+        out += bytes(values[i:j])
+        i = j
+    return bytes(out)
+
+
+def _write_hdr(path, rgb):
+    h, w, _ = rgb.shape
+    pixels = _rgbe_encode(rgb)
+    with open(path, "wb") as f:
+        f.write(b"#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n" + f"-Y {h} +X {w}\n".encode("ascii"))
+        for row in pixels:
+            if 8 <= w < 32768:
+                f.write(bytes((2, 2, w >> 8, w & 255)))
+                for k in range(4):
+                    f.write(_rle_component(row[:, k].tobytes()))
+            else:
+                f.write(row.tobytes())
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading
+# ---------------------------------------------------------------------------------------------
+
+def read_image(path) -> Image:
+    """Read an image file as linear radiance (see the module docstring for what is understood).
+
+    Raises UsageError naming the file and what is wrong with it."""
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise UsageError(f"{path}: no such file")
+    if os.path.isdir(path):
+        raise UsageError(f"{path}: is a folder, not an image")
+    with open(path, "rb") as f:
+        head = f.read(16)
+    if not head:
+        raise UsageError(f"{path}: empty file")
+    try:
+        if head[:4] == b"\x76\x2f\x31\x01":
+            image = _read_exr(path)
+        elif head[:8] == b"\x89PNG\r\n\x1a\n":
+            image = _read_png(path)
+        elif head[:2] in (b"PF", b"Pf") and head[2:3].isspace():
+            image = _read_pfm(path)
+        elif head[:1] == b"P" and head[1:2] in b"123456" and head[2:3].isspace():
+            image = _read_pnm(path)
+        elif head.startswith(b"#?"):
+            image = _read_hdr(path)
+        else:
+            image = _read_pillow(path)
+    except UsageError:
+        raise
+    except (ValueError, OSError, EOFError, struct.error, zlib.error, IndexError, KeyError, TypeError) as e:
+        raise UsageError(f"{path}: unreadable image ({type(e).__name__}: {e})") from e
+    image = dataclasses.replace(image, path=path)
+    if image.rgb.size == 0:
+        raise UsageError(f"{path}: the image has no pixels")
+    return image
+
+
+def _grey_to_rgb(a):
+    return np.repeat(a[..., None], 3, axis=2) if a.ndim == 2 else a
+
+
+# --- OpenEXR --------------------------------------------------------------------------------
+
+_VARIANCE_LAYERS = ("variance", "var", "variances")
+_PREFERRED_LAYERS = ("", "rgba", "rgb", "beauty", "combined", "color", "colour", "image", "main")
+
+
+def _split_channel(name):
+    prefix, _, base = name.rpartition(".")
+    return prefix, base
+
+
+def _is_variance_layer(prefix):
+    return prefix.rpartition(".")[2].lower() in _VARIANCE_LAYERS
+
+
+def _pick_layer(layers):
+    """The layer that holds the picture: the unnamed one, else a conventional name, else the first."""
+    def rank(prefix):
+        last = prefix.rpartition(".")[2].lower()
+        return (_PREFERRED_LAYERS.index(last) if last in _PREFERRED_LAYERS else len(_PREFERRED_LAYERS))
+    return min(layers, key=lambda p: (rank(p), len(p)))
+
+
+def _layer_rgb(pixels, members):
+    """(H, W, 3) from a layer's channels {'R': name, ...}, or a grey channel, or None."""
+    if all(c in members for c in "RGB"):
+        return np.stack([pixels[members[c]] for c in "RGB"], axis=-1), [members[c] for c in "RGB"]
+    for grey in ("Y", "L", "I", "GREY", "GRAY", "V"):
+        if grey in members:
+            return _grey_to_rgb(pixels[members[grey]]), [members[grey]]
+    return None, None
+
+
+def _read_exr(path):
+    import OpenEXR
+
+    try:
+        f = OpenEXR.File(path, separate_channels=True)
+    except Exception as e:  # OpenEXR raises a bare RuntimeError on damaged files
+        raise UsageError(f"{path}: not a readable OpenEXR file ({e})") from e
+    with f:
+        for part in f.parts:
+            header = part.header
+            if str(header.get("type", "")).endswith(("deepscanline", "deeptile")):
+                continue
+            pixels = {name: np.asarray(ch.pixels) for name, ch in part.channels.items()}
+            sampling = {name: (ch.xSampling, ch.ySampling) for name, ch in part.channels.items()}
+            if pixels:
+                break
+        else:
+            raise UsageError(f"{path}: the EXR file has no flat image part (deep images are not supported)")
+        display = header.get("displayWindow")
+        data = header.get("dataWindow")
+    names = tuple(pixels)
+    if any(s != (1, 1) for s in sampling.values()):
+        raise UsageError(f"{path}: subsampled EXR channels (luminance/chroma) are not supported: "
+                         f"write full-resolution R, G, B")
+
+    layers = {}
+    for name in names:
+        prefix, base = _split_channel(name)
+        layers.setdefault(prefix, {})[base.upper()] = name
+
+    # The picture: a layer with R, G, B (or a grey channel), not a variance layer.
+    candidates = {p: m for p, m in layers.items() if not _is_variance_layer(p)}
+    colour = {p: m for p, m in candidates.items() if all(c in m for c in "RGB")}
+    grey = {p: m for p, m in candidates.items() if any(g in m for g in ("Y", "L", "I", "GREY", "GRAY", "V"))}
+    if colour:
+        layer = _pick_layer(colour)
+    elif grey:
+        layer = _pick_layer(grey)
+    elif len(names) == 1:
+        layer, candidates = "", {"": {"Y": names[0]}}
+    else:
+        raise UsageError(f"{path}: no R, G, B (or Y) channels among {list(names)}")
+    members = candidates[layer]
+    rgb, used = _layer_rgb(pixels, members)
+    first = pixels[used[0]]
+    dtype = {np.dtype(np.float16): "float16", np.dtype(np.float32): "float32",
+             np.dtype(np.uint32): "uint32"}.get(first.dtype, str(first.dtype))
+    bits = 16 if dtype == "float16" else 32
+    alpha = pixels[members["A"]].astype(np.float32) if "A" in members else None
+
+    variance = None
+    for prefix, m in layers.items():
+        if _is_variance_layer(prefix) or (prefix == layer and "VARIANCE" in m):
+            if prefix == layer:
+                variance = _grey_to_rgb(pixels[m["VARIANCE"]])
+            else:
+                variance, _ = _layer_rgb(pixels, m)
+            if variance is not None:
+                break
+
+    rgb = rgb.astype(np.float32)
+    if variance is not None:
+        variance = variance.astype(np.float32)
+    if display is not None and data is not None:
+        rgb, variance, alpha = (_place_in_display_window(a, data, display) for a in (rgb, variance, alpha))
+    return Image(rgb=rgb, variance=variance, encoding="linear", bits=bits, dtype=dtype, format="exr",
+                 has_alpha=alpha is not None, channels=names, alpha=alpha)
+
+
+def _place_in_display_window(a, data, display):
+    """EXR's data window may be a sub-rectangle of the display window: pad with zeros (no radiance)."""
+    if a is None:
+        return None
+    (dx0, dy0), (dx1, dy1) = (np.asarray(v) for v in data)
+    (wx0, wy0), (wx1, wy1) = (np.asarray(v) for v in display)
+    if (dx0, dy0, dx1, dy1) == (wx0, wy0, wx1, wy1):
+        return a
+    out = np.zeros((wy1 - wy0 + 1, wx1 - wx0 + 1) + a.shape[2:], a.dtype)
+    ys, xs = slice(max(dy0, wy0), min(dy1, wy1) + 1), slice(max(dx0, wx0), min(dx1, wx1) + 1)
+    out[ys.start - wy0:ys.stop - wy0, xs.start - wx0:xs.stop - wx0] = \
+        a[ys.start - dy0:ys.stop - dy0, xs.start - dx0:xs.stop - dx0]
+    return out
+
+
+# --- PFM ------------------------------------------------------------------------------------
+
+def _header_tokens(data, count, path):
+    """The first `count` whitespace-separated header tokens (skipping '#' comments) and the offset
+    just past the single whitespace character that ends the last one."""
+    tokens, i, n = [], 0, len(data)
+    while len(tokens) < count:
+        while i < n and data[i:i + 1].isspace():
+            i += 1
+        if i < n and data[i:i + 1] == b"#":
+            while i < n and data[i:i + 1] not in (b"\n", b"\r"):
+                i += 1
+            continue
+        j = i
+        while j < n and not data[j:j + 1].isspace() and data[j:j + 1] != b"#":
+            j += 1
+        if j == i:
+            raise UsageError(f"{path}: truncated header")
+        tokens.append(data[i:j].decode("ascii", "replace"))
+        i = j
+    if i >= n:
+        raise UsageError(f"{path}: no pixel data after the header")
+    return tokens, i + 1
+
+
+def _read_pfm(path):
+    data = open(path, "rb").read()
+    (magic, w, h, scale), offset = _header_tokens(data, 4, path)
+    try:
+        w, h, scale = int(w), int(h), float(scale)
+    except ValueError:
+        raise UsageError(f"{path}: bad PFM header (width {w!r}, height {h!r}, scale {scale!r})") from None
+    if w <= 0 or h <= 0 or scale == 0 or not np.isfinite(scale):
+        raise UsageError(f"{path}: bad PFM header (width {w}, height {h}, scale {scale})")
+    c = 3 if magic == "PF" else 1
+    need = w * h * c * 4
+    body = data[offset:]
+    if len(body) < need:
+        raise UsageError(f"{path}: PFM data too short ({len(body)} bytes, {need} expected for {w}x{h}x{c})")
+    if len(body) > need and body[:1] == b"\n" and data[offset - 1:offset] == b"\r":
+        body = body[1:]  # the header ended with "\r\n"
+    a = np.frombuffer(body[:need], dtype="<f4" if scale < 0 else ">f4").reshape(h, w, c)[::-1]
+    rgb = _grey_to_rgb(a[..., 0]) if c == 1 else a
+    return Image(rgb=np.ascontiguousarray(rgb, dtype=np.float32), variance=None, encoding="linear", bits=32,
+                 dtype="float32", format="pfm", has_alpha=False, channels=("R", "G", "B") if c == 3 else ("Y",))
+
+
+# --- PPM / PGM ------------------------------------------------------------------------------
+
+def _read_pnm(path):
+    data = open(path, "rb").read()
+    magic = data[:2].decode("ascii")
+    if magic in ("P1", "P4"):
+        raise UsageError(f"{path}: a 1-bit PBM bitmap holds no radiance")
+    (magic, w, h, maxval), offset = _header_tokens(data, 4, path)
+    try:
+        w, h, maxval = int(w), int(h), int(maxval)
+    except ValueError:
+        raise UsageError(f"{path}: bad {magic} header") from None
+    if w <= 0 or h <= 0 or not 0 < maxval < 65536:
+        raise UsageError(f"{path}: bad {magic} header (width {w}, height {h}, maxval {maxval})")
+    c = 3 if magic in ("P3", "P6") else 1
+    count = w * h * c
+    if magic in ("P3", "P2"):
+        values = data[offset:].split()
+        if len(values) < count:
+            raise UsageError(f"{path}: {len(values)} values, {count} expected for {w}x{h}x{c}")
+        a = np.array(values[:count], dtype=np.int64)
+    else:
+        width = 1 if maxval < 256 else 2
+        body = data[offset:offset + count * width]
+        if len(body) < count * width:
+            raise UsageError(f"{path}: pixel data too short ({len(body)} bytes, {count * width} expected)")
+        a = np.frombuffer(body, dtype=np.uint8 if width == 1 else ">u2").astype(np.int64)
+    if a.max(initial=0) > maxval or a.min(initial=0) < 0:
+        raise UsageError(f"{path}: values outside 0..{maxval}")
+    a = a.reshape(h, w, c)
+    bits = 8 if maxval < 256 else 16
+    rgb = srgb_decode(a / maxval).astype(np.float32)
+    rgb = _grey_to_rgb(rgb[..., 0]) if c == 1 else rgb
+    return Image(rgb=rgb, variance=None, encoding="srgb", bits=bits, dtype=f"uint{bits}", format="ppm",
+                 has_alpha=False, channels=("R", "G", "B") if c == 3 else ("Y",))
+
+
+# --- PNG ------------------------------------------------------------------------------------
+
+def _png_chunks(data, path):
+    i = 8
+    while i + 8 <= len(data):
+        length, kind = struct.unpack(">I4s", data[i:i + 8])
+        body = data[i + 8:i + 8 + length]
+        if len(body) < length:
+            raise UsageError(f"{path}: PNG chunk {kind!r} truncated")
+        yield kind, body
+        if kind == b"IEND":
+            return
+        i += 12 + length
+
+
+def _png_unfilter(raw, h, stride, bpp):
+    """Undo PNG's per-scanline filters (None, Sub, Up, Average, Paeth), PNG spec §9."""
+    rows = np.frombuffer(raw, np.uint8)[:h * (stride + 1)]
+    if rows.size < h * (stride + 1):
+        raise UsageError("PNG image data too short")
+    rows = rows.reshape(h, stride + 1)
+    out = np.zeros((h, stride), np.uint8)
+    prev = np.zeros(stride, np.uint8)
+    for j in range(h):
+        kind, line = rows[j, 0], rows[j, 1:]
+        if kind == 0:
+            cur = line.copy()
+        elif kind == 1:  # Sub: x + a, a running sum per byte lane
+            cur = np.cumsum(line.reshape(-1, bpp).astype(np.int64), axis=0).astype(np.uint8).reshape(-1)
+        elif kind == 2:  # Up
+            cur = line + prev
+        elif kind in (3, 4):
+            cur = bytearray(line.tobytes())
+            up = prev.tobytes()
+            for k in range(stride):
+                a = cur[k - bpp] if k >= bpp else 0
+                b = up[k]
+                if kind == 3:
+                    cur[k] = (cur[k] + ((a + b) >> 1)) & 255
+                else:
+                    c = up[k - bpp] if k >= bpp else 0
+                    p = a + b - c
+                    pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
+                    cur[k] = (cur[k] + (a if pa <= pb and pa <= pc else b if pb <= pc else c)) & 255
+            cur = np.frombuffer(bytes(cur), np.uint8)
+        else:
+            raise UsageError(f"PNG scanline {j} has unknown filter type {kind}")
+        out[j] = cur
+        prev = out[j]
+    return out
+
+
+def _read_png(path):
+    data = open(path, "rb").read()
+    chunks = list(_png_chunks(data, path))
+    if not chunks or chunks[0][0] != b"IHDR":
+        raise UsageError(f"{path}: PNG without an IHDR chunk")
+    w, h, depth, colour_type, _, _, interlace = struct.unpack(">IIBBBBB", chunks[0][1][:13])
+    kinds = {k for k, _ in chunks}
+    encoding = "srgb"
+    gamma = [struct.unpack(">I", b[:4])[0] / 100000.0 for k, b in chunks if k == b"gAMA" and len(b) >= 4]
+    if gamma and b"sRGB" not in kinds and b"iCCP" not in kinds and abs(gamma[0] - 1.0) < 0.01:
+        encoding = "linear"  # gAMA 1.0: the file says its values are linear
+    if depth == 16 and colour_type in (0, 2, 4, 6):
+        if interlace:
+            raise UsageError(f"{path}: interlaced 16-bit PNG is not supported: write it without interlacing")
+        if b"IDAT" not in kinds:
+            raise UsageError(f"{path}: PNG without image data")
+        c = {0: 1, 2: 3, 4: 2, 6: 4}[colour_type]
+        raw = zlib.decompress(b"".join(b for k, b in chunks if k == b"IDAT"))
+        try:
+            rows = _png_unfilter(raw, h, w * c * 2, c * 2)
+        except UsageError as e:
+            raise UsageError(f"{path}: {e}") from None
+        a = rows.view(">u2").reshape(h, w, c).astype(np.float64) / 65535.0
+        bits = 16
+    else:
+        from PIL import Image as PILImage
+
+        with PILImage.open(path) as im:
+            im.load()
+            has_alpha = "A" in im.getbands() or "transparency" in im.info
+            grey = im.mode in ("1", "L", "LA", "I", "I;16")
+            mode = ("LA" if has_alpha else "L") if grey else ("RGBA" if has_alpha else "RGB")
+            a = np.asarray(im.convert(mode), np.float64) / 255.0
+            a = a[..., None] if a.ndim == 2 else a
+        c = a.shape[2]
+        bits = 8
+    colour = a[..., :3] if c >= 3 else _grey_to_rgb(a[..., 0])
+    alpha = a[..., -1].astype(np.float32) if c in (2, 4) else None
+    rgb = (srgb_decode(colour) if encoding == "srgb" else colour).astype(np.float32)
+    names = {1: ("Y",), 2: ("Y", "A"), 3: ("R", "G", "B"), 4: ("R", "G", "B", "A")}[c]
+    return Image(rgb=rgb, variance=None, encoding=encoding, bits=bits, dtype=f"uint{bits}", format="png",
+                 has_alpha=alpha is not None, channels=names, alpha=alpha)
+
+
+# --- Radiance RGBE --------------------------------------------------------------------------
+
+# IEC 61966-2-1 XYZ (D65) → linear sRGB.
+_XYZ_TO_LINEAR_SRGB = np.array([[3.2406, -1.5372, -0.4986], [-0.9689, 1.8758, 0.0415], [0.0557, -0.2040, 1.0570]])
+
+_RESOLUTION = re.compile(rb"([-+])([XY])\s+(\d+)\s+([-+])([XY])\s+(\d+)")
+
+
+def _rle_scanline(data, pos, width, path):
+    """One scanline of RGBE pixels at data[pos:], flat, new-style RLE or old-style RLE.
+    Returns (pixels (width, 4) uint8, new position)."""
+    head = data[pos:pos + 4]
+    if len(head) < 4:
+        raise UsageError(f"{path}: Radiance data truncated")
+    if 8 <= width < 32768 and head[0] == 2 and head[1] == 2 and not head[2] & 0x80:
+        if (head[2] << 8 | head[3]) != width:
+            raise UsageError(f"{path}: Radiance scanline length {head[2] << 8 | head[3]} is not the width {width}")
+        pos += 4
+        line = np.empty((4, width), np.uint8)
+        for k in range(4):
+            x = 0
+            while x < width:
+                if pos >= len(data):
+                    raise UsageError(f"{path}: Radiance data truncated")
+                count = data[pos]
+                if count > 128:
+                    count -= 128
+                    if x + count > width:
+                        raise UsageError(f"{path}: bad Radiance run length")
+                    line[k, x:x + count] = data[pos + 1]
+                    pos += 2
+                else:
+                    if count == 0 or x + count > width or pos + 1 + count > len(data):
+                        raise UsageError(f"{path}: bad Radiance run length")
+                    line[k, x:x + count] = np.frombuffer(data, np.uint8, count, pos + 1)
+                    pos += 1 + count
+                x += count
+        return line.T, pos
+    # Flat pixels, possibly with old-style runs (1, 1, 1, n: repeat the previous pixel n << shift times).
+    line = np.empty((width, 4), np.uint8)
+    x, shift = 0, 0
+    while x < width:
+        px = data[pos:pos + 4]
+        if len(px) < 4:
+            raise UsageError(f"{path}: Radiance data truncated")
+        pos += 4
+        if px[0] == 1 and px[1] == 1 and px[2] == 1 and x > 0:
+            n = px[3] << shift
+            if x + n > width:
+                raise UsageError(f"{path}: bad Radiance run length")
+            line[x:x + n] = line[x - 1]
+            x += n
+            shift += 8
+        else:
+            line[x] = np.frombuffer(px, np.uint8)
+            x += 1
+            shift = 0
+    return line, pos
+
+
+def _read_hdr(path):
+    data = open(path, "rb").read()
+    end = data.find(b"\n\n")
+    if not (data.startswith(b"#?RADIANCE") or data.startswith(b"#?RGBE")) and end < 0:
+        raise UsageError(f"{path}: not a Radiance picture")
+    if end < 0:
+        raise UsageError(f"{path}: Radiance header never ends (no blank line)")
+    header = data[:end].decode("ascii", "replace").splitlines()
+    exposure, fmt = 1.0, "32-bit_rle_rgbe"
+    colorcorr = np.ones(3)
+    for line in header[1:]:
+        key, _, value = line.partition("=")
+        key = key.strip().upper()
+        try:
+            if key == "FORMAT":
+                fmt = value.strip()
+            elif key == "EXPOSURE":
+                exposure *= float(value)
+            elif key == "COLORCORR":
+                colorcorr *= np.array([float(v) for v in value.split()[:3]])
+        except ValueError:
+            raise UsageError(f"{path}: bad header line {line!r}") from None
+    if fmt not in ("32-bit_rle_rgbe", "32-bit_rle_xyze"):
+        raise UsageError(f"{path}: unknown Radiance FORMAT {fmt!r}")
+    nl = data.find(b"\n", end + 2)
+    m = _RESOLUTION.fullmatch(data[end + 2:nl].strip()) if nl > 0 else None
+    if not m or m.group(2) == m.group(5):
+        raise UsageError(f"{path}: bad Radiance resolution line {data[end + 2:nl][:40]!r}")
+    s1, a1, n1, s2, a2, n2 = m.groups()
+    n1, n2 = int(n1), int(n2)
+    pos = nl + 1
+    pixels = np.empty((n1, n2, 4), np.uint8)
+    for j in range(n1):
+        pixels[j], pos = _rle_scanline(data, pos, n2, path)
+    mant = pixels[..., :3].astype(np.float64)
+    e = pixels[..., 3].astype(np.int64)
+    value = np.where(e[..., None] > 0, (mant + 0.5) * np.ldexp(1.0, e - 136)[..., None], 0.0)
+    value = value / exposure / colorcorr
+    if fmt == "32-bit_rle_xyze":
+        value = value @ _XYZ_TO_LINEAR_SRGB.T
+    # Orientation: Radiance's Y points up, so '-Y' is the usual top-to-bottom; '+X' left-to-right.
+    if a1 == b"X":  # scanlines are columns: transpose to rows
+        value = value.transpose(1, 0, 2)
+        ysign, xsign = s2, s1
+    else:
+        ysign, xsign = s1, s2
+    if ysign == b"+":
+        value = value[::-1]
+    if xsign == b"-":
+        value = value[:, ::-1]
+    return Image(rgb=np.ascontiguousarray(value, dtype=np.float32), variance=None, encoding="linear", bits=32,
+                 dtype="rgbe", format="hdr", has_alpha=False, channels=("R", "G", "B"))
+
+
+# --- Anything Pillow reads ------------------------------------------------------------------
+
+def _read_pillow(path):
+    from PIL import Image as PILImage, UnidentifiedImageError
+
+    try:
+        im = PILImage.open(path)
+    except UnidentifiedImageError:
+        raise UsageError(f"{path}: not an image format gi-oracle reads "
+                         f"(EXR, PFM, PNG, PPM, Radiance HDR, or one Pillow knows)") from None
+    with im:
+        im.load()
+        fmt = (im.format or "unknown").lower()
+        if im.mode in ("F", "I"):
+            a = np.asarray(im, np.float64)
+            if im.mode == "F":
+                return Image(rgb=_grey_to_rgb(a).astype(np.float32), variance=None, encoding="linear", bits=32,
+                             dtype="float32", format=fmt, has_alpha=False, channels=("Y",))
+            a = a / (65535.0 if a.max(initial=0) > 255 else 255.0)
+            bits = 16
+            colour, alpha = _grey_to_rgb(a), None
+        else:
+            has_alpha = "A" in im.getbands() or "transparency" in im.info
+            a = np.asarray(im.convert("RGBA" if has_alpha else "RGB"), np.float64) / 255.0
+            colour, alpha, bits = a[..., :3], (a[..., 3].astype(np.float32) if has_alpha else None), 8
+        names = tuple(im.getbands())
+    return Image(rgb=srgb_decode(colour).astype(np.float32), variance=None, encoding="srgb", bits=bits,
+                 dtype=f"uint{bits}", format=fmt, has_alpha=alpha is not None, channels=names, alpha=alpha)
