@@ -78,6 +78,7 @@ class Image:
     has_alpha: the file had an alpha channel (ignored for the radiance).
     channels:  the channel names found in the file, in its own words.
     alpha:     float32 (H, W) alpha or None.
+    metadata:  the EXR header's own attributes (ints, floats, strings), e.g. {"spp": 256}.
     """
 
     rgb: np.ndarray
@@ -90,6 +91,7 @@ class Image:
     dtype: str = "float32"
     alpha: np.ndarray | None = None
     path: str = ""
+    metadata: dict = dataclasses.field(default_factory=dict)
 
     @property
     def shape(self):
@@ -105,12 +107,13 @@ class Image:
 # Writing
 # ---------------------------------------------------------------------------------------------
 
-def write_image(path, rgb, variance=None, *, bits=None):
+def write_image(path, rgb, variance=None, *, bits=None, metadata=None):
     """Write linear radiance `rgb` (H, W, 3) to `path`, the format chosen by its extension.
 
     .exr float32 R, G, B (+ variance.R/G/B); .pfm little-endian, bottom row first; .png sRGB
     8 bit (bits=16 for 16 bit); .ppm P6 sRGB 8 bit (bits=16 for maxval 65535); .hdr Radiance RGBE
     (run-length encoded). NaN or infinity raise ValueError: no file should ever hold one.
+    metadata: {name: int | float | str} written as EXR header attributes (e.g. spp, method, seed).
     """
     path = os.fspath(path)
     rgb = _as_rgb(rgb, "rgb")
@@ -118,7 +121,7 @@ def write_image(path, rgb, variance=None, *, bits=None):
         variance = _as_rgb(variance, "variance", like=rgb.shape)
     ext = os.path.splitext(path)[1].lower()
     if ext == ".exr":
-        _write_exr(path, rgb, variance)
+        _write_exr(path, rgb, variance, metadata or {})
     elif ext == ".pfm":
         _write_pfm(path, rgb)
     elif ext == ".png":
@@ -146,13 +149,21 @@ def _as_rgb(a, what, like=None):
     return a
 
 
-def _write_exr(path, rgb, variance):
+_EXR_STANDARD = {"channels", "compression", "dataWindow", "displayWindow", "lineOrder", "pixelAspectRatio",
+                 "screenWindowCenter", "screenWindowWidth", "type", "tiles", "name", "version", "chunkCount"}
+
+
+def _write_exr(path, rgb, variance, metadata):
     import OpenEXR
 
     channels = {c: np.ascontiguousarray(rgb[..., k]) for k, c in enumerate("RGB")}
     if variance is not None:
         channels.update({f"variance.{c}": np.ascontiguousarray(variance[..., k]) for k, c in enumerate("RGB")})
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    for key, value in metadata.items():
+        if key in _EXR_STANDARD or not isinstance(value, (int, float, str)) or isinstance(value, bool):
+            raise ValueError(f"EXR metadata {key!r}: an int, float or string under a non-standard name is needed")
+        header[key] = value
     with OpenEXR.File(header, channels) as f:
         f.write(path)
 
@@ -330,10 +341,10 @@ def _read_exr(path):
         raise UsageError(f"{path}: not a readable OpenEXR file ({e})") from e
     with f:
         for part in f.parts:
-            header = part.header
+            header = dict(part.header)  # the file clears its dicts when it closes
             if str(header.get("type", "")).endswith(("deepscanline", "deeptile")):
                 continue
-            pixels = {name: np.asarray(ch.pixels) for name, ch in part.channels.items()}
+            pixels = {name: np.array(ch.pixels) for name, ch in part.channels.items()}
             sampling = {name: (ch.xSampling, ch.ySampling) for name, ch in part.channels.items()}
             if pixels:
                 break
@@ -386,8 +397,10 @@ def _read_exr(path):
         variance = variance.astype(np.float32)
     if display is not None and data is not None:
         rgb, variance, alpha = (_place_in_display_window(a, data, display) for a in (rgb, variance, alpha))
+    metadata = {k: v for k, v in header.items()
+                if k not in _EXR_STANDARD and isinstance(v, (int, float, str)) and not isinstance(v, bool)}
     return Image(rgb=rgb, variance=variance, encoding="linear", bits=bits, dtype=dtype, format="exr",
-                 has_alpha=alpha is not None, channels=names, alpha=alpha)
+                 has_alpha=alpha is not None, channels=names, alpha=alpha, metadata=metadata)
 
 
 def _place_in_display_window(a, data, display):

@@ -46,8 +46,9 @@ def test_srgb_decode_inverts_encode():
 
 def test_exr_round_trip_with_variance(tmp_path, rgb):
     var = rgb ** 2 * 0.01
-    write_image(tmp_path / "a.exr", rgb, variance=var)
+    write_image(tmp_path / "a.exr", rgb, variance=var, metadata={"spp": 256, "method": "path"})
     im = read_image(tmp_path / "a.exr")
+    assert im.metadata == {"spp": 256, "method": "path"}
     np.testing.assert_array_equal(im.rgb, rgb)
     np.testing.assert_array_equal(im.variance, var)
     assert (im.format, im.encoding, im.bits, im.dtype, im.has_alpha) == ("exr", "linear", 32, "float32", False)
