@@ -1,0 +1,171 @@
+"""Grading reports: the contract's JSON (§7), Gradescope's results.json, one HTML page per student,
+and a CSV summary for a class.
+
+Gradescope's format (https://gradescope-autograders.readthedocs.io/en/latest/specs/): top-level
+`score`, `max_score`, `output`, `visibility`, `tests`: [{name, score, max_score, status
+('passed' | 'failed'), output, visibility}]. The HTML page is self-contained: the images are
+inline base64 PNGs, so it can be mailed or uploaded as one file.
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import html
+import io
+import json
+import os
+
+import numpy as np
+
+from gi_oracle.images import srgb_encode
+
+from .grading import VOCABULARY, GradeResult
+
+CSV_FIELDS = ("student", "file", "passed", "score", "diagnoses", "rmse", "relmse", "ssim", "flip",
+              "mean_delta_e2000", "equivalent_spp", "error")
+
+
+# --- JSON -----------------------------------------------------------------------------------
+
+def write_json(result: GradeResult, path):
+    _write_text(path, json.dumps(result.to_json(), indent=2, allow_nan=False) + "\n")
+
+
+# --- Gradescope -----------------------------------------------------------------------------
+
+def gradescope(result: GradeResult, *, visibility="visible", max_score=100.0):
+    """Gradescope's results.json as a dict; the tests are the grade's checks, scaled to max_score."""
+    scale = max_score / 100.0
+    tests = [{"name": c.name.replace("_", " "), "score": round(c.score * scale, 2),
+              "max_score": round(c.max_score * scale, 2), "status": "passed" if c.passed else "failed",
+              "output": c.output, "visibility": visibility} for c in result.checks]
+    return {"score": round(result.score * scale, 2), "max_score": float(max_score),
+            "output": summary_text(result), "visibility": visibility, "tests": tests}
+
+
+def write_gradescope(result: GradeResult, path, **kwargs):
+    _write_text(path, json.dumps(gradescope(result, **kwargs), indent=2, allow_nan=False) + "\n")
+
+
+def summary_text(result: GradeResult):
+    head = f"{'PASSED' if result.passed else 'FAILED'}: {result.score:.0f}/100"
+    lines = [head] + [f"- {line}" for line in result.explain()]
+    return "\n".join(lines)
+
+
+# --- HTML -----------------------------------------------------------------------------------
+
+_MAGMA = np.array([[0.001, 0.000, 0.014], [0.231, 0.060, 0.439], [0.550, 0.161, 0.506],
+                   [0.868, 0.288, 0.409], [0.994, 0.624, 0.427], [0.987, 0.991, 0.750]])
+
+
+def heat_map(error):
+    """(H, W) error in [0, 1] → (H, W, 3) uint8 through a magma-like colour map."""
+    e = np.clip(np.nan_to_num(np.asarray(error, np.float64)), 0, 1) * (len(_MAGMA) - 1)
+    i = np.minimum(e.astype(int), len(_MAGMA) - 2)
+    f = (e - i)[..., None]
+    return np.rint(255 * ((1 - f) * _MAGMA[i] + f * _MAGMA[i + 1])).astype(np.uint8)
+
+
+def display_png(rgb):
+    """Linear radiance → sRGB 8-bit PNG bytes (clipped, as a viewer shows it)."""
+    return png_bytes(np.rint(srgb_encode(np.nan_to_num(rgb)) * 255).astype(np.uint8))
+
+
+def png_bytes(code):
+    from PIL import Image as PILImage
+
+    buf = io.BytesIO()
+    PILImage.fromarray(np.ascontiguousarray(code), "RGB").save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def _img_tag(png, alt, width):
+    data = base64.b64encode(png).decode("ascii")
+    return (f'<figure><img src="data:image/png;base64,{data}" alt="{html.escape(alt)}" '
+            f'style="width:{width}px"><figcaption>{html.escape(alt)}</figcaption></figure>')
+
+
+def html_report(result: GradeResult, title="gi-oracle grade"):
+    """One self-contained HTML page: verdict, diagnoses in words, the submission, the reference,
+    an error heat map, each check in words, the metrics."""
+    esc = html.escape
+    verdict = "passed" if result.passed else "failed"
+    figures = ""
+    if result.submission is not None and result.reference is not None:
+        h, w = result.reference.shape[:2]
+        width = int(min(480, max(240, w)))
+        figures = "".join([
+            _img_tag(display_png(result.submission), "your image", width),
+            _img_tag(display_png(result.reference), "the reference", width),
+            _img_tag(png_bytes(heat_map(result.error_map)), "error (FLIP: black none, yellow large)", width),
+        ])
+    diag = "".join(f"<li><b>{esc(d)}</b>: {esc(VOCABULARY.get(d, d))}</li>" for d in result.diagnoses)
+    diag = f"<ul>{diag}</ul>" if diag else "<p>None: nothing is wrong.</p>"
+    rows = "".join(
+        f"<tr class='{'ok' if c.passed else 'bad'}'><td>{'✓' if c.passed else '✗'}</td><td>{esc(c.name)}</td>"
+        f"<td>{c.score:g} / {c.max_score:g}</td><td>{esc(c.output)}</td></tr>" for c in result.checks)
+    metrics = "".join(f"<tr><td>{esc(k)}</td><td>{_fmt(v)}</td></tr>" for k, v in result.metrics.items())
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>{esc(title)}</title>
+<style>
+body {{ font-family: system-ui, sans-serif; margin: 2em; max-width: 1600px; color: #222; }}
+.verdict {{ font-size: 1.4em; padding: .4em .8em; display: inline-block; border-radius: 6px; }}
+.passed {{ background: #d8f3dc; }} .failed {{ background: #ffd6d6; }}
+figure {{ display: inline-block; margin: 0 1em 1em 0; }}
+img {{ image-rendering: pixelated; border: 1px solid #999; }}
+table {{ border-collapse: collapse; margin: 1em 0; }} td, th {{ border: 1px solid #ccc; padding: .3em .6em; vertical-align: top; }}
+tr.ok td:first-child {{ color: #1b7f3b; }} tr.bad td:first-child {{ color: #b00020; }}
+</style></head><body>
+<h1>{esc(title)}</h1>
+<p class="verdict {verdict}">{verdict.upper()} — {result.score:.0f} / 100</p>
+<h2>What is wrong</h2>{diag}
+<h2>Images</h2>{figures}
+<h2>Checks</h2><table><tr><th></th><th>check</th><th>points</th><th>what it found</th></tr>{rows}</table>
+<h2>Metrics</h2><table>{metrics}</table>
+<p><small>Images are shown sRGB-encoded and clipped to [0, 1]; the comparison itself is in linear radiance.</small></p>
+</body></html>
+"""
+
+
+def _fmt(v):
+    if v is None:
+        return "–"
+    if isinstance(v, (bool, np.bool_)):
+        return str(bool(v))
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    return f"{float(v):.4g}"
+
+
+def write_html(result: GradeResult, path, title="gi-oracle grade"):
+    _write_text(path, html_report(result, title))
+
+
+# --- CSV (a class) --------------------------------------------------------------------------
+
+def csv_row(student, file, result: GradeResult | None, error=""):
+    row = {"student": student, "file": str(file), "passed": False, "score": 0, "diagnoses": "", "error": error}
+    if result is not None:
+        row.update(passed=bool(result.passed), score=round(float(result.score), 2),
+                   diagnoses=";".join(result.diagnoses))
+        for key in ("rmse", "relmse", "ssim", "flip", "mean_delta_e2000", "equivalent_spp"):
+            v = result.metrics.get(key)
+            row[key] = "" if v is None or not np.isfinite(v) else f"{float(v):.6g}"
+    return row
+
+
+def write_csv(rows, path):
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path, "w", newline="", encoding="utf-8") as f:
+        writer = csv.DictWriter(f, fieldnames=CSV_FIELDS, extrasaction="ignore")
+        writer.writeheader()
+        for row in rows:
+            writer.writerow(row)
+
+
+def _write_text(path, text):
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path, "w", encoding="utf-8") as f:
+        f.write(text)

@@ -1,0 +1,225 @@
+"""benchmarks.grading: correct renders pass, each planted defect fails with its diagnosis.
+
+The scene here is synthetic and analytic (no renderer needed): walls, a checkered floor, a bright
+emitter, a diffuse ball with its shadow, a mirror ball and a glass ball, each of the last three
+with a variant without that feature, rendered at any sub-pixel offset. Monte Carlo noise is
+Gaussian with a known per-sample variance s², so a render at n spp is μ + N(0, s²/n).
+"""
+
+import numpy as np
+import pytest
+
+from gi_oracle.benchmarks.grading import GradeOptions, Reference, compare
+from gi_oracle.images import Image, read_image, srgb_encode, write_image
+
+H, W = 72, 96
+REF_SPP = 256
+
+
+def _disk(x, y, cx, cy, r):
+    return ((x - cx) ** 2 + (y - cy) ** 2) < r * r
+
+
+def synthetic_image(shift=(0.0, 0.0), features=("shadows", "reflection", "refraction"), aa=3):
+    """The true image μ: the analytic scene box-filtered over each pixel (aa × aa samples),
+    pixel centres moved by `shift` = (dx, dy) pixels."""
+    offs = (np.arange(aa) + 0.5) / aa - 0.5
+    acc = np.zeros((H, W, 3))
+    for oy in offs:
+        for ox in offs:
+            y, x = np.mgrid[0:H, 0:W].astype(np.float64)
+            x = x + 0.5 + ox + shift[0]
+            y = y + 0.5 + oy + shift[1]
+            acc += _scene(x, y, features)
+    return (acc / aa ** 2).astype(np.float32)
+
+
+def _scene(x, y, features):
+    img = np.zeros(x.shape + (3,))
+    wall = 0.35 + 0.25 * (1 - y / H)
+    img[...] = np.stack([wall, wall, wall * 0.95], -1)
+    img[x < W * 0.2] = [0.55, 0.08, 0.07]
+    img[x > W * 0.8] = [0.09, 0.5, 0.1]
+    floor = y > H * 0.62
+    checker = ((np.floor(x / 8) + np.floor(y / 8)) % 2) * 0.25 + 0.3
+    img[floor] = np.stack([checker, checker, checker], -1)[floor] * (0.7 + 0.6 * (y[floor] / H))[..., None]
+    light = (np.abs(x - W / 2) < 12) & (y < 4)
+    img[light] = 8.0
+    if "shadows" in features:
+        shadow = floor & (((x - 34) / 16) ** 2 + ((y - 58) / 4) ** 2 < 1)
+        img[shadow] *= 0.25
+    ball = _disk(x, y, 34, 42, 11)
+    shade = np.clip(0.2 + 0.8 * ((34 - x) * 0.3 + (30 - y) * 0.7) / 11, 0.05, 1.2)
+    img[ball] = np.stack([0.7 * shade, 0.6 * shade, 0.2 * shade], -1)[ball]
+    mirror = _disk(x, y, 70, 44, 10)
+    if "reflection" in features:
+        stripes = 0.15 + 0.5 * (np.sin((y - 44) * 0.9 + (x - 70) * 0.3) > 0)
+        img[mirror] = np.stack([stripes * 0.9, stripes, stripes * 1.1], -1)[mirror]
+    else:
+        img[mirror] = 0.04
+    glass = _disk(x, y, 50, 22, 8)
+    if "refraction" in features:
+        inner = 0.3 + 0.4 * (np.cos((x - 50) * 1.2) > 0) * (1 - ((y - 22) / 8) ** 2)
+        img[glass] = np.stack([inner, inner * 0.8, inner * 0.6], -1)[glass] + 0.03
+    else:
+        img[glass] = 0.03
+    return img
+
+
+def per_sample_variance(mu):
+    """s² of one Monte Carlo sample: relative noise of 0.8 plus a floor."""
+    return (0.8 * mu + 0.03) ** 2
+
+
+def mc(mu, spp, seed, s2=None):
+    rng = np.random.default_rng(seed)
+    s2 = per_sample_variance(mu) if s2 is None else s2
+    return (mu + rng.standard_normal(mu.shape) * np.sqrt(s2 / spp)).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def truth():
+    return synthetic_image()
+
+
+@pytest.fixture(scope="module")
+def reference(truth):
+    return Reference(mc(truth, REF_SPP, seed=1), (per_sample_variance(truth) / REF_SPP).astype(np.float32),
+                     REF_SPP, "path", "synthetic")
+
+
+@pytest.fixture(scope="module")
+def variants():
+    full = ("shadows", "reflection", "refraction")
+    return {f"no_{f}": synthetic_image(features=tuple(g for g in full if g != f)) for f in full}
+
+
+FAST = GradeOptions(metrics=False)
+
+
+def grade_array(rgb, reference, variants=None, options=FAST):
+    return compare(np.asarray(rgb, np.float32), reference, variants=variants, options=options)
+
+
+# --- Correct renders pass -----------------------------------------------------------------------
+
+def test_correct_render_at_16_spp_passes(truth, reference, variants):
+    result = compare(mc(truth, 16, seed=2), reference, variants=variants)  # with all metrics
+    assert result.passed, (result.diagnoses, [c.output for c in result.checks])
+    assert result.score == 100 and result.diagnoses == []
+    assert 8 < result.metrics["equivalent_spp"] < 32  # 16, measured from the noise
+    assert 0 <= result.metrics["flip"] < 1 and result.metrics["ssim"] > 0.3
+    assert result.metrics["mean_delta_e2000"] >= 0 and result.metrics["relmse"] > 0
+
+
+@pytest.mark.parametrize("seed", [3, 4, 5])
+def test_correct_renders_pass_for_other_seeds(truth, reference, variants, seed):
+    result = grade_array(mc(truth, 16, seed=seed), reference, variants)
+    assert result.passed, (result.diagnoses, [c.output for c in result.checks])
+
+
+def test_another_renderer_with_its_own_sampling_passes(truth, reference, variants):
+    """A different pixel filter (a Gaussian of σ = 0.5 px, as pbrt's), heavy-tailed noise of
+    another variance profile (fireflies), 32 spp."""
+    from scipy import ndimage
+
+    rng = np.random.default_rng(11)
+    blurred = ndimage.gaussian_filter(truth, sigma=(0.5, 0.5, 0))
+    # Mean-one lognormal noise per sample, averaged over 32 samples: positive, skewed.
+    sigma = 0.9
+    samples = rng.lognormal(-sigma ** 2 / 2, sigma, size=(32,) + truth.shape[:2] + (1,))
+    img = blurred * samples.mean(axis=0)
+    result = grade_array(img, reference, variants)
+    assert result.passed, (result.diagnoses, [c.output for c in result.checks])
+
+
+def test_8_bit_png_of_a_correct_render_passes(tmp_path, truth, reference, variants):
+    write_image(tmp_path / "student.png", mc(truth, 16, seed=6))
+    result = compare(read_image(tmp_path / "student.png"), reference, variants=variants, options=FAST)
+    assert result.passed, (result.diagnoses, [c.output for c in result.checks])
+
+
+def test_deterministic_reference_and_png(tmp_path, truth, variants):
+    """Whitted-like: the reference has no variance; float round-off and 8-bit rounding pass."""
+    ref = Reference(truth, None, 1, "whitted")
+    wobble = truth * (1 + 1e-6 * np.random.default_rng(0).standard_normal(truth.shape))
+    result = grade_array(wobble, ref, variants)
+    assert result.passed, (result.diagnoses, [c.output for c in result.checks])
+    assert result.metrics["equivalent_spp"] is None
+    write_image(tmp_path / "w.png", truth)
+    result = compare(read_image(tmp_path / "w.png"), ref, variants=variants, options=FAST)
+    assert result.passed, (result.diagnoses, [c.output for c in result.checks])
+
+
+# --- Each planted defect fails with its diagnosis -----------------------------------------------
+
+def _defects(truth, variants):
+    noisy = mc(truth, 16, seed=7)
+    nan = noisy.copy()
+    nan[[5, 20, 40], [7, 50, 90], :] = np.nan
+    nan[30, 30, 1] = np.inf
+    floor = np.zeros(truth.shape[:2], bool)
+    floor[int(H * 0.62):] = True
+    return {
+        "vertical_flip": noisy[::-1],
+        "horizontal_flip": noisy[:, ::-1],
+        "channel_order_bgr": noisy[..., ::-1],
+        "gamma_encoded": srgb_encode(noisy).astype(np.float32),
+        "exposure_scale": noisy * 1.5,
+        "misaligned": mc(synthetic_image(shift=(0.5, 0.5)), 16, seed=8),
+        "missing_shadows": mc(variants["no_shadows"], 16, seed=9),
+        "missing_reflection": mc(variants["no_reflection"], 16, seed=10),
+        "missing_refraction": mc(variants["no_refraction"], 16, seed=12),
+        "too_noisy": mc(truth, 1, seed=13),
+        "biased": np.where(floor[..., None], noisy * 0.8, noisy),
+        "nan_or_inf": nan,
+        "wrong_resolution": noisy[:-2],
+    }
+
+
+DEFECTS = ["vertical_flip", "horizontal_flip", "channel_order_bgr", "gamma_encoded", "exposure_scale",
+           "misaligned", "missing_shadows", "missing_reflection", "missing_refraction", "too_noisy",
+           "biased", "nan_or_inf", "wrong_resolution"]
+
+
+@pytest.mark.parametrize("defect", DEFECTS)
+def test_planted_defect_fails_with_its_diagnosis(truth, reference, variants, defect):
+    img = _defects(truth, variants)[defect]
+    result = grade_array(img, reference, variants)
+    assert not result.passed
+    assert result.score < 100
+    assert defect in result.diagnoses, (result.diagnoses, [c.output for c in result.checks])
+
+
+def test_exposure_factor_and_shift_are_measured(truth, reference, variants):
+    result = grade_array(mc(truth, 16, seed=14) * 0.6, reference, variants)
+    assert result.diagnoses == ["exposure_scale"]
+    assert result.metrics["exposure_factor"] == pytest.approx(0.6, rel=0.03)
+    result = grade_array(mc(synthetic_image(shift=(1.0, 0.0)), 16, seed=15), reference, variants)
+    assert "misaligned" in result.diagnoses
+    assert abs(result.metrics["shift_pixels_x"]) == 1.0 and result.metrics["shift_pixels_y"] == 0.0
+
+
+def test_two_defects_at_once(truth, reference, variants):
+    result = grade_array(mc(truth, 16, seed=16)[::-1, ..., ::-1], reference, variants)
+    assert {"vertical_flip", "channel_order_bgr"} <= set(result.diagnoses)
+
+
+def test_linear_values_in_a_png(tmp_path, truth, reference, variants):
+    from PIL import Image as PILImage
+
+    code = np.rint(np.clip(mc(truth, 16, seed=17), 0, 1) * 255).astype(np.uint8)  # no sRGB encoding
+    PILImage.fromarray(code, "RGB").save(tmp_path / "linear.png")
+    result = compare(read_image(tmp_path / "linear.png"), reference, variants=variants, options=FAST)
+    assert not result.passed and "not_gamma_encoded" in result.diagnoses
+
+
+def test_json_follows_the_contract(truth, reference, variants):
+    import json
+
+    out = grade_array(_defects(truth, variants)["nan_or_inf"], reference, variants).to_json()
+    assert set(out) == {"passed", "score", "metrics", "diagnoses", "checks"}
+    assert isinstance(out["passed"], bool) and 0 <= out["score"] <= 100
+    assert all(isinstance(v, (int, float)) or v is None for v in out["metrics"].values())
+    assert {c["name"] for c in out["checks"]} == {"resolution", "finite", "unbiased", "no_systematic_defect", "noise"}
+    json.dumps(out, allow_nan=False)
