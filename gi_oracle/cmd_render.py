@@ -1,0 +1,59 @@
+"""gi-oracle render SCENE -o OUT.{exr,png,pfm,ppm} [--method M] [--spp N] [--seed S] [--width W --height H]"""
+
+from pathlib import Path
+
+from .errors import UsageError
+
+METHODS = ("whitted", "distribution", "path", "radiosity")
+FORMATS = (".exr", ".png", ".pfm", ".ppm", ".hdr")
+
+
+def add_arguments(p):
+    p.add_argument("scene", help="a scene file, or the name of a bundled scene (gi-oracle scenes)")
+    p.add_argument("-o", "--output", required=True, help="image to write: .exr (linear float32), .png/.ppm (sRGB), .pfm")
+    p.add_argument("--method", choices=METHODS, default="whitted", help="rendering method (default: whitted)")
+    p.add_argument("--spp", type=int, default=None, help="samples per pixel (Monte Carlo methods)")
+    p.add_argument("--seed", type=int, default=0, help="random seed: the same seed gives the same image")
+    p.add_argument("--width", type=int, default=None, help="override the camera's width")
+    p.add_argument("--height", type=int, default=None, help="override the camera's height")
+    p.add_argument("--sampler", choices=("grid", "jitter", "adaptive"), default=None,
+                   help="pixel sampler for distribution/path (default: jitter)")
+    p.add_argument("--precision", choices=("float32", "float64"), default="float32")
+    p.add_argument("--patch-size", type=float, default=None, help="radiosity: largest patch edge (scene units)")
+    p.add_argument("--solver", choices=("jacobi", "gauss-seidel", "progressive"), default=None,
+                   help="radiosity: linear solver")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args):
+    out = Path(args.output)
+    if out.suffix.lower() not in FORMATS:
+        raise UsageError(f"{out}: unknown image format {out.suffix!r}; use one of {', '.join(FORMATS)}")
+    if not out.parent.exists():
+        raise UsageError(f"{out}: the folder {out.parent} does not exist")
+    for name in ("spp", "width", "height"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            raise UsageError(f"--{name} must be a positive integer, not {value}")
+    if args.seed < 0:
+        raise UsageError(f"--seed must be 0 or more, not {args.seed}")
+    if (args.width is None) != (args.height is None):
+        raise UsageError("give --width and --height together")
+
+    from gi_oracle.images import write_image
+    from gi_oracle.reference.render import render
+    from gi_oracle.scenes import load_scene
+
+    loaded = load_scene(args.scene, width=args.width, height=args.height)
+    options = {}
+    if args.method == "radiosity":
+        if args.patch_size is not None:
+            options["patch_size"] = args.patch_size
+        if args.solver is not None:
+            options["solver"] = args.solver
+    result = render(loaded, args.method, spp=args.spp, seed=args.seed, precision=args.precision,
+                    sampler=args.sampler, progress=not args.no_progress, **options)
+    write_image(out, result.rgb, variance=result.variance)
+    h, w, _ = result.rgb.shape
+    print(f"wrote {out} ({w}×{h}, {args.method}, {result.spp} spp)")
+    return 0

@@ -1,0 +1,121 @@
+"""The scene as a pytree of arrays: what the pure-JAX oracle reads.
+
+Built on the host by `gi_oracle.scenes.load_scene` from a scene file; every array has a fixed
+shape, so one compiled renderer serves every scene of the same sizes. Counts are padded to at
+least one entry with an element that nothing can hit (a degenerate triangle, a sphere of radius
+−1, a light of intensity 0), so that no reduction runs over an empty axis.
+"""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+
+class Camera(NamedTuple):
+    """Pinhole or thin-lens camera (contract §3).
+
+    forward f = normalize(look_at − position), right = normalize(f × up), up = right × f;
+    tan_half_fov = (tan(fov_x/2), tan(fov_y/2)) with tan(fov_x/2) = (W/H)·tan(fov_y/2).
+    """
+
+    position: jax.Array  # (3,)
+    forward: jax.Array  # (3,)
+    right: jax.Array  # (3,)
+    up: jax.Array  # (3,)
+    tan_half_fov: jax.Array  # (2,): x, y
+    aperture_radius: jax.Array  # () 0 for a pinhole
+    focus_distance: jax.Array  # () distance along forward to the plane in focus
+    shutter: jax.Array  # (2,) open, close
+
+
+class Materials(NamedTuple):
+    """Per-material coefficients, (M, ...) arrays, already resolved for each method (contract §2).
+
+    The lecture's coefficients (`ka` … `ior`) are what `whitted` and `distribution` read: a
+    material given only an `albedo` has ka = kd = albedo. The physical ones are what `path` and
+    `radiosity` read: `albedo` (kd when no albedo is given), `mirror` (kr when there is no kt),
+    `dielectric` (kt with ior: a smooth Fresnel interface), `emission` radiance (front side only).
+    """
+
+    ka: jax.Array  # (M, 3)
+    kd: jax.Array  # (M, 3)
+    ks: jax.Array  # (M, 3)
+    ns: jax.Array  # (M,)
+    kr: jax.Array  # (M, 3)
+    kt: jax.Array  # (M, 3)
+    ior: jax.Array  # (M,)
+    glossiness: jax.Array  # (M,) 0 = perfect mirror/refraction (distribution ray tracing lobe width)
+    albedo: jax.Array  # (M, 3) Lambertian reflectance for path / radiosity
+    mirror: jax.Array  # (M, 3) specular reflectance for path (0 when none)
+    dielectric: jax.Array  # (M,) bool: smooth dielectric with Fresnel weights
+    emission: jax.Array  # (M, 3) emitted radiance, front side only
+
+
+class PointLights(NamedTuple):
+    position: jax.Array  # (L, 3)
+    intensity: jax.Array  # (L, 3)
+    inverse_square: jax.Array  # (L,) bool: divide by d² when True
+    count: jax.Array  # () number of real lights (padding has intensity 0)
+
+
+class Emitters(NamedTuple):
+    """Triangles whose material emits: what area-light sampling draws from."""
+
+    triangle: jax.Array  # (E,) index into the scene's triangles
+    area: jax.Array  # (E,)
+    cdf: jax.Array  # (E,) cumulative distribution, by area × luminance of emission
+    pmf: jax.Array  # (E,) probability of choosing each emitter triangle
+    count: jax.Array  # () number of real emitter triangles
+
+
+class BVH(NamedTuple):
+    """Flattened bounding-volume hierarchy over the triangles (built by reference.bvh).
+
+    Node k has box [lo, hi]. An inner node (count 0) has its left child at k + 1 and its right
+    child at `first`; a leaf holds the triangles `first … first + count − 1` of the scene's
+    (reordered) triangle list.
+    """
+
+    lo: jax.Array  # (N, 3)
+    hi: jax.Array  # (N, 3)
+    first: jax.Array  # (N,) int32
+    count: jax.Array  # (N,) int32
+
+
+class Scene(NamedTuple):
+    tri_v0: jax.Array  # (T, 3)
+    tri_v1: jax.Array  # (T, 3)
+    tri_v2: jax.Array  # (T, 3)
+    tri_material: jax.Array  # (T,) int32
+    tri_velocity: jax.Array  # (T, 3) scene units per unit shutter time
+    sphere_center: jax.Array  # (S, 3)
+    sphere_radius: jax.Array  # (S,) −1 for padding
+    sphere_material: jax.Array  # (S,) int32
+    sphere_velocity: jax.Array  # (S, 3)
+    materials: Materials
+    lights: PointLights
+    emitters: Emitters
+    bvh: BVH
+    camera: Camera
+    background: jax.Array  # (3,)
+    ambient: jax.Array  # (3,)
+    epsilon: jax.Array  # () 1e-4 × diagonal of the scene's bounding box
+
+
+def num_triangles(scene: Scene) -> int:
+    return scene.tri_v0.shape[0]
+
+
+def num_spheres(scene: Scene) -> int:
+    return scene.sphere_center.shape[0]
+
+
+def astype(scene: Scene, dtype) -> Scene:
+    """The same scene with every floating-point array cast to `dtype` (float32 or float64)."""
+
+    def cast(x):
+        x = jnp.asarray(x)
+        return x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x
+
+    return jax.tree_util.tree_map(cast, scene)

@@ -1,0 +1,368 @@
+"""Scene files (contract §2) to the oracle's arrays.
+
+`load_scene` reads a JSON file (or a bundled scene by name), checks it against the shipped JSON
+Schema and against what a schema cannot say (materials that exist, meshes inside the scene's
+folder, a film that has a size), and builds a `reference.scene.Scene` pytree of NumPy arrays.
+Every problem is a `SceneError` naming the file and the field, e.g.
+``cornell.json: shapes[3].material: no material named 'gren'``.
+"""
+
+import functools
+import json
+import math
+from importlib import resources
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from gi_oracle.errors import UsageError
+from gi_oracle.reference import bvh as bvh_builder
+from gi_oracle.reference.intersection import BRUTE_FORCE_MAX_TRIANGLES
+from gi_oracle.reference.scene import (BVH, Camera, Emitters, Materials, PointLights, Scene)
+
+from . import spectra
+from .meshes import MeshError, load_mesh
+
+FORMAT = "gi-oracle-scene"
+VERSION = 1
+QUAD_PLANARITY_TOLERANCE = 0.01  # distance of the 4th vertex from the plane, relative to the quad's size
+EPSILON_SCALE = 1e-4  # ε = 1e-4 × the diagonal of the scene's bounding box (contract §4)
+
+
+class SceneError(UsageError):
+    """A scene file that cannot be used; the message names the file and the field."""
+
+
+class Polygon(NamedTuple):
+    """A planar polygon of the scene file (a triangle, a quad, or one triangle of a mesh)."""
+
+    vertices: np.ndarray  # (k, 3), counter-clockwise around the front (outward) normal
+    material: int
+    shape: int  # index into the file's `shapes`
+
+
+class LoadedScene(NamedTuple):
+    scene: Scene  # NumPy arrays (float64); `reference.scene.astype` makes JAX arrays
+    width: int
+    height: int
+    max_depth: int
+    polygons: list
+    spheres: list  # (center (3,), radius, material)
+    material_names: list
+    name: str
+    description: str
+    path: Path | None
+    raw: dict
+
+
+@functools.lru_cache(maxsize=1)
+def schema():
+    return json.loads(resources.files(__package__).joinpath("schema.json").read_text())
+
+
+def bundled_scenes():
+    """{name: description} of the scenes shipped with the package."""
+    out = {}
+    for entry in sorted(resources.files(__package__).iterdir(), key=lambda p: p.name):
+        if entry.name.endswith(".json") and entry.name != "schema.json":
+            try:
+                data = json.loads(entry.read_text())
+            except ValueError:
+                continue
+            out[entry.name[:-5]] = data.get("description", "")
+    return out
+
+
+def resolve_scene_path(scene) -> Path:
+    """A path as given, or the file of a bundled scene of that name."""
+    path = Path(scene)
+    if path.exists():
+        return path
+    name = str(scene)
+    if "/" not in name and not name.endswith(".json"):
+        bundled = resources.files(__package__).joinpath(name + ".json")
+        if bundled.is_file():
+            return Path(str(bundled))
+    known = ", ".join(bundled_scenes())
+    raise SceneError(f"{scene}: no such file, and no bundled scene of that name (bundled: {known})")
+
+
+def load_scene(scene, width=None, height=None) -> LoadedScene:
+    """Read, validate and convert a scene file; `width`/`height` override the camera's."""
+    path = resolve_scene_path(scene)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as e:
+        raise SceneError(f"{path}: cannot read ({e.strerror})") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise SceneError(f"{path}: not valid JSON: {e.msg} at line {e.lineno}, column {e.colno}") from None
+    return scene_from_dict(data, path, width=width, height=height)
+
+
+def _field(path_parts):
+    out = ""
+    for p in path_parts:
+        out += f"[{p}]" if isinstance(p, int) else (f".{p}" if out else str(p))
+    return out or "(top level)"
+
+
+def validate(data, where="scene"):
+    """Raise SceneError with the most specific schema violation, naming its field."""
+    import jsonschema
+
+    if not isinstance(data, dict):
+        raise SceneError(f"{where}: a scene file is a JSON object, not {type(data).__name__}")
+    if data.get("format") != FORMAT:
+        raise SceneError(f"{where}: format: expected {FORMAT!r}, found {data.get('format')!r}")
+    if data.get("version") != VERSION:
+        raise SceneError(f"{where}: version: this gi-oracle reads version {VERSION}, found {data.get('version')!r}")
+    validator = jsonschema.Draft202012Validator(schema())
+    error = jsonschema.exceptions.best_match(validator.iter_errors(data))
+    if error is not None:
+        raise SceneError(f"{where}: {_field(error.absolute_path)}: {error.message}")
+
+
+class _Builder:
+    def __init__(self, data, path):
+        self.data = data
+        self.path = path
+        self.where = str(path) if path else "scene"
+
+    def fail(self, field, message):
+        raise SceneError(f"{self.where}: {field}: {message}")
+
+    def colour(self, value, field, kind):
+        """RGB of a colour field: a triple, a grey number, or a spectrum (kind: reflectance|radiance)."""
+        if isinstance(value, (int, float)):
+            return np.full(3, float(value))
+        if isinstance(value, dict):
+            wl, vals = value["wavelengths"], value["values"]
+            if len(wl) != len(vals):
+                self.fail(field, f"a spectrum needs as many values ({len(vals)}) as wavelengths ({len(wl)})")
+            convert = spectra.reflectance_to_rgb if kind == "reflectance" else spectra.radiance_to_rgb
+            return convert(wl, vals)
+        return np.asarray(value, np.float64)
+
+
+def _normalize(v):
+    return v / np.linalg.norm(v)
+
+
+def _camera(b, cam, width, height):
+    position = np.asarray(cam["position"], np.float64)
+    if "look_at" in cam:
+        forward = np.asarray(cam["look_at"], np.float64) - position
+    else:
+        forward = np.asarray(cam["direction"], np.float64)
+    if np.linalg.norm(forward) == 0:
+        b.fail("camera.look_at", "the camera looks at its own position (zero direction)")
+    forward = _normalize(forward)
+    right = np.cross(forward, np.asarray(cam["up"], np.float64))
+    if np.linalg.norm(right) < 1e-12:
+        b.fail("camera.up", "is parallel to the viewing direction")
+    right = _normalize(right)
+    up = np.cross(right, forward)
+    if "fov_y_deg" in cam:
+        tan_y = math.tan(math.radians(cam["fov_y_deg"]) / 2)
+    else:
+        film = cam["film_size"]
+        film_h = film[1] if isinstance(film, list) else film
+        tan_y = (film_h / 2) / cam["focal_length"]
+    tan_x = (width / height) * tan_y
+    aperture = float(cam.get("aperture_radius", 0.0))
+    if "focus_distance" in cam:
+        focus = float(cam["focus_distance"])
+    elif "look_at" in cam:
+        focus = float(np.linalg.norm(np.asarray(cam["look_at"]) - position))
+    elif aperture > 0:
+        b.fail("camera.focus_distance", "is needed for a thin lens (aperture_radius > 0) without look_at")
+    else:
+        focus = 1.0
+    shutter = np.asarray(cam.get("shutter", [0.0, 0.0]), np.float64)
+    if shutter[1] < shutter[0]:
+        b.fail("camera.shutter", f"closes ({shutter[1]}) before it opens ({shutter[0]})")
+    return Camera(position, forward, right, up, np.array([tan_x, tan_y]), np.float64(aperture),
+                  np.float64(focus), shutter)
+
+
+def _materials(b, mats):
+    names = list(mats)
+    rows = {k: [] for k in Materials._fields}
+    for name in names:
+        m = mats[name]
+        f = f"materials.{name}"
+        col = lambda key, kind="reflectance", default=0.0: (
+            b.colour(m[key], f"{f}.{key}", kind) if key in m else np.full(3, default))
+        albedo_given = "albedo" in m
+        albedo = col("albedo")
+        no_ka_kd = "ka" not in m and "kd" not in m
+        # contract §2: whitted/distribution read an albedo-only material as ka = kd = albedo
+        rows["ka"].append(albedo if no_ka_kd else col("ka"))
+        rows["kd"].append(albedo if no_ka_kd else col("kd"))
+        rows["ks"].append(col("ks"))
+        rows["ns"].append(float(m.get("ns", 1.0)))
+        rows["kr"].append(col("kr"))
+        rows["kt"].append(col("kt"))
+        rows["ior"].append(float(m.get("ior", 1.0)))
+        rows["glossiness"].append(float(m.get("glossiness", 0.0)))
+        # contract §2: path/radiosity read kd as the albedo when there is none, kr without kt as a
+        # mirror, kt with ior as a smooth dielectric
+        rows["albedo"].append(albedo if albedo_given else col("kd"))
+        rows["mirror"].append(col("kr") if ("kr" in m and "kt" not in m) else np.zeros(3))
+        rows["dielectric"].append(bool("kt" in m and "ior" in m and np.any(col("kt") > 0)))
+        rows["emission"].append(col("emission", "radiance"))
+    arrays = {}
+    for k, v in rows.items():
+        dtype = bool if k == "dielectric" else np.float64
+        arrays[k] = np.asarray(v, dtype)
+    return names, Materials(**arrays)
+
+
+def scene_from_dict(data, path=None, width=None, height=None) -> LoadedScene:
+    """Build a LoadedScene from the parsed JSON of a scene file (`path` for messages and meshes)."""
+    b = _Builder(data, path)
+    validate(data, b.where)
+    cam = data["camera"]
+    width = int(width or cam["width"])
+    height = int(height or cam["height"])
+    names, materials = _materials(b, data["materials"])
+    index = {n: k for k, n in enumerate(names)}
+
+    tris, tri_mat, tri_vel, tri_shape = [], [], [], []
+    spheres, polygons = [], []
+    folder = path.parent.resolve() if path else Path.cwd().resolve()
+    for s_idx, shape in enumerate(data["shapes"]):
+        f = f"shapes[{s_idx}]"
+        if shape["material"] not in index:
+            b.fail(f"{f}.material", f"no material named {shape['material']!r} (materials: {', '.join(names)})")
+        mat = index[shape["material"]]
+        vel = np.asarray(shape.get("velocity", [0.0, 0.0, 0.0]), np.float64)
+        kind = shape["type"]
+        if kind == "sphere":
+            spheres.append((np.asarray(shape["center"], np.float64), float(shape["radius"]), mat, vel))
+            continue
+        if kind in ("triangle", "quad"):
+            v = np.asarray(shape["vertices"], np.float64)
+            if kind == "quad":
+                normal = np.cross(v[1] - v[0], v[2] - v[0])
+                scale = np.linalg.norm(normal) * max(np.linalg.norm(v[3] - v[0]), 1e-300)
+                if scale == 0:
+                    b.fail(f"{f}.vertices", "the quad is degenerate (zero area)")
+                off_plane = abs(np.dot(v[3] - v[0], normal)) / scale
+                # published data is not always exactly planar (the Cornell box's red wall is off by
+                # 0.3 %): such a quad is split v0-v2 like any other, and meshed as its two triangles
+                if off_plane > QUAD_PLANARITY_TOLERANCE:
+                    b.fail(f"{f}.vertices", f"the quad's 4 vertices are not coplanar (the 4th is off the plane "
+                           f"of the first three by {off_plane:.2%} of the quad's size)")
+                faces = [(0, 1, 2), (0, 2, 3)]
+            else:
+                faces = [(0, 1, 2)]
+            if kind == "quad" and off_plane > 1e-9:
+                polygons += [(v[list(face)], mat, s_idx) for face in faces]
+            else:
+                polygons.append((v, mat, s_idx))
+        else:
+            mesh_path = (folder / shape["file"]).resolve()
+            if Path(shape["file"]).is_absolute() or not mesh_path.is_relative_to(folder):
+                b.fail(f"{f}.file", f"{shape['file']!r} lies outside the scene's folder; meshes must be inside it")
+            if not mesh_path.is_file():
+                b.fail(f"{f}.file", f"no such mesh file {shape['file']!r} (looked in {folder})")
+            try:
+                v, faces = load_mesh(mesh_path)
+            except MeshError as e:
+                b.fail(f"{f}.file", f"{shape['file']}: {e}")
+            for face in faces:
+                polygons.append((v[list(face)], mat, s_idx))
+        for face in faces:
+            tris.append(v[list(face)])
+            tri_mat.append(mat)
+            tri_vel.append(vel)
+            tri_shape.append(s_idx)
+
+    lights = []
+    for l_idx, light in enumerate(data.get("lights", [])):
+        intensity = b.colour(light["intensity"], f"lights[{l_idx}].intensity", "radiance")
+        lights.append((np.asarray(light["position"], np.float64), intensity,
+                       light.get("falloff", "inverse_square") == "inverse_square"))
+
+    return _assemble(b, data, path, width, height, names, materials, tris, tri_mat, tri_vel,
+                     spheres, polygons, lights)
+
+
+def _assemble(b, data, path, width, height, names, materials, tris, tri_mat, tri_vel, spheres,
+              polygons, lights):
+    camera = _camera(b, data["camera"], width, height)
+    tris = np.asarray(tris, np.float64).reshape(-1, 3, 3)
+    tri_mat = np.asarray(tri_mat, np.int32)
+    tri_vel = np.asarray(tri_vel, np.float64).reshape(-1, 3)
+    if len(tris) > BRUTE_FORCE_MAX_TRIANGLES:
+        order, lo, hi, first, count = bvh_builder.build_bvh(
+            tris[:, 0], tris[:, 1], tris[:, 2], tri_vel, tuple(camera.shutter))
+        tris, tri_mat, tri_vel = tris[order], tri_mat[order], tri_vel[order]
+    else:
+        lo, hi, first, count = bvh_builder.empty_bvh()
+    n_real_tris = len(tris)
+    if n_real_tris == 0:  # padding: a degenerate triangle is never hit
+        tris = np.zeros((1, 3, 3))
+        tri_mat = np.zeros(1, np.int32)
+        tri_vel = np.zeros((1, 3))
+
+    if spheres:
+        s_c = np.array([s[0] for s in spheres])
+        s_r = np.array([s[1] for s in spheres])
+        s_m = np.array([s[2] for s in spheres], np.int32)
+        s_v = np.array([s[3] for s in spheres])
+    else:  # padding: radius −1 is never hit
+        s_c, s_r, s_m, s_v = np.zeros((1, 3)), -np.ones(1), np.zeros(1, np.int32), np.zeros((1, 3))
+
+    if lights:
+        lp = np.array([l[0] for l in lights])
+        li = np.array([l[1] for l in lights])
+        lq = np.array([l[2] for l in lights], bool)
+    else:
+        lp, li, lq = np.zeros((1, 3)), np.zeros((1, 3)), np.zeros(1, bool)
+    point_lights = PointLights(lp, li, lq, np.int32(len(lights)))
+
+    emitters = _emitters(tris[:n_real_tris], tri_mat[:n_real_tris], materials)
+
+    pts = [tris[:n_real_tris].reshape(-1, 3)]
+    if spheres:
+        pts += [s_c - s_r[:, None], s_c + s_r[:, None]]
+    pts = np.concatenate(pts) if sum(len(p) for p in pts) else np.zeros((1, 3))
+    diagonal = float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0))) or 1.0
+    background = b.colour(data.get("background", [0.0, 0.0, 0.0]), "background", "radiance")
+    ambient = b.colour(data.get("ambient", [0.0, 0.0, 0.0]), "ambient", "radiance")
+
+    scene = Scene(
+        tri_v0=tris[:, 0].copy(), tri_v1=tris[:, 1].copy(), tri_v2=tris[:, 2].copy(),
+        tri_material=tri_mat, tri_velocity=tri_vel,
+        sphere_center=s_c, sphere_radius=s_r, sphere_material=s_m, sphere_velocity=s_v,
+        materials=materials, lights=point_lights, emitters=emitters,
+        bvh=BVH(lo, hi, first.astype(np.int32), count.astype(np.int32)),
+        camera=camera, background=background, ambient=ambient,
+        epsilon=np.float64(EPSILON_SCALE * diagonal),
+    )
+    polys = [Polygon(v, m, s) for v, m, s in polygons]
+    sph = [(s[0], s[1], s[2]) for s in spheres]
+    name = data.get("name") or (path.stem if path else "scene")
+    return LoadedScene(scene, width, height, int(data.get("max_depth", 5)), polys, sph, names,
+                       name, data.get("description", ""), path, data)
+
+
+def _emitters(tris, tri_mat, materials):
+    emission = materials.emission[tri_mat] if len(tris) else np.zeros((0, 3))
+    luminance = emission @ np.array([0.2126, 0.7152, 0.0722])
+    idx = np.nonzero(np.any(emission > 0, axis=1))[0] if len(tris) else np.zeros(0, np.int64)
+    if len(idx) == 0:
+        return Emitters(np.zeros(1, np.int32), np.zeros(1), np.ones(1), np.zeros(1), np.int32(0))
+    e1 = tris[idx, 1] - tris[idx, 0]
+    e2 = tris[idx, 2] - tris[idx, 0]
+    area = 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
+    weight = area * np.maximum(luminance[idx], 1e-12)
+    pmf = weight / weight.sum()
+    cdf = np.cumsum(pmf)
+    cdf[-1] = 1.0
+    return Emitters(idx.astype(np.int32), area, cdf, pmf, np.int32(len(idx)))
