@@ -179,14 +179,34 @@ def flip(x, ref, hdr=True):
 
     r = np.ascontiguousarray(np.maximum(ref, 0), np.float32)
     t = np.ascontiguousarray(np.maximum(x, 0), np.float32)
-    if hdr:
-        error_map, mean, _ = flip_evaluator.evaluate(r, t, "HDR", applyMagma=False)
+    exposures = _flip_exposures(r) if hdr else None
+    if exposures is not None:
+        error_map, mean, _ = flip_evaluator.evaluate(r, t, "HDR", applyMagma=False, parameters=exposures)
     else:
         error_map, mean, _ = flip_evaluator.evaluate(
             np.ascontiguousarray(srgb_encode(r), np.float32), np.ascontiguousarray(srgb_encode(t), np.float32),
             "LDR", inputsRGB=True, applyMagma=False)
     error_map = np.asarray(error_map, np.float32)
     return float(mean), error_map.reshape(error_map.shape[:2])
+
+
+_FLIP_ACES_85 = 2.11887  # the radiance FLIP's ACES tone curve maps to 0.85 (HDR-FLIP, Andersson et al. 2021)
+
+
+def _flip_exposures(ref):
+    """HDR-FLIP's exposure range, c_start = log2(K / Y_max), c_stop = log2(K / Y_median), computed
+    here because flip-evaluator ends the whole process when c_start > c_stop (a black or flat
+    image). None: the reference is black, use LDR-FLIP."""
+    y = ref @ np.array([0.2126, 0.7152, 0.0722], np.float32)
+    y_max = float(y.max())
+    if not y_max > 0:
+        return None
+    y_med = float(np.median(y))
+    if not y_med > 0:
+        y_med = float(np.median(y[y > 0]))
+    start = float(np.log2(_FLIP_ACES_85 / y_max))
+    stop = max(float(np.log2(_FLIP_ACES_85 / y_med)), start)
+    return {"startExposure": start, "stopExposure": stop}
 
 
 def mean_delta_e2000(x, ref):
@@ -352,13 +372,17 @@ def _search(x, ref, variants, display, opts, fit):
             moved_s = _shifted(cur_x_s, dy, dx)
             candidates.append((e, "misaligned", _shifted(cur_x, dy, dx), cur_ref, moved_s, cur_ref_s,
                                {"shift_pixels": [-float(dx), -float(dy)]}))
-        for v in VARIANTS:
-            diagnosis = _VARIANT_DIAGNOSIS[v]
-            if diagnosis in accepted or any(d in accepted for d in _VARIANT_DIAGNOSIS.values()):
-                continue
-            img = variant_image(v)
-            if img is not None:
-                consider(diagnosis, new_ref=img)
+        # The oracle's variants cost a render each (then cached): only looked at when no cheap
+        # hypothesis explains nearly all of the error.
+        e_cheap = min(c[0] for c in candidates)
+        if not (e0 - e_cheap > 0.9 * (e0 - floor)):
+            for v in VARIANTS:
+                diagnosis = _VARIANT_DIAGNOSIS[v]
+                if any(d in accepted for d in _VARIANT_DIAGNOSIS.values()):
+                    break
+                img = variant_image(v)
+                if img is not None:
+                    consider(diagnosis, new_ref=img)
 
         e_best, name, nx, nr, nx_s, nr_s, info = min(candidates, key=lambda c: c[0])
         if not (e0 - e_best > opts.explained * (e0 - floor)):
@@ -377,8 +401,11 @@ def _bias_test(x, ref, weight, display, bits, opts):
     tol = opts.rel_tolerance * np.abs(ref_block) + opts.abs_tolerance * max(float(np.mean(ref)), 1e-12)
     if display and bits < 32:
         tol = tol + _block_mean(_half_code_value(ref, bits), block)
-    test = block_bias_test(x, ref, block=block, tolerance=tol, weight=weight, alpha=opts.alpha,
-                           required_share=0.0)
+    try:
+        test = block_bias_test(x, ref, block=block, tolerance=tol, weight=weight, alpha=opts.alpha,
+                               required_share=0.0)
+    except ValueError:  # no block left to test (all clipped or NaN): judged by the other checks
+        return None, 1.0, True
     # A block passes when all its channels pass; the share of blocks is what is judged.
     tested = test.tested.any(axis=-1)
     ok = test.block_passed.all(axis=-1)
@@ -464,14 +491,17 @@ def compare(submission, reference: Reference, *, variants: Mapping | Callable | 
     # 3. Bias: the noise-aware block test.
     test, share, unbiased = _bias_test(x, ref_c, weight, display, bits, opts)
     metrics["unbiased_block_share"] = share
-    worst = np.unravel_index(np.argmax(np.where(test.tested, test.t, -np.inf)), test.t.shape)
-    by, bx, _ = worst
-    if unbiased:
+    if test is None:
+        words = "Not testable: every pixel is clipped or missing."
+        unbiased_points = POINTS["unbiased"]
+    elif unbiased:
         words = (f"The image matches the reference up to noise: {100 * share:.1f} % of its "
                  f"{test.block}×{test.block}-pixel blocks have a mean within {100 * opts.rel_tolerance:.0f} % "
                  f"of the reference's (t-test, α = {opts.alpha}, Šidák-corrected over the blocks).")
         unbiased_points = POINTS["unbiased"]
     else:
+        worst = np.unravel_index(np.argmax(np.where(test.tested, test.t, -np.inf)), test.t.shape)
+        by, bx, _ = worst
         rel = test.mean_error[worst] / max(abs(_block_mean(ref_c, test.block)[worst]), 1e-12)
         words = (f"Only {100 * share:.1f} % of its {test.block}×{test.block}-pixel blocks match the reference "
                  f"up to noise ({100 * opts.required_share:.0f} % needed). The worst is the block at columns "
@@ -481,8 +511,9 @@ def compare(submission, reference: Reference, *, variants: Mapping | Callable | 
         unbiased_points = round(0.8 * POINTS["unbiased"] * share, 2)
     if var_ref is not None and reference.spp and eq_spp and np.isfinite(eq_spp):
         # Mitsuba's per-pixel z-test with the submission's variance estimated as s²/spp_equivalent.
-        z = pixel_z_test(x, ref_c, s2 / eq_spp, var_ref, alpha=opts.alpha, mask=weight[..., None])
-        metrics["pixel_z_share"] = z.share
+        if weight.any():
+            z = pixel_z_test(x, ref_c, s2 / eq_spp, var_ref, alpha=opts.alpha, mask=weight[..., None])
+            metrics["pixel_z_share"] = z.share
 
     # 4. Systematic defects: the vocabulary's hypotheses.
     fit = _Fit(ref.shape, margin=2 * opts.max_shift)

@@ -1,0 +1,60 @@
+"""Grading against the oracle's own renders of a bundled scene (the JAX renderer; slow on CPU)."""
+
+import numpy as np
+import pytest
+
+from gi_oracle.benchmarks import grading
+from gi_oracle.images import read_image, write_image
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("cache")
+
+
+@pytest.fixture(scope="module")
+def oracle(cache):
+    pytest.importorskip("gi_oracle.reference.render")
+    ref = grading.reference_provider("shadows", "whitted", cache=cache)
+    return ref, grading.scene_variants("shadows", "whitted", cache=cache)
+
+
+def test_reference_is_cached(oracle, cache, monkeypatch):
+    from gi_oracle.reference import render as render_module
+
+    ref, _ = oracle
+    assert ref.rgb.shape[2] == 3 and ref.variance is None and ref.spp == 1
+    monkeypatch.setattr(render_module, "render", lambda *a, **k: pytest.fail("rendered again"))
+    again = grading.reference_provider("shadows", "whitted", cache=cache)
+    np.testing.assert_array_equal(again.rgb, ref.rgb)
+    assert len(list(cache.glob("shadows-whitted-1spp-0-full-*.npz"))) == 1
+
+
+def test_oracle_float64_and_png_pass(oracle, tmp_path):
+    from gi_oracle.reference.render import render
+    from gi_oracle.scenes import load_scene
+
+    ref, variants = oracle
+    alt = render(load_scene("shadows"), method="whitted", precision="float64", progress=False).rgb
+    assert grading.compare(alt, ref, variants=variants).passed
+    write_image(tmp_path / "s.png", alt)
+    assert grading.compare(read_image(tmp_path / "s.png"), ref, variants=variants).passed
+
+
+def test_missing_shadows_found_by_rendering_without_them(oracle):
+    ref, variants = oracle
+    result = grading.compare(variants("no_shadows"), ref, variants=variants)
+    assert not result.passed and "missing_shadows" in result.diagnoses
+    assert variants("no_refraction") is None  # the scene has nothing transparent
+
+
+def test_planted_defects_on_a_real_render(oracle):
+    ref, variants = oracle
+    x = ref.rgb
+    cases = {"vertical_flip": x[::-1], "channel_order_bgr": x[..., ::-1], "exposure_scale": x * 0.8,
+             "misaligned": np.roll(x, 1, axis=1)}
+    for defect, img in cases.items():
+        result = grading.compare(img, ref, variants=variants, options=grading.GradeOptions(metrics=False))
+        assert not result.passed and defect in result.diagnoses, (defect, result.diagnoses)

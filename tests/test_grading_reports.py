@@ -1,0 +1,176 @@
+"""benchmarks.reports and `gi-oracle grade`: Gradescope's fields, the HTML page, the command's exit
+codes, JSON and class mode."""
+
+import argparse
+import base64
+import csv
+import io
+import json
+import re
+
+import numpy as np
+import pytest
+
+from gi_oracle import cmd_grade
+from gi_oracle.benchmarks import reports
+from gi_oracle.benchmarks.grading import GradeOptions, Reference, compare
+from gi_oracle.errors import UsageError
+from gi_oracle.images import write_image
+from test_grading import REF_SPP, mc, per_sample_variance, synthetic_image
+
+
+@pytest.fixture(scope="module")
+def truth():
+    return synthetic_image()
+
+
+@pytest.fixture(scope="module")
+def reference(truth):
+    return Reference(mc(truth, REF_SPP, seed=1), (per_sample_variance(truth) / REF_SPP).astype(np.float32), REF_SPP)
+
+
+@pytest.fixture(scope="module")
+def failed(truth, reference):
+    return compare(mc(truth, 16, seed=2)[::-1], reference)
+
+
+@pytest.fixture(scope="module")
+def passed(truth, reference):
+    return compare(mc(truth, 16, seed=3), reference)
+
+
+# --- Gradescope -----------------------------------------------------------------------------
+
+GRADESCOPE_TOP = {"score": (int, float), "max_score": (int, float), "output": str, "visibility": str, "tests": list}
+GRADESCOPE_TEST = {"name": str, "score": (int, float), "max_score": (int, float), "status": str, "output": str,
+                   "visibility": str}
+VISIBILITY = {"visible", "hidden", "after_due_date", "after_published"}
+
+
+def validate_gradescope(doc):
+    """Gradescope's results.json field list: required fields with their types and allowed values."""
+    for key, types in GRADESCOPE_TOP.items():
+        assert key in doc and isinstance(doc[key], types), key
+    assert doc["visibility"] in VISIBILITY
+    assert 0 <= doc["score"] <= doc["max_score"]
+    for test in doc["tests"]:
+        for key, types in GRADESCOPE_TEST.items():
+            assert key in test and isinstance(test[key], types), (key, test)
+        assert test["status"] in ("passed", "failed")
+        assert test["visibility"] in VISIBILITY
+        assert 0 <= test["score"] <= test["max_score"]
+    assert sum(t["score"] for t in doc["tests"]) == pytest.approx(doc["score"], abs=0.05)
+
+
+@pytest.mark.parametrize("which", ["failed", "passed"])
+def test_gradescope_results_validate(tmp_path, request, which):
+    result = request.getfixturevalue(which)
+    reports.write_gradescope(result, tmp_path / "results.json")
+    doc = json.loads((tmp_path / "results.json").read_text())
+    validate_gradescope(doc)
+    assert (doc["score"] == 100) == (which == "passed")
+    assert all(t["status"] == "passed" for t in doc["tests"]) == (which == "passed")
+
+
+def test_failed_result_explains_itself(failed):
+    assert not failed.passed and "vertical_flip" in failed.diagnoses
+    assert "upside down" in reports.summary_text(failed)
+
+
+# --- HTML -----------------------------------------------------------------------------------
+
+def test_html_report_is_self_contained_with_three_images(tmp_path, failed):
+    from PIL import Image as PILImage
+
+    reports.write_html(failed, tmp_path / "r.html", title="student <x>")
+    page = (tmp_path / "r.html").read_text()
+    assert "student &lt;x&gt;" in page and "FAILED" in page and "upside down" in page
+    images = re.findall(r'src="data:image/png;base64,([^"]+)"', page)
+    assert len(images) == 3  # submission, reference, error heat map
+    for data in images:
+        im = PILImage.open(io.BytesIO(base64.b64decode(data)))
+        assert im.size == (failed.reference.shape[1], failed.reference.shape[0])
+    for check in failed.checks:
+        assert check.name in page
+    assert "http" not in page.replace("http-equiv", "")  # nothing fetched from elsewhere
+
+
+def test_heat_map_runs_from_dark_to_bright():
+    m = reports.heat_map(np.array([[0.0, 0.5, 1.0]]))
+    assert m.dtype == np.uint8 and m.shape == (1, 3, 3)
+    assert m[0, 0].sum() < m[0, 1].sum() < m[0, 2].sum()
+
+
+# --- The command ----------------------------------------------------------------------------
+
+def grade_cli(*argv):
+    """`gi-oracle grade ARGV` with the exit codes of contract §5."""
+    parser = argparse.ArgumentParser()
+    cmd_grade.add_arguments(parser)
+    try:
+        return cmd_grade.run(parser.parse_args([str(a) for a in argv]))
+    except UsageError:
+        return 2
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory, truth, reference):
+    d = tmp_path_factory.mktemp("grade")
+    write_image(d / "ref.exr", reference.rgb, variance=reference.variance, metadata={"spp": REF_SPP})
+    write_image(d / "good.exr", mc(truth, 16, seed=4))
+    write_image(d / "good.png", mc(truth, 16, seed=5))
+    write_image(d / "flipped.pfm", mc(truth, 16, seed=6)[:, ::-1])
+    (d / "broken.exr").write_bytes(b"\x76\x2f\x31\x01 broken")
+    return d
+
+
+def test_cli_pass_writes_every_report(files, tmp_path, capsys):
+    code = grade_cli("--image", files / "good.exr", "--reference", files / "ref.exr", "--json", tmp_path / "r.json",
+                     "--gradescope", tmp_path / "g.json", "--report", tmp_path / "r.html", "--no-metrics")
+    assert code == 0, capsys.readouterr().out
+    doc = json.loads((tmp_path / "r.json").read_text())
+    assert set(doc) == {"passed", "score", "metrics", "diagnoses", "checks"}
+    assert doc["passed"] is True and doc["score"] == 100 and doc["diagnoses"] == []
+    validate_gradescope(json.loads((tmp_path / "g.json").read_text()))
+    assert (tmp_path / "r.html").read_text().startswith("<!DOCTYPE html>")
+    assert "PASSED" in capsys.readouterr().out
+
+
+def test_cli_png_passes_and_flipped_fails(files, tmp_path):
+    assert grade_cli("--image", files / "good.png", "--reference", files / "ref.exr", "--no-metrics") == 0
+    assert grade_cli("--image", files / "flipped.pfm", "--reference", files / "ref.exr", "--json",
+                     tmp_path / "f.json", "--no-metrics") == 1
+    doc = json.loads((tmp_path / "f.json").read_text())
+    assert doc["passed"] is False and "horizontal_flip" in doc["diagnoses"]
+
+
+def test_cli_unusable_input_exits_2(files, tmp_path):
+    assert grade_cli("--image", files / "broken.exr", "--reference", files / "ref.exr") == 2
+    assert grade_cli("--image", tmp_path / "absent.png", "--reference", files / "ref.exr") == 2
+    assert grade_cli("--image", files / "good.exr", "--reference", tmp_path / "absent.exr") == 2
+    assert grade_cli("--image", files / "good.exr", "--reference", files / "ref.exr", "--out", tmp_path) == 2
+    with pytest.raises(SystemExit):  # argparse: --image or --class is required
+        grade_cli("--reference", files / "ref.exr")
+
+
+def test_cli_class_grades_every_student(files, tmp_path, truth):
+    folder = tmp_path / "class"
+    (folder / "alice").mkdir(parents=True)
+    write_image(folder / "alice" / "render.exr", mc(truth, 16, seed=7))
+    (folder / "bob").mkdir()
+    write_image(folder / "bob" / "out.png", mc(truth, 16, seed=8)[::-1])
+    (folder / "carol").mkdir()  # handed in nothing
+    (folder / "dave.ppm").write_bytes(b"P6\n1 1\n255\n")  # truncated
+    write_image(folder / "erin.pfm", mc(truth, 16, seed=9) * 2.0)
+    out = tmp_path / "grades"
+    code = grade_cli("--class", folder, "--reference", files / "ref.exr", "--out", out, "--jobs", 2, "--no-metrics")
+    assert code == 1
+    rows = {r["student"]: r for r in csv.DictReader(open(out / "summary.csv"))}
+    assert set(rows) == {"alice", "bob", "carol", "dave", "erin"}
+    assert rows["alice"]["passed"] == "True" and float(rows["alice"]["score"]) == 100
+    assert rows["bob"]["passed"] == "False" and "vertical_flip" in rows["bob"]["diagnoses"]
+    assert "no image" in rows["carol"]["error"] and "dave.ppm" in rows["dave"]["error"]
+    assert "exposure_scale" in rows["erin"]["diagnoses"]
+    for student in ("alice", "bob", "erin"):
+        assert json.loads((out / f"{student}.json").read_text())["passed"] == (student == "alice")
+        assert (out / f"{student}.html").is_file()
