@@ -1,0 +1,281 @@
+"""The statistical validators themselves: their false-alarm rate under H₀, their power against
+deliberately wrong samplers, estimators and BSDFs, and the quadrature behind the chi-square test."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy import stats
+
+from gi_oracle.reference import sampling as S
+from gi_oracle.validators import statistics as T
+
+ALPHA = 0.01
+
+
+# --- Šidák, pooling, quadrature ---------------------------------------------------------------
+
+def test_sidak_keeps_the_family_wise_rate():
+    assert T.sidak_alpha(0.01, 1) == pytest.approx(0.01)
+    for runs in (2, 10, 1000):
+        a = T.sidak_alpha(0.01, runs)
+        assert 1.0 - (1.0 - a) ** runs == pytest.approx(0.01, rel=1e-10)
+        assert 0.01 / runs < a < 0.01
+
+
+def test_pooling_merges_cells_under_five_expected():
+    observed = [0, 2, 1, 3, 0, 12, 7]
+    expected = [1.0, 1.0, 1.0, 1.0, 1.0, 10.0, 10.0]
+    statistic, dof = T.pool_and_chi2(observed, expected)
+    # the five cells of 1 pool into one of 5 (observed 6): three cells in all
+    assert dof == 2
+    assert statistic == pytest.approx((6 - 5) ** 2 / 5 + (12 - 10) ** 2 / 10 + (7 - 10) ** 2 / 10)
+
+
+def test_pooling_puts_a_left_over_pool_into_the_smallest_cell():
+    statistic, dof = T.pool_and_chi2([1, 1, 9, 20], [1.0, 2.0, 8.0, 20.0])
+    assert dof == 1  # (1+2 → 3 < 5, joins the 8) and 20
+    assert statistic == pytest.approx((11 - 11) ** 2 / 11 + 0.0)
+
+
+def _cells(res, lo=(0.0, 0.0), hi=(1.0, 1.0)):
+    ex = np.linspace(lo[0], hi[0], res[0] + 1)
+    ey = np.linspace(lo[1], hi[1], res[1] + 1)
+    gx, gy = np.meshgrid(np.arange(res[0]), np.arange(res[1]), indexing="ij")
+    a = np.stack([ex[gx.ravel()], ey[gy.ravel()]], -1)
+    b = np.stack([ex[gx.ravel() + 1], ey[gy.ravel() + 1]], -1)
+    return a, b
+
+
+def test_quadrature_is_exact_for_a_polynomial():
+    lo, hi = _cells((3, 5))
+    values, _ = T.integrate_cells(lambda p: p[:, 0] ** 3 * p[:, 1] ** 2, lo, hi, 1e-12)
+    exact = (hi[:, 0] ** 4 - lo[:, 0] ** 4) / 4 * (hi[:, 1] ** 3 - lo[:, 1] ** 3) / 3
+    np.testing.assert_allclose(values, exact, rtol=1e-12, atol=1e-15)
+
+
+def test_quadrature_finds_an_edge_that_runs_along_a_row_of_cells():
+    """A step at 0.48 of a cell's height sits, relative to their nodes, where the order-4 rule on
+    the whole and on its quarters agree (both read ½): the second rule must see it."""
+    lo, hi = _cells((4, 4))
+    step = 0.25 * 0.48
+    values, _ = T.integrate_cells(lambda p: (p[:, 1] >= step).astype(float), lo, hi, 1e-6)
+    assert values.sum() == pytest.approx(1.0 - step, abs=1e-5)
+
+
+def test_quadrature_of_a_disk_is_its_area():
+    lo, hi = _cells((16, 16), (-1.0, -1.0), (1.0, 1.0))
+    values, _ = T.integrate_cells(lambda p: (np.sum(p * p, -1) <= 1.0).astype(float), lo, hi, 1e-5,
+                                  max_depth=8)
+    assert values.sum() == pytest.approx(np.pi, rel=1e-4)
+
+
+# --- chi-square: false alarms under H₀ --------------------------------------------------------
+
+def _malley(u):
+    """Cosine-weighted hemisphere in NumPy (an implementation other than the oracle's)."""
+    r, phi = np.sqrt(u[:, 0]), 2 * np.pi * u[:, 1]
+    return np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(np.maximum(1 - u[:, 0], 0))], -1)
+
+
+def _cosine_pdf(w):
+    return np.maximum(np.asarray(w)[:, 2], 0.0) / np.pi
+
+
+def test_chi2_p_values_are_uniform_for_a_correct_sampler():
+    """Under H₀ the p-value is uniform: 40 small runs, their p-values against U(0, 1) (KS)."""
+    p = [T.chi2_test(_malley, _cosine_pdf, T.hemisphere_chart(), n_samples=5_000,
+                     resolution=(6, 12), seed=s).p_value for s in range(40)]
+    assert stats.kstest(p, "uniform").pvalue > 1e-3
+    assert sum(q < 0.05 for q in p) <= 8  # Binomial(40, 0.05): P(≥ 9) < 1e-3
+
+
+def test_chi2_accepts_a_stratified_sampler():
+    """Stratified samples are more even than independent ones: X² is small, H₀ is not rejected."""
+    sample = jax.jit(lambda u: S.jittered_offset(u, jnp.arange(u.shape[0]) % 64, 8))
+    result = T.chi2_test(sample, lambda p: np.ones(len(p)), T.unit_square_chart(),
+                         n_samples=64_000, resolution=(16, 16))
+    assert result.passed and result.statistic < result.dof, result.message
+
+
+# --- chi-square: power against wrong samplers -------------------------------------------------
+
+def _in_disk(radius):
+    return lambda p: np.where(np.sum(np.asarray(p) ** 2, -1) <= radius ** 2, 1 / (np.pi * radius ** 2), 0.0)
+
+
+V0, V1, V2 = np.array([0.0, 0.0, 0.0]), np.array([1.0, 0.2, 0.1]), np.array([0.3, 0.9, -0.2])
+AREA = 0.5 * np.linalg.norm(np.cross(V1 - V0, V2 - V0))
+
+
+def _in_triangle(x):
+    e1, e2 = V1 - V0, V2 - V0
+    gram = np.array([[e1 @ e1, e1 @ e2], [e1 @ e2, e2 @ e2]])
+    q = np.asarray(x, np.float64) - V0
+    b = np.linalg.solve(gram, np.stack([q @ e1, q @ e2], -1).T).T
+    inside = (b[:, 0] >= -1e-6) & (b[:, 1] >= -1e-6) & (b.sum(1) <= 1 + 1e-6)
+    return np.where(inside, 1.0 / AREA, 0.0)
+
+
+def _triangle_without_sqrt(u):
+    """The classic mistake: b₀ = 1 − u₀, b₁ = u₁ u₀ crowds the samples into the corner v0."""
+    b0, b1 = 1.0 - u[:, 0], u[:, 1] * u[:, 0]
+    return b0[:, None] * V0 + b1[:, None] * V1 + (1 - b0 - b1)[:, None] * V2
+
+
+def _naive_polar_disk(u):
+    """r = u₀ instead of √u₀: too many samples near the centre."""
+    r, phi = u[:, 0], 2 * np.pi * u[:, 1]
+    return np.stack([r * np.cos(phi), r * np.sin(phi)], -1)
+
+
+WRONG = {
+    "uniform_hemisphere_labelled_cosine": (jax.jit(S.square_to_uniform_hemisphere),
+                                           S.cosine_hemisphere_pdf, T.hemisphere_chart()),
+    "cosine_hemisphere_labelled_uniform": (jax.jit(S.square_to_cosine_hemisphere),
+                                           S.uniform_hemisphere_pdf, T.hemisphere_chart()),
+    "phong_n10_labelled_n12": (jax.jit(lambda u: S.square_to_phong_lobe(u, 10.0)),
+                               lambda w: S.phong_lobe_pdf(w, jnp.array([0.0, 0.0, 1.0]), 12.0),
+                               T.SphericalChart()),
+    "triangle_without_sqrt": (_triangle_without_sqrt, _in_triangle, T.triangle_chart(V0, V1, V2)),
+    "naive_polar_disk": (_naive_polar_disk, _in_disk(1.0), T.disk_chart(1.0)),
+    "cosine_pdf_missing_a_tenth": (_malley, lambda w: _cosine_pdf(w) / 1.1, T.hemisphere_chart()),
+    "cosine_pdf_a_tenth_too_much": (_malley, lambda w: _cosine_pdf(w) * 1.1, T.hemisphere_chart()),
+    "disk_leaving_its_support": (jax.jit(lambda u: S.sample_disk(u, 1.05)[0]), _in_disk(1.0),
+                                 T.disk_chart(1.05)),
+    "jitter_out_of_its_strata": (jax.jit(lambda u: S.jittered_offset(0.5 * u, jnp.arange(len(u)) % 16, 4)),
+                                 lambda p: np.ones(len(p)), T.unit_square_chart()),
+    "not_finite": (lambda u: np.where(u[:, :1] < 1e-3, np.nan, _malley(u)), _cosine_pdf,
+                   T.hemisphere_chart()),
+}
+
+
+@pytest.mark.parametrize("name", sorted(WRONG))
+def test_chi2_rejects_a_wrong_sampler(name):
+    sample, pdf, chart = WRONG[name]
+    result = T.chi2_test(sample, pdf, chart, n_samples=200_000, resolution=(16, 32), seed=3,
+                         alpha=ALPHA, runs=len(WRONG))
+    assert not result.passed, f"{name} was accepted: {result.message}"
+    assert result.p_value < 1e-6, result.message
+
+
+def test_chi2_rejects_a_sampler_that_is_only_slightly_off():
+    """Cosine-weighted hemisphere mixed with 3 % of uniform directions, at a million samples."""
+    def mixed(u):
+        w = _malley(u)
+        pick = np.random.default_rng(9).random(len(u)) < 0.03
+        z = u[:, 0]
+        r = np.sqrt(1 - z * z)
+        w[pick] = np.stack([r * np.cos(2 * np.pi * u[:, 1]), r * np.sin(2 * np.pi * u[:, 1]), z], -1)[pick]
+        return w
+    result = T.chi2_test(mixed, _cosine_pdf, T.hemisphere_chart(), n_samples=1_000_000,
+                         resolution=(16, 32), alpha=ALPHA)
+    assert not result.passed, result.message
+
+
+# --- Student's t-test -------------------------------------------------------------------------
+
+def test_t_test_p_values_are_uniform_for_an_unbiased_estimator():
+    rng = np.random.default_rng(5)
+    p = []
+    for _ in range(40):
+        w = _malley(rng.random((2_000, 2)))
+        # ∫ cos² θ dω = 2π/3 by cosine-weighted sampling: cos² θ / (cos θ/π) = π cos θ
+        p.append(T.t_test(np.pi * w[:, 2], 2 * np.pi / 3).p_value)
+    assert stats.kstest(p, "uniform").pvalue > 1e-3
+
+
+def test_t_test_accepts_the_right_mean_and_rejects_a_biased_one():
+    w = _malley(np.random.default_rng(6).random((200_000, 2)))
+    right = T.t_test(np.pi * w[:, 2], 2 * np.pi / 3, alpha=ALPHA, runs=2)
+    assert right.passed, right.message
+    assert right.standard_error == pytest.approx(np.std(np.pi * w[:, 2], ddof=1) / np.sqrt(len(w)))
+    biased = T.t_test(1.01 * np.pi * w[:, 2], 2 * np.pi / 3, alpha=ALPHA, runs=2)
+    assert not biased.passed, biased.message
+
+
+def test_t_test_of_an_area_light_estimate_that_forgets_the_lights_cosine():
+    """The disk form factor r²/(h² + r²) without cos θ_y: the t-test must reject it."""
+    r, h = 0.8, 1.3
+    u = jax.random.uniform(jax.random.key(12), (200_000, 2))
+    p, pdf = S.sample_disk(u, r)
+    d2 = jnp.sum(p * p, -1) + h * h
+    cos_x = h / jnp.sqrt(d2)
+    estimate = cos_x / d2 / pdf / np.pi  # missing the factor cos θ_y = cos θ_x
+    result = T.t_test(estimate, r * r / (h * h + r * r), alpha=ALPHA)
+    assert not result.passed, result.message
+
+
+def test_t_test_zero_variance_and_not_finite():
+    assert T.t_test(np.full(10, 0.5), 0.5).passed
+    assert not T.t_test(np.full(10, 0.5), 0.6).passed
+    assert not T.t_test(np.array([1.0, np.nan, 2.0]), 1.5).passed
+    with pytest.raises(ValueError):
+        T.t_test([1.0], 1.0)
+
+
+# --- energy and reciprocity -------------------------------------------------------------------
+
+def _lambert(rho):
+    return lambda wi, wo: np.where((wi[:, 2] > 0) & (wo[:, 2] > 0), rho / np.pi, 0.0)
+
+
+def _modified_phong(exponent, normalisation):
+    """Lafortune & Willems' modified Phong, f = c/(2π) max(0, r(ωo)·ωi)^n, r the mirror of ωo;
+    energy-conserving for c = n + 2."""
+    def f(wi, wo):
+        mirror = wo * np.array([-1.0, -1.0, 1.0])
+        cos_alpha = np.maximum(np.sum(mirror * wi, -1), 0.0)
+        lit = (wi[:, 2] > 0) & (wo[:, 2] > 0)
+        return np.where(lit, normalisation / (2 * np.pi) * cos_alpha ** exponent, 0.0)
+    return f
+
+
+def _phong_lobe_sampler(exponent):
+    """Importance sampling of the lobe around the normal (ωo = +z), for the albedo at normal incidence."""
+    def sample(u):
+        w, pdf = S.sample_phong_lobe(jnp.asarray(u, jnp.float32), jnp.array([0.0, 0.0, 1.0]), exponent + 1)
+        return np.asarray(w, np.float64), np.asarray(pdf, np.float64)
+    return sample
+
+
+def test_lambertian_albedo_is_its_reflectance_exactly():
+    est = T.directional_albedo(_lambert(0.8), np.array([0.3, 0.0, np.sqrt(0.91)]), n_samples=10_000)
+    assert est.albedo == pytest.approx(0.8, rel=1e-12) and est.standard_error < 1e-12
+
+
+def test_energy_conservation_accepts_lossless_and_lossy_bsdfs():
+    for f in (_lambert(1.0), _lambert(0.5), _modified_phong(20, 22.0)):
+        result = T.energy_conservation_test(f, n_samples=50_000, alpha=ALPHA, runs=5)
+        assert result.passed, result.message
+    normal = T.energy_conservation_test(_modified_phong(20, 22.0), np.array([0.0, 0.0, 1.0]),
+                                        sample=_phong_lobe_sampler(20), alpha=ALPHA, runs=5)
+    assert normal.passed and normal.albedo[0] == pytest.approx(1.0, abs=3e-3), normal.message
+
+
+def test_energy_conservation_rejects_bsdfs_that_create_energy():
+    for f, sample in ((_lambert(1.03), None), (_modified_phong(20, 25.0), _phong_lobe_sampler(20))):
+        wos = np.array([[0.0, 0.0, 1.0]]) if sample else None
+        result = T.energy_conservation_test(f, wos, sample=sample, n_samples=50_000, alpha=ALPHA, runs=5)
+        assert not result.passed, result.message
+
+
+def test_energy_conservation_counts_transmission():
+    def translucent(rho_r, rho_t):
+        return lambda wi, wo: np.where(wi[:, 2] * wo[:, 2] > 0, rho_r, rho_t) / np.pi
+    ok = T.energy_conservation_test(translucent(0.5, 0.4), transmission=True, n_samples=100_000,
+                                    alpha=ALPHA, runs=5)
+    assert ok.passed and np.allclose(ok.albedo, 0.9, atol=0.02), ok.message
+    bad = T.energy_conservation_test(translucent(0.6, 0.6), transmission=True, n_samples=100_000,
+                                     alpha=ALPHA, runs=5)
+    assert not bad.passed, bad.message
+
+
+def test_reciprocity_holds_for_phong_and_lambert_and_fails_otherwise():
+    assert T.reciprocity_test(_modified_phong(20, 22.0)).passed
+    assert T.reciprocity_test(_lambert(0.7)).passed
+
+    def one_sided(wi, wo):  # brighter towards normal incidence of ωi only
+        return 0.7 / np.pi * (1 + 0.5 * np.abs(wi[:, 2]))
+    result = T.reciprocity_test(one_sided)
+    assert not result.passed and result.max_relative_error > 0.01, result.message
