@@ -113,8 +113,11 @@ def block_bias_test(image, reference, *, block=16, tolerance=0.0, weight=None, a
     x = np.asarray(image, np.float64)
     mu = np.asarray(reference, np.float64)
     r = x - mu
-    w = np.ones(r.shape) if weight is None else np.broadcast_to(
-        np.asarray(weight, np.float64).reshape(weight.shape + (1,) * (r.ndim - np.ndim(weight))), r.shape)
+    if weight is None:
+        w = np.ones(r.shape)
+    else:
+        weight = np.asarray(weight, np.float64)
+        w = np.broadcast_to(weight.reshape(weight.shape + (1,) * (r.ndim - weight.ndim)), r.shape)
     r = np.where(w > 0, r, 0.0)
     n = block_sums(w, block)
     s1 = block_sums(r * w, block)
