@@ -473,21 +473,6 @@ def compare(submission, reference: Reference, *, variants: Mapping | Callable | 
         weight = weight & ~(np.abs(ref - 1.0) < 3.0 * local_sigma + 1e-6).any(axis=-1, keepdims=True)
     weight = weight[..., 0]
 
-    # 5. Noise, in the oracle's per-sample variance.
-    eq_spp = None
-    if s2 is not None and reference.spp:
-        keep = ~bad.any(axis=-1)
-        s2c = s2
-        if display:
-            q = 2 * _half_code_value(ref, bits)
-            s2c = np.where((s2 / opts.min_spp > 10 * q * q / 12) & (ref < 1.0), s2, 0.0)
-        rho = noise_ratio(x, ref_c, s2c, mask=keep)
-        if np.isfinite(rho):
-            rho_sub = rho - 1.0 / reference.spp
-            eq_spp = float(1.0 / rho_sub) if rho_sub > 1e-9 else float("inf")
-            metrics["noise_ratio"] = rho
-    metrics["equivalent_spp"] = eq_spp
-
     # 3. Bias: the noise-aware block test.
     test, share, unbiased = _bias_test(x, ref_c, weight, display, bits, opts)
     metrics["unbiased_block_share"] = share
@@ -509,11 +494,6 @@ def compare(submission, reference: Reference, *, variants: Mapping | Callable | 
                  f"{min(h, (by + 1) * test.block) - 1}, {'RGB'[worst[2]]} channel: "
                  f"{100 * rel:+.1f} % from the reference.")
         unbiased_points = round(0.8 * POINTS["unbiased"] * share, 2)
-    if var_ref is not None and reference.spp and eq_spp and np.isfinite(eq_spp):
-        # Mitsuba's per-pixel z-test with the submission's variance estimated as s²/spp_equivalent.
-        if weight.any():
-            z = pixel_z_test(x, ref_c, s2 / eq_spp, var_ref, alpha=opts.alpha, mask=weight[..., None])
-            metrics["pixel_z_share"] = z.share
 
     # 4. Systematic defects: the vocabulary's hypotheses.
     fit = _Fit(ref.shape, margin=2 * opts.max_shift)
@@ -541,6 +521,26 @@ def compare(submission, reference: Reference, *, variants: Mapping | Callable | 
         if not unbiased:
             diagnoses.append("biased")
     checks.insert(2, Check("unbiased", unbiased, unbiased_points, POINTS["unbiased"], words))
+
+    # 5. Noise, in the oracle's per-sample variance, measured after undoing any defect found.
+    eq_spp = None
+    if s2 is not None and reference.spp:
+        moved = any(d in found for d in ("vertical_flip", "horizontal_flip", "misaligned"))
+        nx, nr = (final_x, final_ref) if found else (x, ref_c)
+        s2c = s2
+        if display:  # where rounding to code values is not small against the noise, s² says little
+            q = 2 * _half_code_value(ref, bits)
+            s2c = np.where((s2 / opts.min_spp > 10 * q * q / 12) & (ref < 1.0), s2, 0.0)
+        rho = noise_ratio(nx, nr, s2c, reference_variance=var_ref, mask=None if moved else ~bad.any(axis=-1))
+        if np.isfinite(rho):
+            rho_sub = rho - 1.0 / reference.spp
+            eq_spp = float(1.0 / rho_sub) if rho_sub > 1e-9 else float("inf")
+            metrics["noise_ratio"] = rho
+        if var_ref is not None and eq_spp and np.isfinite(eq_spp) and weight.any():
+            # Mitsuba's per-pixel z-test, the submission's variance estimated as s²/spp_equivalent.
+            z = pixel_z_test(x, ref_c, s2 / eq_spp, var_ref, alpha=opts.alpha, mask=weight[..., None])
+            metrics["pixel_z_share"] = z.share
+    metrics["equivalent_spp"] = eq_spp
 
     # 5 (judged). Noise.
     if eq_spp is None:

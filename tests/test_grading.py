@@ -223,3 +223,23 @@ def test_json_follows_the_contract(truth, reference, variants):
     assert all(isinstance(v, (int, float)) or v is None for v in out["metrics"].values())
     assert {c["name"] for c in out["checks"]} == {"resolution", "finite", "unbiased", "no_systematic_defect", "noise"}
     json.dumps(out, allow_nan=False)
+
+
+def _bimodal_render(mu, spp, seed, p=0.15):
+    """Heavy-tailed Monte Carlo: each sample is μ/p with probability p, else 0. Returns the mean and
+    the variance of the mean estimated from the samples, as a renderer would."""
+    hits = np.random.default_rng(seed).binomial(spp, p, size=mu.shape[:2] + (1,))
+    mean = mu * hits / (spp * p)
+    second = (mu / p) ** 2 * hits / spp
+    sample_var = np.maximum(second - mean ** 2, 0) * spp / max(spp - 1, 1)
+    return mean.astype(np.float32), (sample_var / spp).astype(np.float32)
+
+
+def test_heavy_tailed_noise_16_spp_passes_and_1_spp_is_too_noisy(truth, variants):
+    rgb, var = _bimodal_render(truth, REF_SPP, seed=20)
+    ref = Reference(rgb, var, REF_SPP, "path")
+    good = grade_array(_bimodal_render(truth, 16, seed=21)[0], ref, variants)
+    assert good.passed, (good.diagnoses, [c.output for c in good.checks])
+    assert 8 < good.metrics["equivalent_spp"] < 32
+    bad = grade_array(_bimodal_render(truth, 1, seed=22)[0], ref, variants)
+    assert not bad.passed and "too_noisy" in bad.diagnoses

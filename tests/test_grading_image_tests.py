@@ -78,3 +78,22 @@ def test_noise_ratio_measures_samples_per_pixel(spp):
     s2 = (0.5 * mu) ** 2
     x = mu + rng.standard_normal(mu.shape) * np.sqrt(s2 / spp)
     assert 1 / noise_ratio(x, mu, s2) == pytest.approx(spp, rel=0.1)
+
+
+def bimodal(mu, spp, p, rng):
+    """Heavy-tailed Monte Carlo: each sample is μ/p with probability p, else 0 (variance μ²(1/p − 1))."""
+    hits = rng.binomial(spp, p, size=mu.shape[:2] + (1,))
+    return mu * hits / (spp * p)
+
+
+@pytest.mark.parametrize("spp,p", [(1, 0.1), (1, 0.3), (16, 0.1), (64, 0.05)])
+def test_noise_ratio_of_heavy_tailed_noise(spp, p):
+    rng = np.random.default_rng(spp)
+    mu = _truth()
+    s2 = mu ** 2 * (1 / p - 1)
+    x = bimodal(mu, spp, p, rng)
+    equivalent = 1 / noise_ratio(x, mu, s2)
+    if spp == 1:
+        assert equivalent < 4  # the cap on fireflies makes it lenient, never 4× wrong
+    else:
+        assert equivalent == pytest.approx(spp, rel=0.3)

@@ -18,9 +18,13 @@ a deterministic method). These tests ask whether x − μ̂ is noise, or somethi
   spreads radiance over neighbouring pixels (its pixel filter), and sensitive to bias.
 - `noise_ratio`: how noisy x is, in units of a per-sample variance image s² (the variance of one
   sample of the oracle's estimator). From the high-pass residual d = r − box₃(r), whose variance is
-  (8/9)·σ² for independent pixel noise, ρ = median(d² / ((8/9)·s²)) / median(χ²₁); for the oracle's
-  own estimator at n samples per pixel ρ ≈ 1/n, so 1/ρ is the submission's "equivalent spp". The
-  median makes it immune to fireflies and to the few pixels on edges.
+  (8/9)·σ² for independent pixel noise, ρ = mean_p min(d²_p / ((8/9)·s̄²_p), c), s̄² = box₅(s²) (a
+  local average, so that a noisy s² does not inflate 1/s²), c = 8 a cap on single fireflies. For the
+  oracle's own estimator at n samples per pixel ρ ≈ 1/n, so 1/ρ is the submission's "equivalent
+  spp". A mean, not a median, because Monte Carlo noise at low spp is heavy-tailed (mostly dark
+  samples, a few bright ones); the reference's edges, where another renderer's pixel filter differs
+  from the oracle's, are left out (where the reference's own high-pass exceeds 3 of its standard
+  deviations).
 
 Inputs are NumPy arrays (H, W, 3) (or any matching shapes); nothing here knows about files or scenes.
 """
@@ -33,8 +37,6 @@ import numpy as np
 from scipy import ndimage, stats
 
 from .statistics import sidak_alpha
-
-MEDIAN_CHI2_1 = stats.chi2.ppf(0.5, 1)  # 0.45494: median of z² for standard normal z
 
 
 class PixelZTest(NamedTuple):
@@ -153,16 +155,25 @@ def high_pass(a):
     return a - ndimage.uniform_filter(a, size=size, mode="reflect")
 
 
-def noise_ratio(image, reference, per_sample_variance, *, mask=None):
-    """ρ = median(d² / ((8/9)·s²)) / median(χ²₁), d the high-pass residual of x − μ̂ and s² a
+def noise_ratio(image, reference, per_sample_variance, *, reference_variance=None, mask=None, cap=8.0):
+    """ρ = mean min(d² / ((8/9)·box₅(s²)), cap), d the high-pass residual of x − μ̂ and s² a
     per-sample variance image: ≈ 1/n for the oracle's estimator at n spp (plus 1/n_ref for the
-    reference's own noise). Pixels where s² = 0 are left out. Returns nan when none is left."""
+    reference's own noise). Left out: pixels where s² = 0, pixels outside `mask`, and, given the
+    reference's variance σ²_μ̂, the reference's edges (|high_pass(μ̂)| > 3·√((8/9)σ²_μ̂), dilated by
+    a pixel). Returns nan when no pixel is left."""
     d = high_pass(np.asarray(image, np.float64) - np.asarray(reference, np.float64))
     s2 = np.asarray(per_sample_variance, np.float64)
-    keep = s2 > 0
+    size = (5, 5) + (1,) * (s2.ndim - 2)
+    s2_local = ndimage.uniform_filter(s2, size=size, mode="reflect")
+    keep = (s2 > 0) & (s2_local > 0)
+    if reference_variance is not None:
+        edge = high_pass(reference) ** 2 > 9.0 * (8.0 / 9.0) * np.asarray(reference_variance, np.float64)
+        edge = ndimage.maximum_filter(edge.any(axis=-1) if edge.ndim == 3 else edge, size=3)
+        keep &= ~(edge[..., None] if d.ndim == 3 else edge)
     if mask is not None:
-        keep &= np.broadcast_to(np.asarray(mask, bool).reshape(np.shape(mask) + (1,) * (d.ndim - np.ndim(mask))), d.shape)
+        m = np.asarray(mask, bool)
+        keep &= np.broadcast_to(m.reshape(m.shape + (1,) * (d.ndim - m.ndim)), d.shape)
     if not keep.any():
         return float("nan")
-    ratio = d[keep] ** 2 / ((8.0 / 9.0) * s2[keep])
-    return float(np.median(ratio) / MEDIAN_CHI2_1)
+    ratio = d[keep] ** 2 / ((8.0 / 9.0) * s2_local[keep])
+    return float(np.mean(np.minimum(ratio, cap)))
