@@ -25,6 +25,12 @@ The judgement, in the order a teacher would look:
 Metrics (reported, not judged): RMSE, relMSE = mean((x − μ̂)²/(μ̂² + 0.01)), SSIM (scikit-image,
 on the sRGB-encoded clipped images), FLIP (flip-evaluator, HDR for linear images), mean ΔE2000
 (colour-science, on the clipped display images), the fitted exposure factor, the equivalent spp.
+
+Score: the checks carry 10 + 10 + 50 + 15 + 15 points (`POINTS`); a failed check earns partial
+points (the unbiased check 40 × the share of good blocks), a failed grade at most 95. The
+vocabulary adds `not_gamma_encoded` to contract §7's list: linear values in a PNG/PPM.
+References are cached in $GI_ORACLE_CACHE/references (default ~/.cache/gi-oracle/references),
+keyed by the scene files' SHA-256, method, spp, seed, variant and the gi-oracle version.
 """
 
 from __future__ import annotations
@@ -41,7 +47,7 @@ from scipy import ndimage
 
 from gi_oracle.errors import UsageError
 from gi_oracle.images import Image, read_image, srgb_decode, srgb_encode
-from gi_oracle.validators.image_tests import (BlockBiasTest, block_bias_test, high_pass, noise_ratio,
+from gi_oracle.validators.image_tests import (block_bias_test, block_sums, high_pass, noise_ratio,
                                               pixel_z_test)
 
 VOCABULARY = {
@@ -414,8 +420,6 @@ def _bias_test(x, ref, weight, display, bits, opts):
 
 
 def _block_mean(a, block):
-    from gi_oracle.validators.image_tests import block_sums
-
     n = block_sums(np.ones(a.shape[:2] + (1,)), block)
     return block_sums(a, block) / n
 
