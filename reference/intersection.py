@@ -102,20 +102,40 @@ def _permute(p, shear):
     return px - shear.sx * pz, py - shear.sy * pz, pz
 
 
+def _lex_greater(p, q):
+    """p > q in lexicographic (x, y, z) order, for (..., 3) arrays."""
+    return (p[..., 0] > q[..., 0]) | ((p[..., 0] == q[..., 0]) & (
+        (p[..., 1] > q[..., 1]) | ((p[..., 1] == q[..., 1]) & (p[..., 2] > q[..., 2]))))
+
+
+def _edge_function(p, q, p_world, q_world):
+    """px·qy − py·qx, evaluated for the edge's endpoints in a canonical order and negated back.
+
+    The two triangles that share an edge see it in opposite directions; evaluating the same
+    expression on the same operands (whatever the compiler fuses, e.g. into an FMA) and flipping
+    the sign makes their edge functions exact negatives, which is what watertightness rests on.
+    """
+    swap = _lex_greater(p_world, q_world)
+    ax, ay = jnp.where(swap, q[0], p[0]), jnp.where(swap, q[1], p[1])
+    bx, by = jnp.where(swap, p[0], q[0]), jnp.where(swap, p[1], q[1])
+    e = ax * by - ay * bx
+    return jnp.where(swap, -e, e)
+
+
 def intersect_triangle_sheared(o, shear, v0, v1, v2, t_min=0.0, t_max=jnp.inf):
     """Watertight ray–triangle test with precomputed ray constants. Returns (t, u, v); t = inf on a miss.
 
     Edge functions U, V, W of the sheared vertices decide the hit; a ray exactly on an edge
     (an edge function of 0) counts as a hit of both neighbours, so nothing leaks through. A
-    degenerate triangle (det = 0) is never hit. Edge functions are products of the same floats for
-    the two triangles sharing an edge, with opposite sign, so the decision is consistent.
+    degenerate triangle (det = 0) is never hit. The two triangles sharing an edge get exactly
+    opposite edge functions for it (see _edge_function), so they never both reject a ray.
     """
     ax, ay, az = _permute(v0 - o, shear)
     bx, by, bz = _permute(v1 - o, shear)
     cx, cy, cz = _permute(v2 - o, shear)
-    e_u = cx * by - cy * bx
-    e_v = ax * cy - ay * cx
-    e_w = bx * ay - by * ax
+    e_u = _edge_function((cx, cy), (bx, by), v2, v1)
+    e_v = _edge_function((ax, ay), (cx, cy), v0, v2)
+    e_w = _edge_function((bx, by), (ax, ay), v1, v0)
     neg = (e_u < 0) | (e_v < 0) | (e_w < 0)
     pos = (e_u > 0) | (e_v > 0) | (e_w > 0)
     det = e_u + e_v + e_w
@@ -162,7 +182,7 @@ def _closest_bvh(scene: Scene, o, d, shear, t_min, t_max, time, leaf_size, any_h
     bvh = scene.bvh
     inv_d = 1.0 / jnp.where(d == 0, jnp.finfo(d.dtype).tiny, d)
     dtype = o.dtype
-    big = jnp.asarray(jnp.inf, dtype)
+    big = jnp.asarray(t_max, dtype)  # nothing at or beyond t_max counts: any_hit stops at the first closer hit
 
     def leaf_hits(node, best):
         idx = bvh.first[node] + jnp.arange(leaf_size)
@@ -172,7 +192,7 @@ def _closest_bvh(scene: Scene, o, d, shear, t_min, t_max, time, leaf_size, any_h
         v1 = _moved(scene.tri_v1[idx], scene.tri_velocity[idx], time)
         v2 = _moved(scene.tri_v2[idx], scene.tri_velocity[idx], time)
         t, u, v = intersect_triangle_sheared(o, shear, v0, v1, v2, t_min, best[0])
-        t = jnp.where(ok, t, big)
+        t = jnp.where(ok, t, jnp.inf)
         k = jnp.argmin(t)
         better = t[k] < best[0]
         return jax.tree_util.tree_map(lambda a, b: jnp.where(better, a, b),
@@ -209,7 +229,8 @@ def _closest_bvh(scene: Scene, o, d, shear, t_min, t_max, time, leaf_size, any_h
     stack = jnp.zeros(BVH_STACK_SIZE, jnp.int32)
     best = (big, jnp.int32(0), jnp.zeros((), dtype), jnp.zeros((), dtype))
     _, _, best = jax.lax.while_loop(cond, body, (jnp.int32(1), stack, best))
-    return best
+    t = jnp.where(best[0] < big, best[0], jnp.inf)
+    return (t,) + best[1:]
 
 
 def _closest_one(scene: Scene, o, d, t_min, t_max, time, any_hit):
