@@ -14,7 +14,7 @@ import jax.numpy as jnp
 
 from .scene import Scene
 
-BRUTE_FORCE_MAX_TRIANGLES = 64  # above this, triangles are traversed through the BVH
+BRUTE_FORCE_MAX_TRIANGLES = 256  # above this, triangles are traversed through the BVH (below, testing all is cheaper)
 BVH_STACK_SIZE = 64
 
 
