@@ -101,7 +101,7 @@ class GradeOptions:
     abs_tolerance: float = 2e-3  # ... plus this share of the image's mean radiance
     required_share: float = 0.99  # share of blocks that must pass
     block: int | None = None  # block side; None: min(16, max(4, min(H, W) // 8))
-    min_spp: float = 4.0  # least equivalent samples per pixel (of the oracle's estimator)
+    min_spp: float = 2.0  # least equivalent samples per pixel (of the oracle's estimator); 2, not more: another renderer's correct 16 spp may be several times noisier than ours
     explained: float = 0.5  # share of the excess error a hypothesis must explain
     excess: float = 2.0  # E(x) must exceed this multiple of the noise floor to look for causes
     min_scale: float = 0.03  # smallest exposure error reported

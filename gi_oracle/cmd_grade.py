@@ -32,8 +32,8 @@ def add_arguments(parser):
                         help="samples per pixel of the oracle's reference (default 256 for Monte Carlo methods); "
                              "with --reference: the reference's spp if its file does not say")
     parser.add_argument("--seed", type=int, default=0, help="seed of the reference render (default 0)")
-    parser.add_argument("--min-spp", type=float, default=4.0,
-                        help="least equivalent samples per pixel before an image is too noisy (default 4)")
+    parser.add_argument("--min-spp", type=float, default=2.0,  # = GradeOptions.min_spp
+                        help="least equivalent samples per pixel before an image is too noisy (default %(default)g)")
     parser.add_argument("--json", metavar="R.json", help="write the grade as JSON (contract §7)")
     parser.add_argument("--gradescope", metavar="results.json", help="write Gradescope's results.json")
     parser.add_argument("--report", metavar="report.html", help="write a self-contained HTML report")
