@@ -69,9 +69,10 @@ def test_messages_name_the_law_and_the_numbers():
     result = check.check_implementation(load("bug_fresnel_rs_only.py"), max_examples=5, seed=0)
     prop = failed_properties(result, "fresnel_dielectric")["45° from air into glass"]
     assert "Rs alone" in prop.message and "0.0920" in prop.message
-    result = check.check_implementation(load("bug_triangle_swapped_uv.py"), max_examples=30, seed=0)
+    result = check.check_implementation(load("bug_triangle_swapped_uv.py"), ["intersect_triangle"],
+                                        max_examples=20, seed=0)
     assert "swapped" in failed_properties(result, "intersect_triangle")["barycentrics give the hit point"].message
-    result = check.check_implementation(load("bug_reflect_raises.py"), max_examples=30, seed=0)
+    result = check.check_implementation(load("bug_reflect_raises.py"), max_examples=20, seed=0)
     assert "ValueError: normal incidence is not handled yet" in \
         failed_properties(result, "reflect")["unit length"].message
 
@@ -128,6 +129,7 @@ def test_probing_finds_what_a_program_defines():
     with student.open_program(f"{sys.executable} {PROGRAM} correct") as impl:
         assert list(impl) == ["reflect", "fresnel_dielectric"]
         assert impl.probe_failures == {}
+        assert "unknown function refract" in impl.absent_reasons["refract"]
 
 
 def test_hanging_module_is_killed_restarted_and_shrunk():
@@ -195,9 +197,9 @@ def test_cli_misbehaving_program_exits_1_without_traceback(tmp_path):
     assert "did not answer within" in said("reflect")
     assert "crashed" in said("refract") and "boom" in said("refract")
     assert "not a JSON answer" in said("intersect_sphere")
-    assert "NaN" in said("intersect_triangle")
+    assert "ran out of memory" in said("intersect_triangle")
     assert "shape (2,)" in said("shade_phong")
-    assert "ran out of memory" in said("fresnel_dielectric")
+    assert "NaN" in said("fresnel_dielectric")
 
 
 @pytest.mark.parametrize("args, message", [

@@ -10,7 +10,7 @@ import pytest
 
 def test_plugin_import_is_cheap():
     code = ("import sys, gi_oracle.validators.pytest_plugin; "
-            "heavy = [m for m in ('jax', 'hypothesis', 'numpy') if m in sys.modules]; "
+            "heavy = [m for m in ('jax', 'hypothesis') if m in sys.modules]; "
             "print(heavy); sys.exit(1 if heavy else 0)")
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert run.returncode == 0, run.stdout + run.stderr

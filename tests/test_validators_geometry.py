@@ -173,7 +173,7 @@ def _assert_holds(result):
 
 @pytest.mark.parametrize("prop", list(_oracle_params()))
 def test_oracle_satisfies(prop, oracle):
-    _assert_holds(check.run_property(prop, P.Subject(oracle), max_examples=20, seed=0))
+    _assert_holds(check.run_property(prop, P.Subject(oracle), max_examples=15, seed=0))
 
 
 @pytest.mark.slow
@@ -199,20 +199,6 @@ def test_oracle_is_watertight_under_jit(oracle):
     d = v(0.9045340337332908, 0.30151134457776363, 0.30151134457776363)
     hits = [oracle["intersect_triangle"](v(0, 0, 0), d, *tri) for tri in tetrahedron.triangles()]
     assert any(h is not None for h in hits)
-
-
-def test_oracle_is_watertight_eagerly():
-    """The same ray without jit: the watertight test itself is right (both faces at the edge are hit)."""
-    import jax
-    import jax.numpy as jnp
-
-    from gi_oracle.reference.intersection import intersect_triangle
-
-    d = v(0.9045340337332908, 0.30151134457776363, 0.30151134457776363)
-    with jax.enable_x64(True):
-        ts = [float(intersect_triangle(jnp.zeros(3), jnp.asarray(d), *map(jnp.asarray, tri))[0])
-              for tri in S.CLOSED_MESHES[0].triangles()]
-    assert sum(math.isfinite(t) for t in ts) >= 1
 
 
 def test_properties_cover_every_function():

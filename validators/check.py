@@ -244,12 +244,14 @@ def check_implementation(impl, functions=None, *, max_examples=100, seed=0, requ
     require = functions is not None if require is None else require
     wanted = [f for f in FUNCTIONS if functions is None or f in functions]
     probe_failures = getattr(impl, "probe_failures", {}) or {}
+    absent_reasons = getattr(impl, "absent_reasons", {}) or {}
     result = CheckResult(source=source or getattr(impl, "label", None) or getattr(impl, "__name__", "implementation"),
                          seed=seed, max_examples=max_examples, functions={})
     for name in wanted:
         if name not in defined:
+            why = absent_reasons.get(name, "not defined")
             fr = FunctionResult(name, present=False, passed=False if require else None,
-                                messages=["not defined" + ("" if require else ": not checked")])
+                                messages=[why + ("" if require else ": not checked")])
         elif name in probe_failures:
             fr = FunctionResult(name, present=True, passed=False,
                                 messages=[f"the first call {name}{_probe_text(name)} {probe_failures[name].message}"])
@@ -281,7 +283,7 @@ def _probe_text(name):
 
 def failed_to_start(source, message, functions=None, *, seed=0, max_examples=100):
     """The result for a submission that could not even start (a module that does not import)."""
-    wanted = [f for f in FUNCTIONS if functions is None or f in functions] if functions else []
+    wanted = [f for f in FUNCTIONS if f in (functions or ())]  # only those asked for: the rest is unknown
     result = CheckResult(source=source, seed=seed, max_examples=max_examples, functions={}, errors=[message])
     for name in wanted:
         result.functions[name] = FunctionResult(name, present=False, passed=False, messages=[message])
@@ -293,7 +295,8 @@ def failed_to_start(source, message, functions=None, *, seed=0, max_examples=100
 def format_function(fr, only_failures=False):
     """The lines of one function's report."""
     if fr.passed is None:
-        return [f"{fr.name:<22} not defined (not checked)"]
+        why = fr.messages[0].replace(": not checked", "") if fr.messages else "not defined"
+        return [f"{fr.name:<22} {why} (not checked)"]
     if not fr.present:
         return [f"{fr.name:<22} FAIL  {'; '.join(fr.messages)}"]
     if not fr.properties:

@@ -6,7 +6,7 @@ property reads `check(subject, d=..., n=...)`. Each mixes the general case with 
 renderer gets wrong: grazing angles, the neighbourhood of the critical angle (total internal
 reflection just past it), normal incidence, rays starting inside a sphere, tangent rays, rays through
 a triangle's edges and vertices, back faces, rays parallel to a triangle, thin and degenerate
-triangles, and closed meshes (tetrahedron, cube, octahedron, icosahedron) for leak tests.
+triangles, and closed meshes (tetrahedron, cube, octahedron, icosahedron, icosphere) for leak tests.
 
 Shrinking goes towards simple numbers (axes, the unit triangle, radius 1, index 1.0), so a
 counterexample reads well. Closed meshes are scaled by powers of two and moved by whole numbers,
@@ -456,6 +456,30 @@ def _icosahedron():
     return _convex_mesh("icosahedron", v, faces)
 
 
+def _icosphere(subdivisions):
+    """The icosahedron with each triangle split in four, new vertices pushed onto the sphere."""
+    base = _icosahedron()
+    vertices = [tuple(v / np.linalg.norm(v)) for v in base.vertices]
+    faces = list(base.faces)
+    for _ in range(subdivisions):
+        index = {v: i for i, v in enumerate(vertices)}
+
+        def midpoint(i, j):
+            m = (np.asarray(vertices[i]) + np.asarray(vertices[j])) / 2
+            m = tuple(m / np.linalg.norm(m))
+            if m not in index:
+                index[m] = len(vertices)
+                vertices.append(m)
+            return index[m]
+
+        split = []
+        for i, j, k in faces:
+            a, b, c = midpoint(i, j), midpoint(j, k), midpoint(k, i)
+            split += [(i, a, c), (j, b, a), (k, c, b), (a, b, c)]
+        faces = split
+    return _convex_mesh(f"icosphere ({subdivisions} subdivision)", vertices, faces)
+
+
 CLOSED_MESHES = (
     _convex_mesh("tetrahedron", [(1, 1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, 1)],
                  [(0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3)]),
@@ -464,6 +488,7 @@ CLOSED_MESHES = (
     _convex_mesh("octahedron", [(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)],
                  [(i, j, k) for i in (0, 1) for j in (2, 3) for k in (4, 5)]),
     _icosahedron(),
+    _icosphere(1),
 )
 
 

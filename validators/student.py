@@ -7,8 +7,9 @@ Two kinds of submission speak the same JSON-lines protocol (see student_worker.p
 - any program (`--exec "CMD"`, run by /bin/sh): C++, Rust, Java ... reading
   `{"id": 1, "fn": "reflect", "args": [[...], [...]]}` lines on stdin and writing
   `{"id": 1, "result": [...]}` (`null` for None) or `{"id": 1, "error": "..."}` on stdout.
-  Which functions it has is found by one probe call each: an error answer that says the function is
-  unknown (or not implemented) means absent; any other answer, a crash or a hang means present.
+  Which functions it has is found by one probe call each (a valid call, see PROBE_ARGS): an error
+  answer ("unknown function", "not implemented", ...) means absent; an answer means present; a
+  crash, hang or garbled line means present and failed at once. `--functions` skips the probes.
 
 Every call has a wall-clock limit; the process's address space is capped with RLIMIT_AS, set by
 `resource.setrlimit` in a small launcher that then execs the program (see `limited`). A crash,
@@ -38,10 +39,6 @@ DEFAULT_STARTUP_S = 10.0  # extra time for the first call after a (re)start: int
 DEFAULT_MEMORY_MB = 4096
 MAX_LINE_BYTES = 1 << 20
 STDERR_TAIL_LINES = 20
-
-# an error answer meaning "I do not have this function" (for --exec probing)
-_ABSENT = re.compile(r"unknown|not (implemented|defined|supported|found|available)|no such|unsupported",
-                     re.IGNORECASE)
 
 # one valid call per function, for probing a program: a ray straight down onto the plane z = 0
 PROBE_ARGS = {
@@ -351,6 +348,7 @@ class StudentImplementation(Mapping):
         self.label = label
         self._functions = tuple(f for f in FUNCTIONS if f in set(functions))
         self.probe_failures = dict(probe_failures or {})
+        self.absent_reasons = {}  # function → why it counts as absent (a program's probe answer)
 
     def __getitem__(self, name):
         if name not in self._functions:
@@ -400,7 +398,7 @@ def open_program(command, *, functions=None, time_limit=DEFAULT_TIME_LIMIT_S, me
                              startup_s=startup_s, memory_mb=memory_mb)
     if functions is not None:
         return StudentImplementation(process, functions, command)
-    present, failures = [], {}
+    present, failures, absent = [], {}, {}
     for fn in FUNCTIONS:
         try:
             process.call(fn, list(PROBE_ARGS[fn]))
@@ -408,9 +406,12 @@ def open_program(command, *, functions=None, time_limit=DEFAULT_TIME_LIMIT_S, me
             if exc.kind == "crash" and process.last_status in (126, 127) and not present:
                 # the shell could not run the command at all: unusable input, not a failed check
                 raise StudentImportError(f"could not run {command!r}: {exc.message}") from None
-            if exc.kind == "error" and _ABSENT.search(exc.message):
+            if exc.kind == "error":  # an error answer: the program does not offer this function
+                answer = exc.message[len("raised "):] if exc.message.startswith("raised ") else exc.message
+                absent[fn] = f"not offered: the probe call answered {_shorten(answer, 120)!r}"
                 continue
-            if exc.restarted:
-                failures[fn] = exc
+            failures[fn] = exc  # a crash, hang or garbled answer: present, and failed at once
         present.append(fn)
-    return StudentImplementation(process, present, command, failures)
+    implementation = StudentImplementation(process, present, command, failures)
+    implementation.absent_reasons = absent
+    return implementation

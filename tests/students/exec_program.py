@@ -31,7 +31,7 @@ def fresnel_dielectric(cos_i, n1, n2):
     return 0.5 * (rs * rs + rp * rp)
 
 
-def fault(kind, call_id):
+def fault(kind, call_id, request_fn):
     """Misbehave as `kind`; return the line to print (None: print nothing)."""
     if kind == "hang":
         time.sleep(3600)
@@ -42,7 +42,8 @@ def fault(kind, call_id):
     if kind == "garbage":
         return "the answer is 42"
     if kind == "nan":
-        return json.dumps({"id": call_id, "result": [float("nan")] * 3})
+        return json.dumps({"id": call_id, "result": float("nan") if request_fn == "fresnel_dielectric"
+                           else [float("nan")] * 3})
     if kind == "shape":
         return json.dumps({"id": call_id, "result": [1.0, 2.0]})
     if kind == "memory":
@@ -52,7 +53,7 @@ def fault(kind, call_id):
 
 
 ALL = {"reflect": "hang", "refract": "crash", "intersect_sphere": "garbage",
-       "intersect_triangle": "nan", "shade_phong": "shape", "fresnel_dielectric": "memory"}
+       "intersect_triangle": "memory", "shade_phong": "shape", "fresnel_dielectric": "nan"}
 
 
 def main():
@@ -62,7 +63,7 @@ def main():
         call_id, fn, args = request["id"], request["fn"], request["args"]
         kind = ALL.get(fn) if mode == "all" else (mode if fn == "reflect" and mode != "correct" else None)
         if kind is not None:
-            out = fault(kind, call_id)
+            out = fault(kind, call_id, fn)
         elif fn == "reflect":
             out = json.dumps({"id": call_id, "result": reflect(*args)})
         elif fn == "fresnel_dielectric":
