@@ -131,9 +131,9 @@ def grazing(draw, n):
 iors = st.one_of(st.sampled_from([1.0, 1.5, 1.333, 2.417]), _floats(1.0, 3.0))
 
 
+# (n1, n2) with n1 ≥ 1.05·n2: total internal reflection exists, past the critical angle asin(n2/n1)
 denser_to_rarer = st.tuples(st.one_of(st.just(1.0), _floats(1.0, 2.0)),
                             st.one_of(st.just(1.5), _floats(1.05, 2.5))).map(lambda x: (x[0] * x[1], x[0]))
-denser_to_rarer.__doc__ = "(n1, n2) with n1 ≥ 1.05·n2: total internal reflection exists past asin(n2/n1)."
 
 
 # -- reflection and refraction ------------------------------------------------------------------
@@ -187,8 +187,8 @@ centres = st.one_of(st.just(vec(0.0, 0.0, 0.0)), _vectors(-10.0, 10.0))
 radii = st.one_of(st.just(1.0), _floats(0.1, 10.0))
 
 
-@st.composite
 def _outside_origin(draw, c, r):
+    """A ray origin 1.01 … 11 radii from the centre."""
     return c + r * (1.0 + draw(_floats(0.01, 10.0))) * draw(_UNIT_VECTORS)
 
 
@@ -212,7 +212,7 @@ def ray_sphere_args(draw):
         if norm(o - c) <= r:
             o = closest - (2.0 * r + 1.0) * d
     else:
-        o = draw(_outside_origin(c, r))
+        o = _outside_origin(draw, c, r)
         aim = c + r * draw(_floats(0.0, 1.5)) * draw(_UNIT_VECTORS)
         d = aim - o
         d = normalized(d) if norm(d) > 1e-9 else normalized(c - o)
@@ -234,7 +234,7 @@ def sphere_spawn_args(draw):
     """A ray that surely hits the sphere from outside, and the direction of the ray spawned there:
     `side` "reflected" (back out, from p + εN) or "transmitted" (into the sphere, from p − εN)."""
     c, r = draw(centres), draw(radii)
-    o = draw(_outside_origin(c, r))
+    o = _outside_origin(draw, c, r)
     aim = c + r * draw(_floats(0.0, 0.9)) * draw(_UNIT_VECTORS)
     d = normalized(aim - o)
     return {"o": o, "d": d, "c": c, "r": float(r), "w": draw(_UNIT_VECTORS),
@@ -286,6 +286,7 @@ def degenerate_triangles(draw):
     return a, a + k * e, a + m * e
 
 
+_DEGENERATE_TRIANGLES = degenerate_triangles()
 triangles = st.one_of(general_triangles, thin_triangles())
 
 _WIDE_BARYCENTRIC = _floats(-0.5, 1.5)
@@ -309,6 +310,10 @@ def _interior_barycentrics(draw):
     """(a, b) with a, b ≥ 0.05 and a + b ≤ 0.95: well inside the triangle."""
     a = draw(_floats(0.05, 0.9))
     return a, 0.05 + draw(_floats(0.0, 1.0)) * (0.9 - a)
+
+
+_INTERIOR_BARYCENTRICS = _interior_barycentrics()
+_EDGE_BARYCENTRICS = _edge_barycentrics()
 
 
 def _aim(tri, a, b):
@@ -337,9 +342,9 @@ def ray_triangle_args(draw):
     normal = triangle_normal(*tri)
     kind = draw(_choice("inside", "edge", "edge", "outside", "behind", "parallel"))
     if kind == "inside":
-        a, b = draw(_interior_barycentrics())
+        a, b = draw(_INTERIOR_BARYCENTRICS)
     elif kind == "edge":
-        a, b = draw(_edge_barycentrics())
+        a, b = draw(_EDGE_BARYCENTRICS)
     else:
         a, b = draw(_WIDE_BARYCENTRIC), draw(_WIDE_BARYCENTRIC)
     target = _aim(tri, a, b)
@@ -360,7 +365,7 @@ def back_face_args(draw):
     """A ray reaching a triangle's back side (d·N > 0) at an interior point: it must be hit."""
     tri = draw(general_triangles)
     normal = triangle_normal(*tri)
-    a, b = draw(_interior_barycentrics())
+    a, b = draw(_INTERIOR_BARYCENTRICS)
     d = hemisphere(normalized(normal), draw(_UNIT_VECTORS))
     o = _aim(tri, a, b) - draw(_floats(0.1, 20.0)) * d
     v0, v1, v2 = tri
@@ -370,7 +375,7 @@ def back_face_args(draw):
 @st.composite
 def degenerate_triangle_args(draw):
     """A ray aimed at a point of a zero-area triangle (on its segment or its single point)."""
-    v0, v1, v2 = draw(degenerate_triangles())
+    v0, v1, v2 = draw(_DEGENERATE_TRIANGLES)
     target = v0 + draw(_choice(0.0, 0.5, 1.0, 0.25)) * (v1 - v0)
     d = draw(_UNIT_VECTORS)
     o = target - draw(_floats(0.5, 10.0)) * d
@@ -383,7 +388,7 @@ def triangle_spawn_args(draw):
     with `side` "reflected" (back towards the ray's side) or "transmitted" (through)."""
     tri = draw(general_triangles)
     normal = triangle_normal(*tri)
-    a, b = draw(_interior_barycentrics())
+    a, b = draw(_INTERIOR_BARYCENTRICS)
     d = hemisphere(normalized(normal) * draw(_SIGNS), draw(_UNIT_VECTORS))
     o = _aim(tri, a, b) - draw(_floats(0.1, 20.0)) * d
     v0, v1, v2 = tri
