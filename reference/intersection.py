@@ -142,7 +142,9 @@ def intersect_triangle_sheared(o, shear, v0, v1, v2, t_min=0.0, t_max=jnp.inf):
     t_scaled = (e_u * az + e_v * bz + e_w * cz) * shear.sz
     safe_det = jnp.where(det != 0, det, 1.0)
     t = t_scaled / safe_det
-    hit = ~(neg & pos) & (det != 0) & (t > t_min) & (t < t_max)
+    # a zero-area triangle is never hit: det alone, a sum of rounded terms, need not vanish (pbrt-v4)
+    area2 = jnp.sum(jnp.cross(v1 - v0, v2 - v0) ** 2, axis=-1)
+    hit = ~(neg & pos) & (det != 0) & (area2 > 0) & (t > t_min) & (t < t_max)
     return jnp.where(hit, t, jnp.inf), e_v / safe_det, e_w / safe_det
 
 

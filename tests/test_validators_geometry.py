@@ -150,20 +150,9 @@ def test_same_seed_same_examples():
 
 # -- every property holds for the oracle --------------------------------------------------------------------
 
-# Found by these properties in the oracle (gi_oracle.reference.intersection), not fixed here:
-ORACLE_BUGS = {
-    ("intersect_triangle", "degenerate triangles are never hit"):
-        "intersect_triangle hits zero-area triangles: its det is a sum of rounded edge functions, not 0",
-}
-
-
 def _oracle_params():
     for prop in P.PROPERTIES:
-        marks = []
-        reason = ORACLE_BUGS.get((prop.function, prop.name))
-        if reason:
-            marks.append(pytest.mark.xfail(reason=reason, strict=False))
-        yield pytest.param(prop, marks=marks, id=f"{prop.function}: {prop.name}")
+        yield pytest.param(prop, id=f"{prop.function}: {prop.name}")
 
 
 def _assert_holds(result):
@@ -182,9 +171,8 @@ def test_oracle_satisfies_thoroughly(prop, oracle):
     _assert_holds(check.run_property(prop, P.Subject(oracle), max_examples=200, seed=1))
 
 
-# -- the oracle's known bugs, as regressions: these pass once they are fixed ------------------------------
+# -- bugs these properties found in the oracle, kept as regressions -----------------------------------------
 
-@pytest.mark.xfail(strict=True, reason=ORACLE_BUGS[("intersect_triangle", "degenerate triangles are never hit")])
 def test_oracle_misses_a_degenerate_triangle(oracle):
     d = S.normalized(v(0.5, 0.0, 1.0))
     # collinear vertices (0,0,0), (0,1,1), (0,−1,−1); the ray passes through (0,0,0)
