@@ -41,7 +41,9 @@ PLANTED = [
     ("bug_sphere_no_inside.py", "intersect_sphere", "rays from inside"),
     ("bug_triangle_swapped_uv.py", "intersect_triangle", "barycentrics give the hit point"),
     ("bug_triangle_leaky.py", "intersect_triangle", "no leaks through a closed mesh"),
-    ("bug_triangle_negative_t.py", "intersect_triangle", "a hit lies on the triangle"),
+    # a hit behind the origin breaks any of these, whichever hypothesis meets first
+    ("bug_triangle_negative_t.py", "intersect_triangle",
+     ("a hit lies on the triangle", "None exactly when the ray misses", "spawned rays do not re-hit their own surface")),
     ("bug_triangle_culls_back.py", "intersect_triangle", "back faces are hit too"),
     ("bug_phong_mirror.py", "shade_phong", "the lecture's local model"),
     ("bug_phong_no_max.py", "shade_phong", "a light behind the surface adds nothing"),
@@ -57,8 +59,10 @@ def test_planted_bug_is_caught(name, function, law):
     fr = result.functions[function]
     assert fr.present and fr.passed is False
     failed = failed_properties(result, function)
-    assert law in failed, f"{name}: only {sorted(failed)} failed"
-    prop = failed[law]
+    laws = law if isinstance(law, tuple) else (law,)
+    caught = [name_ for name_ in laws if name_ in failed]
+    assert caught, f"{name}: only {sorted(failed)} failed"
+    prop = failed[caught[0]]
     assert prop.counterexample and prop.calls and prop.message
     assert prop.calls[0].call.startswith(function + "(")
     # every other function of the contract is absent, not failed
