@@ -1,0 +1,103 @@
+"""Radiosity throughput: time to compute form factors and to solve, against the number of patches.
+
+    python -m gi_oracle.benchmarks.radiosity_bench [--scene cornell_box] [--patches 100 300 1000 3000 10000]
+        [--solvers jacobi gauss-seidel progressive] [--json R.json]
+
+For each target count N the scene is meshed at patch size √(total area / N); the table gives the
+patches P, the pairs whose form factor is not 0, the shadow rays cast, the seconds for the
+form-factor matrix (unoccluded contour integrals and visibility, JIT compilation included: a new
+P is a new shape) and, for each solver, the seconds of a second, compiled solve with its
+iterations and residual. A script, not a test: nothing here asserts a time.
+"""
+
+import argparse
+import json
+import math
+import platform
+import sys
+import time
+
+DEFAULT_PATCHES = (100, 300, 1000, 3000, 10000)
+SOLVERS = ("jacobi", "gauss-seidel", "progressive")
+
+
+def _count_rays():
+    """Wrap radiosity.visibility to count the shadow rays it casts."""
+    from gi_oracle.reference import radiosity as R
+
+    counter = {"rays": 0}
+    original = R.visibility
+
+    def counted(scene, a, b, ia, ib, rays, **kw):
+        counter["rays"] += len(ia) * rays
+        return original(scene, a, b, ia, ib, rays, **kw)
+
+    R.visibility = counted
+    return counter, lambda: setattr(R, "visibility", original)
+
+
+def bench(scene="cornell_box", patches=DEFAULT_PATCHES, solvers=SOLVERS, progress=True, out=sys.stdout):
+    import jax
+    import numpy as np
+
+    from gi_oracle.reference import radiosity as R
+    from gi_oracle.reference.meshing import mesh_scene, polygon_normal_area
+    from gi_oracle.scenes import load_scene
+
+    loaded = load_scene(scene)
+    area = sum(float(polygon_normal_area(p.vertices)[1]) for p in loaded.polygons)
+    area += sum(4 * math.pi * r * r for _, r, _ in loaded.spheres)
+    rows = []
+    header = f"{'target':>7} {'P':>6} {'pairs':>10} {'rays':>10} {'form factors s':>15}" + "".join(
+        f" {s + ' s':>16} {'iter':>7} {'residual':>9}" for s in solvers)
+    print(f"radiosity benchmark: {loaded.name}, {jax.devices()[0].platform}, "
+          f"{platform.processor() or platform.machine()}", file=out)
+    print(header, file=out)
+    for n in patches:
+        mesh = mesh_scene(loaded, math.sqrt(area / n))
+        counter, restore = _count_rays()
+        try:
+            t0 = time.perf_counter()
+            system = R.build_system(loaded, mesh, progress=progress)
+            t_ff = time.perf_counter() - t0
+        finally:
+            restore()
+        row = {"target": n, "patches": mesh.num_patches, "pairs": int(np.count_nonzero(system.form_factors)),
+               "rays": counter["rays"], "form_factors_s": t_ff, "solvers": {}}
+        for solver in solvers:
+            args = (system.form_factors, system.reflectance, system.emission, system.area, solver)
+            jax.block_until_ready(R.solve(*args).radiosity)  # compile
+            t0 = time.perf_counter()
+            result = R.solve(*args)
+            jax.block_until_ready(result.radiosity)
+            row["solvers"][solver] = {"seconds": time.perf_counter() - t0, "iterations": int(result.iterations),
+                                      "residual": float(result.residual)}
+        rows.append(row)
+        line = f"{n:>7} {row['patches']:>6} {row['pairs']:>10} {row['rays']:>10} {t_ff:>15.2f}" + "".join(
+            f" {row['solvers'][s]['seconds']:>16.3f} {row['solvers'][s]['iterations']:>7} "
+            f"{row['solvers'][s]['residual']:>9.1e}" for s in solvers)
+        print(line, file=out, flush=True)
+    return {"scene": loaded.name, "device": str(jax.devices()[0]), "rows": rows}
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(prog="python -m gi_oracle.benchmarks.radiosity_bench", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scene", default="cornell_box", help="scene file or bundled scene (default cornell_box)")
+    parser.add_argument("--patches", type=int, nargs="+", default=list(DEFAULT_PATCHES),
+                        help="target patch counts (default 100 300 1000 3000 10000)")
+    parser.add_argument("--solvers", nargs="+", choices=SOLVERS, default=list(SOLVERS))
+    parser.add_argument("--json", default=None, help="also write the figures as JSON")
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+    if any(n < 1 for n in args.patches):
+        parser.error("patch counts must be positive")
+    report = bench(args.scene, args.patches, args.solvers, progress=not args.no_progress)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(report, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,166 @@
+"""gi-oracle radiosity SCENE [--patch-size S] [--solver jacobi|gauss-seidel|progressive] [-o solution.vtp]
+[--view OUT.exr] [--passes-png PREFIX]
+
+Meshes the scene into patches, computes the form factors, solves B = E + ρ F B and says how it
+went (patches, time, iterations, residual). `-o` writes the patch mesh coloured by radiosity for
+pyvista / ParaView: cell data 'radiosity' (B, RGB) and 'radiance' (B/π) per patch, point data of
+the same names per vertex. `--view` renders the solution from the scene's camera (Gouraud by
+default). `--passes-png PREFIX` shows progressive refinement pass by pass, off-screen: PREFIX_00.png
+before any shot (the emitters, with the ambient term), then after each pass; pass k ends after
+n·(2^k − 1) shots, n the number of emitting patches, so pass 1 is the direct light.
+"""
+
+from pathlib import Path
+
+from .errors import UsageError
+
+SOLVERS = ("jacobi", "gauss-seidel", "progressive")
+IMAGE_FORMATS = (".exr", ".png", ".pfm", ".ppm", ".hdr")
+MESH_FORMATS = (".vtp", ".vtk", ".ply", ".stl", ".obj", ".vtu")
+
+
+def add_arguments(p):
+    p.add_argument("scene", help="a scene file, or the name of a bundled scene (gi-oracle scenes)")
+    p.add_argument("--patch-size", type=float, default=None,
+                   help="largest patch edge in scene units (default: about 2000 patches over the scene)")
+    p.add_argument("--solver", choices=SOLVERS, default="gauss-seidel", help="linear solver (default: gauss-seidel)")
+    p.add_argument("-o", "--output", default=None, help="write the coloured patch mesh (.vtp for ParaView/pyvista)")
+    p.add_argument("--view", default=None, help="render the solution from the scene's camera (.exr, .png, .pfm, .ppm)")
+    p.add_argument("--shading", choices=("gouraud", "flat"), default="gouraud", help="how --view shows patches")
+    p.add_argument("--width", type=int, default=None, help="override the camera's width (--view, --passes-png)")
+    p.add_argument("--height", type=int, default=None, help="override the camera's height")
+    p.add_argument("--passes-png", default=None, metavar="PREFIX",
+                   help="write progressive-refinement pass images PREFIX_00.png, PREFIX_01.png, ...")
+    p.add_argument("--passes", type=int, default=6, help="number of progressive passes for --passes-png (default 6)")
+    p.add_argument("--tol", type=float, default=1e-6, help="convergence tolerance of the solver (default 1e-6)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the shadow rays' sample points")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def _check_output(path, formats, what):
+    out = Path(path)
+    if out.suffix.lower() not in formats:
+        raise UsageError(f"{out}: unknown {what} format {out.suffix!r}; use one of {', '.join(formats)}")
+    if not out.parent.exists():
+        raise UsageError(f"{out}: the folder {out.parent} does not exist")
+    return out
+
+
+def run(args):
+    if args.patch_size is not None and not (args.patch_size > 0):
+        raise UsageError(f"--patch-size must be a positive length, not {args.patch_size}")
+    if not (args.tol > 0):
+        raise UsageError(f"--tol must be positive, not {args.tol}")
+    if args.passes < 1:
+        raise UsageError(f"--passes must be at least 1, not {args.passes}")
+    if args.seed < 0:
+        raise UsageError(f"--seed must be 0 or more, not {args.seed}")
+    for name in ("width", "height"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            raise UsageError(f"--{name} must be a positive integer, not {value}")
+    if (args.width is None) != (args.height is None):
+        raise UsageError("give --width and --height together")
+    out = _check_output(args.output, MESH_FORMATS, "mesh") if args.output else None
+    view = _check_output(args.view, IMAGE_FORMATS, "image") if args.view else None
+    passes = None
+    if args.passes_png:
+        passes = Path(args.passes_png)
+        if not passes.parent.exists():
+            raise UsageError(f"{passes}: the folder {passes.parent} does not exist")
+
+    from gi_oracle.reference.meshing import mesh_scene
+    from gi_oracle.reference.radiosity import solve_scene
+    from gi_oracle.scenes import load_scene
+
+    loaded = load_scene(args.scene, width=args.width, height=args.height)
+    if not loaded.polygons and not loaded.spheres:
+        raise UsageError(f"{args.scene}: the scene has no surfaces to mesh")
+    progress = not args.no_progress
+    try:
+        mesh = mesh_scene(loaded, args.patch_size)
+    except ValueError as e:
+        raise UsageError(f"{args.scene}: {e}") from None
+    solution = solve_scene(loaded, solver=args.solver, tol=args.tol, seed=args.seed, progress=progress, mesh=mesh)
+    print(f"{loaded.name}: {mesh.num_patches} patches (patch size {mesh.patch_size:.4g}), {mesh.num_vertices} vertices; "
+          f"form factors {solution.seconds_form_factors:.2f} s, {args.solver} {solution.seconds_solve:.2f} s, "
+          f"{solution.iterations} {'shots' if args.solver == 'progressive' else 'sweeps'}, "
+          f"residual {solution.residual:.2e}")
+    if out is not None:
+        from gi_oracle.reference.radiosity_view import solution_polydata
+
+        solution_polydata(solution).save(str(out))
+        print(f"wrote {out} (cell and point data 'radiosity', 'radiance')")
+    if view is not None:
+        from gi_oracle.images import write_image
+
+        img = solution.view(shading=args.shading)
+        write_image(view, img)
+        print(f"wrote {view} ({img.shape[1]}×{img.shape[0]}, radiosity, {args.shading})")
+    if passes is not None:
+        files = write_passes(solution, passes, args.passes, progress)
+        print(f"wrote {len(files)} progressive-refinement passes {files[0]} … {files[-1]}")
+    return 0
+
+
+def pass_shots(num_sources, num_patches, passes):
+    """Shots at the end of each pass: n·(2^k − 1), n = max(1, emitting patches)."""
+    n = max(1, num_sources)
+    return [min(n * (2 ** k - 1), 50 * num_patches) for k in range(1, passes + 1)]
+
+
+def write_passes(solution, prefix, passes, progress=False):
+    """PNG of the displayed progressive solution (B + ρ·ambient) before and after each pass."""
+    import numpy as np
+
+    from gi_oracle.reference import radiosity as R
+
+    system = solution.system
+    F, rho, E, area = (np.asarray(a) for a in (system.form_factors, system.reflectance, system.emission,
+                                               system.mesh.area))
+    ends = pass_shots(int(np.count_nonzero(system.sources)), system.mesh.num_patches, passes)
+    shown, _ = R.progressive_passes(F, rho, E, area, np.diff([0] + ends).tolist())
+    files = []
+    for k, B in enumerate(shown):
+        path = Path(f"{prefix}_{k:02d}.png")
+        _render_pass(solution, B, path)
+        files.append(path)
+    return files
+
+
+def _render_pass(solution, B, path):
+    """One pass image: the patches flat-coloured by B/π, rendered off-screen by pyvista from the
+    scene's camera; where no off-screen OpenGL works, the oracle's own view of the same values."""
+    import numpy as np
+
+    from gi_oracle.images import srgb_encode, write_image
+
+    loaded = solution.loaded
+    radiance = np.asarray(B, np.float64) / np.pi
+    try:
+        import pyvista as pv
+
+        from gi_oracle.reference.radiosity_view import solution_polydata
+
+        pv.OFF_SCREEN = True
+        poly = solution_polydata(solution)
+        poly.cell_data["pass"] = (np.clip(srgb_encode(radiance[:, :3]), 0, 1) * 255).astype(np.uint8)
+        cam = loaded.scene.camera
+        plotter = pv.Plotter(off_screen=True, window_size=(loaded.width, loaded.height))
+        plotter.set_background([float(c) for c in np.clip(srgb_encode(np.asarray(loaded.scene.background)), 0, 1)])
+        plotter.add_mesh(poly, scalars="pass", rgb=True, preference="cell", lighting=False, show_edges=False)
+        pos = np.asarray(cam.position, np.float64)
+        plotter.camera.position = tuple(pos)
+        plotter.camera.focal_point = tuple(pos + np.asarray(cam.forward, np.float64))
+        plotter.camera.up = tuple(np.asarray(cam.up, np.float64))
+        plotter.camera.view_angle = float(np.degrees(2 * np.arctan(np.asarray(cam.tan_half_fov)[1])))
+        plotter.screenshot(str(path))
+        plotter.close()
+        return
+    except Exception:  # no off-screen OpenGL on this machine: the oracle renders the same thing
+        pass
+    import copy
+
+    shown = copy.copy(solution)
+    shown.radiosity = np.asarray(B)
+    write_image(path, shown.view(shading="flat"))
