@@ -1,0 +1,81 @@
+"""gi-oracle tree SCENE --pixel I J [-o tree.png | --vtk tree.vtm | --json tree.json | --show]
+
+One pixel's Whitted ray tree (contract §5): drawn off screen to a PNG by default, or written as a
+VTK MultiBlock ParaView opens, or as JSON in the contract's form, or shown in a window. The
+outputs may be combined; with none given, the tree is drawn to tree.png.
+"""
+
+import json
+import os
+import sys
+from pathlib import Path
+
+from .errors import UsageError
+
+
+def add_arguments(p):
+    p.add_argument("scene", help="a scene file, or the name of a bundled scene (gi-oracle scenes)")
+    p.add_argument("--pixel", nargs=2, type=int, metavar=("I", "J"), required=True,
+                   help="column I from the left, row J from the top")
+    p.add_argument("-o", "--output", default=None, help="PNG of the tree drawn in the scene (default: tree.png)")
+    p.add_argument("--vtk", default=None, help="VTK MultiBlock (.vtm): rays, hit points, lights, scene mesh")
+    p.add_argument("--json", default=None, help="the tree as JSON: pixel, value, nodes")
+    p.add_argument("--show", action="store_true", help="open an interactive pyvista window")
+    p.add_argument("--width", type=int, default=None, help="override the camera's width (as for render)")
+    p.add_argument("--height", type=int, default=None, help="override the camera's height (as for render)")
+    p.add_argument("--precision", choices=("float32", "float64"), default="float32")
+
+
+def _writable(path, suffixes, option):
+    path = Path(path)
+    if path.suffix.lower() not in suffixes:
+        raise UsageError(f"{option} {path}: the file must end in {' or '.join(suffixes)}")
+    if not path.parent.exists():
+        raise UsageError(f"{option} {path}: the folder {path.parent} does not exist")
+    return path
+
+
+def _has_display():
+    if sys.platform != "linux":
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def run(args):
+    for name in ("width", "height"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            raise UsageError(f"--{name} must be a positive integer, not {value}")
+    if (args.width is None) != (args.height is None):
+        raise UsageError("give --width and --height together")
+    if not (args.output or args.vtk or args.json or args.show):
+        args.output = "tree.png"
+    png = _writable(args.output, (".png",), "-o") if args.output else None
+    vtm = _writable(args.vtk, (".vtm",), "--vtk") if args.vtk else None
+    js = _writable(args.json, (".json",), "--json") if args.json else None
+    if args.show and not _has_display():
+        raise UsageError("--show needs a display (none found: DISPLAY is not set); write a PNG with -o instead")
+
+    from gi_oracle import tree_view
+    from gi_oracle.scenes import load_scene
+
+    loaded = load_scene(args.scene, width=args.width, height=args.height)
+    i, j = args.pixel
+    tree_view.check_pixel(loaded, i, j)
+    doc = tree_view.pixel_tree(loaded, i, j, precision=args.precision)
+    n_rays = sum(n["kind"] != "shadow" for n in doc["nodes"])
+    v = doc["value"]
+    print(f"pixel ({i}, {j}) of {loaded.name}: value ({v[0]:.6g}, {v[1]:.6g}, {v[2]:.6g}), "
+          f"{n_rays} rays, {len(doc['nodes']) - n_rays} shadow rays")
+    if js:
+        js.write_text(json.dumps(doc, indent=1) + "\n")
+        print(f"wrote {js}")
+    if vtm:
+        tree_view.tree_blocks(loaded, doc).save(str(vtm))
+        print(f"wrote {vtm}")
+    if png:
+        tree_view.render_png(loaded, doc, png)
+        print(f"wrote {png}")
+    if args.show:
+        tree_view.show(loaded, doc)
+    return 0

@@ -1,0 +1,414 @@
+"""One pixel's Whitted ray tree (contract §5 `tree`): traced by the oracle, listed as nodes, drawn in 3-D.
+
+`pixel_tree` traces the pixel's primary ray with `reference.whitted.trace_tree` (jit-compiled, one
+ray) and lists the nodes that were spawned, in the contract's JSON form:
+
+    {"pixel": [i, j], "value": rgb,
+     "nodes": [{"id", "parent", "kind", "level", "origin", "direction", "hit", "local", "weight",
+                "blocked", ...}]}
+
+Node ids are depth-first: a node, its shadow rays, then its reflected and its transmitted subtree.
+A shadow ray is a node of kind "shadow" under the hit it leaves, with local = weight = 0 (it adds
+nothing to the sum; what its light adds is in the parent's local) and the same level as its parent
+(shadow rays do not count against max_depth). Only shadow rays that are cast are listed: a light
+behind the surface (N·L ≤ 0) or of zero intensity has none. `accumulate` is the post-order sum
+
+    value(node) = local + Σ_children weight ⊙ value(child),
+
+which equals "value", the rendered pixel. Extra keys: "heap_index" (the node's slot k in the
+RayTree arrays), "throughput" (product of the weights from the root), "contribution"
+(throughput ⊙ local, what the node adds to the pixel), "value" (its subtree's sum), "material";
+a shadow ray adds "light", "target" (the light's position), "distance", "contribution" (what the
+light adds to the parent's local) and "pixel_contribution" (the same, times the parent's throughput).
+
+`tree_blocks` turns a tree into a pyvista MultiBlock (the scene, the rays as lines with cell data,
+the hit points, the lights) and `plot_tree` draws it: rays coloured by kind, blocked shadow rays
+dashed red up to their blocker, hit points sized by contribution, labels and a legend.
+"""
+
+import functools
+import math
+
+import numpy as np
+
+KINDS = ("primary", "reflected", "transmitted", "shadow")
+BLOCKED = "blocked shadow"
+COLOURS = {
+    "primary": "#f5a623",  # orange
+    "reflected": "#1e90ff",  # blue
+    "transmitted": "#b84dff",  # violet
+    "shadow": "#2fbf4f",  # green: the light is seen
+    BLOCKED: "#e02020",  # red, dashed: the shadow ray meets a surface first
+    "light": "#ffd400",
+}
+MISS_LENGTH = 0.35  # rays that hit nothing are drawn this fraction of the scene's diagonal long
+
+
+@functools.lru_cache(maxsize=None)
+def _tree_fn():
+    import jax
+    import jax.numpy as jnp
+
+    from gi_oracle.reference.camera import pixel_coordinates, primary_rays
+    from gi_oracle.reference.intersection import closest_hit, surface_at
+    from gi_oracle.reference.whitted import trace_tree
+
+    @functools.partial(jax.jit, static_argnames=("width", "height", "max_depth", "features"))
+    def tree(scene, pixel, width, height, max_depth, features):
+        # the same primary ray as render's tiles: pixel index j·W + i, through its centre
+        i, j = pixel_coordinates(pixel, width)
+        o, d = primary_rays(scene.camera, i, j, width, height)
+        t = trace_tree(scene, o, d, max_depth, features)
+        n_dot_l = jnp.sum(t.normal[..., None, :] * t.shadow_direction, axis=-1)
+        blocker = closest_hit(scene, t.shadow_origin, t.shadow_direction,
+                              t_max=t.shadow_distance - scene.epsilon).t
+        # the tree keeps no material: the node's ray is intersected again to name it
+        material = surface_at(scene, t.origin, t.direction, closest_hit(scene, t.origin, t.direction)).material
+        return t, n_dot_l, blocker, material
+
+    return tree
+
+
+def trace_pixel(loaded, i, j, precision="float32", features=None):
+    """The oracle's RayTree of pixel (i, j) as NumPy arrays (leading axis of size 1), with N·L,
+    the distance to each shadow ray's blocker (inf where none) and each node's material index."""
+    import jax
+
+    from gi_oracle.reference.render import _dtype
+    from gi_oracle.reference.scene import astype
+    from gi_oracle.reference.whitted import Features
+
+    check_pixel(loaded, i, j)
+    scene = astype(loaded.scene, _dtype(precision))
+    pixel = np.asarray([j * loaded.width + i], np.int32)
+    out = _tree_fn()(scene, pixel, loaded.width, loaded.height, loaded.max_depth, features or Features())
+    return jax.tree_util.tree_map(np.asarray, jax.device_get(out))
+
+
+def check_pixel(loaded, i, j):
+    from gi_oracle.errors import UsageError
+
+    if not (0 <= i < loaded.width and 0 <= j < loaded.height):
+        raise UsageError(f"--pixel {i} {j} lies outside the {loaded.width}×{loaded.height} image "
+                         f"(0 ≤ I < {loaded.width}, 0 ≤ J < {loaded.height})")
+
+
+def _vec(x):
+    return [float(c) for c in x]
+
+
+def pixel_tree(loaded, i, j, precision="float32", features=None) -> dict:
+    """Pixel (i, j)'s ray tree in the contract's JSON form (a dict of plain Python values)."""
+    tree, n_dot_l, blocker, material = trace_pixel(loaded, i, j, precision, features)
+    t = {name: getattr(tree, name)[0] for name in tree._fields}
+    n_dot_l, blocker, material = n_dot_l[0], blocker[0], material[0]
+    lights = loaded.scene.lights
+    n_lights = int(lights.count)
+    nodes = []
+
+    def visit(k, parent, throughput):
+        level = int(math.floor(math.log2(k + 1))) + 1
+        kind = "primary" if k == 0 else ("reflected" if k % 2 == 1 else "transmitted")
+        weight = t["weight"][k].astype(np.float64)
+        throughput = throughput * weight
+        local = t["local"][k].astype(np.float64)
+        node_id = len(nodes)
+        nodes.append({
+            "id": node_id, "parent": parent, "kind": kind, "level": level,
+            "origin": _vec(t["origin"][k]), "direction": _vec(t["direction"][k]),
+            "hit": _vec(t["point"][k]) if t["hit"][k] else None,
+            "local": _vec(t["local"][k]), "weight": _vec(t["weight"][k]), "blocked": False,
+            "heap_index": k, "throughput": _vec(throughput), "contribution": _vec(throughput * local),
+            "value": _vec(t["value"][k]), "material": loaded.material_names[int(material[k])] if t["hit"][k] else None,
+        })
+        if t["hit"][k]:
+            for l in range(n_lights):
+                if not (n_dot_l[k, l] > 0 and np.any(lights.intensity[l] > 0)):
+                    continue  # no shadow ray is needed: the light is behind the surface
+                blocked = bool(t["shadow_blocked"][k, l])
+                o, d = t["shadow_origin"][k, l], t["shadow_direction"][k, l]
+                stop = blocker[k, l]
+                contribution = t["shadow_contribution"][k, l].astype(np.float64)
+                nodes.append({
+                    "id": len(nodes), "parent": node_id, "kind": "shadow", "level": level,
+                    "origin": _vec(o), "direction": _vec(d),
+                    "hit": _vec(o + stop * d) if blocked and np.isfinite(stop) else None,
+                    "local": [0.0, 0.0, 0.0], "weight": [0.0, 0.0, 0.0], "blocked": blocked,
+                    "light": l, "target": _vec(lights.position[l]),
+                    "distance": float(t["shadow_distance"][k, l]),
+                    "contribution": _vec(contribution), "pixel_contribution": _vec(throughput * contribution),
+                })
+        for child in (2 * k + 1, 2 * k + 2):
+            if child < len(t["active"]) and t["active"][child]:
+                visit(child, node_id, throughput)
+
+    visit(0, None, np.ones(3))
+    return {"pixel": [int(i), int(j)], "value": _vec(t["value"][0]), "nodes": nodes,
+            "scene": loaded.name, "width": loaded.width, "height": loaded.height,
+            "max_depth": loaded.max_depth, "precision": str(precision)}
+
+
+def accumulate(nodes) -> np.ndarray:
+    """The post-order sum of a node list: value(root) with value = local + Σ weight ⊙ value(child)."""
+    children = {}
+    for n in nodes:
+        children.setdefault(n["parent"], []).append(n)
+    root = children[None][0]
+
+    def value(n):
+        v = np.asarray(n["local"], np.float64)
+        for c in children.get(n["id"], []):
+            v = v + np.asarray(c["weight"], np.float64) * value(c)
+        return v
+
+    return value(root)
+
+
+# -- pyvista --------------------------------------------------------------------------------------
+
+def scene_diagonal(loaded):
+    pts = [np.asarray(p.vertices) for p in loaded.polygons]
+    pts += [np.stack([c - r, c + r]) for c, r, _ in loaded.spheres]
+    pts = np.concatenate(pts) if pts else np.zeros((1, 3))
+    return float(np.linalg.norm(pts.max(0) - pts.min(0))) or 1.0
+
+
+def _luminance(rgb):
+    return float(np.dot(np.asarray(rgb, np.float64), [0.2126, 0.7152, 0.0722]))
+
+
+def ray_segments(loaded, doc):
+    """Each node's drawn segment: (node, start, end, end_kind) with end_kind 'hit', 'miss' or 'light'."""
+    length = miss_length(loaded, doc)
+    out = []
+    for n in doc["nodes"]:
+        o = np.asarray(n["origin"])
+        if n["kind"] == "shadow":
+            end = np.asarray(n["hit"]) if n["hit"] is not None else np.asarray(n["target"])
+            out.append((n, o, end, "hit" if n["blocked"] else "light"))
+        elif n["hit"] is not None:
+            out.append((n, o, np.asarray(n["hit"]), "hit"))
+        else:
+            out.append((n, o, o + length * np.asarray(n["direction"]), "miss"))
+    return out
+
+
+def _tree_points(doc):
+    """Where the tree touches the scene: hit points and shadow-ray blockers."""
+    pts = [n["hit"] for n in doc["nodes"] if n["hit"] is not None]
+    return np.asarray(pts, np.float64).reshape(-1, 3)
+
+
+def miss_length(loaded, doc):
+    """How long a ray that hits nothing is drawn: about the tree's own size, within limits."""
+    diag = scene_diagonal(loaded)
+    pts = _tree_points(doc)
+    extent = float(np.linalg.norm(pts.max(0) - pts.min(0))) if len(pts) > 1 else MISS_LENGTH * diag
+    return float(np.clip(0.6 * extent, 0.05 * diag, MISS_LENGTH * diag))
+
+
+def glyph_scale(loaded, doc):
+    """The radius of a hit glyph that adds the whole pixel: a few percent of the tree's size."""
+    return 0.1 * miss_length(loaded, doc)
+
+
+def scene_mesh(loaded):
+    """The scene's polygons and (tessellated) spheres as one PolyData with cell data `material`."""
+    import pyvista as pv
+
+    parts = []
+    for poly in loaded.polygons:
+        v = np.asarray(poly.vertices, np.float64)
+        mesh = pv.PolyData(v, np.hstack([[len(v)], np.arange(len(v))]))
+        mesh.cell_data["material"] = np.full(1, poly.material, np.int32)
+        parts.append(mesh)
+    for center, radius, mat in loaded.spheres:
+        mesh = pv.Sphere(radius=float(radius), center=np.asarray(center, np.float64),
+                         theta_resolution=48, phi_resolution=24)
+        mesh.cell_data["material"] = np.full(mesh.n_cells, mat, np.int32)
+        parts.append(mesh)
+    if not parts:
+        return pv.PolyData()
+    return pv.merge(parts, merge_points=False) if len(parts) > 1 else parts[0]
+
+
+def tree_blocks(loaded, doc):
+    """pyvista MultiBlock: 'scene' (mesh, cell data material), 'rays' (lines, cell data kind,
+    level, node, parent, blocked, contribution, contribution_rgb), 'hits' (points, point data
+    node, level, local, contribution), 'lights' (points); field data kind_names lists the kinds."""
+    import pyvista as pv
+
+    segments = ray_segments(loaded, doc)
+    points = np.array([p for _, a, b, _ in segments for p in (a, b)], np.float64).reshape(-1, 3)
+    lines = np.hstack([[2, 2 * s, 2 * s + 1] for s in range(len(segments))]).astype(np.int64)
+    rays = pv.PolyData(points, lines=lines)
+    node = lambda key, f: np.asarray([f(n[key]) for n, *_ in segments])
+    rays.cell_data["kind"] = np.asarray([KINDS.index(n["kind"]) for n, *_ in segments], np.int32)
+    rays.cell_data["level"] = node("level", int).astype(np.int32)
+    rays.cell_data["node"] = node("id", int).astype(np.int32)
+    rays.cell_data["parent"] = np.asarray([-1 if n["parent"] is None else n["parent"] for n, *_ in segments], np.int32)
+    rays.cell_data["blocked"] = np.asarray([bool(n["blocked"]) for n, *_ in segments], np.uint8)
+    rgb = np.asarray([n["pixel_contribution"] if n["kind"] == "shadow" else n["contribution"]
+                      for n, *_ in segments], np.float64).reshape(-1, 3)
+    rays.cell_data["contribution_rgb"] = rgb
+    rays.cell_data["contribution"] = rgb @ np.array([0.2126, 0.7152, 0.0722])
+    rays.field_data["kind_names"] = np.array(KINDS)
+
+    hit_nodes = [n for n in doc["nodes"] if n["kind"] != "shadow" and n["hit"] is not None]
+    hits = pv.PolyData(np.asarray([n["hit"] for n in hit_nodes], np.float64).reshape(-1, 3))
+    if hit_nodes:
+        hits.point_data["node"] = np.asarray([n["id"] for n in hit_nodes], np.int32)
+        hits.point_data["level"] = np.asarray([n["level"] for n in hit_nodes], np.int32)
+        hits.point_data["local"] = np.asarray([n["local"] for n in hit_nodes], np.float64)
+        hits.point_data["contribution"] = np.asarray([n["contribution"] for n in hit_nodes], np.float64)
+
+    lights = pv.PolyData(np.asarray(loaded.scene.lights.position[: int(loaded.scene.lights.count)],
+                                    np.float64).reshape(-1, 3))
+    blocks = pv.MultiBlock()
+    blocks["scene"] = scene_mesh(loaded)
+    blocks["rays"] = rays
+    blocks["hits"] = hits
+    blocks["lights"] = lights
+    return blocks
+
+
+def _dashes(a, b, n_dashes=12):
+    """The segment a→b cut into n_dashes dashes (VTK has no line stipple in modern OpenGL)."""
+    s = np.linspace(0.0, 1.0, 2 * n_dashes + 1)
+    pts = a + s[:, None] * (b - a)
+    return [(pts[2 * k], pts[2 * k + 1]) for k in range(n_dashes)]
+
+
+def _lines(pairs):
+    import pyvista as pv
+
+    pts = np.asarray([p for pair in pairs for p in pair], np.float64).reshape(-1, 3)
+    lines = np.hstack([[2, 2 * s, 2 * s + 1] for s in range(len(pairs))]).astype(np.int64)
+    return pv.PolyData(pts, lines=lines)
+
+
+def _display_colours(loaded):
+    m = loaded.scene.materials
+    colour = np.asarray(m.kd, np.float64) + np.asarray(m.kr, np.float64) * 0.6 + np.asarray(m.kt) * 0.5
+    glow = np.asarray(m.emission, np.float64)
+    colour = np.where(glow.max(1, keepdims=True) > 0, glow / glow.max(1, keepdims=True).clip(1e-12), colour)
+    return np.clip(colour, 0.15, 1.0)
+
+
+def plot_tree(loaded, doc, plotter, labels=True):
+    """Draw the scene and the tree into a pyvista Plotter."""
+    colours = _display_colours(loaded)
+    scene = scene_mesh(loaded)
+    if scene.n_cells:
+        rgb = (colours[scene.cell_data["material"]] * 255).astype(np.uint8)
+        scene.cell_data["rgb"] = rgb
+        plotter.add_mesh(scene, scalars="rgb", rgb=True, opacity=0.3, show_edges=False,
+                         smooth_shading=True)
+
+    by_style = {}
+    for n, a, b, _ in ray_segments(loaded, doc):
+        style = BLOCKED if n["kind"] == "shadow" and n["blocked"] else n["kind"]
+        if style == BLOCKED:
+            by_style.setdefault(style, []).extend(_dashes(a, b))
+        else:
+            by_style.setdefault(style, []).append((a, b))
+    widths = {"primary": 5, "reflected": 4, "transmitted": 4, "shadow": 2, BLOCKED: 3}
+    for style in ("primary", "reflected", "transmitted", "shadow", BLOCKED):
+        if style in by_style:
+            plotter.add_mesh(_lines(by_style[style]), color=COLOURS[style], line_width=widths[style])
+
+    import pyvista as pv
+
+    hit_nodes = [n for n in doc["nodes"] if n["kind"] != "shadow" and n["hit"] is not None]
+    size = glyph_scale(loaded, doc)
+    pixel = max(_luminance(doc["value"]), 1e-12)
+    for n in hit_nodes:
+        # glyph area ∝ the share of the pixel this node adds; its colour is the node's local colour
+        share = min(max(_luminance(n["contribution"]), 0.0) / pixel, 1.0)
+        local = np.asarray(n["local"], np.float64)
+        shade = np.clip(local / local.max(), 0, 1) if local.max() > 0 else np.full(3, 0.2)
+        plotter.add_mesh(pv.Sphere(radius=size * (0.3 + 0.7 * np.sqrt(share)), center=n["hit"]),
+                         color=tuple(shade))
+    if labels:
+        # every ray's end: node id, kind and level (P1, R2, T3 ...), what it adds to the pixel
+        ends = [(n, b) for n, _, b, _ in ray_segments(loaded, doc) if n["kind"] != "shadow"]
+        text = [f"{n['id']} {n['kind'][0].upper()}{n['level']}: {_luminance(n['contribution']):.3g}"
+                for n, _ in ends]
+        plotter.add_point_labels(np.asarray([b for _, b in ends]), text, font_size=12,
+                                 text_color="white", shape_color="#202020", shape_opacity=0.55,
+                                 always_visible=True, show_points=False)
+    blockers = [n["hit"] for n in doc["nodes"] if n["kind"] == "shadow" and n["hit"] is not None]
+    for b in blockers:
+        plotter.add_mesh(pv.Sphere(radius=0.25 * size, center=b), color=COLOURS[BLOCKED])
+    n_lights = int(loaded.scene.lights.count)
+    for p in np.asarray(loaded.scene.lights.position[:n_lights], np.float64):
+        # a star, so that a light is not taken for a hit point
+        r = 0.6 * size
+        rays = [(p - r * a, p + r * a) for a in np.vstack([np.eye(3), np.array([[1, 1, 1], [1, -1, 1],
+                                                                                  [-1, 1, 1], [1, 1, -1]]) / 3 ** 0.5])]
+        plotter.add_mesh(_lines(rays), color=COLOURS["light"], line_width=3)
+        plotter.add_mesh(pv.Sphere(radius=0.15 * size, center=p), color=COLOURS["light"])
+    plotter.add_mesh(pv.Sphere(radius=0.2 * size, center=doc["nodes"][0]["origin"]), color="white")
+
+    legend = [[style, COLOURS[style]] for style in ("primary", "reflected", "transmitted", "shadow")]
+    legend += [["blocked shadow (dashed)", COLOURS[BLOCKED]], ["hit (area: share of the pixel)", "#dddddd"],
+               ["point light", COLOURS["light"]], ["camera", "white"]]
+    plotter.add_legend(legend, bcolor=(0.08, 0.08, 0.08), border=True, size=(0.26, 0.26),
+                       loc="upper right", face="rectangle")
+    plotter.add_text("labels: node  kind·level: luminance added to the pixel", position="lower_left",
+                     font_size=9, color="#cccccc")
+    v = doc["value"]
+    plotter.add_text(f"{loaded.name}  pixel ({doc['pixel'][0]}, {doc['pixel'][1]})  "
+                     f"value ({v[0]:.4g}, {v[1]:.4g}, {v[2]:.4g})  "
+                     f"{sum(n['kind'] != 'shadow' for n in doc['nodes'])} rays, "
+                     f"{sum(n['kind'] == 'shadow' for n in doc['nodes'])} shadow rays",
+                     position="upper_left", font_size=10, color="white")
+    _frame(loaded, doc, plotter)
+
+
+def _frame(loaded, doc, plotter):
+    """Look at the tree from beside the scene's camera (so the primary ray shows its length),
+    close enough that the tree, not the whole scene, fills the view."""
+    eye = np.asarray(loaded.scene.camera.position, np.float64)
+    pts = _tree_points(doc)
+    if len(pts) == 0:  # the primary ray missed: show it
+        pts = np.asarray([b for _, _, b, _ in ray_segments(loaded, doc)], np.float64)
+    lo, hi = pts.min(0), pts.max(0)
+    centre = 0.5 * (lo + hi)
+    plotter.camera.focal_point = centre
+    plotter.camera.position = eye
+    plotter.camera.up = np.asarray(loaded.scene.camera.up, np.float64)
+    plotter.camera.Azimuth(38)
+    plotter.camera.Elevation(22)
+    plotter.camera.OrthogonalizeViewUp()
+    # the tree's hits plus a margin of scene around them; long rays may leave the view
+    margin = max(0.25 * float(np.linalg.norm(hi - lo)), 0.04 * scene_diagonal(loaded))
+    plotter.reset_camera(bounds=np.ravel(np.column_stack([lo - margin, hi + margin])))
+
+
+def render_png(loaded, doc, path, window_size=(1280, 960)):
+    """Draw the tree off screen and save it as a PNG."""
+    import os
+    import sys
+
+    if sys.platform == "linux" and not os.environ.get("DISPLAY"):
+        # headless: VTK's EGL window needs no X server (without this VTK tries X first and warns)
+        os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+    import pyvista as pv
+
+    plotter = pv.Plotter(off_screen=True, window_size=window_size)
+    try:
+        plotter.set_background("#3a3f47", top="#15181c")
+        plot_tree(loaded, doc, plotter)
+        plotter.screenshot(str(path))
+    finally:
+        plotter.close()
+
+
+def show(loaded, doc):
+    import pyvista as pv
+
+    plotter = pv.Plotter(window_size=(1280, 960))
+    plotter.set_background("#3a3f47", top="#15181c")
+    plot_tree(loaded, doc, plotter)
+    plotter.show()

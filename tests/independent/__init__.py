@@ -1,0 +1,1 @@
+"""Implementations written from the contract alone, to cross-check the oracle."""
