@@ -10,8 +10,8 @@ barycentrics on a triangle, latitude and longitude on a sphere) and shown as rad
 - "flat": the patch's own B/π.
 A ray that hits nothing takes the scene's background; one that hits the back of a surface sees
 black (patches are one-sided: their back neither emits nor reflects). A pixel is the mean over a
-3 × 3 grid of positions inside it, 16 × 16 where they disagree (`pixel_grid`; 1 is the pixel
-centre).
+3 × 3 grid of positions inside it, 8 × 8 on silhouettes with contrast (`pixel_grid`; 1 is the
+pixel centre).
 
 `render_radiosity` (what `render --method radiosity` calls) keeps the solutions it has computed,
 keyed by the scene's geometry, materials and lights and the solver's settings, so another camera
@@ -30,8 +30,8 @@ from .meshing import QUAD, SPHERE, TRIANGLE, triangle_surfaces
 
 SHADINGS = ("gouraud", "flat")
 DEFAULT_PIXEL_GRID = 3  # 3 × 3 positions per pixel ...
-REFINE_GRID = 16  # ... and 16 × 16 jittered ones where they differ by more than
-REFINE_CONTRAST = 0.1  # this share of their mean, or the pixel's neighbours do
+REFINE_GRID = 8  # ... and 8 × 8 jittered ones on silhouettes whose luminance varies by more than
+REFINE_CONTRAST = 0.25  # this share of the mean of the pixel's 3 × 3 neighbourhood
 CACHE_SIZE = 4
 PIXELS_PER_TILE = 65536
 
@@ -47,6 +47,7 @@ class Locator(NamedTuple):
     first: jax.Array
     geometry: jax.Array  # (K, 4, 3)
     grid_ids: jax.Array  # (P, 4)
+    patch_surface: jax.Array  # (P,)
 
 
 def make_locator(loaded, mesh, dtype=jnp.float32) -> Locator:
@@ -54,7 +55,7 @@ def make_locator(loaded, mesh, dtype=jnp.float32) -> Locator:
     s = mesh.surfaces
     return Locator(jnp.asarray(tri_surface), jnp.asarray(sphere_surface), jnp.asarray(s.kind),
                    jnp.asarray(s.n_u), jnp.asarray(s.n_v), jnp.asarray(s.first_patch),
-                   jnp.asarray(s.geometry, dtype), jnp.asarray(mesh.grid_ids))
+                   jnp.asarray(s.geometry, dtype), jnp.asarray(mesh.grid_ids), jnp.asarray(mesh.surface))
 
 
 def _cross2(a, b):
@@ -162,9 +163,9 @@ def locate(loc: Locator, prim, point, n_triangles):
 
 def _view_tile(scene, loc, patch_radiance, vertex_radiance, camera, pixels, width, height, shading, grid,
                jitter):
-    """Mean radiance (N, C) over grid × grid stratified positions in each pixel, and the spread
-    (max − min) of the positions' luminance; `jitter` (N·grid², 2) moves each position within its
-    stratum (None: stratum centres)."""
+    """Mean radiance (N, C) over grid × grid stratified positions in each pixel, and the lowest and
+    highest surface seen there (−1: nothing, or a back face); `jitter` (N·grid², 2) moves each
+    position within its stratum (None: stratum centres)."""
     from .camera import pixel_coordinates, primary_rays
     from .intersection import closest_hit, surface_at
 
@@ -188,8 +189,9 @@ def _view_tile(scene, loc, patch_radiance, vertex_radiance, camera, pixels, widt
     value = jnp.where((valid & front)[:, None], value, 0.0)
     value = jnp.where(jnp.isfinite(hit.t)[:, None], value, scene.background[None, :])
     value = value.reshape(pixels.shape[0], grid * grid, -1)
-    lum = jnp.mean(value, axis=-1)
-    return jnp.mean(value, axis=1), jnp.max(lum, axis=1) - jnp.min(lum, axis=1)
+    surface = jnp.where(jnp.isfinite(hit.t) & valid & front, loc.patch_surface[patch], -1)
+    surface = surface.reshape(pixels.shape[0], grid * grid)
+    return jnp.mean(value, axis=1), jnp.min(surface, axis=1), jnp.max(surface, axis=1)
 
 
 _view_tile_jit = jax.jit(_view_tile, static_argnames=("width", "height", "shading", "grid"))
@@ -206,9 +208,9 @@ def view_solution(solution, camera=None, width=None, height=None, shading="goura
     """Image (H, W, 3) float32 of a RadiositySolution seen by `camera` (default: the scene's).
 
     Each pixel is the mean of the view at pixel_grid × pixel_grid stratified positions inside it
-    (a box filter, as a path tracer's pixel integrates its footprint), and where those, or the
-    pixel and its 8 neighbours, differ by more than REFINE_CONTRAST of their mean, at REFINE_GRID²
-    jittered stratified positions: the
+    (a box filter, as a path tracer's pixel integrates its footprint), and on silhouettes (the
+    positions, or the pixel's neighbours, see different surfaces) of contrast above REFINE_CONTRAST
+    at REFINE_GRID² jittered stratified positions: the
     edges of a bright emitter seen edge-on decide much of an image's mean. pixel_grid = 1 gives the
     pixel centre (contract §3) and no refinement.
     """
@@ -232,29 +234,35 @@ def view_solution(solution, camera=None, width=None, height=None, shading="goura
     lv = jnp.asarray(solution.vertex_radiance, dtype)
     args = (scene, loc, lp, lv, camera)
     n = width * height
-    mean, spread = _view_pixels(args, np.arange(n), width, height, shading, pixel_grid, None, progress)
+    mean, lowest, highest = _view_pixels(args, np.arange(n), width, height, shading, pixel_grid, None, progress)
     if pixel_grid > 1:
-        # edges with contrast (a bright emitter's above all) get REFINE_GRID² jittered positions:
-        # where a pixel's own positions or its 3 × 3 neighbourhood of pixels disagree, so that an
-        # edge passing between the first positions is found too
-        lum = np.mean(mean, axis=1).reshape(height, width)
-        padded = np.pad(lum, 1, mode="edge")
-        shifts = [padded[1 + dy:1 + dy + height, 1 + dx:1 + dx + width] for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
-        local_max, local_min = np.max(shifts, axis=0).ravel(), np.min(shifts, axis=0).ravel()
-        scale = np.maximum(np.mean(shifts, axis=0).ravel(), 1e-30)
-        edge = np.nonzero((spread > REFINE_CONTRAST * scale) | (local_max - local_min > REFINE_CONTRAST * scale))[0]
+        # silhouettes with contrast (a bright emitter's above all) get REFINE_GRID² jittered
+        # positions: pixels whose positions see different surfaces, or whose 8 neighbours see
+        # another surface (an edge may pass between the first positions), where the 3 × 3
+        # neighbourhood's luminance varies by more than REFINE_CONTRAST of its mean
+        def around(a):
+            padded = np.pad(a.reshape(height, width), 1, mode="edge")
+            return np.stack([padded[1 + dy:1 + dy + height, 1 + dx:1 + dx + width]
+                             for dy in (-1, 0, 1) for dx in (-1, 0, 1)]).reshape(9, -1)
+
+        lum = around(np.mean(mean, axis=1))
+        near = around(lowest)
+        silhouette = (lowest != highest) | np.any(near != lowest[None], axis=0)
+        contrast = lum.max(axis=0) - lum.min(axis=0) > REFINE_CONTRAST * np.maximum(lum.mean(axis=0), 1e-30)
+        edge = np.nonzero(silhouette & contrast)[0]
         if len(edge):
-            refined, _ = _view_pixels(args, edge, width, height, shading, max(REFINE_GRID, pixel_grid),
-                                      jax.random.PRNGKey(0), progress)
+            refined, _, _ = _view_pixels(args, edge, width, height, shading, max(REFINE_GRID, pixel_grid),
+                                         jax.random.PRNGKey(0), progress)
             mean[edge] = refined
     return mean.reshape(height, width, -1)[..., :3].astype(np.float32)
 
 
 def _view_pixels(args, pixels, width, height, shading, grid, key, progress):
-    """(mean, spread) of the given pixels, in tiles of about PIXELS_PER_TILE positions."""
+    """(mean, lowest surface, highest surface) of the given pixels, in tiles of about
+    PIXELS_PER_TILE positions."""
     n = len(pixels)
     tile = min(max(1, PIXELS_PER_TILE // (grid * grid)), n)
-    means, spreads = [], []
+    means, lows, highs = [], [], []
     starts = range(0, n, tile)
     bar = None
     if progress and len(starts) > 1:
@@ -265,14 +273,15 @@ def _view_pixels(args, pixels, width, height, shading, grid, key, progress):
     for c, s in enumerate(starts):
         px = pixels[np.minimum(np.arange(s, s + tile), n - 1)]
         jitter = None if key is None else jax.random.uniform(jax.random.fold_in(key, c), (tile * grid * grid, 2), dtype)
-        m, sp = _view_tile_jit(*args, jnp.asarray(px, jnp.int32), width, height, shading, grid, jitter)
+        m, lo, hi = _view_tile_jit(*args, jnp.asarray(px, jnp.int32), width, height, shading, grid, jitter)
         means.append(np.asarray(m)[: min(tile, n - s)])
-        spreads.append(np.asarray(sp)[: min(tile, n - s)])
+        lows.append(np.asarray(lo)[: min(tile, n - s)])
+        highs.append(np.asarray(hi)[: min(tile, n - s)])
         if bar:
             bar.update(min(tile, n - s))
     if bar:
         bar.close()
-    return np.concatenate(means).astype(np.float64), np.concatenate(spreads)
+    return np.concatenate(means).astype(np.float64), np.concatenate(lows), np.concatenate(highs)
 
 
 # --- the solution cache, and what `render --method radiosity` calls -------------------------------

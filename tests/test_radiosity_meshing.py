@@ -114,7 +114,8 @@ def test_locate_finds_the_patch_and_its_gouraud_weights(shape):
         points = points / np.linalg.norm(points, axis=1, keepdims=True)  # on the true sphere
     s = mesh.surfaces
     loc = V.Locator(jnp.zeros(1, jnp.int32), jnp.zeros(1, jnp.int32), jnp.asarray(s.kind), jnp.asarray(s.n_u),
-                    jnp.asarray(s.n_v), jnp.asarray(s.first_patch), jnp.asarray(s.geometry), jnp.asarray(mesh.grid_ids))
+                    jnp.asarray(s.n_v), jnp.asarray(s.first_patch), jnp.asarray(s.geometry), jnp.asarray(mesh.grid_ids),
+                    jnp.asarray(mesh.surface))
     prim = np.zeros(len(points), np.int32) if shape != "sphere" else np.ones(len(points), np.int32)
     found, w, valid = V.locate(loc, jnp.asarray(prim), jnp.asarray(points), 1)
     found, w = np.asarray(found), np.asarray(w)

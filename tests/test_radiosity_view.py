@@ -133,8 +133,8 @@ def test_cli_pass_shots_grow_geometrically():
 @pytest.mark.slow
 def test_cornell_box_agrees_with_the_path_tracer():
     """The Cornell box (measured spectra, RGB) by radiosity at its default patch size and by `path`:
-    8 × 8-pixel blocks agree to 5 % (median), the whole image to 3 %. At 64 × 64 pixels and 512 spp
-    the development figures were 1.3 % (median block), 0.5 % (image mean)."""
+    8 × 8-pixel blocks agree to 5 % (median), the whole image to 3 %. Figures when written (32 × 32,
+    256 spp): median block 0.7 %, mean block 1.2 %, image mean +0.8 %."""
     from gi_oracle.reference.render import render
     from gi_oracle.scenes import load_scene
 
