@@ -6,10 +6,13 @@ transmitted child at 2k + 2. A level is traced for all pixels of a tile at once;
 not spawned (zero weight, total internal reflection, a parent that missed, or level = max_depth)
 is inactive and contributes nothing. At each hit
 
-    local = Le (front side) + ka·Ia + Σ_lights visible · I_l·(kd·max(0, N·L) + ks·max(0, N·H)^ns),
+    local = ka·Ia + Σ_lights visible · I_l·(kd·max(0, N·L) + ks·max(0, N·H)^ns),
 
-H = normalize(L − O), I_l/d² for inverse-square lights, N facing the incoming ray; `visible` needs
-N·L > 0 and a shadow ray from p + εN that meets no surface closer than the light minus ε. The
+H = normalize(L − O), L and d measured from the hit point p, I_l/d² for inverse-square lights, N
+facing the incoming ray; `visible` needs N·L > 0 and a shadow ray from p + εN, aimed at the light,
+that meets no surface closer than the light minus ε. A ray that hits an emitter's front takes its
+emission and spawns nothing (an emitter is seen, not shaded: contract §4); its back is shaded like
+any surface. The
 pixel is the post-order accumulation value(k) = local(k) + kr ⊙ value(2k+1) + kt ⊙ value(2k+2).
 """
 
@@ -78,36 +81,43 @@ def _shade(scene: Scene, o, d, active, features: Features):
     l_dir = to_light / jnp.maximum(dist, jnp.finfo(dist.dtype).tiny)[..., None]
     s_origin = jnp.broadcast_to((p + eps * n)[..., None, :], l_dir.shape)
     n_dot_l = jnp.sum(n[..., None, :] * l_dir, axis=-1)
-    s_dist = jnp.sqrt(jnp.sum((lights.position - s_origin) ** 2, axis=-1))
+    # the shadow ray is aimed at the light from its own (offset) origin, so it reaches the light
+    s_to = lights.position - s_origin
+    s_dist = jnp.sqrt(jnp.sum(s_to * s_to, axis=-1))
+    s_dir = s_to / jnp.maximum(s_dist, jnp.finfo(dist.dtype).tiny)[..., None]
     if features.shadows:
-        blocked = occluded(scene, s_origin, l_dir, s_dist - eps)
+        blocked = occluded(scene, s_origin, s_dir, s_dist - eps)
     else:
         blocked = jnp.zeros(dist.shape, bool)
-    visible = (n_dot_l > 0) & ~blocked & (lights.intensity.sum(-1) > 0)
+    # an emitter is seen, not shaded: a ray that hits its front takes its emission and ends; its
+    # back, which emits nothing, is shaded like any surface
+    emitter = jnp.any(mats.emission[m] > 0, axis=-1) & front
+    visible = (n_dot_l > 0) & ~blocked & (lights.intensity.sum(-1) > 0) & ~emitter[..., None]
     falloff = jnp.where(lights.inverse_square, 1.0 / jnp.maximum(dist * dist, jnp.finfo(dist.dtype).tiny), 1.0)
     radiance = lights.intensity * falloff[..., None]
     term = light_term(n[..., None, :], l_dir, -d[..., None, :], mats.kd[m][..., None, :],
                       mats.ks[m][..., None, :], mats.ns[m][..., None], radiance)
     term = jnp.where(visible[..., None], term, 0.0)
     emission = jnp.where(front[..., None], mats.emission[m], 0.0)
-    local = emission + mats.ka[m] * scene.ambient + term.sum(axis=-2)
+    local = jnp.where(emitter[..., None], emission, mats.ka[m] * scene.ambient + term.sum(axis=-2))
     local = jnp.where(did_hit[..., None], local, scene.background)
     local = jnp.where(active[..., None], local, 0.0)
 
     # children: reflection from p + εN, transmission from p − εN (contract §4)
-    kr = jnp.where(did_hit[..., None], mats.kr[m], 0.0)
-    kt = jnp.where(did_hit[..., None], mats.kt[m], 0.0)
+    shaded = did_hit & ~emitter
+    kr = jnp.where(shaded[..., None], mats.kr[m], 0.0)
+    kt = jnp.where(shaded[..., None], mats.kt[m], 0.0)
     r_dir = normalize(reflect(d, n))
     ior = mats.ior[m]
     n1 = jnp.where(front, 1.0, ior)
     n2 = jnp.where(front, ior, 1.0)
     t_dir, t_ok = refract(d, n, n1, n2)
     t_dir = normalize(t_dir)
-    spawn_r = did_hit & jnp.any(kr > 0, axis=-1) & features.reflection
-    spawn_t = did_hit & jnp.any(kt > 0, axis=-1) & t_ok & features.refraction
+    spawn_r = shaded & jnp.any(kr > 0, axis=-1) & features.reflection
+    spawn_t = shaded & jnp.any(kt > 0, axis=-1) & t_ok & features.refraction
     children = ((p + eps * n, r_dir, spawn_r, kr), (p - eps * n, t_dir, spawn_t, kt))
     record = dict(hit=did_hit, point=p, normal=n, local=local, shadow_origin=s_origin,
-                  shadow_direction=l_dir, shadow_distance=s_dist,
+                  shadow_direction=s_dir, shadow_distance=s_dist,
                   shadow_blocked=~visible, shadow_contribution=term)
     return record, children
 

@@ -24,10 +24,6 @@ BUNDLED = ("cornell_spheres", "whitted_1980", "shadows", "reflection", "refracti
 SEEDS = tuple(range(6))
 RANDOM_SIZE = (40, 30)
 MIN_FRACTION = {"float32": 0.98, "float64": 0.999}
-SHADOW_AIM = ("reference/whitted.py:83 casts the shadow ray from p + εN along normalize(light − p) "
-              "(l_dir, line 78), not towards the light from its own origin: it passes ε·sinθ beside the "
-              "light (contract §4: visible needs a shadow ray that reaches the light)")
-
 
 @functools.lru_cache(maxsize=None)
 def independent_bundled(name):
@@ -157,7 +153,6 @@ def test_random_scene_float32(seed):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=SHADOW_AIM)
 def test_shadow_ray_is_aimed_at_the_light_from_its_origin():
     """A light at 45° over a floor point p; a blocker's edge passes between the ray aimed at the
     light from p + εN (which clears it) and the ray along normalize(light − p) from p + εN."""
@@ -191,9 +186,7 @@ def test_bundled_scene_float64(name):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", [pytest.param(s, marks=pytest.mark.xfail(strict=True, reason=(
-    "2 pixels whose shadow rays graze a sphere and a triangle edge: " + SHADOW_AIM))) if s == 3 else s
-    for s in SEEDS])
+@pytest.mark.parametrize("seed", SEEDS)
 def test_random_scene_float64(seed):
     img, ref = oracle_random(seed, "float64"), independent_random(seed)[0]
     assert fraction_close(img, ref) >= MIN_FRACTION["float64"], _report(f"random_{seed}", img, ref)
