@@ -18,7 +18,7 @@ for j counter-clockwise seen from x, after clipping j to the half-space in front
 (a polygon partly below the horizon is seen only above it). The outer integral is a quadrature over
 i. `form_factor` (NumPy, float64) integrates it adaptively (Gauss–Legendre on the collapsed
 square of each triangle of the source, refining where the error estimate is largest: near an
-edge shared with the target, where the integrand is not smooth), to 1e-7 relative. The scene's
+edge shared with the target, where the integrand is not smooth), to 1e-6 relative. The scene's
 matrix (`form_factor_matrix`, JAX, float32, in tiles) uses a fixed order × order Gauss rule on
 each patch's bilinear map: since the contour formula is exact for every target, each row sums
 to exactly 1 in a closed convex enclosure at any order (Σ_j F(x → j) = 1 at every point x).
@@ -26,13 +26,21 @@ to exactly 1 in a closed convex enclosure at any order (Σ_j F(x → j) = 1 at e
 **Visibility** V_ij is the fraction of unoccluded shadow rays between stratified, jittered points
 on the two patches: `rays` per pair (default 1: the error of one pair averages out over the many
 patches a patch gathers from), `source_rays` (default 16, 4 × 4 strata on each patch, paired in a
-random order) for a pair that involves an emitting patch, whose shadows are what the eye sees. A
+random order) for a pair that involves an emitting patch, whose shadows are what the eye sees
+(fewer where nearly every patch emits, to keep within MATRIX_SOURCE_RAY_BUDGET rays). A
 ray goes from x_i + ε n_i to y_j + ε n_j and is blocked by a hit closer than its length minus ε
 (ε the scene's epsilon, contract §4), tested by the oracle's own `intersection.occluded`. The same
 rays serve F_ij and F_ji (V_ij = V_ji). Triangles that lie in a face of the scene's convex hull
 cannot block a segment between two points of the hull (the walls of a closed room), so they are
-left out of the shadow-ray scene; a scene with nothing else (a closed box) needs no rays at all.
-F_ij = F_ij^unoccluded · V_ij.
+left out of the shadow-ray scene; a scene with nothing else (a closed box) needs no rays at all,
+and a pair that no remaining occluder can come between (`may_be_occluded`) needs none either.
+F_ij = F_ij^unoccluded · V_ij. A patch partly inside a closed object (the floor under a block) has
+its row divided by its exposed share (`exposed_fraction`), so that B_i is the radiosity of the part
+that can be seen (`build_system`).
+
+**Vertices.** Gouraud display needs radiosity at the mesh's vertices: the direct part is gathered
+again at each vertex from the emitting patches (Lambert's formula and 16 shadow rays per pair),
+the indirect part averaged from the patches around it (`vertex_radiosity`).
 
 **Solvers** (all jit-compiled; each reports the relative residual
 max |E + ρ F B − B| / max |B| of what it returns):
@@ -201,12 +209,13 @@ def _as_polygon(p, name):
     return p, normal, area, size
 
 
-def form_factor(polygon_from, polygon_to, rtol=1e-7) -> float:
+def form_factor(polygon_from, polygon_to, rtol=1e-6) -> float:
     """Unoccluded area-averaged form factor F from one planar polygon to another (contract §4).
 
     F = 1/A_from ∫_{A_from} F(x → polygon_to) dA, the inner form factor by Lambert's contour formula
     (exact), the outer integral adaptively to `rtol` relative (see the module docstring); Howell's
-    closed forms are met to about 1e-7. Polygons are (k, 3) vertex arrays, planar and convex.
+    closed forms are met to a few 1e-7 at any proportions (a plate 1000 times closer than it is
+    wide takes seconds: its edges' boundary layer is that thin). Polygons are (k, 3) vertex arrays, planar and convex.
     Each is one-sided, its front given by its counter-clockwise vertex order (contract §2); a
     polygon whose front faces wholly away from the other is turned round, so the vertex order
     need not be chosen to make the two face each other (it decides only for a polygon that straddles
@@ -393,6 +402,7 @@ def _bar(progress, total, desc):
 # --- visibility by shadow rays ------------------------------------------------------------------
 
 RAYS_PER_CALL = 8192  # shadow rays per call of the compiled ray caster (one compilation for all)
+MATRIX_SOURCE_RAY_BUDGET = 8.0e6  # fewer rays per emitter pair where emitter pairs would need more
 
 
 def _sample_patch(corners, is_triangle, normal, sphere_center, sphere_radius, u):
@@ -672,6 +682,9 @@ def form_factor_matrix(mesh: PatchMesh, scene, *, order=2, rays=1, source_rays=1
     center, radius = patch_spheres(mesh, 2 * eps)
     occ_lo, occ_hi = occluder_bounds(shadow)
     sources = np.zeros(p, bool) if sources is None else np.asarray(sources, bool)
+    # where most patches emit (a furnace), their pairs are no longer the few that make the shadows
+    while source_rays > rays and 0.5 * np.count_nonzero(sources) * p * source_rays > MATRIX_SOURCE_RAY_BUDGET:
+        source_rays = max(rays, (math.isqrt(source_rays) - 1) ** 2)
     for rows in range(0, p, 4 * tile):  # pairs i < j that see each other, a band of rows at a time
         r1 = min(p, rows + 4 * tile)
         seen = (F[rows:r1] > 0) | (F[:, rows:r1].T > 0)
@@ -775,16 +788,18 @@ def point_lights_irradiance(points, normals, weights, scene, dtype=jnp.float32, 
     for k in range(count):
         pos = np.asarray(lights.position)[k]
         intensity = np.asarray(lights.intensity)[k]
-        o = points + eps * normals[:, None, :]
-        to_light = pos - o
+        to_light = pos - points
         dist = np.linalg.norm(to_light, axis=-1)
         d = to_light / np.where(dist > 0, dist, 1.0)[..., None]
         cos = np.maximum(np.sum(d * normals[:, None, :], axis=-1), 0.0)
         falloff = 1.0 / np.maximum(dist, 1e-30) ** 2 if bool(np.asarray(lights.inverse_square)[k]) else 1.0
         lit = cos > 0
-        if has_occluders:
-            blocked = cast_shadow_rays(shadow, o.reshape(-1, 3), d.reshape(-1, 3),
-                                       np.maximum(dist - eps, 0.0).reshape(-1))
+        if has_occluders:  # the shadow ray starts ε off the surface (contract §4)
+            o = points + eps * normals[:, None, :]
+            ray = pos - o
+            length = np.linalg.norm(ray, axis=-1)
+            blocked = cast_shadow_rays(shadow, o.reshape(-1, 3), (ray / np.maximum(length, 1e-300)[..., None]).reshape(-1, 3),
+                                       np.maximum(length - eps, 0.0).reshape(-1))
             lit &= ~blocked.reshape(lit.shape)
         e = np.where(lit, cos * falloff, 0.0)
         total += np.sum(e * weights, axis=1)[:, None] * intensity[None, :]

@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .meshing import QUAD, SPHERE, TRIANGLE, triangle_surfaces
+from .meshing import SPHERE, TRIANGLE, triangle_surfaces
 
 SHADINGS = ("gouraud", "flat")
 DEFAULT_PIXEL_GRID = 3  # 3 × 3 positions per pixel ...

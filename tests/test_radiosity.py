@@ -175,13 +175,22 @@ def test_point_light_power_on_the_floor():
     assert power == pytest.approx(solid_angle_of_centred_rectangle(1.0, 1.0, 0.6), rel=1e-3)
 
 
-def test_point_light_is_reflected_as_initial_radiosity():
+def test_point_light_is_shadowed_and_reflected_as_initial_radiosity():
     data = small_cornell(point_light=True)
     data["materials"]["light"] = {"albedo": 0.5}  # no area light: the point light alone
     loaded = load(data)
+    mesh = mesh_scene(loaded, 0.1)
+    floor = np.nonzero(np.abs(mesh.centroid[:, 1]) < 1e-9)[0]
+    x, w = R.quadrature(mesh.corners[floor], 2)
+    h = R.point_lights_irradiance(x, mesh.normal[floor], w, loaded.scene)[:, 0]
+    c = mesh.corners[floor]
+    under = np.all((c[:, :, 0] >= 0.2 - 1e-9) & (c[:, :, 0] <= 0.5 + 1e-9) & (c[:, :, 2] >= 0.4 - 1e-9)
+                   & (c[:, :, 2] <= 0.7 + 1e-9), axis=1)
+    assert under.sum() == 9 and np.all(h[under] == 0.0)  # in the block's shadow
+    # in the open, straight below the light at height 0.9: I cos θ / d² over the patch
+    below = np.argmin(np.linalg.norm(mesh.centroid[floor] - [0.55, 0.0, 0.35], axis=1))
+    pts = x[below]
+    d2 = np.sum((pts - [0.5, 0.9, 0.5]) ** 2, axis=1)
+    assert h[below] == pytest.approx(np.sum(w[below] * 0.9 / d2 ** 1.5), rel=1e-5)
     system = R.build_system(loaded, mesh_scene(loaded, 0.34))
     np.testing.assert_allclose(system.emission, system.reflectance * system.light_irradiance, rtol=1e-12)
-    under_block = system.mesh.centroid[:, 1] < 1e-9
-    assert np.all(system.light_irradiance.max(axis=1) >= 0)
-    lit = system.light_irradiance[:, 0] > 0
-    assert lit.sum() > system.mesh.num_patches // 3
