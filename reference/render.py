@@ -90,7 +90,7 @@ def render(loaded, method="whitted", *, spp=None, seed=0, width=None, height=Non
     if method == "radiosity":
         from .radiosity_view import render_radiosity
 
-        rgb = render_radiosity(loaded, width=width, height=height, dtype=dtype, **options)
+        rgb = render_radiosity(loaded, width=width, height=height, dtype=dtype, progress=progress, **options)
         return RenderResult(np.asarray(rgb, np.float32), None, method, 1)
     if method == "distribution":
         from .distribution import render_distribution
