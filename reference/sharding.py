@@ -1,0 +1,340 @@
+"""Monte Carlo images: every pixel an independent estimate from its own samples, pixels sharded
+over the local devices.
+
+A pixel's estimate is the mean of its samples; sample s of pixel p draws every random number from
+`pixel_key(seed, p, s)` (reference.sampling), decision k of vertex v from
+fold_in(key, DIM_VERTEX + DIMS_PER_VERTEX·v + k). Nothing depends on which lane, tile or device
+traced it, so the image is the same, bit for bit, for every tiling and every number of devices.
+
+How a sample is traced is an `Integrator`: `begin(scene, o, d, time, params)` makes the state of a
+camera ray, `advance(scene, state, key, params)` takes it one vertex further (the state carries
+`radiance` and `alive`). `pixel_estimates` gives each lane one pixel and runs one `lax.while_loop`
+over that pixel's samples and their vertices: a lane whose path ended starts the pixel's next
+sample at once, so lanes stay busy while paths of very different lengths finish (a loop per path
+would wait, every step, for the longest path of the batch). Per-pixel mean and sum of squared
+deviations are accumulated by Welford's update, in sample order.
+
+Pixel samplers (anti-aliasing), over the unit square of the pixel (contract §3):
+- `grid`: the centres of an n×n sub-grid, n² = spp (regular supersampling; 1 spp is the centre);
+- `jitter` (default): stratified, sample s uniform in stratum (s mod n, ⌊s/n⌋ mod n), n = ⌊√spp⌋;
+- `adaptive`: a jittered first pass of spp samples, then ADAPTIVE_EXTRA·spp more jittered samples
+  in each pixel whose mean differs from a 4-neighbour's by more than ADAPTIVE_CONTRAST of their
+  level and by more than ADAPTIVE_Z standard errors (object boundaries, small objects; noise alone
+  does not qualify). Both passes are fixed-shape compiled calls; the second runs on the list of
+  flagged pixels only. Like every adaptive sampler it is consistent, not unbiased: which pixels get
+  more samples depends on the first pass.
+
+Devices: a tile of lanes × devices pixels is split into one share of LANES pixels per local
+device; every device runs the same single-device program on its share (dispatched
+asynchronously, so the devices work at once), the scene replicated on each
+(`jax.sharding.SingleDeviceSharding`). Nothing is communicated.
+
+Bit for bit: XLA's CPU code generator contracts a multiply and an add into one fused multiply-add
+wherever the two end up in the same kernel, so the rounding of a value depends on how the program
+was fused, which depends on the array shapes and, for an SPMD program (`shard_map`, NamedSharding,
+pmap), on the partitioner's passes: a 4-way SPMD program rounds differently from the 1-device
+one. Hence one program of one shape everywhere: every device always estimates LANES pixels per call
+(the last tile padded), through the same single-device pipeline, and within one program a lane's
+value does not depend on its position. The image is then the same, bit for bit, for every image
+size, tiling and number of devices; the price is one compilation per device (they run in threads,
+at once; with JAX's persistent compilation cache, `jax_compilation_cache_dir`, the devices share
+one). A different `lanes` gives the same image up to float rounding, not bit for bit.
+"""
+
+import contextlib
+import functools
+import math
+from concurrent.futures import ThreadPoolExecutor
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import SingleDeviceSharding
+
+from .camera import primary_rays
+from .sampling import dimension_key, grid_offset, jittered_offset, pixel_key, square_to_concentric_disk, uniform_2d
+
+SAMPLERS = ("grid", "jitter", "adaptive")
+DEFAULT_SAMPLER = "jitter"
+DEFAULT_SPP = 64
+LANES = 1024  # pixels a device estimates per call (see "Bit for bit" above)
+ADAPTIVE_EXTRA = 3  # a flagged pixel gets 3·spp more samples (4·spp in all)
+ADAPTIVE_CONTRAST = 0.1  # relative difference of neighbouring means that marks a boundary
+ADAPTIVE_Z = 3.0  # ... and it must exceed the noise: |Δ| > 3 standard errors
+
+# random-number dimensions of one sample (sampling.dimension_key)
+DIM_PIXEL, DIM_LENS, DIM_TIME = 0, 1, 2
+DIM_VERTEX = 8  # decisions of vertex v start at DIM_VERTEX + DIMS_PER_VERTEX·v
+DIMS_PER_VERTEX = 8
+
+
+class Integrator(NamedTuple):
+    """How one sample is traced: begin(scene, o, d, time, params) -> state;
+    advance(scene, state, key, params) -> state. The state has `radiance` (N, 3) and `alive` (N,)."""
+
+    begin: Callable
+    advance: Callable
+
+
+def vertex_key(key, vertex, decision):
+    """The key of decision `decision` (< DIMS_PER_VERTEX) at vertex `vertex` (0: the camera ray's hit)."""
+    dim = DIM_VERTEX + DIMS_PER_VERTEX * jnp.asarray(vertex, jnp.uint32) + decision
+    return dimension_key(key, dim)
+
+
+def check_sampler(sampler, spp):
+    """The sampler's name, validated against spp (grid needs a square number of samples)."""
+    sampler = sampler or DEFAULT_SAMPLER
+    if sampler not in SAMPLERS:
+        raise ValueError(f"unknown sampler {sampler!r}; choose one of {', '.join(SAMPLERS)}")
+    if spp < 1:
+        raise ValueError(f"spp must be a positive integer, not {spp}")
+    if sampler == "grid" and math.isqrt(spp) ** 2 != spp:
+        n = math.isqrt(spp)
+        raise ValueError(f"the grid sampler needs a square number of samples per pixel (n×n sub-pixel grid); "
+                         f"{spp} is not one: use {n * n} or {(n + 1) ** 2}, or --sampler jitter")
+    return sampler
+
+
+def camera_sample(scene, key, pixels, stratum, n_strata, grid, width, height):
+    """The camera ray of one sample per lane: sub-pixel position, lens point, shutter time.
+
+    `stratum` is the sample's index within its pass, `n_strata` the side of the pass's sub-grid,
+    `grid` (a traced bool) picks the grid's centres over jittered strata. The lens point is uniform
+    on the unit disk (concentric map), scaled by the aperture in camera.primary_rays; a camera of
+    aperture 0 takes the pinhole ray, exactly as whitted does. The time is uniform over the shutter.
+    """
+    cam = scene.camera
+    dtype = cam.position.dtype
+    i = (pixels % width).astype(dtype)
+    j = (pixels // width).astype(dtype)
+    jitter = jittered_offset(uniform_2d(dimension_key(key, DIM_PIXEL), dtype), stratum, n_strata)
+    sub = jnp.where(grid, grid_offset(stratum, n_strata, dtype), jitter)
+    lens = square_to_concentric_disk(uniform_2d(dimension_key(key, DIM_LENS), dtype))
+    u_time = uniform_2d(dimension_key(key, DIM_TIME), dtype)[..., 0]
+    time = cam.shutter[0] + u_time * (cam.shutter[1] - cam.shutter[0])
+    w, h = width.astype(dtype), height.astype(dtype)
+    o_pin, d_pin = primary_rays(cam, i, j, w, h, sub)
+    o_lens, d_lens = primary_rays(cam, i, j, w, h, sub, lens)
+    thin_lens = cam.aperture_radius > 0
+    return jnp.where(thin_lens, o_lens, o_pin), jnp.where(thin_lens, d_lens, d_pin), time
+
+
+def pixel_estimates(integrator: Integrator, scene, pixels, seed, first, count, n_strata, grid, width, height,
+                    params):
+    """Mean and Σ(x − mean)² of samples first … first + count − 1 of each pixel (pixels: (N,) int32),
+    sub-pixel positions on the n_strata × n_strata grid (grid) or jittered in its strata.
+
+    One while loop over all the lanes' samples and vertices (see the module docstring).
+    """
+    dtype = scene.camera.position.dtype
+    end = first + count
+    n = pixels.shape[0]
+
+    def cond(carry):
+        return jnp.any(carry[0] < end)
+
+    def body(carry):
+        # all arithmetic happens in here, the camera rays included: the loop is one program whatever
+        # surrounds it (a partitioned program fuses its prologue differently, see the module doc)
+        sample, pending, state, mean, m2 = carry
+        key = pixel_key(seed, pixels, sample)
+        o, d, time = camera_sample(scene, key, pixels, sample - first, n_strata, grid, width, height)
+        fresh = integrator.begin(scene, o, d, time, params)
+        state = jax.tree_util.tree_map(
+            lambda a, b: jnp.where(pending.reshape(pending.shape + (1,) * (a.ndim - 1)), a, b), fresh, state)
+        state = integrator.advance(scene, state, key, params)
+        done = (sample < end) & ~state.alive
+        # Welford: the k-th sample x updates mean += (x − mean)/k, m2 += (x − mean_old)(x − mean_new)
+        k = (sample - first + 1).astype(dtype)[:, None]
+        x = state.radiance
+        delta = x - mean
+        new_mean = mean + delta / k
+        new_m2 = m2 + delta * (x - new_mean)
+        mean = jnp.where(done[:, None], new_mean, mean)
+        m2 = jnp.where(done[:, None], new_m2, m2)
+        sample = sample + done.astype(sample.dtype)
+        return sample, done & (sample < end), state, mean, m2
+
+    sample = jnp.full((n,), first, jnp.int32)
+    zeros = jnp.zeros((n, 3), dtype)
+    idle = integrator.begin(scene, zeros, zeros, jnp.zeros((n,), dtype), params)
+    _, _, _, mean, m2 = jax.lax.while_loop(cond, body, (sample, sample < end, idle, zeros, zeros))
+    return mean, m2
+
+
+@functools.lru_cache(maxsize=None)
+def device_estimator(integrator: Integrator):
+    """`pixel_estimates` for a fixed integrator as one single-device program (jit, compiled once per
+    shape and device), which every device runs on its own share of the pixels."""
+    return jax.jit(functools.partial(pixel_estimates, integrator))
+
+
+def replicate(tree, devices):
+    """One copy of a pytree on each device (SingleDeviceSharding)."""
+    return [jax.device_put(tree, SingleDeviceSharding(d)) for d in devices]
+
+
+class SceneTraits(NamedTuple):
+    """What a scene has, read on the host, so that the compiled code leaves out what it lacks."""
+
+    motion: bool = True  # some primitive moves during an open shutter
+    point_lights: bool = True
+    area_lights: bool = True  # emitter triangles to sample
+
+
+def scene_traits(scene) -> SceneTraits:
+    shutter = np.asarray(scene.camera.shutter)
+    moving = bool(np.any(np.asarray(scene.tri_velocity) != 0) or np.any(np.asarray(scene.sphere_velocity) != 0))
+    return SceneTraits(moving and bool(shutter[1] > shutter[0]), int(scene.lights.count) > 0,
+                       int(scene.emitters.count) > 0)
+
+
+def pad_scene(scene, *, triangles=None, spheres=None, lights=None, emitters=None, materials=None):
+    """The same scene with its arrays padded to the given counts by elements that change nothing
+    (a degenerate triangle, a sphere of radius −1, a light of intensity 0, an emitter of pmf 0 past
+    the cdf's end, an unused material): scenes padded to one shape share one compiled renderer.
+    Brute-force scenes only (a BVH's triangle order is its own)."""
+    from .intersection import BRUTE_FORCE_MAX_TRIANGLES
+
+    def grow(x, n, fill=0):
+        x = jnp.asarray(x)
+        extra = n - x.shape[0]
+        if extra < 0:
+            raise ValueError(f"cannot pad {x.shape[0]} entries down to {n}")
+        pad = jnp.full((extra,) + x.shape[1:], fill, x.dtype)
+        return jnp.concatenate([x, pad]) if extra else x
+
+    s = scene
+    if triangles is not None:
+        if triangles > BRUTE_FORCE_MAX_TRIANGLES or s.tri_v0.shape[0] > BRUTE_FORCE_MAX_TRIANGLES:
+            raise ValueError("only brute-force scenes can be padded")
+        s = s._replace(tri_v0=grow(s.tri_v0, triangles), tri_v1=grow(s.tri_v1, triangles),
+                       tri_v2=grow(s.tri_v2, triangles), tri_material=grow(s.tri_material, triangles),
+                       tri_velocity=grow(s.tri_velocity, triangles))
+    if spheres is not None:
+        s = s._replace(sphere_center=grow(s.sphere_center, spheres), sphere_radius=grow(s.sphere_radius, spheres, -1),
+                       sphere_material=grow(s.sphere_material, spheres),
+                       sphere_velocity=grow(s.sphere_velocity, spheres))
+    if lights is not None:
+        lt = s.lights
+        s = s._replace(lights=lt._replace(position=grow(lt.position, lights), intensity=grow(lt.intensity, lights),
+                                          inverse_square=grow(lt.inverse_square, lights)))
+    if emitters is not None:
+        em = s.emitters
+        s = s._replace(emitters=em._replace(triangle=grow(em.triangle, emitters), area=grow(em.area, emitters),
+                                            cdf=grow(em.cdf, emitters, 1), pmf=grow(em.pmf, emitters)))
+    if materials is not None:
+        s = s._replace(materials=jax.tree_util.tree_map(lambda x: grow(x, materials), s.materials))
+    return s
+
+
+class Estimate(NamedTuple):
+    """Per-pixel sample statistics (flattened pixels, float64 on the host)."""
+
+    mean: np.ndarray  # (P, 3)
+    m2: np.ndarray  # (P, 3) Σ (x − mean)²
+    count: np.ndarray  # (P,) samples per pixel
+
+    def variance_of_mean(self):
+        """Sample variance / n: the variance of the pixel estimate (0 where n = 1)."""
+        n = self.count[:, None].astype(np.float64)
+        return np.where(n > 1, self.m2 / np.maximum(n * (n - 1), 1), 0.0)
+
+
+def estimate(integrator, scene, pixels, *, seed, first, count, width, height, params, grid=False,
+             lanes=LANES, progress=True, desc="render"):
+    """Estimates of the given pixels from samples first … first + count − 1, in tiles of
+    lanes × devices pixels (the last one padded)."""
+    from .render import run_tiles  # render imports this module's users lazily; no cycle at import
+
+    pixels = np.asarray(pixels, np.int32)
+    n_px = len(pixels)
+    if n_px == 0:
+        return Estimate(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64))
+    devices = jax.local_devices()
+    n_dev = len(devices)
+    per_device = int(lanes)  # the compiled shape: the same for every image, tiling and device count
+    fn = device_estimator(integrator)
+    scalars = (jnp.uint32(seed), jnp.int32(first), jnp.int32(count), jnp.int32(max(1, math.isqrt(count))),
+               jnp.bool_(grid), jnp.int32(width), jnp.int32(height), params)
+    on_device = replicate((scene, scalars), devices)
+
+    def tile(idx):
+        chunks = np.asarray(pixels)[np.asarray(idx)].reshape(n_dev, per_device)
+
+        def call(k):
+            scene_k, args = on_device[k]
+            return fn(scene_k, jax.device_put(chunks[k], SingleDeviceSharding(devices[k])), *args)
+
+        # every device's call is dispatched before any result is read back (JAX runs them
+        # asynchronously); from threads, so that the first tile's compilations overlap too
+        parts = list(pool.map(call, range(n_dev))) if pool else [call(0)]
+        return tuple(np.concatenate([np.asarray(p[k]) for p in parts]) for k in range(2))
+
+    with ThreadPoolExecutor(n_dev) if n_dev > 1 else contextlib.nullcontext() as pool:
+        mean, m2 = run_tiles(tile, n_px, per_device * n_dev, progress, desc=desc)
+    return Estimate(np.asarray(mean, np.float64), np.asarray(m2, np.float64), np.full(n_px, count, np.int64))
+
+
+def combine(a: Estimate, b: Estimate) -> Estimate:
+    """Pooled statistics of two sets of samples of the same pixels (Chan, Golub & LeVeque 1979)."""
+    n_a, n_b = a.count[:, None].astype(np.float64), b.count[:, None].astype(np.float64)
+    n = n_a + n_b
+    delta = b.mean - a.mean
+    mean = a.mean + delta * n_b / n
+    m2 = a.m2 + b.m2 + delta * delta * n_a * n_b / n
+    return Estimate(mean, m2, a.count + b.count)
+
+
+def boundary_pixels(est: Estimate, width, height):
+    """Pixels (flat indices) whose mean differs from a 4-neighbour's, relatively by more than
+    ADAPTIVE_CONTRAST and by more than ADAPTIVE_Z standard errors, in some channel."""
+    mean = est.mean.reshape(height, width, 3)
+    var = est.variance_of_mean().reshape(height, width, 3)
+    floor = 1e-3 * max(float(np.mean(np.abs(mean))), 1e-30)  # near-black neighbours are not edges
+    flag = np.zeros((height, width), bool)
+    for axis in (0, 1):
+        a = np.take(mean, range(0, mean.shape[axis] - 1), axis=axis)
+        b = np.take(mean, range(1, mean.shape[axis]), axis=axis)
+        va = np.take(var, range(0, var.shape[axis] - 1), axis=axis)
+        vb = np.take(var, range(1, var.shape[axis]), axis=axis)
+        diff = np.abs(a - b)
+        level = 0.5 * (np.abs(a) + np.abs(b)) + floor
+        edge = np.any((diff > ADAPTIVE_CONTRAST * level) & (diff > ADAPTIVE_Z * np.sqrt(va + vb)), axis=-1)
+        if axis == 0:
+            flag[:-1] |= edge
+            flag[1:] |= edge
+        else:
+            flag[:, :-1] |= edge
+            flag[:, 1:] |= edge
+    return np.flatnonzero(flag)
+
+
+def render_image(integrator, scene, *, spp, seed, width, height, sampler, params, lanes=LANES,
+                 progress=True, desc="render"):
+    """(rgb (H, W, 3) float32, variance of each pixel's mean (H, W, 3) float32 or None at 1 spp,
+    samples per pixel of the first pass) by the named pixel sampler."""
+    spp = int(DEFAULT_SPP if spp is None else spp)
+    sampler = check_sampler(sampler, spp)
+    if seed < 0 or seed >= 2 ** 32:
+        raise ValueError(f"seed must be in [0, 2³²), not {seed}")
+    pixels = np.arange(width * height, dtype=np.int32)
+    common = dict(seed=seed, width=width, height=height, params=params, lanes=lanes, progress=progress)
+    est = estimate(integrator, scene, pixels, first=0, count=spp, grid=sampler == "grid", desc=desc, **common)
+    if sampler == "adaptive":
+        extra = boundary_pixels(est, width, height)
+        more = estimate(integrator, scene, extra, first=spp, count=ADAPTIVE_EXTRA * spp,
+                        desc=f"{desc} (adaptive)", **common)
+        pooled = combine(Estimate(est.mean[extra], est.m2[extra], est.count[extra]), more)
+        mean, m2, count = est.mean.copy(), est.m2.copy(), est.count.copy()
+        mean[extra], m2[extra], count[extra] = pooled
+        est = Estimate(mean, m2, count)
+    rgb = est.mean.reshape(height, width, 3).astype(np.float32)
+    if not np.all(np.isfinite(rgb)):
+        raise FloatingPointError(f"{np.count_nonzero(~np.isfinite(rgb))} non-finite pixel values")
+    variance = None
+    if np.all(est.count > 1):
+        variance = est.variance_of_mean().reshape(height, width, 3).astype(np.float32)
+    return rgb, variance, spp

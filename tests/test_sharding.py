@@ -1,0 +1,83 @@
+"""Reproducible and shardable Monte Carlo images (reference/sharding.py): the same seed gives the same
+image bit for bit on one device and on four (XLA's host platform split into 4 devices, in a
+subprocess), whatever the tiling; another seed gives another image."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from gi_oracle.reference import sharding
+from gi_oracle.reference.path import integrator, PathOptions
+from gi_oracle.reference.render import render
+from gi_oracle.reference.scene import astype
+from gi_oracle.scenes import load_scene
+
+SCENE, W, H, SPP, LANES = "cornell_spheres", 20, 16, 2, 128  # mirror, glass, area and point light
+
+RENDER = textwrap.dedent("""
+    import json, sys
+    import jax, numpy as np
+    from gi_oracle.reference.render import render
+    from gi_oracle.scenes import load_scene
+    scene, w, h, spp, lanes, seed, out = json.loads(sys.argv[1])
+    r = render(load_scene(scene, w, h), "path", spp=spp, seed=seed, progress=False, lanes=lanes)
+    np.savez(out, rgb=r.rgb, variance=r.variance, devices=len(jax.local_devices()))
+""")
+
+
+def _render_in_subprocess(devices, seed, out, cache):
+    # JAX's persistent compilation cache lets the 4 devices share one compilation of the
+    # single-device program (reference.sharding compiles it once per device otherwise)
+    env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}", JAX_PLATFORMS="cpu",
+               JAX_COMPILATION_CACHE_DIR=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
+               JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+    args = json.dumps([SCENE, W, H, SPP, LANES, seed, str(out)])
+    done = subprocess.run([sys.executable, "-c", RENDER, args], env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return np.load(out)
+
+
+@pytest.mark.slow
+def test_same_image_bit_for_bit_on_one_and_four_devices(tmp_path):
+    four = _render_in_subprocess(4, seed=3, out=tmp_path / "four.npz", cache=tmp_path / "jax-cache")
+    assert int(four["devices"]) == 4
+    one = render(load_scene(SCENE, W, H), "path", spp=SPP, seed=3, progress=False, lanes=LANES)
+    assert np.array_equal(one.rgb, four["rgb"]), f"max |Δ| = {np.abs(one.rgb - four['rgb']).max():.3g}"
+    assert np.array_equal(one.variance, four["variance"])
+    other = render(load_scene(SCENE, W, H), "path", spp=SPP, seed=4, progress=False, lanes=LANES)
+    assert np.mean(other.rgb != one.rgb) > 0.5
+
+
+def test_a_pixel_does_not_depend_on_its_tile_or_lane():
+    """Pixels estimated in another order, so in other lanes and tiles: the same values, bit for bit."""
+    loaded = load_scene(SCENE, W, H)
+    s = astype(loaded.scene, np.float32)
+    integ = integrator(PathOptions(True, sharding.scene_traits(s)))
+    pixels = np.arange(W * H)
+    shuffled = np.random.default_rng(0).permutation(pixels)[: W * H - 37]  # another tiling, padding
+    common = dict(seed=5, first=0, count=SPP, width=W, height=H, params=(), lanes=LANES, progress=False)
+    a = sharding.estimate(integ, s, pixels, **common)
+    b = sharding.estimate(integ, s, shuffled, **common)
+    assert np.array_equal(a.mean[shuffled], b.mean) and np.array_equal(a.m2[shuffled], b.m2)
+    # later samples of the same pixels (the adaptive sampler's second pass) are other numbers
+    c = sharding.estimate(integ, s, pixels, **dict(common, first=SPP))
+    assert np.mean(c.mean != a.mean) > 0.5
+
+
+def test_pooled_statistics_equal_one_pass():
+    """combine() of two passes' Welford statistics equals the statistics of all samples at once."""
+    rng = np.random.default_rng(1)
+    x = rng.random((5, 12, 3))
+    def stats(v):
+        return sharding.Estimate(v.mean(axis=1), ((v - v.mean(axis=1, keepdims=True)) ** 2).sum(axis=1),
+                                 np.full(len(v), v.shape[1]))
+    pooled = sharding.combine(stats(x[:, :4]), stats(x[:, 4:]))
+    whole = stats(x)
+    np.testing.assert_allclose(pooled.mean, whole.mean, rtol=1e-12)
+    np.testing.assert_allclose(pooled.m2, whole.m2, rtol=1e-12)
+    np.testing.assert_allclose(whole.variance_of_mean(), x.var(axis=1, ddof=1) / 12, rtol=1e-12)
