@@ -225,7 +225,7 @@ def render_distribution(loaded, scene, *, spp=None, seed=0, width=None, height=N
     `lanes`: pixels per device and call, the compiled shape (see reference.sharding: the image is
     bit-identical for any device count and tiling at one `lanes`)."""
     if unknown:
-        raise ValueError(f"distribution: unknown option(s) {', '.join(sorted(unknown))}")
+        raise sharding.SamplingError(f"distribution: unknown option(s) {', '.join(sorted(unknown))}")
     width = int(width or loaded.width)
     height = int(height or loaded.height)
     options = DistributionOptions(Features(*(bool(f) for f in features)), sharding.scene_traits(scene))

@@ -286,7 +286,7 @@ def render_path(loaded, scene, *, spp=None, seed=0, width=None, height=None, sam
     bit-identical for any device count and tiling at one `lanes`).
     """
     if unknown:
-        raise ValueError(f"path: unknown option(s) {', '.join(sorted(unknown))}")
+        raise sharding.SamplingError(f"path: unknown option(s) {', '.join(sorted(unknown))}")
     width = int(width or loaded.width)
     height = int(height or loaded.height)
     options = PathOptions(bool(next_event), sharding.scene_traits(scene))

@@ -52,6 +52,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import SingleDeviceSharding
 
+from gi_oracle.errors import UsageError
+
 from .camera import primary_rays
 from .sampling import dimension_key, grid_offset, jittered_offset, pixel_key, square_to_concentric_disk, uniform_2d
 
@@ -67,6 +69,10 @@ ADAPTIVE_Z = 3.0  # ... and it must exceed the noise: |Δ| > 3 standard errors
 DIM_PIXEL, DIM_LENS, DIM_TIME = 0, 1, 2
 DIM_VERTEX = 8  # decisions of vertex v start at DIM_VERTEX + DIMS_PER_VERTEX·v
 DIMS_PER_VERTEX = 8
+
+
+class SamplingError(UsageError, ValueError):
+    """Unusable sampling options (spp, sampler, seed): exit 2 on the command line."""
 
 
 class Integrator(NamedTuple):
@@ -87,12 +93,12 @@ def check_sampler(sampler, spp):
     """The sampler's name, validated against spp (grid needs a square number of samples)."""
     sampler = sampler or DEFAULT_SAMPLER
     if sampler not in SAMPLERS:
-        raise ValueError(f"unknown sampler {sampler!r}; choose one of {', '.join(SAMPLERS)}")
+        raise SamplingError(f"unknown sampler {sampler!r}; choose one of {', '.join(SAMPLERS)}")
     if spp < 1:
-        raise ValueError(f"spp must be a positive integer, not {spp}")
+        raise SamplingError(f"spp must be a positive integer, not {spp}")
     if sampler == "grid" and math.isqrt(spp) ** 2 != spp:
         n = math.isqrt(spp)
-        raise ValueError(f"the grid sampler needs a square number of samples per pixel (n×n sub-pixel grid); "
+        raise SamplingError(f"the grid sampler needs a square number of samples per pixel (n×n sub-pixel grid); "
                          f"{spp} is not one: use {n * n} or {(n + 1) ** 2}, or --sampler jitter")
     return sampler
 
@@ -319,7 +325,7 @@ def render_image(integrator, scene, *, spp, seed, width, height, sampler, params
     spp = int(DEFAULT_SPP if spp is None else spp)
     sampler = check_sampler(sampler, spp)
     if seed < 0 or seed >= 2 ** 32:
-        raise ValueError(f"seed must be in [0, 2³²), not {seed}")
+        raise SamplingError(f"seed must be in [0, 2³²), not {seed}")
     pixels = np.arange(width * height, dtype=np.int32)
     common = dict(seed=seed, width=width, height=height, params=params, lanes=lanes, progress=progress)
     est = estimate(integrator, scene, pixels, first=0, count=spp, grid=sampler == "grid", desc=desc, **common)
