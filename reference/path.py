@@ -28,11 +28,15 @@ Direct light at every vertex with a Lambertian lobe (next-event estimation):
   a unidirectional tracer (no caustics from point lights), as in every such tracer.
 
 Russian roulette (unbiased): from bounce RR_MIN_BOUNCES on, a path survives with probability
-q = min(RR_MAX_SURVIVAL, max_c(β_c·η²)/RR_THRESHOLD) and its throughput β is divided by q; η² undoes
-the (n1/n2)² radiance scaling, so a path inside glass is not killed for it (pbrt-v3 §14.5.5). The
-survival probability never exceeds 0.97, so a path ends with probability 1 and is longer than
-k bounces with probability ≤ 0.97^(k−3): MAX_BOUNCES = 1024 is a safety cap on the while loop
-that a path reaches with probability < 1e-13 (it is not a depth limit of the estimator).
+q = min(1, max_c(β_c·η²)/RR_THRESHOLD) and its throughput β is divided by q: a path goes on at full
+weight while its throughput is above the threshold, and only the dim tail is played by chance
+(fewer bounces than always going on, far less variance than pbrt's q = min(1, max β) in bright
+enclosures). η² undoes the (n1/n2)² radiance scaling, so a path inside glass is not killed for it
+(pbrt-v3 §14.5.5). From bounce RR_CAPPED_BOUNCES on, q ≤ RR_MAX_SURVIVAL = 0.95 as well, so every
+path ends with probability 1 (even in a closed scene of albedo 1) and is still alive at bounce k
+with probability ≤ 0.95^(k−64): MAX_BOUNCES = 1024, the while loop's safety cap, is reached with
+probability < 1e-21. There is no depth limit (`max_depth` is the lecture's, for whitted and
+distribution).
 
 ε offsets as in contract §4: a ray leaves p + εN on the side it travels (p − εN when refracted);
 shadow rays stop ε before the light.
