@@ -53,7 +53,8 @@ def run(args):
             options["solver"] = args.solver
     result = render(loaded, args.method, spp=args.spp, seed=args.seed, precision=args.precision,
                     sampler=args.sampler, progress=not args.no_progress, **options)
-    write_image(out, result.rgb, variance=result.variance)
+    metadata = {"spp": result.spp, "method": args.method, "seed": args.seed} if out.suffix.lower() == ".exr" else None
+    write_image(out, result.rgb, variance=result.variance, metadata=metadata)
     h, w, _ = result.rgb.shape
     print(f"wrote {out} ({w}×{h}, {args.method}, {result.spp} spp)")
     return 0
