@@ -19,22 +19,10 @@ from gi_oracle.reference.path import render_path
 from gi_oracle.reference.scene import astype
 from gi_oracle.scenes import load_scene, scene_from_dict
 from gi_oracle.validators.statistics import sidak_alpha
+from test_furnace import quad  # one square-builder for the tests' scenes
 
 ALPHA = 0.01
 LANES = 256
-
-
-def quad(center, normal, size, material):
-    c, n = np.asarray(center, float), np.asarray(normal, float)
-    a = np.array([1.0, 0, 0]) if abs(n[0]) < 0.9 else np.array([0, 1.0, 0])
-    t = np.cross(n, a)
-    t /= np.linalg.norm(t)
-    b = np.cross(n, t)
-    h = size / 2
-    v = [c - h * t - h * b, c + h * t - h * b, c + h * t + h * b, c - h * t + h * b]
-    if np.dot(np.cross(v[1] - v[0], v[2] - v[0]), n) < 0:
-        v = v[::-1]
-    return {"type": "quad", "vertices": [[float(x) for x in p] for p in v], "material": material}
 
 
 def box_scene():
