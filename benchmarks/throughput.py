@@ -44,11 +44,9 @@ def scenes(n_triangles):
     v, f = bumpy_sphere(n_triangles, np.array([278.0, 200.0, 280.0]), 150.0)
     raw = json.loads(json.dumps(box.raw))
     raw["shapes"] = [s for s in raw["shapes"] if s.get("name") in ("floor", "ceiling", "back_wall", "light")]
-    loaded = scene_from_dict(raw, box.path)
     # append the mesh triangles directly (no file): same loader path as a mesh shape
     raw["shapes"] += [{"type": "triangle", "vertices": v[t].tolist(), "material": "white"} for t in f]
     mesh = scene_from_dict(raw, box.path)
-    del loaded
     return {"cornell_box": box, f"mesh_{len(f) // 1000}k": mesh}
 
 

@@ -12,6 +12,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from .bvh import LEAF_SIZE
 from .scene import Scene
 
 BRUTE_FORCE_MAX_TRIANGLES = 256  # above this, triangles are traversed through the BVH (below, testing all is cheaper)
@@ -238,8 +239,7 @@ def _closest_bvh(scene: Scene, o, d, shear, t_min, t_max, time, leaf_size, any_h
 def _closest_one(scene: Scene, o, d, t_min, t_max, time, any_hit):
     shear = ray_shear(d)
     if scene.tri_v0.shape[0] > BRUTE_FORCE_MAX_TRIANGLES:
-        leaf_size = int(scene.bvh.leaf_size) if hasattr(scene.bvh, "leaf_size") else 4
-        t_tri, k_tri, u, v = _closest_bvh(scene, o, d, shear, t_min, t_max, time, leaf_size, any_hit)
+        t_tri, k_tri, u, v = _closest_bvh(scene, o, d, shear, t_min, t_max, time, LEAF_SIZE, any_hit)
     else:
         t_tri, k_tri, u, v = _closest_brute(scene, o, d, shear, t_min, t_max, time)
     centers = _moved(scene.sphere_center, scene.sphere_velocity, time)

@@ -127,7 +127,6 @@ def validate(data, where="scene"):
 
 class _Builder:
     def __init__(self, data, path):
-        self.data = data
         self.path = path
         self.where = str(path) if path else "scene"
 
