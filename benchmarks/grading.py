@@ -45,8 +45,7 @@ from typing import Callable, Mapping
 import numpy as np
 from scipy import ndimage
 
-from gi_oracle.errors import UsageError
-from gi_oracle.images import Image, read_image, srgb_decode, srgb_encode
+from gi_oracle.images import Image, ImageError, read_image, srgb_decode, srgb_encode
 from gi_oracle.validators.image_tests import (block_bias_test, block_sums, high_pass, noise_ratio,
                                               pixel_z_test)
 
@@ -72,6 +71,10 @@ VARIANTS = ("no_shadows", "no_reflection", "no_refraction")
 _VARIANT_DIAGNOSIS = {"no_shadows": "missing_shadows", "no_reflection": "missing_reflection",
                       "no_refraction": "missing_refraction"}
 POINTS = {"resolution": 10, "finite": 10, "unbiased": 50, "no_systematic_defect": 15, "noise": 15}
+
+
+class GradingError(ValueError):
+    """Grading cannot go on: an unusable submission, reference or option; the message says which."""
 
 
 @dataclasses.dataclass
@@ -705,7 +708,7 @@ def reference_from_file(path, spp=None):
     """A reference image read from a file (EXR with optional variance channels and an `spp` attribute)."""
     image = read_image(path)
     if not np.all(np.isfinite(image.rgb)):
-        raise UsageError(f"{path}: the reference holds NaN or infinite pixels")
+        raise GradingError(f"{path}: the reference holds NaN or infinite pixels")
     spp = spp or image.metadata.get("spp") or image.metadata.get("gi_oracle.spp")
     return Reference(image.rgb, image.variance, int(spp) if spp else None, image.metadata.get("method"),
                      Path(path).name)
@@ -736,9 +739,9 @@ def scene_variants(scene, method, *, spp=None, seed=0, cache=None, provider=refe
 def grade(image, *, scene=None, method="whitted", reference=None, spp=None, seed=0, cache=None,
           options: GradeOptions = GradeOptions(), provider=reference_provider, label="") -> GradeResult:
     """Grade an image file against the oracle's render of `scene` by `method`, or against a
-    reference image file. Raises UsageError for an unreadable submission or reference."""
+    reference image file. Raises GradingError for an unreadable submission or reference."""
     if (scene is None) == (reference is None):
-        raise UsageError("give either a scene or a reference image")
+        raise GradingError("give either a scene or a reference image")
     submission = read_image(image) if not isinstance(image, Image) else image
     if reference is not None:
         ref = reference if isinstance(reference, Reference) else reference_from_file(reference, spp)

@@ -30,7 +30,6 @@ import zlib
 
 import numpy as np
 
-from .errors import UsageError
 
 __all__ = ["Image", "read_image", "write_image", "srgb_encode", "srgb_decode", "quantise_srgb"]
 
@@ -38,6 +37,10 @@ __all__ = ["Image", "read_image", "write_image", "srgb_encode", "srgb_decode", "
 # ---------------------------------------------------------------------------------------------
 # sRGB transfer function, IEC 61966-2-1:1999
 # ---------------------------------------------------------------------------------------------
+
+class ImageError(ValueError):
+    """An image file that cannot be read or written; the message names the file and what is wrong."""
+
 
 def srgb_encode(linear):
     """Linear → sRGB code value in [0, 1] (IEC 61966-2-1):
@@ -262,16 +265,16 @@ def _write_hdr(path, rgb):
 def read_image(path) -> Image:
     """Read an image file as linear radiance (see the module docstring for what is understood).
 
-    Raises UsageError naming the file and what is wrong with it."""
+    Raises ImageError naming the file and what is wrong with it."""
     path = os.fspath(path)
     if not os.path.exists(path):
-        raise UsageError(f"{path}: no such file")
+        raise ImageError(f"{path}: no such file")
     if os.path.isdir(path):
-        raise UsageError(f"{path}: is a folder, not an image")
+        raise ImageError(f"{path}: is a folder, not an image")
     with open(path, "rb") as f:
         head = f.read(16)
     if not head:
-        raise UsageError(f"{path}: empty file")
+        raise ImageError(f"{path}: empty file")
     try:
         if head[:4] == b"\x76\x2f\x31\x01":
             image = _read_exr(path)
@@ -285,13 +288,13 @@ def read_image(path) -> Image:
             image = _read_hdr(path)
         else:
             image = _read_pillow(path)
-    except UsageError:
+    except ImageError:
         raise
     except (ValueError, OSError, EOFError, struct.error, zlib.error, IndexError, KeyError, TypeError) as e:
-        raise UsageError(f"{path}: unreadable image ({type(e).__name__}: {e})") from e
+        raise ImageError(f"{path}: unreadable image ({type(e).__name__}: {e})") from e
     image = dataclasses.replace(image, path=path)
     if image.rgb.size == 0:
-        raise UsageError(f"{path}: the image has no pixels")
+        raise ImageError(f"{path}: the image has no pixels")
     return image
 
 
@@ -338,7 +341,7 @@ def _read_exr(path):
     try:
         f = OpenEXR.File(path, separate_channels=True)
     except Exception as e:  # OpenEXR raises a bare RuntimeError on damaged files
-        raise UsageError(f"{path}: not a readable OpenEXR file ({e})") from e
+        raise ImageError(f"{path}: not a readable OpenEXR file ({e})") from e
     with f:
         for part in f.parts:
             header = dict(part.header)  # the file clears its dicts when it closes
@@ -349,12 +352,12 @@ def _read_exr(path):
             if pixels:
                 break
         else:
-            raise UsageError(f"{path}: the EXR file has no flat image part (deep images are not supported)")
+            raise ImageError(f"{path}: the EXR file has no flat image part (deep images are not supported)")
         display = header.get("displayWindow")
         data = header.get("dataWindow")
     names = tuple(pixels)
     if any(s != (1, 1) for s in sampling.values()):
-        raise UsageError(f"{path}: subsampled EXR channels (luminance/chroma) are not supported: "
+        raise ImageError(f"{path}: subsampled EXR channels (luminance/chroma) are not supported: "
                          f"write full-resolution R, G, B")
 
     layers = {}
@@ -373,7 +376,7 @@ def _read_exr(path):
     elif len(names) == 1:
         layer, candidates = "", {"": {"Y": names[0]}}
     else:
-        raise UsageError(f"{path}: no R, G, B (or Y) channels among {list(names)}")
+        raise ImageError(f"{path}: no R, G, B (or Y) channels among {list(names)}")
     members = candidates[layer]
     rgb, used = _layer_rgb(pixels, members)
     first = pixels[used[0]]
@@ -435,11 +438,11 @@ def _header_tokens(data, count, path):
         while j < n and not data[j:j + 1].isspace() and data[j:j + 1] != b"#":
             j += 1
         if j == i:
-            raise UsageError(f"{path}: truncated header")
+            raise ImageError(f"{path}: truncated header")
         tokens.append(data[i:j].decode("ascii", "replace"))
         i = j
     if i >= n:
-        raise UsageError(f"{path}: no pixel data after the header")
+        raise ImageError(f"{path}: no pixel data after the header")
     return tokens, i + 1
 
 
@@ -449,14 +452,14 @@ def _read_pfm(path):
     try:
         w, h, scale = int(w), int(h), float(scale)
     except ValueError:
-        raise UsageError(f"{path}: bad PFM header (width {w!r}, height {h!r}, scale {scale!r})") from None
+        raise ImageError(f"{path}: bad PFM header (width {w!r}, height {h!r}, scale {scale!r})") from None
     if w <= 0 or h <= 0 or scale == 0 or not np.isfinite(scale):
-        raise UsageError(f"{path}: bad PFM header (width {w}, height {h}, scale {scale})")
+        raise ImageError(f"{path}: bad PFM header (width {w}, height {h}, scale {scale})")
     c = 3 if magic == "PF" else 1
     need = w * h * c * 4
     body = data[offset:]
     if len(body) < need:
-        raise UsageError(f"{path}: PFM data too short ({len(body)} bytes, {need} expected for {w}x{h}x{c})")
+        raise ImageError(f"{path}: PFM data too short ({len(body)} bytes, {need} expected for {w}x{h}x{c})")
     if len(body) > need and body[:1] == b"\n" and data[offset - 1:offset] == b"\r":
         body = body[1:]  # the header ended with "\r\n"
     a = np.frombuffer(body[:need], dtype="<f4" if scale < 0 else ">f4").reshape(h, w, c)[::-1]
@@ -471,29 +474,29 @@ def _read_pnm(path):
     data = open(path, "rb").read()
     magic = data[:2].decode("ascii")
     if magic in ("P1", "P4"):
-        raise UsageError(f"{path}: a 1-bit PBM bitmap holds no radiance")
+        raise ImageError(f"{path}: a 1-bit PBM bitmap holds no radiance")
     (magic, w, h, maxval), offset = _header_tokens(data, 4, path)
     try:
         w, h, maxval = int(w), int(h), int(maxval)
     except ValueError:
-        raise UsageError(f"{path}: bad {magic} header") from None
+        raise ImageError(f"{path}: bad {magic} header") from None
     if w <= 0 or h <= 0 or not 0 < maxval < 65536:
-        raise UsageError(f"{path}: bad {magic} header (width {w}, height {h}, maxval {maxval})")
+        raise ImageError(f"{path}: bad {magic} header (width {w}, height {h}, maxval {maxval})")
     c = 3 if magic in ("P3", "P6") else 1
     count = w * h * c
     if magic in ("P3", "P2"):
         values = data[offset:].split()
         if len(values) < count:
-            raise UsageError(f"{path}: {len(values)} values, {count} expected for {w}x{h}x{c}")
+            raise ImageError(f"{path}: {len(values)} values, {count} expected for {w}x{h}x{c}")
         a = np.array(values[:count], dtype=np.int64)
     else:
         width = 1 if maxval < 256 else 2
         body = data[offset:offset + count * width]
         if len(body) < count * width:
-            raise UsageError(f"{path}: pixel data too short ({len(body)} bytes, {count * width} expected)")
+            raise ImageError(f"{path}: pixel data too short ({len(body)} bytes, {count * width} expected)")
         a = np.frombuffer(body, dtype=np.uint8 if width == 1 else ">u2").astype(np.int64)
     if a.max(initial=0) > maxval or a.min(initial=0) < 0:
-        raise UsageError(f"{path}: values outside 0..{maxval}")
+        raise ImageError(f"{path}: values outside 0..{maxval}")
     a = a.reshape(h, w, c)
     bits = 8 if maxval < 256 else 16
     rgb = srgb_decode(a / maxval).astype(np.float32)
@@ -510,7 +513,7 @@ def _png_chunks(data, path):
         length, kind = struct.unpack(">I4s", data[i:i + 8])
         body = data[i + 8:i + 8 + length]
         if len(body) < length:
-            raise UsageError(f"{path}: PNG chunk {kind!r} truncated")
+            raise ImageError(f"{path}: PNG chunk {kind!r} truncated")
         yield kind, body
         if kind == b"IEND":
             return
@@ -521,7 +524,7 @@ def _png_unfilter(raw, h, stride, bpp):
     """Undo PNG's per-scanline filters (None, Sub, Up, Average, Paeth), PNG spec §9."""
     rows = np.frombuffer(raw, np.uint8)[:h * (stride + 1)]
     if rows.size < h * (stride + 1):
-        raise UsageError("PNG image data too short")
+        raise ImageError("PNG image data too short")
     rows = rows.reshape(h, stride + 1)
     out = np.zeros((h, stride), np.uint8)
     prev = np.zeros(stride, np.uint8)
@@ -548,7 +551,7 @@ def _png_unfilter(raw, h, stride, bpp):
                     cur[k] = (cur[k] + (a if pa <= pb and pa <= pc else b if pb <= pc else c)) & 255
             cur = np.frombuffer(bytes(cur), np.uint8)
         else:
-            raise UsageError(f"PNG scanline {j} has unknown filter type {kind}")
+            raise ImageError(f"PNG scanline {j} has unknown filter type {kind}")
         out[j] = cur
         prev = out[j]
     return out
@@ -558,7 +561,7 @@ def _read_png(path):
     data = open(path, "rb").read()
     chunks = list(_png_chunks(data, path))
     if not chunks or chunks[0][0] != b"IHDR":
-        raise UsageError(f"{path}: PNG without an IHDR chunk")
+        raise ImageError(f"{path}: PNG without an IHDR chunk")
     w, h, depth, colour_type, _, _, interlace = struct.unpack(">IIBBBBB", chunks[0][1][:13])
     kinds = {k for k, _ in chunks}
     encoding = "srgb"
@@ -567,15 +570,15 @@ def _read_png(path):
         encoding = "linear"  # gAMA 1.0: the file says its values are linear
     if depth == 16 and colour_type in (0, 2, 4, 6):
         if interlace:
-            raise UsageError(f"{path}: interlaced 16-bit PNG is not supported: write it without interlacing")
+            raise ImageError(f"{path}: interlaced 16-bit PNG is not supported: write it without interlacing")
         if b"IDAT" not in kinds:
-            raise UsageError(f"{path}: PNG without image data")
+            raise ImageError(f"{path}: PNG without image data")
         c = {0: 1, 2: 3, 4: 2, 6: 4}[colour_type]
         raw = zlib.decompress(b"".join(b for k, b in chunks if k == b"IDAT"))
         try:
             rows = _png_unfilter(raw, h, w * c * 2, c * 2)
-        except UsageError as e:
-            raise UsageError(f"{path}: {e}") from None
+        except ImageError as e:
+            raise ImageError(f"{path}: {e}") from None
         a = rows.view(">u2").reshape(h, w, c).astype(np.float64) / 65535.0
         bits = 16
     else:
@@ -611,27 +614,27 @@ def _rle_scanline(data, pos, width, path):
     Returns (pixels (width, 4) uint8, new position)."""
     head = data[pos:pos + 4]
     if len(head) < 4:
-        raise UsageError(f"{path}: Radiance data truncated")
+        raise ImageError(f"{path}: Radiance data truncated")
     if 8 <= width < 32768 and head[0] == 2 and head[1] == 2 and not head[2] & 0x80:
         if (head[2] << 8 | head[3]) != width:
-            raise UsageError(f"{path}: Radiance scanline length {head[2] << 8 | head[3]} is not the width {width}")
+            raise ImageError(f"{path}: Radiance scanline length {head[2] << 8 | head[3]} is not the width {width}")
         pos += 4
         line = np.empty((4, width), np.uint8)
         for k in range(4):
             x = 0
             while x < width:
                 if pos >= len(data):
-                    raise UsageError(f"{path}: Radiance data truncated")
+                    raise ImageError(f"{path}: Radiance data truncated")
                 count = data[pos]
                 if count > 128:
                     count -= 128
                     if x + count > width:
-                        raise UsageError(f"{path}: bad Radiance run length")
+                        raise ImageError(f"{path}: bad Radiance run length")
                     line[k, x:x + count] = data[pos + 1]
                     pos += 2
                 else:
                     if count == 0 or x + count > width or pos + 1 + count > len(data):
-                        raise UsageError(f"{path}: bad Radiance run length")
+                        raise ImageError(f"{path}: bad Radiance run length")
                     line[k, x:x + count] = np.frombuffer(data, np.uint8, count, pos + 1)
                     pos += 1 + count
                 x += count
@@ -642,12 +645,12 @@ def _rle_scanline(data, pos, width, path):
     while x < width:
         px = data[pos:pos + 4]
         if len(px) < 4:
-            raise UsageError(f"{path}: Radiance data truncated")
+            raise ImageError(f"{path}: Radiance data truncated")
         pos += 4
         if px[0] == 1 and px[1] == 1 and px[2] == 1 and x > 0:
             n = px[3] << shift
             if x + n > width:
-                raise UsageError(f"{path}: bad Radiance run length")
+                raise ImageError(f"{path}: bad Radiance run length")
             line[x:x + n] = line[x - 1]
             x += n
             shift += 8
@@ -662,9 +665,9 @@ def _read_hdr(path):
     data = open(path, "rb").read()
     end = data.find(b"\n\n")
     if not (data.startswith(b"#?RADIANCE") or data.startswith(b"#?RGBE")) and end < 0:
-        raise UsageError(f"{path}: not a Radiance picture")
+        raise ImageError(f"{path}: not a Radiance picture")
     if end < 0:
-        raise UsageError(f"{path}: Radiance header never ends (no blank line)")
+        raise ImageError(f"{path}: Radiance header never ends (no blank line)")
     header = data[:end].decode("ascii", "replace").splitlines()
     exposure, fmt = 1.0, "32-bit_rle_rgbe"
     colorcorr = np.ones(3)
@@ -679,13 +682,13 @@ def _read_hdr(path):
             elif key == "COLORCORR":
                 colorcorr *= np.array([float(v) for v in value.split()[:3]])
         except ValueError:
-            raise UsageError(f"{path}: bad header line {line!r}") from None
+            raise ImageError(f"{path}: bad header line {line!r}") from None
     if fmt not in ("32-bit_rle_rgbe", "32-bit_rle_xyze"):
-        raise UsageError(f"{path}: unknown Radiance FORMAT {fmt!r}")
+        raise ImageError(f"{path}: unknown Radiance FORMAT {fmt!r}")
     nl = data.find(b"\n", end + 2)
     m = _RESOLUTION.fullmatch(data[end + 2:nl].strip()) if nl > 0 else None
     if not m or m.group(2) == m.group(5):
-        raise UsageError(f"{path}: bad Radiance resolution line {data[end + 2:nl][:40]!r}")
+        raise ImageError(f"{path}: bad Radiance resolution line {data[end + 2:nl][:40]!r}")
     s1, a1, n1, s2, a2, n2 = m.groups()
     n1, n2 = int(n1), int(n2)
     pos = nl + 1
@@ -720,7 +723,7 @@ def _read_pillow(path):
     try:
         im = PILImage.open(path)
     except UnidentifiedImageError:
-        raise UsageError(f"{path}: not an image format gi-oracle reads "
+        raise ImageError(f"{path}: not an image format gi-oracle reads "
                          f"(EXR, PFM, PNG, PPM, Radiance HDR, or one Pillow knows)") from None
     with im:
         im.load()

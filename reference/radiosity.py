@@ -394,9 +394,9 @@ def unoccluded_form_factors(src: PatchArrays, dst: PatchArrays, n_src, n_dst, fr
 def _bar(progress, total, desc):
     if not progress or total <= 1:
         return None
-    from tqdm import tqdm
+    from gi_oracle.progress import progress as progress_bar
 
-    return tqdm(total=total, desc=desc, leave=False)
+    return progress_bar(total=total, desc=desc)
 
 
 # --- visibility by shadow rays ------------------------------------------------------------------

@@ -266,9 +266,9 @@ def _view_pixels(args, pixels, width, height, shading, grid, key, progress):
     starts = range(0, n, tile)
     bar = None
     if progress and len(starts) > 1:
-        from tqdm import tqdm
+        from gi_oracle.progress import progress as progress_bar
 
-        bar = tqdm(total=n, desc="radiosity view", unit="px", unit_scale=True, leave=False)
+        bar = progress_bar(total=n, desc="radiosity view", unit="px", unit_scale=True)
     dtype = args[0].tri_v0.dtype
     for c, s in enumerate(starts):
         px = pixels[np.minimum(np.arange(s, s + tile), n - 1)]

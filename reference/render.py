@@ -51,20 +51,16 @@ def run_tiles(fn, n_pixels, tile, progress=True, desc="render"):
     """Call fn(pixel_indices) over the image in tiles; returns the concatenated (n_pixels, ...) NumPy result."""
     n_tiles = math.ceil(n_pixels / tile)
     out = []
-    bar = None
-    if progress and n_tiles > 1:
-        from tqdm import tqdm
+    from gi_oracle.progress import progress as progress_bar
 
-        bar = tqdm(total=n_pixels, desc=desc, unit="px", unit_scale=True, leave=False)
+    bar = progress_bar(total=n_pixels, desc=desc, unit="px", unit_scale=True, enabled=progress and n_tiles > 1)
     for t in range(n_tiles):
         idx = np.arange(t * tile, (t + 1) * tile, dtype=np.int32)
         idx = np.minimum(idx, n_pixels - 1)  # padding repeats the last pixel
         res = jax.device_get(fn(jnp.asarray(idx)))
         out.append(jax.tree_util.tree_map(lambda x: np.asarray(x), res))
-        if bar is not None:
-            bar.update(min(tile, n_pixels - t * tile))
-    if bar is not None:
-        bar.close()
+        bar.update(min(tile, n_pixels - t * tile))
+    bar.close()
     return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs)[:n_pixels], *out)
 
 

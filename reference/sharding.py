@@ -52,7 +52,6 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import SingleDeviceSharding
 
-from gi_oracle.errors import UsageError
 
 from .camera import primary_rays
 from .sampling import dimension_key, grid_offset, jittered_offset, pixel_key, square_to_concentric_disk, uniform_2d
@@ -71,8 +70,8 @@ DIM_VERTEX = 8  # decisions of vertex v start at DIM_VERTEX + DIMS_PER_VERTEX·v
 DIMS_PER_VERTEX = 8
 
 
-class SamplingError(UsageError, ValueError):
-    """Unusable sampling options (spp, sampler, seed): exit 2 on the command line."""
+class SamplingError(ValueError):
+    """Unusable sampling options (spp, sampler, seed)."""
 
 
 class Integrator(NamedTuple):

@@ -16,7 +16,6 @@ from typing import NamedTuple
 
 import numpy as np
 
-from gi_oracle.errors import UsageError
 from gi_oracle.reference import bvh as bvh_builder
 from gi_oracle.reference.intersection import BRUTE_FORCE_MAX_TRIANGLES
 from gi_oracle.reference.scene import (BVH, Camera, Emitters, Materials, PointLights, Scene)
@@ -30,7 +29,7 @@ QUAD_PLANARITY_TOLERANCE = 0.01  # distance of the 4th vertex from the plane, re
 EPSILON_SCALE = 1e-4  # ε = 1e-4 × the diagonal of the scene's bounding box (contract §4)
 
 
-class SceneError(UsageError):
+class SceneError(ValueError):
     """A scene file that cannot be used; the message names the file and the field."""
 
 

@@ -11,10 +11,9 @@ import re
 import numpy as np
 import pytest
 
-from gi_oracle import cmd_grade
+from gi_oracle.cli import errors, grade as cmd_grade
 from gi_oracle.benchmarks import reports
 from gi_oracle.benchmarks.grading import GradeOptions, Reference, compare
-from gi_oracle.errors import UsageError
 from gi_oracle.images import write_image
 from test_grading import REF_SPP, mc, per_sample_variance, synthetic_image
 
@@ -109,8 +108,11 @@ def grade_cli(*argv):
     cmd_grade.add_arguments(parser)
     try:
         return cmd_grade.run(parser.parse_args([str(a) for a in argv]))
-    except UsageError:
-        return 2
+    except Exception as e:
+        code = errors.exit_code(e)
+        if code is None:
+            raise
+        return code
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,7 @@ import zlib
 import numpy as np
 import pytest
 
-from gi_oracle.errors import UsageError
+from gi_oracle.images import ImageError
 from gi_oracle.images import quantise_srgb, read_image, srgb_decode, srgb_encode, write_image
 
 
@@ -304,15 +304,15 @@ def test_hdr_exposure_is_divided_out(tmp_path):
 ])
 def test_bad_files_raise_usage_error_naming_the_file(tmp_path, name, content, words):
     (tmp_path / name).write_bytes(content)
-    with pytest.raises(UsageError) as e:
+    with pytest.raises(ImageError) as e:
         read_image(tmp_path / name)
     assert name in str(e.value) and words in str(e.value)
 
 
 def test_missing_file_and_folder(tmp_path):
-    with pytest.raises(UsageError, match="no such file"):
+    with pytest.raises(ImageError, match="no such file"):
         read_image(tmp_path / "absent.exr")
-    with pytest.raises(UsageError, match="folder"):
+    with pytest.raises(ImageError, match="folder"):
         read_image(tmp_path)
 
 

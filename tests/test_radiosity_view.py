@@ -123,7 +123,7 @@ def test_cli_unusable_input_exits_2(furnace_file, args, message, capsys):
 
 
 def test_cli_pass_shots_grow_geometrically():
-    from gi_oracle.cmd_radiosity import pass_shots
+    from gi_oracle.cli.radiosity import pass_shots
 
     assert pass_shots(4, 1000, 4) == [4, 12, 28, 60]
 

@@ -13,8 +13,7 @@ import sys
 import numpy as np
 import pytest
 
-from gi_oracle import cmd_tree, tree_view
-from gi_oracle.errors import UsageError
+from gi_oracle.cli import errors, tree as cmd_tree, tree_view
 from scene_references import SIZE, oracle_render
 
 # pixels at SIZE (64×48) chosen with the independent tracer for the trees they hold
@@ -40,9 +39,12 @@ def tree(argv):
     args = parser.parse_args(argv)
     try:
         return cmd_tree.run(args)
-    except UsageError as e:
+    except Exception as e:
+        code = errors.exit_code(e)
+        if code is None:
+            raise
         print(f"gi-oracle tree: {e}", file=sys.stderr)
-        return e.exit_code
+        return code
 
 
 def _close(a, b, rtol=RTOL):

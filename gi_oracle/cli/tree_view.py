@@ -86,7 +86,7 @@ def trace_pixel(loaded, i, j, precision="float32", features=None):
 
 
 def check_pixel(loaded, i, j):
-    from gi_oracle.errors import UsageError
+    from gi_oracle.cli.errors import UsageError
 
     if not (0 <= i < loaded.width and 0 <= j < loaded.height):
         raise UsageError(f"--pixel {i} {j} lies outside the {loaded.width}×{loaded.height} image "

@@ -56,7 +56,7 @@ def run(args):
     if args.show and not _has_display():
         raise UsageError("--show needs a display (none found: DISPLAY is not set); write a PNG with -o instead")
 
-    from gi_oracle import tree_view
+    from gi_oracle.cli import tree_view
     from gi_oracle.scenes import load_scene
 
     loaded = load_scene(args.scene, width=args.width, height=args.height)

@@ -73,7 +73,7 @@ def _reference(args, grading):
 def _grade_single(args, options, grading, reports):
     from gi_oracle.images import read_image
 
-    submission = read_image(args.image)  # unreadable → UsageError, before any rendering
+    submission = read_image(args.image)  # unreadable → ImageError (exit 2), before any rendering
     ref, variants = _reference(args, grading)
     result = grading.compare(submission, ref, variants=variants, options=options, label=args.image)
     title = f"gi-oracle grade: {Path(args.image).name} against {ref.label}"
@@ -123,7 +123,7 @@ def _grade_class(args, options, grading, reports):
     import tempfile
 
     import numpy as np
-    from tqdm import tqdm
+    from gi_oracle.progress import progress
 
     folder = Path(args.class_folder)
     out = Path(args.out) if args.out else folder.resolve().parent / f"{folder.resolve().name}-grades"
@@ -145,7 +145,7 @@ def _grade_class(args, options, grading, reports):
                   dataclasses.asdict(options), str(out)) for student, path, problem in students]
         jobs = max(1, min(args.jobs or os.cpu_count() or 1, len(tasks)))
         rows = []
-        bar = tqdm(total=len(tasks), desc="grading", unit="student")
+        bar = progress(total=len(tasks), desc="grading", unit="student")
         if jobs == 1:
             for task in tasks:
                 rows.append(grade_student(task))
@@ -181,7 +181,7 @@ def grade_student(task):
     try:
         result = grading.compare(grading.read_image(path), ref, variants=variants or None,
                                  options=grading.GradeOptions(**options), label=student)
-    except UsageError as e:
+    except (grading.ImageError, grading.GradingError) as e:
         return reports.csv_row(student, path, None, str(e))
     except Exception as e:  # one broken submission must not stop the class
         return reports.csv_row(student, path, None, f"internal error: {type(e).__name__}: {e}")

@@ -2,7 +2,7 @@
 
 Exit codes: 0 success, 1 a check failed, 2 unusable input. Every error is one message on stderr,
 never a traceback (set GI_ORACLE_DEBUG=1 to see one). Each subcommand lives in its own module
-`gi_oracle.cmd_<name>` with `add_arguments(parser)` and `run(args) -> int`; heavy imports (JAX,
+`gi_oracle.cli.<name>` with `add_arguments(parser)` and `run(args) -> int`; heavy imports (JAX,
 pyvista) happen inside `run`, so `gi-oracle --help` is instant.
 """
 
@@ -11,7 +11,7 @@ import importlib
 import os
 import sys
 
-from .errors import CheckFailed, UsageError
+from .errors import exit_code
 
 COMMANDS = {
     "render": "render a scene to an image (EXR, PNG, PFM, PPM)",
@@ -33,13 +33,13 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser():
     parser = _Parser(prog="gi-oracle", description="A verified reference renderer for global illumination.")
-    from . import __version__
+    from gi_oracle import __version__
 
     parser.add_argument("--version", action="version", version=f"gi-oracle {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     for name, help_text in COMMANDS.items():
-        module = importlib.import_module(f"gi_oracle.cmd_{name}")
+        module = importlib.import_module(f"gi_oracle.cli.{name}")
         p = sub.add_parser(name, help=help_text, description=help_text)
         module.add_arguments(p)
         p.set_defaults(_run=module.run)
@@ -52,13 +52,14 @@ def main(argv=None) -> int:
     try:
         code = args._run(args)
         return int(code or 0)
-    except (UsageError, CheckFailed) as e:
-        print(f"gi-oracle {args.command}: {e}", file=sys.stderr)
-        return e.exit_code
     except KeyboardInterrupt:
         print("gi-oracle: interrupted", file=sys.stderr)
         return 130
     except Exception as e:  # an internal error is still one line, never a traceback
+        code = exit_code(e)
+        if code is not None:
+            print(f"gi-oracle {args.command}: {e}", file=sys.stderr)
+            return code
         if os.environ.get("GI_ORACLE_DEBUG"):
             raise
         print(f"gi-oracle {args.command}: internal error: {type(e).__name__}: {e} "
