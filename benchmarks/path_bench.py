@@ -2,7 +2,7 @@
 
     python -m gi_oracle.benchmarks.path_bench [--spp 4] [--size 256] [--lanes 1024] [--scene cornell_box]
 
-A script, not a test. Compile time is that of one single-device program (reference.sharding:
+A script, not a test. Compile time is that of one single-device program (reference.estimator:
 every device runs it on LANES pixels per call); samples/s counts camera samples (paths), after
 compilation, over all local devices.
 """
@@ -23,15 +23,15 @@ def main(argv=None):
     parser.add_argument("--lanes", type=int, default=None)
     args = parser.parse_args(argv)
 
-    from gi_oracle.reference import path, sharding
+    from gi_oracle.reference import estimator, path
     from gi_oracle.reference.scene import astype
     from gi_oracle.scenes import load_scene
 
-    lanes = args.lanes or sharding.LANES
+    lanes = args.lanes or estimator.LANES
     loaded = load_scene(args.scene, args.size, args.size)
     scene = astype(loaded.scene, jnp.float32)
-    integ = path.integrator(path.PathOptions(True, sharding.scene_traits(scene)))
-    fn = sharding.device_estimator(integ)
+    integ = path.integrator(path.PathOptions(True, estimator.scene_traits(scene)))
+    fn = estimator.device_estimator(integ)
     scalars = (jnp.uint32(0), jnp.int32(0), jnp.int32(args.spp), jnp.int32(1), jnp.bool_(False),
                jnp.int32(args.size), jnp.int32(args.size), ())
     t0 = time.perf_counter()
@@ -39,7 +39,7 @@ def main(argv=None):
     compile_s = time.perf_counter() - t0
 
     # the render itself (first the device's compile cache is filled by the same call shape)
-    sharding.estimate(integ, scene, np.arange(lanes), seed=0, first=0, count=1, width=args.size,
+    estimator.estimate(integ, scene, np.arange(lanes), seed=0, first=0, count=1, width=args.size,
                       height=args.size, params=(), lanes=lanes, progress=False)
     t0 = time.perf_counter()
     result = path.render_path(loaded, scene, spp=args.spp, seed=1, lanes=lanes, progress=False)

@@ -3,7 +3,7 @@
 Each sample of a pixel is a random ray tree of the whitted model (reference.whitted), with every
 integral the model leaves implicit sampled at random:
 
-- the pixel area: a sub-pixel position by the chosen sampler (anti-aliasing, reference.sharding);
+- the pixel area: a sub-pixel position by the chosen sampler (anti-aliasing, reference.estimator);
 - the lens: a point of the thin lens of radius `aperture_radius`, aimed at the point of the ray
   through the pixel on the plane at `focus_distance` (depth of field, reference.camera);
 - the shutter: a time uniform in [open, close]; every primitive moves by velocity × time
@@ -40,11 +40,11 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import sharding
+from . import estimator
 from .illumination import light_term
 from .intersection import closest_hit, occluded, surface_at
 from .optics import normalize, reflect, refract
-from .render import RenderResult
+from .film import RenderResult
 from .sampling import sample_phong_lobe, sample_triangle_light, uniform_2d
 from .whitted import Features
 
@@ -86,8 +86,8 @@ def area_light_sample(scene, key, level, p, time):
     (position (N, 3), intensity (N, 3)) with I = Le·A·max(0, n_y·(−L))/pmf (zero without emitters)."""
     em = scene.emitters
     dtype = p.dtype
-    u_pick = uniform_2d(sharding.vertex_key(key, level, 0), dtype)
-    u_point = uniform_2d(sharding.vertex_key(key, level, 1), dtype)
+    u_pick = uniform_2d(estimator.vertex_key(key, level, 0), dtype)
+    u_point = uniform_2d(estimator.vertex_key(key, level, 1), dtype)
     e = jnp.clip(jnp.searchsorted(em.cdf, u_pick[:, 0], side="right"), 0, em.cdf.shape[0] - 1)
     tri = em.triangle[e]
     shift = scene.tri_velocity[tri] * time[:, None]
@@ -151,7 +151,7 @@ def local_colour(options, scene, key, level, p, n, d, m, front, time):
 
 class DistributionOptions(NamedTuple):
     features: Features = Features()
-    traits: sharding.SceneTraits = sharding.SceneTraits()  # what the code must handle
+    traits: estimator.SceneTraits = estimator.SceneTraits()  # what the code must handle
 
 
 def advance(options: DistributionOptions, scene, st: TreeState, key, params: DistributionParams):
@@ -190,8 +190,8 @@ def advance(options: DistributionOptions, scene, st: TreeState, key, params: Dis
     s_r = jnp.where(spawn_r, jnp.sum(jnp.maximum(kr, 0.0), -1), 0.0)
     s_t = jnp.where(spawn_t, jnp.sum(jnp.maximum(kt, 0.0), -1), 0.0)
     s = s_r + s_t
-    u_branch = uniform_2d(sharding.vertex_key(key, level, 2), dtype)
-    u_lobe = uniform_2d(sharding.vertex_key(key, level, 3), dtype)
+    u_branch = uniform_2d(estimator.vertex_key(key, level, 2), dtype)
+    u_lobe = uniform_2d(estimator.vertex_key(key, level, 3), dtype)
     reflected = spawn_r & ((u_branch[:, 0] * s < s_r) | ~spawn_t)
     axis = jnp.where(reflected[:, None], r_dir, t_dir)
     g = mats.glossiness[m]
@@ -213,24 +213,24 @@ def advance(options: DistributionOptions, scene, st: TreeState, key, params: Dis
 
 
 @functools.lru_cache(maxsize=None)
-def integrator(options: DistributionOptions = DistributionOptions()) -> sharding.Integrator:
-    """Distribution ray tracing as a `sharding.Integrator` (one object per options: compiled once)."""
-    return sharding.Integrator(begin, functools.partial(advance, options))
+def integrator(options: DistributionOptions = DistributionOptions()) -> estimator.Integrator:
+    """Distribution ray tracing as a `estimator.Integrator` (one object per options: compiled once)."""
+    return estimator.Integrator(begin, functools.partial(advance, options))
 
 
 def render_distribution(loaded, scene, *, spp=None, seed=0, width=None, height=None, features=Features(),
-                        sampler=None, progress=True, lanes=sharding.LANES, **unknown):
+                        sampler=None, progress=True, lanes=estimator.LANES, **unknown):
     """Distribution-ray-traced image of a LoadedScene: RenderResult with the variance of each pixel's mean.
 
-    `lanes`: pixels per device and call, the compiled shape (see reference.sharding: the image is
+    `lanes`: pixels per device and call, the compiled shape (see reference.estimator: the image is
     bit-identical for any device count and tiling at one `lanes`)."""
     if unknown:
-        raise sharding.SamplingError(f"distribution: unknown option(s) {', '.join(sorted(unknown))}")
+        raise estimator.SamplingError(f"distribution: unknown option(s) {', '.join(sorted(unknown))}")
     width = int(width or loaded.width)
     height = int(height or loaded.height)
-    options = DistributionOptions(Features(*(bool(f) for f in features)), sharding.scene_traits(scene))
+    options = DistributionOptions(Features(*(bool(f) for f in features)), estimator.scene_traits(scene))
     params = DistributionParams(jnp.int32(loaded.max_depth))
-    rgb, variance, spp = sharding.render_image(
+    rgb, variance, spp = estimator.render_image(
         integrator(options), scene, spp=spp, seed=seed, width=width, height=height, sampler=sampler,
         params=params, lanes=lanes, progress=progress, desc="distribution")
     return RenderResult(rgb, variance, "distribution", spp)

@@ -48,10 +48,10 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import sharding
+from . import estimator
 from .intersection import closest_hit, occluded, surface_at
 from .optics import fresnel_dielectric, normalize, reflect, refract
-from .render import RenderResult
+from .film import RenderResult
 from .sampling import sample_cosine_hemisphere, sample_triangle, uniform_2d
 
 RR_MIN_BOUNCES = 3
@@ -78,7 +78,7 @@ class PathState(NamedTuple):
 
 class PathOptions(NamedTuple):
     next_event: bool = True  # False: BSDF sampling only (emitters found by hitting them)
-    traits: sharding.SceneTraits = sharding.SceneTraits()  # what the code must handle
+    traits: estimator.SceneTraits = estimator.SceneTraits()  # what the code must handle
 
 
 def _dot(a, b):
@@ -111,7 +111,7 @@ def _moved_triangle(scene, k, time):
     return scene.tri_v0[k] + shift, scene.tri_v1[k] + shift, scene.tri_v2[k] + shift
 
 
-def direct_light(scene, key, bounce, x, n, f, p_diffuse, time, mis: bool, traits: sharding.SceneTraits):
+def direct_light(scene, key, bounce, x, n, f, p_diffuse, time, mis: bool, traits: estimator.SceneTraits):
     """Next-event estimate of the light reflected by the Lambertian lobe f = albedo/π at x (n faces
     the incoming ray): one emitter-triangle sample + every point light. Geometry (L, d, cos θ) is
     measured from x; the shadow rays leave x + εN aimed at the light and stop ε short of it.
@@ -124,8 +124,8 @@ def direct_light(scene, key, bounce, x, n, f, p_diffuse, time, mis: bool, traits
         return jnp.zeros_like(x)
     if time is None:
         time = jnp.zeros(x.shape[:1], dtype)
-    u_pick = uniform_2d(sharding.vertex_key(key, bounce, 0), dtype)
-    u_point = uniform_2d(sharding.vertex_key(key, bounce, 1), dtype)
+    u_pick = uniform_2d(estimator.vertex_key(key, bounce, 0), dtype)
+    u_point = uniform_2d(estimator.vertex_key(key, bounce, 1), dtype)
     # emitter triangle by its cdf, then a uniform point on it
     e = jnp.clip(jnp.searchsorted(em.cdf, u_pick[:, 0], side="right"), 0, em.cdf.shape[0] - 1)
     tri = em.triangle[e]
@@ -226,9 +226,9 @@ def advance(options: PathOptions, scene, st: PathState, key, params):
         radiance = radiance + jnp.where((found & (w_d > 0))[:, None], st.throughput * direct, 0.0)
 
     # next direction
-    u_lobe = uniform_2d(sharding.vertex_key(key, st.bounce, 2), dtype)
-    u_dir = uniform_2d(sharding.vertex_key(key, st.bounce, 3), dtype)
-    u_rr = uniform_2d(sharding.vertex_key(key, st.bounce, 4), dtype)[:, 0]
+    u_lobe = uniform_2d(estimator.vertex_key(key, st.bounce, 2), dtype)
+    u_dir = uniform_2d(estimator.vertex_key(key, st.bounce, 3), dtype)
+    u_rr = uniform_2d(estimator.vertex_key(key, st.bounce, 4), dtype)[:, 0]
     c = u_lobe[:, 0] * total
     # (rounding of u·total must never pick a lobe of zero weight)
     is_d = (c < w_d) | ((w_m == 0) & (w_t == 0))
@@ -276,25 +276,25 @@ def advance(options: PathOptions, scene, st: PathState, key, params):
 
 
 @functools.lru_cache(maxsize=None)
-def integrator(options: PathOptions = PathOptions()) -> sharding.Integrator:
-    """The path tracer as a `sharding.Integrator` (one object per options, so it compiles once)."""
-    return sharding.Integrator(begin, functools.partial(advance, options))
+def integrator(options: PathOptions = PathOptions()) -> estimator.Integrator:
+    """The path tracer as a `estimator.Integrator` (one object per options, so it compiles once)."""
+    return estimator.Integrator(begin, functools.partial(advance, options))
 
 
 def render_path(loaded, scene, *, spp=None, seed=0, width=None, height=None, sampler=None, progress=True,
-                next_event=True, lanes=sharding.LANES, **unknown):
+                next_event=True, lanes=estimator.LANES, **unknown):
     """Path-traced radiance of a LoadedScene: RenderResult with the variance of each pixel's mean.
 
     `next_event=False` traces BSDF sampling only (an independent estimator of the same image).
-    `lanes`: pixels per device and call, the compiled shape (see reference.sharding: the image is
+    `lanes`: pixels per device and call, the compiled shape (see reference.estimator: the image is
     bit-identical for any device count and tiling at one `lanes`).
     """
     if unknown:
-        raise sharding.SamplingError(f"path: unknown option(s) {', '.join(sorted(unknown))}")
+        raise estimator.SamplingError(f"path: unknown option(s) {', '.join(sorted(unknown))}")
     width = int(width or loaded.width)
     height = int(height or loaded.height)
-    options = PathOptions(bool(next_event), sharding.scene_traits(scene))
-    rgb, variance, spp = sharding.render_image(
+    options = PathOptions(bool(next_event), estimator.scene_traits(scene))
+    rgb, variance, spp = estimator.render_image(
         integrator(options), scene, spp=spp, seed=seed, width=width, height=height,
         sampler=sampler, params=(), lanes=lanes, progress=progress, desc="path")
     return RenderResult(rgb, variance, "path", spp)

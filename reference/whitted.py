@@ -18,9 +18,13 @@ pixel is the post-order accumulation value(k) = local(k) + kr ⊙ value(2k+1) + 
 
 from typing import NamedTuple
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
+from .camera import pixel_coordinates, primary_rays
+from .film import RenderResult, finite_image, run_tiles
 from .illumination import light_term
 from .intersection import closest_hit, occluded, surface_at
 from .optics import dot, normalize, reflect, refract
@@ -195,3 +199,27 @@ def trace_tree(scene: Scene, origin, direction, max_depth: int, features: Featur
 def whitted_radiance(scene: Scene, origin, direction, max_depth: int, features: Features = Features()):
     """Pixel values (P, 3) of P primary rays: the root of each ray tree."""
     return trace_tree(scene, origin, direction, max_depth, features).value[:, 0]
+
+
+NODE_RAYS_PER_TILE = 1 << 19  # pixels per tile × tree nodes, bounds a tile's memory
+MAX_TILE_PIXELS = 1 << 14
+
+
+@functools.partial(jax.jit, static_argnames=("width", "height", "max_depth", "features"))
+def _whitted_tile(scene, pixels, width, height, max_depth, features):
+    i, j = pixel_coordinates(pixels, width)
+    o, d = primary_rays(scene.camera, i, j, width, height)
+    return whitted_radiance(scene, o, d, max_depth, features)
+
+
+def tile_size(max_depth, n_pixels):
+    """Pixels per tile: fixed per scene shape, so an image of any size compiles once."""
+    return max(1, min(n_pixels, MAX_TILE_PIXELS, NODE_RAYS_PER_TILE // num_nodes(max_depth)))
+
+
+def render_whitted(scene: Scene, *, width, height, max_depth, features: Features = Features(), progress=True):
+    """The Whitted image (one ray tree per pixel centre) as a RenderResult."""
+    n = width * height
+    fn = lambda px: _whitted_tile(scene, px, width, height, max_depth, features)
+    rgb = run_tiles(fn, n, tile_size(max_depth, n), progress, desc="whitted")
+    return RenderResult(finite_image(rgb, height, width), None, "whitted", 1)

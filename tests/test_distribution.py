@@ -1,4 +1,4 @@
-"""Distribution ray tracing (reference/distribution.py) and the pixel samplers (reference/sharding.py).
+"""Distribution ray tracing (reference/distribution.py) and the pixel samplers (reference/estimator.py).
 
 - Over the whitted model, without area lights, gloss, lens or motion, the mean of distribution
   converges to the supersampled whitted image: the grid sampler hits whitted's own sub-pixel
@@ -15,7 +15,7 @@ The area-light floor (penumbra, soft shadows) against Lambert's formula is in te
 import numpy as np
 import pytest
 
-from gi_oracle.reference import sharding
+from gi_oracle.reference import estimator
 from gi_oracle.reference.distribution import glossy_exponent, render_distribution
 from gi_oracle.reference.render import render
 from gi_oracle.reference.scene import astype
@@ -45,7 +45,7 @@ def scene(camera, materials, shapes, **extra):
 def load(data, **pad):
     loaded = scene_from_dict(data)
     s = astype(loaded.scene, np.float32)
-    return loaded, (sharding.pad_scene(s, **pad) if pad else s)
+    return loaded, (estimator.pad_scene(s, **pad) if pad else s)
 
 
 def f64_camera(loaded):
@@ -248,7 +248,7 @@ def test_motion_blur_shows_a_moving_sphere_for_its_share_of_the_shutter():
                  [{"type": "sphere", "center": [-0.4, 0, 0], "radius": radius, "material": "ball",
                    "velocity": [speed, 0, 0]}], ambient=[1.0, 1.0, 1.0], max_depth=1)
     loaded, s = load(data)
-    assert sharding.scene_traits(s).motion
+    assert estimator.scene_traits(s).motion
     r = render_distribution(loaded, s, spp=256, seed=7, lanes=LANES, progress=False)
     cam64 = f64_camera(loaded)
     times = (np.arange(64) + 0.5) / 64

@@ -12,14 +12,14 @@
   = kd·Le·π·F.
 
 Scenes are built here; small images, and scenes of one family padded to one shape so that they
-share a compiled renderer (reference.sharding.pad_scene).
+share a compiled renderer (reference.estimator.pad_scene).
 """
 
 import numpy as np
 import pytest
 from scipy import stats
 
-from gi_oracle.reference import sharding
+from gi_oracle.reference import estimator
 from gi_oracle.reference.distribution import render_distribution
 from gi_oracle.reference.path import render_path
 from gi_oracle.reference.scene import astype
@@ -89,7 +89,7 @@ def area_light_floor(albedo, emission, light_faces=-1):
 def load(data, **pad):
     loaded = scene_from_dict(data)
     s = astype(loaded.scene, np.float32)
-    return loaded, (sharding.pad_scene(s, **pad) if pad else s)
+    return loaded, (estimator.pad_scene(s, **pad) if pad else s)
 
 
 # --- closed forms, in NumPy ---------------------------------------------------------------------

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from gi_oracle.reference import path, sharding
+from gi_oracle.reference import estimator, path
 from gi_oracle.reference.path import render_path
 from gi_oracle.reference.scene import astype
 from gi_oracle.scenes import load_scene, scene_from_dict
@@ -147,7 +147,7 @@ def test_russian_roulette_never_cuts_a_path_silently():
     MAX_BOUNCES is reached with probability < 1e-20 (documented in path.py)."""
     assert path.RR_MAX_SURVIVAL < 1
     assert path.RR_MAX_SURVIVAL ** (path.MAX_BOUNCES - path.RR_CAPPED_BOUNCES) < 1e-20
-    assert sharding.DIMS_PER_VERTEX >= 5  # the decisions a vertex draws (light ×2, lobe, direction, roulette)
+    assert estimator.DIMS_PER_VERTEX >= 5  # the decisions a vertex draws (light ×2, lobe, direction, roulette)
 
 
 # --- against an independent production path tracer ---------------------------------------------

@@ -26,7 +26,7 @@ INPUT_ERRORS = (
     ("gi_oracle.images", "ImageError"),
     ("gi_oracle.scenes.loader", "SceneError"),
     ("gi_oracle.scenes.meshes", "MeshError"),
-    ("gi_oracle.reference.sharding", "SamplingError"),
+    ("gi_oracle.reference.estimator", "SamplingError"),
     ("gi_oracle.reference.tree", "PixelError"),
     ("gi_oracle.benchmarks.grading", "GradingError"),
     ("gi_oracle.validators.student", "StudentImportError"),

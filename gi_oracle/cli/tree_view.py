@@ -74,15 +74,16 @@ def trace_pixel(loaded, i, j, precision="float32", features=None):
     the distance to each shadow ray's blocker (inf where none) and each node's material index."""
     import jax
 
-    from gi_oracle.reference.render import _dtype
+    from gi_oracle.reference.film import dtype_of, precision_scope
     from gi_oracle.reference.scene import astype
     from gi_oracle.reference.whitted import Features
 
     check_pixel(loaded, i, j)
-    scene = astype(loaded.scene, _dtype(precision))
-    pixel = np.asarray([j * loaded.width + i], np.int32)
-    out = _tree_fn()(scene, pixel, loaded.width, loaded.height, loaded.max_depth, features or Features())
-    return jax.tree_util.tree_map(np.asarray, jax.device_get(out))
+    with precision_scope(precision):
+        scene = astype(loaded.scene, dtype_of(precision))
+        pixel = np.asarray([j * loaded.width + i], np.int32)
+        out = _tree_fn()(scene, pixel, loaded.width, loaded.height, loaded.max_depth, features or Features())
+        return jax.tree_util.tree_map(np.asarray, jax.device_get(out))
 
 
 def check_pixel(loaded, i, j):

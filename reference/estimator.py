@@ -52,6 +52,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import SingleDeviceSharding
 
+from .film import finite_image, run_tiles
+
 
 from .camera import primary_rays
 from .sampling import dimension_key, grid_offset, jittered_offset, pixel_key, square_to_concentric_disk, uniform_2d
@@ -252,8 +254,6 @@ def estimate(integrator, scene, pixels, *, seed, first, count, width, height, pa
              lanes=LANES, progress=True, desc="render"):
     """Estimates of the given pixels from samples first … first + count − 1, in tiles of
     lanes × devices pixels (the last one padded)."""
-    from .render import run_tiles  # render imports this module's users lazily; no cycle at import
-
     pixels = np.asarray(pixels, np.int32)
     n_px = len(pixels)
     if n_px == 0:
@@ -336,9 +336,7 @@ def render_image(integrator, scene, *, spp, seed, width, height, sampler, params
         mean, m2, count = est.mean.copy(), est.m2.copy(), est.count.copy()
         mean[extra], m2[extra], count[extra] = pooled
         est = Estimate(mean, m2, count)
-    rgb = est.mean.reshape(height, width, 3).astype(np.float32)
-    if not np.all(np.isfinite(rgb)):
-        raise FloatingPointError(f"{np.count_nonzero(~np.isfinite(rgb))} non-finite pixel values")
+    rgb = finite_image(est.mean, height, width)
     variance = None
     if np.all(est.count > 1):
         variance = est.variance_of_mean().reshape(height, width, 3).astype(np.float32)

@@ -1,4 +1,4 @@
-"""Reproducible and shardable Monte Carlo images (reference/sharding.py): the same seed gives the same
+"""Reproducible and shardable Monte Carlo images (reference/estimator.py): the same seed gives the same
 image bit for bit on one device and on four (XLA's host platform split into 4 devices, in a
 subprocess), whatever the tiling; another seed gives another image."""
 
@@ -11,7 +11,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from gi_oracle.reference import sharding
+from gi_oracle.reference import estimator
 from gi_oracle.reference.path import integrator, PathOptions
 from gi_oracle.reference.render import render
 from gi_oracle.reference.scene import astype
@@ -32,7 +32,7 @@ RENDER = textwrap.dedent("""
 
 def _render_in_subprocess(devices, seed, out, cache):
     # JAX's persistent compilation cache lets the 4 devices share one compilation of the
-    # single-device program (reference.sharding compiles it once per device otherwise)
+    # single-device program (reference.estimator compiles it once per device otherwise)
     env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}", JAX_PLATFORMS="cpu",
                JAX_COMPILATION_CACHE_DIR=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
                JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
@@ -57,15 +57,15 @@ def test_a_pixel_does_not_depend_on_its_tile_or_lane():
     """Pixels estimated in another order, so in other lanes and tiles: the same values, bit for bit."""
     loaded = load_scene(SCENE, W, H)
     s = astype(loaded.scene, np.float32)
-    integ = integrator(PathOptions(True, sharding.scene_traits(s)))
+    integ = integrator(PathOptions(True, estimator.scene_traits(s)))
     pixels = np.arange(W * H)
     shuffled = np.random.default_rng(0).permutation(pixels)[: W * H - 37]  # another tiling, padding
     common = dict(seed=5, first=0, count=SPP, width=W, height=H, params=(), lanes=LANES, progress=False)
-    a = sharding.estimate(integ, s, pixels, **common)
-    b = sharding.estimate(integ, s, shuffled, **common)
+    a = estimator.estimate(integ, s, pixels, **common)
+    b = estimator.estimate(integ, s, shuffled, **common)
     assert np.array_equal(a.mean[shuffled], b.mean) and np.array_equal(a.m2[shuffled], b.m2)
     # later samples of the same pixels (the adaptive sampler's second pass) are other numbers
-    c = sharding.estimate(integ, s, pixels, **dict(common, first=SPP))
+    c = estimator.estimate(integ, s, pixels, **dict(common, first=SPP))
     assert np.mean(c.mean != a.mean) > 0.5
 
 
@@ -74,9 +74,9 @@ def test_pooled_statistics_equal_one_pass():
     rng = np.random.default_rng(1)
     x = rng.random((5, 12, 3))
     def stats(v):
-        return sharding.Estimate(v.mean(axis=1), ((v - v.mean(axis=1, keepdims=True)) ** 2).sum(axis=1),
+        return estimator.Estimate(v.mean(axis=1), ((v - v.mean(axis=1, keepdims=True)) ** 2).sum(axis=1),
                                  np.full(len(v), v.shape[1]))
-    pooled = sharding.combine(stats(x[:, :4]), stats(x[:, 4:]))
+    pooled = estimator.combine(stats(x[:, :4]), stats(x[:, 4:]))
     whole = stats(x)
     np.testing.assert_allclose(pooled.mean, whole.mean, rtol=1e-12)
     np.testing.assert_allclose(pooled.m2, whole.m2, rtol=1e-12)
