@@ -88,6 +88,15 @@ def _cases():
 
 CASES = _cases()
 RUNS = len(CASES)  # Šidák over every chi-square run of this file
+# ∫pdf over the chart, in closed form: 1 where the chart covers the support; the zoomed chart holds
+# the lobe's cos α ≥ 0.95, of mass 1 − 0.95^(n+1) for the lobe (n+1)/(2π) cos^n α
+CHART_MASS = {"phong_lobe_n100_zoomed": 1.0 - 0.95 ** 101}
+MASS_TOLERANCE = 1e-4  # the quadrature's error is under 2e-5 on every chart here
+
+
+def _mass_error(name, result):
+    """|∫pdf over the chart − its closed form|: the pdf's normalisation, the mass outside included."""
+    return abs(result.pdf_integral - CHART_MASS.get(name, 1.0))
 
 
 @pytest.mark.parametrize("name", sorted(CASES))
@@ -96,7 +105,18 @@ def test_sampler_matches_its_pdf_chi2(name):
     result = T.chi2_test(sample, pdf, chart, n_samples=300_000, resolution=(24, 48), seed=7,
                          alpha=ALPHA, runs=RUNS)
     assert result.passed, f"{name}: {result.message}"
-    assert abs(result.pdf_integral - 1.0) < 2e-3 or result.expected_outside > 0
+    assert _mass_error(name, result) < MASS_TOLERANCE, f"{name}: ∫pdf = {result.pdf_integral}"
+
+
+@pytest.mark.parametrize("name,scale", [("phong_lobe_n100_zoomed", 0.999), ("lens_disk", 0.999),
+                                        ("triangle", 1.001)])
+def test_normalisation_check_catches_a_pdf_off_by_a_thousandth(name, scale):
+    """The check above can fail: a pdf a thousandth short (mass the chart does not hold) or long
+    is ten times its tolerance, on a chart that covers the support and on the zoomed one."""
+    sample, pdf, chart = CASES[name]
+    result = T.chi2_test(sample, lambda x: scale * np.asarray(pdf(x)), chart, n_samples=20_000,
+                         resolution=(24, 48), seed=7)
+    assert _mass_error(name, result) > 5 * MASS_TOLERANCE
 
 
 @jax.jit

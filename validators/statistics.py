@@ -6,12 +6,21 @@
 - `directional_albedo`, `energy_conservation_test`, `reciprocity_test`: energy ρ(ωo) ≤ 1 and
   Helmholtz reciprocity f(ωi, ωo) = f(ωo, ωi) of a BSDF given as a function.
 
+Samplers, as renderers write them (one convention for `chi2_test` and `directional_albedo`): the
+sampler is called once on u, float32 uniform numbers in [0, 1) of shape (n, sample_dim), one row per
+sample (`sample_dim=3` hands a BSDF a third number to pick its lobe with), and returns one point per
+row, (n, d). A sample the sampler loses (zero weight: a microfacet reflection below the horizon)
+is a row of NaN; the pdf then integrates to less than 1, and the lost samples are counted against
+that missing mass n(1 − ∫pdf). Input that cannot be tested (a wrong shape, a scalar or RGB pdf, a
+chart the samples miss) raises `StatisticsInputError`, a ValueError whose one line says what to pass.
+
 Significance: every test takes α (default 0.01) and the number of runs it is one of; it rejects
 at the Šidák-corrected level α_run = 1 − (1 − α)^(1/runs), so a suite of `runs` correct tests
 fails with probability α in all.
 
 Host-side NumPy/SciPy: the functions under test may be JAX, NumPy or a student's code; they are
-called on NumPy arrays and their results read back with `np.asarray`.
+called on NumPy arrays and their results read back with `np.asarray`. A walk-through on Mitsuba 3
+is docs/renderer_authors.md.
 """
 
 from typing import Callable, NamedTuple
@@ -28,6 +37,11 @@ def sidak_alpha(alpha, runs):
     return -np.expm1(np.log1p(-alpha) / runs)
 
 
+class StatisticsInputError(ValueError):
+    """Input a statistical test cannot use (a wrong shape, a scalar or RGB pdf, a chart that misses
+    the samples); the message says what to pass instead."""
+
+
 def _evaluate(fn, x, chunk=1 << 16):
     """fn(x) over the first axis of x, in chunks of a few fixed sizes (powers of two, padded), so
     that a JAX function compiles once per size rather than once per call."""
@@ -37,6 +51,63 @@ def _evaluate(fn, x, chunk=1 << 16):
     padded = np.concatenate([x, np.repeat(x[-1:], (-m) % size, axis=0)]) if m else x
     out = [np.asarray(fn(padded[i:i + size]), np.float64) for i in range(0, len(padded), size)]
     return np.concatenate(out)[:m] if out else np.zeros((0,))
+
+
+def uniform_numbers(n, sample_dim=2, seed=0):
+    """u, (n, sample_dim) float32 uniform in [0, 1): what `chi2_test` and `directional_albedo` hand
+    a sampler. Never rounded up to 1 (a float32 sampler must not see u = 1), with float32's full
+    precision near 0, where the tails of steep warps live (not the 2⁻²⁴ grid of a float32 generator)."""
+    sample_dim = int(sample_dim)
+    if sample_dim < 1:
+        raise StatisticsInputError(f"sample_dim must be at least 1 (random numbers per sample), got {sample_dim}")
+    return np.minimum(np.random.default_rng(seed).random((int(n), sample_dim)).astype(np.float32),
+                      np.float32(1.0 - 2.0 ** -24))
+
+
+def _as_points(out, n, dim, what="sample(u)", where=""):
+    """The sampler's output as (n, dim) float64, or a one-line StatisticsInputError saying what to return."""
+    if isinstance(out, (tuple, list)) and not isinstance(out, np.ndarray) and len(out) and np.ndim(out[0]) > 0:
+        raise StatisticsInputError(
+            f"{what} returned a {type(out).__name__} of {len(out)} arrays; return the points alone, shape "
+            f"({n}, {dim}) (e.g. lambda u: my_sampler(u)[0]){where}")
+    x = np.asarray(out, np.float64)
+    if x.ndim == 2 and x.shape == (dim, n) and n != dim:
+        raise StatisticsInputError(f"{what} returned shape {x.shape}; return one point per row, "
+                                   f"shape ({n}, {dim}) (transpose it){where}")
+    if x.ndim != 2 or x.shape[0] != n:
+        raise StatisticsInputError(f"{what} returned shape {x.shape} for u of shape ({n}, …); return one "
+                                   f"point per row of u, shape ({n}, {dim}){where}")
+    if x.shape[1] != dim:
+        raise StatisticsInputError(f"{what} returned points of {x.shape[1]} coordinates, shape {x.shape}; "
+                                   f"the chart takes {dim}, shape ({n}, {dim}){where}")
+    return x
+
+
+def _checked_pdf(pdf):
+    """pdf(x) as one float64 density per point, or a one-line StatisticsInputError."""
+    def density(x):
+        v = np.asarray(pdf(x), np.float64)
+        m = len(x)
+        if v.shape == (m,):
+            return v
+        if v.shape == (m, 1):
+            return v[:, 0]
+        if v.ndim == 0:
+            raise StatisticsInputError(
+                f"pdf(x) returned a scalar for {m} points; return one density per point, shape ({m},) "
+                "(np.full(len(x), c) for a constant density)")
+        if v.ndim == 2 and v.shape[0] == m:
+            raise StatisticsInputError(
+                f"pdf(x) returned shape {v.shape}, {v.shape[1]} values per point; return one density per "
+                f"point, shape ({m},): the pdf of the sampled point, not an RGB weight f·cos/pdf")
+        raise StatisticsInputError(f"pdf(x) returned shape {v.shape} for {m} points; return shape ({m},)")
+    return density
+
+
+def _lost_rows(x):
+    """(lost, broken): rows that are all NaN (a sample the sampler lost), rows partly NaN or ±inf."""
+    lost = np.all(np.isnan(x), axis=-1)
+    return lost, ~lost & ~np.all(np.isfinite(x), axis=-1)
 
 
 # --- charts: where the histogram's cells live -------------------------------------------------
@@ -233,7 +304,8 @@ def _clamp_to_bounds(p, bounds, rel=1e-5):
 
 class Chi2Result(NamedTuple):
     """Outcome of `chi2_test`. `observed` and `expected` are the (res₀, res₁) histograms over the
-    chart (plus the count outside it in `observed_outside`/`expected_outside`), for a diagnosis."""
+    chart; `observed_outside` counts the samples outside it and the lost ones (of them, `lost`),
+    against `expected_outside` = n(1 − ∫pdf over the chart), for a diagnosis."""
     passed: bool
     statistic: float
     dof: int
@@ -245,6 +317,7 @@ class Chi2Result(NamedTuple):
     expected: np.ndarray
     observed_outside: int
     expected_outside: float
+    lost: int = 0           # samples the sampler marked lost (rows of NaN)
 
 
 def pool_and_chi2(observed, expected, min_expected=5.0):
@@ -284,41 +357,51 @@ def pool_and_chi2(observed, expected, min_expected=5.0):
 
 def chi2_test(sample: Callable, pdf: Callable, chart, *, n_samples=1_000_000, resolution=(32, 64),
               seed=0, alpha=0.01, runs=1, order=4, max_depth=12, min_expected=5.0,
-              max_suspects=64, max_outside_support=1e-5) -> Chi2Result:
-    """Pearson's chi-square goodness-of-fit test of a sampler against its pdf.
+              max_suspects=64, max_outside_support=1e-5, sample_dim=2) -> Chi2Result:
+    """Pearson's chi-square goodness-of-fit test of a sampler against its pdf, at level α
+    Šidák-corrected over `runs` (α_run = 1 − (1 − α)^(1/runs)).
 
-    H₀: the points `sample(u)`, u uniform on [0,1)² (float32, shape (n_samples, 2)), have the density
-    `pdf(x)` (per steradian or per unit area, in the measure of the chart). The chart's rectangle
-    is cut into resolution[0] × resolution[1] cells; the expected count of a cell is
+    H₀: the points `sample(u)` have the density `pdf(x)` (per steradian or per unit area, in the
+    measure of the chart), u float32 uniform on [0,1) of shape (n_samples, sample_dim). The chart's
+    rectangle is cut into resolution[0] × resolution[1] cells; the expected count of a cell is
         E_k = N ∫∫_cell pdf(x(p)) |∂x/∂p| dp
     (adaptive Gauss–Legendre, to a small fraction of a standard deviation √E_k; up to
     `max_suspects` cells where more than ten times the samples fell than the quadrature expects are
-    integrated again, finer), the observed O_k is the histogram. The mass outside the chart,
-    N − Σ E_k, is one more cell. Cells with E < `min_expected` (5) are pooled; X² = Σ (O − E)²/E
-    is χ²-distributed with (cells − 1) degrees of freedom under H₀, and H₀ is rejected when
-    p = P(χ² ≥ X²) < α_run = 1 − (1 − α)^(1/runs) (Šidák).
+    integrated again, finer), the observed O_k is the histogram. One more cell holds what is not in
+    the chart: the samples outside it and the lost ones (rows of NaN), against N(1 − ∫pdf) expected.
+    Cells with E < `min_expected` (5) are pooled; X² = Σ (O − E)²/E is χ²-distributed with
+    (cells − 1) degrees of freedom under H₀, and H₀ is rejected when p = P(χ² ≥ X²) < α_run.
 
-    It fails at once, without the statistic, when a sample is not finite, when the pdf is zero at
-    more than a fraction `max_outside_support` of the samples (the sampler leaves the pdf's
-    support), or when the pdf integrates to more than 1 over the chart.
+    Samplers as renderers write them: `sample(u) -> x` (n, d), d the chart's (3 for a direction,
+    2 or 3 for a point of a plane); a BSDF that picks its lobe with a third number takes
+    `sample_dim=3` (u[:, 2]); a sample it loses (zero weight, below the horizon) is a row of NaN.
+    `pdf(x) -> (n,)` is the density of the sampled point (the lobes' mixture, zero where nothing is
+    sampled), never an RGB weight. Either may be JAX or NumPy.
 
-    `sample(u) -> x` (n, d) and `pdf(x) -> (n,)` may be JAX or NumPy. `chart` is any object with
-    `bounds` ((lo₀, hi₀), (lo₁, hi₁)), `to_chart(x) -> p`, `from_chart(p) -> x` and
-    `jacobian(p) = |∂x/∂p|`: `SphericalChart`, `hemisphere_chart`, `PlanarChart`,
-    `unit_square_chart`, `disk_chart`, `triangle_chart`.
+    It fails at once, without the statistic, when a row is partly NaN or infinite, when the pdf is
+    zero at more than a fraction `max_outside_support` of the (not lost) samples (the sampler leaves
+    the pdf's support; the allowance is for float32 rounding on its rim, a direction on the
+    horizon, not for lost samples: mark those NaN), or when the pdf integrates to more than 1 over
+    the chart. It raises StatisticsInputError, saying what to pass, on wrong shapes, a scalar or
+    RGB pdf, or when most samples fall outside a chart where the pdf puts little of its mass.
+
+    `chart` is any object with `bounds` ((lo₀, hi₀), (lo₁, hi₁)), `to_chart(x) -> p`,
+    `from_chart(p) -> x` and `jacobian(p) = |∂x/∂p|`: `SphericalChart`, `hemisphere_chart`,
+    `PlanarChart`, `unit_square_chart`, `disk_chart`, `triangle_chart`.
     Sources: Pearson 1900; pbrt-v4 `src/pbrt/util/sampling_test.cpp`; Mitsuba 3 `python/.../chi2.py`.
     """
     alpha_run = float(sidak_alpha(alpha, runs))
     res = tuple(int(r) for r in resolution)
     bounds = np.asarray(chart.bounds, np.float64)
     n = int(n_samples)
+    dim = np.asarray(chart.from_chart(bounds.mean(axis=1)[None])).shape[-1]
+    pdf = _checked_pdf(pdf)
 
-    # float32 (a float32 sampler must never see u rounded up to 1), with float32's full precision
-    # near 0, where the tails of steep warps live (not the 2⁻²⁴ grid of a float32 generator)
-    u = np.minimum(np.random.default_rng(seed).random((n, 2)).astype(np.float32),
-                   np.float32(1.0 - 2.0 ** -24))
-    x = np.asarray(sample(u), np.float64)
-    finite = np.all(np.isfinite(x), axis=-1)
+    u = uniform_numbers(n, sample_dim, seed)
+    x = _as_points(sample(u), n, dim)
+    lost, broken = _lost_rows(x)
+    found = ~lost & ~broken
+    n_lost = int(np.count_nonzero(lost))
 
     # expected counts, to a tolerance of 1/20 of the standard deviation of a cell's count
     edges = [np.linspace(bounds[i, 0], bounds[i, 1], res[i] + 1) for i in range(2)]
@@ -333,10 +416,11 @@ def chi2_test(sample: Callable, pdf: Callable, chart, *, n_samples=1_000_000, re
     tolerance = 0.05 * np.sqrt(np.maximum(n * rough, 1.0)) / n
     integral_cells, error_cells = integrate_cells(density, lo, hi, tolerance, order, max_depth)
 
-    p = _clamp_to_bounds(chart.to_chart(x[finite]), bounds)
+    p = _clamp_to_bounds(chart.to_chart(x[found]), bounds)
     inside = np.all((p >= bounds[:, 0]) & (p < bounds[:, 1]), axis=-1)
     observed, _, _ = np.histogram2d(p[inside, 0], p[inside, 1], bins=edges)
-    observed_outside = int(np.count_nonzero(~inside))
+    outside_chart = int(np.count_nonzero(~inside))
+    observed_outside = outside_chart + n_lost
 
     # samples where the quadrature saw (almost) no mass: at the rim of the support, where a sliver
     # can slip between all the nodes. Integrate those cells again, subdivided first.
@@ -350,26 +434,39 @@ def chi2_test(sample: Callable, pdf: Callable, chart, *, n_samples=1_000_000, re
     pdf_integral = float(integral_cells.sum())
     expected_outside = n * (1.0 - pdf_integral)
 
+    # most samples where the pdf says there is little: the chart (or the frame) is not the sampler's
+    share_out, mass_out = outside_chart / n, max(1.0 - pdf_integral, 0.0)
+    if share_out > 0.5 and share_out > mass_out + 0.25:
+        raise StatisticsInputError(
+            f"{100 * share_out:.0f} % of the samples fell outside the chart (bounds {bounds.tolist()}), where "
+            f"the pdf puts {100 * mass_out:.1f} % of its mass: pass a chart that covers the sampler's points "
+            "(SphericalChart() for directions on the whole sphere), with sample and pdf in one frame")
+
     def result(passed, statistic, dof, p_value, message):
         return Chi2Result(bool(passed), float(statistic), int(dof), float(p_value), alpha_run,
                           pdf_integral, message, observed, expected, observed_outside,
-                          float(expected_outside))
+                          float(expected_outside), n_lost)
 
-    if not finite.all():
-        return result(False, np.inf, 0, 0.0, f"{np.count_nonzero(~finite)} samples are not finite")
+    if broken.any():
+        first = x[np.flatnonzero(broken)[0]].tolist()
+        return result(False, np.inf, 0, 0.0,
+                      f"{np.count_nonzero(broken)} samples are partly NaN or infinite (first: {first}); "
+                      "a lost sample is a whole row of NaN")
     # samples where the claimed pdf is zero: the sampler leaves the pdf's support (a few in a
     # million may be rounding on the rim of the support: a float32 direction on the horizon)
-    density_at_samples = _evaluate(pdf, x).reshape(len(x))
+    density_at_samples = _evaluate(pdf, x[found]).reshape(-1)
     bad = np.flatnonzero(~(density_at_samples > 0))
     if bad.size > max_outside_support * n:
         return result(False, np.inf, 0, 0.0,
-                      f"{bad.size} samples fall where the pdf is zero or undefined "
-                      f"(first: {x[bad[0]].tolist()})")
+                      f"{bad.size} of {n} samples fall where the pdf is zero or undefined "
+                      f"(first: {x[found][bad[0]].tolist()}); a sample the sampler loses (zero weight, "
+                      "below the horizon) is a row of NaN, counted against 1 − ∫pdf "
+                      f"(max_outside_support = {max_outside_support:g} only forgives rounding)")
     if pdf_integral > 1.0 + 1e-3 + 3.0 * integration_error:
         return result(False, np.inf, 0, 0.0,
                       f"the pdf integrates to {pdf_integral:.6f} > 1 over the chart")
     # the mass outside the chart is a cell of its own, unless it is no more than the quadrature's
-    # error (the chart covers the support) and no sample went there
+    # error (the chart covers the support) and no sample went there or was lost
     obs, exp = observed.ravel(), expected.ravel()
     outside_is_noise = expected_outside <= max(3.0 * n * integration_error, 1e-9 * n)
     if not (outside_is_noise and observed_outside == 0):
@@ -379,8 +476,10 @@ def chi2_test(sample: Callable, pdf: Callable, chart, *, n_samples=1_000_000, re
         return result(False, statistic, dof, 0.0, "fewer than two cells after pooling: refine the chart")
     p_value = float(stats.chi2.sf(statistic, dof))
     passed = p_value >= alpha_run
+    lost_text = (f"; outside the chart or lost {observed_outside} vs {expected_outside:.1f} expected "
+                 f"({n_lost} lost)" if observed_outside or expected_outside >= 1 else "")
     message = (f"X² = {statistic:.2f}, dof = {dof}, p = {p_value:.4g} "
-               f"{'≥' if passed else '<'} α_run = {alpha_run:.4g}; ∫pdf = {pdf_integral:.6f}")
+               f"{'≥' if passed else '<'} α_run = {alpha_run:.4g}; ∫pdf = {pdf_integral:.6f}{lost_text}")
     return result(passed, statistic, dof, p_value, message)
 
 
@@ -435,6 +534,7 @@ def t_test(estimates, expected, *, alpha=0.01, runs=1) -> TTestResult:
 
 def _cosine_hemisphere(u):
     """Malley's method in NumPy: (ω, pdf = cos θ/π) around +z."""
+    u = np.asarray(u, np.float64)
     r = np.sqrt(u[..., 0])
     phi = 2.0 * np.pi * u[..., 1]
     z = np.sqrt(np.maximum(1.0 - u[..., 0], 0.0))
@@ -442,6 +542,7 @@ def _cosine_hemisphere(u):
 
 
 def _uniform_sphere(u):
+    u = np.asarray(u, np.float64)
     z = 1.0 - 2.0 * u[..., 0]
     r = np.sqrt(np.maximum(1.0 - z * z, 0.0))
     phi = 2.0 * np.pi * u[..., 1]
@@ -455,26 +556,44 @@ class AlbedoEstimate(NamedTuple):
 
 
 def directional_albedo(f: Callable, wo, *, n_samples=100_000, seed=0, sample: Callable = None,
-                       transmission=False) -> AlbedoEstimate:
+                       transmission=False, sample_dim=2) -> AlbedoEstimate:
     """ρ(ωo) = ∫ f(ωi, ωo) |cos θi| dωi, by Monte Carlo, with its standard error.
 
     f(wi, wo) is the BSDF (cosine not included) in the shading frame, normal +z, called on
-    (n, 3) arrays. The estimator is f |cos θi| / pdf(ωi) with ωi from `sample(u) -> (wi, pdf)`;
-    the default is the cosine-weighted hemisphere (pdf cos θ/π, estimator π f), or the uniform
-    sphere when `transmission` is true so that the lower hemisphere is counted too. A glossy lobe
-    is best sampled by its own sampler (pass it in). Delta BSDFs (mirror, smooth glass) have no
-    density and are not for this function.
+    (n, 3) arrays; it may return one value per direction (n,) or RGB (n, 3), and the channel with
+    the largest albedo is reported. The estimator is f |cos θi| / pdf(ωi) with ωi from
+    `sample(u) -> (wi, pdf)`, u float32 uniform of shape (n, sample_dim) as for `chi2_test`
+    (`sample_dim=3`: a third number to pick a lobe with); a lost sample (a row of NaN in wi)
+    contributes 0, as it does in a renderer. The default is the cosine-weighted hemisphere (pdf
+    cos θ/π, estimator π f), or the uniform sphere when `transmission` is true so that the lower
+    hemisphere is counted too. A glossy lobe is best sampled by its own sampler (pass it in). Delta
+    BSDFs (mirror, smooth glass) have no density and are not for this function.
     """
-    u = np.random.default_rng(seed).random((int(n_samples), 2))
+    n = int(n_samples)
     if sample is None:
         sample = _uniform_sphere if transmission else _cosine_hemisphere
-    wi, pdf = sample(u)
-    wi, pdf = np.asarray(wi, np.float64), np.asarray(pdf, np.float64)
+    u = uniform_numbers(n, sample_dim, seed)
+    out = sample(u)
+    if not (isinstance(out, (tuple, list)) and len(out) == 2):
+        raise StatisticsInputError("sample(u) must return (wi, pdf): the directions (n, 3) and their pdf (n,)")
+    wi = _as_points(out[0], n, 3, "sample(u)[0]")
+    pdf = np.asarray(out[1], np.float64)
+    if pdf.shape not in ((n,), (n, 1)):
+        raise StatisticsInputError(f"sample(u)[1], the pdf, has shape {pdf.shape}; return one density "
+                                   f"per direction, shape ({n},)")
+    pdf = pdf.reshape(n)
+    lost, broken = _lost_rows(wi)
+    if broken.any():
+        raise StatisticsInputError(f"{np.count_nonzero(broken)} directions are partly NaN or infinite "
+                                   f"(first: {wi[np.flatnonzero(broken)[0]].tolist()}); a lost sample is a "
+                                   "whole row of NaN")
+    wi = np.where(lost[:, None], np.array([0.0, 0.0, 1.0]), wi)  # any direction: its weight is 0
     wo = np.broadcast_to(np.asarray(wo, np.float64), wi.shape).copy()
     value = np.asarray(f(wi, wo), np.float64)
     value = value.reshape(value.shape[0], -1)  # RGB or scalar
-    weight = np.where(pdf > 0, np.abs(wi[:, 2]) / np.where(pdf > 0, pdf, 1.0), 0.0)
-    estimates = value * weight[:, None]
+    usable = ~lost & (pdf > 0)
+    weight = np.where(usable, np.abs(wi[:, 2]) / np.where(usable, pdf, 1.0), 0.0)
+    estimates = np.where(usable[:, None], value, 0.0) * weight[:, None]
     mean = estimates.mean(axis=0)
     se = estimates.std(axis=0, ddof=1) / np.sqrt(len(estimates))
     k = int(np.argmax(mean))  # the channel closest to breaking energy conservation
@@ -491,13 +610,14 @@ class EnergyResult(NamedTuple):
 
 
 def energy_conservation_test(f: Callable, wos=None, *, n_samples=100_000, seed=0, sample=None,
-                             transmission=False, alpha=0.01, runs=1, rtol=1e-5) -> EnergyResult:
+                             transmission=False, alpha=0.01, runs=1, rtol=1e-5, sample_dim=2) -> EnergyResult:
     """One-sided z-test of ρ(ωo) ≤ 1 over a set of outgoing directions (energy conservation).
 
     For each ωo, H₀: ρ(ωo) ≤ 1 is rejected when z = (ρ̂ − 1)/σ̂ > Φ⁻¹(1 − α_run), with the
     Šidák correction over the directions times `runs`; `rtol` forgives the rounding of a float32
     BSDF (a zero-variance estimate of ρ = 1 may read 1 + 1e-7). Default ωo: 8 elevations from
-    grazing to normal incidence. A lossless BSDF (ρ = 1) passes, as it should.
+    grazing to normal incidence. A lossless BSDF (ρ = 1) passes, as it should. `sample` and
+    `sample_dim` are `directional_albedo`'s (lost samples as rows of NaN).
     """
     if wos is None:
         cos_o = np.linspace(0.05, 1.0, 8)
@@ -506,7 +626,7 @@ def energy_conservation_test(f: Callable, wos=None, *, n_samples=100_000, seed=0
     alpha_run = float(sidak_alpha(alpha, runs * len(wos)))
     z_crit = stats.norm.isf(alpha_run)
     est = [directional_albedo(f, wo, n_samples=n_samples, seed=seed + i, sample=sample,
-                              transmission=transmission) for i, wo in enumerate(wos)]
+                              transmission=transmission, sample_dim=sample_dim) for i, wo in enumerate(wos)]
     albedo = np.array([e.albedo for e in est])
     se = np.array([e.standard_error for e in est])
     bound = 1.0 + z_crit * se + rtol
