@@ -24,14 +24,16 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import io
 import re
+import stat
 import struct
 import zlib
 
 import numpy as np
 
 
-__all__ = ["Image", "read_image", "write_image", "srgb_encode", "srgb_decode", "quantise_srgb"]
+__all__ = ["Image", "ImageError", "ImageHeader", "MAX_PIXELS", "read_image", "read_image_header", "write_image", "srgb_encode", "srgb_decode", "quantise_srgb"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -262,47 +264,260 @@ def _write_hdr(path, rgb):
 # Reading
 # ---------------------------------------------------------------------------------------------
 
-def read_image(path) -> Image:
+# The caps that keep a hostile file from costing more than the image it claims to be: every
+# header is read and checked before any pixel is decoded.
+MAX_PIXELS = 1 << 24  # 16.8 Mpx (4096 × 4096): far above any scene graded, far below 2 GiB to read
+_HEAD_BYTES = 1 << 20  # headers are looked for in the file's first MiB (an EXR's in its first 16 MiB)
+_EXR_HEAD_BYTES = 16 << 20
+_SLACK_BYTES = 16 << 20  # what a file may carry besides its pixels (metadata, previews, comments)
+_EXR_BYTES_PER_PIXEL = 32  # all parts' channels together: RGBA + variance + a few AOVs in float32
+
+
+@dataclasses.dataclass(frozen=True)
+class ImageHeader:
+    """What a file says about itself before any pixel is decoded.
+
+    size: (width, height) of the image as read (an EXR's display window), or None where only the
+    decoder knows (formats read by Pillow: checked after opening, before loading).
+    max_bytes: the largest file an honest image of that size can be (pixels, compression overhead
+    and metadata); a larger one is refused unread."""
+
+    format: str
+    size: tuple | None
+    max_bytes: int
+    decoded_bytes: int = 0  # what the decoder allocates where it may exceed the size (an EXR's parts)
+
+
+def read_image(path, *, expected_size=None, max_pixels=MAX_PIXELS) -> Image:
     """Read an image file as linear radiance (see the module docstring for what is understood).
+
+    expected_size: (width, height) the image must have (the scene's): checked against the header,
+    before any pixel is decoded. max_pixels: the most pixels read (MAX_PIXELS, 16.8 Mpx). Only a
+    regular file is opened (a FIFO, a device or a folder is refused without blocking), and no
+    more of it is read than an image of its header's size can need.
 
     Raises ImageError naming the file and what is wrong with it."""
     path = os.fspath(path)
-    if not os.path.exists(path):
-        raise ImageError(f"{path}: no such file")
-    if os.path.isdir(path):
-        raise ImageError(f"{path}: is a folder, not an image")
-    with open(path, "rb") as f:
-        head = f.read(16)
-    if not head:
-        raise ImageError(f"{path}: empty file")
-    try:
-        if head[:4] == b"\x76\x2f\x31\x01":
-            image = _read_exr(path)
-        elif head[:8] == b"\x89PNG\r\n\x1a\n":
-            image = _read_png(path)
-        elif head[:2] in (b"PF", b"Pf") and head[2:3].isspace():
-            image = _read_pfm(path)
-        elif head[:1] == b"P" and head[1:2] in b"123456" and head[2:3].isspace():
-            image = _read_pnm(path)
-        elif head.startswith(b"#?"):
-            image = _read_hdr(path)
-        else:
-            image = _read_pillow(path)
-    except ImageError:
-        raise
-    except (ValueError, OSError, EOFError, struct.error, zlib.error, IndexError, KeyError, TypeError) as e:
-        raise ImageError(f"{path}: unreadable image ({type(e).__name__}: {e})") from e
+    with _open_regular_file(path) as f:
+        size = os.fstat(f.fileno()).st_size
+        head = f.read(min(size, _HEAD_BYTES))
+        if not head:
+            raise ImageError(f"{path}: empty file")
+        if head[:4] == _EXR_MAGIC and size > len(head):
+            head += f.read(min(size, _EXR_HEAD_BYTES) - len(head))
+        try:
+            header = _probe(head, path, max_pixels)
+            _check_header(header, path, size, expected_size, max_pixels)
+            data = head + f.read(size - len(head))
+            if header.format == "pillow":  # the size is known once open: checked before loading
+                image = _read_pillow(data, path, lambda wh: _check_size(wh, path, expected_size, max_pixels))
+            else:
+                image = _READERS[header.format](data, path)
+        except ImageError:
+            raise
+        except (ValueError, OSError, EOFError, struct.error, zlib.error, IndexError, KeyError, TypeError) as e:
+            raise ImageError(f"{path}: unreadable image ({type(e).__name__}: {e})") from e
     image = dataclasses.replace(image, path=path)
     if image.rgb.size == 0:
         raise ImageError(f"{path}: the image has no pixels")
     return image
 
 
+def read_image_header(path) -> ImageHeader:
+    """The header of an image file (its format and size), without decoding a pixel."""
+    path = os.fspath(path)
+    with _open_regular_file(path) as f:
+        size = os.fstat(f.fileno()).st_size
+        head = f.read(min(size, _EXR_HEAD_BYTES))
+    if not head:
+        raise ImageError(f"{path}: empty file")
+    try:
+        return _probe(head, path, MAX_PIXELS)
+    except ImageError:
+        raise
+    except (ValueError, struct.error, IndexError, KeyError, TypeError) as e:
+        raise ImageError(f"{path}: unreadable image header ({type(e).__name__}: {e})") from e
+
+
+class _open_regular_file:
+    """A regular file opened for reading, or ImageError: stat before open (a FIFO would block the
+    open itself), open with O_NONBLOCK, and fstat the descriptor (the path may have changed)."""
+
+    def __init__(self, path):
+        try:
+            st = os.stat(path)
+        except FileNotFoundError:
+            raise ImageError(f"{path}: no such file") from None
+        except OSError as e:
+            raise ImageError(f"{path}: cannot be read ({e.strerror})") from None
+        _require_regular(st, path)
+        try:
+            fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0)
+                         | getattr(os, "O_CLOEXEC", 0))
+        except OSError as e:
+            raise ImageError(f"{path}: cannot be opened ({e.strerror})") from None
+        self.file = os.fdopen(fd, "rb")
+        try:
+            _require_regular(os.fstat(fd), path)
+        except ImageError:
+            self.file.close()
+            raise
+
+    def __enter__(self):
+        return self.file
+
+    def __exit__(self, *exc):
+        self.file.close()
+
+
+def _require_regular(st, path):
+    if stat.S_ISDIR(st.st_mode):
+        raise ImageError(f"{path}: is a folder, not an image")
+    if not stat.S_ISREG(st.st_mode):
+        kind = ("a FIFO" if stat.S_ISFIFO(st.st_mode) else "a device" if stat.S_ISCHR(st.st_mode) or
+                stat.S_ISBLK(st.st_mode) else "a socket" if stat.S_ISSOCK(st.st_mode) else "not a file")
+        raise ImageError(f"{path}: is {kind}, not a regular image file")
+
+
+def _check_header(header, path, file_size, expected_size, max_pixels):
+    if header.size is not None:
+        _check_size(header.size, path, expected_size, max_pixels)
+    if header.decoded_bytes > max_pixels * _EXR_BYTES_PER_PIXEL:
+        raise ImageError(f"{path}: its parts and channels would take {header.decoded_bytes} bytes to decode, "
+                         f"more than {max_pixels * _EXR_BYTES_PER_PIXEL} (the data window or channel list is too large)")
+    if file_size > header.max_bytes:
+        raise ImageError(f"{path}: {file_size} bytes, more than an image of its header's size can need "
+                         f"({header.max_bytes})")
+
+
+def _check_size(size, path, expected_size, max_pixels):
+    w, h = size
+    if expected_size is not None and (w, h) != tuple(expected_size):
+        ew, eh = expected_size
+        words = " (width and height swapped)" if (w, h) == (eh, ew) else ""
+        raise ImageError(f"{path}: the image is {w}×{h} pixels, the scene asks for {ew}×{eh}{words}")
+    if w * h > max_pixels:
+        raise ImageError(f"{path}: the image is {w}×{h} pixels, more than the {max_pixels} pixels "
+                         f"gi-oracle reads")
+
+
+def _probe(head, path, max_pixels) -> ImageHeader:
+    """The format (from the first bytes, so a misnamed file still reads) and the header."""
+    if head[:4] == _EXR_MAGIC:
+        return _exr_header(head, path)
+    if head[:8] == _PNG_MAGIC:
+        return _png_header(head, path)
+    if head[:2] in (b"PF", b"Pf") and head[2:3].isspace():
+        magic, w, h, _, _ = _pfm_header(head, path)
+        return ImageHeader("pfm", (w, h), w * h * (3 if magic == "PF" else 1) * 4 + _SLACK_BYTES)
+    if head[:1] == b"P" and head[1:2] in b"123456" and head[2:3].isspace():
+        magic, w, h, maxval, _ = _pnm_header(head, path)
+        count = w * h * (3 if magic in ("P3", "P6") else 1)
+        per_value = 24 if magic in ("P2", "P3") else (1 if maxval < 256 else 2)  # ascii: digits, spaces
+        return ImageHeader("ppm", (w, h), count * per_value + _SLACK_BYTES)
+    if head.startswith(b"#?"):
+        (_, columns, n1, _, _, n2), _ = _hdr_resolution(head, path)
+        return ImageHeader("hdr", (n1, n2) if columns == b"X" else (n2, n1), 2 * n1 * n2 * 4 + _SLACK_BYTES)
+    return ImageHeader("pillow", None, 8 * max_pixels + _SLACK_BYTES)
+
+
 def _grey_to_rgb(a):
     return np.repeat(a[..., None], 3, axis=2) if a.ndim == 2 else a
 
 
+_DECODE_BLOCK = 1 << 20  # values decoded at a time: no float64 copy of a whole image is held
+
+
+def _code_values_to_float(code, top, encoding):
+    """Integer code values (H, W, C) → float32 radiance: sRGB-decoded code/top (IEC 61966-2-1),
+    or code/top for linear data, a block of rows at a time."""
+    out = np.empty(code.shape, np.float32)
+    rows = max(1, _DECODE_BLOCK // max(1, code[0].size))
+    for j in range(0, code.shape[0], rows):
+        v = code[j:j + rows] / top
+        out[j:j + rows] = srgb_decode(v) if encoding == "srgb" else v
+    return out
+
+
 # --- OpenEXR --------------------------------------------------------------------------------
+
+_EXR_MAGIC = b"\x76\x2f\x31\x01"
+_EXR_TYPE_BYTES = {0: 4, 1: 2, 2: 4}  # UINT, HALF, FLOAT
+_EXR_MULTIPART, _EXR_DEEP = 0x1000, 0x800
+
+
+def _exr_header(head, path) -> ImageHeader:
+    """The parts' data and display windows and channels, read from the header attributes
+    (name\\0 type\\0 size value ..., an empty name ending a header; OpenEXR file layout §2)."""
+    def fail(why):
+        return ImageError(f"{path}: not a readable OpenEXR file ({why})")
+
+    def cstring(i):
+        end = head.find(b"\0", i, i + 256)
+        if end < 0:
+            raise fail("header truncated")
+        return head[i:end].decode("latin-1"), end + 1
+
+    if len(head) < 8:
+        raise fail("header truncated")
+    flags = struct.unpack_from("<I", head, 4)[0]
+    i, parts = 8, []
+    while True:
+        attrs = {}
+        while True:
+            name, i = cstring(i)
+            if not name:
+                break
+            kind, i = cstring(i)
+            if i + 4 > len(head):
+                raise fail("header truncated")
+            n = struct.unpack_from("<i", head, i)[0]
+            if n < 0 or i + 4 + n > len(head):
+                raise fail(f"attribute {name!r} truncated")
+            attrs[name] = (kind, head[i + 4:i + 4 + n])
+            i += 4 + n
+        if not attrs:
+            break
+        parts.append(attrs)
+        if not flags & _EXR_MULTIPART:
+            break
+    if not parts:
+        raise fail("no header")
+    decoded, size = 0, None
+    for attrs in parts:
+        kind = attrs.get("type", ("string", b""))[1].rstrip(b"\0").decode("latin-1")
+        if kind.startswith("deep") or flags & _EXR_DEEP:
+            raise ImageError(f"{path}: the EXR file holds deep image data (deep images are not supported)")
+        windows = []
+        for key in ("dataWindow", "displayWindow"):
+            value = attrs.get(key, ("", b""))[1]
+            if len(value) != 16:
+                raise fail(f"no {key}")
+            x0, y0, x1, y1 = struct.unpack("<4i", value)
+            if x1 < x0 or y1 < y0:
+                raise fail(f"empty {key} ({x0}, {y0})–({x1}, {y1})")
+            windows.append((x1 - x0 + 1, y1 - y0 + 1))
+        channels = _exr_channel_bytes(attrs.get("channels", ("", b""))[1])
+        (dw, dh), display = windows
+        decoded += dw * dh * channels
+        if size is None and channels:
+            size = display
+    if size is None:
+        raise ImageError(f"{path}: the EXR file has no flat image part (deep images are not supported)")
+    return ImageHeader("exr", size, 2 * decoded + _SLACK_BYTES, decoded_bytes=decoded)
+
+
+def _exr_channel_bytes(chlist):
+    """Bytes per pixel of a chlist attribute: (name\\0, pixel type, pLinear, 3 reserved, x and y
+    sampling) per channel, an empty name at the end."""
+    total, i = 0, 0
+    while i < len(chlist) and chlist[i] != 0:
+        end = chlist.index(b"\0", i)
+        pixel_type = struct.unpack_from("<i", chlist, end + 1)[0]
+        total += _EXR_TYPE_BYTES.get(pixel_type, 4)
+        i = end + 17
+    return total
+
 
 _VARIANCE_LAYERS = ("variance", "var", "variances")
 _PREFERRED_LAYERS = ("", "rgba", "rgb", "beauty", "combined", "color", "colour", "image", "main")
@@ -335,11 +550,11 @@ def _layer_rgb(pixels, members):
     return None, None
 
 
-def _read_exr(path):
+def _read_exr(content, path):
     import OpenEXR
 
     try:
-        f = OpenEXR.File(path, separate_channels=True)
+        f = OpenEXR.File(io.BytesIO(content), separate_channels=True)
     except Exception as e:  # OpenEXR raises a bare RuntimeError on damaged files
         raise ImageError(f"{path}: not a readable OpenEXR file ({e})") from e
     with f:
@@ -446,8 +661,8 @@ def _header_tokens(data, count, path):
     return tokens, i + 1
 
 
-def _read_pfm(path):
-    data = open(path, "rb").read()
+def _pfm_header(data, path):
+    """(magic, width, height, scale, offset of the pixels) of a PFM file."""
     (magic, w, h, scale), offset = _header_tokens(data, 4, path)
     try:
         w, h, scale = int(w), int(h), float(scale)
@@ -455,6 +670,11 @@ def _read_pfm(path):
         raise ImageError(f"{path}: bad PFM header (width {w!r}, height {h!r}, scale {scale!r})") from None
     if w <= 0 or h <= 0 or scale == 0 or not np.isfinite(scale):
         raise ImageError(f"{path}: bad PFM header (width {w}, height {h}, scale {scale})")
+    return magic, w, h, scale, offset
+
+
+def _read_pfm(data, path):
+    magic, w, h, scale, offset = _pfm_header(data, path)
     c = 3 if magic == "PF" else 1
     need = w * h * c * 4
     body = data[offset:]
@@ -470,8 +690,8 @@ def _read_pfm(path):
 
 # --- PPM / PGM ------------------------------------------------------------------------------
 
-def _read_pnm(path):
-    data = open(path, "rb").read()
+def _pnm_header(data, path):
+    """(magic, width, height, maxval, offset of the pixels) of a PPM/PGM file."""
     magic = data[:2].decode("ascii")
     if magic in ("P1", "P4"):
         raise ImageError(f"{path}: a 1-bit PBM bitmap holds no radiance")
@@ -482,24 +702,46 @@ def _read_pnm(path):
         raise ImageError(f"{path}: bad {magic} header") from None
     if w <= 0 or h <= 0 or not 0 < maxval < 65536:
         raise ImageError(f"{path}: bad {magic} header (width {w}, height {h}, maxval {maxval})")
+    return magic, w, h, maxval, offset
+
+
+def _ascii_values(body, count, path, shape):
+    """The first `count` whitespace-separated integers of `body`, parsed a block at a time (a
+    list of every token of a large file would take 40 bytes a value)."""
+    out = np.empty(count, np.int64)
+    n, i = 0, 0
+    while n < count and i < len(body):
+        j = min(len(body), i + _DECODE_BLOCK)
+        while j < len(body) and not body[j:j + 1].isspace():
+            j += 1  # end the block between two values
+        tokens = body[i:j].split()[:count - n]
+        out[n:n + len(tokens)] = np.array(tokens, dtype=np.int64) if tokens else []
+        n, i = n + len(tokens), j
+    if n < count:
+        raise ImageError(f"{path}: {n} values, {count} expected for {shape}")
+    return out
+
+
+def _read_pnm(data, path):
+    magic, w, h, maxval, offset = _pnm_header(data, path)
     c = 3 if magic in ("P3", "P6") else 1
     count = w * h * c
     if magic in ("P3", "P2"):
-        values = data[offset:].split()
-        if len(values) < count:
-            raise ImageError(f"{path}: {len(values)} values, {count} expected for {w}x{h}x{c}")
-        a = np.array(values[:count], dtype=np.int64)
+        a = _ascii_values(data[offset:], count, path, f"{w}x{h}x{c}")
+        if a.max(initial=0) > maxval or a.min(initial=0) < 0:
+            raise ImageError(f"{path}: values outside 0..{maxval}")
+        a = a.astype(np.uint16)
     else:
         width = 1 if maxval < 256 else 2
         body = data[offset:offset + count * width]
         if len(body) < count * width:
             raise ImageError(f"{path}: pixel data too short ({len(body)} bytes, {count * width} expected)")
-        a = np.frombuffer(body, dtype=np.uint8 if width == 1 else ">u2").astype(np.int64)
-    if a.max(initial=0) > maxval or a.min(initial=0) < 0:
-        raise ImageError(f"{path}: values outside 0..{maxval}")
+        a = np.frombuffer(body, dtype=np.uint8 if width == 1 else ">u2")
+        if a.max(initial=0) > maxval:
+            raise ImageError(f"{path}: values outside 0..{maxval}")
     a = a.reshape(h, w, c)
     bits = 8 if maxval < 256 else 16
-    rgb = srgb_decode(a / maxval).astype(np.float32)
+    rgb = _code_values_to_float(a, maxval, "srgb")
     rgb = _grey_to_rgb(rgb[..., 0]) if c == 1 else rgb
     return Image(rgb=rgb, variance=None, encoding="srgb", bits=bits, dtype=f"uint{bits}", format="ppm",
                  has_alpha=False, channels=("R", "G", "B") if c == 3 else ("Y",))
@@ -557,8 +799,36 @@ def _png_unfilter(raw, h, stride, bpp):
     return out
 
 
-def _read_png(path):
-    data = open(path, "rb").read()
+_PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+_PNG_CHANNELS = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}  # by colour type: grey, RGB, palette, grey+alpha, RGBA
+
+
+def _png_header(head, path) -> ImageHeader:
+    """IHDR, which the PNG spec puts first: width, height, bit depth, colour type, interlace."""
+    if head[12:16] != b"IHDR":
+        raise ImageError(f"{path}: PNG without an IHDR chunk")
+    if len(head) < 33:
+        raise ImageError(f"{path}: PNG chunk b'IHDR' truncated")
+    w, h, depth, colour_type = struct.unpack_from(">IIBB", head, 16)
+    c = _PNG_CHANNELS.get(colour_type, 4)
+    raw = _png_raw_bytes(w, h, c, depth)
+    return ImageHeader("png", (w, h), 2 * raw + _SLACK_BYTES)
+
+
+def _png_raw_bytes(w, h, c, depth):
+    """The decompressed image data: one filter byte and ⌈w·c·depth/8⌉ bytes per scanline."""
+    return h * (1 + (w * c * depth + 7) // 8)
+
+
+def _inflate(compressed, need, path):
+    """zlib-decompress at most `need` bytes (a bounded decompressobj: a zlib bomb stops there)."""
+    raw = zlib.decompressobj().decompress(compressed, need)
+    if len(raw) < need:
+        raise ImageError(f"{path}: PNG image data too short")
+    return raw
+
+
+def _read_png(data, path):
     chunks = list(_png_chunks(data, path))
     if not chunks or chunks[0][0] != b"IHDR":
         raise ImageError(f"{path}: PNG without an IHDR chunk")
@@ -573,31 +843,29 @@ def _read_png(path):
             raise ImageError(f"{path}: interlaced 16-bit PNG is not supported: write it without interlacing")
         if b"IDAT" not in kinds:
             raise ImageError(f"{path}: PNG without image data")
-        c = {0: 1, 2: 3, 4: 2, 6: 4}[colour_type]
-        raw = zlib.decompress(b"".join(b for k, b in chunks if k == b"IDAT"))
+        c = _PNG_CHANNELS[colour_type]
+        raw = _inflate(b"".join(b for k, b in chunks if k == b"IDAT"), _png_raw_bytes(w, h, c, 16), path)
         try:
             rows = _png_unfilter(raw, h, w * c * 2, c * 2)
         except ImageError as e:
             raise ImageError(f"{path}: {e}") from None
-        a = rows.view(">u2").reshape(h, w, c).astype(np.float64) / 65535.0
-        bits = 16
+        code, top, bits = rows.view(">u2").reshape(h, w, c), 65535, 16
     else:
         from PIL import Image as PILImage
 
-        with PILImage.open(path) as im:
+        with PILImage.open(io.BytesIO(data)) as im:
             im.load()
             has_alpha = "A" in im.getbands() or "transparency" in im.info
             grey = im.mode in ("1", "L", "LA", "I", "I;16")
             mode = ("LA" if has_alpha else "L") if grey else ("RGBA" if has_alpha else "RGB")
-            a = np.asarray(im.convert(mode), np.float64) / 255.0
-            a = a[..., None] if a.ndim == 2 else a
-        c = a.shape[2]
-        bits = 8
-    colour = a[..., :3] if c >= 3 else _grey_to_rgb(a[..., 0])
-    alpha = a[..., -1].astype(np.float32) if c in (2, 4) else None
-    rgb = (srgb_decode(colour) if encoding == "srgb" else colour).astype(np.float32)
+            code = np.asarray(im.convert(mode))
+            code = code[..., None] if code.ndim == 2 else code
+        c, top, bits = code.shape[2], 255, 8
+    colour = _code_values_to_float(code[..., :3] if c >= 3 else code[..., :1], top, encoding)
+    colour = colour if c >= 3 else _grey_to_rgb(colour[..., 0])
+    alpha = (code[..., -1] / top).astype(np.float32) if c in (2, 4) else None
     names = {1: ("Y",), 2: ("Y", "A"), 3: ("R", "G", "B"), 4: ("R", "G", "B", "A")}[c]
-    return Image(rgb=rgb, variance=None, encoding=encoding, bits=bits, dtype=f"uint{bits}", format="png",
+    return Image(rgb=colour, variance=None, encoding=encoding, bits=bits, dtype=f"uint{bits}", format="png",
                  has_alpha=alpha is not None, channels=names, alpha=alpha)
 
 
@@ -661,14 +929,25 @@ def _rle_scanline(data, pos, width, path):
     return line, pos
 
 
-def _read_hdr(path):
-    data = open(path, "rb").read()
+def _hdr_resolution(data, path):
+    """The resolution line of a Radiance picture, ((sign, axis, n, sign, axis, n), the offset of
+    the scanlines), and where its header ends."""
     end = data.find(b"\n\n")
     if not (data.startswith(b"#?RADIANCE") or data.startswith(b"#?RGBE")) and end < 0:
         raise ImageError(f"{path}: not a Radiance picture")
     if end < 0:
         raise ImageError(f"{path}: Radiance header never ends (no blank line)")
-    header = data[:end].decode("ascii", "replace").splitlines()
+    nl = data.find(b"\n", end + 2)
+    m = _RESOLUTION.fullmatch(data[end + 2:nl].strip()) if nl > 0 else None
+    if not m or m.group(2) == m.group(5):
+        raise ImageError(f"{path}: bad Radiance resolution line {data[end + 2:nl][:40]!r}")
+    s1, a1, n1, s2, a2, n2 = m.groups()
+    return (s1, a1, int(n1), s2, a2, int(n2)), nl + 1
+
+
+def _read_hdr(data, path):
+    (s1, a1, n1, s2, a2, n2), pos = _hdr_resolution(data, path)
+    header = data[:data.find(b"\n\n")].decode("ascii", "replace").splitlines()
     exposure, fmt = 1.0, "32-bit_rle_rgbe"
     colorcorr = np.ones(3)
     for line in header[1:]:
@@ -685,22 +964,18 @@ def _read_hdr(path):
             raise ImageError(f"{path}: bad header line {line!r}") from None
     if fmt not in ("32-bit_rle_rgbe", "32-bit_rle_xyze"):
         raise ImageError(f"{path}: unknown Radiance FORMAT {fmt!r}")
-    nl = data.find(b"\n", end + 2)
-    m = _RESOLUTION.fullmatch(data[end + 2:nl].strip()) if nl > 0 else None
-    if not m or m.group(2) == m.group(5):
-        raise ImageError(f"{path}: bad Radiance resolution line {data[end + 2:nl][:40]!r}")
-    s1, a1, n1, s2, a2, n2 = m.groups()
-    n1, n2 = int(n1), int(n2)
-    pos = nl + 1
     pixels = np.empty((n1, n2, 4), np.uint8)
     for j in range(n1):
         pixels[j], pos = _rle_scanline(data, pos, n2, path)
-    mant = pixels[..., :3].astype(np.float64)
-    e = pixels[..., 3].astype(np.int64)
-    value = np.where(e[..., None] > 0, (mant + 0.5) * np.ldexp(1.0, e - 136)[..., None], 0.0)
-    value = value / exposure / colorcorr
-    if fmt == "32-bit_rle_xyze":
-        value = value @ _XYZ_TO_LINEAR_SRGB.T
+    value = np.empty((n1, n2, 3), np.float32)
+    rows = max(1, _DECODE_BLOCK // max(1, 3 * n2))
+    for j in range(0, n1, rows):  # a block of scanlines at a time: no float64 copy of the picture
+        block = pixels[j:j + rows]
+        mant = block[..., :3].astype(np.float64)
+        e = block[..., 3].astype(np.int64)
+        v = np.where(e[..., None] > 0, (mant + 0.5) * np.ldexp(1.0, e - 136)[..., None], 0.0)
+        v = v / exposure / colorcorr
+        value[j:j + rows] = v @ _XYZ_TO_LINEAR_SRGB.T if fmt == "32-bit_rle_xyze" else v
     # Orientation: Radiance's Y points up, so '-Y' is the usual top-to-bottom; '+X' left-to-right.
     if a1 == b"X":  # scanlines are columns: transpose to rows
         value = value.transpose(1, 0, 2)
@@ -717,15 +992,16 @@ def _read_hdr(path):
 
 # --- Anything Pillow reads ------------------------------------------------------------------
 
-def _read_pillow(path):
+def _read_pillow(data, path, check_size):
     from PIL import Image as PILImage, UnidentifiedImageError
 
     try:
-        im = PILImage.open(path)
+        im = PILImage.open(io.BytesIO(data))
     except UnidentifiedImageError:
         raise ImageError(f"{path}: not an image format gi-oracle reads "
                          f"(EXR, PFM, PNG, PPM, Radiance HDR, or one Pillow knows)") from None
     with im:
+        check_size(im.size)  # from the header: before a pixel is decoded
         im.load()
         fmt = (im.format or "unknown").lower()
         if im.mode in ("F", "I"):
@@ -733,13 +1009,16 @@ def _read_pillow(path):
             if im.mode == "F":
                 return Image(rgb=_grey_to_rgb(a).astype(np.float32), variance=None, encoding="linear", bits=32,
                              dtype="float32", format=fmt, has_alpha=False, channels=("Y",))
-            a = a / (65535.0 if a.max(initial=0) > 255 else 255.0)
-            bits = 16
-            colour, alpha = _grey_to_rgb(a), None
+            top, bits = (65535 if a.max(initial=0) > 255 else 255), 16
+            colour, alpha = _grey_to_rgb(_code_values_to_float(a[..., None], top, "srgb")[..., 0]), None
         else:
             has_alpha = "A" in im.getbands() or "transparency" in im.info
-            a = np.asarray(im.convert("RGBA" if has_alpha else "RGB"), np.float64) / 255.0
-            colour, alpha, bits = a[..., :3], (a[..., 3].astype(np.float32) if has_alpha else None), 8
+            code = np.asarray(im.convert("RGBA" if has_alpha else "RGB"))
+            colour = _code_values_to_float(code[..., :3], 255, "srgb")
+            alpha, bits = ((code[..., 3] / 255).astype(np.float32) if has_alpha else None), 8
         names = tuple(im.getbands())
-    return Image(rgb=srgb_decode(colour).astype(np.float32), variance=None, encoding="srgb", bits=bits,
+    return Image(rgb=colour, variance=None, encoding="srgb", bits=bits,
                  dtype=f"uint{bits}", format=fmt, has_alpha=alpha is not None, channels=names, alpha=alpha)
+
+
+_READERS = {"exr": _read_exr, "png": _read_png, "pfm": _read_pfm, "ppm": _read_pnm, "hdr": _read_hdr}
