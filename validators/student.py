@@ -1,9 +1,9 @@
-"""Running untrusted student code in a separate process, with a time and a memory limit (contract §6).
+"""Running untrusted student code in a sandbox, with a time and a memory limit (contract §6).
 
 Two kinds of submission speak the same JSON-lines protocol (see student_worker.py):
 
-- a Python module, run by the worker `python -I -m gi_oracle.validators.student_worker STUDENT.py`,
-  which says on start which functions the module defines;
+- a Python module, run by the worker `python -I -B student_worker.py STUDENT.py`, which says on
+  start which functions the module defines;
 - any program (`--exec "CMD"`, run by /bin/sh): C++, Rust, Java ... reading
   `{"id": 1, "fn": "reflect", "args": [[...], [...]]}` lines on stdin and writing
   `{"id": 1, "result": [...]}` (`null` for None) or `{"id": 1, "error": "..."}` on stdout.
@@ -11,14 +11,15 @@ Two kinds of submission speak the same JSON-lines protocol (see student_worker.p
   answer ("unknown function", "not implemented", ...) means absent; an answer means present; a
   crash, hang or garbled line means present and failed at once. `--functions` skips the probes.
 
-Every call has a wall-clock limit; the process's address space is capped with RLIMIT_AS, set by
-`resource.setrlimit` in a small launcher that then execs the program (see `limited`). A crash,
-a hang, a line that is not a JSON answer or a wrong id ends that call with `CallFailed` and a message
-that says which; the process is killed (its whole process group) and started afresh for the next
-call, so one bad answer never stops the rest of the check.
+Both run in a validators.sandbox.Sandbox: no network, no file of the teacher's but the submission's
+folder (read-only), only the standard library and NumPy, limits on memory, CPU, processes and output.
+Every call has a wall-clock limit. A crash, a hang, a line that is not a JSON answer or a wrong id
+ends that call with `CallFailed` and a message that says which; the process is killed (with every
+process it started) and started afresh for the next call, so one bad answer never stops the rest of
+the check. Whatever the student's code writes reaches a message only through `printable`: control
+characters shown as escapes, the length capped.
 """
 
-import collections
 import json
 import os
 import re
@@ -28,17 +29,22 @@ import subprocess
 import sys
 import threading
 import time
+import unicodedata
 from collections.abc import Mapping
 
 import numpy as np
 
+from . import sandbox as sandboxes
 from .student_worker import FUNCTIONS, SIGNATURES
 
 DEFAULT_TIME_LIMIT_S = 2.0  # per call; student geometry answers in microseconds
 DEFAULT_STARTUP_S = 10.0  # extra time for the first call after a (re)start: interpreter, JVM ...
 DEFAULT_MEMORY_MB = 4096
 MAX_LINE_BYTES = 1 << 20
-STDERR_TAIL_LINES = 20
+MAX_OUTPUT_BYTES = 64 << 20  # all a process may write on stdout before it is killed
+STDERR_TAIL_BYTES = 8192  # what is kept of stderr (the last words); the rest is read and dropped
+MAX_TEXT = 300  # characters of the student's text in one message
+WORKER = os.path.join(os.path.dirname(os.path.abspath(__file__)), "student_worker.py")
 
 # one valid call per function, for probing a program: a ray straight down onto the plane z = 0
 PROBE_ARGS = {
@@ -70,76 +76,74 @@ class StudentImportError(Exception):
     """The submission could not be started: the module does not import, or the worker died at once."""
 
 
-# Sets the limits, then becomes the program (os.execv): setrlimit(RLIMIT_AS) happens before the
-# student's code runs, and no Python code runs in a forked child of this (JAX-threaded) process, as a
-# preexec_fn would (fork in a multithreaded process may deadlock the child).
-_LIMIT_THEN_EXEC = (
-    "import os, resource, sys\n"
-    "limit = int(sys.argv[1])\n"
-    "if limit > 0:\n"
-    "    resource.setrlimit(resource.RLIMIT_AS, (limit, limit))\n"
-    "resource.setrlimit(resource.RLIMIT_CORE, (0, 0))\n"
-    "os.execv(sys.argv[2], sys.argv[2:])\n"
-)
-
-
-def limited(argv, memory_mb):
-    """argv run under an address-space cap of `memory_mb` MiB (0 or None: no cap) and no core files."""
-    limit = int(memory_mb or 0) * 1024 * 1024
-    return [sys.executable, "-I", "-S", "-c", _LIMIT_THEN_EXEC, str(limit), *argv]
+def printable(text, limit=MAX_TEXT):
+    """The student's text made safe for a terminal and a report: control and format characters (escape
+    sequences, carriage returns, bidi overrides) shown as escapes, at most `limit` characters."""
+    text = text if isinstance(text, str) else bytes(text).decode("utf-8", "replace")
+    out, length = [], 0
+    for ch in text:
+        if unicodedata.category(ch) in ("Cc", "Cf", "Cs", "Co", "Cn", "Zl", "Zp"):
+            ch = ch.encode("unicode_escape").decode("ascii")
+        out.append(ch)
+        length += len(ch)
+        if length > limit:
+            return "".join(out)[:limit] + "…"
+    return "".join(out)
 
 
 def _shorten(text, limit=160):
-    text = text if isinstance(text, str) else text.decode("utf-8", "replace")
-    text = text.strip()
-    return text if len(text) <= limit else text[:limit] + "…"
+    text = text if isinstance(text, str) else bytes(text).decode("utf-8", "replace")
+    return printable(text.strip(), limit)
 
 
 class StudentProcess:
     """One student process speaking JSON lines; restarted after every crash, hang or garbled answer."""
 
-    def __init__(self, argv, *, label, cwd=None, time_limit=DEFAULT_TIME_LIMIT_S,
-                 startup_s=DEFAULT_STARTUP_S, memory_mb=DEFAULT_MEMORY_MB, handshake=False):
+    def __init__(self, argv, *, label, sandbox, time_limit=DEFAULT_TIME_LIMIT_S,
+                 startup_s=DEFAULT_STARTUP_S, handshake=False):
         self.argv = list(argv)
         self.label = label
-        self.cwd = cwd
+        self.sandbox = sandbox
+        self.memory_mb = sandbox.limits.memory_mb
         self.time_limit = float(time_limit)
         self.startup_s = float(startup_s)
-        self.memory_mb = memory_mb
         self.handshake = handshake
         self.starts = 0
         self.functions = None  # from the worker's handshake
         self.last_status = None  # exit status of the last process that died
         self._proc = None
         self._buffer = b""
-        self._stderr = collections.deque(maxlen=STDERR_TAIL_LINES)
+        self._output_bytes = 0
+        self._stderr = bytearray()
         self._stderr_thread = None
         self._fresh = False
         self._next_id = 0
 
     # -- process life ------------------------------------------------------------------------
     def _spawn(self):
-        env = dict(os.environ)
-        # one thread each: a BLAS thread pool reserves address space the memory cap would refuse
-        for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-            env[var] = "1"
-        env["PYTHONDONTWRITEBYTECODE"] = "1"
-        env["PYTHONUNBUFFERED"] = "1"
-        self._proc = subprocess.Popen(
-            limited(self.argv, self.memory_mb), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE, cwd=self.cwd, env=env, bufsize=0, start_new_session=True)
+        self._proc = self.sandbox.popen(self.argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                        stderr=subprocess.PIPE, bufsize=0)
         self.starts += 1
         self._buffer = b""
-        self._stderr = collections.deque(maxlen=STDERR_TAIL_LINES)
-        self._stderr_thread = threading.Thread(target=self._drain_stderr, args=(self._proc, self._stderr),
+        self._output_bytes = 0
+        self._stderr = bytearray()
+        self._stderr_thread = threading.Thread(target=self._drain_stderr, args=(self._proc.stderr, self._stderr),
                                                daemon=True)
         self._stderr_thread.start()
         self._fresh = True
 
     @staticmethod
-    def _drain_stderr(proc, tail):
-        for line in iter(lambda: proc.stderr.readline(4096), b""):
-            tail.append(line.decode("utf-8", "replace").rstrip())
+    def _drain_stderr(stream, tail):
+        """Read stderr to its end (a full pipe would block the student), keeping only the last bytes."""
+        try:
+            for chunk in iter(lambda: stream.read(65536), b""):
+                tail += chunk
+                del tail[:-STDERR_TAIL_BYTES]
+        except (OSError, ValueError):  # the stream was closed under us: the process is gone
+            pass
+
+    def _stderr_lines(self):
+        return [line.rstrip() for line in bytes(self._stderr).decode("utf-8", "replace").splitlines()]
 
     def start(self):
         """Start the process (and, for the module worker, read its handshake)."""
@@ -164,7 +168,7 @@ class StudentProcess:
             raise StudentImportError(f"{self.label}: the worker wrote no handshake")
         if not message["ready"]:
             self.kill()
-            raise StudentImportError(f"{self.label} could not be imported: {message.get('error')}")
+            raise StudentImportError(f"{self.label} could not be imported: {printable(str(message.get('error')))}")
         self.functions = [f for f in message.get("functions", []) if f in SIGNATURES]
         self._fresh = False
 
@@ -172,25 +176,23 @@ class StudentProcess:
         return self._proc is not None and self._proc.poll() is None
 
     def kill(self):
-        """Kill the process and everything it started (its own process group)."""
+        """Kill the process and every process it started, and wait until they are gone."""
         proc, self._proc = self._proc, None
         if proc is None:
             return
-        try:
-            os.killpg(proc.pid, signal.SIGKILL)
-        except (ProcessLookupError, PermissionError):
-            pass
-        try:
-            proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            pass
+        self.sandbox.kill(proc)
+        if self._stderr_thread is not None:
+            self._stderr_thread.join(timeout=2)  # at the end of stderr once every writer is dead
         for stream in (proc.stdin, proc.stdout, proc.stderr):
             try:
                 stream.close()
-            except OSError:
+            except (OSError, ValueError):
                 pass
 
-    close = kill
+    def close(self):
+        """Kill every process of the submission and remove its sandbox."""
+        self.kill()
+        self.sandbox.close()
 
     # -- reading -----------------------------------------------------------------------------
     def _read_line(self, deadline):
@@ -211,6 +213,9 @@ class StudentProcess:
             chunk = os.read(fd, 65536)
             if not chunk:
                 raise _EndOfOutput()
+            self._output_bytes += len(chunk)
+            if self._output_bytes > MAX_OUTPUT_BYTES:
+                raise _Garbage(b"more than %d MiB of output" % (MAX_OUTPUT_BYTES >> 20))
             self._buffer += chunk
 
     def _death_message(self):
@@ -225,10 +230,13 @@ class StudentProcess:
             if self._stderr_thread is not None:
                 self._stderr_thread.join(timeout=1)
         self.last_status = status
-        tail = [line for line in self._stderr if line.strip()]
+        tail = [line for line in self._stderr_lines() if line.strip()]
         last = _shorten(tail[-1]) if tail else ""
+        out_of_memory = self.sandbox.ran_out_of_memory()
         self.kill()
         text = "\n".join(tail[-5:])
+        if out_of_memory:
+            return "memory", f"ran out of memory (the sandbox's limit is {self.memory_mb} MiB)"
         if re.search(r"MemoryError|bad_alloc|out of memory|Cannot allocate memory|memory allocation failed|"
                      r"Could not reserve enough space", text, re.IGNORECASE):
             return "memory", f"ran out of memory (limit {self.memory_mb} MiB)" + (f": {last}" if last else "")
@@ -242,12 +250,14 @@ class StudentProcess:
             why = f"was killed by {name}"
             if -status in (signal.SIGSEGV, signal.SIGBUS, signal.SIGABRT) and self.memory_mb:
                 why += f" (a crash, possibly memory: the limit is {self.memory_mb} MiB)"
-        elif 128 < status < 128 + 65 and self.argv[:2] == ["/bin/sh", "-c"]:
-            try:  # the shell reports a command killed by signal N as status 128 + N
+        elif 128 < status < 128 + 65 and (self.argv[:2] == ["/bin/sh", "-c"] or self.sandbox.confined):
+            try:  # the shell and bubblewrap report a command killed by signal N as status 128 + N
                 name = signal.Signals(status - 128).name
             except ValueError:
                 name = f"signal {status - 128}"
             why = f"was killed by {name} (exit status {status})"
+            if status - 128 == signal.SIGXCPU:
+                why += f": it used up its CPU time ({self.sandbox.limits.cpu_s} s)"
         else:
             why = f"exited with status {status}"
         return "crash", f"crashed: the process {why}" + (f"; its last words: {last}" if last else "")
@@ -284,7 +294,7 @@ class StudentProcess:
                 raise CallFailed(kind, message) from None
             except _Garbage as exc:
                 self.kill()
-                raise CallFailed("garbage", f"wrote a line over {MAX_LINE_BYTES} bytes: "
+                raise CallFailed("garbage", f"wrote a line over {MAX_LINE_BYTES} bytes or too much output: "
                                             f"{_shorten(exc.args[0])!r}") from None
             try:
                 message = json.loads(raw)
@@ -298,11 +308,12 @@ class StudentProcess:
                 if isinstance(message.get("id"), int) and message["id"] < call_id:
                     continue  # a late answer to an earlier call
                 self.kill()
-                raise CallFailed("garbage", f"answered with id {message.get('id')!r}, expected {call_id}")
+                raise CallFailed("garbage", f"answered with id {_shorten(repr(message.get('id')), 40)}, "
+                                            f"expected {call_id}")
             self._fresh = False
             if "error" in message:
                 raise CallFailed("error", f"raised {_shorten(str(message['error']), 300)}")
-            return message["result"]
+            return _safe(message["result"])
 
 
 class _Timeout(Exception):
@@ -315,6 +326,19 @@ class _EndOfOutput(Exception):
 
 class _Garbage(Exception):
     pass
+
+
+def _safe(value, depth=0):
+    """A JSON answer with every string made printable; anything larger than an answer can be, a string."""
+    if isinstance(value, str):
+        return printable(value, 120)
+    if isinstance(value, list):
+        if len(value) > 64 or depth > 3:
+            return f"<a list of {len(value)} items>"
+        return [_safe(v, depth + 1) for v in value]
+    if isinstance(value, dict):
+        return printable(json.dumps(value)[:400], 120)
+    return value
 
 
 def _to_json(value):
@@ -366,8 +390,14 @@ class StudentImplementation(Mapping):
     def __len__(self):
         return len(self._functions)
 
+    @property
+    def sandbox(self):
+        """What the sandbox guarantees (validators.sandbox.Sandbox.describe), for the reports."""
+        return self.process.sandbox.describe()
+
     def close(self):
-        self.process.kill()
+        """Kill every process of the submission (none survives) and remove its sandbox."""
+        self.process.close()
 
     def __enter__(self):
         return self
@@ -376,28 +406,55 @@ class StudentImplementation(Mapping):
         self.close()
 
 
+def _sandbox(folder, memory_mb, sandbox, exposed=None):
+    if isinstance(sandbox, sandboxes.Limits):
+        return sandboxes.Sandbox(folder, sandbox, exposed=exposed)
+    limits = sandboxes.Limits(memory_mb=int(memory_mb or 0))
+    return sandboxes.Sandbox(folder, limits, exposed=exposed, mode=sandbox)
+
+
 def open_module(path, *, time_limit=DEFAULT_TIME_LIMIT_S, memory_mb=DEFAULT_MEMORY_MB,
-                startup_s=DEFAULT_STARTUP_S):
-    """A student's Python module, imported in the worker process. StudentImportError if it does not import."""
-    path = os.path.abspath(path)
-    argv = [sys.executable, "-I", "-m", "gi_oracle.validators.student_worker", path]
-    process = StudentProcess(argv, label=os.path.basename(path), cwd=os.path.dirname(path),
-                             time_limit=time_limit, startup_s=startup_s, memory_mb=memory_mb,
-                             handshake=True)
-    process.start()
+                startup_s=DEFAULT_STARTUP_S, sandbox="auto"):
+    """A student's Python module, imported in the worker process. StudentImportError if it does not import.
+
+    The worker runs in a Sandbox (`sandbox`: its mode "auto", "bubblewrap" or "unconfined", or Limits)
+    that shows the module's own folder, read-only, so that it may import its helpers.
+    """
+    path = os.path.realpath(path)
+    worker = os.path.join(sandboxes.WORKER_FOLDER, "student_worker.py")
+    box = _sandbox(os.path.dirname(path), memory_mb, sandbox, exposed={worker: WORKER})
+    argv = [sys.executable, "-I", "-B", box.path(worker), path]  # -B: no __pycache__ beside the student's file
+    process = StudentProcess(argv, label=os.path.basename(path), sandbox=box, time_limit=time_limit,
+                             startup_s=startup_s, handshake=True)
+    try:
+        process.start()
+    except BaseException:
+        process.close()
+        raise
     return StudentImplementation(process, process.functions, os.path.basename(path))
 
 
 def open_program(command, *, functions=None, time_limit=DEFAULT_TIME_LIMIT_S, memory_mb=DEFAULT_MEMORY_MB,
-                 startup_s=DEFAULT_STARTUP_S, cwd=None):
-    """Any program speaking the JSON-lines protocol (`--exec`), run by /bin/sh.
+                 startup_s=DEFAULT_STARTUP_S, cwd=None, sandbox="auto"):
+    """Any program speaking the JSON-lines protocol (`--exec`), run by /bin/sh in a Sandbox.
 
-    With `functions` given those are taken as present; otherwise each function is probed once.
+    The sandbox shows the folder `cwd` (default: the current folder), read-only at its own path, as
+    the program's working folder. With `functions` given those are taken as present; otherwise each
+    function is probed once.
     """
-    process = StudentProcess(["/bin/sh", "-c", command], label=command, cwd=cwd, time_limit=time_limit,
-                             startup_s=startup_s, memory_mb=memory_mb)
+    box = _sandbox(cwd or os.getcwd(), memory_mb, sandbox)
+    process = StudentProcess(["/bin/sh", "-c", command], label=command, sandbox=box, time_limit=time_limit,
+                             startup_s=startup_s)
     if functions is not None:
         return StudentImplementation(process, functions, command)
+    try:
+        return _probed(process, command)
+    except BaseException:
+        process.close()
+        raise
+
+
+def _probed(process, command):
     present, failures, absent = [], {}, {}
     for fn in FUNCTIONS:
         try:

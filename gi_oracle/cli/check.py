@@ -5,9 +5,13 @@
 
 Exit 0 when every function checked passes, 1 when one fails (or the module does not import), 2 for
 unusable input (no such file, an unknown function name, a command that cannot be run). The work is
-done by gi_oracle.validators.check (properties) and gi_oracle.validators.student (the sandbox).
+done by gi_oracle.validators.check (properties), gi_oracle.validators.student (the protocol) and
+gi_oracle.validators.sandbox (what the student's code may touch). The reports are written here, by
+the grader alone, once every process of the student's is gone; the JSON report says under
+"sandbox" what confined the student's code ("confined": false where nothing could).
 """
 
+import json
 import os
 import sys
 
@@ -35,7 +39,8 @@ def add_arguments(parser):
     parser.add_argument("--startup-timeout", type=float, default=10.0, metavar="SECONDS",
                         help="extra time for the first call after the program (re)starts (default 10)")
     parser.add_argument("--memory-limit", type=int, default=4096, metavar="MiB",
-                        help="address-space limit of the student's process, 0 for none (default 4096)")
+                        help="memory of the student's sandbox, all its processes together where the OS allows a "
+                             "cgroup (else each process), 0 for none (default 4096)")
 
 
 def _functions(text):
@@ -83,6 +88,7 @@ def run(args):
     limits = {"time_limit": args.timeout, "memory_mb": args.memory_limit, "startup_s": args.startup_timeout}
     source = args.student if args.student is not None else f"--exec {args.exec_command!r}"
     impl = None
+    sandbox = None
     try:
         if args.student is not None:
             try:
@@ -96,6 +102,9 @@ def run(args):
             except student.StudentImportError as exc:
                 raise UsageError(str(exc)) from None
         if impl is not None:
+            sandbox = impl.sandbox
+            if not sandbox["confined"]:
+                print(_UNCONFINED.format(why=sandbox["why_unconfined"]), file=sys.stderr, flush=True)
             print(check.format_header(check.CheckResult(source, args.seed, args.max_examples, {})) + "\n", flush=True)
             result = check.check_implementation(
                 impl, functions, max_examples=args.max_examples, seed=args.seed, source=source,
@@ -105,9 +114,27 @@ def run(args):
             print(check.format_report(result))
     finally:
         if impl is not None:
-            impl.close()
+            impl.close()  # every student process is gone before a report is opened
+    if sandbox is None:
+        from gi_oracle.validators import sandbox as sandboxes
+
+        tool, why = sandboxes.bubblewrap()
+        sandbox = {"confined": tool is not None, "tool": "bubblewrap" if tool else None, "why_unconfined": why}
     if json_path:
-        check.write_json(result, json_path)
+        _write(json_path, {**result.to_json(), "sandbox": sandbox})
     if gradescope_path:
-        check.write_gradescope(result, gradescope_path)
+        grades = check.gradescope(result)
+        if not sandbox["confined"]:
+            grades["output"] = "UNCONFINED: the student's code ran without a sandbox.\n" + grades["output"]
+        _write(gradescope_path, grades)
     return 0 if result.passed else 1
+
+
+_UNCONFINED = ("warning: UNCONFINED: no sandbox could be made ({why}); the student's code runs with your "
+               "permissions, limited only by rlimits, and can read your files. The reports say \"unconfined\".")
+
+
+def _write(path, data):
+    with open(path, "w", encoding="utf-8") as f:
+        json.dump(data, f, indent=2, ensure_ascii=False)
+        f.write("\n")
