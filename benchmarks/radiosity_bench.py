@@ -21,21 +21,6 @@ DEFAULT_PATCHES = (100, 300, 1000, 3000, 10000)
 SOLVERS = ("jacobi", "gauss-seidel", "progressive")
 
 
-def _count_rays():
-    """Wrap radiosity.visibility to count the shadow rays it casts."""
-    from gi_oracle.reference import radiosity as R
-
-    counter = {"rays": 0}
-    original = R.visibility
-
-    def counted(scene, a, b, ia, ib, rays, **kw):
-        counter["rays"] += len(ia) * rays
-        return original(scene, a, b, ia, ib, rays, **kw)
-
-    R.visibility = counted
-    return counter, lambda: setattr(R, "visibility", original)
-
-
 def bench(scene="cornell_box", patches=DEFAULT_PATCHES, solvers=SOLVERS, progress=True, out=sys.stdout):
     import jax
     import numpy as np
@@ -55,15 +40,11 @@ def bench(scene="cornell_box", patches=DEFAULT_PATCHES, solvers=SOLVERS, progres
     print(header, file=out)
     for n in patches:
         mesh = mesh_scene(loaded, math.sqrt(area / n))
-        counter, restore = _count_rays()
-        try:
-            t0 = time.perf_counter()
-            system = R.build_system(loaded, mesh, progress=progress)
-            t_ff = time.perf_counter() - t0
-        finally:
-            restore()
+        t0 = time.perf_counter()
+        system = R.build_system(loaded, mesh, progress=progress)
+        t_ff = time.perf_counter() - t0
         row = {"target": n, "patches": mesh.num_patches, "pairs": int(np.count_nonzero(system.form_factors)),
-               "rays": counter["rays"], "form_factors_s": t_ff, "solvers": {}}
+               "rays": system.shadow_rays, "form_factors_s": t_ff, "solvers": {}}
         for solver in solvers:
             args = (system.form_factors, system.reflectance, system.emission, system.area, solver)
             jax.block_until_ready(R.solve(*args).radiosity)  # compile

@@ -26,13 +26,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import radiosity
 from .meshing import SPHERE, TRIANGLE, triangle_surfaces
 
 SHADINGS = ("gouraud", "flat")
 DEFAULT_PIXEL_GRID = 3  # 3 × 3 positions per pixel ...
 REFINE_GRID = 8  # ... and 8 × 8 jittered ones on silhouettes whose luminance varies by more than
 REFINE_CONTRAST = 0.25  # this share of the mean of the pixel's 3 × 3 neighbourhood
-CACHE_SIZE = 4
+CACHE_SIZE = 4  # solutions kept, and locators
 PIXELS_PER_TILE = 65536
 
 
@@ -51,6 +52,7 @@ class Locator(NamedTuple):
 
 
 def make_locator(loaded, mesh, dtype=jnp.float32) -> Locator:
+    """The locator of a mesh's patches on the scene's primitives."""
     tri_surface, sphere_surface = triangle_surfaces(loaded, mesh)
     s = mesh.surfaces
     return Locator(jnp.asarray(tri_surface), jnp.asarray(sphere_surface), jnp.asarray(s.kind),
@@ -227,9 +229,7 @@ def view_solution(solution, camera=None, width=None, height=None, shading="goura
     camera = camera_for(loaded.scene.camera if camera is None else camera, width, height)
     scene = astype(loaded.scene, dtype)
     camera = astype(camera, dtype)
-    if solution._locator is None:
-        solution._locator = make_locator(loaded, solution.mesh, dtype)
-    loc = solution._locator
+    loc = locator_for(loaded, solution.mesh, dtype)
     lp = jnp.asarray(solution.radiance, dtype)
     lv = jnp.asarray(solution.vertex_radiance, dtype)
     args = (scene, loc, lp, lv, camera)
@@ -309,8 +309,6 @@ def scene_fingerprint(loaded):
 
 def solution_for(loaded, patch_size=None, solver="gauss-seidel", dtype=jnp.float32, progress=False, **options):
     """The scene's RadiositySolution, solved once per scene and settings (kept in a small cache)."""
-    from .radiosity import solve_scene
-
     key = (scene_fingerprint(loaded), patch_size, solver, jnp.dtype(dtype).name, tuple(sorted(options.items())))
     if key in _SOLUTIONS:
         _SOLUTIONS.move_to_end(key)
@@ -318,7 +316,7 @@ def solution_for(loaded, patch_size=None, solver="gauss-seidel", dtype=jnp.float
         if solution.loaded is not loaded:  # same scene, maybe another camera: view through it
             solution = _rebind(solution, loaded)
         return solution
-    solution = solve_scene(loaded, patch_size, solver, dtype=dtype, progress=progress, **options)
+    solution = radiosity.solve_scene(loaded, patch_size, solver, dtype=dtype, progress=progress, **options)
     _SOLUTIONS[key] = solution
     while len(_SOLUTIONS) > CACHE_SIZE:
         _SOLUTIONS.popitem(last=False)
@@ -330,10 +328,29 @@ def _rebind(solution, loaded):
 
     other = copy.copy(solution)
     other.loaded = loaded
-    if (np.asarray(loaded.scene.tri_v0).shape != np.asarray(solution.loaded.scene.tri_v0).shape
-            or not np.array_equal(loaded.scene.tri_v0, solution.loaded.scene.tri_v0)):
-        other._locator = None
     return other
+
+
+_LOCATORS = OrderedDict()
+
+
+def locator_for(loaded, mesh, dtype=jnp.float32) -> Locator:
+    """`make_locator(loaded, mesh, dtype)`, kept for the last few meshes: the view owns its locators,
+    keyed by the mesh and the scene's primitives (another camera of the same scene shares one)."""
+    scene = loaded.scene
+    h = hashlib.sha256()
+    for a in (scene.tri_v0, scene.tri_v1, scene.tri_v2, scene.sphere_center, scene.sphere_radius):
+        h.update(np.ascontiguousarray(a, np.float64).tobytes())
+    key = (id(mesh), h.hexdigest(), jnp.dtype(dtype).name)
+    hit = _LOCATORS.get(key)
+    if hit is not None and hit[0] is mesh:
+        _LOCATORS.move_to_end(key)
+        return hit[1]
+    loc = make_locator(loaded, mesh, dtype)
+    _LOCATORS[key] = (mesh, loc)
+    while len(_LOCATORS) > CACHE_SIZE:
+        _LOCATORS.popitem(last=False)
+    return loc
 
 
 def render_radiosity(loaded, *, width=None, height=None, patch_size=None, solver="gauss-seidel",

@@ -73,8 +73,8 @@ def test_solution_mesh_carries_radiosity_and_radiance():
 def test_gouraud_view_is_smooth_and_agrees_with_flat_on_average():
     loaded = load(small_cornell(width=32, height=32))
     solution = R.solve_scene(loaded, 0.125)
-    flat = solution.view(shading="flat")
-    smooth = solution.view(shading="gouraud")
+    flat = V.view_solution(solution, shading="flat")
+    smooth = V.view_solution(solution, shading="gouraud")
     assert abs(smooth.mean() / flat.mean() - 1) < 0.03
     # Gouraud has no steps between patches: smaller neighbour differences on the back wall
     wall = (slice(6, 20), slice(8, 24))

@@ -93,8 +93,9 @@ def run(args):
         print(f"wrote {out} (cell and point data 'radiosity', 'radiance')")
     if view is not None:
         from gi_oracle.images import write_image
+        from gi_oracle.reference.radiosity_view import view_solution
 
-        img = solution.view(shading=args.shading)
+        img = view_solution(solution, shading=args.shading)
         write_image(view, img)
         print(f"wrote {view} ({img.shape[1]}×{img.shape[0]}, radiosity, {args.shading})")
     if passes is not None:
@@ -161,6 +162,8 @@ def _render_pass(solution, B, path):
         pass
     import copy
 
+    from gi_oracle.reference.radiosity_view import view_solution
+
     shown = copy.copy(solution)
     shown.radiosity = np.asarray(B)
-    write_image(path, shown.view(shading="flat"))
+    write_image(path, view_solution(shown, shading="flat"))

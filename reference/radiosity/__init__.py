@@ -1,0 +1,40 @@
+"""Radiosity: diffuse interreflection as a linear system over patches (Goral et al. 1984).
+
+Every patch i is a one-sided Lambertian polygon of area A_i, reflectance ρ_i and emission E_i;
+its radiosity B_i (W/m², radiance L = B/π) solves
+
+    B_i = E_i + ρ_i Σ_j F_ij B_j,        E_i = π·Le_i (emission radiance Le, front side only),
+
+where F_ij, the form factor, is the fraction of the power leaving i that arrives at j:
+
+    F_ij = 1/A_i ∫_{A_i} ∫_{A_j} cos θ_i cos θ_j / (π r²) · V(x, y) dA_j dA_i.
+
+The package, one idea per file, in the order the method runs:
+- `form_factor.py`: the exact form factor between two polygons (host, float64), Lambert's contour
+  formula integrated adaptively — `form_factor(polygon_from, polygon_to)`;
+- `kernels.py`: the same formula in JAX over all pairs of patches, tile by tile (float32);
+- `visibility.py`: shadow rays between patches, the occluders that can block them, and points
+  buried inside closed objects;
+- `matrix.py`: the scene's form-factor matrix F = F^unoccluded · V;
+- `lights.py`: point lights' direct irradiance as initial radiosity;
+- `solvers.py`: Jacobi, Gauss–Seidel and progressive refinement (shooting);
+- `system.py`: a meshed scene's system B = E + ρ F B;
+- `vertices.py`: radiosity at the mesh's vertices for Gouraud display;
+- `solution.py`: mesh, system, solve and vertices in one call (`solve_scene`).
+Images of a solution are `reference/radiosity_view.py`; the solution knows nothing of views.
+"""
+
+from ..meshing import polygon_normal_area
+from .form_factor import clip_polygon, form_factor, point_form_factor
+from .kernels import (FRONT_TOLERANCE, PatchArrays, _lambert, patch_arrays, point_arrays, quadrature,
+                      unoccluded_form_factors)
+from .lights import point_lights_irradiance
+from .matrix import (MATRIX_SOURCE_RAY_BUDGET, FormFactors, blind_tiles, form_factor_matrix, form_factors,
+                     may_be_occluded, occluder_bounds, patch_spheres)
+from .solution import RadiositySolution, solve_scene
+from .solvers import (DEFAULT_TOLERANCE, SOLVERS, ShootingState, SolveResult, ambient_term, displayed,
+                      gauss_seidel, jacobi, progressive_passes, progressive_refinement, residual, shoot_pass, solve,
+                      unshot_fraction)
+from .system import RadiositySystem, build_system
+from .vertices import VERTEX_MODES, vertex_adjacency, vertex_average, vertex_radiosity, vertex_weight
+from .visibility import RAYS_PER_CALL, buried, cast_shadow_rays, exposed_fraction, occluder_scene, visibility

@@ -1,0 +1,244 @@
+"""Visibility by shadow rays, and points buried inside closed objects.
+
+V_ij is the fraction of unoccluded shadow rays between stratified, jittered points on the two
+patches. A ray goes from x_i + ε n_i to y_j + ε n_j and is blocked by a hit closer than its length
+minus ε (ε the scene's epsilon, contract §4), tested by the oracle's own `intersection.occluded`.
+Triangles that lie in a face of the scene's convex hull cannot block a segment between two points
+of the hull (the walls of a closed room), so they are left out of the shadow-ray scene
+(`occluder_scene`); a scene with nothing else (a closed box) needs no rays at all.
+"""
+
+import math
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError
+
+from .. import bvh as bvh_builder
+from ..intersection import BRUTE_FORCE_MAX_TRIANGLES, closest_hit, occluded, surface_at
+from ..meshing import PatchMesh
+from ..scene import BVH, astype
+from .kernels import PatchArrays, _bar
+
+RAYS_PER_CALL = 8192  # shadow rays per call of the compiled ray caster (one compilation for all)
+
+
+def _sample_patch(corners, is_triangle, normal, sphere_center, sphere_radius, u):
+    """Points on patches (N,) at unit-square samples u (N, R, 2), area-uniform on triangles, and
+    the normals there; a patch of a tessellated sphere is lifted onto the true sphere, which is
+    what rays see."""
+    c = corners
+    tri = is_triangle[:, None, None]
+    s, t = u[..., 0:1], u[..., 1:2]
+    quad = ((1 - s) * (1 - t) * c[:, None, 0] + s * (1 - t) * c[:, None, 1] + s * t * c[:, None, 2]
+            + (1 - s) * t * c[:, None, 3])
+    r = jnp.sqrt(s)
+    triangle = (1 - r) * c[:, None, 0] + r * (1 - t) * c[:, None, 1] + r * t * c[:, None, 2]
+    x = jnp.where(tri, triangle, quad)
+    center = sphere_center[:, None]
+    radius = sphere_radius[:, None, None]
+    radial = x - center
+    rn = jnp.sqrt(jnp.sum(radial * radial, axis=-1, keepdims=True))
+    unit = radial / jnp.where(rn > 0, rn, 1.0)
+    on_sphere = radius > 0
+    x = jnp.where(on_sphere, center + radius * unit, x)
+    n = jnp.where(on_sphere, unit, normal[:, None])
+    return x, n
+
+
+def _strata(key, n, rays):
+    """Jittered stratified unit-square samples (n, rays, 2) on a √rays × √rays grid (rays a square)."""
+    side = int(round(math.sqrt(rays)))
+    k = jnp.arange(rays)
+    cell = jnp.stack([k % side, k // side], axis=-1).astype(jnp.float32)
+    return (cell[None] + jax.random.uniform(key, (n, rays, 2))) / side
+
+
+@partial(jax.jit, static_argnames=("rays",))
+def _shadow_rays(a, b, eps, key, rays):
+    """Shadow rays (origin, direction, t_max), each (N·rays, ...), between stratified points of the
+    patches a and b (tuples of per-pair corners, is_triangle, normal, sphere centre and radius)."""
+    k1, k2, k3 = jax.random.split(key, 3)
+    n = a[0].shape[0]
+    ua = _strata(k1, n, rays)
+    # pair the strata of the two patches in a random order (a Latin pairing per pair)
+    perm = jnp.argsort(jax.random.uniform(k3, (n, rays)), axis=-1)
+    ub = jnp.take_along_axis(_strata(k2, n, rays), perm[..., None], axis=1)
+    xa, na = _sample_patch(*a, ua)
+    xb, nb = _sample_patch(*b, ub)
+    o = xa + eps * na
+    d = xb + eps * nb - o
+    dist = jnp.sqrt(jnp.sum(d * d, axis=-1))
+    d = d / jnp.where(dist > 0, dist, 1.0)[..., None]
+    return o.reshape(-1, 3), d.reshape(-1, 3), jnp.maximum(dist - eps, 0.0).reshape(-1)
+
+
+@jax.jit
+def _occluded(scene, o, d, t_max):
+    return occluded(scene, o, d, t_max)
+
+
+def cast_shadow_rays(scene, o, d, t_max):
+    """occluded(scene, o, d, t_max) for any number of rays, RAYS_PER_CALL at a time (NumPy bool)."""
+    n = len(o)
+    out = np.zeros(n, bool)
+    dtype = scene.tri_v0.dtype
+    for s in range(0, n, RAYS_PER_CALL):
+        m = min(RAYS_PER_CALL, n - s)
+        pad = lambda x: np.concatenate([x[s:s + m], np.repeat(x[s + m - 1:s + m], RAYS_PER_CALL - m, 0)])
+        r = _occluded(scene, jnp.asarray(pad(o), dtype), jnp.asarray(pad(d), dtype), jnp.asarray(pad(t_max), dtype))
+        out[s:s + m] = np.asarray(r)[:m]
+    return out
+
+
+def _patch_fields(arrays: PatchArrays, idx):
+    return tuple(np.asarray(x)[idx] for x in (arrays.corners, arrays.is_triangle, arrays.normal,
+                                              arrays.sphere_center, arrays.sphere_radius))
+
+
+def visibility(scene, a_arr, b_arr, ia, ib, rays, seed=0, progress=False, desc="visibility"):
+    """V (len(ia),): the fraction of `rays` unoccluded shadow rays between patches a_arr[ia] and
+    b_arr[ib] (module docstring), RAYS_PER_CALL rays at a time."""
+    ia = np.asarray(ia, np.int64)
+    ib = np.asarray(ib, np.int64)
+    n = len(ia)
+    out = np.ones(n, np.float32)
+    if n == 0:
+        return out
+    chunk = max(1, RAYS_PER_CALL // rays)
+    key = jax.random.PRNGKey(seed)
+    eps = jnp.asarray(scene.epsilon)
+    starts = range(0, n, chunk)
+    bar = _bar(progress, len(starts), desc)
+    for c, s in enumerate(starts):
+        m = min(chunk, n - s)
+        sel_a = np.concatenate([ia[s:s + m], np.repeat(ia[s + m - 1], chunk - m)])
+        sel_b = np.concatenate([ib[s:s + m], np.repeat(ib[s + m - 1], chunk - m)])
+        o, d, t_max = _shadow_rays(_patch_fields(a_arr, sel_a), _patch_fields(b_arr, sel_b), eps,
+                                   jax.random.fold_in(key, c), rays)
+        blocked = np.asarray(_occluded(scene, o, d, t_max)) if o.shape[0] == RAYS_PER_CALL else \
+            cast_shadow_rays(scene, np.asarray(o), np.asarray(d), np.asarray(t_max))
+        out[s:s + m] = 1.0 - blocked.reshape(chunk, rays).mean(axis=1)[:m]
+        if bar:
+            bar.update(1)
+    if bar:
+        bar.close()
+    return out
+
+
+def occluder_scene(scene, dtype=jnp.float32):
+    """The scene's shadow-ray scene, less the triangles lying in a face of its convex hull.
+
+    A segment between two points of a convex set lies in it, so it can meet a triangle in a face of
+    the hull only at the boundary; every shadow ray here runs between points of the hull (offset
+    inwards), so those triangles never block one. Returns (scene, has_occluders).
+    """
+    v0, v1, v2 = (np.asarray(a, np.float64) for a in (scene.tri_v0, scene.tri_v1, scene.tri_v2))
+    area = 0.5 * np.linalg.norm(np.cross(v1 - v0, v2 - v0), axis=1)
+    real = area > 0
+    radius = np.asarray(scene.sphere_radius, np.float64)
+    centers = np.asarray(scene.sphere_center, np.float64)
+    pts = [v0[real], v1[real], v2[real]]
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], np.float64)
+    for c, r in zip(centers, radius):
+        if r > 0:
+            pts.append(c + r * corners)
+    pts = np.concatenate(pts)
+    keep = real.copy()
+    extent = float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0))) if len(pts) else 1.0
+    try:
+        hull = ConvexHull(pts)
+        eq = hull.equations  # n·x + d = 0 on a face, n outward
+        tol = 1e-6 * extent
+        on_face = np.zeros(len(v0), bool)
+        for e in eq:
+            dist = np.stack([v0 @ e[:3] + e[3], v1 @ e[:3] + e[3], v2 @ e[:3] + e[3]])
+            on_face |= np.all(np.abs(dist) <= tol, axis=0)
+        keep &= ~on_face
+    except (QhullError, ValueError):
+        pass  # flat or tiny scenes: keep every triangle
+    has_spheres = bool(np.any(radius > 0))
+    idx = np.nonzero(keep)[0]
+    has_occluders = len(idx) > 0 or has_spheres
+    if len(idx) == 0:
+        tv0 = tv1 = tv2 = np.zeros((1, 3))
+        tm = np.zeros(1, np.int32)
+        tvel = np.zeros((1, 3))
+    else:
+        tv0, tv1, tv2 = v0[idx], v1[idx], v2[idx]
+        tm = np.asarray(scene.tri_material)[idx]
+        tvel = np.asarray(scene.tri_velocity)[idx]
+    if len(tv0) > BRUTE_FORCE_MAX_TRIANGLES:
+        order, lo, hi, first, count = bvh_builder.build_bvh(tv0, tv1, tv2)
+        tv0, tv1, tv2, tm, tvel = tv0[order], tv1[order], tv2[order], tm[order], tvel[order]
+    else:
+        lo, hi, first, count = bvh_builder.empty_bvh()
+    shadow = scene._replace(tri_v0=tv0, tri_v1=tv1, tri_v2=tv2, tri_material=np.asarray(tm, np.int32),
+                            tri_velocity=tvel,
+                            bvh=BVH(lo, hi, np.asarray(first, np.int32), np.asarray(count, np.int32)))
+    return astype(shadow, dtype), has_occluders
+
+
+
+# --- points inside closed objects (the floor under a block) ----------------------------------
+
+BURIED_TILT_DEG = 60.0
+
+
+@jax.jit
+def _back_face_hits(scene, o, d):
+    hit = closest_hit(scene, o, d)
+    sp = surface_at(scene, o, d, hit)
+    return jnp.isfinite(hit.t) & (jnp.sum(d * sp.normal, axis=-1) > 0)
+
+
+def buried(scene, points, normals, dtype=jnp.float32, chunk=RAYS_PER_CALL):
+    """True for points inside a closed object (a patch of the floor under a block): every one of
+    five rays from x + ε n (along n, and four tilted by 60° around it) first meets the back of a
+    surface. Such points are never seen and receive nothing; they are left out of a patch's
+    radiosity and of the vertices' averages."""
+    points = np.asarray(points, np.float64).reshape(-1, 3)
+    normals = np.asarray(normals, np.float64).reshape(-1, 3)
+    n = len(points)
+    if n == 0:
+        return np.zeros(0, bool)
+    helper = np.where(np.abs(normals[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
+    t1 = np.cross(normals, helper)
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    t2 = np.cross(normals, t1)
+    c, s_ = math.cos(math.radians(BURIED_TILT_DEG)), math.sin(math.radians(BURIED_TILT_DEG))
+    dirs = np.stack([normals] + [c * normals + s_ * t for t in (t1, -t1, t2, -t2)], axis=1)  # (n, 5, 3)
+    eps = float(np.asarray(scene.epsilon))
+    o = np.repeat((points + eps * normals)[:, None], 5, axis=1).reshape(-1, 3)
+    d = dirs.reshape(-1, 3)
+    full = astype(scene, dtype)
+    out = np.zeros(len(o), bool)
+    for k in range(0, len(o), chunk):
+        m = min(chunk, len(o) - k)
+        oo = np.concatenate([o[k:k + m], np.repeat(o[k + m - 1:k + m], chunk - m, 0)])
+        dd = np.concatenate([d[k:k + m], np.repeat(d[k + m - 1:k + m], chunk - m, 0)])
+        out[k:k + m] = np.asarray(_back_face_hits(full, jnp.asarray(oo, dtype), jnp.asarray(dd, dtype)))[:m]
+    return out.reshape(n, 5).all(axis=1)
+
+
+def exposed_fraction(mesh: PatchMesh, scene, samples=4, dtype=jnp.float32):
+    """Share of each patch not buried inside a closed object, from samples × samples points."""
+    g = (np.arange(samples) + 0.5) / samples
+    s, t = np.meshgrid(g, g, indexing="ij")
+    s, t = s.ravel()[None, :, None], t.ravel()[None, :, None]
+    c = mesh.corners
+    quad = (1 - s) * (1 - t) * c[:, None, 0] + s * (1 - t) * c[:, None, 1] + s * t * c[:, None, 2] + (1 - s) * t * c[:, None, 3]
+    r = np.sqrt(s)
+    tri = (1 - r) * c[:, None, 0] + r * (1 - t) * c[:, None, 1] + r * t * c[:, None, 2]
+    x = np.where(mesh.is_triangle[:, None, None], tri, quad)
+    normal = np.repeat(mesh.normal[:, None], x.shape[1], axis=1)
+    on_sphere = mesh.sphere_radius > 0
+    if np.any(on_sphere):
+        radial = x - mesh.sphere_center[:, None]
+        unit = radial / np.maximum(np.linalg.norm(radial, axis=-1, keepdims=True), 1e-300)
+        x = np.where(on_sphere[:, None, None], mesh.sphere_center[:, None] + mesh.sphere_radius[:, None, None] * unit, x)
+        normal = np.where(on_sphere[:, None, None], unit, normal)
+    inside = buried(scene, x.reshape(-1, 3), normal.reshape(-1, 3), dtype).reshape(x.shape[:2])
+    return 1.0 - inside.mean(axis=1)
