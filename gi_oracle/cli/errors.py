@@ -30,6 +30,7 @@ INPUT_ERRORS = (
     ("gi_oracle.reference.tree", "PixelError"),
     ("gi_oracle.benchmarks.grading", "GradingError"),
     ("gi_oracle.validators.student", "StudentImportError"),
+    ("gi_oracle.validators.sandbox", "SandboxError"),
 )
 
 
