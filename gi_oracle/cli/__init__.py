@@ -4,14 +4,26 @@ Exit codes: 0 success, 1 a check failed, 2 unusable input. Every error is one me
 never a traceback (set GI_ORACLE_DEBUG=1 to see one). Each subcommand lives in its own module
 `gi_oracle.cli.<name>` with `add_arguments(parser)` and `run(args) -> int`; heavy imports (JAX,
 pyvista) happen inside `run`, so `gi-oracle --help` is instant.
+
+Before any command imports JAX, `configure_runtime` sets up the process (these settings do nothing
+once JAX has started):
+- one XLA host device per core (`--xla_force_host_platform_device_count` in XLA_FLAGS), since XLA
+  runs most of one program on one core and the Monte Carlo estimator shards pixels over the local
+  devices, bit-identically for any count; `--devices N` or $GI_ORACLE_DEVICES choose another
+  count; without them, an XLA_FLAGS that already names the flag is left as it is;
+- JAX's persistent compilation cache in $GI_ORACLE_CACHE/jax (default ~/.cache/gi-oracle/jax),
+  every program cached whatever its compile time or size, so a command compiles a program once per
+  user, not once per run; $JAX_COMPILATION_CACHE_DIR, when set, wins.
 """
 
 import argparse
 import importlib
 import os
+import re
 import sys
+from pathlib import Path
 
-from .errors import exit_code
+from .errors import UsageError, exit_code
 
 COMMANDS = {
     "render": "render a scene to an image (EXR, PNG, PFM, PPM)",
@@ -36,6 +48,8 @@ def build_parser():
     from gi_oracle import __version__
 
     parser.add_argument("--version", action="version", version=f"gi-oracle {__version__}")
+    parser.add_argument("--devices", type=int, default=None, metavar="N",
+                        help="XLA host devices, i.e. cores to render on (default: $GI_ORACLE_DEVICES, else every core)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     for name, help_text in COMMANDS.items():
@@ -46,10 +60,47 @@ def build_parser():
     return parser
 
 
+DEVICE_FLAG = "--xla_force_host_platform_device_count"
+
+
+def cores() -> int:
+    """The cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def cache_root(environ=os.environ) -> Path:
+    """$GI_ORACLE_CACHE, else ~/.cache/gi-oracle: the user's cache (compiled programs, grading references)."""
+    return Path(environ.get("GI_ORACLE_CACHE") or Path.home() / ".cache" / "gi-oracle")
+
+
+def configure_runtime(devices=None, environ=os.environ):
+    """Host devices and the compilation cache for JAX, in `environ`, before JAX is imported."""
+    if devices is not None and devices < 1:
+        raise UsageError(f"--devices must be a positive integer, not {devices}")
+    if devices is None and environ.get("GI_ORACLE_DEVICES", "").strip():
+        text = environ["GI_ORACLE_DEVICES"].strip()
+        if not text.isdigit() or int(text) < 1:
+            raise UsageError(f"GI_ORACLE_DEVICES must be a positive integer, not {text!r}")
+        devices = int(text)
+    flags = environ.get("XLA_FLAGS", "")
+    if devices is not None:  # asked for: it replaces a count XLA_FLAGS may hold
+        flags = re.sub(rf"{DEVICE_FLAG}=\S*", "", flags)
+    if DEVICE_FLAG not in flags:
+        flags = f"{flags} {DEVICE_FLAG}={devices or cores()}"
+    environ["XLA_FLAGS"] = " ".join(flags.split())
+    environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(cache_root(environ) / "jax"))
+    environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+    environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        configure_runtime(args.devices)
         code = args._run(args)
         return int(code or 0)
     except KeyboardInterrupt:

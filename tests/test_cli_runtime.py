@@ -1,0 +1,67 @@
+"""What the command line sets up before JAX starts: one host device per core, the user's compile cache."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from gi_oracle.cli import DEVICE_FLAG, configure_runtime, cores
+from gi_oracle.cli.errors import UsageError
+
+
+def test_one_device_per_core_unless_told():
+    env = {}
+    configure_runtime(None, env)
+    assert env["XLA_FLAGS"] == f"{DEVICE_FLAG}={cores()}"
+    env = {"XLA_FLAGS": f"--xla_cpu_foo=1 {DEVICE_FLAG}=3"}
+    configure_runtime(None, env)
+    assert env["XLA_FLAGS"] == f"--xla_cpu_foo=1 {DEVICE_FLAG}=3"  # the user's own flag is kept
+    env = {"XLA_FLAGS": f"{DEVICE_FLAG}=3", "GI_ORACLE_DEVICES": "5"}
+    configure_runtime(None, env)
+    assert env["XLA_FLAGS"] == f"{DEVICE_FLAG}=5"
+    configure_runtime(7, env)  # --devices wins over the environment
+    assert env["XLA_FLAGS"] == f"{DEVICE_FLAG}=7"
+
+
+@pytest.mark.parametrize("value", ["0", "two", "-1"])
+def test_a_bad_device_count_is_a_usage_error(value):
+    with pytest.raises(UsageError, match="GI_ORACLE_DEVICES"):
+        configure_runtime(None, {"GI_ORACLE_DEVICES": value})
+
+
+def test_cache_under_gi_oracle_cache():
+    env = {"GI_ORACLE_CACHE": "/somewhere"}
+    configure_runtime(None, env)
+    assert env["JAX_COMPILATION_CACHE_DIR"] == os.path.join("/somewhere", "jax")
+    assert env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] == "0"
+    env = {"GI_ORACLE_CACHE": "/somewhere", "JAX_COMPILATION_CACHE_DIR": "/mine"}
+    configure_runtime(None, env)
+    assert env["JAX_COMPILATION_CACHE_DIR"] == "/mine"
+
+
+def test_devices_reach_jax():
+    code = f"from gi_oracle.cli import configure_runtime; configure_runtime(3); import jax; print(jax.local_device_count())"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split()[-1] == "3"
+
+
+def test_second_render_compiles_nothing(tmp_path):
+    """Two renders of one scene shape in fresh processes and a fresh user cache: the first fills
+    the cache, the second finds every program there (no new entry), even at another size and spp."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("JAX_", "XLA_"))}
+    env.update(GI_ORACLE_CACHE=str(tmp_path / "cache"), GI_ORACLE_DEVICES="1")
+    folder = tmp_path / "cache" / "jax"
+
+    def render(size, spp):
+        out = subprocess.run([sys.executable, "-m", "gi_oracle", "render", "cornell_box", "--method", "path",
+                              "--spp", str(spp), "--width", str(size), "--height", str(size), "--no-progress",
+                              "-o", str(tmp_path / "out.exr")], env=env, capture_output=True, text=True, timeout=600)
+        assert out.returncode == 0, out.stderr[-2000:]
+        return {p.name for p in folder.iterdir() if p.name.endswith("-cache")}
+
+    first = render(8, 2)
+    assert len(first) > 0
+    second = render(12, 3)
+    assert second == first, sorted(second - first)
