@@ -1,25 +1,39 @@
 """Property-check an implementation of contract §6 and report what is wrong (`gi-oracle check`).
 
-For each function the implementation defines, every property of validators/properties.py runs over
+For each function the implementation defines, every law of validators/properties.py runs over
 hypothesis examples (`find`, seeded from --seed: the same seed gives the same examples). The first
 violation is shrunk to a small counterexample; the report gives it with the implementation's answer,
-the oracle's answer to the same call and the law in words.
+the oracle's answer to the same call (validators/oracle.py) and the law in words, and how many of a
+fixed-seed batch of examples violate the law ("k of N examples violate").
+
+Score by function: a function earns its points (one per required law) only when every required
+law holds and each was exercised by enough examples (a sphere law that saw no hit is "not tested",
+never "passed"). Robustness laws (watertightness through exact shared edges and vertices) are
+advice unless `strict=True`. With `precision="float32"` the inputs are rounded to float32 and the
+tolerances are float32's, widened by each case's conditioning; cases that float32 cannot decide are
+counted apart ("undecidable in float32"), never as failures.
 
 A crash or a hang costs a time limit each, so shrinking stops after `MAX_PROCESS_FAILURES` of them
-(the smallest example found so far is reported) and the function's remaining properties are not
-run; any shrink stops after `SHRINK_SECONDS`.
+(the smallest example found so far is reported) and the function's remaining laws are not run; any
+shrink stops after `SHRINK_SECONDS`, any failure-rate batch after `RATE_SECONDS`.
 
 JSON report (`--json`):
     {"format": "gi-oracle-check", "version": 1, "source": ..., "seed": S, "max_examples": N,
-     "passed": bool, "errors": [...],
-     "summary": {"functions_checked", "functions_passed", "properties_checked", "properties_passed"},
-     "functions": {"reflect": {"present": bool, "passed": bool | null, "messages": [...],
-                               "properties": [{"name", "statement", "passed", "examples", "message",
-                                               "skipped", "counterexample": {arg: value},
+     "precision": "float64" | "float32", "strict": bool, "sandbox": ..., "passed": bool, "errors": [...],
+     "summary": {"functions_checked", "functions_passed", "properties_checked", "properties_passed",
+                 "score", "max_score"},
+     "functions": {"reflect": {"present": bool, "passed": bool | null, "status", "score", "max_score",
+                               "messages": [...],
+                               "properties": [{"name", "statement", "tier", "required", "status",
+                                               "passed", "examples", "exercised", "undecidable",
+                                               "violations", "rate_examples", "message", "skipped",
+                                               "counterexample": {arg: value},
                                                "calls": [{"call", "args", "got", "error", "expected"}]}]}}}
-"passed": null for a function that is not defined and was not asked for.
+"passed": null for a function that is not defined and was not asked for. A law's "status" is
+"passed", "failed", "not tested" or "skipped"; a function's is "passed", "failed", "not tested" or
+"absent".
 
-Gradescope (`--gradescope`): one test per checked function, one point per property that holds.
+Gradescope (`--gradescope`): one test per checked function, its points all or nothing.
 """
 
 import json
@@ -31,10 +45,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import properties as P
-from .student_worker import FUNCTIONS
+from .harness import NOT_EXERCISED, REQUIRED, UNDECIDABLE, escape, rounded
+from .oracle import oracle_answer
 
+ALL_FUNCTIONS = P.FUNCTIONS
+# the course's six; intersect_mesh is for renderer authors and is checked where it is defined or asked for
+FUNCTIONS = tuple(f for f in ALL_FUNCTIONS if f != "intersect_mesh")
 MAX_PROCESS_FAILURES = 3
 SHRINK_SECONDS = 20.0
+RATE_SECONDS = 10.0
 
 
 @dataclass
@@ -58,10 +77,33 @@ class PropertyResult:
     calls: list = field(default_factory=list)
     skipped: str = None
     example_text: str = None  # the counterexample, exact, for the text report
+    tier: str = REQUIRED
+    required: bool = True  # counts towards the function's verdict (required tier, or strict)
+    exercised: int = 0  # examples that said something about the law
+    undecidable: int = 0  # examples the precision cannot decide
+    needed: int = 1  # exercised examples needed for the law to count as tested
+    violations: int = None  # k of `rate_examples` examples of the fixed-seed batch violate
+    rate_examples: int = None
+    precision: str = "float64"
+
+    @property
+    def status(self):
+        if self.skipped:
+            return "skipped"
+        if self.message is not None:
+            return "failed"
+        return "passed" if self.passed else "not tested"
+
+    def rate_text(self):
+        if self.violations is None:
+            return None
+        return f"{self.violations} of {self.rate_examples} examples violate"
 
     def to_json(self):
-        return {"name": self.name, "statement": self.statement, "passed": self.passed,
-                "examples": self.examples, "message": self.message, "skipped": self.skipped,
+        return {"name": self.name, "statement": self.statement, "tier": self.tier, "required": self.required,
+                "status": self.status, "passed": self.passed, "examples": self.examples,
+                "exercised": self.exercised, "undecidable": self.undecidable, "violations": self.violations,
+                "rate_examples": self.rate_examples, "message": self.message, "skipped": self.skipped,
                 "counterexample": self.counterexample,
                 "calls": [{"call": c.call, "args": c.args, "got": c.got, "error": c.error, "expected": c.expected}
                           for c in self.calls]}
@@ -75,9 +117,32 @@ class FunctionResult:
     properties: list = field(default_factory=list)
     messages: list = field(default_factory=list)
 
+    @property
+    def counted(self):
+        return [p for p in self.properties if p.required]
+
+    @property
+    def status(self):
+        if self.passed is None or not self.present:
+            return "absent"
+        if self.passed:
+            return "passed"
+        if self.properties and not any(p.status in ("failed", "skipped") for p in self.counted):
+            return "not tested"
+        return "failed"
+
+    @property
+    def max_score(self):
+        return max(1, len(self.counted))
+
+    @property
+    def score(self):
+        return self.max_score if self.passed else 0
+
     def to_json(self):
-        return {"present": self.present, "passed": self.passed, "messages": self.messages,
-                "properties": [p.to_json() for p in self.properties]}
+        return {"present": self.present, "passed": self.passed, "status": self.status,
+                "score": self.score if self.passed is not None else 0, "max_score": self.max_score,
+                "messages": self.messages, "properties": [p.to_json() for p in self.properties]}
 
 
 @dataclass
@@ -87,6 +152,9 @@ class CheckResult:
     max_examples: int
     functions: dict  # name → FunctionResult, in the contract's order
     errors: list = field(default_factory=list)
+    precision: str = "float64"
+    strict: bool = False
+    sandbox: object = None  # what the implementation ran in (set by validators/student.py), None in-process
 
     @property
     def checked(self):
@@ -101,11 +169,14 @@ class CheckResult:
         return {"functions_checked": len(self.checked),
                 "functions_passed": sum(1 for f in self.checked if f.passed),
                 "properties_checked": len(props),
-                "properties_passed": sum(1 for p in props if p.passed)}
+                "properties_passed": sum(1 for p in props if p.passed),
+                "score": sum(f.score for f in self.checked),
+                "max_score": sum(f.max_score for f in self.checked)}
 
     def to_json(self):
         return {"format": "gi-oracle-check", "version": 1, "source": self.source, "seed": self.seed,
-                "max_examples": self.max_examples, "passed": self.passed, "errors": self.errors,
+                "max_examples": self.max_examples, "precision": self.precision, "strict": self.strict,
+                "sandbox": self.sandbox, "passed": self.passed, "errors": self.errors,
                 "summary": self.summary(),
                 "functions": {name: f.to_json() for name, f in self.functions.items()}}
 
@@ -115,19 +186,24 @@ class _Stop(BaseException):
 
 
 def _json_value(x):
-    """numbers, vectors, meshes → JSON (non-finite floats as the strings "NaN", "Infinity")."""
-    if x is None or isinstance(x, (bool, str)):
+    """numbers, vectors, meshes → JSON (non-finite floats as the strings "NaN", "Infinity"); anything
+    else a student returned as its escaped, length-capped repr."""
+    if x is None or isinstance(x, bool):
         return x
+    if isinstance(x, str):
+        return escape(x)
     if isinstance(x, P.S.Mesh):
         return x.to_json()
     if isinstance(x, (int, float, np.floating, np.integer)):
         x = float(x)
         return x if math.isfinite(x) else str(x).replace("inf", "Infinity").replace("nan", "NaN")
-    if isinstance(x, np.ndarray):
+    if isinstance(x, np.ndarray) and x.dtype.kind in "fiub":
+        if x.size > 4096:
+            return f"<array of shape {x.shape}>"
         return [_json_value(v) for v in x.tolist()] if x.ndim else _json_value(x.item())
-    if isinstance(x, (list, tuple)):
+    if isinstance(x, (list, tuple)) and len(x) <= 4096:
         return [_json_value(v) for v in x]
-    return repr(x)
+    return P.fmt(x)
 
 
 def _show(x):
@@ -136,53 +212,86 @@ def _show(x):
         lo, hi = x.vertices.min(axis=0), x.vertices.max(axis=0)
         return f"{x.name} with {len(x.faces)} triangles in the box {_show(lo)}–{_show(hi)}"
     if isinstance(x, np.ndarray):
+        if x.ndim > 1:
+            return f"<{x.shape[0]}×{x.shape[1]} array>"
         return "[" + ", ".join(repr(float(v)) for v in x.ravel()) + "]"
     if isinstance(x, (float, np.floating)):
         return repr(float(x))
     if isinstance(x, (tuple, list)):
         return "(" + ", ".join(_show(v) for v in x) + ")"
-    return repr(x)
+    return escape(repr(x))
 
 
 def format_example(example):
-    return ", ".join(f"{k} = {_show(v)}" for k, v in example.items())
+    return ", ".join(f"{k} = {_show(v)}" for k, v in example.items() if k not in ("vertices", "faces"))
 
 
 def _evaluate(prop, subject, example):
-    """None when the property holds on the example, else (message, calls)."""
+    """(outcome, failure): outcome None (held), NOT_EXERCISED, UNDECIDABLE or "violated";
+    failure (message, calls) for a violation."""
     subject.calls = []
     try:
-        prop.check(subject, **example)
+        outcome = prop.check(subject, **example)
     except P.Violation as violation:
-        return violation.message, list(subject.calls)
+        return "violated", (escape(violation.message, 1000), list(subject.calls))
     except Exception as exc:  # an answer odd enough to break the arithmetic is still the answer's fault
-        return f"the answer could not be judged: {type(exc).__name__}: {exc}", list(subject.calls)
-    return None
-
-
-def _oracle_answer(call):
-    try:
-        return P.oracle_implementation()[call.function](*call.args)
-    except Exception:
-        return None
+        return "violated", (escape(f"the answer could not be judged: {type(exc).__name__}: {exc}", 1000),
+                            list(subject.calls))
+    return (outcome if outcome in (NOT_EXERCISED, UNDECIDABLE) else None), None
 
 
 def _call_report(call):
-    from .student_worker import SIGNATURES
-
-    names = [name for name, _ in SIGNATURES[call.function]]
+    names = [name for name, _ in P.SIGNATURES[call.function]]
     return CallReport(call=call.signature(), args={n: _json_value(a) for n, a in zip(names, call.args)},
-                      got=_json_value(call.got), error=call.error, expected=_json_value(_oracle_answer(call)))
+                      got=_json_value(call.got), error=call.error and escape(call.error),
+                      expected=_json_value(oracle_answer(call.function, call.args)))
+
+
+def _settings(examples, phases):
+    from hypothesis import HealthCheck, Verbosity, settings
+
+    return settings(max_examples=examples, database=None, deadline=None, derandomize=False,
+                    suppress_health_check=list(HealthCheck), verbosity=Verbosity.quiet, phases=phases,
+                    print_blob=False)
+
+
+def failure_rate(prop, subject, examples, seed, seconds=RATE_SECONDS):
+    """(k, n): k of n examples of a fixed-seed batch violate `prop` (n < examples where the batch ran
+    out of time or the strategy has fewer distinct examples)."""
+    from hypothesis import Phase, find
+    from hypothesis.errors import HypothesisException, NoSuchExample
+
+    seen = [0, 0]
+    until = time.monotonic() + seconds
+
+    def judge(example):
+        if time.monotonic() > until or subject.process_failures:
+            raise _Stop
+        example = {k: rounded(v, subject.precision) for k, v in example.items()}
+        outcome, _ = _evaluate(prop, subject, example)
+        seen[1] += 1
+        seen[0] += outcome == "violated"
+        return False
+
+    rng = random.Random(f"gi-oracle/rate/{seed}/{prop.function}/{prop.name}")
+    try:
+        find(prop.strategy, judge, settings=_settings(prop.examples or examples, [Phase.generate]), random=rng)
+    except (NoSuchExample, _Stop, HypothesisException):
+        pass
+    return seen[0], seen[1]
 
 
 def run_property(prop, subject, *, max_examples=100, seed=0, max_process_failures=MAX_PROCESS_FAILURES,
-                 shrink_seconds=SHRINK_SECONDS):
-    """Search `prop`'s examples for a violation; shrink the first one found. Returns a PropertyResult."""
-    from hypothesis import HealthCheck, Phase, Verbosity, find, settings
+                 shrink_seconds=SHRINK_SECONDS, strict=False, rate=True):
+    """Search `prop`'s examples for a violation; shrink the first one found; count how many examples
+    exercised the law, how many the precision could not decide, and (where it failed) how many of a
+    fixed-seed batch violate it. Returns a PropertyResult."""
+    from hypothesis import Phase, find
     from hypothesis.errors import HypothesisException, NoSuchExample
 
     found = []
     count = 0
+    tally = {"exercised": 0, "undecidable": 0}
     shrink_until = [None]
 
     def violated(example):
@@ -190,8 +299,14 @@ def run_property(prop, subject, *, max_examples=100, seed=0, max_process_failure
         count += 1
         if found and (subject.process_failures >= max_process_failures or time.monotonic() > shrink_until[0]):
             raise _Stop
-        failure = _evaluate(prop, subject, example)
-        if failure is None:
+        example = {k: rounded(v, subject.precision) for k, v in example.items()}
+        outcome, failure = _evaluate(prop, subject, example)
+        if outcome != "violated":
+            if not found:
+                if outcome is None:
+                    tally["exercised"] += 1
+                elif outcome is UNDECIDABLE:
+                    tally["undecidable"] += 1
             return False
         found.append((example, failure))
         if shrink_until[0] is None:
@@ -200,73 +315,87 @@ def run_property(prop, subject, *, max_examples=100, seed=0, max_process_failure
             raise _Stop
         return True
 
-    search = settings(max_examples=prop.examples or max_examples, database=None, deadline=None,
-                      derandomize=False, suppress_health_check=list(HealthCheck), verbosity=Verbosity.quiet,
-                      phases=[Phase.generate, Phase.shrink], print_blob=False)
+    examples = prop.examples or max_examples
     rng = random.Random(f"gi-oracle/{seed}/{prop.function}/{prop.name}")
-    result = PropertyResult(prop.function, prop.name, prop.statement, passed=True)
+    result = PropertyResult(prop.function, prop.name, prop.statement, passed=True, tier=prop.tier,
+                            required=strict or prop.tier == REQUIRED, needed=prop.min_exercised(max_examples),
+                            precision=subject.precision)
     try:
-        find(prop.strategy, violated, settings=search, random=rng)
+        find(prop.strategy, violated, settings=_settings(examples, [Phase.generate, Phase.shrink]), random=rng)
     except NoSuchExample:
-        result.examples = count
-        return result
+        pass
     except _Stop:
         pass
     except HypothesisException as exc:  # e.g. Flaky: an answer that changed on replay; keep what was seen
         if not found:
             result.passed = False
-            result.examples = count
-            result.message = f"internal error: hypothesis could not run this property ({type(exc).__name__}: {exc})"
-            return result
-    result.examples = count
+            result.message = f"internal error: hypothesis could not run this law ({type(exc).__name__}: {exc})"
+    result.examples = count if not found else min(count, examples)
+    result.exercised, result.undecidable = tally["exercised"], tally["undecidable"]
+    if not found:
+        if result.message is None:
+            result.violations, result.rate_examples = 0, count
+            result.passed = result.exercised >= result.needed
+        return result
 
     example, (message, calls) = found[-1]  # the last violation found is the smallest
     result.passed = False
     result.message = message
-    result.counterexample = {k: _json_value(v) for k, v in example.items()}
+    result.counterexample = {k: _json_value(v) for k, v in example.items() if k not in ("vertices", "faces")}
     result.example_text = format_example(example)
     result.calls = [_call_report(c) for c in calls]
+    if rate and not subject.process_failures:
+        result.violations, result.rate_examples = failure_rate(prop, subject, examples, seed)
     return result
 
 
 def check_implementation(impl, functions=None, *, max_examples=100, seed=0, require=None, source=None,
-                         on_function=None, max_process_failures=MAX_PROCESS_FAILURES):
-    """Check every property of every function `impl` defines (or of `functions`).
+                         on_function=None, max_process_failures=MAX_PROCESS_FAILURES, strict=False,
+                         precision="float64"):
+    """Check every law of every function `impl` defines (or of `functions`).
 
     impl: a module, an object or a mapping of contract §6 callables (a StudentImplementation too).
     require: functions asked for but not defined fail (default: when `functions` is given).
+    strict: the robustness laws count too (by default they are advice).
+    precision: "float64", or "float32" (inputs rounded to float32, float32's tolerances).
     on_function(FunctionResult) is called as each function finishes (progress)."""
+    P.tolerances(precision)  # a ValueError for an unknown precision, before anything runs
     defined = P.implementation_functions(impl)
     if functions is not None:
-        unknown = [f for f in functions if f not in FUNCTIONS]
+        unknown = [f for f in functions if f not in ALL_FUNCTIONS]
         if unknown:
-            raise ValueError(f"unknown function(s) {', '.join(unknown)}; the contract's are {', '.join(FUNCTIONS)}")
+            raise ValueError(f"unknown function(s) {', '.join(unknown)}; the contract's are {', '.join(ALL_FUNCTIONS)}")
     require = functions is not None if require is None else require
-    wanted = [f for f in FUNCTIONS if functions is None or f in functions]
+    wanted = [f for f in ALL_FUNCTIONS if (f in functions if functions is not None
+                                            else f in FUNCTIONS or f in defined)]
     probe_failures = getattr(impl, "probe_failures", {}) or {}
     absent_reasons = getattr(impl, "absent_reasons", {}) or {}
     result = CheckResult(source=source or getattr(impl, "label", None) or getattr(impl, "__name__", "implementation"),
-                         seed=seed, max_examples=max_examples, functions={})
+                         seed=seed, max_examples=max_examples, functions={}, precision=precision, strict=strict,
+                         sandbox=getattr(impl, "sandbox", None))
     for name in wanted:
         if name not in defined:
-            why = absent_reasons.get(name, "not defined")
+            why = escape(absent_reasons.get(name, "not defined"))
             fr = FunctionResult(name, present=False, passed=False if require else None,
                                 messages=[why + ("" if require else ": not checked")])
         elif name in probe_failures:
             fr = FunctionResult(name, present=True, passed=False,
-                                messages=[f"the first call {name}{_probe_text(name)} {probe_failures[name].message}"])
+                                messages=[f"the first call {name}{_probe_text(name)} "
+                                          f"{escape(probe_failures[name].message)}"])
         else:
             fr = FunctionResult(name, present=True, passed=True)
-            subject = P.Subject({name: defined[name]})
+            subject = P.Subject({name: defined[name]}, precision=precision)
             for prop in P.properties_of(name):
+                counts = strict or prop.tier == REQUIRED
                 if subject.process_failures >= max_process_failures:
                     fr.properties.append(PropertyResult(name, prop.name, prop.statement, passed=False,
+                                                        tier=prop.tier, required=counts, precision=precision,
                                                         skipped="not run: the function crashed or hung "
                                                                 f"{subject.process_failures} times"))
                     continue
                 fr.properties.append(run_property(prop, subject, max_examples=max_examples, seed=seed,
-                                                  max_process_failures=max_process_failures))
-            fr.passed = all(p.passed for p in fr.properties)
+                                                  max_process_failures=max_process_failures, strict=strict))
+            fr.passed = all(p.passed for p in fr.counted)
         result.functions[name] = fr
         if on_function is not None:
             on_function(fr)
@@ -278,13 +407,18 @@ def check_implementation(impl, functions=None, *, max_examples=100, seed=0, requ
 def _probe_text(name):
     from .student import PROBE_ARGS
 
+    if name not in PROBE_ARGS:
+        return ""
     return "(" + ", ".join(_show(np.asarray(a)) if isinstance(a, list) else _show(a) for a in PROBE_ARGS[name]) + ")"
 
 
-def failed_to_start(source, message, functions=None, *, seed=0, max_examples=100):
+def failed_to_start(source, message, functions=None, *, seed=0, max_examples=100, precision="float64",
+                    strict=False, sandbox=None):
     """The result for a submission that could not even start (a module that does not import)."""
-    wanted = [f for f in FUNCTIONS if f in (functions or ())]  # only those asked for: the rest is unknown
-    result = CheckResult(source=source, seed=seed, max_examples=max_examples, functions={}, errors=[message])
+    wanted = [f for f in ALL_FUNCTIONS if f in (functions or ())]  # only those asked for: the rest is unknown
+    message = escape(message, 1000)
+    result = CheckResult(source=source, seed=seed, max_examples=max_examples, functions={}, errors=[message],
+                         precision=precision, strict=strict, sandbox=sandbox)
     for name in wanted:
         result.functions[name] = FunctionResult(name, present=False, passed=False, messages=[message])
     return result
@@ -292,32 +426,54 @@ def failed_to_start(source, message, functions=None, *, seed=0, max_examples=100
 
 # -- reports ----------------------------------------------------------------------------------------------
 
+def _counts(p):
+    """'exercised by 37 of 100 examples, 4 undecidable in float32' for a law's line."""
+    text = f"exercised by {p.exercised} of {p.examples} examples"
+    if p.undecidable:
+        text += f", {p.undecidable} undecidable in {p.precision}"
+    return text
+
+
 def format_function(fr, only_failures=False):
     """The lines of one function's report."""
     if fr.passed is None:
         why = fr.messages[0].replace(": not checked", "") if fr.messages else "not defined"
         return [f"{fr.name:<22} {why} (not checked)"]
-    if not fr.present:
+    if not fr.present or not fr.properties:
         return [f"{fr.name:<22} FAIL  {'; '.join(fr.messages)}"]
-    if not fr.properties:
-        return [f"{fr.name:<22} FAIL  {'; '.join(fr.messages)}"]
-    held = sum(1 for p in fr.properties if p.passed)
+    counted = fr.counted
+    held = sum(1 for p in counted if p.passed)
     examples = max((p.examples for p in fr.properties), default=0)
+    advice = [p for p in fr.properties if not p.required and not p.passed]
     if fr.passed:
-        lines = [f"{fr.name:<22} PASS  {len(fr.properties)} properties, up to {examples} examples each"]
-        if only_failures:
+        lines = [f"{fr.name:<22} PASS  {len(counted)} laws, up to {examples} examples each, {fr.score} points"]
+        if only_failures and not advice:
             return lines
+    elif fr.status == "not tested":
+        lines = [f"{fr.name:<22} NOT TESTED  no law failed, but {len(counted) - held} of {len(counted)} laws saw "
+                 "too few examples that exercise them: 0 points"]
     else:
-        lines = [f"{fr.name:<22} FAIL  {held} of {len(fr.properties)} properties hold"]
+        lines = [f"{fr.name:<22} FAIL  {held} of {len(counted)} laws hold: 0 of {fr.max_score} points "
+                 "(a function earns its points when all its laws hold)"]
     for p in fr.properties:
+        tag = "FAIL" if p.required else "advice"
         if p.passed:
             if not only_failures:
-                lines.append(f"    pass  {p.name}: {p.statement}")
+                lines.append(f"    pass  {p.name}: {p.statement} ({_counts(p)})")
             continue
-        lines.append(f"    FAIL  {p.name}: {p.statement}")
+        if p.status == "not tested":
+            lines.append(f"    {'NOT TESTED' if p.required else 'advice: not tested'}  {p.name}: {p.statement}")
+            lines.append(f"          only {p.exercised} of {p.examples} examples exercised this law "
+                         f"(at least {p.needed} needed)"
+                         + (f"; {p.undecidable} were undecidable in {p.precision}" if p.undecidable else ""))
+            continue
+        lines.append(f"    {tag}  {p.name}: {p.statement}"
+                     + ("" if p.required else " (robustness: required with --strict)"))
         if p.skipped:
             lines.append(f"          {p.skipped}")
             continue
+        if p.rate_text():
+            lines.append(f"          {p.rate_text()}")
         if p.example_text:
             lines.append(f"          counterexample: {p.example_text}")
         for c in p.calls[:3]:
@@ -333,14 +489,31 @@ def _plain(x):
     if x is None:
         return "None"
     if isinstance(x, list):
-        return "[" + ", ".join(_plain(v) for v in x) + "]"
+        return escape("[" + ", ".join(_plain(v) for v in x) + "]")
     if isinstance(x, float):
         return f"{x:.10g}"
-    return str(x)
+    return escape(x)
+
+
+def sandbox_text(sandbox):
+    """What the code ran in, in words: "bubblewrap", "unconfined: why", or None in this process."""
+    if sandbox is None:
+        return None
+    if isinstance(sandbox, dict):
+        if sandbox.get("confined"):
+            return escape(sandbox.get("tool") or "confined")
+        return escape(f"unconfined: {sandbox.get('why_unconfined') or 'no sandbox'}")
+    return escape(sandbox)
 
 
 def format_header(result):
-    return f"gi-oracle check: {result.source} (seed {result.seed}, up to {result.max_examples} examples per property)"
+    extra = [f"seed {result.seed}", f"up to {result.max_examples} examples per law", result.precision]
+    if result.strict:
+        extra.append("strict")
+    sandbox = sandbox_text(result.sandbox)
+    if sandbox:
+        extra.append(f"sandbox: {sandbox}")
+    return f"gi-oracle check: {escape(result.source)} ({', '.join(extra)})"
 
 
 def format_summary(result):
@@ -348,12 +521,13 @@ def format_summary(result):
     s = result.summary()
     lines = [f"error: {message}" for message in result.errors]
     lines.append(f"{'PASS' if result.passed else 'FAIL'}: {s['functions_passed']} of {s['functions_checked']} "
-                 f"functions pass ({s['properties_passed']} of {s['properties_checked']} properties hold)")
+                 f"functions pass ({s['properties_passed']} of {s['properties_checked']} properties hold); "
+                 f"score {s['score']} of {s['max_score']}")
     return "\n".join(lines)
 
 
 def format_report(result, only_failures=False):
-    """The whole report: header, each function (its failed properties with counterexamples), verdict."""
+    """The whole report: header, each function (its failed laws with counterexamples), verdict."""
     lines = [format_header(result), ""]
     for fr in result.functions.values():
         lines += format_function(fr, only_failures)
@@ -367,20 +541,22 @@ def write_json(result, path):
 
 
 def gradescope(result):
-    """Gradescope's results.json: one test per checked function, a point per property that holds."""
+    """Gradescope's results.json: one test per checked function, its points (one per counted law)
+    earned only when every counted law holds; "not tested" earns 0."""
     tests = []
     for fr in result.checked:
-        max_score = max(1, len(P.properties_of(fr.name)))
-        score = sum(1 for p in fr.properties if p.passed) if fr.present else 0
-        tests.append({"name": fr.name, "score": score, "max_score": max_score,
+        tests.append({"name": fr.name, "score": fr.score if fr.present else 0, "max_score": fr.max_score,
                       "status": "passed" if fr.passed else "failed",
                       "output": "\n".join(format_function(fr)), "visibility": "visible"})
     if result.errors and not tests:
         tests.append({"name": "submission", "score": 0, "max_score": 1, "status": "failed",
                       "output": "\n".join(result.errors), "visibility": "visible"})
+    sandbox = sandbox_text(result.sandbox)
+    output = format_summary(result) if sandbox is None else f"sandbox: {sandbox}\n" + format_summary(result)
     return {"score": sum(t["score"] for t in tests), "max_score": sum(t["max_score"] for t in tests),
-            "output": format_summary(result), "visibility": "visible",
-            "stdout_visibility": "visible", "tests": tests}
+            "output": output, "visibility": "visible", "stdout_visibility": "visible",
+            "extra_data": {"sandbox": sandbox, "precision": result.precision, "strict": result.strict},
+            "tests": tests}
 
 
 def write_gradescope(result, path):

@@ -49,7 +49,7 @@ def gi_oracle_check(request):
 @pytest.fixture
 def gi_oracle_oracle():
     """The reference implementation (JAX, float64) as a dict of contract §6 callables."""
-    from .properties import oracle_implementation
+    from .oracle import oracle_implementation
 
     return oracle_implementation()
 

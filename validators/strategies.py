@@ -76,11 +76,6 @@ _CUBE_POINTS = st.tuples(_floats(-1.0, 1.0), _floats(-1.0, 1.0), _floats(-1.0, 1
 _UNIT_VECTORS = _CUBE_POINTS.map(lambda v: normalized(vec(*v)))
 
 
-def unit_vectors():
-    """A unit vector (normalised from the cube [-1, 1]³); shrinks towards the axes."""
-    return _UNIT_VECTORS
-
-
 def perpendicular(n, u):
     """A unit vector ⟂ n, in the plane of n and u where u is not along n."""
     t = u - np.dot(u, n) * n
@@ -405,6 +400,7 @@ class Mesh:
     name: str
     vertices: np.ndarray  # (V, 3)
     faces: tuple  # ((i, j, k), ...)
+    inside: tuple = ()  # vertex groups whose centroid lies well inside (a torus's rings); () for convex solids
 
     def triangles(self):
         return [(self.vertices[i], self.vertices[j], self.vertices[k]) for i, j, k in self.faces]
@@ -417,7 +413,19 @@ class Mesh:
         return self.vertices.mean(axis=0)
 
     def moved(self, scale, offset):
-        return Mesh(self.name, self.vertices * scale + offset, self.faces)
+        return Mesh(self.name, self.vertices * scale + offset, self.faces, self.inside)
+
+    def rounded(self, precision):
+        """The mesh with its vertices rounded to `precision` (what a float32 renderer stores)."""
+        if precision == "float64":
+            return self
+        return Mesh(self.name, self.vertices.astype(np.float32).astype(np.float64), self.faces, self.inside)
+
+    def interior_point(self, k):
+        """The k-th of the mesh's interior points (the centroid of a convex solid, ring centres of a torus)."""
+        if not self.inside:
+            return self.centroid
+        return self.vertices[list(self.inside[k % len(self.inside)])].mean(axis=0)
 
     def to_json(self):
         return {"name": self.name, "vertices": self.vertices.tolist(), "faces": [list(f) for f in self.faces]}
@@ -497,6 +505,34 @@ CLOSED_MESHES = (
 )
 
 
+def _torus(major=12, minor=6, radius=1.0, tube=0.4):
+    """A torus around z: `major` rings of `minor` vertices; faces turn counter-clockwise seen from outside."""
+    vertices, rings = [], []
+    for i in range(major):
+        theta = 2 * math.pi * i / major
+        rings.append(tuple(range(len(vertices), len(vertices) + minor)))
+        for j in range(minor):
+            phi = 2 * math.pi * j / minor
+            vertices.append(((radius + tube * math.cos(phi)) * math.cos(theta),
+                             (radius + tube * math.cos(phi)) * math.sin(theta), tube * math.sin(phi)))
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = []
+    for i in range(major):
+        for j in range(minor):
+            a, b = rings[i][j], rings[(i + 1) % major][j]
+            c, d = rings[(i + 1) % major][(j + 1) % minor], rings[i][(j + 1) % minor]
+            for face in ((a, b, c), (a, c, d)):
+                p = vertices[list(face)].mean(axis=0)
+                core = radius * normalized(vec(p[0], p[1], 0.0))
+                outward = np.dot(triangle_normal(*vertices[list(face)]), p - core) > 0
+                faces.append(face if outward else (face[0], face[2], face[1]))
+    return Mesh(f"torus ({major}×{minor})", vertices, tuple(faces), tuple(rings))
+
+
+TORI = (_torus(), _torus(8, 4, 1.0, 0.5))
+SOLIDS = CLOSED_MESHES + (_icosphere(2),) + TORI  # what intersect_mesh is tried on
+
+
 closed_meshes = st.builds(
     lambda mesh, k, offset: mesh.moved(2.0 ** k, offset),
     st.sampled_from(CLOSED_MESHES), st.integers(-2, 3),
@@ -528,6 +564,103 @@ def mesh_ray_args(draw):
     d = target - o
     d = normalized(d) if norm(d) > 0 else vec(0.0, 0.0, 1.0)
     return {"mesh": mesh, "o": o, "d": d}
+
+
+_solids = st.builds(
+    lambda mesh, k, offset: mesh.moved(2.0 ** k, offset),
+    st.sampled_from(SOLIDS), st.integers(-2, 3),
+    st.builds(vec, st.integers(-4, 4), st.integers(-4, 4), st.integers(-4, 4)))
+
+
+def _mesh_target(draw, mesh, kind):
+    """A point of the mesh: a vertex, a point of an edge (dyadic fraction), a face's point."""
+    if kind == "vertex":
+        return mesh.vertices[int(draw(_UNIT_INTERVAL) * (len(mesh.vertices) - 1) + 0.5)]
+    if kind == "edge":
+        edges = mesh.edges()
+        i, j = edges[int(draw(_UNIT_INTERVAL) * (len(edges) - 1) + 0.5)]
+        return mesh.vertices[i] + draw(_EDGE_FRACTIONS) * (mesh.vertices[j] - mesh.vertices[i])
+    v0, v1, v2 = mesh.triangles()[int(draw(_UNIT_INTERVAL) * (len(mesh.faces) - 1) + 0.5)]
+    a, b = draw(_INTERIOR_BARYCENTRICS)
+    return _aim((v0, v1, v2), a, b)
+
+
+def _interior_origin(draw, mesh):
+    """A point strictly inside: near the centroid of a convex solid, near a ring centre of a torus."""
+    if mesh.inside:
+        centre = mesh.interior_point(int(draw(_UNIT_INTERVAL) * (len(mesh.inside) - 1) + 0.5))
+        ring = mesh.vertices[list(mesh.inside[0])]
+        reach = 0.25 * float(np.min(np.linalg.norm(ring - ring.mean(axis=0), axis=1)))
+    else:
+        centre = mesh.centroid
+        reach = 0.25 * float(np.max(np.abs(mesh.vertices - mesh.centroid)))
+    step = _choice(0.0, 0.5, -0.5, 1.0, -1.0)
+    return centre + reach * vec(draw(step), draw(step), draw(step))
+
+
+@st.composite
+def mesh_inside_args(draw):
+    """intersect_mesh's arguments for a ray from inside a closed mesh (tetrahedron, cube, octahedron,
+    icosahedron, icospheres, tori) aimed at a vertex (40 %), an edge (40 %) or a face: it must leave
+    through some face. `mesh` is the Mesh itself, for the law's own maths and the report."""
+    mesh = draw(_solids)
+    o = _interior_origin(draw, mesh)
+    target = _mesh_target(draw, mesh, draw(_choice("vertex", "vertex", "edge", "edge", "face")))
+    d = target - o
+    d = normalized(d) if norm(d) > 0 else vec(0.0, 0.0, 1.0)
+    return {"o": o, "d": d, "vertices": mesh.vertices, "faces": np.asarray(mesh.faces, dtype=np.int64),
+            "mesh": mesh}
+
+
+@st.composite
+def mesh_ray_from_anywhere_args(draw):
+    """A ray from inside or outside a closed mesh, aimed at a vertex, an edge, a face, or beside it."""
+    mesh = draw(_solids)
+    kind = draw(_choice("vertex", "edge", "face", "beside"))
+    extent = float(np.max(np.abs(mesh.vertices - mesh.centroid)))
+    if draw(_choice("outside", "inside")) == "inside" and kind != "beside":
+        o = _interior_origin(draw, mesh)
+    else:
+        o = mesh.centroid + extent * draw(_floats(1.5, 6.0)) * draw(_UNIT_VECTORS)
+    if kind == "beside":
+        target = mesh.centroid + extent * draw(_floats(0.0, 2.0)) * draw(_UNIT_VECTORS)
+    else:
+        target = _mesh_target(draw, mesh, kind)
+    d = target - o
+    d = normalized(d) if norm(d) > 0 else vec(0.0, 0.0, 1.0)
+    return {"o": o, "d": d, "vertices": mesh.vertices, "faces": np.asarray(mesh.faces, dtype=np.int64),
+            "mesh": mesh}
+
+
+_PERMUTATIONS = st.sampled_from([(0, 1, 2), (1, 2, 0), (2, 0, 1), (0, 2, 1), (2, 1, 0), (1, 0, 2)])
+_POWERS = st.integers(-1, 3)
+_LENGTHS = st.integers(1, 16)
+
+
+@st.composite
+def exact_edge_args(draw):
+    """A ray along an axis through a vertex or a dyadic point of an edge of a triangle whose projection
+    along the ray is a right triangle with power-of-two legs: Möller–Trumbore's u, v and t come out
+    exact (u = 0 exactly on the edge V0–V2), so a closed test hits and a test with u > 0 misses."""
+    ints = _SMALL_INTS
+    base = vec(draw(ints), draw(ints), draw(ints))
+    leg1 = vec(draw(_SIGNS) * 2.0 ** draw(_POWERS), 0.0, draw(ints))
+    leg2 = vec(0.0, draw(_SIGNS) * 2.0 ** draw(_POWERS), draw(ints))
+    tri = [base, base + leg1, base + leg2]
+    first = draw(st.integers(0, 2))
+    tri = tri[first:] + tri[:first]
+    i = draw(st.integers(0, 2))
+    if draw(_choice("vertex", "edge")) == "vertex":
+        target, where = tri[i], f"the vertex V{i}"
+    else:
+        j = (i + 1) % 3
+        target = tri[i] + draw(_choice(0.5, 0.25, 0.75)) * (tri[j] - tri[i])
+        where = f"a point of the edge V{i}–V{j}"
+    d = vec(0.0, 0.0, draw(_SIGNS))
+    o = target - draw(_LENGTHS) * d
+    perm = list(draw(_PERMUTATIONS))
+    v0, v1, v2, o, d = (x[perm] for x in (*tri, o, d))
+    return {"o": o, "d": d, "v0": v0, "v1": v1, "v2": v2, "where": where}
 
 
 # -- shading and Fresnel -----------------------------------------------------------------------------

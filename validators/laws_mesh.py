@@ -1,0 +1,82 @@
+"""The laws of a renderer's own mesh path, `intersect_mesh(o, d, vertices, faces) -> (t, face, u, v) | None`.
+
+On closed meshes (tetrahedron, cubes, octahedron, icosahedron, icospheres, tori): a ray from inside
+leaves through some face, vertices and edges included (watertight, Woop et al. 2013); the answer is
+the closest face the ray crosses, with barycentrics that give the hit point. Each face is decided
+as in laws_intersection.triangle_case, with its rounding bounds in the precision judged.
+"""
+
+from . import strategies as S
+from .harness import UNDECIDABLE, Violation, as_mesh_hit, fmt, law, require
+from .laws_intersection import check_hit_point, check_in_triangle, mesh_scale, triangle_case
+
+
+def _faces_crossed(mesh, o, d, tol):
+    """(cases, decided, near): every face's case; (t, face) of the faces surely hit; and of those
+    that may be hit (undecidable: the ray passes within rounding of an edge or vertex)."""
+    cases = [triangle_case(o, d, v0, v1, v2, tol) for v0, v1, v2 in mesh.triangles()]
+    decided = sorted((c.t, k) for k, c in enumerate(cases) if c.state == "hit")
+    near = sorted((c.t, k) for k, c in enumerate(cases) if c.state is None and c.t is not None and c.t > 0)
+    return cases, decided, near
+
+
+def _answer(s, o, d, vertices, faces):
+    return as_mesh_hit(s.intersect_mesh(o, d, vertices, faces), "intersect_mesh", len(faces))
+
+
+def _check_face(s, hit, mesh, o, d, cases):
+    t, face, u, v = hit
+    require(t > 0, f"intersect_mesh returned t = {fmt(t)} ≤ 0 (face {face}): hits lie ahead of the ray")
+    case = cases[face]
+    v0, v1, v2 = mesh.triangles()[face]
+    require(case.state != "miss", f"intersect_mesh returned face {face} at t = {fmt(t)}, but the ray misses that "
+                                  f"triangle ({fmt(v0)}, {fmt(v1)}, {fmt(v2)})")
+    check_in_triangle((t, u, v), case, s.tol, what=f"intersect_mesh (face {face})")
+    check_hit_point((t, u, v), o, d, v0, v1, v2, case, s.tol, what=f"intersect_mesh (face {face})")
+
+
+def _check_closest(s, hit, mesh, o, decided, near):
+    t, face = hit[0], hit[1]
+    tol = s.tol.geom * mesh_scale(mesh, o)
+    if decided:
+        first_t, first = decided[0]
+        require(t <= first_t + tol, f"intersect_mesh returned face {face} at t = {fmt(t)}, but face {first} is "
+                                    f"hit first, at t = {fmt(first_t)} (Δ = {fmt(t - first_t)}, tolerance "
+                                    f"{fmt(tol)}): the closest hit is wanted")
+    nearest = min([x for x, _ in decided + near], default=t)
+    require(t >= nearest - tol, f"intersect_mesh returned t = {fmt(t)} (face {face}), nearer than any face the "
+                                f"ray crosses (the nearest at t = {fmt(nearest)})")
+
+
+@law("intersect_mesh", "no leaks through a closed mesh",
+     "a ray from inside a closed mesh leaves through some face, through its shared edges and vertices too "
+     "(watertight)", S.mesh_inside_args())
+def mesh_watertight(s, o, d, vertices, faces, mesh):
+    cases, decided, near = _faces_crossed(mesh, o, d, s.tol)
+    hit = _answer(s, o, d, vertices, faces)
+    if hit is None:
+        where = min(decided + near, default=None)
+        exit_text = f" at t = {fmt(where[0])} through face {where[1]}" if where else ""
+        raise Violation(f"returned None for the ray from P0 = {fmt(o)} inside the {mesh.name} along O = {fmt(d)}: "
+                        f"it leaves the mesh{exit_text}, so it leaks through an edge or a vertex")
+    _check_face(s, hit, mesh, o, d, cases)
+    _check_closest(s, hit, mesh, o, decided, near)
+
+
+@law("intersect_mesh", "the closest hit",
+     "(t, face, u, v) is the nearest face the ray crosses, with P0 + t·O = (1 − u − v)·V0 + u·V1 + v·V2 of "
+     "that face; None exactly when the ray crosses no face", S.mesh_ray_from_anywhere_args())
+def mesh_closest_hit(s, o, d, vertices, faces, mesh):
+    cases, decided, near = _faces_crossed(mesh, o, d, s.tol)
+    hit = _answer(s, o, d, vertices, faces)
+    if hit is None:
+        if decided:
+            t, face = decided[0]
+            raise Violation(f"returned None, but the ray from P0 = {fmt(o)} crosses face {face} of the {mesh.name} "
+                           f"at t = {fmt(t)}")
+        return UNDECIDABLE if near else None
+    if not decided and not near:
+        raise Violation(f"returned (t, face, u, v) = {fmt(hit)}, but the ray from P0 = {fmt(o)} along {fmt(d)} "
+                       f"crosses none of the {mesh.name}'s faces: expected None")
+    _check_face(s, hit, mesh, o, d, cases)
+    _check_closest(s, hit, mesh, o, decided, near)
