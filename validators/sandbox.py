@@ -75,8 +75,8 @@ class Limits:
     open_files: int = 256
 
 
-class SandboxError(Exception):
-    """The sandbox could not be set up (not the student's fault)."""
+class SandboxError(ValueError):
+    """A sandbox was required (GI_ORACLE_SANDBOX=bubblewrap) and none can be made here."""
 
 
 # -- choosing the tool -----------------------------------------------------------------------------------
@@ -168,7 +168,8 @@ class Cgroups:
 
     _count = 0
 
-    def __init__(self, limits):
+    def __init__(self, limits, overhead=0):
+        self.overhead = overhead  # processes of the sandbox itself (bubblewrap's two)
         self.folders = []  # the cgroups made, each removed by `remove`
         self.procs = []  # their cgroup.procs files, which LAUNCH joins
         self.enforced = set()
@@ -216,7 +217,7 @@ class Cgroups:
                 self.enforced.add("memory")
                 self._memory_events = ("v2", os.path.join(folder, "memory.events"))
             if "pids" in available and wanted["processes"]:
-                _write(os.path.join(folder, "pids.max"), str(limits.processes + 4))
+                _write(os.path.join(folder, "pids.max"), str(limits.processes + self.overhead))
                 self.enforced.add("processes")
             self.procs.append(os.path.join(folder, "cgroup.procs"))
         except OSError:
@@ -233,10 +234,10 @@ class Cgroups:
                     _write(os.path.join(folder, "memory.memsw.limit_in_bytes"), str(limits.memory_mb << 20))
                 except OSError:
                     pass
-                self._memory_events = ("v1", os.path.join(folder, "memory.failcnt"))
+                self._memory_events = ("v1", os.path.join(folder, "memory.oom_control"))
                 self.enforced.add("memory")
             else:
-                _write(os.path.join(folder, "pids.max"), str(limits.processes + 4))
+                _write(os.path.join(folder, "pids.max"), str(limits.processes + self.overhead))
                 self.enforced.add("processes")
             self.procs.append(os.path.join(folder, "cgroup.procs"))
         except OSError:
@@ -276,10 +277,8 @@ class Cgroups:
                 text = f.read()
         except OSError:
             return False
-        if kind == "v1":
-            return text.strip() not in ("", "0")
-        counts = dict(line.split() for line in text.splitlines() if line.strip())
-        return int(counts.get("oom_kill", "0")) > 0 or int(counts.get("max", "0")) > 0
+        counts = dict(line.split()[:2] for line in text.splitlines() if len(line.split()) >= 2)
+        return int(counts.get("oom_kill", "0")) > 0
 
     def remove(self):
         self.kill()
@@ -330,7 +329,7 @@ def _numpy_folders():
     return [folder] + ([libs] if os.path.isdir(libs) else [])
 
 
-def _mount_arguments(folder, exposed, home):
+def _mount_arguments(folder, exposed, home, tmp_mb):
     args = ["--ro-bind", "/usr", "/usr"]
     for top in ("bin", "sbin", "lib", "lib32", "lib64", "libx32"):
         path = "/" + top
@@ -352,6 +351,9 @@ def _mount_arguments(folder, exposed, home):
     for numpy_folder in _numpy_folders():
         args += ["--ro-bind", numpy_folder, numpy_folder]
     args += ["--proc", "/proc", "--dev", "/dev"]
+    if tmp_mb:
+        args += ["--size", str(tmp_mb << 20)]
+    args += ["--tmpfs", "/tmp"]  # before the submission's folder, which may lie under /tmp
     for inside, host in exposed.items():
         args += ["--ro-bind", host, inside]
     args += ["--ro-bind", folder, folder]
@@ -411,24 +413,29 @@ class Sandbox:
     folder: the submission's folder, visible read-only at its own path and the programs' working folder.
     exposed: {path seen inside: host file} for the grader's own files the program needs (the worker).
     mode: "auto" (bubblewrap where it works, else unconfined), "bubblewrap" (SandboxError where it does
-    not work) or "unconfined".
+    not work) or "unconfined"; "auto" takes the environment variable GI_ORACLE_SANDBOX where it is set.
     """
 
     def __init__(self, folder, limits=Limits(), *, exposed=None, mode="auto"):
+        if mode == "auto":
+            mode = os.environ.get("GI_ORACLE_SANDBOX", "").strip() or "auto"
         if mode not in ("auto", "bubblewrap", "unconfined"):
-            raise ValueError(f"sandbox mode {mode!r}: choose auto, bubblewrap or unconfined")
+            raise SandboxError(f"GI_ORACLE_SANDBOX={mode!r}: choose auto, bubblewrap or unconfined")
         self.folder = os.path.realpath(folder)
+        if self.folder in ("/", os.path.realpath(os.path.expanduser("~"))):
+            raise SandboxError(f"{self.folder} would be shown to the student's code whole: run the check from "
+                               "the submission's own folder (the program sees that folder and no other of yours)")
         self.limits = limits
         self.bwrap, self.why = (None, "asked for (mode 'unconfined')") if mode == "unconfined" else bubblewrap()
         if mode == "bubblewrap" and self.bwrap is None:
-            raise SandboxError(self.why)
+            raise SandboxError(f"GI_ORACLE_SANDBOX=bubblewrap, and no sandbox can be made here: {self.why}")
         self._exposed_hosts = dict(exposed or {})
         self._home = tempfile.mkdtemp(prefix="gi-oracle-sandbox-")
         os.chmod(self._home, 0o755)
         _write(os.path.join(self._home, "passwd"), f"student:x:{SANDBOX_UID}:{SANDBOX_UID}::/tmp:/bin/sh\n")
         _write(os.path.join(self._home, "group"), f"student:x:{SANDBOX_UID}:\n")
         os.mkdir(os.path.join(self._home, "home"))
-        self.cgroups = Cgroups(limits)
+        self.cgroups = Cgroups(limits, overhead=2 if self.bwrap else 0)
         if self.bwrap is None:
             _become_subreaper()
         self._started = {}  # leader pid → its start time, for the orphan sweep
@@ -483,10 +490,8 @@ class Sandbox:
                        "--hostname", "sandbox", "--clearenv"]
             for name, value in env.items():
                 command += ["--setenv", name, value]
-            command += _mount_arguments(self.folder, self._exposed_hosts, self._home)
-            if self.limits.tmp_mb:
-                command += ["--size", str(self.limits.tmp_mb << 20)]
-            command += ["--tmpfs", "/tmp", "--remount-ro", "/", "--chdir", self.folder, "--", *inner]
+            command += _mount_arguments(self.folder, self._exposed_hosts, self._home, self.limits.tmp_mb)
+            command += ["--remount-ro", "/", "--chdir", self.folder, "--", *inner]
             full = [*launch, json.dumps(outside), *command]
             cwd = None
         else:
