@@ -1,17 +1,22 @@
-"""Grading a student's rendered image against the oracle's reference (contract §5 `grade`, §7).
+"""Grading a student's rendered image against the oracle's reference (contract §5 `grade`, §7):
+the comparison and its diagnosis.
 
 `compare(submission, reference, variants=...)` is the whole judgement; `grade(...)` adds reading
-the file and finding the reference (rendered by the oracle and cached, or read from an EXR).
+the file and finding the reference (`references`: rendered by the oracle and cached, or read from
+an EXR). The metrics it reports are in `metrics`.
 
 The judgement, in the order a teacher would look:
-1. resolution: the submission has the reference's width and height.
-2. finite: no NaN or infinite pixel (they are filled from their neighbours for what follows).
+1. resolution: the submission has the reference's width and height (a file of another size is
+   refused before it is decoded: `read_image(..., expected_size=)`).
+2. finite: no NaN or infinite pixel. One such pixel fails the image: every check then earns 0
+   points (they are filled from their neighbours only to say what else is wrong).
 3. unbiased: the noise-aware test of `validators.image_tests.block_bias_test`. The residual
    x − μ̂ is averaged over blocks and each block's mean must be within a tolerance
    δ = rel·|μ̂_b| + abs·mean(μ̂) + quantisation, judged by a t-test against the residual's own
    spread (Šidák-corrected over the blocks). Zero-mean Monte Carlo noise, any sampler's, passes;
    bias does not. An 8-bit image is compared with the clipped reference, with half a code value
-   of rounding allowed and the pixels near the clipping point left out.
+   of rounding allowed and the pixels near the clipping point left out. An image with no block
+   left to test (all clipped or missing) is not testable, and earns nothing.
 4. no_systematic_defect: each hypothesis of the diagnosis vocabulary is tried against the
    reference: does flipping, swapping R and B, decoding sRGB, rescaling or shifting the
    submission, or rendering the oracle without shadows / reflection / refraction, explain most
@@ -22,24 +27,18 @@ The judgement, in the order a teacher would look:
 5. noise: the submission's noise in units of the oracle's per-sample variance (its
    "equivalent spp", `validators.image_tests.noise_ratio`) must reach `min_spp`.
 
-Metrics (reported, not judged): RMSE, relMSE = mean((x − μ̂)²/(μ̂² + 0.01)), SSIM (scikit-image,
-on the sRGB-encoded clipped images), FLIP (flip-evaluator, HDR for linear images), mean ΔE2000
-(colour-science, on the clipped display images), the fitted exposure factor, the equivalent spp.
-
 Score: the checks carry 10 + 10 + 50 + 15 + 15 points (`POINTS`); a failed check earns partial
-points (the unbiased check 40 × the share of good blocks), a failed grade at most 95. The
-vocabulary adds `not_gamma_encoded` to contract §7's list: linear values in a PNG/PPM.
-References are cached in $GI_ORACLE_CACHE/references (default ~/.cache/gi-oracle/references),
-keyed by the scene files' SHA-256, method, spp, seed, variant and the gi-oracle version.
+points (the unbiased check 40 × the share of good blocks), a failed grade at most 95. Points mean
+work: an image with a non-finite pixel, or a blank one (nearly all one value, `blank_image`),
+earns 0 in every check; when the unbiased check fails, the no_systematic_defect and noise checks
+earn their points times the share of good blocks (a wrong picture has no noise to speak of).
+The vocabulary adds `not_gamma_encoded` (linear values in a PNG/PPM) and `blank_image` to
+contract §7's list.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
-import os
-from pathlib import Path
 from typing import Callable, Mapping
 
 import numpy as np
@@ -48,6 +47,18 @@ from scipy import ndimage
 from gi_oracle.images import Image, ImageError, read_image, srgb_decode, srgb_encode
 from gi_oracle.validators.image_tests import (block_bias_test, block_sums, high_pass, noise_ratio,
                                               pixel_z_test)
+
+from .metrics import flip, mean_delta_e2000, one_value_share, relmse, rmse, ssim
+from .references import (BLANK_SHARE, DEFAULT_SPP, VARIANT_SPP_SHARE, VARIANTS, GradingError, Reference,
+                         cache_dir, expected_size, reference_from_file, reference_provider, require_information,
+                         scene_features, scene_hash, scene_lights, scene_variants)
+
+__all__ = ["compare", "grade", "GradeOptions", "GradeResult", "Check", "VOCABULARY", "POINTS",
+           # re-exported for the callers that know grading as one module
+           "Reference", "GradingError", "ImageError", "VARIANTS", "DEFAULT_SPP", "VARIANT_SPP_SHARE",
+           "read_image", "reference_provider", "reference_from_file", "scene_variants", "scene_features",
+           "scene_hash", "scene_lights", "cache_dir", "expected_size", "require_information",
+           "relmse", "rmse", "ssim", "flip", "mean_delta_e2000"]
 
 VOCABULARY = {
     "wrong_resolution": "The image does not have the scene's width and height.",
@@ -64,37 +75,13 @@ VOCABULARY = {
     "missing_reflection": "Mirror reflections are missing (kr · reflected ray).",
     "missing_refraction": "Refraction is missing (kt · transmitted ray by Snell's law).",
     "too_noisy": "The image is too noisy: use more samples per pixel.",
+    "blank_image": "The image is (nearly) all one value: nothing of the scene was rendered.",
     "biased": "The image differs from the reference by more than noise, in a way none of the other "
               "diagnoses explains.",
 }
-VARIANTS = ("no_shadows", "no_reflection", "no_refraction")
 _VARIANT_DIAGNOSIS = {"no_shadows": "missing_shadows", "no_reflection": "missing_reflection",
                       "no_refraction": "missing_refraction"}
 POINTS = {"resolution": 10, "finite": 10, "unbiased": 50, "no_systematic_defect": 15, "noise": 15}
-
-
-class GradingError(ValueError):
-    """Grading cannot go on: an unusable submission, reference or option; the message says which."""
-
-
-@dataclasses.dataclass
-class Reference:
-    """The oracle's image for a scene and method.
-
-    variance: variance of the pixel estimate (of the mean, at `spp` samples), or None for a
-    deterministic method. per_sample_variance = variance · spp is the variance of one sample."""
-
-    rgb: np.ndarray
-    variance: np.ndarray | None = None
-    spp: int | None = None
-    method: str | None = None
-    label: str = "reference"
-
-    @property
-    def per_sample_variance(self):
-        if self.variance is None or not self.spp:
-            return None
-        return self.variance * float(self.spp)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -160,76 +147,239 @@ def _json_number(v):
 
 
 # ---------------------------------------------------------------------------------------------
-# Metrics
+# The comparison, in the order a teacher looks
 # ---------------------------------------------------------------------------------------------
 
-def relmse(x, ref, eps=0.01):
-    """Relative MSE, mean((x − μ̂)² / (μ̂² + ε)), ε = 0.01 (Rousselle et al. 2011)."""
-    return float(np.mean((x - ref) ** 2 / (ref ** 2 + eps)))
+def compare(submission, reference: Reference, *, variants: Mapping | Callable | None = None,
+            options: GradeOptions = GradeOptions(), label="") -> GradeResult:
+    """Judge `submission` (an `Image` or an (H, W, 3) linear array) against `reference`.
+
+    variants: {'no_shadows': rgb, ...} or a function variant → rgb (or None), the oracle's image
+    rendered without that feature; called only when a diagnosis is looked for. Raises GradingError
+    when the reference carries no information (nearly all one value)."""
+    opts = options
+    submission = _as_image(submission)
+    display = submission.encoding == "srgb"
+    bits = submission.bits if display else 32
+    x_raw = np.asarray(submission.rgb, np.float64)
+    ref = np.asarray(reference.rgb, np.float64)
+    require_information(reference)
+    if x_raw.shape != ref.shape:
+        return _wrong_resolution(x_raw.shape, ref.shape, label)
+    h, w = ref.shape[:2]
+    checks = [Check("resolution", True, POINTS["resolution"], POINTS["resolution"],
+                    f"The image is {w}×{h} pixels, as the scene asks.")]
+    diagnoses, metrics = [], {}
+
+    # 2. Finite: a NaN or infinity anywhere fails the image; filled only to say what else is wrong.
+    x, bad = _fill_non_finite(x_raw)
+    n_bad = int(bad.any(axis=-1).sum())
+    metrics["nan_or_inf_pixels"] = n_bad
+    checks.append(_finite_check(bad, n_bad))
+    if n_bad:
+        diagnoses.append("nan_or_inf")
+    blank = not n_bad and one_value_share(x_raw) >= BLANK_SHARE
+    if blank:
+        diagnoses.append("blank_image")
+
+    # The comparison domain: what the file can hold. An 8/16-bit sRGB file holds clip(L, 0, 1).
+    ref_c = np.clip(ref, 0.0, 1.0) if display else ref
+    weight = _bias_weight(x, ref, ref_c, bad, display)
+
+    # 3. Bias: the noise-aware block test.
+    unbiased_check, share = _unbiased_check(x, ref_c, weight, display, bits, opts, (h, w))
+    metrics["unbiased_block_share"] = share
+
+    # 4. Systematic defects: the vocabulary's hypotheses.
+    defect_check, found, final_x, final_ref, details = _defect_check(x, ref_c, variants, display, bits, opts,
+                                                                     weight, unbiased_check.passed)
+    diagnoses.extend(found)
+    metrics.update(_defect_metrics(details))
+    checks += [unbiased_check, defect_check]
+
+    # 5. Noise, in the oracle's per-sample variance, measured after undoing any defect found.
+    moved = any(d in found for d in ("vertical_flip", "horizontal_flip", "misaligned"))
+    nx, nr = (final_x, final_ref) if found else (x, ref_c)
+    eq_spp, noise_metrics = _equivalent_spp(x, ref, ref_c, nx, nr, reference, display, bits, opts,
+                                            mask=None if moved else ~bad.any(axis=-1), weight=weight)
+    metrics.update(noise_metrics)
+    metrics["equivalent_spp"] = eq_spp
+    checks.append(_noise_check(eq_spp, opts))
+    if not checks[-1].passed:
+        diagnoses.append("too_noisy")
+
+    # Metrics (not judged).
+    more, error_map = _reported_metrics(x, ref_c, display, opts)
+    metrics.update(more)
+
+    checks = _points_for_work(checks, failed_image=bool(n_bad) or blank, share=share)
+    passed = all(c.passed for c in checks) and not blank
+    score = sum(c.score for c in checks)
+    if not passed:
+        score = min(score, 95.0)
+    diagnoses = list(dict.fromkeys(diagnoses))
+    return GradeResult(passed, float(score), metrics, diagnoses, checks, submission=x, reference=ref_c,
+                       error_map=error_map, label=label)
 
 
-def rmse(x, ref):
-    return float(np.sqrt(np.mean((x - ref) ** 2)))
+def _as_image(submission):
+    if isinstance(submission, Image):
+        return submission
+    return Image(rgb=np.asarray(submission, np.float32), variance=None, encoding="linear", bits=32,
+                 format="array", has_alpha=False, channels=("R", "G", "B"))
 
 
-def ssim(x, ref):
-    """SSIM (Wang et al. 2004) of the sRGB-encoded, clipped images, scikit-image's implementation."""
-    from skimage.metrics import structural_similarity
-
-    a, b = srgb_encode(x), srgb_encode(ref)
-    if min(a.shape[:2]) < 7:
-        return float("nan")
-    return float(structural_similarity(a, b, channel_axis=2, data_range=1.0))
-
-
-def flip(x, ref, hdr=True):
-    """Mean FLIP error (Andersson et al. 2020) and its error map; HDR-FLIP for linear radiance."""
-    import flip_evaluator
-
-    r = np.ascontiguousarray(np.maximum(ref, 0), np.float32)
-    t = np.ascontiguousarray(np.maximum(x, 0), np.float32)
-    exposures = _flip_exposures(r) if hdr else None
-    if exposures is not None:
-        error_map, mean, _ = flip_evaluator.evaluate(r, t, "HDR", applyMagma=False, parameters=exposures)
-    else:
-        error_map, mean, _ = flip_evaluator.evaluate(
-            np.ascontiguousarray(srgb_encode(r), np.float32), np.ascontiguousarray(srgb_encode(t), np.float32),
-            "LDR", inputsRGB=True, applyMagma=False)
-    error_map = np.asarray(error_map, np.float32)
-    return float(mean), error_map.reshape(error_map.shape[:2])
+def _wrong_resolution(shape, ref_shape, label):
+    (h, w), (rh, rw) = shape[:2], ref_shape[:2]
+    words = f"The image is {w}×{h} pixels; the scene asks for {rw}×{rh}."
+    if (h, w) == (rw, rh):
+        words += " Width and height are swapped."
+    checks = [Check("resolution", False, 0, POINTS["resolution"], words)]
+    for name in ("finite", "unbiased", "no_systematic_defect", "noise"):
+        checks.append(Check(name, False, 0, POINTS[name], "Not run: the resolution is wrong."))
+    return GradeResult(False, 0.0, {"width": w, "height": h}, ["wrong_resolution"], checks, label=label)
 
 
-_FLIP_ACES_85 = 2.11887  # the radiance FLIP's ACES tone curve maps to 0.85 (HDR-FLIP, Andersson et al. 2021)
+def _finite_check(bad, n_bad):
+    if not n_bad:
+        return Check("finite", True, POINTS["finite"], POINTS["finite"], "Every pixel is a finite number.")
+    row, col = np.argwhere(bad)[0][:2]
+    return Check("finite", False, 0, POINTS["finite"],
+                 f"{n_bad} pixels hold NaN or infinity (the first at column {col}, row {row}): the image "
+                 f"fails and earns no points; they were filled from their neighbours only to look for other "
+                 f"defects.")
 
 
-def _flip_exposures(ref):
-    """HDR-FLIP's exposure range, c_start = log2(K / Y_max), c_stop = log2(K / Y_median), computed
-    here because flip-evaluator ends the whole process when c_start > c_stop (a black or flat
-    image). None: the reference is black, use LDR-FLIP."""
-    y = ref @ np.array([0.2126, 0.7152, 0.0722], np.float32)
-    y_max = float(y.max())
-    if not y_max > 0:
-        return None
-    y_med = float(np.median(y))
-    if not y_med > 0:
-        y_med = float(np.median(y[y > 0]))
-    start = float(np.log2(_FLIP_ACES_85 / y_max))
-    stop = max(float(np.log2(_FLIP_ACES_85 / y_med)), start)
-    return {"startExposure": start, "stopExposure": stop}
+def _bias_weight(x, ref, ref_c, bad, display):
+    """Which pixels the bias test may use: finite ones, and in a clipped file those whose
+    expected value is not near the clipping point (clipping noise there biases the mean)."""
+    weight = ~bad.any(axis=-1, keepdims=True)
+    if display:
+        local_sigma = np.sqrt(ndimage.median_filter(high_pass(x - ref_c) ** 2, size=(5, 5, 1)) / (0.45494 * 8 / 9))
+        weight = weight & ~(np.abs(ref - 1.0) < 3.0 * local_sigma + 1e-6).any(axis=-1, keepdims=True)
+    return weight[..., 0]
 
 
-def mean_delta_e2000(x, ref):
-    """Mean CIEDE2000 colour difference of the clipped display images (linear sRGB → XYZ → L*a*b*, D65)."""
-    import colour
+def _unbiased_check(x, ref_c, weight, display, bits, opts, size):
+    """(the check, the share of good blocks)."""
+    h, w = size
+    test, share, unbiased = _bias_test(x, ref_c, weight, display, bits, opts)
+    if test is None:
+        return Check("unbiased", False, 0, POINTS["unbiased"],
+                     "Not testable: every pixel is clipped or missing, so nothing shows the picture is right."), 0.0
+    if unbiased:
+        return Check("unbiased", True, POINTS["unbiased"], POINTS["unbiased"],
+                     f"The image matches the reference up to noise: {100 * share:.1f} % of its "
+                     f"{test.block}×{test.block}-pixel blocks have a mean within {100 * opts.rel_tolerance:.0f} % "
+                     f"of the reference's (t-test, α = {opts.alpha}, Šidák-corrected over the blocks)."), share
+    worst = np.unravel_index(np.argmax(np.where(test.tested, test.t, -np.inf)), test.t.shape)
+    by, bx, _ = worst
+    rel = test.mean_error[worst] / max(abs(_block_mean(ref_c, test.block)[worst]), 1e-12)
+    words = (f"Only {100 * share:.1f} % of its {test.block}×{test.block}-pixel blocks match the reference "
+             f"up to noise ({100 * opts.required_share:.0f} % needed). The worst is the block at columns "
+             f"{bx * test.block}–{min(w, (bx + 1) * test.block) - 1}, rows {by * test.block}–"
+             f"{min(h, (by + 1) * test.block) - 1}, {'RGB'[worst[2]]} channel: "
+             f"{100 * rel:+.1f} % from the reference.")
+    return Check("unbiased", False, round(0.8 * POINTS["unbiased"] * share, 2), POINTS["unbiased"], words), share
 
-    space = colour.RGB_COLOURSPACES["sRGB"]
-    to_xyz = np.asarray(space.matrix_RGB_to_XYZ)
-    lab = [colour.XYZ_to_Lab(np.clip(a, 0, 1) @ to_xyz.T, space.whitepoint) for a in (x, ref)]
-    return float(np.mean(colour.delta_E(lab[0], lab[1], method="CIE 2000")))
+
+def _defect_check(x, ref_c, variants, display, bits, opts, weight, unbiased):
+    """(the check, the diagnoses found, the submission and reference with the defects undone, details)."""
+    fit = _Fit(ref_c.shape, margin=2 * opts.max_shift)
+    found, final_x, final_ref, details = _search(x, ref_c, variants, display, opts, fit)
+    if not found:
+        check = Check("no_systematic_defect", True, POINTS["no_systematic_defect"], POINTS["no_systematic_defect"],
+                      "No flip, channel swap, gamma encoding, exposure factor, shift or missing "
+                      "shadows/reflection/refraction explains the differences.")
+        return check, [] if unbiased else ["biased"], final_x, final_ref, details
+    moved = any(d in found for d in ("vertical_flip", "horizontal_flip", "misaligned"))
+    _, _, final_ok = _bias_test(final_x, final_ref, None if moved else weight, display, bits, opts)
+    explained = "; ".join(_found_words(d, details[d]) for d in found)
+    check = Check("no_systematic_defect", False, 0, POINTS["no_systematic_defect"],
+                  f"A systematic defect explains the error: {explained}.")
+    return check, found + ([] if final_ok else ["biased"]), final_x, final_ref, details
+
+
+def _defect_metrics(details):
+    metrics = {"fit_error": details.get("fit_error"), "noise_floor": details.get("noise_floor")}
+    if "exposure_scale" in details:
+        metrics["exposure_factor"] = details["exposure_scale"]["factor"]
+    if "misaligned" in details:
+        metrics["shift_pixels_x"], metrics["shift_pixels_y"] = details["misaligned"]["shift_pixels"]
+    return metrics
+
+
+def _equivalent_spp(x, ref, ref_c, nx, nr, reference, display, bits, opts, mask, weight):
+    """The submission's noise as the oracle's samples per pixel (None for a deterministic
+    reference), and the noise metrics."""
+    s2, var_ref = reference.per_sample_variance, reference.variance
+    if s2 is None or not reference.spp:
+        return None, {}
+    metrics, eq_spp = {}, None
+    s2c = s2
+    if display:  # where rounding to code values is not small against the noise, s² says little
+        q = 2 * _half_code_value(ref, bits)
+        s2c = np.where((s2 / opts.min_spp > 10 * q * q / 12) & (ref < 1.0), s2, 0.0)
+    rho = noise_ratio(nx, nr, s2c, reference_variance=var_ref, mask=mask)
+    if np.isfinite(rho):
+        rho_sub = rho - 1.0 / reference.spp
+        eq_spp = float(1.0 / rho_sub) if rho_sub > 1e-9 else float("inf")
+        metrics["noise_ratio"] = rho
+    if var_ref is not None and eq_spp and np.isfinite(eq_spp) and weight.any():
+        # Mitsuba's per-pixel z-test, the submission's variance estimated as s²/spp_equivalent.
+        z = pixel_z_test(x, ref_c, s2 / eq_spp, var_ref, alpha=opts.alpha, mask=weight[..., None])
+        metrics["pixel_z_share"] = z.share
+    return eq_spp, metrics
+
+
+def _noise_check(eq_spp, opts):
+    if eq_spp is None:
+        return Check("noise", True, POINTS["noise"], POINTS["noise"],
+                     "Not judged: the reference is deterministic or has no variance image.")
+    if eq_spp >= opts.min_spp:
+        return Check("noise", True, POINTS["noise"], POINTS["noise"],
+                     f"The noise is that of the oracle at {_spp_words(eq_spp)} samples per pixel "
+                     f"(at least {opts.min_spp:g} needed).")
+    return Check("noise", False, round(0.9 * POINTS["noise"] * max(eq_spp, 0) / opts.min_spp, 2), POINTS["noise"],
+                 f"The image is as noisy as the oracle's at {_spp_words(eq_spp)} samples per pixel; "
+                 f"at least {opts.min_spp:g} are needed.")
+
+
+def _reported_metrics(x, ref_c, display, opts):
+    """RMSE, relMSE and (with opts.metrics) SSIM, FLIP, ΔE2000; the error map for reports."""
+    metrics = {"rmse": rmse(x, ref_c), "relmse": relmse(x, ref_c)}
+    error_map = None
+    if opts.metrics:
+        metrics["ssim"] = ssim(x, ref_c)
+        try:
+            metrics["flip"], error_map = flip(x, ref_c, hdr=not display)
+        except Exception:  # FLIP refuses tiny images; the metric is then absent
+            metrics["flip"] = None
+        metrics["mean_delta_e2000"] = mean_delta_e2000(x, ref_c)
+    if error_map is None:
+        err = np.abs(x - ref_c).mean(axis=-1) / (np.abs(ref_c).mean(axis=-1) + 0.05 * max(float(ref_c.mean()), 1e-6))
+        error_map = np.clip(err, 0, 1)
+    return metrics, error_map
+
+
+def _points_for_work(checks, failed_image, share):
+    """Points mean work. A failed image (a non-finite pixel, or blank) earns nothing in any check;
+    when the picture does not match (the unbiased check failed), the checks that an empty or wrong
+    picture passes for free (no defect named, no noise) earn their points times the share of good
+    blocks."""
+    unbiased = next(c for c in checks if c.name == "unbiased")
+    out = []
+    for c in checks:
+        if failed_image:
+            c = dataclasses.replace(c, score=0)
+        elif not unbiased.passed and c.name in ("no_systematic_defect", "noise"):
+            c = dataclasses.replace(c, score=round(c.score * share, 2))
+        out.append(c)
+    return out
 
 
 # ---------------------------------------------------------------------------------------------
-# The comparison
+# The diagnosis: hypotheses that explain the error, and the block test
 # ---------------------------------------------------------------------------------------------
 
 def _fill_non_finite(x):
@@ -427,167 +577,6 @@ def _block_mean(a, block):
     return block_sums(a, block) / n
 
 
-def compare(submission, reference: Reference, *, variants: Mapping | Callable | None = None,
-            options: GradeOptions = GradeOptions(), label="") -> GradeResult:
-    """Judge `submission` (an `Image` or an (H, W, 3) linear array) against `reference`.
-
-    variants: {'no_shadows': rgb, ...} or a function variant → rgb (or None), the oracle's image
-    rendered without that feature; called only when a diagnosis is looked for."""
-    opts = options
-    if not isinstance(submission, Image):
-        submission = Image(rgb=np.asarray(submission, np.float32), variance=None, encoding="linear", bits=32,
-                           format="array", has_alpha=False, channels=("R", "G", "B"))
-    display = submission.encoding == "srgb"
-    bits = submission.bits if display else 32
-    x_raw = np.asarray(submission.rgb, np.float64)
-    ref = np.asarray(reference.rgb, np.float64)
-    checks, diagnoses, metrics = [], [], {}
-
-    if x_raw.shape != ref.shape:
-        (h, w), (rh, rw) = x_raw.shape[:2], ref.shape[:2]
-        words = f"The image is {w}×{h} pixels; the scene asks for {rw}×{rh}."
-        if (h, w) == (rw, rh):
-            words += " Width and height are swapped."
-        checks.append(Check("resolution", False, 0, POINTS["resolution"], words))
-        for name in ("finite", "unbiased", "no_systematic_defect", "noise"):
-            checks.append(Check(name, False, 0, POINTS[name], "Not run: the resolution is wrong."))
-        return GradeResult(False, 0.0, {"width": w, "height": h}, ["wrong_resolution"], checks, label=label)
-    h, w = ref.shape[:2]
-    checks.append(Check("resolution", True, POINTS["resolution"], POINTS["resolution"],
-                        f"The image is {w}×{h} pixels, as the scene asks."))
-
-    x, bad = _fill_non_finite(x_raw)
-    n_bad = int(bad.any(axis=-1).sum())
-    if n_bad:
-        diagnoses.append("nan_or_inf")
-        checks.append(Check("finite", False, 0, POINTS["finite"],
-                            f"{n_bad} pixels hold NaN or infinity (the first at column {np.argwhere(bad)[0][1]}, "
-                            f"row {np.argwhere(bad)[0][0]}); they were filled from their neighbours for the other checks."))
-    else:
-        checks.append(Check("finite", True, POINTS["finite"], POINTS["finite"], "Every pixel is a finite number."))
-    metrics["nan_or_inf_pixels"] = n_bad
-
-    # The comparison domain: what the file can hold. An 8/16-bit sRGB file holds clip(L, 0, 1).
-    ref_c = np.clip(ref, 0.0, 1.0) if display else ref
-    s2 = reference.per_sample_variance
-    var_ref = reference.variance
-
-    # Which pixels the bias test may use: finite ones, and in a clipped file those whose
-    # expected value is not near the clipping point (clipping noise there biases the mean).
-    weight = ~bad.any(axis=-1, keepdims=True)
-    if display:
-        local_sigma = np.sqrt(ndimage.median_filter(high_pass(x - ref_c) ** 2, size=(5, 5, 1)) / (0.45494 * 8 / 9))
-        weight = weight & ~(np.abs(ref - 1.0) < 3.0 * local_sigma + 1e-6).any(axis=-1, keepdims=True)
-    weight = weight[..., 0]
-
-    # 3. Bias: the noise-aware block test.
-    test, share, unbiased = _bias_test(x, ref_c, weight, display, bits, opts)
-    metrics["unbiased_block_share"] = share
-    if test is None:
-        words = "Not testable: every pixel is clipped or missing."
-        unbiased_points = POINTS["unbiased"]
-    elif unbiased:
-        words = (f"The image matches the reference up to noise: {100 * share:.1f} % of its "
-                 f"{test.block}×{test.block}-pixel blocks have a mean within {100 * opts.rel_tolerance:.0f} % "
-                 f"of the reference's (t-test, α = {opts.alpha}, Šidák-corrected over the blocks).")
-        unbiased_points = POINTS["unbiased"]
-    else:
-        worst = np.unravel_index(np.argmax(np.where(test.tested, test.t, -np.inf)), test.t.shape)
-        by, bx, _ = worst
-        rel = test.mean_error[worst] / max(abs(_block_mean(ref_c, test.block)[worst]), 1e-12)
-        words = (f"Only {100 * share:.1f} % of its {test.block}×{test.block}-pixel blocks match the reference "
-                 f"up to noise ({100 * opts.required_share:.0f} % needed). The worst is the block at columns "
-                 f"{bx * test.block}–{min(w, (bx + 1) * test.block) - 1}, rows {by * test.block}–"
-                 f"{min(h, (by + 1) * test.block) - 1}, {'RGB'[worst[2]]} channel: "
-                 f"{100 * rel:+.1f} % from the reference.")
-        unbiased_points = round(0.8 * POINTS["unbiased"] * share, 2)
-
-    # 4. Systematic defects: the vocabulary's hypotheses.
-    fit = _Fit(ref.shape, margin=2 * opts.max_shift)
-    found, final_x, final_ref, details = _search(x, ref_c, variants, display, opts, fit)
-    metrics["fit_error"] = details.get("fit_error")
-    metrics["noise_floor"] = details.get("noise_floor")
-    if "exposure_scale" in details:
-        metrics["exposure_factor"] = details["exposure_scale"]["factor"]
-    if "misaligned" in details:
-        metrics["shift_pixels_x"], metrics["shift_pixels_y"] = details["misaligned"]["shift_pixels"]
-    if found:
-        final_test, final_share, final_ok = _bias_test(final_x, final_ref, weight if not any(
-            d in found for d in ("vertical_flip", "horizontal_flip", "misaligned")) else None, display, bits, opts)
-        explained = "; ".join(_found_words(d, details[d]) for d in found)
-        checks_words = f"A systematic defect explains the error: {explained}."
-        checks.append(Check("no_systematic_defect", False, 0, POINTS["no_systematic_defect"], checks_words))
-        diagnoses.extend(found)
-        if not final_ok:
-            diagnoses.append("biased")
-    else:
-        checks.append(Check("no_systematic_defect", True, POINTS["no_systematic_defect"],
-                            POINTS["no_systematic_defect"],
-                            "No flip, channel swap, gamma encoding, exposure factor, shift or missing "
-                            "shadows/reflection/refraction explains the differences."))
-        if not unbiased:
-            diagnoses.append("biased")
-    checks.insert(2, Check("unbiased", unbiased, unbiased_points, POINTS["unbiased"], words))
-
-    # 5. Noise, in the oracle's per-sample variance, measured after undoing any defect found.
-    eq_spp = None
-    if s2 is not None and reference.spp:
-        moved = any(d in found for d in ("vertical_flip", "horizontal_flip", "misaligned"))
-        nx, nr = (final_x, final_ref) if found else (x, ref_c)
-        s2c = s2
-        if display:  # where rounding to code values is not small against the noise, s² says little
-            q = 2 * _half_code_value(ref, bits)
-            s2c = np.where((s2 / opts.min_spp > 10 * q * q / 12) & (ref < 1.0), s2, 0.0)
-        rho = noise_ratio(nx, nr, s2c, reference_variance=var_ref, mask=None if moved else ~bad.any(axis=-1))
-        if np.isfinite(rho):
-            rho_sub = rho - 1.0 / reference.spp
-            eq_spp = float(1.0 / rho_sub) if rho_sub > 1e-9 else float("inf")
-            metrics["noise_ratio"] = rho
-        if var_ref is not None and eq_spp and np.isfinite(eq_spp) and weight.any():
-            # Mitsuba's per-pixel z-test, the submission's variance estimated as s²/spp_equivalent.
-            z = pixel_z_test(x, ref_c, s2 / eq_spp, var_ref, alpha=opts.alpha, mask=weight[..., None])
-            metrics["pixel_z_share"] = z.share
-    metrics["equivalent_spp"] = eq_spp
-
-    # 5 (judged). Noise.
-    if eq_spp is None:
-        checks.append(Check("noise", True, POINTS["noise"], POINTS["noise"],
-                            "Not judged: the reference is deterministic or has no variance image."))
-    elif eq_spp >= opts.min_spp:
-        checks.append(Check("noise", True, POINTS["noise"], POINTS["noise"],
-                            f"The noise is that of the oracle at {_spp_words(eq_spp)} samples per pixel "
-                            f"(at least {opts.min_spp:g} needed)."))
-    else:
-        diagnoses.append("too_noisy")
-        checks.append(Check("noise", False, round(0.9 * POINTS["noise"] * max(eq_spp, 0) / opts.min_spp, 2),
-                            POINTS["noise"],
-                            f"The image is as noisy as the oracle's at {_spp_words(eq_spp)} samples per pixel; "
-                            f"at least {opts.min_spp:g} are needed."))
-
-    # Metrics (not judged).
-    metrics["rmse"] = rmse(x, ref_c)
-    metrics["relmse"] = relmse(x, ref_c)
-    error_map = None
-    if opts.metrics:
-        metrics["ssim"] = ssim(x, ref_c)
-        try:
-            metrics["flip"], error_map = flip(x, ref_c, hdr=not display)
-        except Exception:  # FLIP refuses tiny images; the metric is then absent
-            metrics["flip"] = None
-        metrics["mean_delta_e2000"] = mean_delta_e2000(x, ref_c)
-    if error_map is None:
-        err = np.abs(x - ref_c).mean(axis=-1) / (np.abs(ref_c).mean(axis=-1) + 0.05 * max(float(ref_c.mean()), 1e-6))
-        error_map = np.clip(err, 0, 1)
-
-    passed = all(c.passed for c in checks)
-    score = sum(c.score for c in checks)
-    if not passed:
-        score = min(score, 95.0)
-    diagnoses = list(dict.fromkeys(diagnoses))
-    return GradeResult(passed, float(score), metrics, diagnoses, checks, submission=x, reference=ref_c,
-                       error_map=error_map, label=label)
-
-
 def _spp_words(n):
     return "∞ (no measurable noise)" if not np.isfinite(n) else f"{n:.1f}"
 
@@ -603,150 +592,23 @@ def _found_words(name, info):
     return f"{VOCABULARY[name][0].lower()}{VOCABULARY[name][1:].split(':')[0].rstrip('.')} ({name})"
 
 
-# ---------------------------------------------------------------------------------------------
-# References: the oracle's renders, cached
-# ---------------------------------------------------------------------------------------------
-
-DEFAULT_SPP = {"whitted": 1, "radiosity": 1, "distribution": 256, "path": 256}
-VARIANT_SPP_SHARE = 4  # variants are rendered at a quarter of the reference's spp (only for diagnosis)
-
-
-def cache_dir():
-    """$GI_ORACLE_CACHE, else ~/.cache/gi-oracle; references under references/."""
-    root = os.environ.get("GI_ORACLE_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "gi-oracle")
-    return Path(root) / "references"
-
-
-def scene_hash(path):
-    """SHA-256 of the scene file and the mesh files it names."""
-    path = Path(path)
-    h = hashlib.sha256(path.read_bytes())
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-        for shape in data.get("shapes", []):
-            if isinstance(shape, dict) and isinstance(shape.get("file"), str):
-                mesh = path.parent / shape["file"]
-                if mesh.is_file():
-                    h.update(mesh.read_bytes())
-    except (ValueError, OSError, AttributeError):
-        pass
-    return h.hexdigest()
-
-
-def scene_features(raw):
-    """Which variants make sense for a scene (its raw JSON dict): no_shadows needs lights,
-    no_reflection a material with kr, no_refraction one with kt."""
-    def nonzero(v):
-        if isinstance(v, (int, float)):
-            return v != 0
-        if isinstance(v, list):
-            return any(nonzero(e) for e in v)
-        if isinstance(v, dict):
-            return any(nonzero(e) for e in v.get("values", []))
-        return False
-
-    mats = (raw or {}).get("materials", {}) or {}
-    out = []
-    if (raw or {}).get("lights") or any(isinstance(m, dict) and nonzero(m.get("emission")) for m in mats.values()):
-        out.append("no_shadows")
-    if any(isinstance(m, dict) and nonzero(m.get("kr")) for m in mats.values()):
-        out.append("no_reflection")
-    if any(isinstance(m, dict) and nonzero(m.get("kt")) for m in mats.values()):
-        out.append("no_refraction")
-    return out
-
-
-def _features(variant):
-    from gi_oracle.reference import render as render_module
-
-    features = render_module.Features()
-    if variant is None:
-        return features
-    field = {"no_shadows": "shadows", "no_reflection": "reflection", "no_refraction": "refraction"}[variant]
-    return features._replace(**{field: False})
-
-
-def reference_provider(scene, method="whitted", variant=None, *, spp=None, seed=0, cache=None, progress=False):
-    """The oracle's image of `scene` by `method`, optionally without one feature
-    (variant ∈ {None, 'no_shadows', 'no_reflection', 'no_refraction'}); rendered once, then read
-    from the cache (keyed by the scene files' hash, method, spp, seed and variant)."""
-    from gi_oracle import __version__
-    from gi_oracle.scenes import load_scene, resolve_scene_path
-
-    if variant is not None and variant not in VARIANTS:
-        raise ValueError(f"unknown variant {variant!r}")
-    path = resolve_scene_path(scene)
-    spp = int(spp or DEFAULT_SPP.get(method, 64))
-    key = hashlib.sha256(f"{scene_hash(path)}|{method}|{spp}|{seed}|{variant}|{__version__}".encode()).hexdigest()[:24]
-    root = Path(cache) if cache else cache_dir()
-    file = root / f"{path.stem}-{method}-{spp}spp-{seed}-{variant or 'full'}-{key}.npz"
-    if file.is_file():
-        try:
-            with np.load(file, allow_pickle=False) as z:
-                var = z["variance"] if "variance" in z.files else None
-                return Reference(z["rgb"], var, int(z["spp"]), method, f"{path.stem} ({method}, {spp} spp)")
-        except (OSError, ValueError, KeyError):
-            pass  # a damaged cache entry is rendered again
-    from gi_oracle.reference.render import render
-
-    loaded = load_scene(path)
-    result = render(loaded, method=method, spp=spp, seed=seed, features=_features(variant), progress=progress)
-    rgb = np.asarray(result.rgb, np.float32)
-    var = None if result.variance is None else np.asarray(result.variance, np.float32)
-    spp_done = int(getattr(result, "spp", spp) or spp)
-    root.mkdir(parents=True, exist_ok=True)
-    tmp = file.with_suffix(f".{os.getpid()}.tmp.npz")
-    arrays = {"rgb": rgb, "spp": np.int64(spp_done)}
-    if var is not None:
-        arrays["variance"] = var
-    np.savez_compressed(tmp, **arrays)
-    os.replace(tmp, file)
-    return Reference(rgb, var, spp_done, method, f"{path.stem} ({method}, {spp_done} spp)")
-
-
-def reference_from_file(path, spp=None):
-    """A reference image read from a file (EXR with optional variance channels and an `spp` attribute)."""
-    image = read_image(path)
-    if not np.all(np.isfinite(image.rgb)):
-        raise GradingError(f"{path}: the reference holds NaN or infinite pixels")
-    spp = spp or image.metadata.get("spp") or image.metadata.get("gi_oracle.spp")
-    return Reference(image.rgb, image.variance, int(spp) if spp else None, image.metadata.get("method"),
-                     Path(path).name)
-
-
-def scene_variants(scene, method, *, spp=None, seed=0, cache=None, provider=reference_provider):
-    """A lazy variant → rgb function for `compare`, for the features the scene has."""
-    from gi_oracle.scenes import load_scene
-
-    try:
-        raw = load_scene(scene).raw
-    except Exception:
-        raw = {}
-    available = scene_features(raw)
-    if method not in ("whitted", "distribution"):
-        return None  # path and radiosity have no switchable features
-    ref_spp = int(spp or DEFAULT_SPP.get(method, 64))
-    vspp = max(1, ref_spp // VARIANT_SPP_SHARE)
-
-    def variant(name):
-        if name not in available:
-            return None
-        return provider(scene, method, name, spp=vspp, seed=seed + 1, cache=cache).rgb
-
-    return variant
-
-
 def grade(image, *, scene=None, method="whitted", reference=None, spp=None, seed=0, cache=None,
           options: GradeOptions = GradeOptions(), provider=reference_provider, label="") -> GradeResult:
     """Grade an image file against the oracle's render of `scene` by `method`, or against a
-    reference image file. Raises GradingError for an unreadable submission or reference."""
+    reference image file. Raises GradingError for an unusable reference, ImageError for a
+    submission that cannot be read or has another size than the scene's (checked before decoding)."""
     if (scene is None) == (reference is None):
         raise GradingError("give either a scene or a reference image")
-    submission = read_image(image) if not isinstance(image, Image) else image
     if reference is not None:
         ref = reference if isinstance(reference, Reference) else reference_from_file(reference, spp)
+        size = (ref.rgb.shape[1], ref.rgb.shape[0])
+    else:
+        size = expected_size(scene)
+    submission = image if isinstance(image, Image) else read_image(image, expected_size=size)
+    if reference is not None:
         variants = None
     else:
         ref = provider(scene, method, None, spp=spp, seed=seed, cache=cache)
+        require_information(ref, scene)
         variants = scene_variants(scene, method, spp=spp, seed=seed, cache=cache, provider=provider)
     return compare(submission, ref, variants=variants, options=options, label=label or str(image))

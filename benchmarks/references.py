@@ -1,0 +1,226 @@
+"""The references a grade compares with: the oracle's renders, cached, or a reference image file.
+
+References are cached in $GI_ORACLE_CACHE/references (default ~/.cache/gi-oracle/references),
+keyed by the scene files' SHA-256, method, spp, seed, variant and the gi-oracle version. A
+reference that is nearly all one value (`metrics.one_value_share` ≥ 95 %, e.g. a Cornell box by
+Whitted's method, which shades by point lights only) carries no information: a blank image would
+match it, so grading against it is refused, naming the methods the scene needs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from gi_oracle.images import read_image
+
+from .metrics import one_value_share
+
+VARIANTS = ("no_shadows", "no_reflection", "no_refraction")
+BLANK_SHARE = 0.95  # an image this much one value shows nothing to grade
+
+
+class GradingError(ValueError):
+    """Grading cannot go on: an unusable submission, reference or option; the message says which."""
+
+
+@dataclasses.dataclass
+class Reference:
+    """The oracle's image for a scene and method.
+
+    variance: variance of the pixel estimate (of the mean, at `spp` samples), or None for a
+    deterministic method. per_sample_variance = variance · spp is the variance of one sample."""
+
+    rgb: np.ndarray
+    variance: np.ndarray | None = None
+    spp: int | None = None
+    method: str | None = None
+    label: str = "reference"
+
+    @property
+    def per_sample_variance(self):
+        if self.variance is None or not self.spp:
+            return None
+        return self.variance * float(self.spp)
+
+
+def require_information(reference: Reference, scene=None):
+    """GradingError when the reference is nearly all one value (a blank image would pass), saying
+    which method the scene needs."""
+    share = one_value_share(reference.rgb)
+    if share < BLANK_SHARE:
+        return
+    words = (f"{reference.label}: {100 * share:.1f} % of the reference's pixels hold one value, so a blank "
+             f"image would match it: nothing can be graded.")
+    raw = {}
+    if scene is not None:
+        from gi_oracle.scenes import load_scene
+
+        try:
+            raw = load_scene(scene).raw
+        except Exception:  # the scene loaded once already; only the hint is lost
+            raw = {}
+    lights = scene_lights(raw)
+    if reference.method == "whitted" and "emitter" in lights and "point" not in lights:
+        words += (" The scene is lit by emitters only, which Whitted's method sees but does not shade by: "
+                  "grade it with --method path, radiosity or distribution.")
+    elif not lights and raw:
+        words += " The scene has no light (no point light, no emitter)."
+    else:
+        words += " Grade a scene and method whose reference shows a picture."
+    raise GradingError(words)
+
+
+def scene_lights(raw):
+    """{'point', 'emitter'}: the kinds of light a scene's raw JSON dict has."""
+    kinds = set()
+    if (raw or {}).get("lights"):
+        kinds.add("point")
+    mats = (raw or {}).get("materials", {}) or {}
+    if any(isinstance(m, dict) and _nonzero(m.get("emission")) for m in mats.values()):
+        kinds.add("emitter")
+    return kinds
+
+
+def _nonzero(v):
+    if isinstance(v, (int, float)):
+        return v != 0
+    if isinstance(v, list):
+        return any(_nonzero(e) for e in v)
+    if isinstance(v, dict):
+        return any(_nonzero(e) for e in v.get("values", []))
+    return False
+
+
+def expected_size(scene):
+    """(width, height) of the scene's camera: what a submission must have."""
+    from gi_oracle.scenes import load_scene
+
+    loaded = load_scene(scene)
+    return loaded.width, loaded.height
+
+
+DEFAULT_SPP = {"whitted": 1, "radiosity": 1, "distribution": 256, "path": 256}
+VARIANT_SPP_SHARE = 4  # variants are rendered at a quarter of the reference's spp (only for diagnosis)
+
+
+def cache_dir():
+    """$GI_ORACLE_CACHE, else ~/.cache/gi-oracle; references under references/."""
+    root = os.environ.get("GI_ORACLE_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "gi-oracle")
+    return Path(root) / "references"
+
+
+def scene_hash(path):
+    """SHA-256 of the scene file and the mesh files it names."""
+    path = Path(path)
+    h = hashlib.sha256(path.read_bytes())
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        for shape in data.get("shapes", []):
+            if isinstance(shape, dict) and isinstance(shape.get("file"), str):
+                mesh = path.parent / shape["file"]
+                if mesh.is_file():
+                    h.update(mesh.read_bytes())
+    except (ValueError, OSError, AttributeError):
+        pass
+    return h.hexdigest()
+
+
+def scene_features(raw):
+    """Which variants make sense for a scene (its raw JSON dict): no_shadows needs lights,
+    no_reflection a material with kr, no_refraction one with kt."""
+    mats = (raw or {}).get("materials", {}) or {}
+    out = []
+    if scene_lights(raw):
+        out.append("no_shadows")
+    if any(isinstance(m, dict) and _nonzero(m.get("kr")) for m in mats.values()):
+        out.append("no_reflection")
+    if any(isinstance(m, dict) and _nonzero(m.get("kt")) for m in mats.values()):
+        out.append("no_refraction")
+    return out
+
+
+def _features(variant):
+    from gi_oracle.reference import render as render_module
+
+    features = render_module.Features()
+    if variant is None:
+        return features
+    field = {"no_shadows": "shadows", "no_reflection": "reflection", "no_refraction": "refraction"}[variant]
+    return features._replace(**{field: False})
+
+
+def reference_provider(scene, method="whitted", variant=None, *, spp=None, seed=0, cache=None, progress=False):
+    """The oracle's image of `scene` by `method`, optionally without one feature
+    (variant ∈ {None, 'no_shadows', 'no_reflection', 'no_refraction'}); rendered once, then read
+    from the cache (keyed by the scene files' hash, method, spp, seed and variant)."""
+    from gi_oracle import __version__
+    from gi_oracle.scenes import load_scene, resolve_scene_path
+
+    if variant is not None and variant not in VARIANTS:
+        raise ValueError(f"unknown variant {variant!r}")
+    path = resolve_scene_path(scene)
+    spp = int(spp or DEFAULT_SPP.get(method, 64))
+    key = hashlib.sha256(f"{scene_hash(path)}|{method}|{spp}|{seed}|{variant}|{__version__}".encode()).hexdigest()[:24]
+    root = Path(cache) if cache else cache_dir()
+    file = root / f"{path.stem}-{method}-{spp}spp-{seed}-{variant or 'full'}-{key}.npz"
+    if file.is_file():
+        try:
+            with np.load(file, allow_pickle=False) as z:
+                var = z["variance"] if "variance" in z.files else None
+                return Reference(z["rgb"], var, int(z["spp"]), method, f"{path.stem} ({method}, {spp} spp)")
+        except (OSError, ValueError, KeyError):
+            pass  # a damaged cache entry is rendered again
+    from gi_oracle.reference.render import render
+
+    loaded = load_scene(path)
+    result = render(loaded, method=method, spp=spp, seed=seed, features=_features(variant), progress=progress)
+    rgb = np.asarray(result.rgb, np.float32)
+    var = None if result.variance is None else np.asarray(result.variance, np.float32)
+    spp_done = int(getattr(result, "spp", spp) or spp)
+    root.mkdir(parents=True, exist_ok=True)
+    tmp = file.with_suffix(f".{os.getpid()}.tmp.npz")
+    arrays = {"rgb": rgb, "spp": np.int64(spp_done)}
+    if var is not None:
+        arrays["variance"] = var
+    np.savez_compressed(tmp, **arrays)
+    os.replace(tmp, file)
+    return Reference(rgb, var, spp_done, method, f"{path.stem} ({method}, {spp_done} spp)")
+
+
+def reference_from_file(path, spp=None):
+    """A reference image read from a file (EXR with optional variance channels and an `spp` attribute)."""
+    image = read_image(path)
+    if not np.all(np.isfinite(image.rgb)):
+        raise GradingError(f"{path}: the reference holds NaN or infinite pixels")
+    spp = spp or image.metadata.get("spp") or image.metadata.get("gi_oracle.spp")
+    return Reference(image.rgb, image.variance, int(spp) if spp else None, image.metadata.get("method"),
+                     Path(path).name)
+
+
+def scene_variants(scene, method, *, spp=None, seed=0, cache=None, provider=reference_provider):
+    """A lazy variant → rgb function for `compare`, for the features the scene has."""
+    from gi_oracle.scenes import load_scene
+
+    try:
+        raw = load_scene(scene).raw
+    except Exception:
+        raw = {}
+    available = scene_features(raw)
+    if method not in ("whitted", "distribution"):
+        return None  # path and radiosity have no switchable features
+    ref_spp = int(spp or DEFAULT_SPP.get(method, 64))
+    vspp = max(1, ref_spp // VARIANT_SPP_SHARE)
+
+    def variant(name):
+        if name not in available:
+            return None
+        return provider(scene, method, name, spp=vspp, seed=seed + 1, cache=cache).rgb
+
+    return variant
+
