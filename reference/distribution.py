@@ -32,6 +32,12 @@ kr ⊙ value(reflected) + kt ⊙ value(transmitted), so a sample costs at most m
 the mean over samples converges to the supersampled whitted image of the same scene (glossiness 0,
 no area lights, pinhole, no motion). Emitting spheres are seen but do not shade (the scene's
 emitter list holds triangles).
+
+`max_depth` −1 (no limit, contract §2): the branch goes on while a child is spawned, and from level
+RR_MIN_BOUNCES on plays the path tracer's Russian roulette on its weight (reference.path: at full
+weight above the threshold, the dim tail by chance, survival capped at 0.95 from level 64), so it
+ends with probability 1, unbiased; MAX_BOUNCES levels is the safety cap, reached with probability
+< 1e-21. A lane holds one node at a time, so memory never grows with the depth.
 """
 
 import functools
@@ -43,8 +49,9 @@ import jax.numpy as jnp
 from . import estimator
 from .illumination import light_term
 from .intersection import closest_hit, occluded, surface_at
-from .optics import normalize, reflect, refract
 from .film import RenderResult
+from .optics import normalize, reflect, refract
+from .path import MAX_BOUNCES, RR_MIN_BOUNCES, russian_roulette
 from .sampling import sample_phong_lobe, sample_triangle_light, uniform_2d
 from .whitted import Features
 
@@ -68,7 +75,7 @@ class TreeState(NamedTuple):
 
 
 class DistributionParams(NamedTuple):
-    max_depth: jax.Array  # () int32
+    max_depth: jax.Array  # () int32; −1: no limit (Russian roulette)
 
 
 def _dot(a, b):
@@ -177,7 +184,8 @@ def advance(options: DistributionOptions, scene, st: TreeState, key, params: Dis
     radiance = st.radiance + jnp.where(alive[:, None], st.weight * local, 0.0)
 
     # children, as whitted spawns them; one is followed
-    deeper = found & (level < params.max_depth)
+    unlimited = params.max_depth < 0
+    deeper = found & jnp.where(unlimited, level < MAX_BOUNCES, level < params.max_depth)
     kr, kt = mats.kr[m], mats.kt[m]
     ior = mats.ior[m]
     n1 = jnp.where(front, 1.0, ior).astype(dtype)
@@ -204,7 +212,10 @@ def advance(options: DistributionOptions, scene, st: TreeState, key, params: Dis
     chosen = jnp.where(reflected, s_r, s_t)
     weight = st.weight * k * (s / jnp.where(chosen > 0, chosen, 1.0))[:, None]
     origin = jnp.where(reflected[:, None], p + eps * n, p - eps * n)
-    alive_next = (spawn_r | spawn_t) & right_side
+    u_rr = uniform_2d(estimator.vertex_key(key, level, 4), dtype)[:, 0]
+    weight, survive = russian_roulette(weight, jnp.ones_like(u_rr), level, u_rr,
+                                       unlimited & (level >= RR_MIN_BOUNCES))
+    alive_next = (spawn_r | spawn_t) & right_side & survive
 
     keep = lambda new, old: jnp.where(alive_next.reshape(alive_next.shape + (1,) * (new.ndim - 1)), new, old)
     return TreeState(origin=keep(origin, st.origin), direction=keep(direction, st.direction), time=st.time,

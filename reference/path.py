@@ -35,8 +35,9 @@ enclosures). η² undoes the (n1/n2)² radiance scaling, so a path inside glass 
 (pbrt-v3 §14.5.5). From bounce RR_CAPPED_BOUNCES on, q ≤ RR_MAX_SURVIVAL = 0.95 as well, so every
 path ends with probability 1 (even in a closed scene of albedo 1) and is still alive at bounce k
 with probability ≤ 0.95^(k−64): MAX_BOUNCES = 1024, the while loop's safety cap, is reached with
-probability < 1e-21. There is no depth limit (`max_depth` is the lecture's, for whitted and
-distribution).
+probability < 1e-21. There is no depth limit: path reads no `max_depth` (the lecture's, for whitted
+and distribution), so a scene's −1 (no limit, contract §2) and any finite value render alike, and
+memory is that of one vertex per lane whatever the depth.
 
 ε offsets as in contract §4: a ray leaves p + εN on the side it travels (p − εN when refracted);
 shadow rays stop ε before the light.
@@ -178,6 +179,17 @@ def direct_light(scene, key, bounce, x, n, f, p_diffuse, time, mis: bool, traits
     return f * jnp.sum(jnp.where(visible[..., None], terms, 0.0), axis=1)
 
 
+def russian_roulette(throughput, eta_scale, bounce, u, play):
+    """(β/q where played, survives): a path with β·η² above RR_THRESHOLD goes on at full weight,
+    the dim tail survives with q = max_c(β_c·η²)/RR_THRESHOLD, and from RR_CAPPED_BOUNCES on
+    q ≤ RR_MAX_SURVIVAL (see the module docstring). `play` (N,) bool: where roulette applies."""
+    q = jnp.minimum(jnp.where(bounce >= RR_CAPPED_BOUNCES, RR_MAX_SURVIVAL, 1.0),
+                    jnp.max(throughput, -1) * eta_scale / RR_THRESHOLD)
+    survive = jnp.where(play, u < q, True)
+    throughput = jnp.where(play[:, None], throughput / jnp.where(q > 0, q, 1.0)[:, None], throughput)
+    return throughput, survive
+
+
 def advance(options: PathOptions, scene, st: PathState, key, params):
     """One vertex of every live path: what it sees, the direct light there, the next direction."""
     mats = scene.materials
@@ -256,12 +268,7 @@ def advance(options: PathOptions, scene, st: PathState, key, params):
     bounce = st.bounce + 1
     ok = found & (total > 0) & jnp.where(is_d, (cos_d > 0) & (pdf_cos > 0), True)
 
-    # Russian roulette
-    q = jnp.minimum(jnp.where(bounce >= RR_CAPPED_BOUNCES, RR_MAX_SURVIVAL, 1.0),
-                    jnp.max(throughput, -1) * eta_scale / RR_THRESHOLD)
-    roulette = bounce >= RR_MIN_BOUNCES
-    survive = jnp.where(roulette, u_rr < q, True)
-    throughput = jnp.where(roulette[:, None], throughput / jnp.where(q > 0, q, 1.0)[:, None], throughput)
+    throughput, survive = russian_roulette(throughput, eta_scale, bounce, u_rr, bounce >= RR_MIN_BOUNCES)
     alive_next = ok & survive & (bounce < MAX_BOUNCES)
 
     keep = lambda new, old: jnp.where(alive_next.reshape(alive_next.shape + (1,) * (new.ndim - 1)), new, old)

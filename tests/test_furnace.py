@@ -247,3 +247,42 @@ def test_area_light_lights_from_its_front_side_only(floor_scene):
     for render in (render_path, render_distribution):
         r = render(turned, st, spp=4, seed=4, lanes=512, progress=False)
         assert np.all(r.rgb[mask] == 0.0), render.__name__
+
+
+# --- max_depth −1: paths end by Russian roulette alone --------------------------------------------
+
+def test_path_unlimited_depth_renders_the_closed_furnace():
+    """max_depth −1 (contract §2): path's closed furnace still shows Le/(1 − ρ) (path reads no depth)."""
+    albedo, le = 0.8, 1.0
+    loaded, s = load({**furnace_box(albedo, le), "max_depth": -1})
+    assert loaded.max_depth == -1
+    r = render_path(loaded, s, spp=32, seed=5, lanes=LANES, progress=False)
+    img = r.rgb.astype(np.float64)
+    full = np.ones(img.shape, bool)
+    expected = np.full(img.shape, le / (1 - albedo))
+    assert_close_image(img, expected, full, median_tol=0.03, mean_tol=0.01, label="furnace, max_depth −1")
+    assert_consistent(img, r.variance, expected, full, label="furnace, max_depth −1")
+
+
+def mirror_box(max_depth, ka=0.2, kr=0.7):
+    """The furnace box with every surface a mirror of reflectance kr and ambient coefficient ka,
+    under ambient light 1: each node adds ka, so a pixel is ka·(1 + kr + … + kr^(max_depth−1)),
+    ka/(1 − kr) without a limit."""
+    data = furnace_box(0.0, 0.0)
+    data["materials"] = {"wall": {"ka": ka, "kr": kr}}
+    return {**data, "ambient": [1.0, 1.0, 1.0], "max_depth": max_depth}
+
+
+def test_distribution_unlimited_depth_sums_the_whole_mirror_series():
+    ka, kr = 0.2, 0.7
+    finite, s3 = load(mirror_box(3, ka, kr))
+    r = render_distribution(finite, s3, spp=4, seed=6, lanes=LANES, progress=False)
+    # every sample is exact at a finite depth: one branch, weight kr per level
+    np.testing.assert_allclose(r.rgb, ka * (1 + kr + kr * kr), rtol=1e-5)
+    unlimited, s = load(mirror_box(-1, ka, kr))
+    r = render_distribution(unlimited, s, spp=64, seed=6, lanes=LANES, progress=False)
+    img = r.rgb.astype(np.float64)
+    full = np.ones(img.shape, bool)
+    expected = np.full(img.shape, ka / (1 - kr))
+    assert_close_image(img, expected, full, median_tol=0.03, mean_tol=0.01, label="mirror box, max_depth −1")
+    assert_consistent(img, r.variance, expected, full, label="mirror box, max_depth −1")
