@@ -9,72 +9,9 @@ Gaussian with a known per-sample variance s², so a render at n spp is μ + N(0,
 import numpy as np
 import pytest
 
+from builders import H, REF_SPP, mc, per_sample_variance, synthetic_image
 from gi_oracle.benchmarks.grading import GradeOptions, Reference, compare
-from gi_oracle.images import Image, read_image, srgb_encode, write_image
-
-H, W = 72, 96
-REF_SPP = 256
-
-
-def _disk(x, y, cx, cy, r):
-    return ((x - cx) ** 2 + (y - cy) ** 2) < r * r
-
-
-def synthetic_image(shift=(0.0, 0.0), features=("shadows", "reflection", "refraction"), aa=3):
-    """The true image μ: the analytic scene box-filtered over each pixel (aa × aa samples),
-    pixel centres moved by `shift` = (dx, dy) pixels."""
-    offs = (np.arange(aa) + 0.5) / aa - 0.5
-    acc = np.zeros((H, W, 3))
-    for oy in offs:
-        for ox in offs:
-            y, x = np.mgrid[0:H, 0:W].astype(np.float64)
-            x = x + 0.5 + ox + shift[0]
-            y = y + 0.5 + oy + shift[1]
-            acc += _scene(x, y, features)
-    return (acc / aa ** 2).astype(np.float32)
-
-
-def _scene(x, y, features):
-    img = np.zeros(x.shape + (3,))
-    wall = 0.35 + 0.25 * (1 - y / H)
-    img[...] = np.stack([wall, wall, wall * 0.95], -1)
-    img[x < W * 0.2] = [0.55, 0.08, 0.07]
-    img[x > W * 0.8] = [0.09, 0.5, 0.1]
-    floor = y > H * 0.62
-    checker = ((np.floor(x / 8) + np.floor(y / 8)) % 2) * 0.25 + 0.3
-    img[floor] = np.stack([checker, checker, checker], -1)[floor] * (0.7 + 0.6 * (y[floor] / H))[..., None]
-    light = (np.abs(x - W / 2) < 12) & (y < 4)
-    img[light] = 8.0
-    if "shadows" in features:
-        shadow = floor & (((x - 34) / 16) ** 2 + ((y - 58) / 4) ** 2 < 1)
-        img[shadow] *= 0.25
-    ball = _disk(x, y, 34, 42, 11)
-    shade = np.clip(0.2 + 0.8 * ((34 - x) * 0.3 + (30 - y) * 0.7) / 11, 0.05, 1.2)
-    img[ball] = np.stack([0.7 * shade, 0.6 * shade, 0.2 * shade], -1)[ball]
-    mirror = _disk(x, y, 70, 44, 10)
-    if "reflection" in features:
-        stripes = 0.15 + 0.5 * (np.sin((y - 44) * 0.9 + (x - 70) * 0.3) > 0)
-        img[mirror] = np.stack([stripes * 0.9, stripes, stripes * 1.1], -1)[mirror]
-    else:
-        img[mirror] = 0.04
-    glass = _disk(x, y, 50, 22, 8)
-    if "refraction" in features:
-        inner = 0.3 + 0.4 * (np.cos((x - 50) * 1.2) > 0) * (1 - ((y - 22) / 8) ** 2)
-        img[glass] = np.stack([inner, inner * 0.8, inner * 0.6], -1)[glass] + 0.03
-    else:
-        img[glass] = 0.03
-    return img
-
-
-def per_sample_variance(mu):
-    """s² of one Monte Carlo sample: relative noise of 0.8 plus a floor."""
-    return (0.8 * mu + 0.03) ** 2
-
-
-def mc(mu, spp, seed, s2=None):
-    rng = np.random.default_rng(seed)
-    s2 = per_sample_variance(mu) if s2 is None else s2
-    return (mu + rng.standard_normal(mu.shape) * np.sqrt(s2 / spp)).astype(np.float32)
+from gi_oracle.images import read_image, srgb_encode, write_image
 
 
 @pytest.fixture(scope="module")

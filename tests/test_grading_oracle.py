@@ -5,6 +5,7 @@ import pytest
 
 from gi_oracle.benchmarks import grading
 from gi_oracle.images import read_image, write_image
+from gi_oracle.reference import render as render_module  # the oracle itself: broken is an error, not a skip
 
 pytestmark = pytest.mark.slow
 
@@ -16,14 +17,11 @@ def cache(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def oracle(cache):
-    pytest.importorskip("gi_oracle.reference.render")
     ref = grading.reference_provider("shadows", "whitted", cache=cache)
     return ref, grading.scene_variants("shadows", "whitted", cache=cache)
 
 
 def test_reference_is_cached(oracle, cache, monkeypatch):
-    from gi_oracle.reference import render as render_module
-
     ref, _ = oracle
     assert ref.rgb.shape[2] == 3 and ref.variance is None and ref.spp == 1
     monkeypatch.setattr(render_module, "render", lambda *a, **k: pytest.fail("rendered again"))

@@ -15,7 +15,7 @@ from gi_oracle.cli import errors, grade as cmd_grade
 from gi_oracle.benchmarks import reports
 from gi_oracle.benchmarks.grading import GradeOptions, Reference, compare
 from gi_oracle.images import write_image
-from test_grading import REF_SPP, mc, per_sample_variance, synthetic_image
+from builders import REF_SPP, mc, per_sample_variance, synthetic_image
 
 
 @pytest.fixture(scope="module")

@@ -19,7 +19,7 @@ from gi_oracle.reference.path import render_path
 from gi_oracle.reference.scene import astype
 from gi_oracle.scenes import load_scene, scene_from_dict
 from gi_oracle.validators.statistics import sidak_alpha
-from test_furnace import quad  # one square-builder for the tests' scenes
+from builders import quad  # one square-builder for the tests' scenes
 
 ALPHA = 0.01
 LANES = 256

@@ -7,7 +7,7 @@ from gi_oracle.reference import radiosity as R
 from gi_oracle.reference.meshing import mesh_scene
 from gi_oracle.validators import radiosity_properties as props
 
-from test_radiosity_scenes import furnace_box, load, small_cornell, solid_angle_of_centred_rectangle
+from builders import furnace_box, load, small_cornell, solid_angle_of_centred_rectangle
 
 ALBEDO, EMISSION = 0.7, 0.4
 

@@ -8,7 +8,7 @@ from gi_oracle.reference import meshing as M
 from gi_oracle.reference import radiosity_view as V
 from gi_oracle.scenes import load_scene
 
-from test_radiosity_scenes import load, small_cornell
+from builders import load, small_cornell
 
 
 def _sides(corners):

@@ -10,7 +10,7 @@ from gi_oracle import cli
 from gi_oracle.reference import radiosity as R
 from gi_oracle.reference import radiosity_view as V
 
-from test_radiosity_scenes import furnace_box, load, small_cornell
+from builders import furnace_box, load, small_cornell
 
 ALBEDO, EMISSION = 0.6, 0.5
 
