@@ -400,3 +400,37 @@ def test_a_flood_on_stderr_then_a_hang_leaves_no_thread_traceback(tmp_path):
     assert run.returncode == 1, run.stdout + run.stderr
     assert "did not answer within" in run.stdout
     assert "Exception in thread" not in run.stderr and "Traceback" not in run.stderr
+
+
+@confined
+def test_files_it_writes_are_capped(tmp_path):
+    path = submission(tmp_path, """
+        def reflect(d, n):
+            try:
+                with open("/tmp/big", "wb") as f:
+                    for _ in range(100):
+                        f.write(bytes(1 << 20))
+                return [100.0, 0.0, 0.0]
+            except OSError as exc:
+                import os
+                return [float(os.path.getsize("/tmp/big") >> 20), 0.0, 0.0]
+    """)
+    with student.open_module(path, sandbox=sandbox.Limits(file_mb=16, tmp_mb=32)) as impl:
+        written = impl["reflect"]([0.0, 0.0, -1.0], [0.0, 0.0, 1.0])[0]
+    assert written <= 16
+
+
+def test_a_flood_of_stale_answers_fails_the_call_at_once(tmp_path):
+    program = tmp_path / "submission" / "chatty.py"
+    program.parent.mkdir()
+    program.write_text(textwrap.dedent("""
+        import sys
+        stale = '{"id": 0, "result": [0, 0, 0]}\\n' * 10000
+        for line in sys.stdin:
+            while True:
+                sys.stdout.write(stale)
+    """))
+    with student.open_program(f"{sys.executable} chatty.py", functions=["reflect"], cwd=str(program.parent),
+                              time_limit=30, startup_s=5) as impl:
+        with pytest.raises(student.CallFailed, match="answered with id 0"):  # a cap, not the 30 s limit
+            impl["reflect"]([0.0, 0.0, -1.0], [0.0, 0.0, 1.0])

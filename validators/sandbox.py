@@ -423,8 +423,8 @@ class Sandbox:
             raise SandboxError(f"GI_ORACLE_SANDBOX={mode!r}: choose auto, bubblewrap or unconfined")
         self.folder = os.path.realpath(folder)
         if self.folder in ("/", os.path.realpath(os.path.expanduser("~"))):
-            raise SandboxError(f"{self.folder} would be shown to the student's code whole: run the check from "
-                               "the submission's own folder (the program sees that folder and no other of yours)")
+            raise SandboxError(f"{self.folder} would be shown whole to the student's code: give each submission a "
+                               "folder of its own (a module's folder, or the current folder for --exec)")
         self.limits = limits
         self.bwrap, self.why = (None, "asked for (mode 'unconfined')") if mode == "unconfined" else bubblewrap()
         if mode == "bubblewrap" and self.bwrap is None:

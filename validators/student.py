@@ -42,6 +42,7 @@ DEFAULT_STARTUP_S = 10.0  # extra time for the first call after a (re)start: int
 DEFAULT_MEMORY_MB = 4096
 MAX_LINE_BYTES = 1 << 20
 MAX_OUTPUT_BYTES = 64 << 20  # all a process may write on stdout before it is killed
+MAX_LATE_ANSWERS = 100  # answers to earlier calls skipped while waiting for one call's answer
 STDERR_TAIL_BYTES = 8192  # what is kept of stderr (the last words); the rest is read and dropped
 MAX_TEXT = 300  # characters of the student's text in one message
 WORKER = os.path.join(os.path.dirname(os.path.abspath(__file__)), "student_worker.py")
@@ -283,6 +284,7 @@ class StudentProcess:
             kind, message = self._death_message()
             raise CallFailed(kind, message) from None
         deadline = time.monotonic() + limit
+        late = 0
         while True:
             try:
                 raw = self._read_line(deadline)
@@ -305,7 +307,8 @@ class StudentProcess:
                 self.kill()
                 raise CallFailed("garbage", f"wrote {_shorten(raw)!r}, not {{\"id\": {call_id}, \"result\": ...}}")
             if message.get("id") != call_id:
-                if isinstance(message.get("id"), int) and message["id"] < call_id:
+                if isinstance(message.get("id"), int) and message["id"] < call_id and late < MAX_LATE_ANSWERS:
+                    late += 1
                     continue  # a late answer to an earlier call
                 self.kill()
                 raise CallFailed("garbage", f"answered with id {_shorten(repr(message.get('id')), 40)}, "
@@ -424,14 +427,15 @@ def open_module(path, *, time_limit=DEFAULT_TIME_LIMIT_S, memory_mb=DEFAULT_MEMO
     worker = os.path.join(sandboxes.WORKER_FOLDER, "student_worker.py")
     box = _sandbox(os.path.dirname(path), memory_mb, sandbox, exposed={worker: WORKER})
     argv = [sys.executable, "-I", "-B", box.path(worker), path]  # -B: no __pycache__ beside the student's file
-    process = StudentProcess(argv, label=os.path.basename(path), sandbox=box, time_limit=time_limit,
-                             startup_s=startup_s, handshake=True)
+    label = printable(os.path.basename(path), 120)  # a student may name a file with escape codes
+    process = StudentProcess(argv, label=label, sandbox=box, time_limit=time_limit, startup_s=startup_s,
+                             handshake=True)
     try:
         process.start()
     except BaseException:
         process.close()
         raise
-    return StudentImplementation(process, process.functions, os.path.basename(path))
+    return StudentImplementation(process, process.functions, label)
 
 
 def open_program(command, *, functions=None, time_limit=DEFAULT_TIME_LIMIT_S, memory_mb=DEFAULT_MEMORY_MB,

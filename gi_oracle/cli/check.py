@@ -86,7 +86,7 @@ def run(args):
     if hasattr(sys.stdout, "reconfigure"):
         sys.stdout.reconfigure(errors="replace")
     limits = {"time_limit": args.timeout, "memory_mb": args.memory_limit, "startup_s": args.startup_timeout}
-    source = args.student if args.student is not None else f"--exec {args.exec_command!r}"
+    source = student.printable(args.student if args.student is not None else f"--exec {args.exec_command!r}")
     impl = None
     sandbox = None
     try:
