@@ -1,9 +1,12 @@
 """The worker process that runs a student's Python module for `gi-oracle check` (contract §6).
 
-    python -I -m gi_oracle.validators.student_worker STUDENT.py
+    python -I -B student_worker.py STUDENT.py
 
-It imports the module by path, says which of the contract's functions it defines, then answers
-the JSON-lines protocol on stdin/stdout, one call per line:
+It runs in the student's sandbox (validators/sandbox.py), which shows this file alone of gi-oracle
+(at /run/gi-oracle/student_worker.py): it must import nothing but the standard library and numpy.
+-B: no bytecode is written beside the student's file. It imports the module by path, says which
+of the contract's functions it defines, then answers the JSON-lines protocol on stdin/stdout, one
+call per line:
 
     → {"ready": true, "functions": ["reflect", ...]}         (or {"ready": false, "error": "..."})
     ← {"id": 1, "fn": "reflect", "args": [[0, 0, -1], [0, 0, 1]]}
@@ -11,9 +14,8 @@ the JSON-lines protocol on stdin/stdout, one call per line:
     → {"id": 2, "error": "ZeroDivisionError: float division by zero (student.py, line 12)"}
 
 Vectors arrive as numpy float64 arrays of shape (3,), scalars as floats. The student's own prints
-go to stderr and stdin is /dev/null, so nothing the module does can garble the protocol. The time
-and memory limits are set by the parent (validators/student.py); this file only imports the
-standard library and numpy so that it starts fast.
+go to stderr and stdin is /dev/null, so nothing the module prints can garble the protocol. The time
+limit is kept by the parent (validators/student.py), the other limits by the sandbox.
 """
 
 import importlib.util
@@ -86,7 +88,7 @@ def describe_exception(exc, student_file):
 
 def main(argv):
     if len(argv) != 2:
-        print("usage: python -m gi_oracle.validators.student_worker STUDENT.py", file=sys.stderr)
+        print("usage: python -I -B student_worker.py STUDENT.py", file=sys.stderr)
         return 2
     # keep the protocol on private descriptors; the student's prints go to stderr, its reads see EOF
     protocol_out = os.fdopen(os.dup(1), "w", buffering=1, encoding="utf-8")
