@@ -279,3 +279,119 @@ def test_reciprocity_holds_for_phong_and_lambert_and_fails_otherwise():
         return 0.7 / np.pi * (1 + 0.5 * np.abs(wi[:, 2]))
     result = T.reciprocity_test(one_sided)
     assert not result.passed and result.max_relative_error > 0.01, result.message
+
+
+# --- samplers as renderers write them: a third number, lost samples, one-line input errors ----
+
+WO = np.array([np.sqrt(0.75), 0.0, 0.5])  # 60° from the normal
+MIRROR = WO * np.array([-1.0, -1.0, 1.0])
+EXPONENT = 8.0
+
+
+def _frame(n):
+    t = np.cross(n, [0.0, 1.0, 0.0])
+    t /= np.linalg.norm(t)
+    return t, np.cross(n, t)
+
+
+def _phong_about_mirror(u):
+    cos_a = u[:, 0] ** (1.0 / (EXPONENT + 1.0))
+    sin_a, phi = np.sqrt(np.maximum(1.0 - cos_a ** 2, 0.0)), 2 * np.pi * u[:, 1]
+    t, b = _frame(MIRROR)
+    return ((sin_a * np.cos(phi))[:, None] * t + (sin_a * np.sin(phi))[:, None] * b
+            + cos_a[:, None] * MIRROR)
+
+
+def _plastic_like(lose_below=True, specular=0.5):
+    """A two-lobe BSDF sampler as a renderer writes one: u[:, 2] picks the Phong lobe about the
+    mirror direction (weight `specular`) or the cosine lobe; a glossy direction below the horizon
+    is lost (weight 0): a row of NaN, or, with lose_below=False, the direction itself."""
+    def sample(u):
+        u = np.asarray(u, np.float64)
+        w = np.where((u[:, 2] < specular)[:, None], _phong_about_mirror(u), _malley(u))
+        below = w[:, 2] <= 0.0
+        return np.where(below[:, None], np.nan, w) if lose_below else w
+    return sample
+
+
+def _plastic_like_pdf(specular=0.5):
+    def pdf(w):
+        w = np.asarray(w, np.float64)
+        lobe = (EXPONENT + 1) / (2 * np.pi) * np.maximum(w @ MIRROR, 0.0) ** EXPONENT
+        return np.where(w[:, 2] > 0, specular * lobe + (1 - specular) * w[:, 2] / np.pi, 0.0)
+    return pdf
+
+
+PLASTIC_RUNS = 3
+
+
+def test_chi2_accepts_a_lobe_choosing_sampler_that_loses_samples():
+    result = T.chi2_test(_plastic_like(), _plastic_like_pdf(), T.SphericalChart(), n_samples=200_000,
+                         resolution=(16, 32), sample_dim=3, alpha=ALPHA, runs=PLASTIC_RUNS)
+    assert result.passed, result.message
+    # the glossy lobe loses a share of its samples below the horizon: ∫pdf < 1 by as much
+    assert 0.02 < 1 - result.pdf_integral < 0.3
+    assert result.lost == result.observed_outside
+    assert abs(result.lost - result.expected_outside) < 5 * np.sqrt(result.expected_outside)
+
+
+def test_chi2_rejects_lost_samples_not_marked_or_not_accounted():
+    unmarked = T.chi2_test(_plastic_like(lose_below=False), _plastic_like_pdf(), T.SphericalChart(),
+                           n_samples=200_000, resolution=(16, 32), sample_dim=3)
+    assert not unmarked.passed and "row of NaN" in unmarked.message, unmarked.message
+    # a sampler that loses a tenth of its samples, against a pdf that claims to lose none
+    losing = T.chi2_test(lambda u: np.where(u[:, 2:] < 0.1, np.nan, _malley(u)), _cosine_pdf,
+                         T.hemisphere_chart(), n_samples=200_000, resolution=(16, 32), sample_dim=3,
+                         alpha=ALPHA, runs=PLASTIC_RUNS)
+    assert not losing.passed and losing.p_value < 1e-6, losing.message
+    # the wrong lobe weights: 0.6 of glossy sampled, 0.5 claimed
+    weights = T.chi2_test(_plastic_like(specular=0.6), _plastic_like_pdf(0.5), T.SphericalChart(),
+                          n_samples=200_000, resolution=(16, 32), sample_dim=3, alpha=ALPHA,
+                          runs=PLASTIC_RUNS)
+    assert not weights.passed and weights.p_value < 1e-6, weights.message
+
+
+def _minus_z_cosine(u):
+    return _malley(u) * np.array([1.0, 1.0, -1.0])
+
+
+BAD_INPUT = {
+    "returns (points, pdf)": (lambda u: (_malley(u), _cosine_pdf(_malley(u))), _cosine_pdf,
+                              "return the points alone"),
+    "2-D points for directions": (lambda u: _malley(u)[:, :2], _cosine_pdf, "the chart takes 3"),
+    "transposed points": (lambda u: _malley(u).T, _cosine_pdf, "transpose"),
+    "too few points": (lambda u: _malley(u)[::2], _cosine_pdf, "one point per row"),
+    "scalar pdf": (_malley, lambda w: 1 / (2 * np.pi), "scalar"),
+    "RGB pdf": (_malley, lambda w: np.stack([_cosine_pdf(w)] * 3, -1), "one density per point"),
+    "chart the samples miss": (_minus_z_cosine, _cosine_pdf, "outside the chart"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(BAD_INPUT))
+def test_chi2_says_what_to_pass_on_unusable_input(name):
+    sample, pdf, words = BAD_INPUT[name]
+    with pytest.raises(T.StatisticsInputError, match=words) as caught:
+        T.chi2_test(sample, pdf, T.hemisphere_chart(), n_samples=2_000, resolution=(4, 8))
+    assert isinstance(caught.value, ValueError) and "\n" not in str(caught.value)
+
+
+def test_partly_nan_rows_are_not_lost_samples():
+    def half_nan(u):
+        w = _malley(u)
+        w[u[:, 0] < 0.01, 0] = np.nan
+        return w
+    result = T.chi2_test(half_nan, _cosine_pdf, T.hemisphere_chart(), n_samples=20_000, resolution=(4, 8))
+    assert not result.passed and "whole row of NaN" in result.message
+
+
+def test_albedo_counts_lost_samples_as_zero_and_takes_a_third_number():
+    """Lambert ρ = 0.8 by a sampler that loses a tenth of its samples (u[:, 2] < 0.1): the found
+    ones have pdf 0.9 cos θ/π, each estimate is 0.8/0.9 or 0, and the mean is ρ."""
+    def losing(u):
+        w, pdf = _malley(np.asarray(u, np.float64)), 0.9 * _cosine_pdf(_malley(np.asarray(u, np.float64)))
+        return np.where(u[:, 2:] < 0.1, np.nan, w), pdf
+    est = T.directional_albedo(_lambert(0.8), WO, n_samples=100_000, sample=losing, sample_dim=3)
+    assert est.standard_error == pytest.approx(0.8 / 0.9 * np.sqrt(0.09 / 100_000), rel=0.05)
+    assert abs(est.albedo - 0.8) < 4 * est.standard_error
+    with pytest.raises(T.StatisticsInputError, match="must return"):
+        T.directional_albedo(_lambert(0.8), WO, sample=_malley)
