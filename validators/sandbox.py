@@ -344,8 +344,11 @@ def _mount_arguments(folder, exposed, home, tmp_mb):
             args += ["--ro-bind-try", "/etc/" + name, "/etc/" + name]
     args += ["--ro-bind", os.path.join(home, "passwd"), "/etc/passwd",
              "--ro-bind", os.path.join(home, "group"), "/etc/group"]
-    for root in _python_roots():
-        args += ["--ro-bind", root, root]
+    for root in _python_roots():  # its programs and libraries, not the rest (a conda root's package cache)
+        for part in ("bin", "lib", "lib64", "pyvenv.cfg"):
+            args += ["--ro-bind-try", os.path.join(root, part), os.path.join(root, part)]
+    executable = os.path.dirname(os.path.realpath(sys.executable))
+    args += ["--ro-bind-try", executable, executable]
     for packages in _package_folders():
         args += ["--tmpfs", packages]
     for numpy_folder in _numpy_folders():
@@ -469,8 +472,8 @@ class Sandbox:
         if lim.open_files:
             out["RLIMIT_NOFILE"] = int(lim.open_files)
         if lim.processes:
-            # unconfined, the count is of all the teacher's processes: leave room for those
-            others = 0 if self.confined else sum(1 for _ in _processes_of(os.getuid()))
+            # unconfined, the count is of all the teacher's processes and threads: leave room for those
+            others = 0 if self.confined else _tasks_of(os.getuid())
             out["RLIMIT_NPROC"] = int(lim.processes) + others
         return out
 
@@ -547,11 +550,14 @@ class Sandbox:
         return self.cgroups.out_of_memory()
 
 
-def _processes_of(uid):
+def _tasks_of(uid):
+    """Processes and threads of `uid` (what RLIMIT_NPROC counts)."""
+    count = 0
     for name in os.listdir("/proc"):
         if name.isdigit():
             try:
                 if os.stat(f"/proc/{name}").st_uid == uid:
-                    yield int(name)
+                    count += len(os.listdir(f"/proc/{name}/task"))
             except OSError:
                 pass
+    return count
