@@ -7,6 +7,7 @@ and broadcast over leading axes with `jnp.vectorize`; `closest_hit` and `occlude
 whole scene, by brute force for a few triangles and through the BVH for meshes.
 """
 
+import math
 from typing import NamedTuple
 
 import jax
@@ -158,119 +159,277 @@ def _moved(points, velocity, time):
     return points if time is None else points + velocity * time
 
 
-def _closest_brute(scene: Scene, o, d, shear, t_min, t_max, time):
-    """Closest triangle hit of one ray by testing every triangle."""
-    v0 = _moved(scene.tri_v0, scene.tri_velocity, time)
-    v1 = _moved(scene.tri_v1, scene.tri_velocity, time)
-    v2 = _moved(scene.tri_v2, scene.tri_velocity, time)
-    t, u, v = intersect_triangle_sheared(o, shear, v0, v1, v2, t_min, t_max)
-    k = jnp.argmin(t)
-    return t[k], k.astype(jnp.int32), u[k], v[k]
+# --- the kernels: rays in cache-sized tiles, laid out component by component (struct of arrays),
+# so that every operation below runs along a tile of rays, the axis XLA vectorises.
+
+RAY_TILE = 256  # rays per tile: a tile's working set (a few dozen arrays of RAY_TILE floats) stays in L1/L2
+_EDGES_FROM = (2, 0, 1)  # edge functions U, V, W run over the edges v2→v1, v0→v2, v1→v0
+_EDGES_TO = (1, 2, 0)
 
 
-def _ray_box(o, inv_d, lo, hi, t_max):
-    """Slab test; returns the entry distance (inf on a miss)."""
-    t0 = (lo - o) * inv_d
-    t1 = (hi - o) * inv_d
-    t_near = jnp.max(jnp.minimum(t0, t1), axis=-1)
-    t_far = jnp.min(jnp.maximum(t0, t1), axis=-1)
+class TriangleConstants(NamedTuple):
+    """What the watertight test needs of each triangle and depends on the triangle only (O(T) work,
+    done once per call rather than once per ray and triangle)."""
+
+    vertices: jax.Array  # (T, 3, 3): v0, v1, v2
+    velocity: jax.Array  # (T, 3)
+    swap: jax.Array  # (T, 3) bool: edge U, V, W is evaluated from its other end (the canonical order)
+    valid: jax.Array  # (T,) bool: nonzero area (a zero-area triangle is never hit, pbrt-v4)
+
+
+def triangle_constants(v0, v1, v2, velocity) -> TriangleConstants:
+    """Per-triangle constants. The canonical order of each edge is that of its endpoints at rest: both
+    triangles that share an edge see the same endpoints, so they evaluate it on the same operands."""
+    vertices = jnp.stack([v0, v1, v2], axis=1)
+    swap = jnp.stack([_lex_greater(vertices[:, a], vertices[:, b]) for a, b in zip(_EDGES_FROM, _EDGES_TO)], axis=1)
+    area2 = jnp.sum(jnp.cross(v1 - v0, v2 - v0) ** 2, axis=-1)
+    return TriangleConstants(vertices, velocity, swap, area2 > 0)
+
+
+class RayFrame(NamedTuple):
+    """A tile of rays, component by component: origin and the sheared basis of Woop et al. (2013).
+
+    A vertex p relative to the origin has sheared coordinates x = (p − o)·u_x, y = (p − o)·u_y,
+    z = (p − o)·u_z with u_x = e_kx − S_x e_kz, u_y = e_ky − S_y e_kz, u_z = e_kz: dot products instead
+    of per-ray component selects, with the same rounding (the other terms are exact zeros)."""
+
+    o: jax.Array  # (3, R)
+    ux: jax.Array  # (3, R)
+    uy: jax.Array  # (3, R)
+    uz: jax.Array  # (3, R)
+    sz: jax.Array  # (R,)
+
+
+def ray_frame(o, d) -> RayFrame:
+    """RayFrame of rays o, d: (R, 3)."""
+    shear = ray_shear(d)
+    axes = jnp.arange(3)
+
+    def unit(k):
+        return (axes == k[:, None]).astype(d.dtype)
+
+    ez = unit(shear.kz)
+    ux = unit(shear.kx) - shear.sx[:, None] * ez
+    uy = unit(shear.ky) - shear.sy[:, None] * ez
+    return RayFrame(o.T, ux.T, uy.T, ez.T, shear.sz)
+
+
+def _triangles_tile(frame: RayFrame, vertices, velocity, swap, valid, time, t_min, t_max):
+    """The watertight test of C triangles against each ray of a tile, all at once.
+
+    vertices (C, 3, 3, R|1), velocity (C, 3, R|1), swap (C, 3, R|1), valid (C, R|1): the same C
+    triangles for every ray (trailing 1) or C per ray (a BVH leaf). Returns (hit, t, e_v, e_w, det),
+    (C, R) each, hit where t_min < t < t_max. Every vertex's sheared coordinates come from the same
+    expression, and each edge function from its endpoints in canonical order, so whatever XLA fuses,
+    two triangles sharing an edge give it exactly opposite values and nothing leaks between them.
+    Written component by component, (C, R) arrays only: XLA fuses it into a few vectorised loops."""
+    o, ux, uy, uz = frame.o, frame.ux, frame.uy, frame.uz
+
+    def sheared(j):
+        p = [vertices[:, j, c] for c in range(3)]
+        if time is not None:
+            p = [p[c] + velocity[:, c] * time for c in range(3)]
+        r = [p[c] - o[c] for c in range(3)]
+        return (r[0] * ux[0] + r[1] * ux[1] + r[2] * ux[2], r[0] * uy[0] + r[1] * uy[1] + r[2] * uy[2],
+                r[0] * uz[0] + r[1] * uz[1] + r[2] * uz[2])
+
+    xyz = [sheared(j) for j in range(3)]
+
+    def edge(i):
+        (px, py, _), (qx, qy, _) = xyz[_EDGES_FROM[i]], xyz[_EDGES_TO[i]]
+        sw = swap[:, i]
+        ax, ay = jnp.where(sw, qx, px), jnp.where(sw, qy, py)
+        bx, by = jnp.where(sw, px, qx), jnp.where(sw, py, qy)
+        e = ax * by - ay * bx
+        return jnp.where(sw, -e, e)
+
+    e_u, e_v, e_w = edge(0), edge(1), edge(2)
+    neg = (e_u < 0) | (e_v < 0) | (e_w < 0)
+    pos = (e_u > 0) | (e_v > 0) | (e_w > 0)
+    det = e_u + e_v + e_w
+    t_scaled = (e_u * xyz[0][2] + e_v * xyz[1][2] + e_w * xyz[2][2]) * frame.sz
+    t = t_scaled / jnp.where(det != 0, det, 1.0)
+    hit = ~(neg & pos) & (det != 0) & valid & (t > t_min) & (t < t_max)
+    return hit, t, e_v, e_w, det
+
+
+TRIANGLE_CHUNK = 32  # triangles tested at once against a tile: (32 × RAY_TILE) arrays, one fused kernel
+
+
+def _nearest(hit, t, index, best_t, best_prim):
+    """Fold the nearest of C candidates (C, R) into the running closest hit (first index on ties)."""
+    t = jnp.where(hit, t, jnp.inf)
+    t_k = jnp.min(t, axis=0)
+    # the first candidate at the minimum, by two plain reductions (an argmin is a slower variadic one)
+    prim = jnp.min(jnp.where(t == t_k, index, jnp.iinfo(jnp.int32).max), axis=0)
+    closer = t_k < best_t
+    return jnp.where(closer, t_k, best_t), jnp.where(closer, prim, best_prim)
+
+
+def _per_ray(x, k):
+    """Rows k (C, R) of a per-triangle array (T, ...), as (C, ..., R)."""
+    return jnp.moveaxis(x[k], 1, -1)
+
+
+def _brute_force_tile(tris: TriangleConstants, frame: RayFrame, time, t_min, best_t, best_prim, any_hit):
+    """Running minimum over the triangles, TRIANGLE_CHUNK at a time for the whole tile; shadow rays
+    (any_hit) stop as soon as every ray of the tile is blocked."""
+    n_chunks = tris.vertices.shape[0] // TRIANGLE_CHUNK
+    t_max = best_t
+
+    def body(c, best):
+        sl = lambda x: jax.lax.dynamic_slice_in_dim(x, c * TRIANGLE_CHUNK, TRIANGLE_CHUNK)[..., None]
+        hit, t, *_ = _triangles_tile(frame, sl(tris.vertices), sl(tris.velocity), sl(tris.swap), sl(tris.valid),
+                                     time, t_min, best[0])
+        index = c * TRIANGLE_CHUNK + jnp.arange(TRIANGLE_CHUNK, dtype=jnp.int32)[:, None]
+        return _nearest(hit, t, index, *best)
+
+    if n_chunks == 1:
+        return body(0, (best_t, best_prim))
+    if not any_hit:
+        return jax.lax.fori_loop(0, n_chunks, body, (best_t, best_prim))
+    _, best = jax.lax.while_loop(lambda s: (s[0] < n_chunks) & ~jnp.all(s[1][0] < t_max),
+                                 lambda s: (s[0] + 1, body(s[0], s[1])), (jnp.int32(0), (best_t, best_prim)))
+    return best
+
+
+def _slab(frame_o, inv_d, lo, hi, t_max):
+    """Slab test of each ray against its box (lo, hi: (3, R)); the entry distance, inf on a miss."""
+    t0 = (lo - frame_o) * inv_d
+    t1 = (hi - frame_o) * inv_d
+    t_near = jnp.max(jnp.minimum(t0, t1), axis=0)
+    t_far = jnp.min(jnp.maximum(t0, t1), axis=0)
     # 1 + 2γ(3) widening keeps the slab test conservative in floating point (pbrt-v4 §6.1.2)
-    t_far = t_far * (1 + 2 * 3 * jnp.finfo(o.dtype).eps)
+    t_far = t_far * (1 + 2 * 3 * jnp.finfo(lo.dtype).eps)
     hit = (t_near <= t_far) & (t_far >= 0) & (t_near < t_max)
     return jnp.where(hit, jnp.maximum(t_near, 0.0), jnp.inf)
 
 
-def _closest_bvh(scene: Scene, o, d, shear, t_min, t_max, time, leaf_size, any_hit=False):
-    """Closest (or, with any_hit, any) triangle hit of one ray through the BVH (stack traversal)."""
-    bvh = scene.bvh
+def _bvh_tile(tris: TriangleConstants, bvh, frame: RayFrame, d, time, t_min, best_t, best_prim, any_hit):
+    """Closest (any, for shadow rays) hit of each ray of the tile through the BVH: one stack per ray,
+    all rays of the tile stepping together (a tile of neighbouring rays visits much the same nodes, so
+    few lanes idle); a leaf's triangles are tested only in the steps where some ray has reached one."""
+    n_rays = frame.sz.shape[0]
+    lanes = jnp.arange(n_rays)
     inv_d = 1.0 / jnp.where(d == 0, jnp.finfo(d.dtype).tiny, d)
-    dtype = o.dtype
-    big = jnp.asarray(t_max, dtype)  # nothing at or beyond t_max counts: any_hit stops at the first closer hit
+    lo, hi = bvh.lo.T, bvh.hi.T
+    t_max = best_t
+    slots = jnp.arange(LEAF_SIZE, dtype=jnp.int32)[:, None]
 
-    def leaf_hits(node, best):
-        idx = bvh.first[node] + jnp.arange(leaf_size)
-        ok = jnp.arange(leaf_size) < bvh.count[node]
-        idx = jnp.where(ok, idx, 0)
-        v0 = _moved(scene.tri_v0[idx], scene.tri_velocity[idx], time)
-        v1 = _moved(scene.tri_v1[idx], scene.tri_velocity[idx], time)
-        v2 = _moved(scene.tri_v2[idx], scene.tri_velocity[idx], time)
-        t, u, v = intersect_triangle_sheared(o, shear, v0, v1, v2, t_min, best[0])
-        t = jnp.where(ok, t, jnp.inf)
-        k = jnp.argmin(t)
-        better = t[k] < best[0]
-        return jax.tree_util.tree_map(lambda a, b: jnp.where(better, a, b),
-                                      (t[k], idx[k].astype(jnp.int32), u[k], v[k]), best)
+    def box(node, t_far):
+        return _slab(frame.o, inv_d, lo[:, node], hi[:, node], t_far)
 
-    def cond(state):
-        sp, _, best = state
-        done = any_hit & (best[0] < big)
-        return (sp > 0) & ~done
+    def leaf(args):
+        node, at_leaf, best = args
+        ok = at_leaf & (slots < bvh.count[node])
+        k = jnp.where(ok, bvh.first[node] + slots, 0)  # (LEAF_SIZE, R)
+        hit, t, *_ = _triangles_tile(frame, _per_ray(tris.vertices, k), _per_ray(tris.velocity, k),
+                                     _per_ray(tris.swap, k), tris.valid[k], time, t_min, best[0])
+        return _nearest(hit & ok, t, k, *best)
+
+    def live(sp, best_t):
+        return (sp > 0) & ~(any_hit & (best_t < t_max))
 
     def body(state):
         sp, stack, best = state
-        sp = sp - 1
-        node = stack[sp]
-        t_box = _ray_box(o, inv_d, bvh.lo[node], bvh.hi[node], best[0])
-        visit = t_box < best[0]
+        active = live(sp, best[0])
+        sp = jnp.where(active, sp - 1, sp)
+        node = stack[jnp.maximum(sp, 0), lanes]
+        visit = active & (box(node, best[0]) < best[0])
         is_leaf = bvh.count[node] > 0
-        best = jax.lax.cond(visit & is_leaf, leaf_hits, lambda n, b: b, node, best)
+        at_leaf = visit & is_leaf
+        best = jax.lax.cond(jnp.any(at_leaf), leaf, lambda a: a[2], (node, at_leaf, best))
         # inner node: push the far child first so the near one is popped next
         left, right = node + 1, bvh.first[node]
-        tl = _ray_box(o, inv_d, bvh.lo[left], bvh.hi[left], best[0])
-        tr = _ray_box(o, inv_d, bvh.lo[right], bvh.hi[right], best[0])
+        tl, tr = box(left, best[0]), box(right, best[0])
         near, far = jnp.where(tl <= tr, left, right), jnp.where(tl <= tr, right, left)
         t_near, t_far = jnp.minimum(tl, tr), jnp.maximum(tl, tr)
         inner = visit & ~is_leaf
         push_far = inner & (t_far < best[0])
-        stack = stack.at[sp].set(jnp.where(push_far, far, stack[sp]))
+        stack = stack.at[sp, lanes].set(jnp.where(push_far, far, stack[sp, lanes]))
         sp = sp + push_far.astype(sp.dtype)
         push_near = inner & (t_near < best[0])
-        stack = stack.at[sp].set(jnp.where(push_near, near, stack[sp]))
+        top = jnp.minimum(sp, BVH_STACK_SIZE - 1)
+        stack = stack.at[top, lanes].set(jnp.where(push_near, near, stack[top, lanes]))
         sp = sp + push_near.astype(sp.dtype)
         return sp, stack, best
 
-    stack = jnp.zeros(BVH_STACK_SIZE, jnp.int32)
-    best = (big, jnp.int32(0), jnp.zeros((), dtype), jnp.zeros((), dtype))
-    _, _, best = jax.lax.while_loop(cond, body, (jnp.int32(1), stack, best))
-    t = jnp.where(best[0] < big, best[0], jnp.inf)
-    return (t,) + best[1:]
+    stack = jnp.zeros((BVH_STACK_SIZE, n_rays), jnp.int32)
+    sp = jnp.ones(n_rays, jnp.int32)
+    _, _, best = jax.lax.while_loop(lambda s: jnp.any(live(s[0], s[2][0])), body, (sp, stack, (best_t, best_prim)))
+    return best
 
 
-def _closest_one(scene: Scene, o, d, t_min, t_max, time, any_hit):
-    shear = ray_shear(d)
-    if scene.tri_v0.shape[0] > BRUTE_FORCE_MAX_TRIANGLES:
-        t_tri, k_tri, u, v = _closest_bvh(scene, o, d, shear, t_min, t_max, time, LEAF_SIZE, any_hit)
+def _spheres_tile(scene: Scene, o, d, time, t_min, t_max):
+    """Nearest sphere of each ray of a tile (R, 3): (t, index); scenes hold few spheres, all tested."""
+    centers = scene.sphere_center[None]
+    if time is not None:
+        centers = centers + scene.sphere_velocity[None] * time[:, None, None]
+    t = intersect_sphere(o[:, None], d[:, None], centers, scene.sphere_radius[None], t_min)
+    t = jnp.where(t < t_max[:, None], t, jnp.inf)
+    k = jnp.argmin(t, axis=1)
+    return jnp.take_along_axis(t, k[:, None], axis=1)[:, 0], k.astype(jnp.int32)
+
+
+def _closest_tile(scene: Scene, tris: TriangleConstants, use_bvh, any_hit, t_min, o, d, t_max, time):
+    """Hit of a tile of rays o, d: (R, 3), t_max: (R,), time: (R,) or None."""
+    frame = ray_frame(o, d)
+    best = (t_max, jnp.zeros(t_max.shape, jnp.int32))
+    if use_bvh:
+        best_t, k = _bvh_tile(tris, scene.bvh, frame, d.T, time, t_min, *best, any_hit)
     else:
-        t_tri, k_tri, u, v = _closest_brute(scene, o, d, shear, t_min, t_max, time)
-    centers = _moved(scene.sphere_center, scene.sphere_velocity, time)
-    t_sph = intersect_sphere(o, d, centers, scene.sphere_radius, t_min)
-    t_sph = jnp.where(t_sph < t_max, t_sph, jnp.inf)
-    k_sph = jnp.argmin(t_sph)
-    sphere_wins = t_sph[k_sph] < t_tri
+        best_t, k = _brute_force_tile(tris, frame, time, t_min, *best, any_hit)
+    t_tri = jnp.where(best_t < t_max, best_t, jnp.inf)
+    # the barycentrics of the one triangle each ray hits: the same test once more, for that triangle alone
+    _, _, e_v, e_w, det = _triangles_tile(frame, _per_ray(tris.vertices, k[None]), _per_ray(tris.velocity, k[None]),
+                                          _per_ray(tris.swap, k[None]), tris.valid[k[None]], time, t_min, jnp.inf)
+    safe_det = jnp.where(det[0] != 0, det[0], 1.0)
+    t_sph, k_sph = _spheres_tile(scene, o, d, time, t_min, t_max)
+    sphere_wins = t_sph < t_tri
     n_tri = scene.tri_v0.shape[0]
     return Hit(
-        t=jnp.where(sphere_wins, t_sph[k_sph], t_tri),
-        prim=jnp.where(sphere_wins, n_tri + k_sph.astype(jnp.int32), k_tri),
-        u=jnp.where(sphere_wins, 0.0, u).astype(o.dtype),
-        v=jnp.where(sphere_wins, 0.0, v).astype(o.dtype),
+        t=jnp.where(sphere_wins, t_sph, t_tri),
+        prim=jnp.where(sphere_wins, n_tri + k_sph, k),
+        u=jnp.where(sphere_wins, 0.0, e_v[0] / safe_det).astype(o.dtype),
+        v=jnp.where(sphere_wins, 0.0, e_w[0] / safe_det).astype(o.dtype),
     )
 
 
-def _batched(fn, scene, o, d, t_min, t_max, time):
-    """Map a one-ray function over the leading axes of o and d (t_max, time broadcast)."""
+def _padded(tris: TriangleConstants, chunk) -> TriangleConstants:
+    """The constants padded with never-hit triangles to a multiple of `chunk` (or up to it)."""
+    n = tris.vertices.shape[0]
+    extra = -n % chunk
+    return jax.tree_util.tree_map(lambda x: jnp.concatenate([x, jnp.zeros((extra,) + x.shape[1:], x.dtype)]), tris) \
+        if extra else tris
+
+
+def _batched(scene: Scene, o, d, t_min, t_max, time, any_hit):
+    """Every ray of o, d (..., 3) in tiles of RAY_TILE (padded, then cut back to the leading shape)."""
     batch = o.shape[:-1]
-    n = 1
-    for s in batch:
-        n *= s
-    o2 = o.reshape(n, 3)
-    d2 = d.reshape(n, 3)
-    t_max = jnp.broadcast_to(jnp.asarray(t_max, o.dtype), batch).reshape(n)
-    if time is None:
-        out = jax.vmap(lambda a, b, c: fn(scene, a, b, t_min, c, None))(o2, d2, t_max)
-    else:
-        time = jnp.broadcast_to(jnp.asarray(time, o.dtype), batch).reshape(n)
-        out = jax.vmap(lambda a, b, c, s: fn(scene, a, b, t_min, c, s))(o2, d2, t_max, time)
-    return jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), out)
+    n = math.prod(batch)
+    dtype = o.dtype
+    tile = RAY_TILE if n >= RAY_TILE else max(8, -(-n // 8) * 8)
+    n_tiles = max(1, -(-n // tile))
+    pad = n_tiles * tile - n
+
+    def tiles(x, fill):
+        x = x.reshape((n,) + x.shape[len(batch):])
+        x = jnp.concatenate([x, jnp.full((pad,) + x.shape[1:], fill, x.dtype)]) if pad else x
+        return x.reshape((n_tiles, tile) + x.shape[1:])
+
+    o_t = tiles(o, 0)
+    # padding rays point along +z (a valid shear) and end at once (t_max 0)
+    d_t = tiles(d, 0).at[:, :, 2].add(jnp.where(jnp.arange(n_tiles * tile).reshape(n_tiles, tile) >= n, 1, 0).astype(dtype))
+    tm_t = tiles(jnp.broadcast_to(jnp.asarray(t_max, dtype), batch), 0)
+    xs = (o_t, d_t, tm_t)
+    if time is not None:
+        xs += (tiles(jnp.broadcast_to(jnp.asarray(time, dtype), batch), 0),)
+    tris = triangle_constants(scene.tri_v0, scene.tri_v1, scene.tri_v2, scene.tri_velocity)
+    use_bvh = scene.tri_v0.shape[0] > BRUTE_FORCE_MAX_TRIANGLES
+    if not use_bvh:
+        tris = _padded(tris, TRIANGLE_CHUNK)
+    out = jax.lax.map(lambda x: _closest_tile(scene, tris, use_bvh, any_hit, t_min, *x, *(() if time is not None else (None,))), xs)
+    return jax.tree_util.tree_map(lambda x: x.reshape((n_tiles * tile,) + x.shape[2:])[:n].reshape(batch + x.shape[2:]), out)
 
 
 def closest_hit(scene: Scene, o, d, t_max=jnp.inf, time=None, t_min=0.0) -> Hit:
@@ -278,14 +437,12 @@ def closest_hit(scene: Scene, o, d, t_max=jnp.inf, time=None, t_min=0.0) -> Hit:
 
     `time` ∈ [0, 1] (per ray or shared) moves every primitive by velocity × time (motion blur).
     """
-    return _batched(lambda s, a, b, lo, hi, tm: _closest_one(s, a, b, lo, hi, tm, False),
-                    scene, o, d, t_min, t_max, time)
+    return _batched(scene, o, d, t_min, t_max, time, any_hit=False)
 
 
 def occluded(scene: Scene, o, d, t_max, time=None, t_min=0.0):
     """True where some surface lies along o + t d with t_min < t < t_max (shadow rays)."""
-    hit = _batched(lambda s, a, b, lo, hi, tm: _closest_one(s, a, b, lo, hi, tm, True),
-                   scene, o, d, t_min, t_max, time)
+    hit = _batched(scene, o, d, t_min, t_max, time, any_hit=True)
     return hit.t < jnp.asarray(t_max, o.dtype)
 
 

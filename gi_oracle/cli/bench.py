@@ -1,11 +1,17 @@
-"""gi-oracle bench intersect|render|radiosity [--backends ...] [--json R.json]: benchmarks, not tests."""
+"""gi-oracle bench intersect|rays|score|render|radiosity [options]: benchmarks, not tests.
+
+`intersect` runs the engines side by side on the same rays; `rays` writes a ray set (.npz) any
+program can read, and `score` scores another engine's answers to it (see gi_oracle.benchmarks.throughput).
+"""
 
 import importlib
 
 MODULES = {
-    "intersect": "gi_oracle.benchmarks.throughput",
-    "render": "gi_oracle.benchmarks.path_bench",
-    "radiosity": "gi_oracle.benchmarks.radiosity_bench",
+    "intersect": ("gi_oracle.benchmarks.throughput", "main"),
+    "rays": ("gi_oracle.benchmarks.throughput", "rays_main"),
+    "score": ("gi_oracle.benchmarks.throughput", "score_main"),
+    "render": ("gi_oracle.benchmarks.path_bench", "main"),
+    "radiosity": ("gi_oracle.benchmarks.radiosity_bench", "main"),
 }
 
 
@@ -15,6 +21,6 @@ def add_arguments(p):
 
 
 def run(args):
-    module = importlib.import_module(MODULES[args.what])
+    module, function = MODULES[args.what]
     options = [o for o in args.options if o != "--"]
-    return int(module.main(options) or 0)
+    return int(getattr(importlib.import_module(module), function)(options) or 0)

@@ -28,8 +28,11 @@ INPUT_ERRORS = (
     ("gi_oracle.scenes.meshes", "MeshError"),
     ("gi_oracle.reference.estimator", "SamplingError"),
     ("gi_oracle.reference.tree", "PixelError"),
+    ("gi_oracle.reference.whitted", "DepthError"),
     ("gi_oracle.benchmarks.grading", "GradingError"),
+    ("gi_oracle.benchmarks.rays", "RaySetError"),
     ("gi_oracle.validators.student", "StudentImportError"),
+    ("gi_oracle.validators.statistics", "StatisticsInputError"),
     ("gi_oracle.validators.sandbox", "SandboxError"),
 )
 
