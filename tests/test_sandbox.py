@@ -434,3 +434,12 @@ def test_a_flood_of_stale_answers_fails_the_call_at_once(tmp_path):
                               time_limit=30, startup_s=5) as impl:
         with pytest.raises(student.CallFailed, match="answered with id 0"):  # a cap, not the 30 s limit
             impl["reflect"]([0.0, 0.0, -1.0], [0.0, 0.0, 1.0])
+
+
+@confined
+def test_a_link_to_a_file_outside_the_submission_leads_nowhere(tmp_path):
+    # a "submission" that is a link to the teacher's model solution
+    os.makedirs(tmp_path / "submission")
+    os.symlink(CORRECT, tmp_path / "submission" / "alice.py")
+    with pytest.raises(student.StudentImportError, match="FileNotFoundError|No such file"):
+        student.open_module(str(tmp_path / "submission" / "alice.py"))

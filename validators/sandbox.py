@@ -296,14 +296,17 @@ class Cgroups:
 
 # -- what the sandbox sees -------------------------------------------------------------------------------
 
+def _forms(path):
+    """A path as given and with its links resolved: a folder is shown at both."""
+    return {os.path.abspath(path), os.path.realpath(path)}
+
+
 def _python_roots():
     """Folders holding the interpreter and its standard library (outside /usr, e.g. a pyenv or a venv)."""
     roots = set()
     for p in (sys.prefix, sys.base_prefix, sys.exec_prefix, sys.base_exec_prefix,
               os.path.dirname(os.path.realpath(sys.executable)), os.path.dirname(sys.executable)):
-        p = os.path.realpath(p)
-        if p != "/" and not p.startswith("/usr/") and p != "/usr" and os.path.isdir(p):
-            roots.add(p)
+        roots |= {f for f in _forms(p) if f != "/" and f != "/usr" and not f.startswith("/usr/") and os.path.isdir(f)}
     # the outermost of nested roots is enough
     return sorted(r for r in roots if not any(r != o and r.startswith(o + "/") for o in roots))
 
@@ -316,7 +319,7 @@ def _package_folders():
     except Exception:
         pass
     folders += [p for p in sys.path if p.endswith(("site-packages", "dist-packages"))]
-    return sorted({os.path.realpath(p) for p in folders if os.path.isdir(p)})
+    return sorted(set().union(*(_forms(p) for p in folders if os.path.isdir(p))))
 
 
 def _numpy_folders():
@@ -324,9 +327,10 @@ def _numpy_folders():
         import numpy
     except ImportError:
         return []
-    folder = os.path.realpath(os.path.dirname(numpy.__file__))
-    libs = folder + ".libs"  # the wheels' bundled OpenBLAS
-    return [folder] + ([libs] if os.path.isdir(libs) else [])
+    folders = set()
+    for folder in _forms(os.path.dirname(numpy.__file__)):
+        folders |= {folder} | ({folder + ".libs"} if os.path.isdir(folder + ".libs") else set())  # bundled OpenBLAS
+    return sorted(folders)
 
 
 def _mount_arguments(folder, exposed, home, tmp_mb):
@@ -347,8 +351,9 @@ def _mount_arguments(folder, exposed, home, tmp_mb):
     for root in _python_roots():  # its programs and libraries, not the rest (a conda root's package cache)
         for part in ("bin", "lib", "lib64", "pyvenv.cfg"):
             args += ["--ro-bind-try", os.path.join(root, part), os.path.join(root, part)]
-    executable = os.path.dirname(os.path.realpath(sys.executable))
-    args += ["--ro-bind-try", executable, executable]
+    interpreter = _forms(os.path.dirname(sys.executable)) | {os.path.dirname(os.path.realpath(sys.executable))}
+    for place in sorted(interpreter):
+        args += ["--ro-bind-try", place, place]
     for packages in _package_folders():
         args += ["--tmpfs", packages]
     for numpy_folder in _numpy_folders():
@@ -424,8 +429,8 @@ class Sandbox:
             mode = os.environ.get("GI_ORACLE_SANDBOX", "").strip() or "auto"
         if mode not in ("auto", "bubblewrap", "unconfined"):
             raise SandboxError(f"GI_ORACLE_SANDBOX={mode!r}: choose auto, bubblewrap or unconfined")
-        self.folder = os.path.realpath(folder)
-        if self.folder in ("/", os.path.realpath(os.path.expanduser("~"))):
+        self.folder = os.path.abspath(folder)  # a link in the submission to elsewhere leads nowhere inside
+        if os.path.realpath(self.folder) in ("/", os.path.realpath(os.path.expanduser("~"))):
             raise SandboxError(f"{self.folder} would be shown whole to the student's code: give each submission a "
                                "folder of its own (a module's folder, or the current folder for --exec)")
         self.limits = limits

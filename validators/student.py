@@ -423,7 +423,7 @@ def open_module(path, *, time_limit=DEFAULT_TIME_LIMIT_S, memory_mb=DEFAULT_MEMO
     The worker runs in a Sandbox (`sandbox`: its mode "auto", "bubblewrap" or "unconfined", or Limits)
     that shows the module's own folder, read-only, so that it may import its helpers.
     """
-    path = os.path.realpath(path)
+    path = os.path.abspath(path)  # not resolved: a module that links to a file outside its folder is not found
     worker = os.path.join(sandboxes.WORKER_FOLDER, "student_worker.py")
     box = _sandbox(os.path.dirname(path), memory_mb, sandbox, exposed={worker: WORKER})
     argv = [sys.executable, "-I", "-B", box.path(worker), path]  # -B: no __pycache__ beside the student's file
