@@ -443,3 +443,16 @@ def test_a_link_to_a_file_outside_the_submission_leads_nowhere(tmp_path):
     os.symlink(CORRECT, tmp_path / "submission" / "alice.py")
     with pytest.raises(student.StudentImportError, match="FileNotFoundError|No such file"):
         student.open_module(str(tmp_path / "submission" / "alice.py"))
+
+
+@confined
+def test_cpu_time_is_capped(tmp_path):
+    path = submission(tmp_path, """
+        def reflect(d, n):
+            while True:
+                pass
+    """)
+    with student.open_module(path, sandbox=sandbox.Limits(cpu_s=1), time_limit=30) as impl:
+        with pytest.raises(student.CallFailed, match="SIGXCPU|SIGKILL") as failure:
+            impl["reflect"]([0.0, 0.0, -1.0], [0.0, 0.0, 1.0])
+    assert failure.value.kind == "crash"  # killed by its CPU limit, long before the 30 s wall-clock limit
