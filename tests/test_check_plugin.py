@@ -40,7 +40,25 @@ def test_fixture_takes_a_module(gi_oracle_check):
     spec = importlib.util.spec_from_file_location("plugin_correct", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    gi_oracle_check(module, functions=["intersect_sphere"], max_examples=10)
+    result = gi_oracle_check(module, functions=["intersect_sphere"], max_examples=10)
+    assert list(result.functions) == ["intersect_sphere"]  # only what was asked for
+    sphere = result.functions["intersect_sphere"]
+    assert sphere.passed and sphere.present and sphere.score == sphere.max_score == 5
+    assert all(p.passed and p.exercised >= 1 for p in sphere.properties)
+
+    # the module's own function was called, not a stand-in: breaking it fails the fixture
+    module.intersect_sphere = lambda o, d, c, r: None
+    with pytest.raises(pytest.fail.Exception, match="intersect_sphere"):
+        gi_oracle_check(module, functions=["intersect_sphere"], max_examples=10)
+
+
+def test_fixture_judges_in_float32(gi_oracle_check):
+    def reflect(d, n):  # a float32 renderer's reflection
+        d32, n32 = d.astype(np.float32), n.astype(np.float32)
+        return (d32 - np.float32(2) * np.dot(d32, n32) * n32).astype(np.float64)
+
+    result = gi_oracle_check({"reflect": reflect}, max_examples=30, precision="float32")
+    assert result.precision == "float32" and result.functions["reflect"].passed
 
 
 def test_properties_fixture(gi_oracle_properties, gi_oracle_oracle):

@@ -40,6 +40,7 @@ import json
 import math
 import random
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -316,6 +317,7 @@ def run_property(prop, subject, *, max_examples=100, seed=0, max_process_failure
         return True
 
     examples = prop.examples or max_examples
+    warnings.filterwarnings("ignore", message="Generating overly large repr")  # a mesh's arrays
     rng = random.Random(f"gi-oracle/{seed}/{prop.function}/{prop.name}")
     result = PropertyResult(prop.function, prop.name, prop.statement, passed=True, tier=prop.tier,
                             required=strict or prop.tier == REQUIRED, needed=prop.min_exercised(max_examples),
@@ -351,13 +353,14 @@ def run_property(prop, subject, *, max_examples=100, seed=0, max_process_failure
 
 def check_implementation(impl, functions=None, *, max_examples=100, seed=0, require=None, source=None,
                          on_function=None, max_process_failures=MAX_PROCESS_FAILURES, strict=False,
-                         precision="float64"):
+                         precision="float64", shrink_seconds=SHRINK_SECONDS):
     """Check every law of every function `impl` defines (or of `functions`).
 
     impl: a module, an object or a mapping of contract §6 callables (a StudentImplementation too).
     require: functions asked for but not defined fail (default: when `functions` is given).
     strict: the robustness laws count too (by default they are advice).
     precision: "float64", or "float32" (inputs rounded to float32, float32's tolerances).
+    shrink_seconds: how long each counterexample may be shrunk.
     on_function(FunctionResult) is called as each function finishes (progress)."""
     P.tolerances(precision)  # a ValueError for an unknown precision, before anything runs
     defined = P.implementation_functions(impl)
@@ -394,7 +397,8 @@ def check_implementation(impl, functions=None, *, max_examples=100, seed=0, requ
                                                                 f"{subject.process_failures} times"))
                     continue
                 fr.properties.append(run_property(prop, subject, max_examples=max_examples, seed=seed,
-                                                  max_process_failures=max_process_failures, strict=strict))
+                                                  max_process_failures=max_process_failures, strict=strict,
+                                                  shrink_seconds=shrink_seconds))
             fr.passed = all(p.passed for p in fr.counted)
         result.functions[name] = fr
         if on_function is not None:

@@ -217,7 +217,8 @@ def fresnel_reversed(s, cos_i, n1, n2):
     cos_t = math.sqrt(k)
     r = _fresnel(s, cos_i, n1, n2)
     back = _fresnel(s, cos_t, n2, n1, "fresnel_dielectric (reversed)")
-    tol = s.tol.conditioned(s.tol.unit, 1.0 / cos_t)
+    # the reversed path meets the critical angle where cos θi → 0: R's slope grows as 1/cos there
+    tol = s.tol.conditioned(s.tol.unit, 1.0 / max(min(cos_i, cos_t), 1e-300))
     if tol is None:
         return UNDECIDABLE
     require(abs(r - back) <= tol, f"R(cos θi, n1, n2) = {fmt(r)} but R(cos θt = {fmt(cos_t)}, n2, n1) = "

@@ -598,14 +598,18 @@ def _interior_origin(draw, mesh):
     return centre + reach * vec(draw(step), draw(step), draw(step))
 
 
+_MESH_AIMS = st.sampled_from(["vertex"] * 6 + ["edge"] * 3 + ["face"])
+
+
 @st.composite
 def mesh_inside_args(draw):
     """intersect_mesh's arguments for a ray from inside a closed mesh (tetrahedron, cube, octahedron,
-    icosahedron, icospheres, tori) aimed at a vertex (40 %), an edge (40 %) or a face: it must leave
-    through some face. `mesh` is the Mesh itself, for the law's own maths and the report."""
+    icosahedron, icospheres, tori) aimed at a vertex (60 %: where rounding opens gaps), an edge
+    (30 %) or a face: it must leave through some face. `mesh` is the Mesh itself, for the law's own
+    maths and the report."""
     mesh = draw(_solids)
     o = _interior_origin(draw, mesh)
-    target = _mesh_target(draw, mesh, draw(_choice("vertex", "vertex", "edge", "edge", "face")))
+    target = _mesh_target(draw, mesh, draw(_MESH_AIMS))
     d = target - o
     d = normalized(d) if norm(d) > 0 else vec(0.0, 0.0, 1.0)
     return {"o": o, "d": d, "vertices": mesh.vertices, "faces": np.asarray(mesh.faces, dtype=np.int64),
