@@ -6,8 +6,6 @@ collection twice and ties unrelated files together).
 
 import numpy as np
 
-from gi_oracle.scenes import scene_from_dict
-
 
 # --- Scene pieces ---------------------------------------------------------------------------------
 
@@ -84,6 +82,8 @@ def small_cornell(width=16, height=16, point_light=False):
 
 
 def load(data, **kw):
+    from gi_oracle.scenes import scene_from_dict
+
     return scene_from_dict(data, None, **kw)
 
 
@@ -161,3 +161,95 @@ def mc(mu, spp, seed, s2=None):
     rng = np.random.default_rng(seed)
     s2 = per_sample_variance(mu) if s2 is None else s2
     return (mu + rng.standard_normal(mu.shape) * np.sqrt(s2 / spp)).astype(np.float32)
+
+
+# --- Hostile image files --------------------------------------------------------------------------
+# Each is small on disk and claims (or is) something a grader must refuse before decoding.
+
+def _png_chunk(kind, data):
+    import struct
+    import zlib
+
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+
+def png_claiming(path, width, height, depth=8, colour_type=0, zeros=None):
+    """A PNG whose IHDR says width × height; its zlib stream inflates to `zeros` zero bytes
+    (default 64 rows' worth: a few KB on disk)."""
+    import struct
+    import zlib
+
+    row = 1 + width * {0: 1, 2: 3, 4: 2, 6: 4}[colour_type] * depth // 8
+    zeros = 64 * row if zeros is None else zeros
+    stream, block = zlib.compressobj(9), b"\0" * min(zeros, 1 << 20)
+    idat = b"".join(stream.compress(block[:min(len(block), zeros - i)]) for i in range(0, zeros, len(block)))
+    idat += stream.flush()
+    ihdr = struct.pack(">IIBBBBB", width, height, depth, colour_type, 0, 0, 0)
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", ihdr) + _png_chunk(b"IDAT", idat)
+                     + _png_chunk(b"IEND", b""))
+    return path
+
+
+def exr_claiming(path, width, height, data_window_only=False):
+    """A 5 × 4 EXR whose header is patched to claim a width × height data (and display) window."""
+    import struct
+
+    from gi_oracle.images import write_image
+
+    write_image(path, np.ones((4, 5, 3), np.float32))
+    data = bytearray(path.read_bytes())
+    for key in (b"dataWindow\0box2i\0",) + (() if data_window_only else (b"displayWindow\0box2i\0",)):
+        i = data.index(key) + len(key) + 4
+        data[i:i + 16] = struct.pack("<4i", 0, 0, width - 1, height - 1)
+    path.write_bytes(bytes(data))
+    return path
+
+
+def hostile_images(folder):
+    """{name: path} of files no grader may decode: a PNG claiming 13000², a 16-bit PNG claiming
+    8000², an EXR claiming 50000², one whose data window alone is 50000², a FIFO, a link to
+    /dev/zero, a PPM claiming 10⁹ pixels, and a folder named like an image."""
+    import os
+
+    files = {
+        "big.png": png_claiming(folder / "big.png", 13000, 13000),
+        "big16.png": png_claiming(folder / "big16.png", 8000, 8000, depth=16, colour_type=2),
+        "big.exr": exr_claiming(folder / "big.exr", 50000, 50000),
+        "window.exr": exr_claiming(folder / "window.exr", 50000, 50000, data_window_only=True),
+        "fifo.exr": folder / "fifo.exr",
+        "zero.pfm": folder / "zero.pfm",
+        "big.ppm": folder / "big.ppm",
+        "folder.png": folder / "folder.png",
+    }
+    os.mkfifo(files["fifo.exr"])
+    os.symlink("/dev/zero", files["zero.pfm"])
+    files["big.ppm"].write_bytes(b"P6\n100000 10000\n255\n" + b"\0" * 100)
+    files["folder.png"].mkdir()
+    return files
+
+
+# --- A grading worker with planted misbehaviour ---------------------------------------------------
+
+def planted_grader(task):
+    """A worker for `gi_oracle.cli.grade.grade_in_workers` whose student's name says how the
+    submission misbehaves: kills its worker, exits it, floods its memory, hangs in Python, or hangs
+    where no signal reaches. Any other student is graded for real (`grade_student`)."""
+    import os
+    import signal
+    import time
+
+    student = task[0]
+    if student == "crash":
+        os.kill(os.getpid(), signal.SIGKILL)
+    if student == "exit":
+        os._exit(3)
+    if student == "flood":
+        np.ones(64 << 30, np.uint8)  # 64 GiB: refused under the worker's address-space limit
+    if student == "hang":
+        time.sleep(3600)
+    if student == "stuck":
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGALRM})  # the worker's own timer cannot stop it
+        time.sleep(3600)
+    from gi_oracle.cli.grade import grade_student
+
+    return grade_student(task)

@@ -15,7 +15,7 @@ from gi_oracle.cli import errors, grade as cmd_grade
 from gi_oracle.benchmarks import reports
 from gi_oracle.benchmarks.grading import GradeOptions, Reference, compare
 from gi_oracle.images import write_image
-from builders import REF_SPP, mc, per_sample_variance, synthetic_image
+from builders import REF_SPP, mc, per_sample_variance, planted_grader, synthetic_image
 
 
 @pytest.fixture(scope="module")
@@ -176,3 +176,67 @@ def test_cli_class_grades_every_student(files, tmp_path, truth):
     for student in ("alice", "bob", "erin"):
         assert json.loads((out / f"{student}.json").read_text())["passed"] == (student == "alice")
         assert (out / f"{student}.html").is_file()
+
+
+# --- Hostile submissions: refused in one line, or costing only their own student's grade ---------
+
+def test_cli_refuses_hostile_images_in_one_line(files, tmp_path):
+    """Each file is exit 2 with one line naming it, in a fresh process, fast and without allocating."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = ("import contextlib, io, json, resource, sys; sys.path.insert(0, sys.argv[1]); from pathlib import Path\n"
+              "from builders import hostile_images\nfrom gi_oracle.cli import main\nout = []\n"
+              "for name, path in hostile_images(Path(sys.argv[2])).items():\n"
+              "    err = io.StringIO()\n"
+              "    with contextlib.redirect_stderr(err):\n"
+              "        code = main(['grade', '--image', str(path), '--reference', sys.argv[3], '--no-metrics'])\n"
+              "    out.append([name, code, err.getvalue()])\n"
+              "print(json.dumps([out, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss]))\n")
+    run = subprocess.run([sys.executable, "-c", script, str(Path(__file__).parent), str(tmp_path),
+                          str(files / "ref.exr")], capture_output=True, text=True, timeout=300, check=True)
+    results, peak_kib = json.loads(run.stdout)
+    assert len(results) == 8
+    for name, code, err in results:
+        assert code == 2 and err.count("\n") == 1 and name in err and "internal error" not in err, (name, err)
+    assert peak_kib < 600 << 10  # the 13000² PNG alone decoded as floats would be 2 GB
+
+
+def test_cli_refuses_a_submission_of_another_size(files, tmp_path, truth):
+    write_image(tmp_path / "small.exr", mc(truth, 16, seed=4)[:-2])
+    assert grade_cli("--image", tmp_path / "small.exr", "--reference", files / "ref.exr", "--no-metrics") == 2
+
+
+def test_cli_refuses_a_reference_that_is_one_value(files, tmp_path, truth):
+    black = np.zeros_like(truth)
+    black[:2, :2] = 5.0  # an emitter, seen, and nothing lit
+    write_image(tmp_path / "blank_ref.exr", black)
+    write_image(tmp_path / "black.exr", np.zeros_like(truth))
+    assert grade_cli("--image", tmp_path / "black.exr", "--reference", tmp_path / "blank_ref.exr") == 2
+
+
+@pytest.mark.slow  # ~30 s: five fresh worker pools and a hang waited out
+def test_class_survives_submissions_that_crash_flood_or_hang(files, tmp_path, truth):
+    """Two good students graded beside five that kill their worker, exit it, flood its memory, hang
+    in Python and hang where no signal reaches: the good ones pass, each bad one fails with its reason."""
+    from gi_oracle.cli.grade import grade_in_workers
+
+    ref_file = tmp_path / "ref.npz"
+    np.savez(ref_file, rgb=mc(truth, REF_SPP, seed=1), spp=np.int64(REF_SPP),
+             variance=(per_sample_variance(truth) / REF_SPP).astype(np.float32))
+    good = write_image(tmp_path / "good.exr", mc(truth, 16, seed=4))
+    options = {"metrics": False}
+    names = ["alice", "crash", "exit", "flood", "hang", "stuck", "bob"]
+    tasks = [(name, good, "", str(ref_file), "path", "synthetic", options, str(tmp_path)) for name in names]
+    rows = grade_in_workers(tasks, jobs=2, time_limit=4.0, memory_limit=2 << 30, worker=planted_grader,
+                            kill_after=8.0)
+    by = {r["student"]: r for r in rows}
+    assert set(by) == set(names)
+    for name in ("alice", "bob"):  # in flight beside a crash, retried alone, graded
+        assert by[name]["passed"] is True and by[name]["score"] == 100, by[name]
+    for name in ("crash", "exit", "flood", "hang", "stuck"):
+        assert by[name]["passed"] is False and by[name]["score"] == 0, by[name]
+    assert "worker died" in by["crash"]["error"] and "worker died" in by["exit"]["error"]
+    assert "memory" in by["flood"]["error"]
+    assert "longer than 4 s" in by["hang"]["error"] and "longer than 4 s" in by["stuck"]["error"]

@@ -2,12 +2,14 @@
 
 import struct
 import zlib
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from builders import hostile_images, png_claiming
 from gi_oracle.images import ImageError
-from gi_oracle.images import quantise_srgb, read_image, srgb_decode, srgb_encode, write_image
+from gi_oracle.images import quantise_srgb, read_image, read_image_header, srgb_decode, srgb_encode, write_image
 
 
 @pytest.fixture
@@ -320,3 +322,92 @@ def test_format_found_from_content_not_extension(tmp_path, rgb):
     write_image(tmp_path / "a.pfm", rgb)
     (tmp_path / "a.pfm").rename(tmp_path / "misnamed.exr")
     np.testing.assert_array_equal(read_image(tmp_path / "misnamed.exr").rgb, rgb)
+
+
+# --- Hostile files: refused from the header, without blocking or allocating -----------------------
+
+@pytest.fixture
+def hostile(tmp_path):
+    import signal
+
+    def never_block(signum, frame):
+        raise AssertionError("read_image blocked")
+
+    previous = signal.signal(signal.SIGALRM, never_block)
+    signal.alarm(30)  # a FIFO opened without O_NONBLOCK would hang here forever
+    yield hostile_images(tmp_path)
+    signal.alarm(0)
+    signal.signal(signal.SIGALRM, previous)
+
+
+@pytest.mark.parametrize("expected", [None, (5, 4)])
+def test_hostile_files_are_refused_by_name(hostile, expected):
+    words = {"big.png": "13000×13000", "big16.png": "8000×8000", "big.exr": "50000×50000",
+             "window.exr": "bytes to decode", "fifo.exr": "FIFO", "zero.pfm": "device",
+             "big.ppm": "100000×10000", "folder.png": "folder"}
+    for name, path in hostile.items():
+        with pytest.raises(ImageError) as e:
+            read_image(path, expected_size=expected)
+        assert str(e.value).startswith(str(path)) and words[name] in str(e.value), (name, str(e.value))
+        assert "\n" not in str(e.value)
+
+
+def test_size_other_than_the_scenes_is_refused_before_decoding(tmp_path, rgb):
+    h, w = rgb.shape[:2]
+    for ext in ("exr", "pfm", "png", "ppm", "hdr"):
+        write_image(tmp_path / f"a.{ext}", rgb)
+        assert read_image(tmp_path / f"a.{ext}", expected_size=(w, h)).rgb.shape == rgb.shape
+        with pytest.raises(ImageError, match=f"{w}×{h} pixels, the scene asks for {w + 1}×{h}"):
+            read_image(tmp_path / f"a.{ext}", expected_size=(w + 1, h))
+        with pytest.raises(ImageError, match="swapped"):
+            read_image(tmp_path / f"a.{ext}", expected_size=(h, w))
+        with pytest.raises(ImageError, match="more than the 10 pixels"):
+            read_image(tmp_path / f"a.{ext}", max_pixels=10)
+    from PIL import Image as PILImage
+
+    PILImage.fromarray(quantise_srgb(rgb)).save(tmp_path / "a.bmp")  # read by Pillow: checked once open
+    with pytest.raises(ImageError, match="the scene asks for"):
+        read_image(tmp_path / "a.bmp", expected_size=(w + 1, h))
+    assert read_image(tmp_path / "a.bmp", expected_size=(w, h)).shape == rgb.shape
+    assert read_image_header(tmp_path / "a.png").size == (w, h)
+
+
+def test_a_file_larger_than_its_header_needs_is_refused(tmp_path):
+    (tmp_path / "padded.ppm").write_bytes(b"P6\n2 2\n255\n" + b"\0" * 12 + b"\0" * (17 << 20))
+    with pytest.raises(ImageError, match="more than an image of its header's size can need"):
+        read_image(tmp_path / "padded.ppm")
+
+
+def test_zlib_bomb_in_a_16_bit_png_is_cut_at_the_image_size(tmp_path):
+    """A 2 × 2 16-bit PNG whose zlib stream inflates to 64 MiB: only the 18 bytes of the image are inflated."""
+    import tracemalloc
+
+    path = png_claiming(tmp_path / "bomb.png", 2, 2, depth=16, colour_type=0, zeros=64 << 20)
+    tracemalloc.start()
+    try:
+        image = read_image(path)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert image.shape == (2, 2, 3) and np.all(image.rgb == 0)
+    assert peak < 4 << 20  # bytes: the file (64 KiB) and the image, no 64 MiB buffer
+
+
+def test_hostile_files_cost_no_memory_in_a_fresh_process(tmp_path):
+    """Peak resident memory of a process that meets every hostile file: that of importing NumPy."""
+    import json
+    import subprocess
+    import sys
+
+    script = ("import json, resource, sys; sys.path.insert(0, sys.argv[1]); from pathlib import Path\n"
+              "from builders import hostile_images\nfrom gi_oracle.images import ImageError, read_image\n"
+              "base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\nrefused = 0\n"
+              "for path in hostile_images(Path(sys.argv[2])).values():\n"
+              "    try:\n        read_image(path)\n    except ImageError:\n        refused += 1\n"
+              "print(json.dumps([refused, base, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss]))\n")
+    here = str(Path(__file__).parent)
+    out = subprocess.run([sys.executable, "-c", script, here, str(tmp_path)], capture_output=True, text=True,
+                         timeout=120, check=True).stdout
+    refused, base, peak = json.loads(out)
+    assert refused == 8
+    assert peak - base < 64 << 10  # KiB: the 13000² PNG alone would be 169 MB, the 50000² EXR 30 GB

@@ -3,16 +3,29 @@
   gi-oracle grade --image SUBMISSION (--scene SCENE [--method M] | --reference REF.exr)
                   [--json R.json] [--gradescope results.json] [--report report.html]
   gi-oracle grade --class FOLDER (--scene SCENE [--method M] | --reference REF.exr) [--out DIR] [--jobs N]
+                  [--time-limit S] [--memory-limit GIB]
 
 Exit 0 when the grade passes, 1 when it fails (for a class: when any student fails), 2 when the
-input is unusable. A class folder holds one sub-folder or one image file per student; the grades
-go to DIR (default FOLDER-grades next to FOLDER): summary.csv and STUDENT.json / STUDENT.html.
+input is unusable. A submission whose header gives another size than the scene's is refused
+before it is decoded (exit 2; in a class, that student's row says why). A class folder holds one
+sub-folder or one image file per student; the grades go to DIR (default FOLDER-grades next to
+FOLDER): summary.csv and STUDENT.json / STUDENT.html.
+
+A class is graded in worker processes, each under a memory limit (RLIMIT_AS) and each student
+under a time limit. A submission that crashes its worker, floods its memory or hangs costs that
+student their grade, never the run: when a worker dies, the students it was grading are retried
+alone in a fresh worker (so that the one at fault is known) and the rest go on in a fresh pool.
 """
 
 import os
+import signal
+import time
 from pathlib import Path
 
 from .errors import UsageError
+
+TIME_LIMIT_S = 300.0  # per student: a correct image of any bundled scene grades in seconds
+MEMORY_LIMIT_GIB = 4.0  # per worker, address space: reading and grading any image stays under 2 GiB
 
 IMAGE_EXTENSIONS = (".exr", ".pfm", ".hdr", ".pic", ".png", ".ppm", ".pgm", ".pnm", ".tif", ".tiff", ".bmp",
                     ".tga", ".jpg", ".jpeg")
@@ -40,6 +53,10 @@ def add_arguments(parser):
     parser.add_argument("--out", metavar="DIR", help="with --class: where the reports go (default FOLDER-grades)")
     parser.add_argument("--csv", metavar="summary.csv", help="with --class: the summary (default DIR/summary.csv)")
     parser.add_argument("--jobs", type=int, default=None, help="with --class: parallel processes (default: cores)")
+    parser.add_argument("--time-limit", type=float, default=TIME_LIMIT_S, metavar="S",
+                        help="with --class: seconds one student may take (default %(default)g)")
+    parser.add_argument("--memory-limit", type=float, default=MEMORY_LIMIT_GIB, metavar="GIB",
+                        help="with --class: address space of each worker, GiB (default %(default)g; 0: none)")
     parser.add_argument("--cache", metavar="DIR", help="reference cache (default $GI_ORACLE_CACHE or ~/.cache/gi-oracle)")
     parser.add_argument("--no-metrics", action="store_true", help="skip SSIM, FLIP and ΔE2000 (faster)")
 
@@ -55,6 +72,8 @@ def run(args):
             if getattr(args, flag) is not None:
                 raise UsageError(f"--{flag} goes with --class")
         return _grade_single(args, options, grading, reports)
+    if not args.time_limit > 0 or not args.memory_limit >= 0:
+        raise UsageError("--time-limit must be positive and --memory-limit at least 0")
     if args.json or args.gradescope or args.report:
         raise UsageError("with --class, the reports go to --out DIR (one per student); "
                          "--json/--gradescope/--report are for one --image")
@@ -62,10 +81,14 @@ def run(args):
 
 
 def _reference(args, grading):
+    """The reference and its variants; GradingError (exit 2) when it carries no information."""
     if args.reference:
-        return grading.reference_from_file(args.reference, args.spp), None
+        ref = grading.reference_from_file(args.reference, args.spp)
+        grading.require_information(ref)
+        return ref, None
     ref = grading.reference_provider(args.scene, args.method, None, spp=args.spp, seed=args.seed, cache=args.cache,
                                      progress=True)
+    grading.require_information(ref, args.scene)
     variants = grading.scene_variants(args.scene, args.method, spp=args.spp, seed=args.seed, cache=args.cache)
     return ref, variants
 
@@ -73,8 +96,15 @@ def _reference(args, grading):
 def _grade_single(args, options, grading, reports):
     from gi_oracle.images import read_image
 
-    submission = read_image(args.image)  # unreadable → ImageError (exit 2), before any rendering
-    ref, variants = _reference(args, grading)
+    if args.reference:
+        ref, variants = _reference(args, grading)
+        size = (ref.rgb.shape[1], ref.rgb.shape[0])
+    else:
+        size = grading.expected_size(args.scene)
+    # Unreadable, or another size than the scene's → ImageError (exit 2), before any rendering.
+    submission = read_image(args.image, expected_size=size)
+    if not args.reference:
+        ref, variants = _reference(args, grading)
     result = grading.compare(submission, ref, variants=variants, options=options, label=args.image)
     title = f"gi-oracle grade: {Path(args.image).name} against {ref.label}"
     if args.json:
@@ -117,9 +147,7 @@ def find_submissions(folder, exclude=()):
 
 
 def _grade_class(args, options, grading, reports):
-    import concurrent.futures as cf
     import dataclasses
-    import multiprocessing
     import tempfile
 
     import numpy as np
@@ -144,18 +172,9 @@ def _grade_class(args, options, grading, reports):
         tasks = [(student, str(path) if path else None, problem, ref_file, ref.method, ref.label,
                   dataclasses.asdict(options), str(out)) for student, path, problem in students]
         jobs = max(1, min(args.jobs or os.cpu_count() or 1, len(tasks)))
-        rows = []
         bar = progress(total=len(tasks), desc="grading", unit="student")
-        if jobs == 1:
-            for task in tasks:
-                rows.append(grade_student(task))
-                bar.update()
-        else:
-            ctx = multiprocessing.get_context("spawn")  # no fork of a process that may hold JAX
-            with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
-                for future in cf.as_completed([pool.submit(grade_student, t) for t in tasks]):
-                    rows.append(future.result())
-                    bar.update()
+        rows = grade_in_workers(tasks, jobs=jobs, time_limit=args.time_limit,
+                                memory_limit=int(args.memory_limit * 2 ** 30), on_row=lambda row: bar.update())
         bar.close()
     rows.sort(key=lambda r: r["student"])
     summary = Path(args.csv) if args.csv else out / "summary.csv"
@@ -163,6 +182,167 @@ def _grade_class(args, options, grading, reports):
     passed = sum(bool(r["passed"]) for r in rows)
     print(f"{passed} of {len(rows)} students passed; summary in {summary}, reports in {out}")
     return 0 if passed == len(rows) else 1
+
+
+# --- Workers that one submission cannot take down -------------------------------------------
+
+class StudentTimeout(BaseException):
+    """A student's time is up (a BaseException: no `except Exception` in the grading swallows it)."""
+
+
+def grade_in_workers(tasks, *, jobs, time_limit=TIME_LIMIT_S, memory_limit=0, worker=None, on_row=None,
+                     kill_after=None):
+    """Grade every task (see `grade_student`) in spawned worker processes; one CSV row each, in any order.
+
+    Each worker runs under RLIMIT_AS = memory_limit bytes (0: none) and each student under
+    `time_limit` seconds: a timer in the worker first, then the parent kills a worker whose student
+    is still running at `kill_after` seconds (default 1.5 × the limit + 10 s: a hang in C code
+    that no signal reaches). When a
+    worker dies (a crash, an abort, a kill) the pool breaks: the students not started go on in a
+    fresh pool, and those then in flight are retried one at a time in a fresh single worker,
+    where the one at fault breaks it again and is failed with a reason. `worker` replaces `grade_student`
+    (a picklable function of one task: the tests plant crashes with it)."""
+    import tempfile
+
+    worker = worker or grade_student
+    kill_after = 1.5 * time_limit + 10.0 if kill_after is None else kill_after
+    rows, queue, alone, fruitless = {}, list(range(len(tasks))), [], 0
+    with tempfile.TemporaryDirectory(prefix="gi-oracle-running-") as markers:
+        while queue or alone:
+            if queue:
+                batch, width, queue = queue, jobs, []
+            else:  # the suspects, one at a time in one worker: a break then names its student
+                batch, width, alone = alone, 1, []
+            in_flight, hung = _run_pool(tasks, batch, width, worker, (time_limit, kill_after), memory_limit, markers,
+                                        rows, on_row)
+            for i in in_flight:
+                student, path = tasks[i][0], tasks[i][1]
+                if i in hung:
+                    reason = f"grading took longer than {time_limit:g} s: stopped"
+                elif width == 1:
+                    reason = ("the grading worker died while grading this submission (a crash, an abort, or the "
+                              f"{memory_limit / 2 ** 30:g} GiB memory limit)" if memory_limit else
+                              "the grading worker died while grading this submission (a crash or an abort)")
+                else:
+                    alone.append(i)  # perhaps the one at fault: retried by itself
+                    continue
+                rows[i] = _failed_row(student, path, reason)
+                if on_row:
+                    on_row(rows[i])
+            rest = [i for i in batch if i not in rows and i not in in_flight]
+            if width == 1:
+                alone = rest + alone
+            else:
+                queue = rest
+            fruitless = fruitless + 1 if rest and not in_flight and len(rest) == len(batch) else 0
+            if fruitless >= 2:  # the pool breaks before any student starts: the workers cannot start
+                for i in queue + alone:
+                    rows[i] = _failed_row(tasks[i][0], tasks[i][1], "the grading workers could not start")
+                queue, alone = [], []
+    return [rows[i] for i in range(len(tasks))]
+
+
+def _run_pool(tasks, batch, width, worker, limits, memory_limit, markers, rows, on_row):
+    """Grade `batch` in one pool of `width` workers until done or broken. Returns (the students
+    in flight when it broke, those among them killed for their time)."""
+    import concurrent.futures as cf
+    import multiprocessing
+
+    for name in os.listdir(markers):
+        os.remove(os.path.join(markers, name))
+    ctx = multiprocessing.get_context("spawn")  # no fork of a process that may hold JAX
+    (time_limit, kill_after), hung = limits, set()
+    pool = cf.ProcessPoolExecutor(max_workers=width, mp_context=ctx, initializer=_init_worker,
+                                  initargs=(memory_limit,))
+    try:
+        futures = {pool.submit(_supervised, worker, tasks[i], i, time_limit, markers): i for i in batch}
+        pending = set(futures)
+        while pending:
+            done, pending = cf.wait(pending, timeout=0.5, return_when=cf.FIRST_COMPLETED)
+            for future in done:
+                try:
+                    row = future.result()
+                except cf.process.BrokenProcessPool:
+                    return _in_flight(markers), hung
+                except (Exception, StudentTimeout) as e:  # raised past the worker's own handlers
+                    task = tasks[futures[future]]
+                    row = _failed_row(task[0], task[1], f"internal error: {type(e).__name__}: {e}")
+                rows[futures[future]] = row
+                if on_row:
+                    on_row(row)
+            hung |= _kill_hung(markers, kill_after)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+    return set(), hung
+
+
+def _in_flight(markers):
+    return {int(name) for name in os.listdir(markers) if name.isdigit()}
+
+
+def _kill_hung(markers, limit):
+    """SIGKILL the workers whose student started more than `limit` seconds ago."""
+    killed = set()
+    for name in os.listdir(markers):
+        file = os.path.join(markers, name)
+        try:
+            started = os.path.getmtime(file)
+            pid = int(Path(file).read_text() or 0)
+        except (OSError, ValueError):
+            continue  # finished meanwhile, or not yet written
+        if pid and time.time() - started > limit:
+            try:
+                os.kill(pid, signal.SIGKILL)
+                killed.add(int(name))
+            except ProcessLookupError:
+                pass
+    return killed
+
+
+def _init_worker(memory_limit):
+    """In each worker: the address-space limit, so that a flood of memory is a MemoryError there.
+    One BLAS thread (set before NumPy loads): the workers are the parallelism, and each BLAS
+    thread would reserve address space of its own. The grading modules are loaded first."""
+    for name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[name] = "1"
+    import gi_oracle.benchmarks.grading  # noqa: F401  (loaded here: no student's time limit pays for it)
+    import gi_oracle.benchmarks.reports  # noqa: F401
+
+    if memory_limit:
+        import resource
+
+        resource.setrlimit(resource.RLIMIT_AS, (memory_limit, memory_limit))
+
+
+def _supervised(worker, task, index, time_limit, markers):
+    """One student in a worker: a marker names it while it runs (the parent's evidence when the
+    worker dies), a timer bounds it."""
+    marker = os.path.join(markers, str(index))
+    with open(marker + ".tmp", "w") as f:
+        f.write(str(os.getpid()))
+    os.replace(marker + ".tmp", marker)
+
+    def time_up(signum, frame):
+        raise StudentTimeout
+
+    previous = signal.signal(signal.SIGALRM, time_up)
+    signal.setitimer(signal.ITIMER_REAL, time_limit)
+    try:
+        return worker(task)
+    except StudentTimeout:
+        return _failed_row(task[0], task[1], f"grading took longer than {time_limit:g} s: stopped")
+    except MemoryError:
+        return _failed_row(task[0], task[1], "grading ran out of the worker's memory limit")
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+        os.remove(marker)
+
+
+def _failed_row(student, path, reason):
+    from gi_oracle.benchmarks import reports
+
+    return reports.csv_row(student, path or "", None, reason)
 
 
 def grade_student(task):
@@ -179,10 +359,13 @@ def grade_student(task):
                                 int(z["spp"]) or None, method, label)
         variants = {name: z[f"variant_{name}"] for name in grading.VARIANTS if f"variant_{name}" in z.files}
     try:
-        result = grading.compare(grading.read_image(path), ref, variants=variants or None,
+        submission = grading.read_image(path, expected_size=(ref.rgb.shape[1], ref.rgb.shape[0]))
+        result = grading.compare(submission, ref, variants=variants or None,
                                  options=grading.GradeOptions(**options), label=student)
     except (grading.ImageError, grading.GradingError) as e:
         return reports.csv_row(student, path, None, str(e))
+    except MemoryError:
+        raise  # the supervisor words it
     except Exception as e:  # one broken submission must not stop the class
         return reports.csv_row(student, path, None, f"internal error: {type(e).__name__}: {e}")
     safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in student)
