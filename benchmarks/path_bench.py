@@ -1,58 +1,312 @@
-"""Throughput of the path tracer: samples per second on the Cornell box at 256×256, and the compile time.
+"""Rendering speed per method and scene, beside Mitsuba 3 where it is installed (`gi-oracle bench render`).
 
-    python -m gi_oracle.benchmarks.path_bench [--spp 4] [--size 256] [--lanes 1024] [--scene cornell_box]
+    gi-oracle bench render [--cases path:cornell_box,distribution:cornell_box,whitted:whitted_1980]
+                           [--size 128] [--spp 64] [--repeat 1] [--mitsuba auto|off]
+                           [--json R.json] [--plot R.png]
 
-A script, not a test. Compile time is that of one single-device program (reference.estimator:
-every device runs it on LANES pixels per call); samples/s counts camera samples (paths), after
-compilation, over all local devices.
+A benchmark, not a test. Two kinds of figures:
+
+- in this process, per case: the compile time (the first render with JAX's persistent cache off,
+  less the second) and samples/s of the second render (camera samples; pixels/s for whitted, one
+  sample per pixel), over every local device;
+- whole process against whole process, for the `path` cases: `gi-oracle render` as a user runs it
+  (python start, imports, scene loading, compilation or the cache, rendering, writing the EXR),
+  cold (a fresh $GI_ORACLE_CACHE), warm (the same cache again) and warm on one device (how the speed
+  scales with cores), and Mitsuba 3 `scalar_rgb` on the same scene and spp in its own process: the
+  scene converted as a user would, the path tracer's reading of each material (Lambertian, mirror,
+  smooth dielectric) and area emitters as OBJ meshes, `path` integrator without a depth limit, box
+  filter, independent sampler. The images' agreement: the median relative difference of 8×8-pixel
+  blocks, and the ratio of the image means. `--repeat` interleaves the warm runs of both.
+
+The machine's load (os.getloadavg) is reported with the figures: a shared machine's numbers are
+only comparable within one run.
 """
 
 import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import textwrap
 import time
+from pathlib import Path
 
-import jax
-import jax.numpy as jnp
 import numpy as np
+
+DEFAULT_CASES = "path:cornell_box,distribution:cornell_box,whitted:whitted_1980"
+
+MITSUBA = textwrap.dedent("""
+    import json, sys
+    import numpy as np
+    import mitsuba as mi
+    mi.set_variant("scalar_rgb")
+    d = json.load(open(sys.argv[1]))
+    def bsdf(m):
+        if m["dielectric"]:
+            return {"type": "dielectric", "int_ior": m["ior"], "ext_ior": 1.0}
+        if max(m["mirror"]) > 0:
+            return {"type": "conductor", "material": "none",
+                    "specular_reflectance": {"type": "rgb", "value": m["mirror"]}}
+        return {"type": "twosided", "b": {"type": "diffuse", "reflectance": {"type": "rgb", "value": m["albedo"]}}}
+    pos, fwd, up = (np.array(d[k]) for k in ("position", "forward", "up"))
+    scene = {"type": "scene", "integrator": {"type": "path", "max_depth": -1},
+             "sensor": {"type": "perspective", "fov": d["fov_y"], "fov_axis": "y",
+                        "to_world": mi.ScalarTransform4f().look_at(origin=pos.tolist(), target=(pos + fwd).tolist(),
+                                                                   up=up.tolist()),
+                        "film": {"type": "hdrfilm", "width": d["width"], "height": d["height"],
+                                 "rfilter": {"type": "box"}, "pixel_format": "rgb"},
+                        "sampler": {"type": "independent", "sample_count": d["spp"]}}}
+    if max(d["background"]) > 0:
+        scene["environment"] = {"type": "constant", "radiance": {"type": "rgb", "value": d["background"]}}
+    for k, p in enumerate(d["polygons"]):
+        m = d["materials"][p["material"]]
+        name = f"{sys.argv[2]}_{k}.obj"
+        with open(name, "w") as f:
+            f.writelines("v %.9g %.9g %.9g\\n" % tuple(v) for v in p["vertices"])
+            f.writelines(f"f 1 {i + 1} {i + 2}\\n" for i in range(1, len(p["vertices"]) - 1))
+        scene[f"poly{k}"] = {"type": "obj", "filename": name, "face_normals": True, "bsdf": bsdf(m)}
+        if max(m["emission"]) > 0:
+            scene[f"poly{k}"]["emitter"] = {"type": "area", "radiance": {"type": "rgb", "value": m["emission"]}}
+    for k, s in enumerate(d["spheres"]):
+        m = d["materials"][s["material"]]
+        scene[f"sphere{k}"] = {"type": "sphere", "center": s["center"], "radius": s["radius"], "bsdf": bsdf(m)}
+        if max(m["emission"]) > 0:
+            scene[f"sphere{k}"]["emitter"] = {"type": "area", "radiance": {"type": "rgb", "value": m["emission"]}}
+    for k, l in enumerate(d["lights"]):
+        scene[f"light{k}"] = {"type": "point", "position": l["position"],
+                              "intensity": {"type": "rgb", "value": l["intensity"]}}
+    np.save(sys.argv[2] + ".npy", np.array(mi.render(mi.load_dict(scene))))
+""")
+
+
+def cores():
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def load():
+    return os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+
+
+def parse_cases(text):
+    cases = []
+    for item in text.split(","):
+        method, _, scene = item.strip().partition(":")
+        if not scene:
+            raise SystemExit(f"bench render: a case is METHOD:SCENE, not {item!r}")
+        cases.append((method, scene))
+    return cases
+
+
+# --- in this process ------------------------------------------------------------------------------
+
+def in_process(method, scene, size, spp):
+    """Compile time and samples/s of one method on one scene, rendered twice in this process."""
+    import jax
+
+    from gi_oracle.reference.render import render
+    from gi_oracle.scenes import load_scene
+
+    loaded = load_scene(scene, size, size)
+    spp = 1 if method in ("whitted", "radiosity") else spp
+    cached = jax.config.jax_enable_compilation_cache
+    jax.config.update("jax_enable_compilation_cache", False)  # a true compile time, whatever the user's cache
+    try:
+        t0 = time.perf_counter()
+        render(loaded, method, spp=spp, seed=0, progress=False)
+        first = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        result = render(loaded, method, spp=spp, seed=1, progress=False)
+        second = time.perf_counter() - t0
+    finally:
+        jax.config.update("jax_enable_compilation_cache", cached)
+    samples = size * size * spp
+    return {"method": method, "scene": scene, "size": size, "spp": spp, "devices": jax.local_device_count(),
+            "compile_s": round(max(first - second, 0.0), 3), "render_s": round(second, 3),
+            "samples_per_s": round(samples / second), "mean": np.round(result.rgb.mean(axis=(0, 1)), 5).tolist(),
+            "load": round(load(), 2)}
+
+
+# --- whole processes --------------------------------------------------------------------------------
+
+def ours(scene, size, spp, out, cache, devices=None):
+    """Wall time of `gi-oracle render SCENE --method path` in a process of its own."""
+    env = {k: v for k, v in os.environ.items() if k not in ("JAX_COMPILATION_CACHE_DIR", "XLA_FLAGS")}
+    env["GI_ORACLE_CACHE"] = str(cache)
+    command = [sys.executable, "-m", "gi_oracle"] + (["--devices", str(devices)] if devices else []) + [
+        "render", scene, "--method", "path", "--spp", str(spp), "--width", str(size), "--height", str(size),
+        "--no-progress", "-o", str(out)]
+    t0 = time.perf_counter()
+    done = subprocess.run(command, env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if done.returncode != 0:
+        raise RuntimeError(f"{' '.join(command)}: {done.stderr.strip()[-500:]}")
+    return wall
+
+
+def mitsuba_python():
+    python = os.environ.get("GI_ORACLE_MITSUBA_PYTHON", sys.executable)
+    ok = subprocess.run([python, "-c", "import mitsuba"], capture_output=True).returncode == 0
+    return python if ok else None
+
+
+def mitsuba_description(scene, size, spp):
+    """The scene as the path tracer reads it, for the Mitsuba script (None if Mitsuba cannot show it:
+    a point light without inverse-square falloff)."""
+    from gi_oracle.scenes import load_scene
+
+    loaded = load_scene(scene, size, size)
+    s, m = loaded.scene, loaded.scene.materials
+    lights = s.lights
+    count = int(lights.count)
+    if not np.all(np.asarray(lights.inverse_square)[:count]):
+        return None
+    return {
+        "width": size, "height": size, "spp": spp, "position": np.asarray(s.camera.position).tolist(),
+        "forward": np.asarray(s.camera.forward).tolist(), "up": np.asarray(s.camera.up).tolist(),
+        "fov_y": float(2 * np.degrees(np.arctan(s.camera.tan_half_fov[1]))),
+        "background": np.asarray(s.background).tolist(),
+        "materials": [dict(albedo=m.albedo[k].tolist(), mirror=m.mirror[k].tolist(), dielectric=bool(m.dielectric[k]),
+                           ior=float(m.ior[k]), emission=m.emission[k].tolist()) for k in range(len(m.ior))],
+        "polygons": [dict(vertices=np.asarray(p.vertices).tolist(), material=int(p.material)) for p in loaded.polygons],
+        "spheres": [dict(center=np.asarray(c).tolist(), radius=float(r), material=int(k)) for c, r, k in loaded.spheres],
+        "lights": [dict(position=np.asarray(lights.position[k]).tolist(), intensity=np.asarray(lights.intensity[k]).tolist())
+                   for k in range(count)]}
+
+
+def mitsuba(python, description, folder):
+    """Wall time of Mitsuba 3 rendering the description in a process of its own, and its image."""
+    (folder / "mitsuba.json").write_text(json.dumps(description))
+    t0 = time.perf_counter()
+    done = subprocess.run([python, "-c", MITSUBA, str(folder / "mitsuba.json"), str(folder / "mitsuba")],
+                          capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if done.returncode != 0:
+        raise RuntimeError(f"mitsuba: {done.stderr.strip()[-500:]}")
+    return wall, np.load(folder / "mitsuba.npy").astype(np.float64)
+
+
+def agreement(a, b, block=8):
+    """Median relative difference of block×block means, and the ratio of the image means."""
+    h, w = (a.shape[0] // block) * block, (a.shape[1] // block) * block
+    blocks = lambda x: x[:h, :w].reshape(h // block, block, w // block, block, 3).mean(axis=(1, 3))
+    ba, bb = blocks(a), blocks(b)
+    lit = bb > 1e-3 * max(float(bb.mean()), 1e-30)
+    rel = np.abs(ba - bb)[lit] / bb[lit]
+    return {"block_median_rel": round(float(np.median(rel)), 4) if rel.size else None,
+            "mean_ratio": round(float(a.mean() / b.mean()), 4) if b.mean() > 0 else None}
+
+
+def head_to_head(scene, size, spp, repeat, use_mitsuba):
+    """Whole-process times of ours (cold, warm, warm on one device) and Mitsuba's, interleaved."""
+    from gi_oracle.images import read_image
+
+    python = mitsuba_python() if use_mitsuba else None
+    description = mitsuba_description(scene, size, spp) if python else None
+    row = {"scene": scene, "size": size, "spp": spp, "cores": cores(), "load_before": round(load(), 2)}
+    with tempfile.TemporaryDirectory(prefix="gi-oracle-bench-") as tmp:
+        folder = Path(tmp)
+        out = folder / "ours.exr"
+        row["ours_cold_s"] = round(ours(scene, size, spp, out, folder / "cache"), 2)
+        warm, one, theirs = [], [], []
+        for _ in range(repeat):
+            warm.append(round(ours(scene, size, spp, out, folder / "cache"), 2))
+            if description is not None:
+                wall, image = mitsuba(python, description, folder)
+                theirs.append(round(wall, 2))
+            one.append(round(ours(scene, size, spp, out, folder / "cache", devices=1), 2))
+        mine = np.asarray(read_image(out).rgb, np.float64)
+        row.update(ours_warm_s=warm, ours_warm_one_device_s=one)
+        row["cold_over_warm"] = round(min(warm) / row["ours_cold_s"], 3)
+        row["cores_speedup"] = round(min(one) / min(warm), 3)
+        if theirs:
+            row["mitsuba_s"] = theirs
+            row["speed_vs_mitsuba_warm"] = round(min(theirs) / min(warm), 3)
+            row["speed_vs_mitsuba_cold"] = round(min(theirs) / row["ours_cold_s"], 3)
+            row["agreement"] = agreement(mine[..., :3], image)
+        else:
+            row["mitsuba_s"] = None
+    row["load_after"] = round(load(), 2)
+    return row
+
+
+def plot(results, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    cases = results["cases"]
+    axes[0].bar([f"{c['method']}\n{c['scene']}" for c in cases], [c["samples_per_s"] for c in cases])
+    axes[0].set_ylabel("samples/s (whitted: pixels/s)")
+    axes[0].set_title("in process, after compilation")
+    labels, values = [], []
+    for h in results["whole_process"]:
+        for name, key in (("ours cold", "ours_cold_s"), ("ours warm", "ours_warm_s"),
+                          ("ours 1 device", "ours_warm_one_device_s"), ("Mitsuba 3", "mitsuba_s")):
+            v = h.get(key)
+            if v:
+                labels.append(f"{name}\n{h['scene']}")
+                values.append(min(v) if isinstance(v, list) else v)
+    axes[1].bar(labels, values)
+    axes[1].set_ylabel("seconds, whole process")
+    axes[1].set_title("path, whole command")
+    for ax in axes:
+        ax.tick_params(axis="x", labelsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scene", default="cornell_box")
-    parser.add_argument("--size", type=int, default=256)
-    parser.add_argument("--spp", type=int, default=4)
-    parser.add_argument("--lanes", type=int, default=None)
+    parser = argparse.ArgumentParser(prog="gi-oracle bench render", description=__doc__.splitlines()[0])
+    parser.add_argument("--cases", default=DEFAULT_CASES, help=f"METHOD:SCENE,... (default {DEFAULT_CASES})")
+    parser.add_argument("--size", type=int, default=128, help="image width and height")
+    parser.add_argument("--spp", type=int, default=64)
+    parser.add_argument("--repeat", type=int, default=1, help="warm whole-process runs of each (interleaved)")
+    parser.add_argument("--mitsuba", choices=("auto", "off"), default="auto")
+    parser.add_argument("--no-whole", action="store_true", help="only the in-process figures")
+    parser.add_argument("--json", default=None, help="write the results here")
+    parser.add_argument("--plot", default=None, help="write a bar chart here (PNG)")
     args = parser.parse_args(argv)
+    cases = parse_cases(args.cases)
 
-    from gi_oracle.reference import estimator, path
-    from gi_oracle.reference.scene import astype
-    from gi_oracle.scenes import load_scene
+    import jax
 
-    lanes = args.lanes or estimator.LANES
-    loaded = load_scene(args.scene, args.size, args.size)
-    scene = astype(loaded.scene, jnp.float32)
-    integ = path.integrator(path.PathOptions(True, estimator.scene_traits(scene)))
-    fn = estimator.device_estimator(integ)
-    scalars = (jnp.uint32(0), jnp.int32(0), jnp.int32(args.spp), jnp.int32(1), jnp.bool_(False),
-               jnp.int32(args.size), jnp.int32(args.size), ())
-    t0 = time.perf_counter()
-    fn.lower(scene, jnp.zeros(lanes, jnp.int32), *scalars).compile()
-    compile_s = time.perf_counter() - t0
-
-    # the render itself (first the device's compile cache is filled by the same call shape)
-    estimator.estimate(integ, scene, np.arange(lanes), seed=0, first=0, count=1, width=args.size,
-                      height=args.size, params=(), lanes=lanes, progress=False)
-    t0 = time.perf_counter()
-    result = path.render_path(loaded, scene, spp=args.spp, seed=1, lanes=lanes, progress=False)
-    render_s = time.perf_counter() - t0
-    samples = args.size * args.size * args.spp
     devices = jax.local_devices()
-    print(f"scene {args.scene} {args.size}×{args.size}, {args.spp} spp, {lanes} lanes/device, "
-          f"{len(devices)} × {devices[0].device_kind}")
-    print(f"compile time      {compile_s:8.2f} s")
-    print(f"render time       {render_s:8.2f} s")
-    print(f"samples/s         {samples / render_s:10.0f}")
-    print(f"mean radiance     {np.round(result.rgb.mean(axis=(0, 1)), 4)}")
+    results = {"devices": len(devices), "device_kind": devices[0].device_kind, "cases": [], "whole_process": []}
+    print(f"{len(devices)} × {devices[0].device_kind}, {args.size}×{args.size}, {args.spp} spp, load {load():.2f}")
+    print(f"{'method':13s} {'scene':15s} {'compile s':>9s} {'render s':>9s} {'samples/s':>11s}")
+    for method, scene in cases:
+        r = in_process(method, scene, args.size, args.spp)
+        results["cases"].append(r)
+        print(f"{method:13s} {scene:15s} {r['compile_s']:9.2f} {r['render_s']:9.2f} {r['samples_per_s']:11.0f}",
+              flush=True)
+    if not args.no_whole:
+        for scene in sorted({s for m, s in cases if m == "path"}):
+            h = head_to_head(scene, args.size, args.spp, max(1, args.repeat), args.mitsuba == "auto")
+            results["whole_process"].append(h)
+            print(f"\npath on {scene}, whole process ({h['cores']} cores, load {h['load_before']} → {h['load_after']}):")
+            print(f"  gi-oracle render, fresh cache   {h['ours_cold_s']:7.2f} s")
+            print(f"  gi-oracle render, warm cache    {min(h['ours_warm_s']):7.2f} s   (second/first {h['cold_over_warm']})")
+            print(f"  same, one device                {min(h['ours_warm_one_device_s']):7.2f} s   "
+                  f"({h['cores_speedup']}× faster on {h['cores']} devices)")
+            if h["mitsuba_s"]:
+                print(f"  Mitsuba 3 scalar_rgb            {min(h['mitsuba_s']):7.2f} s   speed ratio (Mitsuba time / ours): "
+                      f"{h['speed_vs_mitsuba_warm']} warm, {h['speed_vs_mitsuba_cold']} cold")
+                print(f"  agreement: 8×8 blocks median |rel| {h['agreement']['block_median_rel']}, "
+                      f"mean ratio {h['agreement']['mean_ratio']}")
+            else:
+                print("  Mitsuba 3: not installed (pip install mitsuba) or not applicable")
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=1))
+    if args.plot:
+        plot(results, args.plot)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -8,11 +8,15 @@ traced it, so the image is the same, bit for bit, for every tiling and every num
 
 How a sample is traced is an `Integrator`: `begin(scene, o, d, time, params)` makes the state of a
 camera ray, `advance(scene, state, key, params)` takes it one vertex further (the state carries
-`radiance` and `alive`). `pixel_estimates` gives each lane one pixel and runs one `lax.while_loop`
-over that pixel's samples and their vertices: a lane whose path ended starts the pixel's next
-sample at once, so lanes stay busy while paths of very different lengths finish (a loop per path
-would wait, every step, for the longest path of the batch). Per-pixel mean and sum of squared
-deviations are accumulated by Welford's update, in sample order.
+`radiance` and `alive`). `pixel_estimates` is a wavefront over a queue: the samples of a call
+(count of each of N pixels) are N·count items, every lane takes one, and one `lax.while_loop` steps
+all lanes one vertex at a time, dense (N lanes per intersection and shading call); a lane whose
+path ended writes its sample to the pixel's slot of a sample buffer and takes the next item of the
+queue at once, so lanes stay busy until the queue is empty and the wait at the end is that for one
+path, not for the pixel whose `count` paths happened to be longest (a loop per path would wait every
+step for the longest path of the batch; a lane per pixel, for the unluckiest pixel). Per-pixel mean
+and sum of squared deviations then follow by Welford's update over the buffer, in sample order; a
+pass of more than SAMPLES_PER_CALL samples is several calls pooled on the host (`combine`).
 
 Pixel samplers (anti-aliasing), over the unit square of the pixel (contract §3):
 - `grid`: the centres of an n×n sub-grid, n² = spp (regular supersampling; 1 spp is the centre);
@@ -62,6 +66,7 @@ SAMPLERS = ("grid", "jitter", "adaptive")
 DEFAULT_SAMPLER = "jitter"
 DEFAULT_SPP = 64
 LANES = 1024  # pixels a device estimates per call (see "Bit for bit" above)
+SAMPLES_PER_CALL = 256  # samples of each pixel one call estimates at most (its sample buffer); more: several calls
 ADAPTIVE_EXTRA = 3  # a flagged pixel gets 3·spp more samples (4·spp in all)
 ADAPTIVE_CONTRAST = 0.1  # relative difference of neighbouring means that marks a boundary
 ADAPTIVE_Z = 3.0  # ... and it must exceed the noise: |Δ| > 3 standard errors
@@ -128,47 +133,62 @@ def camera_sample(scene, key, pixels, stratum, n_strata, grid, width, height):
     return jnp.where(thin_lens, o_lens, o_pin), jnp.where(thin_lens, d_lens, d_pin), time
 
 
-def pixel_estimates(integrator: Integrator, scene, pixels, seed, first, count, n_strata, grid, width, height,
-                    params):
-    """Mean and Σ(x − mean)² of samples first … first + count − 1 of each pixel (pixels: (N,) int32),
-    sub-pixel positions on the n_strata × n_strata grid (grid) or jittered in its strata.
+def pixel_estimates(integrator: Integrator, scene, pixels, seed, first, count, stratum, n_strata, grid, width,
+                    height, params):
+    """Mean and Σ(x − mean)² of samples first … first + count − 1 (count ≤ SAMPLES_PER_CALL) of each
+    pixel (pixels: (N,) int32); sample first + k takes sub-pixel stratum `stratum` + k of the
+    n_strata × n_strata grid (its centre where `grid`, else jittered in it).
 
-    One while loop over all the lanes' samples and vertices (see the module docstring).
+    One while loop over a queue of the N·count samples (see the module docstring): each step takes
+    every lane's path one vertex further; a lane whose path ended writes the sample's radiance to
+    its pixel's slot of the sample buffer and takes the next sample of the queue. Welford's update
+    then runs over each pixel's samples in sample order, so no value depends on the lane that traced it.
     """
     dtype = scene.camera.position.dtype
-    end = first + count
     n = pixels.shape[0]
+    total = n * count  # the queue: item w is sample first + w // n of the pixel in slot w % n
 
     def cond(carry):
-        return jnp.any(carry[0] < end)
+        return jnp.any(carry[0] < total)
 
     def body(carry):
         # all arithmetic happens in here, the camera rays included: the loop is one program whatever
         # surrounds it (a partitioned program fuses its prologue differently, see the module doc)
-        sample, pending, state, mean, m2 = carry
-        key = pixel_key(seed, pixels, sample)
-        o, d, time = camera_sample(scene, key, pixels, sample - first, n_strata, grid, width, height)
+        item, pending, state, buffer, queued = carry
+        working = item < total
+        slot = jnp.where(working, item % n, 0)
+        k = jnp.where(working, item // n, 0)
+        pixel = pixels[slot]
+        key = pixel_key(seed, pixel, first + k)
+        o, d, time = camera_sample(scene, key, pixel, stratum + k, n_strata, grid, width, height)
         fresh = integrator.begin(scene, o, d, time, params)
         state = jax.tree_util.tree_map(
             lambda a, b: jnp.where(pending.reshape(pending.shape + (1,) * (a.ndim - 1)), a, b), fresh, state)
         state = integrator.advance(scene, state, key, params)
-        done = (sample < end) & ~state.alive
-        # Welford: the k-th sample x updates mean += (x − mean)/k, m2 += (x − mean_old)(x − mean_new)
-        k = (sample - first + 1).astype(dtype)[:, None]
-        x = state.radiance
-        delta = x - mean
-        new_mean = mean + delta / k
-        new_m2 = m2 + delta * (x - new_mean)
-        mean = jnp.where(done[:, None], new_mean, mean)
-        m2 = jnp.where(done[:, None], new_m2, m2)
-        sample = sample + done.astype(sample.dtype)
-        return sample, done & (sample < end), state, mean, m2
+        done = working & ~state.alive
+        buffer = buffer.at[jnp.where(done, k, SAMPLES_PER_CALL), slot].set(state.radiance, mode="drop")
+        # the i-th lane to finish takes queue item queued + i
+        rank = jnp.cumsum(done.astype(jnp.int32)) - 1
+        item = jnp.where(done, queued + rank, item)
+        queued = queued + jnp.sum(done.astype(jnp.int32))
+        return item, done & (item < total), state, buffer, queued
 
-    sample = jnp.full((n,), first, jnp.int32)
+    lanes = jnp.arange(n, dtype=jnp.int32)
     zeros = jnp.zeros((n, 3), dtype)
     idle = integrator.begin(scene, zeros, zeros, jnp.zeros((n,), dtype), params)
-    _, _, _, mean, m2 = jax.lax.while_loop(cond, body, (sample, sample < end, idle, zeros, zeros))
-    return mean, m2
+    buffer = jnp.zeros((SAMPLES_PER_CALL, n, 3), dtype)
+    carry = (lanes, lanes < total, idle, buffer, jnp.int32(n))
+    buffer = jax.lax.while_loop(cond, body, carry)[3]
+
+    def welford(j, acc):
+        # the j-th sample x updates mean += (x − mean)/j, m2 += (x − mean_old)(x − mean_new)
+        mean, m2 = acc
+        x = buffer[j]
+        delta = x - mean
+        new_mean = mean + delta / (j + 1).astype(dtype)
+        return new_mean, m2 + delta * (x - new_mean)
+
+    return jax.lax.fori_loop(0, count, welford, (zeros, zeros))
 
 
 @functools.lru_cache(maxsize=None)
@@ -252,8 +272,9 @@ class Estimate(NamedTuple):
 
 def estimate(integrator, scene, pixels, *, seed, first, count, width, height, params, grid=False,
              lanes=LANES, progress=True, desc="render"):
-    """Estimates of the given pixels from samples first … first + count − 1, in tiles of
-    lanes × devices pixels (the last one padded)."""
+    """Estimates of the given pixels from samples first … first + count − 1 (one pass of the
+    sampler: strata 0 … count − 1), in tiles of lanes × devices pixels (the last one padded), at
+    most SAMPLES_PER_CALL samples per call (calls pooled by `combine`, in order)."""
     pixels = np.asarray(pixels, np.int32)
     n_px = len(pixels)
     if n_px == 0:
@@ -262,21 +283,28 @@ def estimate(integrator, scene, pixels, *, seed, first, count, width, height, pa
     n_dev = len(devices)
     per_device = int(lanes)  # the compiled shape: the same for every image, tiling and device count
     fn = device_estimator(integrator)
-    scalars = (jnp.uint32(seed), jnp.int32(first), jnp.int32(count), jnp.int32(max(1, math.isqrt(count))),
-               jnp.bool_(grid), jnp.int32(width), jnp.int32(height), params)
-    on_device = replicate((scene, scalars), devices)
+    calls = [(k, min(SAMPLES_PER_CALL, count - k)) for k in range(0, count, SAMPLES_PER_CALL)]
+    common = (jnp.int32(max(1, math.isqrt(count))), jnp.bool_(grid), jnp.int32(width), jnp.int32(height), params)
+    on_device = replicate((scene, jnp.uint32(seed), common), devices)
 
     def tile(idx):
         chunks = np.asarray(pixels)[np.asarray(idx)].reshape(n_dev, per_device)
+        placed = [jax.device_put(chunks[k], SingleDeviceSharding(devices[k])) for k in range(n_dev)]
 
-        def call(k):
-            scene_k, args = on_device[k]
-            return fn(scene_k, jax.device_put(chunks[k], SingleDeviceSharding(devices[k])), *args)
+        def call(k, start, size):
+            scene_k, seed_k, common_k = on_device[k]
+            return fn(scene_k, placed[k], seed_k, jnp.int32(first + start), jnp.int32(size), jnp.int32(start),
+                      *common_k)
 
-        # every device's call is dispatched before any result is read back (JAX runs them
-        # asynchronously); from threads, so that the first tile's compilations overlap too
-        parts = list(pool.map(call, range(n_dev))) if pool else [call(0)]
-        return tuple(np.concatenate([np.asarray(p[k]) for p in parts]) for k in range(2))
+        total = None
+        for start, size in calls:
+            # every device's call is dispatched before any result is read back (JAX runs them
+            # asynchronously); from threads, so that the first tile's compilations overlap too
+            parts = list(pool.map(lambda k: call(k, start, size), range(n_dev))) if pool else [call(0, start, size)]
+            mean, m2 = (np.concatenate([np.asarray(p[j], np.float64) for p in parts]) for j in range(2))
+            part = Estimate(mean, m2, np.full(len(mean), size, np.int64))
+            total = part if total is None else combine(total, part)
+        return total.mean, total.m2
 
     with ThreadPoolExecutor(n_dev) if n_dev > 1 else contextlib.nullcontext() as pool:
         mean, m2 = run_tiles(tile, n_px, per_device * n_dev, progress, desc=desc)
