@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from .properties import Violation
+from .harness import Violation
 
 
 # --- closed forms ------------------------------------------------------------------------------
