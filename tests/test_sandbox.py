@@ -278,7 +278,7 @@ def test_processes_are_capped(tmp_path):
             return [float(made), 0.0, 0.0]
     """)
     limits = sandbox.Limits(memory_mb=4096, processes=24)
-    with student.open_module(path, sandbox=limits) as impl:
+    with student.open_module(path, limits=limits) as impl:
         if impl.sandbox["process_limit"] != "cgroup" and os.getuid() == 0:
             pytest.skip("no pids cgroup, and RLIMIT_NPROC does not bind root")
         made = impl["reflect"]([0.0, 0.0, -1.0], [0.0, 0.0, 1.0])[0]
@@ -415,7 +415,7 @@ def test_files_it_writes_are_capped(tmp_path):
                 import os
                 return [float(os.path.getsize("/tmp/big") >> 20), 0.0, 0.0]
     """)
-    with student.open_module(path, sandbox=sandbox.Limits(file_mb=16, tmp_mb=32)) as impl:
+    with student.open_module(path, limits=sandbox.Limits(file_mb=16, tmp_mb=32)) as impl:
         written = impl["reflect"]([0.0, 0.0, -1.0], [0.0, 0.0, 1.0])[0]
     assert written <= 16
 
@@ -445,14 +445,16 @@ def test_a_link_to_a_file_outside_the_submission_leads_nowhere(tmp_path):
         student.open_module(str(tmp_path / "submission" / "alice.py"))
 
 
-@confined
-def test_cpu_time_is_capped(tmp_path):
+@pytest.mark.parametrize("mode", ["auto", "unconfined"])
+def test_cpu_time_is_capped(tmp_path, mode):
+    if mode == "auto" and sandbox.bubblewrap()[0] is None:
+        pytest.skip("no bubblewrap here")
     path = submission(tmp_path, """
         def reflect(d, n):
             while True:
                 pass
     """)
-    with student.open_module(path, sandbox=sandbox.Limits(cpu_s=1), time_limit=30) as impl:
-        with pytest.raises(student.CallFailed, match="SIGXCPU|SIGKILL") as failure:
+    with student.open_module(path, limits=sandbox.Limits(cpu_s=1), time_limit=30, sandbox=mode) as impl:
+        with pytest.raises(student.CallFailed, match="SIGXCPU.*used up its CPU time") as failure:
             impl["reflect"]([0.0, 0.0, -1.0], [0.0, 0.0, 1.0])
     assert failure.value.kind == "crash"  # killed by its CPU limit, long before the 30 s wall-clock limit

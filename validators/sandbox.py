@@ -49,9 +49,9 @@ _LAUNCH = (
     "for procs in config['cgroups']:\n"
     "    with open(procs, 'w') as f:\n"
     "        f.write(str(os.getpid()))\n"
-    "for name, value in config['rlimits'].items():\n"
+    "for name, (soft, hard) in config['rlimits'].items():\n"
     "    try:\n"
-    "        resource.setrlimit(getattr(resource, name), (value, value))\n"
+    "        resource.setrlimit(getattr(resource, name), (soft, hard))\n"
     "    except (ValueError, OSError):\n"
     "        pass\n"
     "os.execv(sys.argv[2], sys.argv[2:])\n"
@@ -466,6 +466,7 @@ class Sandbox:
                 "limits": asdict(self.limits)}
 
     def _rlimits(self):
+        """name → (soft, hard) limit; the CPU's soft limit a second early, so SIGXCPU says why."""
         lim = self.limits
         out = {"RLIMIT_CORE": 0}
         if lim.memory_mb:
@@ -480,7 +481,7 @@ class Sandbox:
             # unconfined, the count is of all the teacher's processes and threads: leave room for those
             others = 0 if self.confined else _tasks_of(os.getuid())
             out["RLIMIT_NPROC"] = int(lim.processes) + others
-        return out
+        return {name: (value, value + 1 if name == "RLIMIT_CPU" else value) for name, value in out.items()}
 
     def environment(self, home):
         return {"PATH": "/usr/local/bin:/usr/bin:/bin", "HOME": home, "TMPDIR": home,
@@ -490,7 +491,7 @@ class Sandbox:
     def popen(self, argv, **kwargs):
         """subprocess.Popen of `argv` in the sandbox (stdin/stdout/stderr and bufsize from kwargs)."""
         launch = [sys.executable, "-I", "-S", "-c", _LAUNCH]
-        outside = {"cgroups": self.cgroups.procs, "rlimits": {"RLIMIT_CORE": 0}}
+        outside = {"cgroups": self.cgroups.procs, "rlimits": {"RLIMIT_CORE": (0, 0)}}
         if self.confined:
             env = self.environment("/tmp")
             inner = [*launch, json.dumps({"cgroups": [], "rlimits": self._rlimits()}), *argv]

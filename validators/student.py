@@ -249,6 +249,8 @@ class StudentProcess:
             except ValueError:
                 name = f"signal {-status}"
             why = f"was killed by {name}"
+            if -status == signal.SIGXCPU:
+                why += f": it used up its CPU time ({self.sandbox.limits.cpu_s} s)"
             if -status in (signal.SIGSEGV, signal.SIGBUS, signal.SIGABRT) and self.memory_mb:
                 why += f" (a crash, possibly memory: the limit is {self.memory_mb} MiB)"
         elif 128 < status < 128 + 65 and (self.argv[:2] == ["/bin/sh", "-c"] or self.sandbox.confined):
@@ -409,23 +411,22 @@ class StudentImplementation(Mapping):
         self.close()
 
 
-def _sandbox(folder, memory_mb, sandbox, exposed=None):
-    if isinstance(sandbox, sandboxes.Limits):
-        return sandboxes.Sandbox(folder, sandbox, exposed=exposed)
-    limits = sandboxes.Limits(memory_mb=int(memory_mb or 0))
+def _sandbox(folder, memory_mb, sandbox, limits, exposed=None):
+    limits = limits or sandboxes.Limits(memory_mb=int(memory_mb or 0))
     return sandboxes.Sandbox(folder, limits, exposed=exposed, mode=sandbox)
 
 
 def open_module(path, *, time_limit=DEFAULT_TIME_LIMIT_S, memory_mb=DEFAULT_MEMORY_MB,
-                startup_s=DEFAULT_STARTUP_S, sandbox="auto"):
+                startup_s=DEFAULT_STARTUP_S, sandbox="auto", limits=None):
     """A student's Python module, imported in the worker process. StudentImportError if it does not import.
 
-    The worker runs in a Sandbox (`sandbox`: its mode "auto", "bubblewrap" or "unconfined", or Limits)
-    that shows the module's own folder, read-only, so that it may import its helpers.
+    The worker runs in a Sandbox (mode `sandbox`: "auto", "bubblewrap" or "unconfined"; `limits`, a
+    sandbox.Limits, default: its defaults with `memory_mb`) that shows the module's own folder,
+    read-only, so that it may import its helpers.
     """
     path = os.path.abspath(path)  # not resolved: a module that links to a file outside its folder is not found
     worker = os.path.join(sandboxes.WORKER_FOLDER, "student_worker.py")
-    box = _sandbox(os.path.dirname(path), memory_mb, sandbox, exposed={worker: WORKER})
+    box = _sandbox(os.path.dirname(path), memory_mb, sandbox, limits, exposed={worker: WORKER})
     argv = [sys.executable, "-I", "-B", box.path(worker), path]  # -B: no __pycache__ beside the student's file
     label = printable(os.path.basename(path), 120)  # a student may name a file with escape codes
     process = StudentProcess(argv, label=label, sandbox=box, time_limit=time_limit, startup_s=startup_s,
@@ -439,14 +440,14 @@ def open_module(path, *, time_limit=DEFAULT_TIME_LIMIT_S, memory_mb=DEFAULT_MEMO
 
 
 def open_program(command, *, functions=None, time_limit=DEFAULT_TIME_LIMIT_S, memory_mb=DEFAULT_MEMORY_MB,
-                 startup_s=DEFAULT_STARTUP_S, cwd=None, sandbox="auto"):
+                 startup_s=DEFAULT_STARTUP_S, cwd=None, sandbox="auto", limits=None):
     """Any program speaking the JSON-lines protocol (`--exec`), run by /bin/sh in a Sandbox.
 
     The sandbox shows the folder `cwd` (default: the current folder), read-only at its own path, as
     the program's working folder. With `functions` given those are taken as present; otherwise each
     function is probed once.
     """
-    box = _sandbox(cwd or os.getcwd(), memory_mb, sandbox)
+    box = _sandbox(cwd or os.getcwd(), memory_mb, sandbox, limits)
     process = StudentProcess(["/bin/sh", "-c", command], label=command, sandbox=box, time_limit=time_limit,
                              startup_s=startup_s)
     if functions is not None:
