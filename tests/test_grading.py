@@ -9,9 +9,9 @@ Gaussian with a known per-sample variance s², so a render at n spp is μ + N(0,
 import numpy as np
 import pytest
 
-from builders import H, REF_SPP, mc, per_sample_variance, synthetic_image
+from builders import H, REF_SPP, W, mc, per_sample_variance, synthetic_image
 from gi_oracle.benchmarks.grading import GradeOptions, Reference, compare
-from gi_oracle.images import read_image, srgb_encode, write_image
+from gi_oracle.images import Image, read_image, srgb_encode, write_image
 
 
 @pytest.fixture(scope="module")
@@ -180,3 +180,61 @@ def test_heavy_tailed_noise_16_spp_passes_and_1_spp_is_too_noisy(truth, variants
     assert 8 < good.metrics["equivalent_spp"] < 32
     bad = grade_array(_bimodal_render(truth, 1, seed=22)[0], ref, variants)
     assert not bad.passed and "too_noisy" in bad.diagnoses
+
+
+# --- Points mean work -------------------------------------------------------------------------------
+
+def _empty_images(truth):
+    noisy = mc(truth, 16, seed=30)
+    half = noisy.copy()
+    half[:, : W // 2] = np.nan
+    return {"black": np.zeros_like(truth), "constant": np.full_like(truth, 0.4),
+            "mean_colour": np.broadcast_to(truth.mean(axis=(0, 1)), truth.shape).copy(),
+            "all_nan": np.full_like(truth, np.nan), "all_inf": np.full_like(truth, np.inf), "half_nan": half,
+            "one_nan": np.where(np.arange(W)[None, :, None] == 7, np.nan, noisy)}
+
+
+@pytest.mark.parametrize("kind", ["black", "constant", "mean_colour", "all_nan", "all_inf", "half_nan", "one_nan"])
+@pytest.mark.parametrize("deterministic", [False, True])
+def test_images_without_the_work_score_0(truth, reference, variants, kind, deterministic):
+    ref = Reference(truth, None, 1, "whitted") if deterministic else reference
+    result = grade_array(_empty_images(truth)[kind], ref, variants)
+    assert not result.passed and result.score == 0, [(c.name, c.score) for c in result.checks]
+    assert all(c.score == 0 for c in result.checks)
+    assert ("nan_or_inf" if "nan" in kind or "inf" in kind else "blank_image") in result.diagnoses
+
+
+def test_not_testable_earns_nothing(truth):
+    """An 8-bit file of a reference just above 1 everywhere: every pixel is near the clipping point
+    (left out of the bias test), so no block is tested, and that earns no points."""
+    ref = Reference(1.0 + 0.05 * truth / truth.max(), None, 1, "whitted")
+    noisy = np.clip(ref.rgb + 0.2 * np.random.default_rng(32).standard_normal(truth.shape), 0, 1)
+    result = compare(Image(rgb=noisy.astype(np.float32), variance=None, encoding="srgb", bits=8, format="png",
+                           has_alpha=False, channels=("R", "G", "B")), ref, options=FAST)
+    unbiased = next(c for c in result.checks if c.name == "unbiased")
+    assert not unbiased.passed and unbiased.score == 0 and "Not testable" in unbiased.output
+    assert not result.passed and "blank_image" not in result.diagnoses
+
+
+def test_a_reference_of_one_value_is_refused_naming_the_methods_the_scene_needs(truth):
+    from gi_oracle.benchmarks.grading import GradingError, require_information
+
+    black = np.zeros_like(truth)
+    black[:2, : W // 10] = 8.0  # the emitter, seen; nothing shaded (no point light)
+    ref = Reference(black, None, 1, "whitted", "cornell_box (whitted, 1 spp)")
+    with pytest.raises(GradingError, match="one value"):
+        compare(np.zeros_like(truth), ref)
+    with pytest.raises(GradingError, match="--method path, radiosity or distribution"):
+        require_information(ref, "cornell_box")
+    require_information(Reference(truth, None, 1, "whitted"), "cornell_box")  # a picture: graded
+
+
+def test_grade_refuses_a_file_of_another_size_before_decoding(tmp_path, truth, reference):
+    from gi_oracle.benchmarks.grading import grade
+    from gi_oracle.images import ImageError
+
+    write_image(tmp_path / "small.pfm", truth[:, :-1])
+    with pytest.raises(ImageError, match=f"{W - 1}×{H} pixels, the scene asks for {W}×{H}"):
+        grade(tmp_path / "small.pfm", reference=reference)
+    write_image(tmp_path / "right.pfm", mc(truth, 16, seed=31))
+    assert grade(tmp_path / "right.pfm", reference=reference, options=FAST).passed
