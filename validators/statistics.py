@@ -462,9 +462,11 @@ def chi2_test(sample: Callable, pdf: Callable, chart, *, n_samples=1_000_000, re
                       f"(first: {x[found][bad[0]].tolist()}); a sample the sampler loses (zero weight, "
                       "below the horizon) is a row of NaN, counted against 1 − ∫pdf "
                       f"(max_outside_support = {max_outside_support:g} only forgives rounding)")
-    if pdf_integral > 1.0 + 1e-3 + 3.0 * integration_error:
+    allowance = 1e-3 + 3.0 * integration_error
+    if pdf_integral > 1.0 + allowance:
         return result(False, np.inf, 0, 0.0,
-                      f"the pdf integrates to {pdf_integral:.6f} > 1 over the chart")
+                      f"the pdf integrates to {pdf_integral:.6f} over the chart: Δ = {pdf_integral - 1:+.3g} "
+                      f"above 1, past the allowance {allowance:.3g} (1e-3 and 3× the quadrature's error)")
     # the mass outside the chart is a cell of its own, unless it is no more than the quadrature's
     # error (the chart covers the support) and no sample went there or was lost
     obs, exp = observed.ravel(), expected.ravel()
@@ -632,8 +634,9 @@ def energy_conservation_test(f: Callable, wos=None, *, n_samples=100_000, seed=0
     bound = 1.0 + z_crit * se + rtol
     ok = np.isfinite(albedo) & (albedo <= bound)
     worst = int(np.argmax(albedo - bound))
-    message = (f"max ρ(ωo) = {albedo[worst]:.5f} ± {se[worst]:.2g} at ωo = {np.round(wos[worst], 4)}; "
-               f"bound 1 + {z_crit:.2f}σ")
+    message = (f"max ρ(ωo) = {albedo[worst]:.5f} ± {se[worst]:.2g} at ωo = {np.round(wos[worst], 4)}: "
+               f"Δ = {albedo[worst] - 1:+.3g} against the bound 1 + {z_crit:.2f}σ + rtol = {bound[worst]:.5f} "
+               f"(one-sided z-test at α = {alpha_run:.3g} per direction, Šidák over {len(wos)} × {runs})")
     return EnergyResult(bool(ok.all()), albedo, se, wos[worst], alpha_run, message)
 
 
@@ -666,6 +669,6 @@ def reciprocity_test(f: Callable, *, n_pairs=10_000, seed=0, rtol=1e-5, atol=1e-
     rel = np.where(np.isfinite(err), rel, np.inf)
     worst = np.unravel_index(int(np.argmax(np.where(bad, np.inf, rel))), rel.shape)[0]
     passed = not bad.any()
-    message = (f"max |f(ωi,ωo) − f(ωo,ωi)|/|f| = {float(rel.max()):.3g}; "
-               f"{int(bad.any(axis=1).sum())} of {len(a)} pairs break reciprocity")
+    message = (f"max |f(ωi,ωo) − f(ωo,ωi)|/|f| = {float(rel.max()):.3g} against rtol = {rtol:g} "
+               f"(atol = {atol:g}); {int(bad.any(axis=1).sum())} of {len(a)} pairs break reciprocity")
     return ReciprocityResult(bool(passed), float(rel.max()), (a[worst], b[worst]), message)
