@@ -198,9 +198,10 @@ def fmt(x):
     if isinstance(x, (float, int, np.floating, np.integer)) and not isinstance(x, bool):
         return f"{float(x):.7g}"
     if isinstance(x, np.ndarray) and x.dtype.kind in "fiu":
-        return escape("[" + ", ".join(f"{float(v):.7g}" for v in x.ravel()) + "]")
+        head = ", ".join(f"{float(v):.7g}" for v in x.ravel()[:16])  # a huge answer is shown by its start
+        return escape(f"[{head}{', …' if x.size > 16 else ''}]")
     if isinstance(x, (tuple, list)):
-        return escape("(" + ", ".join(fmt(v) for v in x) + ")")
+        return escape("(" + ", ".join(fmt(v) for v in x[:16]) + (", …" if len(x) > 16 else "") + ")")
     try:
         return escape(repr(x))
     except Exception:  # a student's object whose repr raises
