@@ -82,6 +82,20 @@ def test_a_light_five_percent_too_bright_fails_every_time():
     assert missed_by_pixels >= 8
 
 
+def test_compare_renders_keeps_its_family_wise_level():
+    """Gaussian noise of known variance: the three tests together fail at most α of the time."""
+    rng = np.random.default_rng(4)
+    mu = np.linspace(0.1, 2.0, 32 * 32 * 3).reshape(32, 32, 3)
+    var, var_ref = 0.01 * mu, 0.001 * mu
+    trials, alpha = 100, 0.05
+    fails = 0
+    for _ in range(trials):
+        reference = mu + np.sqrt(var_ref) * rng.standard_normal(mu.shape)
+        image = mu + np.sqrt(var) * rng.standard_normal(mu.shape)
+        fails += not compare_renders(image, reference, var, var_ref, alpha=alpha, warn=False).passed
+    assert fails <= stats.binom.ppf(1 - 1e-3, trials, alpha)
+
+
 @pytest.mark.parametrize("wrong,factor,way", [("per-sample variance", 64.0, "too large"),
                                               ("divided by spp twice", 1 / 64, "too small")])
 def test_a_mis_specified_variance_is_flagged(wrong, factor, way):
