@@ -108,9 +108,9 @@ class Oracle(Engine):
         self._x64 = self.precision == "float64"
 
     def _args(self, *arrays):
-        import jax.numpy as jnp
+        import jax
 
-        return [jnp.asarray(a, self.dtype) for a in arrays]
+        return [jax.device_put(np.asarray(a, self.dtype)) for a in arrays]
 
     def closest(self, o, d):
         import jax

@@ -10,8 +10,9 @@ Scenes: bundled ones (or scene files), and generated meshes in the Cornell room:
 sphere of about the asked number of triangles (or a mesh file, scaled into the room) standing in
 the box's floor, back wall and ceiling. Ray kinds as in benchmarks.rays. Each engine runs the
 same rays; the engines' runs are interleaved (engine A, B, C, A, B, C, ...) and each figure is the
-best of `--repeat` runs after a warm-up (compilation is reported apart), so that a shared machine's
-load falls on all alike: compare the ratios of one run, not figures of different runs. Every
+best of `--repeat` runs after a warm-up (compilation is reported apart), timed by the process's CPU
+time (`--clock wall` for wall time), so that a shared machine's load falls on none: compare the
+ratios of one run, not figures of different runs. Every
 engine's answers are scored against the oracle in float64 (`--reference`): agreement is the
 fraction of rays with the same verdict (benchmarks.rays.agreement), so a fast wrong engine shows
 as wrong. The machine's load (os.getloadavg) is printed with the figures.
@@ -21,6 +22,7 @@ import argparse
 import json
 import os
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -94,8 +96,16 @@ def bench_scenes(scene_names, mesh_sizes, mesh_files):
     return out
 
 
-def compare(rays, engine_list, reference, repeat, notes):
-    """{engine name: score dict (with compile_s)} for one ray set, the engines' runs interleaved."""
+CLOCKS = {"cpu": time.process_time, "wall": time.perf_counter}
+
+
+def compare(rays, engine_list, reference, repeat, notes, clock="cpu"):
+    """{engine name: score dict (with compile_s)} for one ray set, the engines' runs interleaved.
+
+    `cpu` times by the process's CPU time: on a shared machine another program's slice of the
+    cores does not count against whichever engine happened to be running (every peer runs on one
+    thread; the oracle's CPU time counts all of XLA's threads, which is no advantage to it)."""
+    now = CLOCKS[clock]
     ready = []
     for engine in engine_list:
         try:
@@ -104,18 +114,16 @@ def compare(rays, engine_list, reference, repeat, notes):
         except E.EngineUnavailable as e:
             notes.append(f"{engine.name}: skipped: {e}")
     answers, first, best = {}, {}, {}
-    import time
-
     for engine in ready:  # warm-up: compilation, caches
-        t0 = time.perf_counter()
+        t0 = now()
         answers[engine.name] = engine.run(rays)
-        first[engine.name] = time.perf_counter() - t0
+        first[engine.name] = now() - t0
         best[engine.name] = np.inf
     for _ in range(repeat):
         for engine in ready:
-            t0 = time.perf_counter()
+            t0 = now()
             engine.run(rays)
-            best[engine.name] = min(best[engine.name], time.perf_counter() - t0)
+            best[engine.name] = min(best[engine.name], now() - t0)
     if reference.name in answers:
         ref = answers[reference.name]
     else:
@@ -172,6 +180,8 @@ def main(argv=None):
     parser.add_argument("--rays", type=int, default=65536, help="rays per set")
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--clock", choices=sorted(CLOCKS), default="cpu",
+                        help="time by the process's CPU time (default: fair on a shared machine) or wall time")
     parser.add_argument("--json", default=None)
     parser.add_argument("--plot", default=None)
     args = parser.parse_args(argv)
@@ -187,13 +197,13 @@ def main(argv=None):
         raise R.RaySetError(f"bench intersect: {e}") from None
     results, notes = [], []
     print(f"load average {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f} on "
-          f"{os.cpu_count()} cores")
+          f"{os.cpu_count()} cores; rays per {args.clock} second, best of {args.repeat} interleaved runs")
     header = f"{'scene':<16}{'triangles':>10} {'kind':<8} {'engine':<15}{'rays/s':>12}{'×embree':>9}{'agree %':>9}{'compile s':>10}"
     print(header)
     for name, loaded in bench_scenes(_csv(args.scenes), sizes, args.mesh_file):
         for kind in kinds:
             rays = R.make_rays(loaded, kind, args.rays, args.seed, name)
-            scores = compare(rays, engine_list, reference, args.repeat, notes)
+            scores = compare(rays, engine_list, reference, args.repeat, notes, args.clock)
             base = scores.get("embree", {}).get("rays_per_s")
             for engine, s in scores.items():
                 row = dict(s, scene=name, triangles=len(rays.triangles), kind=kind, engine=engine,
@@ -207,7 +217,7 @@ def main(argv=None):
     print(f"load average {os.getloadavg()[0]:.2f} after the run")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"load_average": os.getloadavg(), "results": results, "notes": list(dict.fromkeys(notes))},
+            json.dump({"load_average": os.getloadavg(), "clock": args.clock, "results": results, "notes": list(dict.fromkeys(notes))},
                       f, indent=1)
     if args.plot and results:
         plot(results, args.plot)

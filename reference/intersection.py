@@ -162,6 +162,7 @@ def _moved(points, velocity, time):
 # --- the kernels: rays in cache-sized tiles, laid out component by component (struct of arrays),
 # so that every operation below runs along a tile of rays, the axis XLA vectorises.
 
+SORT_RAYS = True  # BVH scenes: rays regrouped by origin and direction before tiling (callers' order is kept)
 RAY_TILE = 256  # rays per tile: a tile's working set (a few dozen arrays of RAY_TILE floats) stays in L1/L2
 _EDGES_FROM = (2, 0, 1)  # edge functions U, V, W run over the edges v2→v1, v0→v2, v1→v0
 _EDGES_TO = (1, 2, 0)
@@ -253,7 +254,7 @@ def _triangles_tile(frame: RayFrame, vertices, velocity, swap, valid, time, t_mi
     return hit, t, e_v, e_w, det
 
 
-TRIANGLE_CHUNK = 32  # triangles tested at once against a tile: (32 × RAY_TILE) arrays, one fused kernel
+TRIANGLE_CHUNK = 16  # triangles tested at once against a tile: (16 × RAY_TILE) arrays, skipped together
 
 
 def _nearest(hit, t, index, best_t, best_prim):
@@ -271,26 +272,51 @@ def _per_ray(x, k):
     return jnp.moveaxis(x[k], 1, -1)
 
 
-def _brute_force_tile(tris: TriangleConstants, frame: RayFrame, time, t_min, best_t, best_prim, any_hit):
-    """Running minimum over the triangles, TRIANGLE_CHUNK at a time for the whole tile; shadow rays
-    (any_hit) stop as soon as every ray of the tile is blocked."""
+def _brute_force_tile(tris: TriangleConstants, boxes, frame: RayFrame, inv_d, time, t_min, best_t, best_prim, any_hit):
+    """Running minimum over the triangles, TRIANGLE_CHUNK at a time for the whole tile. The triangles
+    are in Morton order, so a chunk is a compact cluster: a chunk whose box no ray of the tile meets
+    before its closest hit so far is skipped (a tile of neighbouring rays misses most of a room).
+    Shadow rays (any_hit) stop as soon as every ray of the tile is blocked."""
     n_chunks = tris.vertices.shape[0] // TRIANGLE_CHUNK
     t_max = best_t
 
-    def body(c, best):
+    def test(args):
+        c, best = args
         sl = lambda x: jax.lax.dynamic_slice_in_dim(x, c * TRIANGLE_CHUNK, TRIANGLE_CHUNK)[..., None]
         hit, t, *_ = _triangles_tile(frame, sl(tris.vertices), sl(tris.velocity), sl(tris.swap), sl(tris.valid),
                                      time, t_min, best[0])
         index = c * TRIANGLE_CHUNK + jnp.arange(TRIANGLE_CHUNK, dtype=jnp.int32)[:, None]
         return _nearest(hit, t, index, *best)
 
+    def body(c, best):
+        reach = _slab(frame.o, inv_d, boxes[0][c][:, None], boxes[1][c][:, None], best[0])
+        return jax.lax.cond(jnp.any(reach < best[0]), test, lambda a: a[1], (c, best))
+
     if n_chunks == 1:
-        return body(0, (best_t, best_prim))
+        return test((0, (best_t, best_prim)))
     if not any_hit:
         return jax.lax.fori_loop(0, n_chunks, body, (best_t, best_prim))
     _, best = jax.lax.while_loop(lambda s: (s[0] < n_chunks) & ~jnp.all(s[1][0] < t_max),
                                  lambda s: (s[0] + 1, body(s[0], s[1])), (jnp.int32(0), (best_t, best_prim)))
     return best
+
+
+def _morton(p, lo, hi, bits):
+    """Morton code (3·bits bits, uint32) of points p (N, 3) quantised in the box [lo, hi]."""
+    q = jnp.clip((p - lo) / jnp.where(hi > lo, hi - lo, 1.0) * (2 ** bits), 0, 2 ** bits - 1).astype(jnp.uint32)
+    code = jnp.zeros(p.shape[:-1], jnp.uint32)
+    for bit in range(bits):
+        for axis in range(3):
+            code = code | (((q[..., axis] >> bit) & 1) << (3 * bit + axis))
+    return code
+
+
+def _chunk_boxes(tris: TriangleConstants):
+    """(lo, hi) (n_chunks, 3) of each chunk of TRIANGLE_CHUNK triangles, over the shutter (time 0 to 1)."""
+    v = jnp.concatenate([tris.vertices, tris.vertices + tris.velocity[:, None]], axis=1)  # (T, 6, 3)
+    v = jnp.where(tris.valid[:, None, None], v, jnp.nan)  # padding bounds nothing
+    v = v.reshape(-1, TRIANGLE_CHUNK * 6, 3)
+    return jnp.nanmin(v, axis=1), jnp.nanmax(v, axis=1)
 
 
 def _slab(frame_o, inv_d, lo, hi, t_max):
@@ -371,14 +397,15 @@ def _spheres_tile(scene: Scene, o, d, time, t_min, t_max):
     return jnp.take_along_axis(t, k[:, None], axis=1)[:, 0], k.astype(jnp.int32)
 
 
-def _closest_tile(scene: Scene, tris: TriangleConstants, use_bvh, any_hit, t_min, o, d, t_max, time):
-    """Hit of a tile of rays o, d: (R, 3), t_max: (R,), time: (R,) or None."""
+def _closest_tile(scene: Scene, tris: TriangleConstants, boxes, any_hit, t_min, o, d, t_max, time):
+    """Hit of a tile of rays o, d: (R, 3), t_max: (R,), time: (R,) or None; boxes None: the BVH."""
     frame = ray_frame(o, d)
     best = (t_max, jnp.zeros(t_max.shape, jnp.int32))
-    if use_bvh:
+    if boxes is None:
         best_t, k = _bvh_tile(tris, scene.bvh, frame, d.T, time, t_min, *best, any_hit)
     else:
-        best_t, k = _brute_force_tile(tris, frame, time, t_min, *best, any_hit)
+        inv_d = 1.0 / jnp.where(d == 0, jnp.finfo(d.dtype).tiny, d).T
+        best_t, k = _brute_force_tile(tris, boxes, frame, inv_d, time, t_min, *best, any_hit)
     t_tri = jnp.where(best_t < t_max, best_t, jnp.inf)
     # the barycentrics of the one triangle each ray hits: the same test once more, for that triangle alone
     _, _, e_v, e_w, det = _triangles_tile(frame, _per_ray(tris.vertices, k[None]), _per_ray(tris.velocity, k[None]),
@@ -425,11 +452,35 @@ def _batched(scene: Scene, o, d, t_min, t_max, time, any_hit):
     if time is not None:
         xs += (tiles(jnp.broadcast_to(jnp.asarray(time, dtype), batch), 0),)
     tris = triangle_constants(scene.tri_v0, scene.tri_v1, scene.tri_v2, scene.tri_velocity)
-    use_bvh = scene.tri_v0.shape[0] > BRUTE_FORCE_MAX_TRIANGLES
-    if not use_bvh:
-        tris = _padded(tris, TRIANGLE_CHUNK)
-    out = jax.lax.map(lambda x: _closest_tile(scene, tris, use_bvh, any_hit, t_min, *x, *(() if time is not None else (None,))), xs)
-    return jax.tree_util.tree_map(lambda x: x.reshape((n_tiles * tile,) + x.shape[2:])[:n].reshape(batch + x.shape[2:]), out)
+    boxes, n_tri = None, scene.tri_v0.shape[0]
+    sort = SORT_RAYS and n_tiles > 1 and n_tri > BRUTE_FORCE_MAX_TRIANGLES
+    if sort:  # neighbouring rays in one tile visit the same nodes
+        order = _coherent_order(xs[0].reshape(-1, 3), xs[1].reshape(-1, 3))
+        xs = tuple(x.reshape((n_tiles * tile,) + x.shape[2:])[order].reshape(x.shape) for x in xs)
+    if n_tri <= BRUTE_FORCE_MAX_TRIANGLES:
+        centroid = jnp.mean(tris.vertices, axis=1)
+        perm = jnp.argsort(_morton(centroid, jnp.min(centroid, 0), jnp.max(centroid, 0), 10)).astype(jnp.int32)
+        tris = _padded(jax.tree_util.tree_map(lambda x: x[perm], tris), TRIANGLE_CHUNK)
+        boxes = _chunk_boxes(tris)
+    out = jax.lax.map(lambda x: _closest_tile(scene, tris, boxes, any_hit, t_min, *x,
+                                              *(() if time is not None else (None,))), xs)
+    out = jax.tree_util.tree_map(lambda x: x.reshape((n_tiles * tile,) + x.shape[2:]), out)
+    if boxes is not None:  # back to the scene's numbering of triangles
+        out = out._replace(prim=jnp.where(out.prim < n_tri, perm[jnp.clip(out.prim, 0, n_tri - 1)], out.prim))
+    if sort:
+        out = jax.tree_util.tree_map(lambda x: jnp.zeros_like(x).at[order].set(x), out)
+    return jax.tree_util.tree_map(lambda x: x[:n].reshape(batch + x.shape[1:]), out)
+
+
+def _coherent_order(o, d):
+    """A permutation that puts rays of similar origin and direction side by side: by direction octant,
+    then the Morton code of the origin, then that of the direction (a stable sort)."""
+    octant = ((d[:, 0] < 0).astype(jnp.uint32) << 2) | ((d[:, 1] < 0).astype(jnp.uint32) << 1) | \
+        (d[:, 2] < 0).astype(jnp.uint32)
+    origin = _morton(o, jnp.min(o, 0), jnp.max(o, 0), 9) | (octant << 27)
+    direction = _morton(d, -1.0, 1.0, 10)
+    _, _, order = jax.lax.sort((origin, direction, jnp.arange(o.shape[0], dtype=jnp.int32)), num_keys=2)
+    return order
 
 
 def closest_hit(scene: Scene, o, d, t_max=jnp.inf, time=None, t_min=0.0) -> Hit:
