@@ -122,6 +122,43 @@ def test_closed_meshes_are_closed_and_face_outwards(mesh):
     assert volume > 0  # counter-clockwise seen from outside: (v1 − v0) × (v2 − v0) points out
 
 
+def _winding_number(mesh, p):
+    """Σ signed solid angles / 4π (Van Oosterom & Strackee 1983): 1 inside a closed outward mesh, 0 outside."""
+    total = 0.0
+    for v0, v1, v2 in mesh.triangles():
+        a, b, c = v0 - p, v1 - p, v2 - p
+        la, lb, lc = np.linalg.norm(a), np.linalg.norm(b), np.linalg.norm(c)
+        numerator = np.dot(a, np.cross(b, c))
+        denominator = la * lb * lc + np.dot(a, b) * lc + np.dot(a, c) * lb + np.dot(b, c) * la
+        total += 2 * math.atan2(numerator, denominator)
+    return total / (4 * math.pi)
+
+
+@pytest.mark.parametrize("mesh", S.SOLIDS, ids=lambda m: m.name)
+def test_solids_for_intersect_mesh_are_closed_and_face_outwards(mesh):
+    directed = [(f[a], f[(a + 1) % 3]) for f in mesh.faces for a in range(3)]
+    assert len(set(directed)) == len(directed) and all((j, i) in set(directed) for i, j in directed)
+    volume = sum(np.dot(v0, np.cross(v1, v2)) for v0, v1, v2 in mesh.triangles()) / 6
+    assert volume > 0
+    assert _winding_number(mesh, mesh.vertices.max(axis=0) * 2 + 1) == pytest.approx(0, abs=1e-9)
+
+
+@settings(max_examples=30, deadline=None, database=None)
+@given(S.mesh_inside_args())
+def test_intersect_mesh_rays_start_inside(example):
+    assert _winding_number(example["mesh"], example["o"]) == pytest.approx(1, abs=1e-9)
+    assert example["faces"].dtype.kind == "i" and example["vertices"].shape[1] == 3
+
+
+@settings(max_examples=40, deadline=None, database=None)
+@given(S.exact_edge_args())
+def test_exact_edge_rays_meet_the_boundary_exactly(example):
+    case = P.triangle_case(example["o"], example["d"], example["v0"], example["v1"], example["v2"])
+    t, u, v = case.t, case.u, case.v
+    assert t == int(t) >= 1  # exact: a whole number of unit steps
+    assert min(u, v, 1 - u - v) == 0.0  # on an edge (or a vertex), exactly
+
+
 @settings(max_examples=30, deadline=None, database=None)
 @given(S.mesh_ray_args())
 def test_mesh_rays_start_strictly_inside(example):
