@@ -1,0 +1,207 @@
+"""The diagnosis: which defect of the vocabulary explains a submission's error (contract §7).
+
+Each hypothesis is tried against the reference: does flipping, swapping R and B, decoding sRGB,
+rescaling or shifting the submission, or rendering the oracle without shadows / reflection /
+refraction, explain most of its error? Errors are measured after a Gaussian blur of σ = 1 px (so
+noise weighs little): E(a, b) = mean((a − b)² / (b² + ε)). A hypothesis T is accepted when it
+removes more than half of the error above the noise floor E_noise:
+E(x) − E(T x) > ½ (E(x) − E_noise), with E(x) > 2 E_noise. Accepted hypotheses are applied one
+after the other (greedy, at most three). The oracle's variants cost a render each, so they are
+looked at only when no cheap hypothesis explains nearly all of the error.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+from gi_oracle.images import srgb_decode, srgb_encode
+from gi_oracle.validators.image_tests import high_pass
+
+from .references import VARIANTS
+
+__all__ = ["VOCABULARY", "search_defects", "found_words", "Fit"]
+
+VOCABULARY = {
+    "wrong_resolution": "The image does not have the scene's width and height.",
+    "nan_or_inf": "Some pixels are NaN or infinite: look for a division by zero, sqrt of a negative "
+                  "number or an uninitialised value.",
+    "vertical_flip": "The image is upside down: row 0 is the top of the picture (y = 1 − 2(j+0.5)/H).",
+    "horizontal_flip": "The image is mirrored left-right: check the camera's right vector, f × up.",
+    "channel_order_bgr": "Red and blue are swapped: the file wants R, G, B in that order.",
+    "gamma_encoded": "The values are sRGB (gamma) encoded where linear radiance was due (or encoded twice).",
+    "not_gamma_encoded": "Linear values were written to a PNG/PPM, which should hold sRGB-encoded values.",
+    "exposure_scale": "The picture is right but uniformly too bright or too dark (a global factor).",
+    "misaligned": "The image is shifted: pixel centres are at (i + 0.5, j + 0.5).",
+    "missing_shadows": "Shadows are missing: cast a shadow ray to each light before adding its term.",
+    "missing_reflection": "Mirror reflections are missing (kr · reflected ray).",
+    "missing_refraction": "Refraction is missing (kt · transmitted ray by Snell's law).",
+    "too_noisy": "The image is too noisy: use more samples per pixel.",
+    "blank_image": "The image is (nearly) all one value: nothing of the scene was rendered.",
+    "biased": "The image differs from the reference by more than noise, in a way none of the other "
+              "diagnoses explains.",
+}
+_VARIANT_DIAGNOSIS = {"no_shadows": "missing_shadows", "no_reflection": "missing_reflection",
+                      "no_refraction": "missing_refraction"}
+
+
+def _srgb_decode_extended(v):
+    """sRGB decoding continued above 1 (values a renderer encoded without clipping)."""
+    v = np.maximum(v, 0.0)
+    return np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4)
+
+
+def _smooth(a):
+    return ndimage.gaussian_filter(a, sigma=(1.0, 1.0, 0), mode="nearest")
+
+
+class Fit:
+    """E(a, b) = mean((G∗a − G∗b)² / ((G∗b)² + ε)) inside a margin, G a Gaussian of σ = 1 px."""
+
+    def __init__(self, shape, margin):
+        h, w = shape[:2]
+        self.mask = np.zeros((h, w, 1), bool)
+        m = min(margin, h // 4, w // 4)
+        self.mask[m:h - m, m:w - m] = True
+
+    def error(self, a_s, b_s):
+        eps = (0.1 * max(float(np.mean(b_s)), 1e-6)) ** 2
+        e = (a_s - b_s) ** 2 / (b_s ** 2 + eps)
+        return float(np.mean(e, axis=2, keepdims=True)[self.mask].mean())
+
+    def noise_floor(self, a, b, b_s):
+        """Expected E from pixel noise alone: the noise variance, from the local median of the
+        high-pass residual (robust to edges), shrunk by the blur's Σ G² = 1/(4πσ²)."""
+        d2 = high_pass(a - b) ** 2
+        var = ndimage.median_filter(d2, size=(5, 5, 1), mode="nearest") / (0.45494 * 8.0 / 9.0)
+        eps = (0.1 * max(float(np.mean(b_s)), 1e-6)) ** 2
+        e = var / (4 * np.pi) / (b_s ** 2 + eps)
+        return float(np.mean(e, axis=2, keepdims=True)[self.mask].mean())
+
+
+def _shifted(a_s, dy, dx):
+    """a_s moved by (dy, dx) pixels: integers by rolling, fractions by the Fourier shift theorem."""
+    if float(dy).is_integer() and float(dx).is_integer():
+        return np.roll(a_s, (int(dy), int(dx)), axis=(0, 1))
+    f = np.fft.fft2(a_s, axes=(0, 1))
+    f = ndimage.fourier_shift(f, (dy, dx, 0))
+    return np.real(np.fft.ifft2(f, axes=(0, 1)))
+
+
+def _exposure_factor(x_s, r_s, mask, display):
+    """k with x ≈ k·μ̂, regressing x on μ̂ (unbiased under zero-mean noise in x), relative weights."""
+    eps = (0.1 * max(float(np.mean(r_s)), 1e-6)) ** 2
+    w = np.broadcast_to(mask, x_s.shape) / (r_s ** 2 + eps)
+    if display:
+        w = w * ((x_s < 0.95) & (r_s < 0.95))
+    den = float(np.sum(w * r_s * r_s))
+    return float(np.sum(w * x_s * r_s) / den) if den > 0 else 1.0
+
+
+def search_defects(x, ref, variants, display, opts, fit):
+    """Greedy search over the vocabulary's hypotheses. Returns (accepted diagnoses, final image,
+    final reference, details)."""
+    accepted, details = [], {}
+    cur_x, cur_ref = x, ref
+    cur_x_s, cur_ref_s = _smooth(cur_x), _smooth(cur_ref)
+    variant_cache = {}
+
+    def variant_image(name):
+        if name not in variant_cache:
+            img = variants(name) if callable(variants) else (variants or {}).get(name)
+            if img is not None:
+                img = np.asarray(img, np.float64)
+                if img.shape != ref.shape:
+                    img = None
+                elif display:
+                    img = np.clip(img, 0.0, 1.0)
+            variant_cache[name] = img
+        return variant_cache[name]
+
+    for _ in range(3):
+        e0 = fit.error(cur_x_s, cur_ref_s)
+        floor = fit.noise_floor(cur_x, cur_ref, cur_ref_s)
+        details.setdefault("fit_error", e0)
+        details.setdefault("noise_floor", floor)
+        if e0 <= opts.excess * floor or e0 < 1e-10:
+            break
+        candidates = []  # (error, diagnosis, new_x, new_ref, info)
+
+        def consider(name, new_x=None, new_ref=None, info=None):
+            nx = cur_x if new_x is None else new_x
+            nr = cur_ref if new_ref is None else new_ref
+            nx_s = cur_x_s if new_x is None else _smooth(nx)
+            nr_s = cur_ref_s if new_ref is None else _smooth(nr)
+            candidates.append((fit.error(nx_s, nr_s), name, nx, nr, nx_s, nr_s, info))
+
+        if "vertical_flip" not in accepted:
+            consider("vertical_flip", cur_x[::-1])
+        if "horizontal_flip" not in accepted:
+            consider("horizontal_flip", cur_x[:, ::-1])
+        if "channel_order_bgr" not in accepted:
+            consider("channel_order_bgr", cur_x[..., ::-1])
+        if "gamma_encoded" not in accepted and "not_gamma_encoded" not in accepted:
+            # Encoded values in [0, 1] were clipped for display: compare with the clipped reference.
+            clipped = display or float(cur_x.max()) <= 1.0 + 1e-4
+            ref_for = np.clip(cur_ref, 0.0, 1.0) if clipped and not display else None
+            dec = srgb_decode(cur_x) if clipped else _srgb_decode_extended(cur_x)
+            consider("gamma_encoded", dec, ref_for, info={"curve": "sRGB"})
+            consider("gamma_encoded", np.maximum(cur_x, 0) ** 2.2, ref_for, info={"curve": "gamma 2.2"})
+            if display:
+                consider("not_gamma_encoded", srgb_encode(cur_x))
+        if "exposure_scale" not in accepted:
+            k = _exposure_factor(cur_x_s, cur_ref_s, fit.mask, display)
+            if k > 0 and abs(np.log(k)) > np.log1p(opts.min_scale):
+                scaled = cur_x / k
+                consider("exposure_scale", np.clip(scaled, 0, 1) if display else scaled, info={"factor": k})
+        if "misaligned" not in accepted:
+            best = None
+            for dy in range(-opts.max_shift, opts.max_shift + 1):
+                for dx in range(-opts.max_shift, opts.max_shift + 1):
+                    if dy or dx:
+                        e = fit.error(_shifted(cur_x_s, dy, dx), cur_ref_s)
+                        best = min(best or (e, dy, dx), (e, dy, dx))
+            e_int, by, bx = best
+            # Half-pixel refinement around the best integer shift and around no shift.
+            for cy, cx in {(by, bx), (0, 0)}:
+                for hy in (-0.5, 0.0, 0.5):
+                    for hx in (-0.5, 0.0, 0.5):
+                        dy, dx = cy + hy, cx + hx
+                        if (hy or hx) and (dy or dx):
+                            e = fit.error(_shifted(cur_x_s, dy, dx), cur_ref_s)
+                            best = min(best, (e, dy, dx))
+            e, dy, dx = best
+            moved_s = _shifted(cur_x_s, dy, dx)
+            candidates.append((e, "misaligned", _shifted(cur_x, dy, dx), cur_ref, moved_s, cur_ref_s,
+                               {"shift_pixels": [-float(dx), -float(dy)]}))
+        # The oracle's variants cost a render each (then cached): only looked at when no cheap
+        # hypothesis explains nearly all of the error.
+        e_cheap = min(c[0] for c in candidates)
+        if not (e0 - e_cheap > 0.9 * (e0 - floor)):
+            for v in VARIANTS:
+                diagnosis = _VARIANT_DIAGNOSIS[v]
+                if any(d in accepted for d in _VARIANT_DIAGNOSIS.values()):
+                    break
+                img = variant_image(v)
+                if img is not None:
+                    consider(diagnosis, new_ref=img)
+
+        e_best, name, nx, nr, nx_s, nr_s, info = min(candidates, key=lambda c: c[0])
+        if not (e0 - e_best > opts.explained * (e0 - floor)):
+            details["best_rejected"] = {"diagnosis": name, "fit_error": e_best}
+            break
+        accepted.append(name)
+        details[name] = dict(info or {}, fit_error_before=e0, fit_error_after=e_best)
+        cur_x, cur_ref, cur_x_s, cur_ref_s = nx, nr, nx_s, nr_s
+    return accepted, cur_x, cur_ref, details
+
+
+def found_words(name, info):
+    if name == "exposure_scale":
+        return f"the image is {info['factor']:.3g} times the reference's brightness (exposure_scale)"
+    if name == "misaligned":
+        sx, sy = info["shift_pixels"]
+        return f"the image is shifted by {sx:+g} px horizontally and {sy:+g} px vertically (misaligned)"
+    if name == "gamma_encoded":
+        return f"the values are {info.get('curve', 'sRGB')}-encoded instead of linear (gamma_encoded)"
+    return f"{VOCABULARY[name][0].lower()}{VOCABULARY[name][1:].split(':')[0].rstrip('.')} ({name})"
