@@ -56,3 +56,18 @@ def test_planted_defects_on_a_real_render(oracle):
     for defect, img in cases.items():
         result = grading.compare(img, ref, variants=variants, options=grading.GradeOptions(metrics=False))
         assert not result.passed and defect in result.diagnoses, (defect, result.diagnoses)
+
+
+def test_cornell_box_by_whitted_is_refused_and_by_path_graded():
+    """Whitted's method shades by point lights only; the Cornell box has none, so its reference is
+    the emitter on black (99 %): refused, naming the methods that light it."""
+    from gi_oracle.reference.render import render
+    from gi_oracle.scenes import load_scene
+
+    small = load_scene("cornell_box", width=24, height=24)
+    black = render(small, method="whitted", progress=False)
+    with pytest.raises(grading.GradingError, match="--method path, radiosity or distribution"):
+        grading.require_information(grading.Reference(np.asarray(black.rgb), None, 1, "whitted", "cornell_box"),
+                                    "cornell_box")
+    lit = render(small, method="path", spp=4, progress=False)
+    grading.require_information(grading.Reference(np.asarray(lit.rgb), None, 4, "path", "cornell_box"), "cornell_box")
