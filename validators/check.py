@@ -356,7 +356,8 @@ def check_implementation(impl, functions=None, *, max_examples=100, seed=0, requ
                          precision="float64", shrink_seconds=SHRINK_SECONDS):
     """Check every law of every function `impl` defines (or of `functions`).
 
-    impl: a module, an object or a mapping of the callables listed in docs/pytest_plugin.md (a StudentImplementation too).
+    impl: a module, an object or a mapping of the callables listed in docs/pytest_plugin.md
+    (a StudentImplementation too).
     require: functions asked for but not defined fail (default: when `functions` is given).
     strict: the robustness laws count too (by default they are advice).
     precision: "float64", or "float32" (inputs rounded to float32, float32's tolerances).
@@ -367,7 +368,8 @@ def check_implementation(impl, functions=None, *, max_examples=100, seed=0, requ
     if functions is not None:
         unknown = [f for f in functions if f not in ALL_FUNCTIONS]
         if unknown:
-            raise ValueError(f"unknown function(s) {', '.join(unknown)}; the functions checked are {', '.join(ALL_FUNCTIONS)}")
+            raise ValueError(f"unknown function(s) {', '.join(unknown)}; "
+                             f"the functions checked are {', '.join(ALL_FUNCTIONS)}")
     require = functions is not None if require is None else require
     wanted = [f for f in ALL_FUNCTIONS if (f in functions if functions is not None
                                             else f in FUNCTIONS or f in defined)]
