@@ -458,3 +458,21 @@ def test_cpu_time_is_capped(tmp_path, mode):
         with pytest.raises(student.CallFailed, match="SIGXCPU.*used up its CPU time") as failure:
             impl["reflect"]([0.0, 0.0, -1.0], [0.0, 0.0, 1.0])
     assert failure.value.kind == "crash"  # killed by its CPU limit, long before the 30 s wall-clock limit
+
+
+@confined
+def test_no_path_of_the_teachers_reaches_a_message(tmp_path):
+    path = submission(tmp_path, """
+        import os, sys
+
+        def reflect(d, n):
+            raise ValueError(" ".join([os.getcwd(), __file__, sys.executable, os.path.expanduser("~")]))
+    """)
+    with student.open_module(path) as impl:
+        with pytest.raises(student.CallFailed) as failure:
+            impl["reflect"]([0.0, 0.0, -1.0], [0.0, 0.0, 1.0])
+    message = failure.value.message
+    assert "/submission /submission/hostile.py" in message
+    assert str(tmp_path) not in message
+    home = os.path.expanduser("~")
+    assert len(home) <= 1 or home + "/" not in message

@@ -333,7 +333,7 @@ def _numpy_folders():
     return sorted(folders)
 
 
-def _mount_arguments(folder, exposed, home, tmp_mb):
+def _mount_arguments(folder, inside, exposed, home, tmp_mb):
     args = ["--ro-bind", "/usr", "/usr"]
     for top in ("bin", "sbin", "lib", "lib32", "lib64", "libx32"):
         path = "/" + top
@@ -362,9 +362,9 @@ def _mount_arguments(folder, exposed, home, tmp_mb):
     if tmp_mb:
         args += ["--size", str(tmp_mb << 20)]
     args += ["--tmpfs", "/tmp"]  # before the submission's folder, which may lie under /tmp
-    for inside, host in exposed.items():
-        args += ["--ro-bind", host, inside]
-    args += ["--ro-bind", folder, folder]
+    for seen, host in exposed.items():
+        args += ["--ro-bind", host, seen]
+    args += ["--ro-bind", folder, inside]
     return args
 
 
@@ -418,13 +418,14 @@ class Sandbox:
     """Where one submission's processes run. `popen(argv)` starts one; `kill(proc)` ends it and every
     process it made; `close()` removes what the sandbox made (its cgroups, its temporary folder).
 
-    folder: the submission's folder, visible read-only at its own path and the programs' working folder.
+    folder: the submission's folder, visible read-only and the programs' working folder; at `seen_at`
+    (e.g. /submission, so that no path of the teacher's shows) or, by default, at its own path.
     exposed: {path seen inside: host file} for the grader's own files the program needs (the worker).
     mode: "auto" (bubblewrap where it works, else unconfined), "bubblewrap" (SandboxError where it does
     not work) or "unconfined"; "auto" takes the environment variable GI_ORACLE_SANDBOX where it is set.
     """
 
-    def __init__(self, folder, limits=Limits(), *, exposed=None, mode="auto"):
+    def __init__(self, folder, limits=Limits(), *, exposed=None, mode="auto", seen_at=None):
         if mode == "auto":
             mode = os.environ.get("GI_ORACLE_SANDBOX", "").strip() or "auto"
         if mode not in ("auto", "bubblewrap", "unconfined"):
@@ -438,6 +439,7 @@ class Sandbox:
         if mode == "bubblewrap" and self.bwrap is None:
             raise SandboxError(f"GI_ORACLE_SANDBOX=bubblewrap, and no sandbox can be made here: {self.why}")
         self._exposed_hosts = dict(exposed or {})
+        self.inside = seen_at if seen_at and self.confined else self.folder  # where the program sees the folder
         self._home = tempfile.mkdtemp(prefix="gi-oracle-sandbox-")
         os.chmod(self._home, 0o755)
         _write(os.path.join(self._home, "passwd"), f"student:x:{SANDBOX_UID}:{SANDBOX_UID}::/tmp:/bin/sh\n")
@@ -499,8 +501,8 @@ class Sandbox:
                        "--hostname", "sandbox", "--clearenv"]
             for name, value in env.items():
                 command += ["--setenv", name, value]
-            command += _mount_arguments(self.folder, self._exposed_hosts, self._home, self.limits.tmp_mb)
-            command += ["--remount-ro", "/", "--chdir", self.folder, "--", *inner]
+            command += _mount_arguments(self.folder, self.inside, self._exposed_hosts, self._home, self.limits.tmp_mb)
+            command += ["--remount-ro", "/", "--chdir", self.inside, "--", *inner]
             full = [*launch, json.dumps(outside), *command]
             cwd = None
         else:

@@ -77,10 +77,21 @@ class StudentImportError(Exception):
     """The submission could not be started: the module does not import, or the worker died at once."""
 
 
+def _homes():
+    homes = {os.path.expanduser("~"), os.path.realpath(os.path.expanduser("~"))}
+    return sorted((h for h in homes if len(h) > 1), key=len, reverse=True)
+
+
+_HOMES = _homes()
+
+
 def printable(text, limit=MAX_TEXT):
     """The student's text made safe for a terminal and a report: control and format characters (escape
-    sequences, carriage returns, bidi overrides) shown as escapes, at most `limit` characters."""
+    sequences, carriage returns, bidi overrides) shown as escapes, the teacher's home folder as ~, at
+    most `limit` characters."""
     text = text if isinstance(text, str) else bytes(text).decode("utf-8", "replace")
+    for home in _HOMES:
+        text = text.replace(home + "/", "~/")
     out, length = [], 0
     for ch in text:
         if unicodedata.category(ch) in ("Cc", "Cf", "Cs", "Co", "Cn", "Zl", "Zp"):
@@ -411,9 +422,9 @@ class StudentImplementation(Mapping):
         self.close()
 
 
-def _sandbox(folder, memory_mb, sandbox, limits, exposed=None):
+def _sandbox(folder, memory_mb, sandbox, limits, exposed=None, seen_at=None):
     limits = limits or sandboxes.Limits(memory_mb=int(memory_mb or 0))
-    return sandboxes.Sandbox(folder, limits, exposed=exposed, mode=sandbox)
+    return sandboxes.Sandbox(folder, limits, exposed=exposed, mode=sandbox, seen_at=seen_at)
 
 
 def open_module(path, *, time_limit=DEFAULT_TIME_LIMIT_S, memory_mb=DEFAULT_MEMORY_MB,
@@ -422,12 +433,13 @@ def open_module(path, *, time_limit=DEFAULT_TIME_LIMIT_S, memory_mb=DEFAULT_MEMO
 
     The worker runs in a Sandbox (mode `sandbox`: "auto", "bubblewrap" or "unconfined"; `limits`, a
     sandbox.Limits, default: its defaults with `memory_mb`) that shows the module's own folder,
-    read-only, so that it may import its helpers.
+    read-only at /submission, so that it may import its helpers and learns no path of the teacher's.
     """
     path = os.path.abspath(path)  # not resolved: a module that links to a file outside its folder is not found
     worker = os.path.join(sandboxes.WORKER_FOLDER, "student_worker.py")
-    box = _sandbox(os.path.dirname(path), memory_mb, sandbox, limits, exposed={worker: WORKER})
-    argv = [sys.executable, "-I", "-B", box.path(worker), path]  # -B: no __pycache__ beside the student's file
+    box = _sandbox(os.path.dirname(path), memory_mb, sandbox, limits, exposed={worker: WORKER}, seen_at="/submission")
+    argv = [sys.executable, "-I", "-B", box.path(worker),  # -B: no __pycache__ beside the student's file
+            os.path.join(box.inside, os.path.basename(path))]
     label = printable(os.path.basename(path), 120)  # a student may name a file with escape codes
     process = StudentProcess(argv, label=label, sandbox=box, time_limit=time_limit, startup_s=startup_s,
                              handshake=True)
