@@ -52,7 +52,7 @@ from .intersection import closest_hit, occluded, surface_at
 from .film import RenderResult
 from .optics import normalize, reflect, refract
 from .path import MAX_BOUNCES, RR_MIN_BOUNCES, russian_roulette
-from .sampling import sample_phong_lobe, sample_triangle_light, uniform_2d
+from .sampling import sample_phong_lobe, sample_triangle_light
 from .whitted import Features
 
 
@@ -88,13 +88,11 @@ def begin(scene, o, d, time, params):
                      jnp.ones((n,), jnp.int32), jnp.ones((n,), bool))
 
 
-def area_light_sample(scene, key, level, p, time):
-    """One point y of an emitter triangle per lane, as a point light seen from p:
-    (position (N, 3), intensity (N, 3)) with I = Le·A·max(0, n_y·(−L))/pmf (zero without emitters)."""
+def area_light_sample(scene, u_pick, u_point, p, time):
+    """One point y of an emitter triangle per lane (the triangle by u_pick[:, 0], the point by u_point),
+    as a point light seen from p: (position (N, 3), intensity (N, 3)) with I = Le·A·max(0, n_y·(−L))/pmf
+    (zero without emitters)."""
     em = scene.emitters
-    dtype = p.dtype
-    u_pick = uniform_2d(estimator.vertex_key(key, level, 0), dtype)
-    u_point = uniform_2d(estimator.vertex_key(key, level, 1), dtype)
     e = jnp.clip(jnp.searchsorted(em.cdf, u_pick[:, 0], side="right"), 0, em.cdf.shape[0] - 1)
     tri = em.triangle[e]
     shift = scene.tri_velocity[tri] * time[:, None]
@@ -107,9 +105,9 @@ def area_light_sample(scene, key, level, p, time):
     return s.position, intensity
 
 
-def local_colour(options, scene, key, level, p, n, d, m, front, time):
-    """The local model at p (n facing the ray): emission, ambient, point lights and one area-light sample.
-    `time` None: nothing moves."""
+def local_colour(options, scene, u_light, p, n, d, m, front, time):
+    """The local model at p (n facing the ray): emission, ambient, point lights and one area-light
+    sample (drawn by u_light (N, 2, 2): triangle, point). `time` None: nothing moves."""
     mats, lights = scene.materials, scene.lights
     features, traits = options.features, options.traits
     eps = scene.epsilon
@@ -125,7 +123,8 @@ def local_colour(options, scene, key, level, p, n, d, m, front, time):
         intensity.append(jnp.broadcast_to(lights.intensity, (p.shape[0],) + lights.intensity.shape))
         inverse_square.append(lights.inverse_square)
     if traits.area_lights:
-        y, i_y = area_light_sample(scene, key, level, p, jnp.zeros(p.shape[:1], dtype) if time is None else time)
+        y, i_y = area_light_sample(scene, u_light[:, 0], u_light[:, 1], p,
+                                   jnp.zeros(p.shape[:1], dtype) if time is None else time)
         position.append(y[:, None, :])
         intensity.append(i_y[:, None, :])
         inverse_square.append(jnp.ones((1,), bool))
@@ -179,7 +178,9 @@ def advance(options: DistributionOptions, scene, st: TreeState, key, params: Dis
     d = st.direction
     level = st.level
 
-    local = local_colour(options, scene, key, level, p, n, d, m, front, time)
+    # this node's numbers: light triangle, light point, branch, lobe, roulette
+    u = estimator.vertex_samples(key, level, 5, dtype)
+    local = local_colour(options, scene, u[:, :2], p, n, d, m, front, time)
     local = jnp.where(found[:, None], local, scene.background)
     radiance = st.radiance + jnp.where(alive[:, None], st.weight * local, 0.0)
 
@@ -198,8 +199,7 @@ def advance(options: DistributionOptions, scene, st: TreeState, key, params: Dis
     s_r = jnp.where(spawn_r, jnp.sum(jnp.maximum(kr, 0.0), -1), 0.0)
     s_t = jnp.where(spawn_t, jnp.sum(jnp.maximum(kt, 0.0), -1), 0.0)
     s = s_r + s_t
-    u_branch = uniform_2d(estimator.vertex_key(key, level, 2), dtype)
-    u_lobe = uniform_2d(estimator.vertex_key(key, level, 3), dtype)
+    u_branch, u_lobe = u[:, 2], u[:, 3]
     reflected = spawn_r & ((u_branch[:, 0] * s < s_r) | ~spawn_t)
     axis = jnp.where(reflected[:, None], r_dir, t_dir)
     g = mats.glossiness[m]
@@ -212,7 +212,7 @@ def advance(options: DistributionOptions, scene, st: TreeState, key, params: Dis
     chosen = jnp.where(reflected, s_r, s_t)
     weight = st.weight * k * (s / jnp.where(chosen > 0, chosen, 1.0))[:, None]
     origin = jnp.where(reflected[:, None], p + eps * n, p - eps * n)
-    u_rr = uniform_2d(estimator.vertex_key(key, level, 4), dtype)[:, 0]
+    u_rr = u[:, 4, 0]
     weight, survive = russian_roulette(weight, jnp.ones_like(u_rr), level, u_rr,
                                        unlimited & (level >= RR_MIN_BOUNCES))
     alive_next = (spawn_r | spawn_t) & right_side & survive
@@ -226,7 +226,7 @@ def advance(options: DistributionOptions, scene, st: TreeState, key, params: Dis
 @functools.lru_cache(maxsize=None)
 def integrator(options: DistributionOptions = DistributionOptions()) -> estimator.Integrator:
     """Distribution ray tracing as a `estimator.Integrator` (one object per options: compiled once)."""
-    return estimator.Integrator(begin, functools.partial(advance, options))
+    return estimator.Integrator(begin, functools.partial(advance, options), options.traits)
 
 
 def render_distribution(loaded, scene, *, spp=None, seed=0, width=None, height=None, features=Features(),

@@ -2,9 +2,10 @@
 over the local devices.
 
 A pixel's estimate is the mean of its samples; sample s of pixel p draws every random number from
-`pixel_key(seed, p, s)` (reference.sampling), decision k of vertex v from
-fold_in(key, DIM_VERTEX + DIMS_PER_VERTEX·v + k). Nothing depends on which lane, tile or device
-traced it, so the image is the same, bit for bit, for every tiling and every number of devices.
+`pixel_key(seed, p, s)` (reference.sampling), decision k of vertex v as the k-th pair of the
+numbers drawn at once from fold_in(key, DIM_VERTEX + v) (`vertex_samples`). Nothing depends on
+which lane, tile or device traced it, so the image is the same, bit for bit, for every tiling and
+every number of devices.
 
 How a sample is traced is an `Integrator`: `begin(scene, o, d, time, params)` makes the state of a
 camera ray, `advance(scene, state, key, params)` takes it one vertex further (the state carries
@@ -73,26 +74,49 @@ ADAPTIVE_Z = 3.0  # ... and it must exceed the noise: |Δ| > 3 standard errors
 
 # random-number dimensions of one sample (sampling.dimension_key)
 DIM_PIXEL, DIM_LENS, DIM_TIME = 0, 1, 2
-DIM_VERTEX = 8  # decisions of vertex v start at DIM_VERTEX + DIMS_PER_VERTEX·v
-DIMS_PER_VERTEX = 8
+DIM_VERTEX = 8  # vertex v draws its numbers from dimension DIM_VERTEX + v
+DIMS_PER_VERTEX = 8  # decisions (pairs of numbers) a vertex may draw
 
 
 class SamplingError(ValueError):
     """Unusable sampling options (spp, sampler, seed)."""
 
 
+class SceneTraits(NamedTuple):
+    """What a scene has, read on the host, so that the compiled code leaves out what it lacks."""
+
+    motion: bool = True  # some primitive moves during an open shutter
+    point_lights: bool = True
+    area_lights: bool = True  # emitter triangles to sample
+    lens: bool = True  # a thin lens (aperture > 0): camera rays from points of the lens
+
+
+def scene_traits(scene) -> SceneTraits:
+    shutter = np.asarray(scene.camera.shutter)
+    moving = bool(np.any(np.asarray(scene.tri_velocity) != 0) or np.any(np.asarray(scene.sphere_velocity) != 0))
+    return SceneTraits(moving and bool(shutter[1] > shutter[0]), int(scene.lights.count) > 0,
+                       int(scene.emitters.count) > 0, bool(np.asarray(scene.camera.aperture_radius) > 0))
+
+
 class Integrator(NamedTuple):
     """How one sample is traced: begin(scene, o, d, time, params) -> state;
-    advance(scene, state, key, params) -> state. The state has `radiance` (N, 3) and `alive` (N,)."""
+    advance(scene, state, key, params) -> state. The state has `radiance` (N, 3) and `alive` (N,).
+    `traits`: what the camera must sample (a lens, a shutter time)."""
 
     begin: Callable
     advance: Callable
+    traits: SceneTraits = SceneTraits()
 
 
-def vertex_key(key, vertex, decision):
-    """The key of decision `decision` (< DIMS_PER_VERTEX) at vertex `vertex` (0: the camera ray's hit)."""
-    dim = DIM_VERTEX + DIMS_PER_VERTEX * jnp.asarray(vertex, jnp.uint32) + decision
-    return dimension_key(key, dim)
+def vertex_samples(key, vertex, decisions, dtype=jnp.float32):
+    """u ∈ [0,1)² for each of the first `decisions` (≤ DIMS_PER_VERTEX) decisions of vertex `vertex`
+    (0: the camera ray's hit), shape (N, decisions, 2): one key fold_in(key, DIM_VERTEX + vertex)
+    per vertex and one draw of all its numbers (threefry gives two 32-bit words per block)."""
+    if decisions > DIMS_PER_VERTEX:
+        raise ValueError(f"a vertex draws at most {DIMS_PER_VERTEX} decisions, not {decisions}")
+    vertex_key = dimension_key(key, DIM_VERTEX + jnp.asarray(vertex, jnp.uint32))
+    draw = jnp.vectorize(lambda k: jax.random.uniform(k, (decisions, 2), dtype), signature="()->(d,n)")
+    return draw(vertex_key)
 
 
 def check_sampler(sampler, spp):
@@ -109,7 +133,7 @@ def check_sampler(sampler, spp):
     return sampler
 
 
-def camera_sample(scene, key, pixels, stratum, n_strata, grid, width, height):
+def camera_sample(scene, key, pixels, stratum, n_strata, grid, width, height, traits=SceneTraits()):
     """The camera ray of one sample per lane: sub-pixel position, lens point, shutter time.
 
     `stratum` is the sample's index within its pass, `n_strata` the side of the pass's sub-grid,
@@ -123,11 +147,16 @@ def camera_sample(scene, key, pixels, stratum, n_strata, grid, width, height):
     j = (pixels // width).astype(dtype)
     jitter = jittered_offset(uniform_2d(dimension_key(key, DIM_PIXEL), dtype), stratum, n_strata)
     sub = jnp.where(grid, grid_offset(stratum, n_strata, dtype), jitter)
-    lens = square_to_concentric_disk(uniform_2d(dimension_key(key, DIM_LENS), dtype))
-    u_time = uniform_2d(dimension_key(key, DIM_TIME), dtype)[..., 0]
-    time = cam.shutter[0] + u_time * (cam.shutter[1] - cam.shutter[0])
     w, h = width.astype(dtype), height.astype(dtype)
+    if traits.motion:
+        u_time = uniform_2d(dimension_key(key, DIM_TIME), dtype)[..., 0]
+        time = cam.shutter[0] + u_time * (cam.shutter[1] - cam.shutter[0])
+    else:  # nothing moves: the time is never read
+        time = jnp.broadcast_to(cam.shutter[0], i.shape)
     o_pin, d_pin = primary_rays(cam, i, j, w, h, sub)
+    if not traits.lens:
+        return o_pin, d_pin, time
+    lens = square_to_concentric_disk(uniform_2d(dimension_key(key, DIM_LENS), dtype))
     o_lens, d_lens = primary_rays(cam, i, j, w, h, sub, lens)
     thin_lens = cam.aperture_radius > 0
     return jnp.where(thin_lens, o_lens, o_pin), jnp.where(thin_lens, d_lens, d_pin), time
@@ -160,7 +189,7 @@ def pixel_estimates(integrator: Integrator, scene, pixels, seed, first, count, s
         k = jnp.where(working, item // n, 0)
         pixel = pixels[slot]
         key = pixel_key(seed, pixel, first + k)
-        o, d, time = camera_sample(scene, key, pixel, stratum + k, n_strata, grid, width, height)
+        o, d, time = camera_sample(scene, key, pixel, stratum + k, n_strata, grid, width, height, integrator.traits)
         fresh = integrator.begin(scene, o, d, time, params)
         state = jax.tree_util.tree_map(
             lambda a, b: jnp.where(pending.reshape(pending.shape + (1,) * (a.ndim - 1)), a, b), fresh, state)
@@ -201,21 +230,6 @@ def device_estimator(integrator: Integrator):
 def replicate(tree, devices):
     """One copy of a pytree on each device (SingleDeviceSharding)."""
     return [jax.device_put(tree, SingleDeviceSharding(d)) for d in devices]
-
-
-class SceneTraits(NamedTuple):
-    """What a scene has, read on the host, so that the compiled code leaves out what it lacks."""
-
-    motion: bool = True  # some primitive moves during an open shutter
-    point_lights: bool = True
-    area_lights: bool = True  # emitter triangles to sample
-
-
-def scene_traits(scene) -> SceneTraits:
-    shutter = np.asarray(scene.camera.shutter)
-    moving = bool(np.any(np.asarray(scene.tri_velocity) != 0) or np.any(np.asarray(scene.sphere_velocity) != 0))
-    return SceneTraits(moving and bool(shutter[1] > shutter[0]), int(scene.lights.count) > 0,
-                       int(scene.emitters.count) > 0)
 
 
 def pad_scene(scene, *, triangles=None, spheres=None, lights=None, emitters=None, materials=None):

@@ -53,7 +53,7 @@ from . import estimator
 from .intersection import closest_hit, occluded, surface_at
 from .optics import fresnel_dielectric, normalize, reflect, refract
 from .film import RenderResult
-from .sampling import sample_cosine_hemisphere, sample_triangle, uniform_2d
+from .sampling import sample_cosine_hemisphere, sample_triangle
 
 RR_MIN_BOUNCES = 3
 RR_THRESHOLD = 0.05
@@ -112,11 +112,11 @@ def _moved_triangle(scene, k, time):
     return scene.tri_v0[k] + shift, scene.tri_v1[k] + shift, scene.tri_v2[k] + shift
 
 
-def direct_light(scene, key, bounce, x, n, f, p_diffuse, time, mis: bool, traits: estimator.SceneTraits):
+def direct_light(scene, u_pick, u_point, x, n, f, p_diffuse, time, mis: bool, traits: estimator.SceneTraits):
     """Next-event estimate of the light reflected by the Lambertian lobe f = albedo/π at x (n faces
-    the incoming ray): one emitter-triangle sample + every point light. Geometry (L, d, cos θ) is
-    measured from x; the shadow rays leave x + εN aimed at the light and stop ε short of it.
-    `time` None: nothing moves."""
+    the incoming ray): one emitter-triangle sample (the triangle by u_pick[:, 0], the point by
+    u_point, (N, 2) each) + every point light. Geometry (L, d, cos θ) is measured from x; the
+    shadow rays leave x + εN aimed at the light and stop ε short of it. `time` None: nothing moves."""
     em, lights = scene.emitters, scene.lights
     dtype = x.dtype
     eps = scene.epsilon
@@ -125,8 +125,6 @@ def direct_light(scene, key, bounce, x, n, f, p_diffuse, time, mis: bool, traits
         return jnp.zeros_like(x)
     if time is None:
         time = jnp.zeros(x.shape[:1], dtype)
-    u_pick = uniform_2d(estimator.vertex_key(key, bounce, 0), dtype)
-    u_point = uniform_2d(estimator.vertex_key(key, bounce, 1), dtype)
     # emitter triangle by its cdf, then a uniform point on it
     e = jnp.clip(jnp.searchsorted(em.cdf, u_pick[:, 0], side="right"), 0, em.cdf.shape[0] - 1)
     tri = em.triangle[e]
@@ -232,15 +230,15 @@ def advance(options: PathOptions, scene, st: PathState, key, params):
     above = p + eps * n
     below = p - eps * n
 
+    # this vertex's numbers: light triangle, light point, lobe, direction, roulette
+    u = estimator.vertex_samples(key, st.bounce, 5, dtype)
     if options.next_event:
-        direct = direct_light(scene, key, st.bounce, p, n, albedo / jnp.pi, p_d, time, mis=True,
+        direct = direct_light(scene, u[:, 0], u[:, 1], p, n, albedo / jnp.pi, p_d, time, mis=True,
                               traits=options.traits)
         radiance = radiance + jnp.where((found & (w_d > 0))[:, None], st.throughput * direct, 0.0)
 
     # next direction
-    u_lobe = uniform_2d(estimator.vertex_key(key, st.bounce, 2), dtype)
-    u_dir = uniform_2d(estimator.vertex_key(key, st.bounce, 3), dtype)
-    u_rr = uniform_2d(estimator.vertex_key(key, st.bounce, 4), dtype)[:, 0]
+    u_lobe, u_dir, u_rr = u[:, 2], u[:, 3], u[:, 4, 0]
     c = u_lobe[:, 0] * total
     # (rounding of u·total must never pick a lobe of zero weight)
     is_d = (c < w_d) | ((w_m == 0) & (w_t == 0))
@@ -285,7 +283,7 @@ def advance(options: PathOptions, scene, st: PathState, key, params):
 @functools.lru_cache(maxsize=None)
 def integrator(options: PathOptions = PathOptions()) -> estimator.Integrator:
     """The path tracer as a `estimator.Integrator` (one object per options, so it compiles once)."""
-    return estimator.Integrator(begin, functools.partial(advance, options))
+    return estimator.Integrator(begin, functools.partial(advance, options), options.traits)
 
 
 def render_path(loaded, scene, *, spp=None, seed=0, width=None, height=None, sampler=None, progress=True,
