@@ -5,7 +5,6 @@ capped for the sandbox as a whole."""
 
 import json
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -14,7 +13,7 @@ import time
 
 import pytest
 
-from gi_oracle.validators import check, sandbox, student
+from gi_oracle.validators import sandbox, student
 
 CORRECT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "students", "correct.py")
 confined = pytest.mark.skipif(sandbox.bubblewrap()[0] is None,
