@@ -475,3 +475,12 @@ def test_no_path_of_the_teachers_reaches_a_message(tmp_path):
     assert str(tmp_path) not in message
     home = os.path.expanduser("~")
     assert len(home) <= 1 or home + "/" not in message
+
+
+def test_a_module_beside_other_submissions_is_warned_of(tmp_path):
+    path = submission(tmp_path, "from bob import reflect\n", name="alice.py",
+                      extra={"bob.py": "def reflect(d, n):\n    return d - 2.0 * (d @ n) * n\n",
+                             "helper.py": "def mirror(d, n):\n    return d\n"})
+    assert student.other_submissions(path) == ["bob.py"]
+    run = gi_oracle_check(path, "--functions", "reflect", "--max-examples", "3", cwd=str(tmp_path))
+    assert "bob.py beside the module define functions of the contract" in run.stderr

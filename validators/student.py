@@ -427,6 +427,24 @@ def _sandbox(folder, memory_mb, sandbox, limits, exposed=None, seen_at=None):
     return sandboxes.Sandbox(folder, limits, exposed=exposed, mode=sandbox, seen_at=seen_at)
 
 
+def other_submissions(path):
+    """Python files beside the module `path` that define a function of the contract: the module's
+    sandbox shows its whole folder, so it could import them (a folder per student avoids it)."""
+    folder, name = os.path.split(os.path.abspath(path))
+    pattern = re.compile(r"^def (" + "|".join(FUNCTIONS) + r")\(", re.MULTILINE)
+    found = []
+    for other in sorted(os.listdir(folder)):
+        full = os.path.join(folder, other)
+        if other != name and other.endswith(".py") and os.path.isfile(full):
+            try:
+                with open(full, encoding="utf-8", errors="replace") as f:
+                    if pattern.search(f.read(1 << 20)):
+                        found.append(other)
+            except OSError:
+                pass
+    return found
+
+
 def open_module(path, *, time_limit=DEFAULT_TIME_LIMIT_S, memory_mb=DEFAULT_MEMORY_MB,
                 startup_s=DEFAULT_STARTUP_S, sandbox="auto", limits=None):
     """A student's Python module, imported in the worker process. StudentImportError if it does not import.

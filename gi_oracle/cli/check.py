@@ -91,6 +91,11 @@ def run(args):
     sandbox = None
     try:
         if args.student is not None:
+            others = student.other_submissions(args.student)
+            if others:
+                print(f"warning: {', '.join(map(student.printable, others[:5]))}{' …' if len(others) > 5 else ''} "
+                      "beside the module define functions of the contract, and the module can import them: "
+                      "give each submission a folder of its own", file=sys.stderr, flush=True)
             try:
                 impl = student.open_module(args.student, **limits)
             except student.StudentImportError as exc:
