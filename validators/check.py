@@ -257,8 +257,8 @@ def _settings(examples, phases):
 
 
 def failure_rate(prop, subject, examples, seed, seconds=RATE_SECONDS):
-    """(k, n): k of n examples of a fixed-seed batch violate `prop` (n < examples where the batch ran
-    out of time or the strategy has fewer distinct examples)."""
+    """(k, n): k of n examples of a fixed-seed batch of `examples` violate `prop` (n < examples where
+    the batch ran out of time or the strategy has fewer distinct examples)."""
     from hypothesis import Phase, find
     from hypothesis.errors import HypothesisException, NoSuchExample
 
@@ -272,7 +272,7 @@ def failure_rate(prop, subject, examples, seed, seconds=RATE_SECONDS):
         outcome, _ = _evaluate(prop, subject, example)
         seen[1] += 1
         seen[0] += outcome == "violated"
-        return False
+        return seen[1] >= examples and _stop()
 
     rng = random.Random(f"gi-oracle/rate/{seed}/{prop.function}/{prop.name}")
     try:
@@ -280,6 +280,10 @@ def failure_rate(prop, subject, examples, seed, seconds=RATE_SECONDS):
     except (NoSuchExample, _Stop, HypothesisException):
         pass
     return seen[0], seen[1]
+
+
+def _stop():
+    raise _Stop
 
 
 def run_property(prop, subject, *, max_examples=100, seed=0, max_process_failures=MAX_PROCESS_FAILURES,
@@ -292,7 +296,7 @@ def run_property(prop, subject, *, max_examples=100, seed=0, max_process_failure
 
     found = []
     count = 0
-    tally = {"exercised": 0, "undecidable": 0}
+    tally = {"exercised": 0, "undecidable": 0, "before": 0}
     shrink_until = [None]
 
     def violated(example):
@@ -309,6 +313,8 @@ def run_property(prop, subject, *, max_examples=100, seed=0, max_process_failure
                 elif outcome is UNDECIDABLE:
                     tally["undecidable"] += 1
             return False
+        if not found:
+            tally["before"] = count - 1  # examples drawn before the first violation: none violated
         found.append((example, failure))
         if shrink_until[0] is None:
             shrink_until[0] = time.monotonic() + shrink_seconds
@@ -346,8 +352,13 @@ def run_property(prop, subject, *, max_examples=100, seed=0, max_process_failure
     result.counterexample = {k: _json_value(v) for k, v in example.items() if k not in ("vertices", "faces")}
     result.example_text = format_example(example)
     result.calls = [_call_report(c) for c in calls]
-    if rate and not subject.process_failures:
-        result.violations, result.rate_examples = failure_rate(prop, subject, examples, seed)
+    # the rate over `examples` examples: those the search drew up to its first violation, then a
+    # fixed-seed batch for the rest
+    before = min(tally["before"], examples - 1)
+    result.violations, result.rate_examples = 1, before + 1
+    if rate and not subject.process_failures and before + 1 < examples:
+        k, n = failure_rate(prop, subject, examples - before - 1, seed)
+        result.violations, result.rate_examples = 1 + k, before + 1 + n
     return result
 
 

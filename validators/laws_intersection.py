@@ -229,8 +229,9 @@ def check_hit_point(hit, o, d, v0, v1, v2, case, tol=FLOAT64, what="intersect_tr
     height = float(np.dot(p - v0, normal))
     require(abs(height) <= margin, f"{what}: the hit P0 + t·O = {fmt(p)} is {fmt(height)} off the triangle's plane")
     q = (1 - u - v) * v0 + u * v1 + v * v2
-    swapped = S.norm(p - ((1 - u - v) * v0 + v * v1 + u * v2)) <= margin
-    require(S.norm(p - q) <= margin,
+    off = S.norm(p - q)
+    swapped = S.norm(p - ((1 - u - v) * v0 + v * v1 + u * v2)) <= margin < off / 10
+    require(off <= margin,
             f"{what}: the barycentrics give (1−u−v)·V0 + u·V1 + v·V2 = {fmt(q)}, but the hit P0 + t·O = {fmt(p)}"
             + (" (u and v are swapped: u weighs V1, v weighs V2)" if swapped else ""))
 

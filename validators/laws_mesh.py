@@ -74,7 +74,8 @@ def _check_closest(s, hit, mesh, o, decided, near):
                                     f"{fmt(tol)}): the closest hit is wanted")
     nearest = min([x for x, _ in decided + near], default=t)
     require(t >= nearest - tol, f"intersect_mesh returned t = {fmt(t)} (face {face}), nearer than any face the "
-                                f"ray crosses (the nearest at t = {fmt(nearest)})")
+                                f"ray crosses (the nearest at t = {fmt(nearest)}, Δ = {fmt(t - nearest)}, "
+                                f"tolerance {fmt(tol)})")
 
 
 @law("intersect_mesh", "no leaks through a closed mesh",
