@@ -484,3 +484,19 @@ def test_a_module_beside_other_submissions_is_warned_of(tmp_path):
     assert student.other_submissions(path) == ["bob.py"]
     run = gi_oracle_check(path, "--functions", "reflect", "--max-examples", "3", cwd=str(tmp_path))
     assert "bob.py beside the module define functions of the contract" in run.stderr
+
+
+@pytest.mark.skipif("--disable-userns" not in (sandbox.bubblewrap()[0] or ()),
+                    reason="this bubblewrap cannot forbid nested user namespaces")
+def test_no_user_namespace_of_its_own(tmp_path):
+    path = submission(tmp_path, """
+        import ctypes
+
+        def reflect(d, n):
+            libc = ctypes.CDLL(None, use_errno=True)
+            made = libc.unshare(0x10000000)  # CLONE_NEWUSER: a way to root inside, and to more of the kernel
+            return [float(made), float(ctypes.get_errno()), 0.0]
+    """)
+    with student.open_module(path) as impl:
+        made, errno, _ = impl["reflect"]([0.0, 0.0, -1.0], [0.0, 0.0, 1.0])
+    assert made == -1.0 and errno > 0
