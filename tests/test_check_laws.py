@@ -222,3 +222,18 @@ def test_reports_show_the_sandbox_and_escape_student_text():
     assert "\x1b" not in report and "\\x1b[2J" in report
     assert "\\u001b" not in grades and "\\\\x1b" in grades and "\\u001b" not in as_json
     assert max(len(line) for line in report.splitlines()) < 1500  # length-capped
+
+
+def test_a_float32_mesh_path_passes_in_float32():
+    module = load("mesh_correct.py")
+    module.EDGE_EPS = 1e-6  # float32's rounding needs a wider margin than float64's 1e-9
+
+    def intersect_mesh(o, d, vertices, faces):  # a float32 renderer's mesh path
+        return module.intersect_mesh(o.astype(np.float32), d.astype(np.float32), vertices.astype(np.float32), faces)
+
+    as32 = check.check_implementation({"intersect_mesh": intersect_mesh}, max_examples=60, seed=0,
+                                      precision="float32")
+    assert as32.passed, check.format_report(as32, only_failures=True)
+    as64 = check.check_implementation({"intersect_mesh": intersect_mesh}, max_examples=60, seed=0,
+                                      shrink_seconds=1.0)
+    assert not as64.passed
