@@ -24,7 +24,8 @@ The judgement, in the order a teacher would look:
    "equivalent spp", `validators.image_tests.noise_ratio`) must reach `min_spp`.
 
 Score: the checks carry 10 + 10 + 50 + 15 + 15 points (`POINTS`); a failed check earns partial
-points (the unbiased check 40 × the share of good blocks), a failed grade at most 95. Points mean
+points (the unbiased check 40 × the share of good blocks, counting only blocks whose standard
+error is at most twice their tolerance), a failed grade at most 95. Points mean
 work: an image with a non-finite pixel, or a blank one (nearly all one value, `blank_image`),
 earns 0 in every check; when the unbiased check fails, the no_systematic_defect and noise checks
 earn their points times the share of good blocks (a wrong picture has no noise to speak of).
@@ -237,7 +238,8 @@ def _bias_weight(x, ref, ref_c, bad, display):
 
 
 def _unbiased_check(x, ref_c, weight, display, bits, opts, size):
-    """(the check, the share of good blocks)."""
+    """(the check, the share of good blocks: when the check fails, those that pass with the noise
+    small enough to show a bias)."""
     h, w = size
     test, share, unbiased = _bias_test(x, ref_c, weight, display, bits, opts)
     if test is None:
@@ -248,6 +250,7 @@ def _unbiased_check(x, ref_c, weight, display, bits, opts, size):
                      f"The image matches the reference up to noise: {100 * share:.1f} % of its "
                      f"{test.block}×{test.block}-pixel blocks have a mean within {100 * opts.rel_tolerance:.0f} % "
                      f"of the reference's (t-test, α = {opts.alpha}, Šidák-corrected over the blocks)."), share
+    evidence = _evidence_share(test, x, ref_c, weight)
     worst = np.unravel_index(np.argmax(np.where(test.tested, test.t, -np.inf)), test.t.shape)
     by, bx, _ = worst
     rel = test.mean_error[worst] / max(abs(_block_mean(ref_c, test.block)[worst]), 1e-12)
@@ -256,7 +259,10 @@ def _unbiased_check(x, ref_c, weight, display, bits, opts, size):
              f"{bx * test.block}–{min(w, (bx + 1) * test.block) - 1}, rows {by * test.block}–"
              f"{min(h, (by + 1) * test.block) - 1}, {'RGB'[worst[2]]} channel: "
              f"{100 * rel:+.1f} % from the reference.")
-    return Check("unbiased", False, round(0.8 * POINTS["unbiased"] * share, 2), POINTS["unbiased"], words), share
+    if evidence < share:
+        words += (f" Partial points count the {100 * evidence:.1f} % of blocks whose noise is small enough "
+                  f"for their match to mean something.")
+    return Check("unbiased", False, round(0.8 * POINTS["unbiased"] * evidence, 2), POINTS["unbiased"], words), evidence
 
 
 def _defect_check(x, ref_c, variants, display, bits, opts, weight, unbiased):
@@ -395,6 +401,21 @@ def _bias_test(x, ref, weight, display, bits, opts):
     ok = test.block_passed.all(axis=-1)
     share = float(ok[tested].mean()) if tested.any() else 1.0
     return test, share, share >= opts.required_share
+
+
+def _evidence_share(test, x, ref, weight):
+    """The share of blocks that pass and could have failed: those whose standard error is at most
+    twice their tolerance. A block noisier than that (uniform random values: five times) passes the
+    t-test for want of power; it is no evidence that the picture is right, and earns nothing."""
+    block = test.block
+    w = np.ones(x.shape[:2] + (1,)) if weight is None else np.asarray(weight, np.float64)[..., None]
+    r = np.where(w > 0, x - ref, 0.0)
+    n = np.maximum(block_sums(np.broadcast_to(w, r.shape), block), 2)
+    mean = block_sums(r, block) / n
+    se = np.sqrt(np.maximum(block_sums(r * r, block) - n * mean ** 2, 0.0) / (n - 1) / n)
+    tested = test.tested.any(axis=-1)
+    good = (test.block_passed & (se <= 2.0 * test.tolerance)).all(axis=-1)
+    return float(good[tested].mean()) if tested.any() else 0.0
 
 
 def _block_mean(a, block):

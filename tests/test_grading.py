@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from builders import H, REF_SPP, W, mc, per_sample_variance, synthetic_image
-from gi_oracle.benchmarks.grading import GradeOptions, Reference, compare
+from gi_oracle.benchmarks.grading import POINTS, GradeOptions, Reference, compare
 from gi_oracle.images import Image, read_image, srgb_encode, write_image
 
 
@@ -238,3 +238,16 @@ def test_grade_refuses_a_file_of_another_size_before_decoding(tmp_path, truth, r
         grade(tmp_path / "small.pfm", reference=reference)
     write_image(tmp_path / "right.pfm", mc(truth, 16, seed=31))
     assert grade(tmp_path / "right.pfm", reference=reference, options=FAST).passed
+
+
+def test_noise_in_place_of_a_picture_earns_no_unbiased_points(truth, reference, variants):
+    """Uniform random values pass many blocks' t-tests for want of power (57 % here); such blocks are
+    no evidence, so the unbiased check's partial points and those scaled by it stay near 0."""
+    noise = np.random.default_rng(33).random(truth.shape).astype(np.float32)
+    result = grade_array(noise, reference, variants)
+    points = {c.name: c.score for c in result.checks}
+    assert not result.passed and points["unbiased"] < 0.1 * POINTS["unbiased"]
+    assert points["no_systematic_defect"] + points["noise"] < 3 and result.score < 30
+    flipped = grade_array(mc(truth, 16, seed=34)[:, ::-1], reference, variants)  # the work, mirrored
+    assert {c.name: c.score for c in flipped.checks}["unbiased"] > points["unbiased"]
+
