@@ -18,6 +18,14 @@ Formats:
   orientations of the resolution line, EXPOSURE applied.
 - Anything else Pillow can open (JPEG, BMP, TGA, TIFF...) is read as sRGB 8 bit.
 The format is found from the file's first bytes, so a misnamed file still reads.
+
+Files are untrusted (students hand them in): only a regular file is opened (a FIFO, a device, a
+folder is refused without blocking), its header is read and checked before any pixel is decoded
+(the size against `expected_size`, the scene's, and against MAX_PIXELS; the file's size against
+what an image of that size can need; an EXR's parts and channels against 32 bytes a pixel), zlib
+streams are inflated no further than the image needs, and pixels are decoded a block of rows at a
+time, so that reading any file costs at most a few float32 copies of the image it claims to be
+(1.2 GB for a 4096² EXR with variance, the worst case at the cap).
 """
 
 from __future__ import annotations
