@@ -240,3 +240,26 @@ def test_class_survives_submissions_that_crash_flood_or_hang(files, tmp_path, tr
     assert "worker died" in by["crash"]["error"] and "worker died" in by["exit"]["error"]
     assert "memory" in by["flood"]["error"]
     assert "longer than 4 s" in by["hang"]["error"] and "longer than 4 s" in by["stuck"]["error"]
+
+
+def test_cli_class_gives_hostile_files_a_row_each(files, tmp_path, truth):
+    """A FIFO, a link to /dev/zero and a PNG claiming 13000² in a class folder: each is its
+    student's failed row with the reason, and the others are graded."""
+    import os
+
+    from builders import png_claiming
+
+    folder = tmp_path / "class"
+    folder.mkdir()
+    write_image(folder / "alice.exr", mc(truth, 16, seed=7))
+    os.mkfifo(folder / "frank.png")
+    os.symlink("/dev/zero", folder / "gina.exr")
+    png_claiming(folder / "hank.png", 13000, 13000)
+    out = tmp_path / "grades"
+    assert grade_cli("--class", folder, "--reference", files / "ref.exr", "--out", out, "--jobs", 2,
+                     "--no-metrics") == 1
+    rows = {r["student"]: r for r in csv.DictReader(open(out / "summary.csv"))}
+    assert rows["alice"]["passed"] == "True"
+    assert "FIFO" in rows["frank"]["error"] and "device" in rows["gina"]["error"]
+    assert "13000×13000" in rows["hank"]["error"] and "the scene asks for 96×72" in rows["hank"]["error"]
+    assert all(float(rows[s]["score"]) == 0 for s in ("frank", "gina", "hank"))

@@ -139,7 +139,7 @@ def find_submissions(folder, exclude=()):
                 out.append((entry.name, images[0], ""))
             else:
                 out.append((entry.name, None, "no image file in the folder"))
-        elif entry.is_file() and entry.suffix.lower() in IMAGE_EXTENSIONS:
+        elif entry.suffix.lower() in IMAGE_EXTENSIONS:  # a FIFO or a device too: refused by name, unread
             out.append((entry.stem, entry, ""))
     if not out:
         raise UsageError(f"{folder}: no student sub-folders or image files")
