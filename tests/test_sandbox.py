@@ -500,3 +500,26 @@ def test_no_user_namespace_of_its_own(tmp_path):
     with student.open_module(path) as impl:
         made, errno, _ = impl["reflect"]([0.0, 0.0, -1.0], [0.0, 0.0, 1.0])
     assert made == -1.0 and errno > 0
+
+
+@pytest.mark.parametrize("where", ["handshake", "answer"])
+def test_an_answer_nested_a_hundred_thousand_deep_is_garbage_not_an_internal_error(tmp_path, where):
+    deep = "[" * 100000 + "]" * 100000
+    if where == "handshake":  # the module writes on the worker's protocol descriptor before it speaks
+        path = submission(tmp_path, f"""
+            import os
+            for fd in range(3, 10):
+                try:
+                    os.write(fd, b'{{"ready": {deep}}}\\n')
+                except OSError:
+                    pass
+        """)
+        with pytest.raises(student.StudentImportError, match="no handshake"):
+            student.open_module(path)
+        return
+    program = tmp_path / "submission" / "deep.py"
+    program.parent.mkdir()
+    program.write_text(f"import sys\nfor line in sys.stdin:\n    print('{{\"id\": 1, \"result\": {deep}}}', flush=True)\n")
+    with student.open_program(f"{sys.executable} deep.py", functions=["reflect"], cwd=str(program.parent)) as impl:
+        with pytest.raises(student.CallFailed, match="not a JSON answer"):
+            impl["reflect"]([0.0, 0.0, -1.0], [0.0, 0.0, 1.0])

@@ -175,13 +175,15 @@ class StudentProcess:
         except _EndOfOutput:
             _, why = self._death_message()
             raise StudentImportError(f"{self.label} could not be started: it {why}")
-        except ValueError:
+        except (ValueError, RecursionError, _Garbage):  # the module may write on the protocol's descriptor
             self.kill()
             raise StudentImportError(f"{self.label}: the worker wrote no handshake")
         if not message["ready"]:
             self.kill()
             raise StudentImportError(f"{self.label} could not be imported: {printable(str(message.get('error')))}")
-        self.functions = [f for f in message.get("functions", []) if f in SIGNATURES]
+        offered = message.get("functions")
+        offered = offered if isinstance(offered, list) else []
+        self.functions = [f for f in offered if isinstance(f, str) and f in SIGNATURES]
         self._fresh = False
 
     def alive(self):
@@ -313,7 +315,7 @@ class StudentProcess:
                                             f"{_shorten(exc.args[0])!r}") from None
             try:
                 message = json.loads(raw)
-            except ValueError:
+            except (ValueError, RecursionError):  # RecursionError: arrays nested a hundred thousand deep
                 self.kill()
                 raise CallFailed("garbage", f"wrote a line that is not a JSON answer: {_shorten(raw)!r}") from None
             if not isinstance(message, dict) or ("result" not in message and "error" not in message):
