@@ -523,3 +523,10 @@ def test_an_answer_nested_a_hundred_thousand_deep_is_garbage_not_an_internal_err
     with student.open_program(f"{sys.executable} deep.py", functions=["reflect"], cwd=str(program.parent)) as impl:
         with pytest.raises(student.CallFailed, match="not a JSON answer"):
             impl["reflect"]([0.0, 0.0, -1.0], [0.0, 0.0, 1.0])
+
+
+def test_a_fifo_as_the_module_is_refused_not_waited_on(tmp_path):
+    fifo = tmp_path / "alice.py"
+    os.mkfifo(fifo)
+    run = gi_oracle_check(str(fifo), cwd=str(tmp_path), timeout=60)
+    assert run.returncode == 2 and "is not a file" in run.stderr
