@@ -157,12 +157,26 @@ def csv_row(student, file, result: GradeResult | None, error=""):
 
 
 def write_csv(rows, path):
+    """The class summary; student-chosen text (folder and file names, messages that quote them)
+    is made safe for a terminal and a spreadsheet (`safe_cell`)."""
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     with open(path, "w", newline="", encoding="utf-8") as f:
         writer = csv.DictWriter(f, fieldnames=CSV_FIELDS, extrasaction="ignore")
         writer.writeheader()
         for row in rows:
-            writer.writerow(row)
+            writer.writerow({k: safe_cell(v) if isinstance(v, str) else v for k, v in row.items()})
+
+
+MAX_CELL = 500  # characters of one CSV cell
+
+
+def safe_cell(text, limit=MAX_CELL):
+    """Control characters as escapes (no terminal escape code survives), at most `limit`
+    characters, and a leading quote before =, +, -, @ (a spreadsheet would run the cell as a formula)."""
+    text = "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in text)
+    if len(text) > limit:
+        text = text[:limit - 1] + "…"
+    return "'" + text if text[:1] in ("=", "+", "-", "@") else text
 
 
 def _write_text(path, text):

@@ -263,3 +263,15 @@ def test_cli_class_gives_hostile_files_a_row_each(files, tmp_path, truth):
     assert "FIFO" in rows["frank"]["error"] and "device" in rows["gina"]["error"]
     assert "13000×13000" in rows["hank"]["error"] and "the scene asks for 96×72" in rows["hank"]["error"]
     assert all(float(rows[s]["score"]) == 0 for s in ("frank", "gina", "hank"))
+
+
+def test_csv_cells_cannot_carry_escape_codes_or_formulas(tmp_path):
+    rows = [reports.csv_row("=HYPERLINK(\"http://x\")", "\x1b[2J\x1b[32mPASS.png", None, "e" * 2000),
+            reports.csv_row("bob\rmallory", "bob.png", None, "@SUM(A1)")]
+    reports.write_csv(rows, tmp_path / "s.csv")
+    text = (tmp_path / "s.csv").read_text()
+    assert "\x1b" not in text and "\r" not in text.replace("\r\n", "")
+    cells = list(csv.DictReader(open(tmp_path / "s.csv")))
+    assert cells[0]["student"].startswith("'=") and cells[0]["file"].startswith("\\x1b[2J")
+    assert len(cells[0]["error"]) == reports.MAX_CELL and cells[1]["error"] == "'@SUM(A1)"
+    assert cells[1]["student"] == "bob\\rmallory"
