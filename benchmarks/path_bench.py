@@ -25,6 +25,7 @@ only comparable within one run.
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -132,6 +133,19 @@ def in_process(method, scene, size, spp):
 
 # --- whole processes --------------------------------------------------------------------------------
 
+def timed(command, **kwargs):
+    """(wall seconds, CPU seconds of the child, CompletedProcess)."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    done = subprocess.run(command, capture_output=True, text=True, **kwargs)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime), done
+
+
+CPU = {}  # command label → CPU seconds of its last run (a shared machine's wall times need them beside)
+
+
 def ours(scene, size, spp, out, cache, devices=None):
     """Wall time of `gi-oracle render SCENE --method path` in a process of its own."""
     env = {k: v for k, v in os.environ.items() if k not in ("JAX_COMPILATION_CACHE_DIR", "XLA_FLAGS")}
@@ -139,11 +153,10 @@ def ours(scene, size, spp, out, cache, devices=None):
     command = [sys.executable, "-m", "gi_oracle"] + (["--devices", str(devices)] if devices else []) + [
         "render", scene, "--method", "path", "--spp", str(spp), "--width", str(size), "--height", str(size),
         "--no-progress", "-o", str(out)]
-    t0 = time.perf_counter()
-    done = subprocess.run(command, env=env, capture_output=True, text=True)
-    wall = time.perf_counter() - t0
+    wall, cpu, done = timed(command, env=env)
     if done.returncode != 0:
         raise RuntimeError(f"{' '.join(command)}: {done.stderr.strip()[-500:]}")
+    CPU.setdefault(f"ours_{devices or 'all'}", []).append(round(cpu, 2))
     return wall
 
 
@@ -180,10 +193,8 @@ def mitsuba_description(scene, size, spp):
 def mitsuba(python, description, folder):
     """Wall time of Mitsuba 3 rendering the description in a process of its own, and its image."""
     (folder / "mitsuba.json").write_text(json.dumps(description))
-    t0 = time.perf_counter()
-    done = subprocess.run([python, "-c", MITSUBA, str(folder / "mitsuba.json"), str(folder / "mitsuba")],
-                          capture_output=True, text=True)
-    wall = time.perf_counter() - t0
+    wall, cpu, done = timed([python, "-c", MITSUBA, str(folder / "mitsuba.json"), str(folder / "mitsuba")])
+    CPU.setdefault("mitsuba", []).append(round(cpu, 2))
     if done.returncode != 0:
         raise RuntimeError(f"mitsuba: {done.stderr.strip()[-500:]}")
     return wall, np.load(folder / "mitsuba.npy").astype(np.float64)
@@ -229,6 +240,8 @@ def head_to_head(scene, size, spp, repeat, use_mitsuba):
             row["agreement"] = agreement(mine[..., :3], image)
         else:
             row["mitsuba_s"] = None
+    row["cpu_s"] = dict(CPU)  # ours_all: cold first, then warm; ours_1: one device; mitsuba
+    CPU.clear()
     row["load_after"] = round(load(), 2)
     return row
 
@@ -301,6 +314,7 @@ def main(argv=None):
                       f"mean ratio {h['agreement']['mean_ratio']}")
             else:
                 print("  Mitsuba 3: not installed (pip install mitsuba) or not applicable")
+            print(f"  CPU seconds: {h['cpu_s']}")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1))
     if args.plot:
