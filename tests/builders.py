@@ -243,8 +243,8 @@ def planted_grader(task):
         os.kill(os.getpid(), signal.SIGKILL)
     if student == "exit":
         os._exit(3)
-    if student == "flood":
-        np.ones(64 << 30, np.uint8)  # 64 GiB: refused under the worker's address-space limit
+    if student == "flood":  # 3 GiB: refused under a 2 GiB address-space limit; untouched, so harmless without
+        np.empty(3 << 30, np.uint8)
     if student == "hang":
         time.sleep(3600)
     if student == "stuck":
