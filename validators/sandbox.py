@@ -523,6 +523,16 @@ class Sandbox:
 
     def kill(self, proc):
         """Kill `proc` and every process it started, and wait until they are gone."""
+        if self.confined:  # the PID namespace's init first: bwrap reaps it (no zombie left to the system)
+            for init, _ in _children_of(proc.pid):
+                try:
+                    os.kill(init, signal.SIGKILL)
+                except OSError:
+                    pass
+            try:
+                proc.wait(timeout=2)
+            except subprocess.TimeoutExpired:
+                pass
         try:
             os.killpg(proc.pid, signal.SIGKILL)  # bwrap: its PID namespace dies with it (--die-with-parent)
         except (ProcessLookupError, PermissionError):
