@@ -11,10 +11,11 @@ before it is decoded (exit 2; in a class, that student's row says why). A class 
 sub-folder or one image file per student; the grades go to DIR (default FOLDER-grades next to
 FOLDER): summary.csv and STUDENT.json / STUDENT.html.
 
-A class is graded in worker processes, each under a memory limit (RLIMIT_AS) and each student
-under a time limit. A submission that crashes its worker, floods its memory or hangs costs that
-student their grade, never the run: when a worker dies, the students it was grading are retried
-alone in a fresh worker (so that the one at fault is known) and the rest go on in a fresh pool.
+A class is graded in spawned worker processes, each under a memory limit (RLIMIT_AS,
+--memory-limit) and each student under a time limit (--time-limit). A submission that crashes its
+worker, floods its memory or hangs costs that student their grade, never the run: when a worker
+dies, the students then in flight are retried one at a time in a fresh worker (so that the one at
+fault is known and failed with the reason) and the rest go on in a fresh pool.
 """
 
 import os
