@@ -530,3 +530,13 @@ def test_a_fifo_as_the_module_is_refused_not_waited_on(tmp_path):
     os.mkfifo(fifo)
     run = gi_oracle_check(str(fifo), cwd=str(tmp_path), timeout=60)
     assert run.returncode == 2 and "is not a file" in run.stderr
+
+
+def test_a_program_that_never_reads_costs_its_time_limits_and_no_more(tmp_path):
+    run = gi_oracle_check("--exec", f"{sys.executable} -c 'import time; time.sleep(3600)'", "--max-examples", "2",
+                          "--timeout", "0.3", "--startup-timeout", "0.3", "--json", str(tmp_path / "r.json"),
+                          cwd=str(tmp_path), timeout=120)
+    assert run.returncode == 1, run.stdout + run.stderr
+    functions = json.loads((tmp_path / "r.json").read_text())["functions"]
+    assert all(f["present"] and f["passed"] is False for f in functions.values())
+    assert all("did not answer within" in " ".join(f["messages"]) for f in functions.values())
