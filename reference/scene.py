@@ -103,14 +103,6 @@ class Scene(NamedTuple):
     epsilon: jax.Array  # () 1e-4 × diagonal of the scene's bounding box
 
 
-def num_triangles(scene: Scene) -> int:
-    return scene.tri_v0.shape[0]
-
-
-def num_spheres(scene: Scene) -> int:
-    return scene.sphere_center.shape[0]
-
-
 def astype(scene: Scene, dtype) -> Scene:
     """The same scene with every floating-point array cast to `dtype` (float32 or float64)."""
 

@@ -1,10 +1,13 @@
 """Whitted's recursive ray tree as explicit arrays (Whitted 1980; the lecture's ray tracing).
 
-The tree of one pixel is a complete binary heap of 2^max_depth − 1 nodes: node k (level
-⌊log2(k+1)⌋ + 1, the primary ray is node 0 at level 1) has its reflected child at 2k + 1 and its
-transmitted child at 2k + 2. A level is traced for all pixels of a tile at once; a node that was
-not spawned (zero weight, total internal reflection, a parent that missed, or level = max_depth)
-is inactive and contributes nothing. At each hit
+The trees of a tile's P pixels are traced level by level. The P primary rays are level 1; the rays
+a level spawns are the next level, stored as one dense block right after it, so that a node's
+slot grows with the rays that were actually spawned (a mirror chain of 40 levels is 40 nodes,
+never the 2^40 − 1 of a complete binary tree). Each node keeps the slots of its reflected and
+transmitted children (−1 where none was spawned: zero weight, total internal reflection, a parent
+that missed or hit an emitter, or level = max_depth), and the weight its parent applies to it. A
+level is shaded in chunks of CHUNK rays; the loop over levels ends when a level spawns nothing. At
+each hit
 
     local = ka·Ia + Σ_lights visible · I_l·(kd·max(0, N·L) + ks·max(0, N·H)^ns),
 
@@ -12,16 +15,24 @@ H = normalize(L − O), L and d measured from the hit point p, I_l/d² for inver
 facing the incoming ray; `visible` needs N·L > 0 and a shadow ray from p + εN, aimed at the light,
 that meets no surface closer than the light minus ε. A ray that hits an emitter's front takes its
 emission and spawns nothing (an emitter is seen, not shaded: contract §4); its back is shaded like
-any surface. The
-pixel is the post-order accumulation value(k) = local(k) + kr ⊙ value(2k+1) + kt ⊙ value(2k+2).
+any surface. The pixel is the post-order accumulation, run over the levels deepest first,
+
+    value(k) = local(k) + weight(r) ⊙ value(r) + weight(t) ⊙ value(t)
+
+for k's reflected child r and transmitted child t.
 """
 
-from typing import NamedTuple
-
+import contextlib
 import functools
+import math
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+from jax.sharding import SingleDeviceSharding
 
 from .camera import pixel_coordinates, primary_rays
 from .film import RenderResult, finite_image, run_tiles
@@ -29,6 +40,10 @@ from .illumination import light_term
 from .intersection import closest_hit, occluded, surface_at
 from .optics import dot, normalize, reflect, refract
 from .scene import Scene
+
+
+class DepthError(ValueError):
+    """Whitted's tree needs a finite max_depth (−1, no limit, is for path and distribution)."""
 
 
 class Features(NamedTuple):
@@ -40,33 +55,41 @@ class Features(NamedTuple):
 
 
 class RayTree(NamedTuple):
-    """A tile's ray trees: (P, K) arrays for P pixels and K = 2^max_depth − 1 nodes.
+    """The ray trees of P primary rays, node by node in the order they were spawned (capacity N).
 
-    shadow_* are (P, K, L) for the L point lights.
+    Slot p < P is pixel p's primary ray; level ℓ fills the slots level_start[ℓ−1] … level_start[ℓ]−1,
+    a node's children lie in the next level, reflected before transmitted, in the order of their
+    parents. Fields past `value` are kept only for `tree` (record="full"), None otherwise; shadow_*
+    are (N, L, …) for the L point lights.
     """
 
-    active: jax.Array
+    count: jax.Array  # () int32: slots in use
+    depth: jax.Array  # () int32: levels traced
+    overflow: jax.Array  # () bool: spawned rays were dropped for want of capacity (trace again)
+    needed: jax.Array  # () int32: a capacity that would have held the levels traced so far
+    level_start: jax.Array  # (D + 1,) int32
+    parent: jax.Array  # (N,) int32, −1 for a primary ray
+    child: jax.Array  # (N, 2) int32: slot of the reflected, the transmitted child; −1 for none
     origin: jax.Array
     direction: jax.Array
-    hit: jax.Array  # bool
-    point: jax.Array
-    normal: jax.Array  # facing the incoming ray
-    local: jax.Array
     weight: jax.Array  # the factor the parent applies to this node's value (1 for the primary)
-    value: jax.Array  # post-order accumulation; value[:, 0] is the pixel
-    shadow_origin: jax.Array
-    shadow_direction: jax.Array
-    shadow_distance: jax.Array  # to the light (minus nothing: the light's position)
-    shadow_blocked: jax.Array  # bool: blocked, or the light is behind the surface (N·L ≤ 0)
-    shadow_contribution: jax.Array  # what the light adds to the node's local colour
+    local: jax.Array
+    value: jax.Array  # post-order accumulation; value[p] is pixel p
+    hit: jax.Array | None = None  # bool
+    point: jax.Array | None = None
+    normal: jax.Array | None = None  # facing the incoming ray
+    shadow_origin: jax.Array | None = None
+    shadow_direction: jax.Array | None = None
+    shadow_distance: jax.Array | None = None  # to the light's position
+    shadow_blocked: jax.Array | None = None  # bool: blocked, or the light is behind the surface (N·L ≤ 0)
+    shadow_contribution: jax.Array | None = None  # what the light adds to the node's local colour
 
 
-def num_nodes(max_depth):
-    return 2 ** max_depth - 1
+FULL_FIELDS = RayTree._fields[RayTree._fields.index("hit"):]
 
 
 def _shade(scene: Scene, o, d, active, features: Features):
-    """Intersect one level's rays and compute local colour, spawn data and shadow rays."""
+    """Intersect one chunk of rays and compute local colour, spawn data and shadow rays."""
     mats = scene.materials
     eps = scene.epsilon
     hit = closest_hit(scene, o, d)
@@ -120,106 +143,209 @@ def _shade(scene: Scene, o, d, active, features: Features):
     spawn_r = shaded & jnp.any(kr > 0, axis=-1) & features.reflection
     spawn_t = shaded & jnp.any(kt > 0, axis=-1) & t_ok & features.refraction
     children = ((p + eps * n, r_dir, spawn_r, kr), (p - eps * n, t_dir, spawn_t, kt))
-    record = dict(hit=did_hit, point=p, normal=n, local=local, shadow_origin=s_origin,
+    record = dict(local=local, hit=did_hit, point=p, normal=n, shadow_origin=s_origin,
                   shadow_direction=s_dir, shadow_distance=s_dist,
                   shadow_blocked=~visible, shadow_contribution=term)
     return record, children
 
 
-SHADE_CHUNK = 4096  # rays shaded per step of a level: work follows the rays actually spawned
+CHUNK = 2048  # rays shaded per step of a level
+_INT_MAX = 2 ** 31 - 1
 
 
-def _shade_active(scene: Scene, o, d, active, features: Features):
-    """_shade over only the active rays of a level, in chunks of SHADE_CHUNK (o, d: (n, 3)).
+def _chunks(count, lanes):
+    return (count + lanes - 1) // lanes
 
-    A level of the heap holds P·2^(level−1) slots but usually few spawned rays; compacting them
-    keeps the cost proportional to the tree that exists, not to the complete binary tree.
+
+def trace_tree(scene: Scene, origin, direction, max_depth: int, features: Features = Features(),
+               capacity: int | None = None, record: str = "render") -> RayTree:
+    """The ray trees of P primary rays (origin, direction: (P, 3)) in `capacity` node slots.
+
+    record="render" keeps what the image needs, "full" everything `tree` lists. When the spawned
+    rays do not fit, the deepest ones are dropped and `overflow` is set: trace again with at
+    least `needed` slots (`render_whitted` does).
     """
-    n = o.shape[0]
-    chunk = min(SHADE_CHUNK, n)
-    order = jnp.nonzero(active, size=n, fill_value=0)[0]
-    count = jnp.sum(active)
-    probe_rec, probe_children = jax.eval_shape(
-        lambda a, b, c: _shade(scene, a, b, c, features), o[:chunk], d[:chunk], active[:chunk])
-    zeros = lambda s: jnp.zeros((n,) + s.shape[1:], s.dtype)
-    out = jax.tree_util.tree_map(zeros, (probe_rec, probe_children))
-
-    def body(c, out):
-        start = c * chunk
-        idx = jax.lax.dynamic_slice(order, (jnp.minimum(start, n - chunk),), (chunk,))
-        shift = start - jnp.minimum(start, n - chunk)  # the last chunk may overlap the previous one
-        lane = jnp.arange(chunk)
-        valid = (lane >= shift) & (lane + jnp.minimum(start, n - chunk) < count)
-        res = _shade(scene, o[idx], d[idx], valid, features)
-        target = jnp.where(valid, idx, n)  # out of bounds: dropped
-        return jax.tree_util.tree_map(lambda full, part: full.at[target].set(part, mode="drop"), out, res)
-
-    n_chunks = (count + chunk - 1) // chunk
-    rec, children = jax.lax.fori_loop(0, n_chunks, body, out)
-    # inactive slots: background is not added, nothing spawns
-    return rec, children
-
-
-def trace_tree(scene: Scene, origin, direction, max_depth: int, features: Features = Features()) -> RayTree:
-    """The full ray trees of P primary rays (origin, direction: (P, 3)), as (P, K) arrays."""
     P = origin.shape[0]
+    N = max(int(capacity or 4 * P), P)
+    depth_cap = min(int(max_depth), N)  # a level holds at least one ray
+    max_depth = jnp.int32(min(int(max_depth), _INT_MAX))
+    full = record == "full"
     dtype = origin.dtype
-    o = origin[:, None, :]
-    d = direction[:, None, :]
-    active = jnp.ones((P, 1), bool)
-    weight = jnp.ones((P, 1, 3), dtype)
-    levels = []
-    for level in range(1, max_depth + 1):
-        width = o.shape[1]
-        flat = lambda x: x.reshape((P * width,) + x.shape[2:])
-        rec, ch = _shade_active(scene, flat(o), flat(d), flat(active), features)
-        unflat = lambda x: x.reshape((P, width) + x.shape[1:])
-        record = jax.tree_util.tree_map(unflat, rec)
-        children = jax.tree_util.tree_map(unflat, ch)
-        levels.append(dict(record, active=active, origin=o, direction=d, weight=weight))
-        if level == max_depth:
-            break
-        (ro, rd, ra, rw), (to, td, ta, tw) = children
-        # interleave so that the children of node k land at 2k+1 (reflected) and 2k+2 (transmitted)
-        o = jnp.stack([ro, to], axis=2).reshape(P, -1, 3)
-        d = jnp.stack([rd, td], axis=2).reshape(P, -1, 3)
-        active = jnp.stack([ra, ta], axis=2).reshape(P, -1)
-        weight = jnp.stack([rw, tw], axis=2).reshape(P, -1, 3)
-    # post-order accumulation, deepest level first
-    levels[-1]["value"] = levels[-1]["local"]
-    for k in range(len(levels) - 2, -1, -1):
-        below = levels[k + 1]
-        child = below["value"].reshape(P, -1, 2, 3)
-        w = below["weight"].reshape(P, -1, 2, 3)
-        a = below["active"].reshape(P, -1, 2, 1)
-        levels[k]["value"] = levels[k]["local"] + jnp.sum(jnp.where(a, w * child, 0.0), axis=2)
-    return RayTree(**{k: jnp.concatenate([lv[k] for lv in levels], axis=1) for k in RayTree._fields})
+    lanes = min(CHUNK, N)
+
+    probe, _ = jax.eval_shape(lambda a, b, c: _shade(scene, a, b, c, features),
+                              origin[:1], direction[:1], jnp.ones(1, bool))
+    kept = ["local"] + (list(FULL_FIELDS) if full else [])
+    store = {k: jnp.zeros((N,) + probe[k].shape[1:], probe[k].dtype) for k in kept}
+    store["origin"] = jnp.zeros((N, 3), dtype).at[:P].set(origin)
+    store["direction"] = jnp.zeros((N, 3), dtype).at[:P].set(direction)
+    store["weight"] = jnp.zeros((N, 3), dtype).at[:P].set(1.0)
+    store["parent"] = jnp.full(N, -1, jnp.int32)
+    store["child"] = jnp.full((N, 2), -1, jnp.int32)
+    level_start = jnp.zeros(depth_cap + 1, jnp.int32).at[1].set(P)
+
+    def shade_level(level, start, end, store):
+        deeper = level < max_depth
+
+        def chunk(c, carry):
+            store, spawned = carry
+            base = start + c * lanes
+            idx = base + jnp.arange(lanes, dtype=jnp.int32)
+            valid = idx < end
+            at = jnp.where(valid, idx, N)  # out of bounds: dropped
+            src = jnp.minimum(idx, N - 1)
+            rec, ((ro, rd, ra, rw), (to, td, ta, tw)) = _shade(
+                scene, store["origin"][src], store["direction"][src], valid, features)
+            store = dict(store, **{k: store[k].at[at].set(rec[k], mode="drop") for k in kept})
+            # the children of this chunk, reflected before transmitted, packed after the level
+            flags = (jnp.stack([ra, ta], axis=1) & (valid & deeper)[:, None]).reshape(-1)
+            slot = end + spawned + jnp.cumsum(flags, dtype=jnp.int32) - 1
+            fits = flags & (slot < N)
+            to_slot = jnp.where(fits, slot, N)
+            pair = lambda a, b: jnp.stack([a, b], axis=1).reshape((2 * lanes,) + a.shape[1:])
+            store["origin"] = store["origin"].at[to_slot].set(pair(ro, to), mode="drop")
+            store["direction"] = store["direction"].at[to_slot].set(pair(rd, td), mode="drop")
+            store["weight"] = store["weight"].at[to_slot].set(pair(rw, tw), mode="drop")
+            store["parent"] = store["parent"].at[to_slot].set(jnp.repeat(idx, 2), mode="drop")
+            store["child"] = store["child"].at[at].set(jnp.where(fits, slot, -1).reshape(lanes, 2), mode="drop")
+            return store, spawned + jnp.sum(flags, dtype=jnp.int32)
+
+        return jax.lax.fori_loop(0, _chunks(end - start, lanes), chunk, (store, jnp.int32(0)))
+
+    def more(state):
+        level, start, end = state[:3]
+        return (level <= max_depth) & (end > start) & (level <= depth_cap)
+
+    def level_step(state):
+        level, start, end, store, level_start, needed = state
+        store, spawned = shade_level(level, start, end, store)
+        stored = jnp.minimum(spawned, N - end)
+        level_start = level_start.at[jnp.minimum(level + 1, depth_cap)].set(end + stored)
+        return level + 1, end, end + stored, store, level_start, jnp.maximum(needed, end + spawned)
+
+    level, _, count, store, level_start, needed = jax.lax.while_loop(
+        more, level_step, (jnp.int32(1), jnp.int32(0), jnp.int32(P), store, level_start, jnp.int32(P)))
+    depth = level - 1
+
+    # post-order accumulation, deepest level first: a level's children are all in the next level
+    def accumulate_level(i, value):
+        level = depth - 1 - i
+        start, end = level_start[level - 1], level_start[level]
+
+        def chunk(c, value):
+            idx = start + c * lanes + jnp.arange(lanes, dtype=jnp.int32)
+            valid = idx < end
+            src = jnp.minimum(idx, N - 1)
+            kids = store["child"][src]  # (lanes, 2)
+            has = kids >= 0
+            k = jnp.maximum(kids, 0)
+            below = jnp.where(has[..., None], store["weight"][k] * value[k], 0.0)
+            v = store["local"][src] + (below[:, 0] + below[:, 1])
+            return value.at[jnp.where(valid, idx, N)].set(v, mode="drop")
+
+        return jax.lax.fori_loop(0, _chunks(end - start, lanes), chunk, value)
+
+    value = jax.lax.fori_loop(0, jnp.maximum(depth - 1, 0), accumulate_level, store["local"])
+    extra = {k: store[k] for k in FULL_FIELDS} if full else {}
+    return RayTree(count=count, depth=depth, overflow=needed > N, needed=needed, level_start=level_start,
+                   parent=store["parent"], child=store["child"], origin=store["origin"],
+                   direction=store["direction"], weight=store["weight"], local=store["local"],
+                   value=value, **extra)
 
 
-def whitted_radiance(scene: Scene, origin, direction, max_depth: int, features: Features = Features()):
-    """Pixel values (P, 3) of P primary rays: the root of each ray tree."""
-    return trace_tree(scene, origin, direction, max_depth, features).value[:, 0]
+NODE_BUDGET = 1 << 25  # node slots traced at once in the whole process (~72 bytes each for an image)
 
 
-NODE_RAYS_PER_TILE = 1 << 19  # pixels per tile × tree nodes, bounds a tile's memory
-MAX_TILE_PIXELS = 1 << 14
+def grown_capacity(tree_needed, depth, max_depth, capacity, budget=NODE_BUDGET):
+    """The next capacity after an overflow: room for what was needed, extrapolated to max_depth
+    levels at the same rate, and at least twice the last (a power of two, so few sizes compile),
+    but no more than `budget` (a capacity above it means: trace fewer pixels at once)."""
+    per_level = tree_needed / max(int(depth), 1)
+    target = max(2 * capacity, int(tree_needed), int(per_level * min(int(max_depth), 1 << 20)))
+    target = min(target, 64 * max(int(tree_needed), capacity))
+    target = 1 << math.ceil(math.log2(target))
+    return target if target <= budget or capacity >= budget else budget
 
 
-@functools.partial(jax.jit, static_argnames=("width", "height", "max_depth", "features"))
-def _whitted_tile(scene, pixels, width, height, max_depth, features):
+def require_finite_depth(max_depth):
+    if int(max_depth) < 1:
+        raise DepthError(f"max_depth: {max_depth} (no limit) is for path and distribution; whitted traces "
+                         f"a finite tree: give max_depth ≥ 1")
+
+
+def too_deep(what, budget, max_depth):
+    return DepthError(f"max_depth: {max_depth}: {what} has more than {budget} rays (the node budget "
+                      f"of one trace); lower max_depth")
+
+
+TILE_PIXELS = 1 << 15  # pixels a device traces per call: fixed per scene shape, so any image size compiles once
+CAPACITY_PER_PIXEL = 16  # node slots per pixel a tile starts with (glass needs ~11), grown when a tile needs more
+MIN_CAPACITY = 1 << 13  # ... and at least this many: a small image's deep tree compiles once
+
+
+@functools.partial(jax.jit, static_argnames=("width", "height", "max_depth", "features", "capacity"))
+def _whitted_tile(scene, pixels, width, height, max_depth, features, capacity):
     i, j = pixel_coordinates(pixels, width)
     o, d = primary_rays(scene.camera, i, j, width, height)
-    return whitted_radiance(scene, o, d, max_depth, features)
+    tree = trace_tree(scene, o, d, max_depth, features, capacity)
+    return tree.value[: pixels.shape[0]], tree.overflow, tree.needed, tree.depth
 
 
-def tile_size(max_depth, n_pixels):
-    """Pixels per tile: fixed per scene shape, so an image of any size compiles once."""
-    return max(1, min(n_pixels, MAX_TILE_PIXELS, NODE_RAYS_PER_TILE // num_nodes(max_depth)))
+def tile_size(n_pixels, n_devices=1):
+    """Pixels per device and call."""
+    return max(1, min(-(-n_pixels // n_devices), TILE_PIXELS))
 
 
 def render_whitted(scene: Scene, *, width, height, max_depth, features: Features = Features(), progress=True):
-    """The Whitted image (one ray tree per pixel centre) as a RenderResult."""
+    """The Whitted image (one ray tree per pixel centre) as a RenderResult.
+
+    A tile of devices × tile_size pixels is split into one share per local device, each traced by
+    the same single-device program (dispatched from threads, so the devices work at once); a
+    pixel's value does not depend on the device or the tile that traced it. A share whose trees
+    overflow the node capacity is traced again with more (`grown_capacity`), and the larger
+    capacity is kept for the rest of the image; past the node budget, a share is traced in halves
+    (programs of another shape: the same values up to float rounding).
+    """
+    require_finite_depth(max_depth)
     n = width * height
-    fn = lambda px: _whitted_tile(scene, px, width, height, max_depth, features)
-    rgb = run_tiles(fn, n, tile_size(max_depth, n), progress, desc="whitted")
+    devices = jax.local_devices()
+    tile = tile_size(n, len(devices))
+    on_device = [jax.device_put(scene, SingleDeviceSharding(d)) for d in devices]
+    budget = max(NODE_BUDGET // len(devices), MIN_CAPACITY)
+    capacity = [min(1 << math.ceil(math.log2(max(CAPACITY_PER_PIXEL * tile, MIN_CAPACITY))), budget)]
+    lock = threading.Lock()
+    x64 = bool(jax.config.jax_enable_x64)  # precision is thread-local (film.precision_scope): carry it over
+
+    def share(k, px):
+        with jax.enable_x64(x64):
+            return _share(k, px)
+
+    def _share(k, px):
+        """Pixel values of the share px on device k: traced again with more capacity while the
+        trees overflow, in halves when a tile's trees need more than the node budget."""
+        on_k = jax.device_put(px, SingleDeviceSharding(devices[k]))
+        while True:
+            cap = capacity[0]
+            rgb, overflow, needed, depth = _whitted_tile(on_device[k], on_k, width, height, max_depth, features, cap)
+            if not bool(overflow):
+                return np.asarray(rgb)
+            grown = grown_capacity(int(needed), int(depth), max_depth, cap, budget)
+            if grown > budget:
+                if len(px) == 1:
+                    raise too_deep(f"the ray tree of pixel {int(px[0]) % width}, {int(px[0]) // width}", budget,
+                                   max_depth)
+                half = -(-len(px) // 2)
+                second = np.concatenate([px[half:], np.repeat(px[-1:], 2 * half - len(px))])
+                return np.concatenate([_share(k, px[:half]), _share(k, second)[: len(px) - half]])
+            with lock:
+                capacity[0] = max(capacity[0], grown)
+
+    with ThreadPoolExecutor(len(devices)) if len(devices) > 1 else contextlib.nullcontext() as pool:
+        def fn(px):
+            shares = np.asarray(px).reshape(len(devices), tile)
+            if pool is None:
+                return _share(0, shares[0])
+            return np.concatenate(list(pool.map(share, range(len(devices)), shares)))
+
+        rgb = run_tiles(fn, n, tile * len(devices), progress, desc="whitted")
     return RenderResult(finite_image(rgb, height, width), None, "whitted", 1)

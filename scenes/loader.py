@@ -4,7 +4,9 @@
 Schema and against what a schema cannot say (materials that exist, meshes inside the scene's
 folder, a film that has a size), and builds a `reference.scene.Scene` pytree of NumPy arrays.
 Every problem is a `SceneError` naming the file and the field, e.g.
-``cornell.json: shapes[3].material: no material named 'gren'``.
+``cornell.json: shapes[3].material: no material named 'gren'``. What Python's JSON reader lets
+through and JSON does not mean is refused too: NaN and ±Infinity (and numbers beyond float32's
+range), a key given twice in one object, nesting deeper than MAX_NESTING, text that is not UTF-8.
 """
 
 import functools
@@ -27,6 +29,10 @@ FORMAT = "gi-oracle-scene"
 VERSION = 1
 QUAD_PLANARITY_TOLERANCE = 0.01  # distance of the 4th vertex from the plane, relative to the quad's size
 EPSILON_SCALE = 1e-4  # ε = 1e-4 × the diagonal of the scene's bounding box (contract §4)
+MAX_NESTING = 64  # arrays and objects inside each other; a scene needs about 5
+MAX_NUMBER = float(np.finfo(np.float32).max)  # the oracle renders in float32: a larger number is no number to it
+MAX_DEPTH_LIMIT = 2 ** 31 - 1  # a max_depth above this is no limit in practice: no tree that deep fits in memory
+MAX_INTEGER_DIGITS = 300
 
 
 class SceneError(ValueError):
@@ -45,7 +51,7 @@ class LoadedScene(NamedTuple):
     scene: Scene  # NumPy arrays (float64); `reference.scene.astype` makes JAX arrays
     width: int
     height: int
-    max_depth: int
+    max_depth: int  # ≥ 1, or −1 for no limit (contract §2)
     polygons: list
     spheres: list  # (center (3,), radius, material)
     material_names: list
@@ -90,15 +96,100 @@ def resolve_scene_path(scene) -> Path:
 def load_scene(scene, width=None, height=None) -> LoadedScene:
     """Read, validate and convert a scene file; `width`/`height` override the camera's."""
     path = resolve_scene_path(scene)
+    return scene_from_dict(parse_json(path), path, width=width, height=height)
+
+
+class _NotANumber(str):
+    """A JSON literal Python reads as a number but JSON does not: NaN, Infinity, 1e999."""
+
+
+class _Duplicates(dict):
+    """A JSON object in which a key appears twice (named after parsing, when its field is known)."""
+
+    duplicate = None
+
+
+def _object(pairs):
+    obj = dict(pairs)
+    if len(obj) == len(pairs):
+        return obj
+    seen = set()
+    dup = _Duplicates(obj)
+    dup.duplicate = next(k for k, _ in pairs if k in seen or seen.add(k))
+    return dup
+
+
+def _float(text):
+    value = float(text)
+    return value if math.isfinite(value) else _NotANumber(text)
+
+
+def _int(text):
+    return int(text) if len(text.lstrip("-")) <= MAX_INTEGER_DIGITS else _NotANumber(text)
+
+
+def parse_json(path: Path):
+    """The JSON value of a file, read strictly: UTF-8, no NaN/Infinity, no key twice (SceneError)."""
     try:
-        text = path.read_text(encoding="utf-8")
+        raw = path.read_bytes()
     except OSError as e:
         raise SceneError(f"{path}: cannot read ({e.strerror})") from None
     try:
-        data = json.loads(text)
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        raise SceneError(f"{path}: not UTF-8 text (byte 0x{raw[e.start]:02x} at offset {e.start}); "
+                         f"save the scene file as UTF-8") from None
+    try:
+        data = json.loads(text, parse_constant=_NotANumber, parse_float=_float, parse_int=_int,
+                          object_pairs_hook=_object)
     except json.JSONDecodeError as e:
         raise SceneError(f"{path}: not valid JSON: {e.msg} at line {e.lineno}, column {e.colno}") from None
-    return scene_from_dict(data, path, width=width, height=height)
+    except RecursionError:
+        raise SceneError(f"{path}: (top level): nested too deeply (a scene needs about 5 levels of "
+                         f"arrays and objects; at most {MAX_NESTING})") from None
+    check_json_values(data, str(path))
+    return data
+
+
+def check_json_values(data, where="scene"):
+    """SceneError for what a JSON Schema cannot see: a non-finite number (NaN, ±Infinity, or
+    beyond float32's range), a key given twice in one object, nesting deeper than MAX_NESTING."""
+    stack = [(data, (), 0)]
+    while stack:
+        value, field, depth = stack.pop()
+        if depth > MAX_NESTING:
+            raise SceneError(f"{where}: {_field(field[:4])}…: nested more than {MAX_NESTING} deep")
+        if isinstance(value, _NotANumber):
+            shown = value if len(value) <= 24 else f"{value[:12]}… (a number of {len(value)} digits)"
+            raise SceneError(f"{where}: {_field(field)}: {shown} is not a finite number (JSON has no NaN or Infinity)")
+        if isinstance(value, float) and not (math.isfinite(value) and abs(value) <= MAX_NUMBER):
+            raise SceneError(f"{where}: {_field(field)}: {value!r} is not a finite number the oracle can "
+                             f"hold (|x| ≤ {MAX_NUMBER:.4g})")
+        if isinstance(value, int) and not isinstance(value, bool) and abs(value) > MAX_NUMBER:
+            if field != ("max_depth",):
+                raise SceneError(f"{where}: {_field(field)}: {value:.4g} is beyond float32's range (|x| ≤ {MAX_NUMBER:.4g})")
+        if isinstance(value, dict):
+            if isinstance(value, _Duplicates):
+                raise SceneError(f"{where}: {_field(field + (value.duplicate,))}: the key {value.duplicate!r} "
+                                 f"is given twice (JSON readers disagree on which one counts)")
+            stack.extend((v, field + (k,), depth + 1) for k, v in value.items())
+        elif isinstance(value, list):
+            stack.extend((v, field + (k,), depth + 1) for k, v in enumerate(value))
+
+
+def image_size_bounds():
+    """(least, greatest) width and height a camera may have, as the schema says."""
+    props = schema()["$defs"]["camera"]["properties"]
+    return props["width"]["minimum"], props["width"]["maximum"]
+
+
+def finite_max_depth(loaded, method="whitted") -> int:
+    """The scene's max_depth for a method that traces a finite tree; −1 (no limit) is a SceneError."""
+    if loaded.max_depth < 1:
+        where = str(loaded.path) if loaded.path else "scene"
+        raise SceneError(f"{where}: max_depth: −1 (no limit) is for path and distribution, which end paths by "
+                         f"Russian roulette; {method} needs a finite depth: give max_depth ≥ 1")
+    return loaded.max_depth
 
 
 def _field(path_parts):
@@ -118,8 +209,14 @@ def validate(data, where="scene"):
         raise SceneError(f"{where}: format: expected {FORMAT!r}, found {data.get('format')!r}")
     if data.get("version") != VERSION:
         raise SceneError(f"{where}: version: this gi-oracle reads version {VERSION}, found {data.get('version')!r}")
+    check_json_values(data, where)
     validator = jsonschema.Draft202012Validator(schema())
-    error = jsonschema.exceptions.best_match(validator.iter_errors(data))
+    try:
+        error = jsonschema.exceptions.best_match(validator.iter_errors(data))
+    except RecursionError:
+        raise SceneError(f"{where}: (top level): nested too deeply") from None
+    if error is not None and list(error.absolute_path) == ["max_depth"]:
+        raise SceneError(f"{where}: max_depth: must be an integer ≥ 1, or −1 for no limit, not {data['max_depth']!r}")
     if error is not None:
         raise SceneError(f"{where}: {_field(error.absolute_path)}: {error.message}")
 
@@ -224,6 +321,10 @@ def scene_from_dict(data, path=None, width=None, height=None) -> LoadedScene:
     b = _Builder(data, path)
     validate(data, b.where)
     cam = data["camera"]
+    least, greatest = image_size_bounds()
+    for name, value in (("width", width), ("height", height)):
+        if value is not None and not least <= value <= greatest:
+            b.fail(f"camera.{name}", f"the {name} asked for, {value}, must be between {least} and {greatest}")
     width = int(width or cam["width"])
     height = int(height or cam["height"])
     names, materials = _materials(b, data["materials"])
@@ -346,7 +447,9 @@ def _assemble(b, data, path, width, height, names, materials, tris, tri_mat, tri
     polys = [Polygon(v, m, s) for v, m, s in polygons]
     sph = [(s[0], s[1], s[2]) for s in spheres]
     name = data.get("name") or (path.stem if path else "scene")
-    return LoadedScene(scene, width, height, int(data.get("max_depth", 5)), polys, sph, names,
+    max_depth = int(data.get("max_depth", 5))
+    max_depth = -1 if max_depth == -1 else min(max_depth, MAX_DEPTH_LIMIT)
+    return LoadedScene(scene, width, height, max_depth, polys, sph, names,
                        name, data.get("description", ""), path, data)
 
 

@@ -1,4 +1,9 @@
-"""OBJ and PLY triangle meshes (host-side NumPy). Polygons are fan-triangulated."""
+"""OBJ and PLY triangle meshes (host-side NumPy). Polygons are fan-triangulated.
+
+A broken file is a MeshError, never a crash or a huge allocation: a PLY header's counts are
+checked against the file's size before anything is read, and a face's list count against what
+is left of the file.
+"""
 
 import struct
 from pathlib import Path
@@ -7,7 +12,7 @@ import numpy as np
 
 
 class MeshError(ValueError):
-    pass
+    """A mesh file that cannot be used (the loader adds the scene file and the field)."""
 
 
 def load_mesh(path: Path):
@@ -26,23 +31,33 @@ def _fan(polygon):
 
 def _load_obj(path):
     vertices, faces = [], []
-    with open(path, encoding="utf-8", errors="replace") as f:
+    try:
+        f = open(path, encoding="utf-8", errors="replace")
+    except OSError as e:
+        raise MeshError(f"cannot read ({e.strerror})") from None
+    with f:
         for lineno, line in enumerate(f, 1):
             parts = line.split()
             if not parts or parts[0].startswith("#"):
                 continue
             try:
                 if parts[0] == "v":
+                    if len(parts) < 4:
+                        raise MeshError(f"line {lineno}: a vertex needs x, y and z: {line.strip()!r}")
                     vertices.append([float(x) for x in parts[1:4]])
                 elif parts[0] == "f":
                     idx = []
                     for token in parts[1:]:
                         k = int(token.split("/")[0])
+                        if abs(k) > 2 ** 31:
+                            raise MeshError(f"line {lineno}: vertex index {k} is out of range")
                         idx.append(k - 1 if k > 0 else len(vertices) + k)
                     if len(idx) < 3:
                         raise MeshError(f"line {lineno}: a face needs 3 vertices")
                     faces.extend(_fan(idx))
             except (ValueError, IndexError) as e:
+                if isinstance(e, MeshError):
+                    raise
                 raise MeshError(f"line {lineno}: cannot read {line.strip()!r} ({e})") from None
     return _checked(np.asarray(vertices, np.float64).reshape(-1, 3), np.asarray(faces, np.int64).reshape(-1, 3))
 
@@ -52,59 +67,122 @@ _PLY_TYPES = {
     "ushort": "H", "uint16": "H", "int": "i", "int32": "i", "uint": "I", "uint32": "I",
     "float": "f", "float32": "f", "double": "d", "float64": "d",
 }
+MAX_POLYGON = 1 << 16  # vertices of one face: a PLY list count above this is a broken file
 
 
-def _load_ply(path):
-    data = path.read_bytes()
+def _ply_type(name):
+    if name not in _PLY_TYPES:
+        raise MeshError(f"unknown PLY property type {name!r} (known: {', '.join(_PLY_TYPES)})")
+    return _PLY_TYPES[name]
+
+
+def _ply_header(data):
+    """(format, [(element, count, [property, ...])], body) of a PLY file, its counts checked
+    against the file's size before anything is allocated."""
     end = data.find(b"end_header")
     if not data.startswith(b"ply") or end < 0:
         raise MeshError("not a PLY file (no 'ply' magic or no end_header)")
     header = data[:end].decode("ascii", errors="replace").splitlines()
-    body = data[data.index(b"\n", end) + 1:]
+    newline = data.find(b"\n", end)
+    body = data[newline + 1:] if newline >= 0 else b""
     fmt, elements = None, []
-    for line in header:
+    for lineno, line in enumerate(header, 1):
         p = line.split()
         if not p:
             continue
         if p[0] == "format":
-            fmt = p[1]
+            fmt = p[1] if len(p) > 1 else None
         elif p[0] == "element":
+            if len(p) < 3 or not p[2].isdigit():
+                raise MeshError(f"header line {lineno}: {line.strip()!r}: an element needs a name and a count")
             elements.append((p[1], int(p[2]), []))
         elif p[0] == "property" and elements:
+            if len(p) < 3 or (p[1] == "list" and len(p) < 5):
+                raise MeshError(f"header line {lineno}: {line.strip()!r}: a property needs a type and a name")
+            for t in (p[2:4] if p[1] == "list" else p[1:2]):
+                _ply_type(t)
             elements[-1][2].append(p[1:])
     if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
         raise MeshError(f"unsupported PLY format {fmt!r}")
+    for name, count, props in elements:
+        if name == "vertex":
+            missing = [a for a in "xyz" if a not in [q[-1] for q in props]]
+            if missing:
+                raise MeshError(f"element vertex has no property {', '.join(map(repr, missing))}")
+    # the least each element can occupy: binary, the bytes of its scalars and list counts; ASCII,
+    # one character and a separator per value
+    least = 0
+    for name, count, props in elements:
+        if fmt == "ascii":
+            per_row = 2 * len(props)
+        else:
+            per_row = sum(struct.calcsize(_ply_type(q[1] if q[0] == "list" else q[0])) for q in props)
+        least += count * per_row
+    if least > len(body) + 1:
+        claims = ", ".join(f"{count} {name}" for name, count, _ in elements)
+        raise MeshError(f"the header claims {claims}, more than the file's {len(body)} bytes of data can hold")
+    return fmt, elements, body
+
+
+def _load_ply(path):
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise MeshError(f"cannot read ({e.strerror})") from None
+    fmt, elements, body = _ply_header(data)
     vertices, faces = [], []
-    if fmt == "ascii":
-        tokens = body.decode("ascii", errors="replace").split()
-        pos = 0
-        for name, count, props in elements:
-            for _ in range(count):
-                row = {}
-                for prop in props:
-                    if prop[0] == "list":
-                        n = int(float(tokens[pos])); pos += 1
-                        row[prop[-1]] = [int(float(t)) for t in tokens[pos:pos + n]]; pos += n
-                    else:
-                        row[prop[-1]] = float(tokens[pos]); pos += 1
-                _ply_row(name, row, vertices, faces)
-    else:
-        order = "<" if fmt == "binary_little_endian" else ">"
-        pos = 0
-        for name, count, props in elements:
-            for _ in range(count):
-                row = {}
-                for prop in props:
-                    if prop[0] == "list":
-                        cnt_fmt, item_fmt = _PLY_TYPES[prop[1]], _PLY_TYPES[prop[2]]
-                        (n,) = struct.unpack_from(order + cnt_fmt, body, pos); pos += struct.calcsize(cnt_fmt)
-                        row[prop[-1]] = list(struct.unpack_from(order + item_fmt * n, body, pos))
-                        pos += struct.calcsize(item_fmt) * n
-                    else:
-                        f = _PLY_TYPES[prop[0]]
-                        (row[prop[-1]],) = struct.unpack_from(order + f, body, pos); pos += struct.calcsize(f)
-                _ply_row(name, row, vertices, faces)
+    try:
+        if fmt == "ascii":
+            _ply_ascii(body, elements, vertices, faces)
+        else:
+            _ply_binary(body, elements, "<" if fmt == "binary_little_endian" else ">", vertices, faces)
+    except (IndexError, struct.error):
+        raise MeshError("the data ends before the elements the header declares") from None
+    except ValueError as e:
+        if isinstance(e, MeshError):
+            raise
+        raise MeshError(f"cannot read a value ({e})") from None
     return _checked(np.asarray(vertices, np.float64).reshape(-1, 3), np.asarray(faces, np.int64).reshape(-1, 3))
+
+
+def _list_count(n, room):
+    if not 0 <= n <= min(MAX_POLYGON, room):
+        raise MeshError(f"a list count of {n}: more than the {max(room, 0)} values left in the file "
+                        f"(and at most {MAX_POLYGON} per face)")
+    return n
+
+
+def _ply_ascii(body, elements, vertices, faces):
+    tokens = body.decode("ascii", errors="replace").split()
+    pos = 0
+    for name, count, props in elements:
+        for _ in range(count):
+            row = {}
+            for prop in props:
+                if prop[0] == "list":
+                    n = _list_count(int(float(tokens[pos])), len(tokens) - pos - 1); pos += 1
+                    row[prop[-1]] = [int(float(t)) for t in tokens[pos:pos + n]]; pos += n
+                else:
+                    row[prop[-1]] = float(tokens[pos]); pos += 1
+            _ply_row(name, row, vertices, faces)
+
+
+def _ply_binary(body, elements, order, vertices, faces):
+    pos = 0
+    for name, count, props in elements:
+        for _ in range(count):
+            row = {}
+            for prop in props:
+                if prop[0] == "list":
+                    cnt_fmt, item_fmt = _PLY_TYPES[prop[1]], _PLY_TYPES[prop[2]]
+                    (n,) = struct.unpack_from(order + cnt_fmt, body, pos); pos += struct.calcsize(cnt_fmt)
+                    n = _list_count(int(n), (len(body) - pos) // struct.calcsize(item_fmt))
+                    row[prop[-1]] = list(struct.unpack_from(f"{order}{n}{item_fmt}", body, pos))
+                    pos += struct.calcsize(item_fmt) * n
+                else:
+                    f = _PLY_TYPES[prop[0]]
+                    (row[prop[-1]],) = struct.unpack_from(order + f, body, pos); pos += struct.calcsize(f)
+            _ply_row(name, row, vertices, faces)
 
 
 def _ply_row(name, row, vertices, faces):

@@ -169,3 +169,97 @@ def test_cli_lists_the_bundled_scenes():
     assert r.returncode == 0
     names = [line.split()[0] for line in r.stdout.splitlines()]
     assert names == sorted(bundled_scenes())
+
+
+# -- what Python's JSON reader lets through: each is exit 2, naming the file and the field -------
+
+def cli_main(argv, capsys):
+    """`gi-oracle ARGV` in this process: (exit code, the one line of stderr)."""
+    from gi_oracle.cli import main
+
+    code = main(argv)
+    err = capsys.readouterr().err.strip()
+    assert "Traceback" not in err and len(err.splitlines()) == 1, err
+    return code, err
+
+
+def _ply(vertex_props="xyz", vertices=3, faces=1, body="0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n", count="uchar"):
+    props = "".join(f"property float {a}\n" for a in vertex_props)
+    return (f"ply\nformat ascii 1.0\nelement vertex {vertices}\n{props}element face {faces}\n"
+            f"property list {count} int vertex_indices\nend_header\n{body}")
+
+
+BAD_FILES = {
+    # name: (scene text or bytes, {mesh file: content}, what the message must hold)
+    "nan_fov": (json.dumps(minimal()).replace('"fov_y_deg": 40', '"fov_y_deg": NaN'), {}, "camera.fov_y_deg: NaN"),
+    "infinite_position": (json.dumps(minimal()).replace('"position": [0, 0, -5]', '"position": [0, Infinity, -5]'),
+                          {}, "camera.position[1]: Infinity"),
+    "minus_infinite_intensity": (json.dumps(minimal()).replace('"intensity": [1, 1, 1]', '"intensity": [1, 1, -Infinity]'),
+                                 {}, "lights[0].intensity[2]: -Infinity"),
+    "overflowing_number": (json.dumps(minimal()).replace('"intensity": [1, 1, 1]', '"intensity": [1e999, 1, 1]'),
+                           {}, "lights[0].intensity[0]: 1e999"),
+    "beyond_float32": (json.dumps(minimal()).replace('"radius": 1', '"radius": 1e300'), {}, "shapes[0].radius"),
+    "duplicate_material": (json.dumps(minimal()).replace('"materials": {', '"materials": {"grey": {"kd": 1}, '), {},
+                           "materials.grey: the key 'grey' is given twice"),
+    "nested_1e5_deep": ('{"format": "gi-oracle-scene", "x": ' + "[" * 100_000 + "]" * 100_000 + "}", {}, "nested too deeply"),
+    "nested_100_deep": (json.dumps(minimal())[:-1] + ', "extra": ' + "[" * 100 + "]" * 100 + "}", {}, "extra[0]"),
+    "latin1": (json.dumps(minimal(name="café")).encode("latin-1").replace(b"\\u00e9", b"\xe9"), {}, "not UTF-8"),
+    "ply_without_y": (None, {"m.ply": _ply("xz", body="0 0\n1 0\n0 1\n3 0 1 2\n")}, "no property 'y'"),
+    "ply_claims_1e9_vertices": (None, {"m.ply": _ply(vertices=10 ** 9)}, "claims 1000000000 vertex"),
+    "ply_huge_list_count": (None, {"m.ply": _ply(body="0 0 0\n1 0 0\n0 1 0\n2000000000 0 1 2\n", count="uint")},
+                            "list count of 2000000000"),
+    "ply_truncated": (None, {"m.ply": _ply(body="0 0 0\n1 0 0\n")}, "more than the file's"),
+    "ply_unknown_type": (None, {"m.ply": _ply().replace("float x", "real x")}, "unknown PLY property type 'real'"),
+    "obj_short_vertex": (None, {"m.obj": "v 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"}, "line 1"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_FILES))
+def test_a_file_python_would_read_is_exit_2_naming_file_and_field(case, tmp_path, capsys):
+    text, meshes, message = BAD_FILES[case]
+    for name, content in meshes.items():
+        (tmp_path / name).write_text(content)
+    assert_field = ""
+    if text is None:
+        (mesh,) = meshes
+        text = json.dumps(minimal(shapes=[{"type": "mesh", "file": mesh, "material": "grey"}]))
+        assert_field = f"shapes[0].file: {mesh}: "
+    path = tmp_path / f"{case}.json"
+    path.write_bytes(text if isinstance(text, bytes) else text.encode())
+    code, err = cli_main(["render", str(path), "-o", str(tmp_path / "x.exr")], capsys)
+    assert code == 2
+    assert f"{case}.json" in err and message in err and assert_field in err, err
+    assert "internal error" not in err
+
+
+def test_a_ply_claiming_1e9_vertices_is_refused_before_it_is_read(tmp_path, monkeypatch):
+    from gi_oracle.scenes import meshes
+
+    (tmp_path / "m.ply").write_text(_ply(vertices=10 ** 9))
+    rows = []
+    monkeypatch.setattr(meshes, "_ply_row", lambda *a: rows.append(a))
+    with pytest.raises(meshes.MeshError, match="more than the file's"):
+        meshes.load_mesh(tmp_path / "m.ply")
+    assert rows == []  # not one vertex was read
+
+
+def test_utf8_with_or_without_a_byte_order_mark_loads(tmp_path):
+    text = json.dumps(minimal(name="café"), ensure_ascii=False)
+    for name, data in (("plain.json", text.encode()), ("bom.json", b"\xef\xbb\xbf" + text.encode())):
+        (tmp_path / name).write_bytes(data)
+        assert load_scene(tmp_path / name).name == "café"
+
+
+@pytest.mark.parametrize("command", ["render", "tree"])
+@pytest.mark.parametrize("option, value", [("--width", 0), ("--width", 16385), ("--height", 100000)])
+def test_image_size_options_have_the_schema_bounds(command, option, value, tmp_path, capsys):
+    other = "--height" if option == "--width" else "--width"
+    argv = [command, "shadows", option, str(value), other, "10"]
+    argv += ["-o", str(tmp_path / "x.exr")] if command == "render" else ["--pixel", "0", "0", "--json", str(tmp_path / "t.json")]
+    code, err = cli_main(argv, capsys)
+    assert code == 2 and f"{option} must be an integer from 1 to 16384, not {value}" in err
+
+
+def test_an_image_size_override_outside_the_schema_is_a_scene_error():
+    with pytest.raises(SceneError, match="camera.width"):
+        scene_from_dict(minimal(), Path("big.json"), width=20000, height=10)

@@ -25,26 +25,39 @@ def add_arguments(p):
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
+def check_image_size(args):
+    """--width and --height: given together, within the bounds the scene schema gives a camera."""
+    from gi_oracle.scenes.loader import image_size_bounds
+
+    least, greatest = image_size_bounds()
+    for name in ("width", "height"):
+        value = getattr(args, name)
+        if value is not None and not least <= value <= greatest:
+            raise UsageError(f"--{name} must be an integer from {least} to {greatest}, not {value}")
+    if (args.width is None) != (args.height is None):
+        raise UsageError("give --width and --height together")
+
+
 def run(args):
     out = Path(args.output)
     if out.suffix.lower() not in FORMATS:
         raise UsageError(f"{out}: unknown image format {out.suffix!r}; use one of {', '.join(FORMATS)}")
     if not out.parent.exists():
         raise UsageError(f"{out}: the folder {out.parent} does not exist")
-    for name in ("spp", "width", "height"):
-        value = getattr(args, name)
-        if value is not None and value < 1:
-            raise UsageError(f"--{name} must be a positive integer, not {value}")
+    if args.spp is not None and args.spp < 1:
+        raise UsageError(f"--spp must be a positive integer, not {args.spp}")
     if args.seed < 0:
         raise UsageError(f"--seed must be 0 or more, not {args.seed}")
-    if (args.width is None) != (args.height is None):
-        raise UsageError("give --width and --height together")
+    check_image_size(args)
 
     from gi_oracle.images import write_image
     from gi_oracle.reference.render import render
     from gi_oracle.scenes import load_scene
+    from gi_oracle.scenes.loader import finite_max_depth
 
     loaded = load_scene(args.scene, width=args.width, height=args.height)
+    if args.method == "whitted":
+        finite_max_depth(loaded, "whitted")
     options = {}
     if args.method == "radiosity":
         if args.patch_size is not None:

@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 from .errors import UsageError
+from .render import check_image_size
 
 
 def add_arguments(p):
@@ -42,12 +43,7 @@ def _has_display():
 
 
 def run(args):
-    for name in ("width", "height"):
-        value = getattr(args, name)
-        if value is not None and value < 1:
-            raise UsageError(f"--{name} must be a positive integer, not {value}")
-    if (args.width is None) != (args.height is None):
-        raise UsageError("give --width and --height together")
+    check_image_size(args)
     if not (args.output or args.vtk or args.json or args.show):
         args.output = "tree.png"
     png = _writable(args.output, (".png",), "-o") if args.output else None
@@ -58,8 +54,10 @@ def run(args):
 
     from gi_oracle.cli import tree_view
     from gi_oracle.scenes import load_scene
+    from gi_oracle.scenes.loader import finite_max_depth
 
     loaded = load_scene(args.scene, width=args.width, height=args.height)
+    finite_max_depth(loaded, "whitted (the method `tree` draws)")
     i, j = args.pixel
     tree_view.check_pixel(loaded, i, j)
     doc = tree_view.pixel_tree(loaded, i, j, precision=args.precision)

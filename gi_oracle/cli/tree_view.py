@@ -1,35 +1,19 @@
-"""One pixel's Whitted ray tree (contract §5 `tree`): traced by the oracle, listed as nodes, drawn in 3-D.
+"""One pixel's Whitted ray tree (contract §5 `tree`) drawn in 3-D with pyvista.
 
-`pixel_tree` traces the pixel's primary ray with `reference.whitted.trace_tree` (jit-compiled, one
-ray) and lists the nodes that were spawned, in the contract's JSON form:
-
-    {"pixel": [i, j], "value": rgb,
-     "nodes": [{"id", "parent", "kind", "level", "origin", "direction", "hit", "local", "weight",
-                "blocked", ...}]}
-
-Node ids are depth-first: a node, its shadow rays, then its reflected and its transmitted subtree.
-A shadow ray is a node of kind "shadow" under the hit it leaves, with local = weight = 0 (it adds
-nothing to the sum; what its light adds is in the parent's local) and the same level as its parent
-(shadow rays do not count against max_depth). Only shadow rays that are cast are listed: a light
-behind the surface (N·L ≤ 0) or of zero intensity has none. `accumulate` is the post-order sum
-
-    value(node) = local + Σ_children weight ⊙ value(child),
-
-which equals "value", the rendered pixel. Extra keys: "heap_index" (the node's slot k in the
-RayTree arrays), "throughput" (product of the weights from the root), "contribution"
-(throughput ⊙ local, what the node adds to the pixel), "value" (its subtree's sum), "material";
-a shadow ray adds "light", "target" (the light's position), "distance", "contribution" (what the
-light adds to the parent's local) and "pixel_contribution" (the same, times the parent's throughput).
-
-`tree_blocks` turns a tree into a pyvista MultiBlock (the scene, the rays as lines with cell data,
-the hit points, the lights) and `plot_tree` draws it: rays coloured by kind, blocked shadow rays
-dashed red up to their blocker, hit points sized by contribution, labels and a legend.
+The tree is traced and listed by `gi_oracle.reference.tree` (`pixel_tree`: the contract's JSON form,
+nodes depth first; `accumulate`: the post-order sum that equals the rendered pixel); this module
+only draws it. `tree_blocks` turns a tree into a pyvista MultiBlock (the scene, the rays as lines
+with cell data, the hit points, the lights) and `plot_tree` draws it: rays coloured by kind,
+blocked shadow rays dashed red up to their blocker, hit points sized by contribution, labels and a
+legend.
 """
 
-import functools
-import math
-
 import numpy as np
+
+from gi_oracle.reference.tree import accumulate, check_pixel, pixel_tree, trace_pixel
+
+__all__ = ["accumulate", "check_pixel", "pixel_tree", "trace_pixel", "tree_blocks", "plot_tree",
+           "render_png", "show"]
 
 KINDS = ("primary", "reflected", "transmitted", "shadow")
 BLOCKED = "blocked shadow"
@@ -42,127 +26,6 @@ COLOURS = {
     "light": "#ffd400",
 }
 MISS_LENGTH = 0.35  # rays that hit nothing are drawn this fraction of the scene's diagonal long
-
-
-@functools.lru_cache(maxsize=None)
-def _tree_fn():
-    import jax
-    import jax.numpy as jnp
-
-    from gi_oracle.reference.camera import pixel_coordinates, primary_rays
-    from gi_oracle.reference.intersection import closest_hit, surface_at
-    from gi_oracle.reference.whitted import trace_tree
-
-    @functools.partial(jax.jit, static_argnames=("width", "height", "max_depth", "features"))
-    def tree(scene, pixel, width, height, max_depth, features):
-        # the same primary ray as render's tiles: pixel index j·W + i, through its centre
-        i, j = pixel_coordinates(pixel, width)
-        o, d = primary_rays(scene.camera, i, j, width, height)
-        t = trace_tree(scene, o, d, max_depth, features)
-        n_dot_l = jnp.sum(t.normal[..., None, :] * t.shadow_direction, axis=-1)
-        blocker = closest_hit(scene, t.shadow_origin, t.shadow_direction,
-                              t_max=t.shadow_distance - scene.epsilon).t
-        # the tree keeps no material: the node's ray is intersected again to name it
-        material = surface_at(scene, t.origin, t.direction, closest_hit(scene, t.origin, t.direction)).material
-        return t, n_dot_l, blocker, material
-
-    return tree
-
-
-def trace_pixel(loaded, i, j, precision="float32", features=None):
-    """The oracle's RayTree of pixel (i, j) as NumPy arrays (leading axis of size 1), with N·L,
-    the distance to each shadow ray's blocker (inf where none) and each node's material index."""
-    import jax
-
-    from gi_oracle.reference.film import dtype_of, precision_scope
-    from gi_oracle.reference.scene import astype
-    from gi_oracle.reference.whitted import Features
-
-    check_pixel(loaded, i, j)
-    with precision_scope(precision):
-        scene = astype(loaded.scene, dtype_of(precision))
-        pixel = np.asarray([j * loaded.width + i], np.int32)
-        out = _tree_fn()(scene, pixel, loaded.width, loaded.height, loaded.max_depth, features or Features())
-        return jax.tree_util.tree_map(np.asarray, jax.device_get(out))
-
-
-def check_pixel(loaded, i, j):
-    from gi_oracle.cli.errors import UsageError
-
-    if not (0 <= i < loaded.width and 0 <= j < loaded.height):
-        raise UsageError(f"--pixel {i} {j} lies outside the {loaded.width}×{loaded.height} image "
-                         f"(0 ≤ I < {loaded.width}, 0 ≤ J < {loaded.height})")
-
-
-def _vec(x):
-    return [float(c) for c in x]
-
-
-def pixel_tree(loaded, i, j, precision="float32", features=None) -> dict:
-    """Pixel (i, j)'s ray tree in the contract's JSON form (a dict of plain Python values)."""
-    tree, n_dot_l, blocker, material = trace_pixel(loaded, i, j, precision, features)
-    t = {name: getattr(tree, name)[0] for name in tree._fields}
-    n_dot_l, blocker, material = n_dot_l[0], blocker[0], material[0]
-    lights = loaded.scene.lights
-    n_lights = int(lights.count)
-    nodes = []
-
-    def visit(k, parent, throughput):
-        level = int(math.floor(math.log2(k + 1))) + 1
-        kind = "primary" if k == 0 else ("reflected" if k % 2 == 1 else "transmitted")
-        weight = t["weight"][k].astype(np.float64)
-        throughput = throughput * weight
-        local = t["local"][k].astype(np.float64)
-        node_id = len(nodes)
-        nodes.append({
-            "id": node_id, "parent": parent, "kind": kind, "level": level,
-            "origin": _vec(t["origin"][k]), "direction": _vec(t["direction"][k]),
-            "hit": _vec(t["point"][k]) if t["hit"][k] else None,
-            "local": _vec(t["local"][k]), "weight": _vec(t["weight"][k]), "blocked": False,
-            "heap_index": k, "throughput": _vec(throughput), "contribution": _vec(throughput * local),
-            "value": _vec(t["value"][k]), "material": loaded.material_names[int(material[k])] if t["hit"][k] else None,
-        })
-        if t["hit"][k]:
-            for l in range(n_lights):
-                if not (n_dot_l[k, l] > 0 and np.any(lights.intensity[l] > 0)):
-                    continue  # no shadow ray is needed: the light is behind the surface
-                blocked = bool(t["shadow_blocked"][k, l])
-                o, d = t["shadow_origin"][k, l], t["shadow_direction"][k, l]
-                stop = blocker[k, l]
-                contribution = t["shadow_contribution"][k, l].astype(np.float64)
-                nodes.append({
-                    "id": len(nodes), "parent": node_id, "kind": "shadow", "level": level,
-                    "origin": _vec(o), "direction": _vec(d),
-                    "hit": _vec(o + stop * d) if blocked and np.isfinite(stop) else None,
-                    "local": [0.0, 0.0, 0.0], "weight": [0.0, 0.0, 0.0], "blocked": blocked,
-                    "light": l, "target": _vec(lights.position[l]),
-                    "distance": float(t["shadow_distance"][k, l]),
-                    "contribution": _vec(contribution), "pixel_contribution": _vec(throughput * contribution),
-                })
-        for child in (2 * k + 1, 2 * k + 2):
-            if child < len(t["active"]) and t["active"][child]:
-                visit(child, node_id, throughput)
-
-    visit(0, None, np.ones(3))
-    return {"pixel": [int(i), int(j)], "value": _vec(t["value"][0]), "nodes": nodes,
-            "scene": loaded.name, "width": loaded.width, "height": loaded.height,
-            "max_depth": loaded.max_depth, "precision": str(precision)}
-
-
-def accumulate(nodes) -> np.ndarray:
-    """The post-order sum of a node list: value(root) with value = local + Σ weight ⊙ value(child)."""
-    children = {}
-    for n in nodes:
-        children.setdefault(n["parent"], []).append(n)
-    root = children[None][0]
-
-    def value(n):
-        v = np.asarray(n["local"], np.float64)
-        for c in children.get(n["id"], []):
-            v = v + np.asarray(c["weight"], np.float64) * value(c)
-        return v
-
-    return value(root)
 
 
 # -- pyvista --------------------------------------------------------------------------------------
