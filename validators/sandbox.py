@@ -7,16 +7,18 @@ A student's process (the module worker or an `--exec` program) is started as
 
 What the program gets, with bubblewrap (`confined`):
 - fresh user, mount, PID, network, IPC and UTS namespaces: no network, no process of the grader to
-  see or signal (its PID namespace holds only itself), a uid of its own, no capabilities, a new
-  session (no controlling terminal to push keystrokes into);
+  see or signal (its PID namespace holds only itself), a uid of its own, no capabilities, no user
+  namespace of its own (where the bwrap can forbid it), a new session (no controlling terminal to
+  push keystrokes into);
 - a read-only filesystem holding /usr (and the /bin, /lib links), a few files of /etc, the Python
   interpreter with its standard library and NumPy only (every other installed package, gi-oracle
-  included, is hidden under an empty folder), the submission's own folder at its own path, and a
-  private, size-capped /tmp, which is also its HOME; no other file of the teacher;
+  included, is hidden under an empty folder), the submission's own folder (a module's at
+  /submission, an --exec program's current folder at its own path), and a private, size-capped
+  /tmp, which is also its HOME; no other file of the teacher;
 - an environment of PATH, HOME, TMPDIR, LANG and single-threaded BLAS only;
-- limits: memory for the whole sandbox together (a cgroup, where the OS lets us create one; each
-  process's address space is capped too), CPU seconds per process, processes and threads (a pids
-  cgroup and RLIMIT_NPROC), the size of a file it writes, open files, no core files;
+- limits: memory for the whole sandbox together (a cgroup, see cgroups.py, where the OS lets us
+  make one; each process's address space is capped too), CPU seconds per process, processes and
+  threads (a pids cgroup and RLIMIT_NPROC), the size of a file it writes, open files, no core files;
 - death with its parent: when the grader kills the sandbox (or dies), the kernel ends every process
   in the PID namespace, whatever session or process group it made for itself.
 
@@ -37,8 +39,9 @@ import site
 import subprocess
 import sys
 import tempfile
-import time
 from dataclasses import asdict, dataclass
+
+from .cgroups import Cgroups
 
 # LAUNCH: join the cgroups given, set the rlimits given, then become the program (os.execv). It runs
 # before any student code, and no Python code runs in a forked child of the (JAX-threaded) grader, as
@@ -123,180 +126,9 @@ _NAMESPACES = ("--unshare-user", "--unshare-ipc", "--unshare-pid", "--unshare-ne
                "--unshare-cgroup-try", "--die-with-parent", "--new-session", "--cap-drop", "ALL")
 
 
-# -- cgroups: memory and process count of the whole sandbox ------------------------------------------------
-
-def _mounts():
-    """(fstype, mount point, root inside the hierarchy, super options) of each cgroup mount."""
-    out = []
-    try:
-        with open("/proc/self/mountinfo", encoding="utf-8") as f:
-            for line in f:
-                left, _, right = line.partition(" - ")
-                fields, tail = left.split(), right.split()
-                if len(tail) >= 3 and tail[0] in ("cgroup", "cgroup2"):
-                    out.append((tail[0], fields[4], fields[3], tail[2].split(",")))
-    except OSError:
-        pass
-    return out
-
-
-def _own_cgroups():
-    """controller ('' for v2) → this process's cgroup path."""
-    out = {}
-    try:
-        with open("/proc/self/cgroup", encoding="utf-8") as f:
-            for line in f:
-                _, controllers, path = line.rstrip("\n").split(":", 2)
-                for c in (controllers.split(",") if controllers else [""]):
-                    out[c] = path
-    except OSError:
-        pass
-    return out
-
-
-def _inside(mount_point, root, path):
-    if root != "/" and path.startswith(root):
-        path = path[len(root):]
-    return os.path.join(mount_point, path.lstrip("/"))
-
-
 def _write(path, text):
     with open(path, "w") as f:
         f.write(text)
-
-
-class Cgroups:
-    """Child cgroups made for one sandbox (v2, else v1 memory and pids): limits on all its processes together.
-
-    `enforced` says which of "memory", "processes" the kernel enforces for the sandbox as a whole.
-    """
-
-    _count = 0
-
-    def __init__(self, limits, overhead=0):
-        self.overhead = overhead  # processes of the sandbox itself (bubblewrap's two)
-        self.folders = []  # the cgroups made, each removed by `remove`
-        self.procs = []  # their cgroup.procs files, which LAUNCH joins
-        self.enforced = set()
-        self._memory_events = None
-        Cgroups._count += 1
-        name = f"gi-oracle-sandbox-{os.getpid()}-{Cgroups._count}"
-        own = _own_cgroups()
-        wanted = {"memory": limits.memory_mb > 0, "processes": limits.processes > 0}
-        for fstype, point, root, options in _mounts():
-            if fstype == "cgroup2" and "" in own:
-                self._v2(_inside(point, root, own[""]), name, limits, wanted)
-        for fstype, point, root, options in _mounts():
-            for controller, what in (("memory", "memory"), ("pids", "processes")):
-                if fstype == "cgroup" and controller in options and wanted[what] and what not in self.enforced \
-                        and controller in own:
-                    self._v1(_inside(point, root, own[controller]), name, controller, limits)
-
-    def _make(self, parent, name):
-        folder = os.path.join(parent, name)
-        try:
-            os.mkdir(folder)
-        except OSError:
-            return None
-        self.folders.append(folder)
-        return folder
-
-    def _v2(self, parent, name, limits, wanted):
-        try:
-            with open(os.path.join(parent, "cgroup.subtree_control"), encoding="utf-8") as f:
-                available = f.read().split()
-        except OSError:
-            return
-        if not ({"memory", "pids"} & set(available)):
-            return
-        folder = self._make(parent, name)
-        if folder is None:
-            return
-        try:
-            if "memory" in available and wanted["memory"]:
-                _write(os.path.join(folder, "memory.max"), str(limits.memory_mb << 20))
-                try:
-                    _write(os.path.join(folder, "memory.swap.max"), "0")
-                except OSError:
-                    pass
-                self.enforced.add("memory")
-                self._memory_events = ("v2", os.path.join(folder, "memory.events"))
-            if "pids" in available and wanted["processes"]:
-                _write(os.path.join(folder, "pids.max"), str(limits.processes + self.overhead))
-                self.enforced.add("processes")
-            self.procs.append(os.path.join(folder, "cgroup.procs"))
-        except OSError:
-            self.enforced -= {"memory", "processes"}
-
-    def _v1(self, parent, name, controller, limits):
-        folder = self._make(parent, name)
-        if folder is None:
-            return
-        try:
-            if controller == "memory":
-                _write(os.path.join(folder, "memory.limit_in_bytes"), str(limits.memory_mb << 20))
-                try:
-                    _write(os.path.join(folder, "memory.memsw.limit_in_bytes"), str(limits.memory_mb << 20))
-                except OSError:
-                    pass
-                self._memory_events = ("v1", os.path.join(folder, "memory.oom_control"))
-                self.enforced.add("memory")
-            else:
-                _write(os.path.join(folder, "pids.max"), str(limits.processes + self.overhead))
-                self.enforced.add("processes")
-            self.procs.append(os.path.join(folder, "cgroup.procs"))
-        except OSError:
-            pass
-
-    def pids(self):
-        found = set()
-        for procs in self.procs:
-            try:
-                with open(procs, encoding="utf-8") as f:
-                    found.update(int(p) for p in f.read().split())
-            except (OSError, ValueError):
-                pass
-        return found
-
-    def kill(self, timeout=5.0):
-        """SIGKILL every process in the cgroups until none is left (each fork is bounded by pids.max)."""
-        deadline = time.monotonic() + timeout
-        while True:
-            pids = self.pids() - {os.getpid()}
-            if not pids or time.monotonic() > deadline:
-                return not pids
-            for pid in pids:
-                try:
-                    os.kill(pid, signal.SIGKILL)
-                except OSError:
-                    pass
-            time.sleep(0.01)
-
-    def out_of_memory(self):
-        """True when the memory limit was hit since the cgroup was made."""
-        if self._memory_events is None:
-            return False
-        kind, path = self._memory_events
-        try:
-            with open(path, encoding="utf-8") as f:
-                text = f.read()
-        except OSError:
-            return False
-        counts = dict(line.split()[:2] for line in text.splitlines() if len(line.split()) >= 2)
-        return int(counts.get("oom_kill", "0")) > 0
-
-    def remove(self):
-        self.kill()
-        for folder in reversed(self.folders):
-            for _ in range(50):
-                try:
-                    os.rmdir(folder)
-                    break
-                except FileNotFoundError:
-                    break
-                except OSError:
-                    time.sleep(0.02)
-        self.folders, self.procs = [], []
 
 
 # -- what the sandbox sees -------------------------------------------------------------------------------
