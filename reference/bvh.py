@@ -10,7 +10,7 @@ boxes at its two ends).
 
 import numpy as np
 
-LEAF_SIZE = 4
+LEAF_SIZE = 8  # triangles per leaf: a leaf test is (8 × tile) dense work; measured against 2, 4 and 16 (bench intersect)
 
 
 def build_bvh(v0, v1, v2, velocity=None, shutter=(0.0, 0.0), leaf_size=LEAF_SIZE):

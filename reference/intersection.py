@@ -3,8 +3,15 @@
 `intersect_sphere` is the lecture's quadratic in its numerically stable form; `intersect_triangle`
 is the watertight test of Woop, Benthin & Wald (JCGT 2013): a ray through a shared edge or vertex
 of a closed mesh hits at least one of the triangles that share it, never none. Both take one ray
-and broadcast over leading axes with `jnp.vectorize`; `closest_hit` and `occluded` run over a
-whole scene, by brute force for a few triangles and through the BVH for meshes.
+and broadcast over leading axes.
+
+`closest_hit` and `occluded` run over a whole scene, and every method goes through them. The rays
+go in tiles of RAY_TILE, laid out component by component so that XLA vectorises along the tile;
+the same watertight test runs as dense (triangles × tile) arrays. Small scenes are brute force over
+Morton-ordered chunks of triangles, a chunk skipped when no ray of the tile meets its box; meshes
+go through the BVH, each tile's rays stepping together down skip pointers and testing their leaves
+together. Everything that depends on the triangles only (edge orders, boxes) is computed once per
+call, not per ray.
 """
 
 import math
@@ -17,7 +24,8 @@ from .bvh import LEAF_SIZE
 from .scene import Scene
 
 BRUTE_FORCE_MAX_TRIANGLES = 256  # above this, triangles are traversed through the BVH (below, testing all is cheaper)
-BVH_STACK_SIZE = 64
+BVH_STACK_SIZE = 64  # the deepest tree the builder makes (skip pointers are resolved through this many levels)
+LEAF_BATCH = 0.5  # fraction of a tile's rays that must hold a leaf before the leaves are tested together
 
 
 class Hit(NamedTuple):
@@ -155,10 +163,6 @@ def intersect_triangle(o, d, v0, v1, v2, t_min=0.0):
     return intersect_triangle_sheared(o, ray_shear(d), v0, v1, v2, t_min)
 
 
-def _moved(points, velocity, time):
-    return points if time is None else points + velocity * time
-
-
 # --- the kernels: rays in cache-sized tiles, laid out component by component (struct of arrays),
 # so that every operation below runs along a tile of rays, the axis XLA vectorises.
 
@@ -170,12 +174,15 @@ _EDGES_TO = (1, 2, 0)
 
 class TriangleConstants(NamedTuple):
     """What the watertight test needs of each triangle and depends on the triangle only (O(T) work,
-    done once per call rather than once per ray and triangle)."""
+    done once per call rather than once per ray and triangle), one row of 16 per triangle so that a
+    BVH leaf gathers each of its triangles in one piece: v0, v1, v2 (9), velocity (3), the swap flag
+    of edge U, V, W (3: evaluated from its other end, the canonical order), valid (1: nonzero area;
+    a zero-area triangle is never hit, pbrt-v4)."""
 
-    vertices: jax.Array  # (T, 3, 3): v0, v1, v2
-    velocity: jax.Array  # (T, 3)
-    swap: jax.Array  # (T, 3) bool: edge U, V, W is evaluated from its other end (the canonical order)
-    valid: jax.Array  # (T,) bool: nonzero area (a zero-area triangle is never hit, pbrt-v4)
+    rows: jax.Array  # (T, 16)
+
+
+ROW_VELOCITY, ROW_SWAP, ROW_VALID = 9, 12, 15
 
 
 def triangle_constants(v0, v1, v2, velocity) -> TriangleConstants:
@@ -184,7 +191,9 @@ def triangle_constants(v0, v1, v2, velocity) -> TriangleConstants:
     vertices = jnp.stack([v0, v1, v2], axis=1)
     swap = jnp.stack([_lex_greater(vertices[:, a], vertices[:, b]) for a, b in zip(_EDGES_FROM, _EDGES_TO)], axis=1)
     area2 = jnp.sum(jnp.cross(v1 - v0, v2 - v0) ** 2, axis=-1)
-    return TriangleConstants(vertices, velocity, swap, area2 > 0)
+    dtype = v0.dtype
+    return TriangleConstants(jnp.concatenate([vertices.reshape(-1, 9), velocity.astype(dtype), swap.astype(dtype),
+                                              (area2 > 0).astype(dtype)[:, None]], axis=1))
 
 
 class RayFrame(NamedTuple):
@@ -215,21 +224,21 @@ def ray_frame(o, d) -> RayFrame:
     return RayFrame(o.T, ux.T, uy.T, ez.T, shear.sz)
 
 
-def _triangles_tile(frame: RayFrame, vertices, velocity, swap, valid, time, t_min, t_max):
+def _triangles_tile(frame: RayFrame, rows, time, t_min, t_max):
     """The watertight test of C triangles against each ray of a tile, all at once.
 
-    vertices (C, 3, 3, R|1), velocity (C, 3, R|1), swap (C, 3, R|1), valid (C, R|1): the same C
-    triangles for every ray (trailing 1) or C per ray (a BVH leaf). Returns (hit, t, e_v, e_w, det),
-    (C, R) each, hit where t_min < t < t_max. Every vertex's sheared coordinates come from the same
-    expression, and each edge function from its endpoints in canonical order, so whatever XLA fuses,
-    two triangles sharing an edge give it exactly opposite values and nothing leaks between them.
-    Written component by component, (C, R) arrays only: XLA fuses it into a few vectorised loops."""
+    rows (C, R|1, 16): TriangleConstants rows, the same C triangles for every ray (R = 1) or C per
+    ray (a BVH leaf). Returns (hit, t, e_v, e_w, det), (C, R) each, hit where t_min < t < t_max.
+    Every vertex's sheared coordinates come from the same expression, and each edge function from
+    its endpoints in canonical order, so whatever XLA fuses, two triangles sharing an edge give it
+    exactly opposite values and nothing leaks between them. Written component by component, (C, R)
+    arrays only: XLA fuses it into a few vectorised loops."""
     o, ux, uy, uz = frame.o, frame.ux, frame.uy, frame.uz
 
     def sheared(j):
-        p = [vertices[:, j, c] for c in range(3)]
+        p = [rows[..., 3 * j + c] for c in range(3)]
         if time is not None:
-            p = [p[c] + velocity[:, c] * time for c in range(3)]
+            p = [p[c] + rows[..., ROW_VELOCITY + c] * time for c in range(3)]
         r = [p[c] - o[c] for c in range(3)]
         return (r[0] * ux[0] + r[1] * ux[1] + r[2] * ux[2], r[0] * uy[0] + r[1] * uy[1] + r[2] * uy[2],
                 r[0] * uz[0] + r[1] * uz[1] + r[2] * uz[2])
@@ -238,7 +247,7 @@ def _triangles_tile(frame: RayFrame, vertices, velocity, swap, valid, time, t_mi
 
     def edge(i):
         (px, py, _), (qx, qy, _) = xyz[_EDGES_FROM[i]], xyz[_EDGES_TO[i]]
-        sw = swap[:, i]
+        sw = rows[..., ROW_SWAP + i] > 0
         ax, ay = jnp.where(sw, qx, px), jnp.where(sw, qy, py)
         bx, by = jnp.where(sw, px, qx), jnp.where(sw, py, qy)
         e = ax * by - ay * bx
@@ -250,7 +259,7 @@ def _triangles_tile(frame: RayFrame, vertices, velocity, swap, valid, time, t_mi
     det = e_u + e_v + e_w
     t_scaled = (e_u * xyz[0][2] + e_v * xyz[1][2] + e_w * xyz[2][2]) * frame.sz
     t = t_scaled / jnp.where(det != 0, det, 1.0)
-    hit = ~(neg & pos) & (det != 0) & valid & (t > t_min) & (t < t_max)
+    hit = ~(neg & pos) & (det != 0) & (rows[..., ROW_VALID] > 0) & (t > t_min) & (t < t_max)
     return hit, t, e_v, e_w, det
 
 
@@ -267,9 +276,9 @@ def _nearest(hit, t, index, best_t, best_prim):
     return jnp.where(closer, t_k, best_t), jnp.where(closer, prim, best_prim)
 
 
-def _per_ray(x, k):
-    """Rows k (C, R) of a per-triangle array (T, ...), as (C, ..., R)."""
-    return jnp.moveaxis(x[k], 1, -1)
+def _per_ray(tris: TriangleConstants, k):
+    """The rows (C, R, 16) of triangles k (C, R): C per ray."""
+    return tris.rows[k]
 
 
 def _brute_force_tile(tris: TriangleConstants, boxes, frame: RayFrame, inv_d, time, t_min, best_t, best_prim, any_hit):
@@ -277,14 +286,13 @@ def _brute_force_tile(tris: TriangleConstants, boxes, frame: RayFrame, inv_d, ti
     are in Morton order, so a chunk is a compact cluster: a chunk whose box no ray of the tile meets
     before its closest hit so far is skipped (a tile of neighbouring rays misses most of a room).
     Shadow rays (any_hit) stop as soon as every ray of the tile is blocked."""
-    n_chunks = tris.vertices.shape[0] // TRIANGLE_CHUNK
+    n_chunks = tris.rows.shape[0] // TRIANGLE_CHUNK
     t_max = best_t
 
     def test(args):
         c, best = args
-        sl = lambda x: jax.lax.dynamic_slice_in_dim(x, c * TRIANGLE_CHUNK, TRIANGLE_CHUNK)[..., None]
-        hit, t, *_ = _triangles_tile(frame, sl(tris.vertices), sl(tris.velocity), sl(tris.swap), sl(tris.valid),
-                                     time, t_min, best[0])
+        rows = jax.lax.dynamic_slice_in_dim(tris.rows, c * TRIANGLE_CHUNK, TRIANGLE_CHUNK)[:, None]
+        hit, t, *_ = _triangles_tile(frame, rows, time, t_min, best[0])
         index = c * TRIANGLE_CHUNK + jnp.arange(TRIANGLE_CHUNK, dtype=jnp.int32)[:, None]
         return _nearest(hit, t, index, *best)
 
@@ -313,8 +321,9 @@ def _morton(p, lo, hi, bits):
 
 def _chunk_boxes(tris: TriangleConstants):
     """(lo, hi) (n_chunks, 3) of each chunk of TRIANGLE_CHUNK triangles, over the shutter (time 0 to 1)."""
-    v = jnp.concatenate([tris.vertices, tris.vertices + tris.velocity[:, None]], axis=1)  # (T, 6, 3)
-    v = jnp.where(tris.valid[:, None, None], v, jnp.nan)  # padding bounds nothing
+    vertices = tris.rows[:, :9].reshape(-1, 3, 3)
+    v = jnp.concatenate([vertices, vertices + tris.rows[:, None, ROW_VELOCITY:ROW_VELOCITY + 3]], axis=1)  # (T, 6, 3)
+    v = jnp.where(tris.rows[:, ROW_VALID, None, None] > 0, v, jnp.nan)  # padding bounds nothing
     v = v.reshape(-1, TRIANGLE_CHUNK * 6, 3)
     return jnp.nanmin(v, axis=1), jnp.nanmax(v, axis=1)
 
@@ -331,59 +340,86 @@ def _slab(frame_o, inv_d, lo, hi, t_max):
     return jnp.where(hit, jnp.maximum(t_near, 0.0), jnp.inf)
 
 
-def _bvh_tile(tris: TriangleConstants, bvh, frame: RayFrame, d, time, t_min, best_t, best_prim, any_hit):
-    """Closest (any, for shadow rays) hit of each ray of the tile through the BVH: one stack per ray,
-    all rays of the tile stepping together (a tile of neighbouring rays visits much the same nodes, so
-    few lanes idle); a leaf's triangles are tested only in the steps where some ray has reached one."""
-    n_rays = frame.sz.shape[0]
-    lanes = jnp.arange(n_rays)
+def skip_pointers(bvh):
+    """skip[k]: the node after node k's subtree in depth-first order (N past the last), the node a
+    ray goes on to when it misses k's box or has done k's leaf. A left child's skip is its sibling;
+    a right child's is its parent's: resolved by pointer jumping, log₂(depth) gathers over the nodes."""
+    n = bvh.count.shape[0]
+    idx = jnp.arange(n, dtype=jnp.int32)
+    inner = bvh.count == 0
+    parent = jnp.full(n + 1, -1, jnp.int32)
+    parent = parent.at[jnp.where(inner, idx + 1, n)].set(idx).at[jnp.where(inner, bvh.first, n)].set(idx)[:n]
+    is_left = (parent >= 0) & (idx == parent + 1)
+    skip = jnp.where(is_left, bvh.first[jnp.maximum(parent, 0)], n)
+    link = jnp.where((parent >= 0) & ~is_left, parent, -1)  # a right child's skip is its parent's
+    for _ in range(max(1, BVH_STACK_SIZE.bit_length())):
+        has = link >= 0
+        at = jnp.maximum(link, 0)
+        skip, link = jnp.where(has, skip[at], skip), jnp.where(has, link[at], link)
+    return skip.astype(jnp.int32)
+
+
+def _bvh_tile(tris: TriangleConstants, bvh, skip, frame: RayFrame, d, time, t_min, best_t, best_prim, any_hit):
+    """Closest (any, for shadow rays) hit of each ray of the tile through the BVH, without a stack:
+    each ray walks the nodes in depth-first order, down into a box it meets before its closest hit
+    so far, else on to the node's skip pointer (Smits 1998). Per step and ray: one node's box and
+    no stack traffic, which is what a tile of lanes stepping together under XLA wants. A ray that
+    reaches a leaf waits there until enough of the tile's rays hold one, and then all those leaves
+    are tested at once."""
+    n_nodes = bvh.count.shape[0]
     inv_d = 1.0 / jnp.where(d == 0, jnp.finfo(d.dtype).tiny, d)
     lo, hi = bvh.lo.T, bvh.hi.T
     t_max = best_t
     slots = jnp.arange(LEAF_SIZE, dtype=jnp.int32)[:, None]
 
-    def box(node, t_far):
-        return _slab(frame.o, inv_d, lo[:, node], hi[:, node], t_far)
-
-    def leaf(args):
-        node, at_leaf, best = args
-        ok = at_leaf & (slots < bvh.count[node])
+    def test_leaves(args):
+        leaf, best = args
+        node = jnp.maximum(leaf, 0)
+        ok = (leaf >= 0) & (slots < bvh.count[node])
         k = jnp.where(ok, bvh.first[node] + slots, 0)  # (LEAF_SIZE, R)
-        hit, t, *_ = _triangles_tile(frame, _per_ray(tris.vertices, k), _per_ray(tris.velocity, k),
-                                     _per_ray(tris.swap, k), tris.valid[k], time, t_min, best[0])
+        hit, t, *_ = _triangles_tile(frame, _per_ray(tris, k), time, t_min, best[0])
         return _nearest(hit & ok, t, k, *best)
 
-    def live(sp, best_t):
-        return (sp > 0) & ~(any_hit & (best_t < t_max))
+    def going(node, best):
+        return (node < n_nodes) & ~(any_hit & (best[0] < t_max))
 
-    def body(state):
-        sp, stack, best = state
-        active = live(sp, best[0])
-        sp = jnp.where(active, sp - 1, sp)
-        node = stack[jnp.maximum(sp, 0), lanes]
-        visit = active & (box(node, best[0]) < best[0])
-        is_leaf = bvh.count[node] > 0
-        at_leaf = visit & is_leaf
-        best = jax.lax.cond(jnp.any(at_leaf), leaf, lambda a: a[2], (node, at_leaf, best))
-        # inner node: push the far child first so the near one is popped next
-        left, right = node + 1, bvh.first[node]
-        tl, tr = box(left, best[0]), box(right, best[0])
-        near, far = jnp.where(tl <= tr, left, right), jnp.where(tl <= tr, right, left)
-        t_near, t_far = jnp.minimum(tl, tr), jnp.maximum(tl, tr)
-        inner = visit & ~is_leaf
-        push_far = inner & (t_far < best[0])
-        stack = stack.at[sp, lanes].set(jnp.where(push_far, far, stack[sp, lanes]))
-        sp = sp + push_far.astype(sp.dtype)
-        push_near = inner & (t_near < best[0])
-        top = jnp.minimum(sp, BVH_STACK_SIZE - 1)
-        stack = stack.at[top, lanes].set(jnp.where(push_near, near, stack[top, lanes]))
-        sp = sp + push_near.astype(sp.dtype)
-        return sp, stack, best
+    def walking(state):
+        node, leaf, best = state
+        return going(node, best) & (leaf < 0)
 
-    stack = jnp.zeros((BVH_STACK_SIZE, n_rays), jnp.int32)
-    sp = jnp.ones(n_rays, jnp.int32)
-    _, _, best = jax.lax.while_loop(lambda s: jnp.any(live(s[0], s[2][0])), body, (sp, stack, (best_t, best_prim)))
-    return best
+    def step(state):
+        node, leaf, best = state
+        walk = walking(state)
+        at = jnp.minimum(node, n_nodes - 1)
+        enter = walk & (_slab(frame.o, inv_d, lo[:, at], hi[:, at], best[0]) < best[0])
+        is_leaf = bvh.count[at] > 0
+        leaf = jnp.where(enter & is_leaf, at, leaf)
+        node = jnp.where(walk, jnp.where(enter & ~is_leaf, node + 1, skip[at]), node)
+        return node, leaf, best
+
+    def leaves_wait(state):
+        """Keep walking while fewer than LEAF_BATCH of the rays still going hold a leaf."""
+        node, leaf, best = state
+        on = ~(any_hit & (best[0] < t_max))
+        holding = jnp.sum(on & (leaf >= 0))
+        still = jnp.sum(walking(state))
+        return (still > 0) & ((holding == 0) | (holding < LEAF_BATCH * (holding + still)))
+
+    def round_(state):
+        # the walk and the leaf tests are separate loops, not a lax.cond: a cond's branch that reads
+        # the triangles would pass (and XLA may copy) the whole triangle array at every step
+        node, leaf, best = jax.lax.while_loop(leaves_wait, step, state)
+        on = ~(any_hit & (best[0] < t_max))
+        best = test_leaves((jnp.where(on, leaf, -1), best))
+        return node, jnp.full_like(leaf, -1), best
+
+    def live(state):
+        node, leaf, best = state
+        return jnp.any(going(node, best) | (leaf >= 0))
+
+    n_rays = frame.sz.shape[0]
+    state = (jnp.zeros(n_rays, jnp.int32), jnp.full(n_rays, -1, jnp.int32), (best_t, best_prim))
+    return jax.lax.while_loop(live, round_, state)[-1]
 
 
 def _spheres_tile(scene: Scene, o, d, time, t_min, t_max):
@@ -397,19 +433,18 @@ def _spheres_tile(scene: Scene, o, d, time, t_min, t_max):
     return jnp.take_along_axis(t, k[:, None], axis=1)[:, 0], k.astype(jnp.int32)
 
 
-def _closest_tile(scene: Scene, tris: TriangleConstants, boxes, any_hit, t_min, o, d, t_max, time):
+def _closest_tile(scene: Scene, tris: TriangleConstants, boxes, skip, any_hit, t_min, o, d, t_max, time):
     """Hit of a tile of rays o, d: (R, 3), t_max: (R,), time: (R,) or None; boxes None: the BVH."""
     frame = ray_frame(o, d)
     best = (t_max, jnp.zeros(t_max.shape, jnp.int32))
     if boxes is None:
-        best_t, k = _bvh_tile(tris, scene.bvh, frame, d.T, time, t_min, *best, any_hit)
+        best_t, k = _bvh_tile(tris, scene.bvh, skip, frame, d.T, time, t_min, *best, any_hit)
     else:
         inv_d = 1.0 / jnp.where(d == 0, jnp.finfo(d.dtype).tiny, d).T
         best_t, k = _brute_force_tile(tris, boxes, frame, inv_d, time, t_min, *best, any_hit)
     t_tri = jnp.where(best_t < t_max, best_t, jnp.inf)
     # the barycentrics of the one triangle each ray hits: the same test once more, for that triangle alone
-    _, _, e_v, e_w, det = _triangles_tile(frame, _per_ray(tris.vertices, k[None]), _per_ray(tris.velocity, k[None]),
-                                          _per_ray(tris.swap, k[None]), tris.valid[k[None]], time, t_min, jnp.inf)
+    _, _, e_v, e_w, det = _triangles_tile(frame, _per_ray(tris, k[None]), time, t_min, jnp.inf)
     safe_det = jnp.where(det[0] != 0, det[0], 1.0)
     t_sph, k_sph = _spheres_tile(scene, o, d, time, t_min, t_max)
     sphere_wins = t_sph < t_tri
@@ -424,7 +459,7 @@ def _closest_tile(scene: Scene, tris: TriangleConstants, boxes, any_hit, t_min, 
 
 def _padded(tris: TriangleConstants, chunk) -> TriangleConstants:
     """The constants padded with never-hit triangles to a multiple of `chunk` (or up to it)."""
-    n = tris.vertices.shape[0]
+    n = tris.rows.shape[0]
     extra = -n % chunk
     return jax.tree_util.tree_map(lambda x: jnp.concatenate([x, jnp.zeros((extra,) + x.shape[1:], x.dtype)]), tris) \
         if extra else tris
@@ -458,11 +493,12 @@ def _batched(scene: Scene, o, d, t_min, t_max, time, any_hit):
         order = _coherent_order(xs[0].reshape(-1, 3), xs[1].reshape(-1, 3))
         xs = tuple(x.reshape((n_tiles * tile,) + x.shape[2:])[order].reshape(x.shape) for x in xs)
     if n_tri <= BRUTE_FORCE_MAX_TRIANGLES:
-        centroid = jnp.mean(tris.vertices, axis=1)
+        centroid = jnp.mean(tris.rows[:, :9].reshape(-1, 3, 3), axis=1)
         perm = jnp.argsort(_morton(centroid, jnp.min(centroid, 0), jnp.max(centroid, 0), 10)).astype(jnp.int32)
         tris = _padded(jax.tree_util.tree_map(lambda x: x[perm], tris), TRIANGLE_CHUNK)
         boxes = _chunk_boxes(tris)
-    out = jax.lax.map(lambda x: _closest_tile(scene, tris, boxes, any_hit, t_min, *x,
+    skip = skip_pointers(scene.bvh) if boxes is None else None
+    out = jax.lax.map(lambda x: _closest_tile(scene, tris, boxes, skip, any_hit, t_min, *x,
                                               *(() if time is not None else (None,))), xs)
     out = jax.tree_util.tree_map(lambda x: x.reshape((n_tiles * tile,) + x.shape[2:]), out)
     if boxes is not None:  # back to the scene's numbering of triangles
