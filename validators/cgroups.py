@@ -7,6 +7,7 @@ each process alone and says so (`enforced`).
 """
 
 import os
+import re
 import signal
 import time
 
@@ -79,6 +80,7 @@ class Cgroups:
                     self._v1(_inside(point, root, own[controller]), name, controller, limits)
 
     def _make(self, parent, name):
+        _remove_stale(parent)
         folder = os.path.join(parent, name)
         try:
             os.mkdir(folder)
@@ -183,3 +185,26 @@ class Cgroups:
                 except OSError:
                     time.sleep(0.02)
         self.folders, self.procs = [], []
+
+
+def _remove_stale(parent):
+    """Remove the empty cgroups a grader that died (SIGKILL, a crash) left behind."""
+    try:
+        names = os.listdir(parent)
+    except OSError:
+        return
+    for name in names:
+        match = re.fullmatch(r"gi-oracle-sandbox-(\d+)-\d+", name)
+        if match is None:
+            continue
+        try:
+            os.kill(int(match.group(1)), 0)
+            continue  # its grader still runs
+        except ProcessLookupError:
+            pass
+        except OSError:
+            continue
+        try:
+            os.rmdir(os.path.join(parent, name))  # refused while a process is still in it
+        except OSError:
+            pass
