@@ -226,3 +226,24 @@ def test_cli_module_that_does_not_import_exits_1(tmp_path):
     assert "could not be imported: SyntaxError" in run.stdout
     g = json.loads(grades.read_text())
     assert g["score"] == 0 and g["tests"][0]["status"] == "failed"
+
+
+@pytest.mark.parametrize("how", ["module", "exec"])
+def test_intersect_mesh_through_the_sandbox(tmp_path, how):
+    """intersect_mesh crosses the worker and the JSON-lines protocol: (V, 3) vertices, (F, 3) faces,
+    (t, face, u, v) back; the correct mesh path passes and the one leaking at vertices fails."""
+    from gi_oracle.cli import main
+
+    codes = {}
+    for kind in ("correct", "leaky"):
+        report = tmp_path / f"{kind}.json"
+        if how == "module":
+            argv = [os.path.join(STUDENTS, f"mesh_{kind}.py")]
+        else:
+            argv = ["--exec", f"{sys.executable} {os.path.join(STUDENTS, 'exec_mesh.py')} {kind}"]
+        codes[kind] = main(["check", *argv, "--functions", "intersect_mesh", "--max-examples", "40",
+                            "--json", str(report)])
+        doc = json.loads(report.read_text())
+        fn = doc["functions"]["intersect_mesh"]
+        assert fn["passed"] is (kind == "correct"), fn
+    assert codes == {"correct": 0, "leaky": 1}

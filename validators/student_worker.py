@@ -33,9 +33,11 @@ SIGNATURES = {
     "shade_phong": (("n", "v"), ("l", "v"), ("v", "v"), ("ka", "v"), ("kd", "v"), ("ks", "v"),
                     ("ns", "s"), ("ambient", "v"), ("light", "v")),
     "fresnel_dielectric": (("cos_i", "s"), ("n1", "s"), ("n2", "s")),
+    # for renderer authors: "m" a (V, 3) array of vertices, "f" a (F, 3) array of vertex indices
+    "intersect_mesh": (("o", "v"), ("d", "v"), ("vertices", "m"), ("faces", "f")),
 }
 FUNCTIONS = tuple(SIGNATURES)
-MAX_RESULT_NUMBERS = 64  # an answer is at most 3 numbers; anything far larger is refused, not sent
+MAX_RESULT_NUMBERS = 64  # an answer is at most 4 numbers; anything far larger is refused, not sent
 
 
 def decode_args(fn, args, np):
@@ -46,7 +48,14 @@ def decode_args(fn, args, np):
                          f"{len(args) if isinstance(args, list) else 'none'}")
     out = []
     for value, (name, kind) in zip(args, signature):
-        out.append(np.array(value, dtype=np.float64) if kind == "v" else float(value))
+        if kind == "v":
+            out.append(np.array(value, dtype=np.float64))
+        elif kind == "m":
+            out.append(np.array(value, dtype=np.float64).reshape(-1, 3))
+        elif kind == "f":
+            out.append(np.array(value, dtype=np.int64).reshape(-1, 3))
+        else:
+            out.append(float(value))
     return out
 
 

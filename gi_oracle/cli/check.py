@@ -17,7 +17,8 @@ import sys
 
 from .errors import UsageError
 
-FUNCTIONS = ("reflect", "refract", "intersect_sphere", "intersect_triangle", "shade_phong", "fresnel_dielectric")
+FUNCTIONS = ("reflect", "refract", "intersect_sphere", "intersect_triangle", "shade_phong", "fresnel_dielectric",
+             "intersect_mesh")
 
 
 def add_arguments(parser):
@@ -32,6 +33,12 @@ def add_arguments(parser):
                         help="hypothesis examples per property (default 100)")
     parser.add_argument("--seed", type=int, default=0, metavar="S",
                         help="seed of the examples: the same seed gives the same examples (default 0)")
+    parser.add_argument("--precision", choices=("float64", "float32"), default="float64",
+                        help="judge in float64 (default), or round the inputs to float32 first and judge with "
+                             "float32's tolerances (cases float32 cannot decide are reported apart)")
+    parser.add_argument("--strict", action="store_true",
+                        help="require the robustness laws too (watertight edges and vertices of closed meshes), "
+                             "which are advice by default")
     parser.add_argument("--json", metavar="R.json", help="write the full report as JSON")
     parser.add_argument("--gradescope", metavar="results.json", help="write Gradescope's results.json")
     parser.add_argument("--timeout", type=float, default=2.0, metavar="SECONDS",
@@ -100,7 +107,8 @@ def run(args):
                 impl = student.open_module(args.student, **limits)
             except student.StudentImportError as exc:
                 result = check.failed_to_start(source, str(exc), functions, seed=args.seed,
-                                               max_examples=args.max_examples)
+                                               max_examples=args.max_examples, precision=args.precision,
+                                               strict=args.strict)
         else:
             try:
                 impl = student.open_program(args.exec_command, functions=functions, **limits)
@@ -110,9 +118,12 @@ def run(args):
             sandbox = impl.sandbox
             if not sandbox["confined"]:
                 print(_UNCONFINED.format(why=sandbox["why_unconfined"]), file=sys.stderr, flush=True)
-            print(check.format_header(check.CheckResult(source, args.seed, args.max_examples, {})) + "\n", flush=True)
+            header = check.CheckResult(source, args.seed, args.max_examples, {}, precision=args.precision,
+                                       strict=args.strict, sandbox=sandbox)
+            print(check.format_header(header) + "\n", flush=True)
             result = check.check_implementation(
                 impl, functions, max_examples=args.max_examples, seed=args.seed, source=source,
+                precision=args.precision, strict=args.strict,
                 on_function=lambda fr: print("\n".join(check.format_function(fr)), flush=True))
             print("\n" + check.format_summary(result))
         else:
