@@ -1,13 +1,18 @@
 """Radiosity throughput: time to compute form factors and to solve, against the number of patches.
 
     python -m gi_oracle.benchmarks.radiosity_bench [--scene cornell_box] [--patches 100 300 1000 3000 10000]
-        [--solvers jacobi gauss-seidel progressive] [--json R.json]
+        [--solvers jacobi gauss-seidel progressive] [--matrix-free] [--shots 200] [--json R.json]
 
 For each target count N the scene is meshed at patch size √(total area / N); the table gives the
 patches P, the pairs whose form factor is not 0, the shadow rays cast, the seconds for the
 form-factor matrix (unoccluded contour integrals and visibility, JIT compilation included: a new
 P is a new shape) and, for each solver, the seconds of a second, compiled solve with its
-iterations and residual. A script, not a test: nothing here asserts a time.
+iterations and residual; "peak MB" is the process's peak resident memory so far.
+
+Above radiosity.MATRIX_MAX_PATCHES patches (or with --matrix-free) there is no matrix: the row
+gives the seconds of the rest of the system (exposed shares, point lights) and then `--shots`
+shots of progressive refinement without the matrix (compilation included), with the unshot
+fraction left as the residual. A script, not a test: nothing here asserts a time.
 """
 
 import argparse
@@ -21,7 +26,14 @@ DEFAULT_PATCHES = (100, 300, 1000, 3000, 10000)
 SOLVERS = ("jacobi", "gauss-seidel", "progressive")
 
 
-def bench(scene="cornell_box", patches=DEFAULT_PATCHES, solvers=SOLVERS, progress=True, out=sys.stdout):
+def _peak_mb():
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: kB
+
+
+def bench(scene="cornell_box", patches=DEFAULT_PATCHES, solvers=SOLVERS, progress=True, out=sys.stdout,
+          matrix_free=False, shots=200):
     import jax
     import numpy as np
 
@@ -34,12 +46,15 @@ def bench(scene="cornell_box", patches=DEFAULT_PATCHES, solvers=SOLVERS, progres
     area += sum(4 * math.pi * r * r for _, r, _ in loaded.spheres)
     rows = []
     header = f"{'target':>7} {'P':>6} {'pairs':>10} {'rays':>10} {'form factors s':>15}" + "".join(
-        f" {s + ' s':>16} {'iter':>7} {'residual':>9}" for s in solvers)
+        f" {s + ' s':>16} {'iter':>7} {'residual':>9}" for s in solvers) + f" {'peak MB':>8}"
     print(f"radiosity benchmark: {loaded.name}, {jax.devices()[0].platform}, "
           f"{platform.processor() or platform.machine()}", file=out)
     print(header, file=out)
     for n in patches:
         mesh = mesh_scene(loaded, math.sqrt(area / n))
+        if matrix_free or mesh.num_patches > R.MATRIX_MAX_PATCHES:
+            rows.append(_bench_matrix_free(R, loaded, mesh, n, shots, progress, out))
+            continue
         t0 = time.perf_counter()
         system = R.build_system(loaded, mesh, progress=progress)
         t_ff = time.perf_counter() - t0
@@ -56,9 +71,28 @@ def bench(scene="cornell_box", patches=DEFAULT_PATCHES, solvers=SOLVERS, progres
         rows.append(row)
         line = f"{n:>7} {row['patches']:>6} {row['pairs']:>10} {row['rays']:>10} {t_ff:>15.2f}" + "".join(
             f" {row['solvers'][s]['seconds']:>16.3f} {row['solvers'][s]['iterations']:>7} "
-            f"{row['solvers'][s]['residual']:>9.1e}" for s in solvers)
+            f"{row['solvers'][s]['residual']:>9.1e}" for s in solvers) + f" {_peak_mb():>8.0f}"
+        row["peak_mb"] = _peak_mb()
         print(line, file=out, flush=True)
     return {"scene": loaded.name, "device": str(jax.devices()[0]), "rows": rows}
+
+
+def _bench_matrix_free(R, loaded, mesh, n, shots, progress, out):
+    import jax
+
+    t0 = time.perf_counter()
+    system = R.build_system(loaded, mesh, progress=progress, matrix=False)
+    t_sys = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    result = R.shoot_without_matrix(system, loaded.scene, max_shots=shots)
+    jax.block_until_ready(result.radiosity)
+    t_shots = time.perf_counter() - t0
+    row = {"target": n, "patches": mesh.num_patches, "matrix": False, "system_s": t_sys, "shots": int(result.iterations),
+           "shots_s": t_shots, "unshot_fraction": float(result.residual), "peak_mb": _peak_mb()}
+    print(f"{n:>7} {mesh.num_patches:>6} {'no matrix':>10} {'':>10} {t_sys:>15.2f}  progressive without the matrix: "
+          f"{row['shots']} shots in {t_shots:.2f} s ({t_shots / max(row['shots'], 1):.3f} s/shot), unshot "
+          f"{row['unshot_fraction']:.2e}, peak {row['peak_mb']:.0f} MB", file=out, flush=True)
+    return row
 
 
 def main(argv=None):
@@ -68,12 +102,19 @@ def main(argv=None):
     parser.add_argument("--patches", type=int, nargs="+", default=list(DEFAULT_PATCHES),
                         help="target patch counts (default 100 300 1000 3000 10000)")
     parser.add_argument("--solvers", nargs="+", choices=SOLVERS, default=list(SOLVERS))
+    parser.add_argument("--matrix-free", action="store_true",
+                        help="progressive refinement without the matrix at every size (default: above "
+                             "radiosity.MATRIX_MAX_PATCHES patches)")
+    parser.add_argument("--shots", type=int, default=200, help="shots of the matrix-free solve (default 200)")
     parser.add_argument("--json", default=None, help="also write the figures as JSON")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     if any(n < 1 for n in args.patches):
         parser.error("patch counts must be positive")
-    report = bench(args.scene, args.patches, args.solvers, progress=not args.no_progress)
+    if args.shots < 1:
+        parser.error("--shots must be positive")
+    report = bench(args.scene, args.patches, args.solvers, progress=not args.no_progress,
+                   matrix_free=args.matrix_free, shots=args.shots)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(report, f, indent=1)

@@ -194,3 +194,42 @@ def test_point_light_is_shadowed_and_reflected_as_initial_radiosity():
     assert h[below] == pytest.approx(np.sum(w[below] * 0.9 / d2 ** 1.5), rel=1e-5)
     system = R.build_system(loaded, mesh_scene(loaded, 0.34))
     np.testing.assert_allclose(system.emission, system.reflectance * system.light_irradiance, rtol=1e-12)
+
+
+# --- progressive refinement without the matrix (reference/radiosity/shooting.py) ---------------------
+
+def test_shooting_without_the_matrix_meets_the_enclosure_law():
+    loaded = load(furnace_box(albedo=ALBEDO, emission=EMISSION))
+    system = R.build_system(loaded, mesh_scene(loaded, 0.3), matrix=False)
+    assert system.form_factors is None
+    result = R.shoot_without_matrix(system, loaded.scene, tol=1e-7)
+    props.check_enclosure(result.radiosity, np.pi * EMISSION, ALBEDO, rtol=2e-5)
+    assert float(result.residual) <= 1e-7
+
+
+def test_shooting_without_the_matrix_agrees_with_the_matrix(cornell):
+    # the same form factors column by column, other shadow rays: patches agree to the rays' noise
+    loaded, system = cornell
+    exact = np.asarray(R.solve(system.form_factors, system.reflectance, system.emission, system.area,
+                               "gauss-seidel", tol=1e-7).radiosity)
+    free = R.build_system(loaded, system.mesh, matrix=False)
+    np.testing.assert_array_equal(free.exposed, system.exposed)
+    B = np.asarray(R.shoot_without_matrix(free, loaded.scene, tol=1e-6).radiosity)
+    area = system.area[:, None]
+    assert abs(np.sum(B * area) / np.sum(exact * area) - 1) < 0.01  # power
+    lit = ~system.sources & (exact.sum(axis=1) > 0)  # not the light, nor the floor under the block
+    rel = np.abs(B[lit] - exact[lit]).sum(axis=1) / exact[lit].sum(axis=1)
+    assert np.median(rel) < 0.05
+    assert np.all(B[exact.sum(axis=1) == 0] == 0)
+
+
+def test_solve_scene_shoots_without_the_matrix_above_its_limit(monkeypatch):
+    from gi_oracle.reference.radiosity import solution
+
+    loaded = load(furnace_box(albedo=ALBEDO, emission=EMISSION))
+    monkeypatch.setattr(solution, "MATRIX_MAX_PATCHES", 10)
+    with pytest.raises(R.MatrixTooLarge, match="progressive"):
+        R.solve_scene(loaded, 0.3, "gauss-seidel")
+    s = R.solve_scene(loaded, 0.3, "progressive", tol=1e-7)
+    assert s.system.form_factors is None and s.vertex_mode == "average"
+    props.check_enclosure(s.radiosity, np.pi * EMISSION, ALBEDO, rtol=2e-5)

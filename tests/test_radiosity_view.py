@@ -146,3 +146,24 @@ def test_cornell_box_agrees_with_the_path_tracer():
     rel = np.abs(blocks(radiosity) / blocks(path) - 1)
     assert np.median(rel) < 0.05
     assert abs(radiosity.mean() / path.mean() - 1) < 0.03
+
+
+def test_progress_off_a_terminal_is_one_line_per_stage(furnace_file, tmp_path):
+    # issue 9.2: `gi-oracle radiosity … 2> log` and `bench radiosity … 2> log` hold no carriage return,
+    # and each stage (form factors, visibility, view, vertex gather) writes at most one line
+    import subprocess
+    import sys
+
+    runs = {"radiosity": ["radiosity", str(furnace_file), "--patch-size", "0.12", "--view", str(tmp_path / "v.exr")],
+            "bench": ["bench", "radiosity", "--scene", str(furnace_file), "--patches", "600", "--solvers", "jacobi"]}
+    for name, args in runs.items():
+        log = tmp_path / f"{name}.log"
+        with open(log, "w") as err:
+            done = subprocess.run([sys.executable, "-m", "gi_oracle", *args], stderr=err, stdout=subprocess.DEVNULL,
+                                  timeout=600)
+        assert done.returncode == 0
+        text = log.read_text()
+        assert "\r" not in text
+        stages = [line.split(":")[0] for line in text.splitlines() if line.strip()]
+        assert "form factors" in stages
+        assert len(stages) == len(set(stages)), text

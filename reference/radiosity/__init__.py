@@ -10,14 +10,15 @@ where F_ij, the form factor, is the fraction of the power leaving i that arrives
     F_ij = 1/A_i ∫_{A_i} ∫_{A_j} cos θ_i cos θ_j / (π r²) · V(x, y) dA_j dA_i.
 
 The package, one idea per file, in the order the method runs:
-- `form_factor.py`: the exact form factor between two polygons (host, float64), Lambert's contour
+- `exact.py`: the exact form factor between two polygons (host, float64), Lambert's contour
   formula integrated adaptively — `form_factor(polygon_from, polygon_to)`;
 - `kernels.py`: the same formula in JAX over all pairs of patches, tile by tile (float32);
-- `visibility.py`: shadow rays between patches, the occluders that can block them, and points
+- `shadows.py`: shadow rays between patches, the occluders that can block them, and points
   buried inside closed objects;
 - `matrix.py`: the scene's form-factor matrix F = F^unoccluded · V;
 - `lights.py`: point lights' direct irradiance as initial radiosity;
-- `solvers.py`: Jacobi, Gauss–Seidel and progressive refinement (shooting);
+- `solvers.py`: Jacobi, Gauss–Seidel and progressive refinement (shooting) on the matrix;
+- `shooting.py`: progressive refinement without the matrix, each shot computing its column;
 - `system.py`: a meshed scene's system B = E + ρ F B;
 - `vertices.py`: radiosity at the mesh's vertices for Gouraud display;
 - `solution.py`: mesh, system, solve and vertices in one call (`solve_scene`).
@@ -25,16 +26,18 @@ Images of a solution are `reference/radiosity_view.py`; the solution knows nothi
 """
 
 from ..meshing import polygon_normal_area
-from .form_factor import clip_polygon, form_factor, point_form_factor
+from .exact import clip_polygon, form_factor, point_form_factor
 from .kernels import (FRONT_TOLERANCE, PatchArrays, _lambert, patch_arrays, point_arrays, quadrature,
                       unoccluded_form_factors)
 from .lights import point_lights_irradiance
 from .matrix import (MATRIX_SOURCE_RAY_BUDGET, FormFactors, blind_tiles, form_factor_matrix, form_factors,
-                     may_be_occluded, occluder_bounds, patch_spheres)
-from .solution import RadiositySolution, solve_scene
+                     may_be_occluded, patch_spheres)
+from .shooting import shoot_without_matrix
+from .solution import MATRIX_MAX_PATCHES, MatrixTooLarge, RadiositySolution, solve_scene
 from .solvers import (DEFAULT_TOLERANCE, SOLVERS, ShootingState, SolveResult, ambient_term, displayed,
                       gauss_seidel, jacobi, progressive_passes, progressive_refinement, residual, shoot_pass, solve,
                       unshot_fraction)
 from .system import RadiositySystem, build_system
 from .vertices import VERTEX_MODES, vertex_adjacency, vertex_average, vertex_radiosity, vertex_weight
-from .visibility import RAYS_PER_CALL, buried, cast_shadow_rays, exposed_fraction, occluder_scene, visibility
+from .shadows import (RAYS_PER_CALL, buried, cast_shadow_rays, exposed_fraction, occluder_bounds, occluder_scene,
+                      visibility)

@@ -7,7 +7,6 @@ enclosure at any order (Σ_j F(x → j) = 1 at every point x).
 """
 
 import math
-from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -15,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..meshing import PatchMesh
-from .form_factor import _gauss_legendre_01
+from .exact import _gauss_legendre_01
 
 FRONT_TOLERANCE = 1e-5  # a point must be this far (× the scene's size) in front of a plane to see it
 
@@ -130,36 +129,80 @@ def _pad(arrays, multiple, dtype):
     return PatchArrays(*(pad(a) for a in arrays))
 
 
-@partial(jax.jit, static_argnames=())
+def _seen(src: PatchArrays, dst_centroid, dst_normal, lam, front_tol):
+    """Lambert's F(x → j) where x lies in front of j (one-sided j) and j in front of x."""
+    height = jnp.sum((src.points[:, None] - dst_centroid[None, :, None]) * dst_normal[None, :, None], axis=-1)
+    return jnp.where((height > front_tol) & (lam > 0), lam, 0.0)
+
+
+@jax.jit
 def _unoccluded_tile(src: PatchArrays, dst: PatchArrays, front_tol):
-    """F_ij without occlusion for i in src (I), j in dst (J): (I, J)."""
-    clipped = _clip_quad(dst.corners[None, :], src.normal[:, None], src.centroid[:, None])  # (I, J, 5, 3)
-    height = jnp.sum((src.points[:, None] - dst.centroid[None, :, None]) * dst.normal[None, :, None], axis=-1)
-    lam = _lambert(src.points[:, None, :, :], src.normal[:, None, None, :], clipped[:, :, None, :, :])
-    seen = (height > front_tol) & (lam > 0)  # x in front of j (one-sided j), j in front of x
-    return jnp.sum(jnp.where(seen, lam, 0.0) * src.weights[:, None, :], axis=-1)
+    """F_ij without occlusion for i in src (I), j in dst (J): (I, J), and (I, J) True where j
+    straddles i's plane (those pairs need j clipped to the front of i: `_clipped_pairs`).
+
+    Every other j lies wholly on one side of i's plane: in front, clipping leaves it as it is;
+    behind, i sees none of it and Lambert's formula is ≤ 0 there. Most pairs are such, so the
+    tile skips the clipping (three quarters of its cost).
+    """
+    offset = jnp.sum(src.normal * src.centroid, axis=-1)
+    side = jnp.einsum("jkc,ic->ijk", dst.corners, src.normal) - offset[:, None, None]  # a matrix product
+    straddles = jnp.any(side >= 0, axis=-1) & jnp.any(side < 0, axis=-1)  # (I, J)
+    lam = _lambert(src.points[:, None, :, :], src.normal[:, None, None, :], dst.corners[None, :, None, :, :])
+    seen = _seen(src, dst.centroid, dst.normal, lam, front_tol)
+    return jnp.sum(seen * src.weights[:, None, :], axis=-1), straddles
+
+
+@jax.jit
+def _clipped_pairs(src: PatchArrays, dst: PatchArrays, i, j, front_tol):
+    """F_ij without occlusion for pairs (i[k], j[k]), each j clipped to the front of i's plane."""
+    s = jax.tree_util.tree_map(lambda a: a[i], src)
+    d = jax.tree_util.tree_map(lambda a: a[j], dst)
+    clipped = _clip_quad(d.corners, s.normal, s.centroid)  # (N, 5, 3)
+    lam = _lambert(s.points, s.normal[:, None, :], clipped[:, None, :, :])  # (N, Q)
+    height = jnp.sum((s.points - d.centroid[:, None]) * d.normal[:, None], axis=-1)
+    seen = jnp.where((height > front_tol) & (lam > 0), lam, 0.0)
+    return jnp.sum(seen * s.weights, axis=-1)
+
+
+PAIRS_PER_CALL = 4096  # pairs per call of the clipped kernel
 
 
 def unoccluded_form_factors(src: PatchArrays, dst: PatchArrays, n_src, n_dst, front_tol, tile=256,
                             progress=False, desc="form factors", skip=()):
     """Dense (n_src, n_dst) float32 matrix of unoccluded form factors, tile by tile; tiles (i0, j0)
-    in `skip` are known to be 0."""
+    in `skip` are known to be 0. Pairs whose target straddles the source's plane are computed
+    again with the target clipped, PAIRS_PER_CALL at a time."""
     out = np.zeros((n_src, n_dst), np.float32)
     rows = range(0, n_src, tile)
     bar = _bar(progress, len(rows) * len(range(0, n_dst, tile)), desc)
     tol = jnp.asarray(front_tol, src.corners.dtype)
+    # tiles are cut on the host: a slice of a device array would compile once per offset
+    src_host, dst_host = (jax.tree_util.tree_map(np.asarray, a) for a in (src, dst))
+    straddling = []
     for i0 in rows:
-        s = jax.tree_util.tree_map(lambda a: a[i0:i0 + tile], src)
+        s = jax.tree_util.tree_map(lambda a: a[i0:i0 + tile], src_host)
+        ni = min(tile, n_src - i0)
         for j0 in range(0, n_dst, tile):
             if (i0, j0) in skip:
                 if bar:
                     bar.update(1)
                 continue
-            d = jax.tree_util.tree_map(lambda a: a[j0:j0 + tile], dst)
-            block = np.asarray(_unoccluded_tile(s, d, tol))
-            out[i0:i0 + tile, j0:j0 + tile] = block[: min(tile, n_src - i0), : min(tile, n_dst - j0)]
+            nj = min(tile, n_dst - j0)
+            d = jax.tree_util.tree_map(lambda a: a[j0:j0 + tile], dst_host)
+            block, straddles = _unoccluded_tile(s, d, tol)
+            out[i0:i0 + ni, j0:j0 + nj] = np.asarray(block)[:ni, :nj]
+            a, b = np.nonzero(np.asarray(straddles)[:ni, :nj])
+            if len(a):
+                straddling.append((a + i0, b + j0))
             if bar:
                 bar.update(1)
+    if straddling:
+        ii = np.concatenate([a for a, _ in straddling])
+        jj = np.concatenate([b for _, b in straddling])
+        for k in range(0, len(ii), PAIRS_PER_CALL):
+            m = min(PAIRS_PER_CALL, len(ii) - k)
+            pad = lambda x: jnp.asarray(np.concatenate([x[k:k + m], np.repeat(x[k + m - 1:k + m], PAIRS_PER_CALL - m)]))
+            out[ii[k:k + m], jj[k:k + m]] = np.asarray(_clipped_pairs(src, dst, pad(ii), pad(jj), tol))[:m]
     if bar:
         bar.close()
     return out

@@ -8,7 +8,7 @@ shadow ray's verdict.
 import jax.numpy as jnp
 import numpy as np
 
-from .visibility import cast_shadow_rays, occluder_scene
+from .shadows import cast_shadow_rays, occluder_scene
 
 
 def point_lights_irradiance(points, normals, weights, scene, dtype=jnp.float32, lift=None):

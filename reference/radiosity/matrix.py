@@ -11,28 +11,15 @@ occluder can come between (`may_be_occluded`) needs no ray.
 import math
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ..meshing import PatchMesh
-from .kernels import FRONT_TOLERANCE, _extent, patch_arrays, unoccluded_form_factors
-from .visibility import occluder_scene, visibility
+from .kernels import FRONT_TOLERANCE, _bar, _extent, patch_arrays, unoccluded_form_factors
+from .shadows import occluder_bounds, occluder_scene, visibility
 
 MATRIX_SOURCE_RAY_BUDGET = 8.0e6  # fewer rays per emitter pair where emitter pairs would need more
-
-
-def occluder_bounds(shadow):
-    """Bounds (K, 3), (K, 3) of the triangles and spheres of a shadow-ray scene."""
-    v = np.stack([np.asarray(shadow.tri_v0), np.asarray(shadow.tri_v1), np.asarray(shadow.tri_v2)], axis=1)
-    real = np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1) > 0
-    lo, hi = [v[real].min(axis=1)], [v[real].max(axis=1)]
-    r = np.asarray(shadow.sphere_radius)
-    c = np.asarray(shadow.sphere_center)
-    lo.append((c - r[:, None])[r > 0])
-    hi.append((c + r[:, None])[r > 0])
-    return np.concatenate(lo).astype(np.float64), np.concatenate(hi).astype(np.float64)
-
-
 
 
 def may_be_occluded(center_a, radius_a, center_b, radius_b, occ_lo, occ_hi, chunk=65536):
@@ -61,6 +48,35 @@ def may_be_occluded(center_a, radius_a, center_b, radius_b, occ_lo, occ_hi, chun
     return out
 
 
+OCCLUDER_BOXES_PER_STEP = 8  # occluder boxes per step of the compiled culling of a tile of pairs
+MAX_CULLING_BOXES = 256  # above this many occluders, every pair that sees the other gets rays
+
+
+@jax.jit
+def _may_be_occluded_tile(center_a, radius_a, center_b, radius_b, occ_lo, occ_hi):
+    """`may_be_occluded` for every pair of a tile (I, J), occluder boxes (K, 3) a few at a time;
+    K a multiple of OCCLUDER_BOXES_PER_STEP."""
+    a = center_a[:, None, None, :]
+    d = center_b[None, :, None, :] - a
+    parallel = d == 0
+    inv = 1.0 / jnp.where(parallel, 1.0, d)
+    r = jnp.maximum(radius_a[:, None], radius_b[None, :])[:, :, None, None]
+    steps = occ_lo.shape[0] // OCCLUDER_BOXES_PER_STEP
+
+    def step(k, hit):
+        lo = jax.lax.dynamic_slice_in_dim(occ_lo, k * OCCLUDER_BOXES_PER_STEP, OCCLUDER_BOXES_PER_STEP)[None, None] - r
+        hi = jax.lax.dynamic_slice_in_dim(occ_hi, k * OCCLUDER_BOXES_PER_STEP, OCCLUDER_BOXES_PER_STEP)[None, None] + r
+        t0, t1 = (lo - a) * inv, (hi - a) * inv
+        inside = (a >= lo) & (a <= hi)
+        t_near = jnp.where(parallel, jnp.where(inside, -jnp.inf, jnp.inf), jnp.minimum(t0, t1))
+        t_far = jnp.where(parallel, jnp.where(inside, jnp.inf, -jnp.inf), jnp.maximum(t0, t1))
+        enter = jnp.max(t_near, axis=3)
+        leave = jnp.min(t_far, axis=3)
+        return hit | jnp.any((enter <= leave) & (leave >= 0) & (enter <= 1), axis=2)
+
+    return jax.lax.fori_loop(0, steps, step, jnp.zeros(d.shape[:2], bool))
+
+
 def patch_spheres(mesh: PatchMesh, pad=0.0):
     """Centre and radius of a ball holding each patch (its whole sphere for a sphere's patch)."""
     center = mesh.centroid.copy()
@@ -72,17 +88,22 @@ def patch_spheres(mesh: PatchMesh, pad=0.0):
 
 
 def blind_tiles(mesh: PatchMesh, tile, tol):
-    """(I, J) tiles in which no patch j lies in front of any patch i's plane: F = 0 there."""
+    """(I, J) tiles in which no patch j lies in front of any patch i's plane: F = 0 there. Judged by
+    the corners of the box around tile J (a linear function is largest at a corner of a box
+    holding the points): exact for the flat tiles of a wall, cautious for a tilted one."""
     p = mesh.num_patches
+    starts = range(0, p, tile)
+    signs = np.array([[sx, sy, sz] for sx in (0, 1) for sy in (0, 1) for sz in (0, 1)], bool)
+    boxes = []
+    for j0 in starts:
+        c = mesh.corners[j0:j0 + tile].reshape(-1, 3)
+        boxes.append(np.where(signs, c.max(axis=0), c.min(axis=0)))  # (8, 3)
+    boxes = np.stack(boxes)  # (T, 8, 3)
+    height = np.einsum("tkc,pc->ptk", boxes, mesh.normal).max(axis=2) - np.sum(mesh.normal * mesh.centroid, axis=1)[:, None]
     out = set()
-    for i0 in range(0, p, tile):
-        n = mesh.normal[i0:i0 + tile]
-        c = mesh.centroid[i0:i0 + tile]
-        for j0 in range(0, p, tile):
-            corners = mesh.corners[j0:j0 + tile].reshape(-1, 3)
-            height = corners @ n.T - np.sum(n * c, axis=1)[None, :]
-            if height.max() <= tol:
-                out.add((i0, j0))
+    for a, i0 in enumerate(starts):
+        top = height[i0:i0 + tile].max(axis=0)
+        out.update((i0, j0) for b, j0 in enumerate(starts) if top[b] <= tol)
     return out
 
 
@@ -98,12 +119,14 @@ def form_factor_matrix(mesh: PatchMesh, scene, **options) -> np.ndarray:
 
 def form_factors(mesh: PatchMesh, scene, *, order=2, rays=1, source_rays=16, sources=None,
                  tile=256, seed=0, progress=False, dtype=jnp.float32) -> FormFactors:
-    """F (P, P) float32 and the shadow rays cast for it: unoccluded form factors (order×order Gauss on each source patch, Lambert's
-    formula to each target) times shadow-ray visibility (module docstring). `sources`: (P,) bool,
-    patches whose pairs get `source_rays` rays (emitters); `scene` is the loaded scene's Scene.
+    """F (P, P) float32 and the shadow rays cast for it: unoccluded form factors (order×order Gauss
+    on each source patch, Lambert's formula to each target) times shadow-ray visibility (module
+    docstring). `sources`: (P,) bool, patches whose pairs get `source_rays` rays (emitters);
+    `scene` is the loaded scene's Scene.
 
-    A pair that no occluder can come between (`may_be_occluded`) is visible without a ray; tiles of
-    patches that all face away from each other (one wall's own patches) are not computed.
+    A pair that no occluder can come between (`may_be_occluded`, tested for a tile of pairs at a
+    time) is visible without a ray; tiles of patches that all face away from each other (one
+    wall's own patches) are not computed.
     """
     p = mesh.num_patches
     arrays = patch_arrays(mesh, order, dtype, pad_to=tile)
@@ -117,25 +140,50 @@ def form_factors(mesh: PatchMesh, scene, *, order=2, rays=1, source_rays=16, sou
     eps = float(np.asarray(scene.epsilon))
     center, radius = patch_spheres(mesh, 2 * eps)
     occ_lo, occ_hi = occluder_bounds(shadow)
+    cull = len(occ_lo) <= MAX_CULLING_BOXES
+    if cull:  # device float32: widen the boxes by a margin far above its rounding
+        k = -(-len(occ_lo) // OCCLUDER_BOXES_PER_STEP) * OCCLUDER_BOXES_PER_STEP
+        margin = 1e-4 * extent
+        occ_lo = jnp.asarray(np.concatenate([occ_lo, np.repeat(occ_lo[:1], k - len(occ_lo), 0)]) - margin, dtype)
+        occ_hi = jnp.asarray(np.concatenate([occ_hi, np.repeat(occ_hi[:1], k - len(occ_hi), 0)]) + margin, dtype)
+        padded = -(-p // tile) * tile
+        c_host = np.concatenate([center, np.zeros((padded - p, 3))]).astype(dtype)
+        r_host = np.concatenate([radius, np.zeros(padded - p)]).astype(dtype)
     sources = np.zeros(p, bool) if sources is None else np.asarray(sources, bool)
     # where most patches emit (a furnace), their pairs are no longer the few that make the shadows
     while source_rays > rays and 0.5 * np.count_nonzero(sources) * p * source_rays > MATRIX_SOURCE_RAY_BUDGET:
         source_rays = max(rays, (math.isqrt(source_rays) - 1) ** 2)
+    starts = range(0, p, tile)
+    bar = _bar(progress, len(starts) * (len(starts) + 1) // 2, "visibility")
     cast = 0
-    for rows in range(0, p, 4 * tile):  # pairs i < j that see each other, a band of rows at a time
-        r1 = min(p, rows + 4 * tile)
-        seen = (F[rows:r1] > 0) | (F[:, rows:r1].T > 0)
-        i, j = np.nonzero(np.triu(seen, k=rows + 1))  # j > i
-        i = i + rows
-        near = may_be_occluded(center[i], radius[i], center[j], radius[j], occ_lo, occ_hi)
-        i, j = i[near], j[near]
+    band = 4 * tile
+    for rows in range(0, p, band):  # pairs i < j that see each other, a band of rows at a time
+        found = []
+        for i0 in range(rows, min(p, rows + band), tile):
+            i1 = min(p, i0 + tile)
+            for j0 in range(i0, p, tile):
+                j1 = min(p, j0 + tile)
+                seen = (F[i0:i1, j0:j1] > 0) | (F[j0:j1, i0:i1].T > 0)
+                if i0 == j0:
+                    seen = np.triu(seen, k=1)
+                if cull and seen.any():
+                    near = _may_be_occluded_tile(c_host[i0:i0 + tile], r_host[i0:i0 + tile], c_host[j0:j0 + tile],
+                                                 r_host[j0:j0 + tile], occ_lo, occ_hi)
+                    seen &= np.asarray(near)[:i1 - i0, :j1 - j0]
+                i, j = np.nonzero(seen)
+                found.append((i + i0, j + j0))
+                if bar:
+                    bar.update(1)
+        i = np.concatenate([a for a, _ in found])
+        j = np.concatenate([b for _, b in found])
         src = sources[i] | sources[j]
         for mask, r in ((~src, rays), (src, source_rays)):
             if not np.any(mask):
                 continue
             cast += int(np.count_nonzero(mask)) * r
-            v = visibility(shadow, arrays, arrays, i[mask], j[mask], r, seed=seed + rows * 7 + r,
-                           progress=progress, desc=f"visibility ({r} rays/pair)")
+            v = visibility(shadow, arrays, arrays, i[mask], j[mask], r, seed=seed + rows * 7 + r)
             F[i[mask], j[mask]] *= v
             F[j[mask], i[mask]] *= v
+    if bar:
+        bar.close()
     return FormFactors(F, cast)

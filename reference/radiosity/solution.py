@@ -7,9 +7,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..meshing import mesh_scene
+from .shooting import shoot_without_matrix
 from .solvers import DEFAULT_TOLERANCE, SOLVERS, solve
 from .system import build_system
 from .vertices import vertex_radiosity
+
+MATRIX_MAX_PATCHES = 20000  # above this the (P, P) float32 matrix would pass 1.6 GB: shoot without it
+
+
+class MatrixTooLarge(ValueError):
+    """A solver that needs the form-factor matrix, asked for more patches than it may hold."""
 
 
 class RadiositySolution:
@@ -45,15 +52,31 @@ class RadiositySolution:
 
 def solve_scene(loaded, patch_size=None, solver="gauss-seidel", *, tol=DEFAULT_TOLERANCE, order=2, rays=1,
                 source_rays=16, vertex_mode="gather", seed=0, progress=False, dtype=jnp.float32,
-                mesh=None) -> RadiositySolution:
-    """Mesh a LoadedScene, compute its form factors, solve, and gather the vertex radiosity."""
+                mesh=None, matrix=None, max_shots=None) -> RadiositySolution:
+    """Mesh a LoadedScene, compute its form factors, solve, and gather the vertex radiosity.
+
+    matrix=None: with the matrix up to MATRIX_MAX_PATCHES patches, without it above (progressive
+    refinement only, `shooting.py`; the vertices then take the average of their patches, since the
+    gather needs the matrix's rows). `max_shots` bounds the shots of the matrix-free solve.
+    """
     if solver not in SOLVERS:
         raise ValueError(f"unknown solver {solver!r}; choose one of {', '.join(SOLVERS)}")
     mesh = mesh if mesh is not None else mesh_scene(loaded, patch_size)
+    if matrix is None:
+        matrix = mesh.num_patches <= MATRIX_MAX_PATCHES
+    if not matrix and solver != "progressive":
+        raise MatrixTooLarge(f"{mesh.num_patches} patches: {solver} needs the {mesh.num_patches}² form-factor "
+                             f"matrix ({4 * mesh.num_patches ** 2 / 2 ** 30:.1f} GiB); above {MATRIX_MAX_PATCHES} "
+                             f"patches use the progressive solver, which shoots without it")
     system = build_system(loaded, mesh, order=order, rays=rays, source_rays=source_rays, seed=seed,
-                          progress=progress, dtype=dtype)
+                          progress=progress, dtype=dtype, matrix=matrix)
     t0 = time.perf_counter()
-    result = solve(system.form_factors, system.reflectance, system.emission, system.area, solver, tol)
+    if matrix:
+        result = solve(system.form_factors, system.reflectance, system.emission, system.area, solver, tol)
+    else:
+        result = shoot_without_matrix(system, loaded.scene, tol=tol, max_shots=max_shots, order=order, rays=rays,
+                                      source_rays=source_rays, seed=seed, dtype=dtype)
+        vertex_mode = "average"
     B = np.asarray(jax.block_until_ready(result.radiosity), np.float64)
     seconds = time.perf_counter() - t0
     Bv = vertex_radiosity(system, B, loaded.scene, vertex_mode, source_rays, seed + 1, progress, dtype, order)

@@ -15,14 +15,14 @@ from ..meshing import PatchMesh
 from .kernels import quadrature
 from .lights import point_lights_irradiance
 from .matrix import form_factors
-from .visibility import exposed_fraction, occluder_scene
+from .shadows import exposed_fraction, occluder_scene
 
 
 class RadiositySystem(NamedTuple):
     """The linear system of a meshed scene: B = E + ρ F B (NumPy arrays)."""
 
     mesh: PatchMesh
-    form_factors: np.ndarray  # (P, P) float32
+    form_factors: np.ndarray  # (P, P) float32; None for a system built without its matrix
     reflectance: np.ndarray  # (P, C) ρ
     emission: np.ndarray  # (P, C) E: π·Le plus ρ × point lights' irradiance
     emitted: np.ndarray  # (P, C) π·Le alone
@@ -39,8 +39,9 @@ class RadiositySystem(NamedTuple):
 
 
 def build_system(loaded, mesh: PatchMesh, *, order=2, rays=1, source_rays=16, seed=0, progress=False,
-                 dtype=jnp.float32) -> RadiositySystem:
-    """Form factors, reflectances and emission of a LoadedScene meshed as `mesh`.
+                 dtype=jnp.float32, matrix=True) -> RadiositySystem:
+    """Form factors, reflectances and emission of a LoadedScene meshed as `mesh`; with
+    matrix=False everything but the form factors (for `shooting.shoot_without_matrix`).
 
     A patch partly inside a closed object (the floor under a block) has its row divided by its
     exposed share f_i (from 4 × 4 points tested by `buried`): its shadow rays from buried points
@@ -53,13 +54,16 @@ def build_system(loaded, mesh: PatchMesh, *, order=2, rays=1, source_rays=16, se
     emitted = np.pi * np.asarray(mats.emission, np.float64)[mesh.material]
     sources = np.any(emitted > 0, axis=1)
     t0 = time.perf_counter()
-    F, shadow_rays = form_factors(mesh, scene, order=order, rays=rays, source_rays=source_rays, sources=sources,
-                                  seed=seed, progress=progress, dtype=dtype)
+    F, shadow_rays = None, 0
+    if matrix:
+        F, shadow_rays = form_factors(mesh, scene, order=order, rays=rays, source_rays=source_rays,
+                                      sources=sources, seed=seed, progress=progress, dtype=dtype)
     exposed = np.ones(mesh.num_patches)
     if occluder_scene(scene, dtype)[1]:
         exposed = exposed_fraction(mesh, scene, dtype=dtype)
         part = (exposed > 0) & (exposed < 1)
-        F[part] /= exposed[part, None].astype(np.float32)
+        if F is not None:
+            F[part] /= exposed[part, None].astype(np.float32)
     irradiance = np.zeros_like(rho)
     if int(np.asarray(scene.lights.count)):
         x, w = quadrature(mesh.corners, order)

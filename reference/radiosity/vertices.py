@@ -13,9 +13,9 @@ import numpy as np
 from ..meshing import PatchMesh
 from .kernels import FRONT_TOLERANCE, PatchArrays, _extent, _pad, point_arrays, quadrature, unoccluded_form_factors
 from .lights import point_lights_irradiance
-from .matrix import may_be_occluded, occluder_bounds, patch_spheres
+from .matrix import may_be_occluded, patch_spheres
 from .system import RadiositySystem
-from .visibility import buried, occluder_scene, visibility
+from .shadows import buried, occluder_bounds, occluder_scene, visibility
 
 
 VERTEX_MODES = ("gather", "average")

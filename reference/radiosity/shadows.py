@@ -22,7 +22,7 @@ from ..meshing import PatchMesh
 from ..scene import BVH, astype
 from .kernels import PatchArrays, _bar
 
-RAYS_PER_CALL = 8192  # shadow rays per call of the compiled ray caster (one compilation for all)
+RAYS_PER_CALL = 32768  # shadow rays per call of the compiled ray caster (one compilation for all)
 
 
 def _sample_patch(corners, is_triangle, normal, sphere_center, sphere_radius, u):
@@ -93,16 +93,25 @@ def cast_shadow_rays(scene, o, d, t_max):
     return out
 
 
-def _patch_fields(arrays: PatchArrays, idx):
-    return tuple(np.asarray(x)[idx] for x in (arrays.corners, arrays.is_triangle, arrays.normal,
-                                              arrays.sphere_center, arrays.sphere_radius))
+def _patch_fields(arrays: PatchArrays):
+    return tuple(jnp.asarray(x) for x in (arrays.corners, arrays.is_triangle, arrays.normal,
+                                         arrays.sphere_center, arrays.sphere_radius))
 
 
-def visibility(scene, a_arr, b_arr, ia, ib, rays, seed=0, progress=False, desc="visibility"):
+@partial(jax.jit, static_argnames=("rays",))
+def _pair_visibility(scene, a, b, ia, ib, eps, key, rays):
+    """Fraction of `rays` unoccluded shadow rays between patches a[ia] and b[ib] (field tuples of
+    `_patch_fields`): the rays are made and cast in one compiled call."""
+    o, d, t_max = _shadow_rays(tuple(x[ia] for x in a), tuple(x[ib] for x in b), eps, key, rays)
+    blocked = occluded(scene, o, d, t_max)
+    return 1.0 - jnp.mean(blocked.reshape(-1, rays).astype(o.dtype), axis=1)
+
+
+def visibility(scene, a_arr, b_arr, ia, ib, rays, seed=0, progress=False, desc="visibility", bar=None):
     """V (len(ia),): the fraction of `rays` unoccluded shadow rays between patches a_arr[ia] and
-    b_arr[ib] (module docstring), RAYS_PER_CALL rays at a time."""
-    ia = np.asarray(ia, np.int64)
-    ib = np.asarray(ib, np.int64)
+    b_arr[ib] (module docstring), RAYS_PER_CALL rays at a time; `bar` (optional) counts the pairs."""
+    ia = np.asarray(ia, np.int32)
+    ib = np.asarray(ib, np.int32)
     n = len(ia)
     out = np.ones(n, np.float32)
     if n == 0:
@@ -110,21 +119,20 @@ def visibility(scene, a_arr, b_arr, ia, ib, rays, seed=0, progress=False, desc="
     chunk = max(1, RAYS_PER_CALL // rays)
     key = jax.random.PRNGKey(seed)
     eps = jnp.asarray(scene.epsilon)
+    a, b = _patch_fields(a_arr), _patch_fields(b_arr)
     starts = range(0, n, chunk)
-    bar = _bar(progress, len(starts), desc)
+    own = _bar(progress, n, desc) if bar is None else None
     for c, s in enumerate(starts):
         m = min(chunk, n - s)
         sel_a = np.concatenate([ia[s:s + m], np.repeat(ia[s + m - 1], chunk - m)])
         sel_b = np.concatenate([ib[s:s + m], np.repeat(ib[s + m - 1], chunk - m)])
-        o, d, t_max = _shadow_rays(_patch_fields(a_arr, sel_a), _patch_fields(b_arr, sel_b), eps,
-                                   jax.random.fold_in(key, c), rays)
-        blocked = np.asarray(_occluded(scene, o, d, t_max)) if o.shape[0] == RAYS_PER_CALL else \
-            cast_shadow_rays(scene, np.asarray(o), np.asarray(d), np.asarray(t_max))
-        out[s:s + m] = 1.0 - blocked.reshape(chunk, rays).mean(axis=1)[:m]
-        if bar:
-            bar.update(1)
-    if bar:
-        bar.close()
+        v = _pair_visibility(scene, a, b, jnp.asarray(sel_a), jnp.asarray(sel_b), eps, jax.random.fold_in(key, c), rays)
+        out[s:s + m] = np.asarray(v)[:m]
+        for shown in (own, bar):
+            if shown:
+                shown.update(m)
+    if own:
+        own.close()
     return out
 
 
@@ -240,5 +248,26 @@ def exposed_fraction(mesh: PatchMesh, scene, samples=4, dtype=jnp.float32):
         unit = radial / np.maximum(np.linalg.norm(radial, axis=-1, keepdims=True), 1e-300)
         x = np.where(on_sphere[:, None, None], mesh.sphere_center[:, None] + mesh.sphere_radius[:, None, None] * unit, x)
         normal = np.where(on_sphere[:, None, None], unit, normal)
-    inside = buried(scene, x.reshape(-1, 3), normal.reshape(-1, 3), dtype).reshape(x.shape[:2])
-    return 1.0 - inside.mean(axis=1)
+    x, normal = x.reshape(-1, 3), normal.reshape(-1, 3)
+    # a point inside a closed object lies in that object's box: only those are tested
+    shadow, _ = occluder_scene(scene, dtype)
+    lo, hi = occluder_bounds(shadow)
+    pad = 2 * float(np.asarray(scene.epsilon))
+    maybe = np.zeros(len(x), bool)
+    for a, b in zip(lo - pad, hi + pad):
+        maybe |= np.all((x >= a) & (x <= b), axis=1)
+    inside = np.zeros(len(x), bool)
+    inside[maybe] = buried(scene, x[maybe], normal[maybe], dtype)
+    return 1.0 - inside.reshape(mesh.num_patches, -1).mean(axis=1)
+
+
+def occluder_bounds(shadow):
+    """Bounds (K, 3), (K, 3) of the triangles and spheres of a shadow-ray scene."""
+    v = np.stack([np.asarray(shadow.tri_v0), np.asarray(shadow.tri_v1), np.asarray(shadow.tri_v2)], axis=1)
+    real = np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1) > 0
+    lo, hi = [v[real].min(axis=1)], [v[real].max(axis=1)]
+    r = np.asarray(shadow.sphere_radius)
+    c = np.asarray(shadow.sphere_center)
+    lo.append((c - r[:, None])[r > 0])
+    hi.append((c + r[:, None])[r > 0])
+    return np.concatenate(lo).astype(np.float64), np.concatenate(hi).astype(np.float64)
