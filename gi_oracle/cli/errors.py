@@ -29,6 +29,7 @@ INPUT_ERRORS = (
     ("gi_oracle.reference.estimator", "SamplingError"),
     ("gi_oracle.reference.tree", "PixelError"),
     ("gi_oracle.reference.whitted", "DepthError"),
+    ("gi_oracle.reference.radiosity.solution", "MatrixTooLarge"),
     ("gi_oracle.benchmarks.grading", "GradingError"),
     ("gi_oracle.benchmarks.rays", "RaySetError"),
     ("gi_oracle.validators.student", "StudentImportError"),
