@@ -1,4 +1,4 @@
-"""Property-check an implementation of contract §6 and report what is wrong (`gi-oracle check`).
+"""Property-check an implementation of the student functions (docs/pytest_plugin.md) and report what is wrong (`gi-oracle check`).
 
 For each function the implementation defines, every law of validators/properties.py runs over
 hypothesis examples (`find`, seeded from --seed: the same seed gives the same examples). The first

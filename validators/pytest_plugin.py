@@ -59,7 +59,7 @@ def gi_oracle_check(request):
 
 @pytest.fixture
 def gi_oracle_oracle():
-    """The reference implementation (JAX, float64) as a dict of contract §6 callables."""
+    """The reference implementation (JAX, float64) as a dict of the student functions (docs/pytest_plugin.md) callables."""
     from .oracle import oracle_implementation
 
     return oracle_implementation()

@@ -1,7 +1,7 @@
 """The laws a radiosity implementation must obey, written once against an implementation passed in.
 
 Each `check_*` takes what it judges (a `form_factor(polygon_from, polygon_to)` function with the
-signature of contract §4, a form-factor matrix, a solver, a solution) and returns the measured
+signature of gi_oracle.reference.radiosity.form_factor, a form-factor matrix, a solver, a solution) and returns the measured
 error, or raises `Violation` with a sentence naming the law and by how much it is broken. They
 judge the oracle (tests/test_radiosity*.py) and any student's or renderer's radiosity alike.
 

@@ -1,4 +1,4 @@
-"""Hypothesis strategies for the geometry of contract §6: directions, rays, spheres, triangles, meshes.
+"""Hypothesis strategies for the geometry of the student functions (docs/pytest_plugin.md): directions, rays, spheres, triangles, meshes.
 
 Every strategy draws numpy float64 arrays of shape (3,) and Python floats, and the argument
 strategies (`reflect_args`, `refract_args`, ...) draw a dict of the contract's argument names, so a
@@ -395,7 +395,7 @@ def triangle_spawn_args(draw):
 
 @dataclass(frozen=True, eq=False)
 class Mesh:
-    """A closed triangle mesh; faces turn counter-clockwise seen from outside (contract §2)."""
+    """A closed triangle mesh; faces turn counter-clockwise seen from outside (the scene format: the front is counter-clockwise)."""
 
     name: str
     vertices: np.ndarray  # (V, 3)

@@ -1,4 +1,4 @@
-"""Running untrusted student code in a sandbox, with a time and a memory limit (contract §6).
+"""Running untrusted student code in a sandbox, with a time and a memory limit (the student functions (docs/pytest_plugin.md)).
 
 Two kinds of submission speak the same JSON-lines protocol (see student_worker.py):
 
