@@ -32,10 +32,10 @@ class Engine:
         raise NotImplementedError
 
     def run(self, rays):
-        """(t, prim) for closest-hit sets; for any-hit sets t = the ray's t_max where blocked, prim 0."""
+        """(t, prim) for closest-hit sets; for any-hit sets t = 0 (< t_max) and prim 0 where blocked."""
         if rays.any_hit:
             b = np.asarray(self.blocked(rays.origins, rays.directions, rays.t_max), bool)
-            return np.where(b, rays.t_max, np.inf), np.where(b, 0, -1)
+            return np.where(b, 0.0, np.inf), np.where(b, 0, -1)
         t, prim = self.closest(rays.origins, rays.directions)
         t, prim = np.asarray(t, np.float64), np.asarray(prim, np.int64)
         miss = ~np.isfinite(t) | (prim < 0)

@@ -12,8 +12,9 @@ A ray set is an `.npz` of plain arrays: `origins` and `directions` (N, 3) float6
 unit), `t_max` (N,) (inf for closest-hit kinds), `any_hit` () bool, `kind` and `scene` (strings),
 and the geometry the rays were made for: `triangles` (T, 3, 3) float64 (vertex v0, v1, v2 of each
 triangle, counter-clockwise front) and `spheres` (S, 4) (centre, radius). An engine answers with a
-hits `.npz` (see benchmarks.scoring): `t` (N,) (inf or NaN for a miss) and `prim` (N,) int (the
-triangle index in `triangles`, T + k for sphere k, −1 for a miss).
+hits `.npz`: `t` (N,) (inf or NaN for a miss) and `prim` (N,) int (the triangle index in
+`triangles`, T + k for sphere k, −1 for a miss); for shadow rays (any hit) a blocked ray has any
+t < t_max (0 will do) and a free one inf.
 """
 
 from typing import NamedTuple

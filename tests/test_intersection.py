@@ -146,3 +146,39 @@ def test_spawned_rays_do_not_rehit_their_surface():
     same = (np.asarray(again.prim) == np.asarray(hit.prim)) & np.isfinite(np.asarray(again.t))
     # a sphere can be hit again on its far side only when the ray goes into it, which it never does here
     assert ok.sum() > 1000 and not np.any(same & ok)
+
+
+def test_closed_small_mesh_has_no_leaks_through_the_brute_force_kernel():
+    """The tiled brute-force kernel keeps the test watertight: rays from inside a closed mesh of fewer
+    than BRUTE_FORCE_MAX_TRIANGLES triangles, aimed exactly at its vertices and edge midpoints, all hit."""
+    rng = np.random.default_rng(5)
+    v, f = _grid_mesh(6, rng)
+    v[np.abs(v) < 1e-12] = 0.0  # sin π ≠ 0 in floating point: without this the poles are 1e-16-wide holes
+    loaded = _scene_of(v[f])
+    assert loaded.scene.tri_v0.shape[0] <= isect.BRUTE_FORCE_MAX_TRIANGLES
+    targets = np.concatenate([v, 0.5 * (v[f[:, 0]] + v[f[:, 1]]), 0.5 * (v[f[:, 1]] + v[f[:, 2]])])
+    for dtype in (jnp.float32, jnp.float64):
+        scene = astype(loaded.scene, dtype)
+        o = np.zeros_like(targets) + rng.normal(scale=1e-3, size=3)
+        d = targets - o
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        hit = isect.closest_hit(scene, jnp.asarray(o, dtype), jnp.asarray(d, dtype))
+        assert np.all(np.isfinite(hit.t)), f"{np.sum(~np.isfinite(hit.t))} of {len(d)} rays leaked ({dtype.__name__})"
+        blocked = isect.occluded(scene, jnp.asarray(o, dtype), jnp.asarray(d, dtype), jnp.full(len(d), 10.0, dtype))
+        assert np.all(np.asarray(blocked))
+
+
+def test_closest_hit_keeps_any_leading_shape_under_vmap():
+    """Callers pass rays of any leading shape, also under vmap: the tiles are cut back to it."""
+    rng = np.random.default_rng(6)
+    tris = rng.uniform(-1, 1, (40, 1, 3)) + 0.3 * rng.normal(size=(40, 3, 3))
+    scene = astype(_scene_of(tris).scene, jnp.float64)
+    o = rng.uniform(-3, 3, (3, 5, 70, 3))
+    d = rng.normal(size=(3, 5, 70, 3))
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    flat = isect.closest_hit(scene, jnp.asarray(o.reshape(-1, 3)), jnp.asarray(d.reshape(-1, 3)))
+    shaped = jax.vmap(lambda a, b: isect.closest_hit(scene, a, b))(jnp.asarray(o), jnp.asarray(d))
+    assert shaped.t.shape == (3, 5, 70) and shaped.prim.shape == (3, 5, 70)
+    assert np.isfinite(np.asarray(flat.t)).sum() > 20
+    np.testing.assert_array_equal(np.asarray(shaped.t).ravel(), np.asarray(flat.t))
+    np.testing.assert_array_equal(np.asarray(shaped.prim).ravel(), np.asarray(flat.prim))
