@@ -115,6 +115,7 @@ def test_cli_progressive_passes(furnace_file, tmp_path):
     (["{furnace}", "-o", "out.txt"], "format"),
     (["{furnace}", "--view", "/no/such/folder/view.exr"], "does not exist"),
     (["{furnace}", "--width", "10"], "together"),
+    (["{furnace}", "--max-shots", "0"], "--max-shots"),
 ])
 def test_cli_unusable_input_exits_2(furnace_file, args, message, capsys):
     args = [a.format(furnace=furnace_file) for a in args]

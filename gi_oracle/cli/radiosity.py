@@ -8,6 +8,10 @@ the same names per vertex. `--view` renders the solution from the scene's camera
 default). `--passes-png PREFIX` shows progressive refinement pass by pass, off-screen: PREFIX_00.png
 before any shot (the emitters, with the ambient term), then after each pass; pass k ends after
 n·(2^k − 1) shots, n the number of emitting patches, so pass 1 is the direct light.
+
+Above 20,000 patches (radiosity.MATRIX_MAX_PATCHES) the N² matrix is not built: only the
+progressive solver runs, shooting without it (`--max-shots` bounds it), and the vertices take the
+average of their patches.
 """
 
 from pathlib import Path
@@ -33,6 +37,8 @@ def add_arguments(p):
                    help="write progressive-refinement pass images PREFIX_00.png, PREFIX_01.png, ...")
     p.add_argument("--passes", type=int, default=6, help="number of progressive passes for --passes-png (default 6)")
     p.add_argument("--tol", type=float, default=1e-6, help="convergence tolerance of the solver (default 1e-6)")
+    p.add_argument("--max-shots", type=int, default=None,
+                   help="progressive: stop after this many shots (default: when the unshot fraction is below --tol)")
     p.add_argument("--seed", type=int, default=0, help="seed of the shadow rays' sample points")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
@@ -53,6 +59,8 @@ def run(args):
         raise UsageError(f"--tol must be positive, not {args.tol}")
     if args.passes < 1:
         raise UsageError(f"--passes must be at least 1, not {args.passes}")
+    if args.max_shots is not None and args.max_shots < 1:
+        raise UsageError(f"--max-shots must be at least 1, not {args.max_shots}")
     if args.seed < 0:
         raise UsageError(f"--seed must be 0 or more, not {args.seed}")
     for name in ("width", "height"):
@@ -70,7 +78,7 @@ def run(args):
             raise UsageError(f"{passes}: the folder {passes.parent} does not exist")
 
     from gi_oracle.reference.meshing import mesh_scene
-    from gi_oracle.reference.radiosity import solve_scene
+    from gi_oracle.reference.radiosity import MATRIX_MAX_PATCHES, solve_scene
     from gi_oracle.scenes import load_scene
 
     loaded = load_scene(args.scene, width=args.width, height=args.height)
@@ -81,7 +89,11 @@ def run(args):
         mesh = mesh_scene(loaded, args.patch_size)
     except ValueError as e:
         raise UsageError(f"{args.scene}: {e}") from None
-    solution = solve_scene(loaded, solver=args.solver, tol=args.tol, seed=args.seed, progress=progress, mesh=mesh)
+    if passes is not None and mesh.num_patches > MATRIX_MAX_PATCHES:
+        raise UsageError(f"{args.scene}: --passes-png needs the form-factor matrix, at most {MATRIX_MAX_PATCHES} "
+                         f"patches (this mesh has {mesh.num_patches}); give a larger --patch-size")
+    solution = solve_scene(loaded, solver=args.solver, tol=args.tol, seed=args.seed, progress=progress, mesh=mesh,
+                           max_shots=args.max_shots)
     print(f"{loaded.name}: {mesh.num_patches} patches (patch size {mesh.patch_size:.4g}), {mesh.num_vertices} vertices; "
           f"form factors {solution.seconds_form_factors:.2f} s, {args.solver} {solution.seconds_solve:.2f} s, "
           f"{solution.iterations} {'shots' if args.solver == 'progressive' else 'sweeps'}, "

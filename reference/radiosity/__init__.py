@@ -23,6 +23,22 @@ The package, one idea per file, in the order the method runs:
 - `vertices.py`: radiosity at the mesh's vertices for Gouraud display;
 - `solution.py`: mesh, system, solve and vertices in one call (`solve_scene`).
 Images of a solution are `reference/radiosity_view.py`; the solution knows nothing of views.
+
+**At scale.** The matrix is computed in 256 × 256 tiles of pairs; a tile skips clipping except for
+the few pairs whose target straddles the source's plane, and the pairs that may be occluded are
+found in compiled tiles and cast in batches of 32,768 shadow rays through `intersection.occluded`.
+That keeps the exact per-pair numbers of the matrix up to MATRIX_MAX_PATCHES = 20,000 patches
+(1.6 GB of float32; 10⁴ patches take 400 MB). Beyond, a dense float32 matrix would need
+4 N² bytes (40 GB at 10⁵), so the system is solved without it, by progressive refinement that
+shoots from one patch at a time and computes only the column it needs (`shooting.py`; Cohen,
+Chen, Wallace & Greenberg 1988, form factors at the receivers after Wallace, Elmquist & Haines
+1989): memory O(N), the same form factors and the same visibility estimator as the matrix, so its
+answer is the matrix's up to the shadow rays' noise, and the lecture's progressive pictures
+(B + ρ·ambient) still hold. Chosen over hierarchical radiosity (Hanrahan, Salzman & Aupperle
+1991), whose O(N) links would also cut the time but approximate each link by its node's mean
+radiosity and need a refinement oracle (BF) and visibility per link: a second approximation this
+oracle would then have to verify. Its cost is time: O(N) per shot, and a shot per patch or more
+to converge, so at 10⁵ patches it is a progressive preview bounded by `max_shots`.
 """
 
 from ..meshing import polygon_normal_area

@@ -72,7 +72,8 @@ def solve_scene(loaded, patch_size=None, solver="gauss-seidel", *, tol=DEFAULT_T
                           progress=progress, dtype=dtype, matrix=matrix)
     t0 = time.perf_counter()
     if matrix:
-        result = solve(system.form_factors, system.reflectance, system.emission, system.area, solver, tol)
+        result = solve(system.form_factors, system.reflectance, system.emission, system.area, solver, tol,
+                       max_shots if solver == "progressive" else None)
     else:
         result = shoot_without_matrix(system, loaded.scene, tol=tol, max_shots=max_shots, order=order, rays=rays,
                                       source_rays=source_rays, seed=seed, dtype=dtype)
