@@ -149,7 +149,7 @@ def _shade(scene: Scene, o, d, active, features: Features):
     return record, children
 
 
-CHUNK = 2048  # rays shaded per step of a level
+CHUNK = 1024  # rays shaded per step of a level (512–1024 ran fastest, against 256, 2048 and 8192)
 _INT_MAX = 2 ** 31 - 1
 
 
