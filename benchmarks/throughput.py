@@ -149,10 +149,12 @@ def plot(results, path):
     for r in results:
         lines.setdefault((r["engine"], r["kind"]), []).append((r["triangles"], r["rays_per_s"]))
     styles = {"primary": "-", "diffuse": "--", "shadow": ":"}
+    names = sorted({engine for engine, _ in lines})
+    colours = {e: f"C{i}" for i, e in enumerate(names)}  # one colour per engine, one line style per ray kind
     for (engine, kind), pts in sorted(lines.items()):
         pts.sort()
         x, y = zip(*pts)
-        ax.plot(x, y, styles.get(kind, "-"), marker="o", label=f"{engine} {kind}")
+        ax.plot(x, y, styles.get(kind, "-"), color=colours[engine], marker="o", label=f"{engine} {kind}")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("triangles")
