@@ -2,8 +2,9 @@
 over the local devices.
 
 A pixel's estimate is the mean of its samples; sample s of pixel p draws every random number from
-`pixel_key(seed, p, s)` (reference.sampling), decision k of vertex v as the k-th pair of the
-numbers drawn at once from fold_in(key, DIM_VERTEX + v) (`vertex_samples`). Nothing depends on
+`pixel_key(seed, p, s)` (reference.sampling, threefry): the camera's (pixel position, lens, time)
+by threefry from fold_in(key, dimension), vertex v's from a counter-based stream of that key
+(`vertex_samples`), decision k its k-th pair. Nothing depends on
 which lane, tile or device traced it, so the image is the same, bit for bit, for every tiling and
 every number of devices.
 
@@ -72,9 +73,9 @@ ADAPTIVE_EXTRA = 3  # a flagged pixel gets 3·spp more samples (4·spp in all)
 ADAPTIVE_CONTRAST = 0.1  # relative difference of neighbouring means that marks a boundary
 ADAPTIVE_Z = 3.0  # ... and it must exceed the noise: |Δ| > 3 standard errors
 
-# random-number dimensions of one sample (sampling.dimension_key)
+# random-number dimensions of one sample (threefry's fold_in for the camera's, dimension_samples for a vertex's)
 DIM_PIXEL, DIM_LENS, DIM_TIME = 0, 1, 2
-DIM_VERTEX = 8  # vertex v draws its numbers from dimension DIM_VERTEX + v
+DIM_VERTEX = 8  # vertex v draws its numbers from the stream of dimension DIM_VERTEX + v
 DIMS_PER_VERTEX = 8  # decisions (pairs of numbers) a vertex may draw
 
 
@@ -108,15 +109,49 @@ class Integrator(NamedTuple):
     traits: SceneTraits = SceneTraits()
 
 
-def vertex_samples(key, vertex, decisions, dtype=jnp.float32):
-    """u ∈ [0,1)² for each of the first `decisions` (≤ DIMS_PER_VERTEX) decisions of vertex `vertex`
-    (0: the camera ray's hit), shape (N, decisions, 2): one key fold_in(key, DIM_VERTEX + vertex)
-    per vertex and one draw of all its numbers (threefry gives two 32-bit words per block)."""
+def _mix32(x):
+    """triple32 (C. Wellons, "Hash function prospector", 2018): a bijection of uint32 in which every
+    input bit flips every output bit with probability ½ ± 0.02 (the lowest bias of its search)."""
+    x = x ^ (x >> 17)
+    x = x * jnp.uint32(0xED5AD4BB)
+    x = x ^ (x >> 11)
+    x = x * jnp.uint32(0xAC4C1B51)
+    x = x ^ (x >> 15)
+    x = x * jnp.uint32(0x31848BAB)
+    return x ^ (x >> 14)
+
+
+def dimension_samples(key, dimension, decisions, dtype=jnp.float32):
+    """u ∈ [0,1)² for `decisions` (≤ DIMS_PER_VERTEX) decisions of one dimension of a sample (the
+    pixel position, the lens, the time, vertex v at DIM_VERTEX + v), shape key.shape + (decisions, 2).
+
+    The sample's key is threefry's (`pixel_key`: independent across pixels and samples); within the
+    sample, a dimension's numbers are a counter-based stream of it, word i = mix(mix(s_d + i·φ)) with
+    s_d = mix(k₀ ⊕ mix(k₁ ⊕ mix(d))) over the key's two words and φ = 2³²/golden ratio, mix the
+    triple32 bijection: a few integer operations per number where threefry takes twenty rounds
+    (threefry for every number was a third of a path vertex's time). float32 numbers take 24 bits
+    of one word, float64 53 bits of two; nothing depends on the lane, so images stay bit-identical
+    on any tiling and device count."""
     if decisions > DIMS_PER_VERTEX:
-        raise ValueError(f"a vertex draws at most {DIMS_PER_VERTEX} decisions, not {decisions}")
-    vertex_key = dimension_key(key, DIM_VERTEX + jnp.asarray(vertex, jnp.uint32))
-    draw = jnp.vectorize(lambda k: jax.random.uniform(k, (decisions, 2), dtype), signature="()->(d,n)")
-    return draw(vertex_key)
+        raise ValueError(f"a dimension draws at most {DIMS_PER_VERTEX} decisions, not {decisions}")
+    words = jax.random.key_data(key).astype(jnp.uint32)  # (..., 2)
+    d = jnp.broadcast_to(jnp.asarray(dimension).astype(jnp.uint32), words.shape[:-1])
+    stream = _mix32(words[..., 0] ^ _mix32(words[..., 1] ^ _mix32(d)))
+    wide = jnp.dtype(dtype) == jnp.float64
+    count = 2 * decisions * (2 if wide else 1)
+    w = _mix32(_mix32(stream[..., None] + jnp.arange(count, dtype=jnp.uint32) * jnp.uint32(0x9E3779B9)))
+    if wide:
+        hi, lo = (w[..., 0::2] >> 5).astype(dtype), (w[..., 1::2] >> 6).astype(dtype)
+        u = (hi * 67108864.0 + lo) * (1.0 / 9007199254740992.0)  # (a·2²⁶ + b)/2⁵³
+    else:
+        u = (w >> 8).astype(dtype) * (1.0 / 16777216.0)  # /2²⁴
+    return u.reshape(u.shape[:-1] + (decisions, 2))
+
+
+def vertex_samples(key, vertex, decisions, dtype=jnp.float32):
+    """The numbers of the first `decisions` decisions of vertex `vertex` (0: the camera ray's hit),
+    (N, decisions, 2): dimension DIM_VERTEX + vertex of the sample (`dimension_samples`)."""
+    return dimension_samples(key, DIM_VERTEX + jnp.asarray(vertex).astype(jnp.uint32), decisions, dtype)
 
 
 def check_sampler(sampler, spp):

@@ -81,3 +81,30 @@ def test_pooled_statistics_equal_one_pass():
     np.testing.assert_allclose(pooled.mean, whole.mean, rtol=1e-12)
     np.testing.assert_allclose(pooled.m2, whole.m2, rtol=1e-12)
     np.testing.assert_allclose(whole.variance_of_mean(), x.var(axis=1, ddof=1) / 12, rtol=1e-12)
+
+
+def test_vertex_numbers_are_uniform_and_independent():
+    """vertex_samples (a counter-based stream of each sample's threefry key): every decision's numbers
+    uniform on [0, 1) (Kolmogorov–Smirnov), uncorrelated across decisions, vertices and neighbouring
+    pixels and samples; float64 numbers carry more than float32's 24 bits."""
+    import jax
+    import jax.numpy as jnp
+    from scipy import stats
+
+    from gi_oracle.reference.sampling import pixel_key
+
+    n = 40000
+    keys = pixel_key(jnp.uint32(3), jnp.arange(n) % 200, jnp.arange(n) // 200)  # 200 pixels × 200 samples
+    u = np.asarray(estimator.vertex_samples(keys, jnp.zeros(n, jnp.int32), 5)).reshape(n, 10)
+    w = np.asarray(estimator.vertex_samples(keys, jnp.ones(n, jnp.int32), 5)).reshape(n, 10)
+    assert u.min() >= 0 and u.max() < 1
+    for column in np.concatenate([u, w], axis=1).T:
+        assert stats.kstest(column, "uniform").pvalue > 1e-4
+    corr = np.corrcoef(np.concatenate([u, w, np.roll(u, 1, axis=0), np.roll(u, 200, axis=0)], axis=1).T)
+    assert np.abs(corr - np.eye(40)).max() < 5 / np.sqrt(n)
+    with jax.enable_x64(True):
+        wide = np.asarray(estimator.vertex_samples(keys, jnp.zeros(n, jnp.int32), 1, jnp.float64))
+    assert wide.dtype == np.float64 and wide.min() >= 0 and wide.max() < 1
+    assert np.any(wide * 2.0 ** 24 != np.floor(wide * 2.0 ** 24))
+    with pytest.raises(ValueError):
+        estimator.vertex_samples(keys, 0, estimator.DIMS_PER_VERTEX + 1)
