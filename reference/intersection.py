@@ -264,7 +264,7 @@ def _triangles_tile(frame: RayFrame, rows, time, t_min, t_max):
     return hit, t, e_v, e_w, det
 
 
-TRIANGLE_CHUNK = 16  # triangles tested at once against a tile: (16 × RAY_TILE) arrays, skipped together
+TRIANGLE_CHUNK = 32  # triangles tested at once against a tile: (32 × RAY_TILE) arrays, skipped together
 
 
 def _nearest(hit, t, index, best_t, best_prim):
@@ -301,9 +301,7 @@ def _brute_force_tile(tris: TriangleConstants, boxes, frame: RayFrame, inv_d, ti
         reach = _slab(frame.o, inv_d, boxes[0][c][:, None], boxes[1][c][:, None], best[0])
         return jax.lax.cond(jnp.any(reach < best[0]), test, lambda a: a[1], (c, best))
 
-    if n_chunks == 1:
-        return test((0, (best_t, best_prim)))
-    if not any_hit:
+    if not any_hit:  # (a loop even for one chunk: XLA fuses the test worse outside the cond)
         return jax.lax.fori_loop(0, n_chunks, body, (best_t, best_prim))
     _, best = jax.lax.while_loop(lambda s: (s[0] < n_chunks) & ~jnp.all(s[1][0] < t_max),
                                  lambda s: (s[0] + 1, body(s[0], s[1])), (jnp.int32(0), (best_t, best_prim)))
