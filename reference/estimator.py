@@ -232,9 +232,9 @@ def pixel_estimates(integrator: Integrator, scene, pixels, seed, first, count, s
         done = working & ~state.alive
         buffer = buffer.at[jnp.where(done, k, SAMPLES_PER_CALL), slot].set(state.radiance, mode="drop")
         # the i-th lane to finish takes queue item queued + i
-        rank = jnp.cumsum(done.astype(jnp.int32)) - 1
+        rank = jnp.cumsum(done, dtype=jnp.int32) - 1  # int32 in float64 mode too (sums promote)
         item = jnp.where(done, queued + rank, item)
-        queued = queued + jnp.sum(done.astype(jnp.int32))
+        queued = queued + jnp.sum(done, dtype=jnp.int32)
         return item, done & (item < total), state, buffer, queued
 
     lanes = jnp.arange(n, dtype=jnp.int32)
@@ -336,11 +336,17 @@ def estimate(integrator, scene, pixels, *, seed, first, count, width, height, pa
     common = (jnp.int32(max(1, math.isqrt(count))), jnp.bool_(grid), jnp.int32(width), jnp.int32(height), params)
     on_device = replicate((scene, jnp.uint32(seed), common), devices)
 
+    x64 = bool(jax.config.jax_enable_x64)
+
     def tile(idx):
         chunks = np.asarray(pixels)[np.asarray(idx)].reshape(n_dev, per_device)
         placed = [jax.device_put(chunks[k], SingleDeviceSharding(devices[k])) for k in range(n_dev)]
 
         def call(k, start, size):
+            with jax.enable_x64(x64):  # precision is thread-local (film.precision_scope): carry it over
+                return _call(k, start, size)
+
+        def _call(k, start, size):
             scene_k, seed_k, common_k = on_device[k]
             return fn(scene_k, placed[k], seed_k, jnp.int32(first + start), jnp.int32(size), jnp.int32(start),
                       *common_k)

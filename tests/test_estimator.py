@@ -108,3 +108,36 @@ def test_vertex_numbers_are_uniform_and_independent():
     assert np.any(wide * 2.0 ** 24 != np.floor(wide * 2.0 ** 24))
     with pytest.raises(ValueError):
         estimator.vertex_samples(keys, 0, estimator.DIMS_PER_VERTEX + 1)
+
+
+
+PRECISION = textwrap.dedent("""
+    import sys, warnings
+    import jax, numpy as np
+    from gi_oracle.reference.render import render
+    from gi_oracle.scenes import load_scene
+    warnings.simplefilter("error")  # JAX warns when it truncates float64 to float32
+    loaded = load_scene("cornell_box", 12, 10)
+    images = [render(loaded, m, spp=2, precision="float64", progress=False).rgb for m in ("path", "distribution")]
+    np.savez(sys.argv[1], *images, devices=len(jax.local_devices()), x64=jax.config.jax_enable_x64)
+""")
+
+
+def test_float64_is_float64_on_every_device(tmp_path):
+    """Precision is per call and thread-local (film.precision_scope): each device's thread must
+    carry it. A float64 render on two devices equals the one-device float64 render bit for bit
+    (a device left in float32 would round, and draw, differently), with no truncation warning;
+    the process is back in float32 afterwards."""
+    out = tmp_path / "precision.npz"
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    done = subprocess.run([sys.executable, "-c", PRECISION, str(out)], env=env, capture_output=True, text=True,
+                          timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    z = np.load(out)
+    assert int(z["devices"]) == 2 and not bool(z["x64"])
+    loaded = load_scene("cornell_box", 12, 10)
+    for k, method in enumerate(("path", "distribution")):
+        one = render(loaded, method, spp=2, precision="float64", progress=False).rgb
+        single = render(loaded, method, spp=2, precision="float32", progress=False).rgb
+        assert one.mean() > 0 and not np.array_equal(one, single)
+        assert np.array_equal(one, z[f"arr_{k}"]), f"{method}: max |Δ| = {np.abs(one - z[f'arr_{k}']).max():.3g}"
