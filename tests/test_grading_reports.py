@@ -187,20 +187,23 @@ def test_cli_refuses_hostile_images_in_one_line(files, tmp_path):
     from pathlib import Path
 
     script = ("import contextlib, io, json, resource, sys; sys.path.insert(0, sys.argv[1]); from pathlib import Path\n"
-              "from builders import hostile_images\nfrom gi_oracle.cli import main\nout = []\n"
+              "from builders import hostile_images\nfrom gi_oracle.cli import main\nfrom gi_oracle.benchmarks import grading\n"
+              "out = []\nbefore = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
               "for name, path in hostile_images(Path(sys.argv[2])).items():\n"
               "    err = io.StringIO()\n"
               "    with contextlib.redirect_stderr(err):\n"
               "        code = main(['grade', '--image', str(path), '--reference', sys.argv[3], '--no-metrics'])\n"
               "    out.append([name, code, err.getvalue()])\n"
-              "print(json.dumps([out, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss]))\n")
+              "print(json.dumps([out, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before]))\n")
     run = subprocess.run([sys.executable, "-c", script, str(Path(__file__).parent), str(tmp_path),
                           str(files / "ref.exr")], capture_output=True, text=True, timeout=300, check=True)
     results, peak_kib = json.loads(run.stdout)
     assert len(results) == 8
     for name, code, err in results:
         assert code == 2 and err.count("\n") == 1 and name in err and "internal error" not in err, (name, err)
-    assert peak_kib < 600 << 10  # the 13000² PNG alone decoded as floats would be 2 GB
+    # what grading the eight files added to the peak (imports excluded): the 13000² PNG alone
+    # decoded as floats would be 2 GB
+    assert peak_kib < 600 << 10
 
 
 def test_cli_refuses_a_submission_of_another_size(files, tmp_path, truth):

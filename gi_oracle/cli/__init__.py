@@ -32,7 +32,7 @@ COMMANDS = {
     "radiosity": "solve a scene by radiosity and write the coloured mesh or a view",
     "check": "property-test a student's reflect, refract, intersect_sphere ... functions",
     "grade": "score a student's image against the oracle and say what is wrong",
-    "bench": "measure throughput: intersect, render, radiosity",
+    "bench": "benchmarks: intersect, rays, score, render, radiosity",
 }
 
 

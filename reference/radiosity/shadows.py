@@ -14,7 +14,6 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy.spatial import ConvexHull, QhullError
 
 from .. import bvh as bvh_builder
 from ..intersection import BRUTE_FORCE_MAX_TRIANGLES, closest_hit, occluded, surface_at
@@ -156,6 +155,8 @@ def occluder_scene(scene, dtype=jnp.float32):
     pts = np.concatenate(pts)
     keep = real.copy()
     extent = float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0))) if len(pts) else 1.0
+    from scipy.spatial import ConvexHull, QhullError  # here: scipy.spatial costs every render 0.4 s at start
+
     try:
         hull = ConvexHull(pts)
         eq = hull.equations  # n·x + d = 0 on a face, n outward
