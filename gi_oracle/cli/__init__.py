@@ -96,11 +96,24 @@ def configure_runtime(devices=None, environ=os.environ):
     environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 
 
+# benchmarks of one-device kernels: a second, idle host device's threads would spin and count in
+# the oracle's CPU time (measured: half the rays per CPU-second on 2 devices, the same wall time)
+ONE_DEVICE_BENCHMARKS = ("intersect", "rays", "score")
+
+
+def _devices(args, environ=os.environ):
+    if args.devices is not None or environ.get("GI_ORACLE_DEVICES", "").strip():
+        return args.devices
+    if args.command == "bench" and getattr(args, "what", None) in ONE_DEVICE_BENCHMARKS:
+        return 1
+    return None
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        configure_runtime(args.devices)
+        configure_runtime(_devices(args))
         code = args._run(args)
         return int(code or 0)
     except KeyboardInterrupt:
