@@ -241,7 +241,7 @@ def test_intersect_mesh_through_the_sandbox(tmp_path, how):
             argv = [os.path.join(STUDENTS, f"mesh_{kind}.py")]
         else:
             argv = ["--exec", f"{sys.executable} {os.path.join(STUDENTS, 'exec_mesh.py')} {kind}"]
-        codes[kind] = main(["check", *argv, "--functions", "intersect_mesh", "--max-examples", "40",
+        codes[kind] = main(["check", *argv, "--functions", "intersect_mesh", "--max-examples", "100",
                             "--json", str(report)])
         doc = json.loads(report.read_text())
         fn = doc["functions"]["intersect_mesh"]

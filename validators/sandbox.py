@@ -185,6 +185,11 @@ def _mount_arguments(folder, inside, exposed, home, tmp_mb):
             args += ["--ro-bind-try", "/etc/" + name, "/etc/" + name]
     args += ["--ro-bind", os.path.join(home, "passwd"), "/etc/passwd",
              "--ro-bind", os.path.join(home, "group"), "/etc/group"]
+    # the private /tmp first: the interpreter (a venv), NumPy and the submission may all lie under /tmp,
+    # and are bound on top of it below
+    if tmp_mb:
+        args += ["--size", str(tmp_mb << 20)]
+    args += ["--tmpfs", "/tmp"]
     for root in _python_roots():  # its programs and libraries, not the rest (a conda root's package cache)
         for part in ("bin", "lib", "lib64", "pyvenv.cfg"):
             args += ["--ro-bind-try", os.path.join(root, part), os.path.join(root, part)]
@@ -196,9 +201,6 @@ def _mount_arguments(folder, inside, exposed, home, tmp_mb):
     for numpy_folder in _numpy_folders():
         args += ["--ro-bind", numpy_folder, numpy_folder]
     args += ["--proc", "/proc", "--dev", "/dev"]
-    if tmp_mb:
-        args += ["--size", str(tmp_mb << 20)]
-    args += ["--tmpfs", "/tmp"]  # before the submission's folder, which may lie under /tmp
     for seen, host in exposed.items():
         args += ["--ro-bind", host, seen]
     args += ["--ro-bind", folder, inside]
