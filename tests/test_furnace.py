@@ -23,26 +23,13 @@ from gi_oracle.reference import estimator
 from gi_oracle.reference.distribution import render_distribution
 from gi_oracle.reference.path import render_path
 from gi_oracle.reference.scene import astype
+from builders import quad
 from gi_oracle.scenes import scene_from_dict
 
 LANES = 256  # the images here are 16×16: one call of 256 lanes
 
 
 # --- scenes -----------------------------------------------------------------------------------
-
-def quad(center, normal, size, material):
-    """A square of side `size` about `center`, its front side (counter-clockwise) facing `normal`."""
-    c, n = np.asarray(center, float), np.asarray(normal, float)
-    a = np.array([1.0, 0, 0]) if abs(n[0]) < 0.9 else np.array([0, 1.0, 0])
-    t = np.cross(n, a)
-    t /= np.linalg.norm(t)
-    b = np.cross(n, t)
-    h = size / 2
-    v = [c - h * t - h * b, c + h * t - h * b, c + h * t + h * b, c - h * t + h * b]
-    if np.dot(np.cross(v[1] - v[0], v[2] - v[0]), n) < 0:
-        v = v[::-1]
-    return {"type": "quad", "vertices": [[float(x) for x in p] for p in v], "material": material}
-
 
 def scene(camera, materials, shapes, **extra):
     return {"format": "gi-oracle-scene", "version": 1, "camera": camera, "materials": materials,
