@@ -1,4 +1,4 @@
-"""Spectral colours to linear sRGB with colour-science.
+"""Spectral colours to linear sRGB with the tables of colour-science.
 
 Observer: CIE 1931 2° standard observer; primaries: sRGB / Rec. 709 (D65 white). Spectra are
 piecewise linear in wavelength (nm) and held constant beyond their first and last samples.
@@ -13,12 +13,18 @@ outside the gamut are clipped at 0.
 """
 
 import functools
+from importlib import resources
 
 import numpy as np
 
+# The CIE tables as colour-science gives them, shipped so that loading a spectral scene does not
+# import colour-science (a second at every command's start). `python -m gi_oracle.scenes.spectra`
+# writes them again; tests/test_spectra.py checks them against colour-science.
+TABLES = "cie_1931_2deg_d65_srgb.npz"
 
-@functools.lru_cache(maxsize=1)
-def _tables():
+
+def tables_from_colour_science():
+    """(wavelengths nm, x̄ȳz̄ (n, 3), D65 at those wavelengths, XYZ → linear sRGB matrix), float64."""
     import colour
 
     cmfs = colour.MSDS_CMFS["CIE 1931 2 Degree Standard Observer"]
@@ -28,6 +34,22 @@ def _tables():
     s_d65 = np.interp(wl, np.asarray(d65.wavelengths), np.asarray(d65.values))
     xyz_to_rgb = np.asarray(colour.RGB_COLOURSPACES["sRGB"].matrix_XYZ_to_RGB, dtype=np.float64)
     return wl, xyz_bar, s_d65, xyz_to_rgb
+
+
+@functools.lru_cache(maxsize=1)
+def _tables():
+    with resources.files(__package__).joinpath(TABLES).open("rb") as f, np.load(f) as z:
+        return tuple(np.array(z[k]) for k in ("wavelengths", "xyz_bar", "s_d65", "xyz_to_rgb"))
+
+
+def write_tables(path=None):
+    """Write the shipped tables from colour-science (beside this module by default)."""
+    from pathlib import Path
+
+    wl, xyz_bar, s_d65, m = tables_from_colour_science()
+    path = Path(path) if path else Path(__file__).with_name(TABLES)
+    np.savez_compressed(path, wavelengths=wl, xyz_bar=xyz_bar, s_d65=s_d65, xyz_to_rgb=m)
+    return path
 
 
 def _sampled(wavelengths, values):
@@ -54,3 +76,7 @@ def radiance_to_rgb(wavelengths, values):
     spd = _sampled(wavelengths, values)
     xyz = spd @ xyz_bar / xyz_bar[:, 1].sum()
     return np.maximum(m @ xyz, 0.0)  # out-of-gamut negatives clipped: radiance is never negative
+
+
+if __name__ == "__main__":
+    print(f"wrote {write_tables()}")
