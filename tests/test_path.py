@@ -4,16 +4,15 @@ point lights against their closed form, reproducibility, and the sampler's argum
 Closed-form furnaces and the area-light floor are in test_furnace.py.
 """
 
-import json
 import os
 import subprocess
 import sys
-import textwrap
 
 import numpy as np
 import pytest
 from scipy import stats
 
+from gi_oracle.benchmarks import path_bench
 from gi_oracle.reference import estimator, path
 from gi_oracle.reference.path import render_path
 from gi_oracle.reference.scene import astype
@@ -152,40 +151,6 @@ def test_russian_roulette_never_cuts_a_path_silently():
 
 # --- against an independent production path tracer ---------------------------------------------
 
-MITSUBA = textwrap.dedent("""
-    import json, sys
-    import numpy as np
-    import mitsuba as mi
-    mi.set_variant("scalar_rgb")
-    d = json.load(open(sys.argv[1]))
-    def bsdf(m):
-        if m["dielectric"]:
-            return {"type": "dielectric", "int_ior": m["ior"], "ext_ior": 1.0}
-        if max(m["mirror"]) > 0:
-            return {"type": "conductor", "material": "none",
-                    "specular_reflectance": {"type": "rgb", "value": m["mirror"]}}
-        return {"type": "twosided", "b": {"type": "diffuse", "reflectance": {"type": "rgb", "value": m["albedo"]}}}
-    pos, fwd, up = (np.array(d[k]) for k in ("position", "forward", "up"))
-    scene = {"type": "scene", "integrator": {"type": "path", "max_depth": -1},
-             "sensor": {"type": "perspective", "fov": d["fov_y"], "fov_axis": "y",
-                        "to_world": mi.ScalarTransform4f().look_at(origin=pos.tolist(), target=(pos + fwd).tolist(),
-                                                                   up=up.tolist()),
-                        "film": {"type": "hdrfilm", "width": d["width"], "height": d["height"],
-                                 "rfilter": {"type": "box"}, "pixel_format": "rgb"},
-                        "sampler": {"type": "independent", "sample_count": d["spp"]}}}
-    for k, p in enumerate(d["polygons"]):
-        m = d["materials"][p["material"]]
-        name = f"{sys.argv[2]}_{k}.obj"
-        with open(name, "w") as f:
-            f.writelines("v %.9g %.9g %.9g\\n" % tuple(v) for v in p["vertices"])
-            f.writelines(f"f 1 {i + 1} {i + 2}\\n" for i in range(1, len(p["vertices"]) - 1))
-        scene[f"poly{k}"] = {"type": "obj", "filename": name, "face_normals": True, "bsdf": bsdf(m)}
-        if max(m["emission"]) > 0:
-            scene[f"poly{k}"]["emitter"] = {"type": "area", "radiance": {"type": "rgb", "value": m["emission"]}}
-    np.save(sys.argv[2] + ".npy", np.array(mi.render(mi.load_dict(scene))))
-""")
-
-
 @pytest.mark.slow
 def test_cornell_box_agrees_with_mitsuba(tmp_path):
     """The bundled Cornell box (its spectra as our loader makes them RGB) against Mitsuba 3's path
@@ -196,19 +161,10 @@ def test_cornell_box_agrees_with_mitsuba(tmp_path):
         pytest.skip("mitsuba is not installed (pip install gi-oracle[bench], or set GI_ORACLE_MITSUBA_PYTHON)")
     size = 32
     loaded = load_scene("cornell_box", size, size)
-    s, m = loaded.scene, loaded.scene.materials
-    description = {
-        "width": size, "height": size, "spp": 4096, "position": np.asarray(s.camera.position).tolist(),
-        "forward": np.asarray(s.camera.forward).tolist(), "up": np.asarray(s.camera.up).tolist(),
-        "fov_y": float(2 * np.degrees(np.arctan(s.camera.tan_half_fov[1]))),
-        "materials": [dict(albedo=m.albedo[k].tolist(), mirror=m.mirror[k].tolist(), dielectric=bool(m.dielectric[k]),
-                           ior=float(m.ior[k]), emission=m.emission[k].tolist()) for k in range(len(m.ior))],
-        "polygons": [dict(vertices=np.asarray(p.vertices).tolist(), material=int(p.material)) for p in loaded.polygons]}
-    (tmp_path / "scene.json").write_text(json.dumps(description))
-    done = subprocess.run([python, "-c", MITSUBA, str(tmp_path / "scene.json"), str(tmp_path / "mitsuba")],
-                          capture_output=True, text=True, timeout=900)
-    assert done.returncode == 0, done.stderr[-2000:]
-    reference = np.load(tmp_path / "mitsuba.npy").astype(np.float64)
+    s = loaded.scene
+    # the scene as a user would convert it: the benchmark's converter (benchmarks/path_bench.py)
+    description = path_bench.mitsuba_description("cornell_box", size, 4096)
+    reference = path_bench.mitsuba(python, description, tmp_path)[1]
     ours = render_path(loaded, astype(s, np.float32), spp=256, seed=1, progress=False).rgb.astype(np.float64)
     blocks = lambda a: a.reshape(size // 8, 8, size // 8, 8, 3).mean(axis=(1, 3))
     rel = np.abs(blocks(ours) - blocks(reference)) / blocks(reference)
