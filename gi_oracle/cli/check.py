@@ -15,7 +15,7 @@ import json
 import os
 import sys
 
-from .errors import UsageError
+from .errors import UsageError, output_path
 
 FUNCTIONS = ("reflect", "refract", "intersect_sphere", "intersect_triangle", "shade_phong", "fresnel_dielectric",
              "intersect_mesh")
@@ -61,15 +61,6 @@ def _functions(text):
     return names
 
 
-def _output_path(path, option):
-    if path is None:
-        return None
-    folder = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(folder):
-        raise UsageError(f"{option} {path}: the folder {folder} does not exist")
-    return path
-
-
 def run(args):
     functions = _functions(args.functions)
     if (args.student is None) == (args.exec_command is None):
@@ -80,8 +71,8 @@ def run(args):
         raise UsageError("--timeout must be positive and --startup-timeout not negative")
     if args.memory_limit < 0:
         raise UsageError("--memory-limit must be 0 (none) or a number of MiB")
-    json_path = _output_path(args.json, "--json")
-    gradescope_path = _output_path(args.gradescope, "--gradescope")
+    json_path = output_path(args.json, "--json")
+    gradescope_path = output_path(args.gradescope, "--gradescope")
     if args.student is not None:
         if not os.path.exists(args.student):
             raise UsageError(f"{args.student}: no such file")

@@ -6,6 +6,7 @@ message and exit 2 here.
 """
 
 import sys
+from pathlib import Path
 
 
 class UsageError(Exception):
@@ -18,6 +19,21 @@ class CheckFailed(Exception):
     """A check ran and failed: exit 1 with this message."""
 
     exit_code = 1
+
+
+def output_path(path, option, suffixes=None) -> Path | None:
+    """An output file the command may write: None stays None; the suffix must be one of `suffixes`
+    (when given) and the folder must exist, else UsageError naming the option and the file."""
+    if path is None:
+        return None
+    path = Path(path)
+    if suffixes is not None and path.suffix.lower() not in suffixes:
+        raise UsageError(f"{option} {path}: unknown format {path.suffix!r}; "
+                         f"the file must end in {' or '.join(suffixes)}")
+    folder = path.absolute().parent
+    if not folder.is_dir():
+        raise UsageError(f"{option} {path}: the folder {folder} does not exist")
+    return path
 
 
 # (module, exception name): the library's "unusable input" errors. Looked up in sys.modules only:

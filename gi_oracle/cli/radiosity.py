@@ -16,10 +16,11 @@ average of their patches.
 
 from pathlib import Path
 
-from .errors import UsageError
+from .errors import UsageError, output_path
+from .render import FORMATS as RENDER_FORMATS
 
 SOLVERS = ("jacobi", "gauss-seidel", "progressive")
-IMAGE_FORMATS = (".exr", ".png", ".pfm", ".ppm", ".hdr")
+IMAGE_FORMATS = RENDER_FORMATS  # a view is written as `render` writes an image
 MESH_FORMATS = (".vtp", ".vtk", ".ply", ".stl", ".obj", ".vtu")
 
 
@@ -43,15 +44,6 @@ def add_arguments(p):
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
-def _check_output(path, formats, what):
-    out = Path(path)
-    if out.suffix.lower() not in formats:
-        raise UsageError(f"{out}: unknown {what} format {out.suffix!r}; use one of {', '.join(formats)}")
-    if not out.parent.exists():
-        raise UsageError(f"{out}: the folder {out.parent} does not exist")
-    return out
-
-
 def run(args):
     if args.patch_size is not None and not (args.patch_size > 0):
         raise UsageError(f"--patch-size must be a positive length, not {args.patch_size}")
@@ -69,13 +61,9 @@ def run(args):
             raise UsageError(f"--{name} must be a positive integer, not {value}")
     if (args.width is None) != (args.height is None):
         raise UsageError("give --width and --height together")
-    out = _check_output(args.output, MESH_FORMATS, "mesh") if args.output else None
-    view = _check_output(args.view, IMAGE_FORMATS, "image") if args.view else None
-    passes = None
-    if args.passes_png:
-        passes = Path(args.passes_png)
-        if not passes.parent.exists():
-            raise UsageError(f"{passes}: the folder {passes.parent} does not exist")
+    out = output_path(args.output, "-o", MESH_FORMATS)
+    view = output_path(args.view, "--view", IMAGE_FORMATS)
+    passes = output_path(args.passes_png, "--passes-png")
 
     from gi_oracle.reference.meshing import mesh_scene
     from gi_oracle.reference.radiosity import MATRIX_MAX_PATCHES, solve_scene

@@ -1,8 +1,7 @@
 """gi-oracle render SCENE -o OUT.{exr,png,pfm,ppm} [--method M] [--spp N] [--seed S] [--width W --height H]"""
 
-from pathlib import Path
 
-from .errors import UsageError
+from .errors import UsageError, output_path
 
 METHODS = ("whitted", "distribution", "path", "radiosity")
 FORMATS = (".exr", ".png", ".pfm", ".ppm", ".hdr")
@@ -39,11 +38,7 @@ def check_image_size(args):
 
 
 def run(args):
-    out = Path(args.output)
-    if out.suffix.lower() not in FORMATS:
-        raise UsageError(f"{out}: unknown image format {out.suffix!r}; use one of {', '.join(FORMATS)}")
-    if not out.parent.exists():
-        raise UsageError(f"{out}: the folder {out.parent} does not exist")
+    out = output_path(args.output, "-o", FORMATS)
     if args.spp is not None and args.spp < 1:
         raise UsageError(f"--spp must be a positive integer, not {args.spp}")
     if args.seed < 0:

@@ -8,9 +8,8 @@ outputs may be combined; with none given, the tree is drawn to tree.png.
 import json
 import os
 import sys
-from pathlib import Path
 
-from .errors import UsageError
+from .errors import UsageError, output_path
 from .render import check_image_size
 
 
@@ -27,15 +26,6 @@ def add_arguments(p):
     p.add_argument("--precision", choices=("float32", "float64"), default="float32")
 
 
-def _writable(path, suffixes, option):
-    path = Path(path)
-    if path.suffix.lower() not in suffixes:
-        raise UsageError(f"{option} {path}: the file must end in {' or '.join(suffixes)}")
-    if not path.parent.exists():
-        raise UsageError(f"{option} {path}: the folder {path.parent} does not exist")
-    return path
-
-
 def _has_display():
     if sys.platform != "linux":
         return True
@@ -46,9 +36,9 @@ def run(args):
     check_image_size(args)
     if not (args.output or args.vtk or args.json or args.show):
         args.output = "tree.png"
-    png = _writable(args.output, (".png",), "-o") if args.output else None
-    vtm = _writable(args.vtk, (".vtm",), "--vtk") if args.vtk else None
-    js = _writable(args.json, (".json",), "--json") if args.json else None
+    png = output_path(args.output, "-o", (".png",))
+    vtm = output_path(args.vtk, "--vtk", (".vtm",))
+    js = output_path(args.json, "--json", (".json",))
     if args.show and not _has_display():
         raise UsageError("--show needs a display (none found: DISPLAY is not set); write a PNG with -o instead")
 
