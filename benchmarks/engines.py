@@ -55,7 +55,6 @@ def oracle_scene(triangles, spheres, dtype):
     import jax.numpy as jnp
 
     from gi_oracle.reference import bvh as bvh_builder
-    from gi_oracle.reference.intersection import BRUTE_FORCE_MAX_TRIANGLES
     from gi_oracle.reference.scene import BVH, astype
     from gi_oracle.scenes import scene_from_dict
 
@@ -67,12 +66,8 @@ def oracle_scene(triangles, spheres, dtype):
                                                      "material": "m"}]}).scene
     tris = np.asarray(triangles, np.float64).reshape(-1, 3, 3)
     n = len(tris)
-    order = np.arange(n)
-    if n > BRUTE_FORCE_MAX_TRIANGLES:
-        order, lo, hi, first, count = bvh_builder.build_bvh(tris[:, 0], tris[:, 1], tris[:, 2])
-        tris = tris[order]
-    else:
-        lo, hi, first, count = bvh_builder.empty_bvh()
+    order, bvh = bvh_builder.scene_bvh(tris[:, 0], tris[:, 1], tris[:, 2])
+    tris = tris[order]
     if n == 0:
         tris = np.zeros((1, 3, 3))
     sph = np.asarray(spheres, np.float64).reshape(-1, 4)
@@ -82,7 +77,7 @@ def oracle_scene(triangles, spheres, dtype):
         tri_v0=tris[:, 0], tri_v1=tris[:, 1], tri_v2=tris[:, 2], tri_material=np.zeros(len(tris), np.int32),
         tri_velocity=np.zeros((len(tris), 3)), sphere_center=sph[:, :3], sphere_radius=sph[:, 3],
         sphere_material=np.zeros(len(sph), np.int32), sphere_velocity=np.zeros((len(sph), 3)),
-        bvh=BVH(lo, hi, np.asarray(first, np.int32), np.asarray(count, np.int32)))
+        bvh=BVH(*bvh))
     return astype(scene, dtype), order, max(n, 1)
 
 

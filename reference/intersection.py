@@ -20,11 +20,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .bvh import LEAF_SIZE
+from .bvh import BRUTE_FORCE_MAX_TRIANGLES, LEAF_SIZE
 from .scene import Scene
 
-BRUTE_FORCE_MAX_TRIANGLES = 256  # above this, triangles are traversed through the BVH (below, testing all is cheaper)
-BVH_STACK_SIZE = 64  # the deepest tree the builder makes (skip pointers are resolved through this many levels)
 LEAF_BATCH = 0.5  # fraction of a tile's rays that must hold a leaf before the leaves are tested together
 
 
@@ -168,6 +166,7 @@ def intersect_triangle(o, d, v0, v1, v2, t_min=0.0):
 
 SORT_RAYS = True  # BVH scenes: rays regrouped by origin and direction before tiling (callers' order is kept)
 RAY_TILE = 256  # rays per tile on a CPU: a tile's working set (a few dozen arrays of RAY_TILE floats) stays in L1/L2
+BVH_RAY_TILE = 512  # rays per tile through a BVH on a CPU: more lanes share each round of leaf tests (measured: 128, 256, 1024 slower)
 ACCELERATOR_RAY_TILE = 65536  # on a GPU, tiles run one after another too: each must fill the device
 _EDGES_FROM = (2, 0, 1)  # edge functions U, V, W run over the edges v2→v1, v0→v2, v1→v0
 _EDGES_TO = (1, 2, 0)
@@ -339,33 +338,17 @@ def _slab(frame_o, inv_d, lo, hi, t_max):
     return jnp.where(hit, jnp.maximum(t_near, 0.0), jnp.inf)
 
 
-def skip_pointers(bvh):
-    """skip[k]: the node after node k's subtree in depth-first order (N past the last), the node a
-    ray goes on to when it misses k's box or has done k's leaf. A left child's skip is its sibling;
-    a right child's is its parent's: resolved by pointer jumping, log₂(depth) gathers over the nodes."""
-    n = bvh.count.shape[0]
-    idx = jnp.arange(n, dtype=jnp.int32)
-    inner = bvh.count == 0
-    parent = jnp.full(n + 1, -1, jnp.int32)
-    parent = parent.at[jnp.where(inner, idx + 1, n)].set(idx).at[jnp.where(inner, bvh.first, n)].set(idx)[:n]
-    is_left = (parent >= 0) & (idx == parent + 1)
-    skip = jnp.where(is_left, bvh.first[jnp.maximum(parent, 0)], n)
-    link = jnp.where((parent >= 0) & ~is_left, parent, -1)  # a right child's skip is its parent's
-    for _ in range(max(1, BVH_STACK_SIZE.bit_length())):
-        has = link >= 0
-        at = jnp.maximum(link, 0)
-        skip, link = jnp.where(has, skip[at], skip), jnp.where(has, link[at], link)
-    return skip.astype(jnp.int32)
-
-
-def _bvh_tile(tris: TriangleConstants, bvh, skip, frame: RayFrame, d, time, t_min, best_t, best_prim, any_hit):
+def _bvh_tile(tris: TriangleConstants, bvh, frame: RayFrame, d, time, t_min, best_t, best_prim, any_hit):
     """Closest (any, for shadow rays) hit of each ray of the tile through the BVH, without a stack:
-    each ray walks the nodes in depth-first order, down into a box it meets before its closest hit
-    so far, else on to the node's skip pointer (Smits 1998). Per step and ray: one node's box and
-    no stack traffic, which is what a tile of lanes stepping together under XLA wants. A ray that
-    reaches a leaf waits there until enough of the tile's rays hold one, and then all those leaves
-    are tested at once."""
+    each ray walks the nodes depth first, nearer child first for its direction's octant, down into
+    a box it meets before its closest hit so far, else on to the node's miss link (skip pointers,
+    Smits 1998, one set per octant). Per step and ray: one node's box and no stack traffic, which
+    is what a tile of lanes stepping together under XLA wants. A ray that reaches a leaf waits there
+    until enough of the tile's rays hold one, and then all those leaves are tested at once."""
     n_nodes = bvh.count.shape[0]
+    octant = ((d[0] < 0).astype(jnp.int32) * 4 + (d[1] < 0).astype(jnp.int32) * 2 + (d[2] < 0).astype(jnp.int32))
+    base = octant * n_nodes
+    hit_link, miss_link = bvh.hit.reshape(-1), bvh.miss.reshape(-1)
     inv_d = 1.0 / jnp.where(d == 0, jnp.finfo(d.dtype).tiny, d)
     lo, hi = bvh.lo.T, bvh.hi.T
     t_max = best_t
@@ -393,7 +376,7 @@ def _bvh_tile(tris: TriangleConstants, bvh, skip, frame: RayFrame, d, time, t_mi
         enter = walk & (_slab(frame.o, inv_d, lo[:, at], hi[:, at], best[0]) < best[0])
         is_leaf = bvh.count[at] > 0
         leaf = jnp.where(enter & is_leaf, at, leaf)
-        node = jnp.where(walk, jnp.where(enter & ~is_leaf, node + 1, skip[at]), node)
+        node = jnp.where(walk, jnp.where(enter, hit_link[base + at], miss_link[base + at]), node)
         return node, leaf, best
 
     def leaves_wait(state):
@@ -432,12 +415,12 @@ def _spheres_tile(scene: Scene, o, d, time, t_min, t_max):
     return jnp.take_along_axis(t, k[:, None], axis=1)[:, 0], k.astype(jnp.int32)
 
 
-def _closest_tile(scene: Scene, tris: TriangleConstants, boxes, skip, any_hit, t_min, o, d, t_max, time):
+def _closest_tile(scene: Scene, tris: TriangleConstants, boxes, any_hit, t_min, o, d, t_max, time):
     """Hit of a tile of rays o, d: (R, 3), t_max: (R,), time: (R,) or None; boxes None: the BVH."""
     frame = ray_frame(o, d)
     best = (t_max, jnp.zeros(t_max.shape, jnp.int32))
     if boxes is None:
-        best_t, k = _bvh_tile(tris, scene.bvh, skip, frame, d.T, time, t_min, *best, any_hit)
+        best_t, k = _bvh_tile(tris, scene.bvh, frame, d.T, time, t_min, *best, any_hit)
     else:
         inv_d = 1.0 / jnp.where(d == 0, jnp.finfo(d.dtype).tiny, d).T
         best_t, k = _brute_force_tile(tris, boxes, frame, inv_d, time, t_min, *best, any_hit)
@@ -469,7 +452,9 @@ def _batched(scene: Scene, o, d, t_min, t_max, time, any_hit):
     batch = o.shape[:-1]
     n = math.prod(batch)
     dtype = o.dtype
-    full = RAY_TILE if jax.default_backend() == "cpu" else ACCELERATOR_RAY_TILE
+    n_tri = scene.tri_v0.shape[0]
+    full = (RAY_TILE if n_tri <= BRUTE_FORCE_MAX_TRIANGLES else BVH_RAY_TILE) if jax.default_backend() == "cpu" \
+        else ACCELERATOR_RAY_TILE
     tile = full if n >= full else max(8, -(-n // 8) * 8)
     n_tiles = max(1, -(-n // tile))
     pad = n_tiles * tile - n
@@ -487,7 +472,7 @@ def _batched(scene: Scene, o, d, t_min, t_max, time, any_hit):
     if time is not None:
         xs += (tiles(jnp.broadcast_to(jnp.asarray(time, dtype), batch), 0),)
     tris = triangle_constants(scene.tri_v0, scene.tri_v1, scene.tri_v2, scene.tri_velocity)
-    boxes, n_tri = None, scene.tri_v0.shape[0]
+    boxes = None
     sort = SORT_RAYS and n_tiles > 1 and n_tri > BRUTE_FORCE_MAX_TRIANGLES
     if sort:  # neighbouring rays in one tile visit the same nodes
         order = _coherent_order(xs[0].reshape(-1, 3), xs[1].reshape(-1, 3))
@@ -497,8 +482,7 @@ def _batched(scene: Scene, o, d, t_min, t_max, time, any_hit):
         perm = jnp.argsort(_morton(centroid, jnp.min(centroid, 0), jnp.max(centroid, 0), 10)).astype(jnp.int32)
         tris = _padded(jax.tree_util.tree_map(lambda x: x[perm], tris), TRIANGLE_CHUNK)
         boxes = _chunk_boxes(tris)
-    skip = skip_pointers(scene.bvh) if boxes is None else None
-    out = jax.lax.map(lambda x: _closest_tile(scene, tris, boxes, skip, any_hit, t_min, *x,
+    out = jax.lax.map(lambda x: _closest_tile(scene, tris, boxes, any_hit, t_min, *x,
                                               *(() if time is not None else (None,))), xs)
     out = jax.tree_util.tree_map(lambda x: x.reshape((n_tiles * tile,) + x.shape[2:]), out)
     if boxes is not None:  # back to the scene's numbering of triangles

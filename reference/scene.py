@@ -70,17 +70,20 @@ class Emitters(NamedTuple):
 
 
 class BVH(NamedTuple):
-    """Flattened bounding-volume hierarchy over the triangles (built by reference.bvh).
+    """Flattened bounding-volume hierarchy over the triangles (built by reference.bvh.scene_bvh).
 
     Node k has box [lo, hi]. An inner node (count 0) has its left child at k + 1 and its right
     child at `first`; a leaf holds the triangles `first … first + count − 1` of the scene's
-    (reordered) triangle list.
+    (reordered) triangle list. hit[s, k] and miss[s, k] are where a ray of direction octant s goes
+    after node k when it enters and when it misses k's box (nearer child first; N: done).
     """
 
     lo: jax.Array  # (N, 3)
     hi: jax.Array  # (N, 3)
     first: jax.Array  # (N,) int32
     count: jax.Array  # (N,) int32
+    hit: jax.Array  # (8, N) int32
+    miss: jax.Array  # (8, N) int32
 
 
 class Scene(NamedTuple):

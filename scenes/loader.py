@@ -19,7 +19,6 @@ from typing import NamedTuple
 import numpy as np
 
 from gi_oracle.reference import bvh as bvh_builder
-from gi_oracle.reference.intersection import BRUTE_FORCE_MAX_TRIANGLES
 from gi_oracle.reference.scene import (BVH, Camera, Emitters, Materials, PointLights, Scene)
 
 from . import spectra
@@ -397,12 +396,8 @@ def _assemble(b, data, path, width, height, names, materials, tris, tri_mat, tri
     tris = np.asarray(tris, np.float64).reshape(-1, 3, 3)
     tri_mat = np.asarray(tri_mat, np.int32)
     tri_vel = np.asarray(tri_vel, np.float64).reshape(-1, 3)
-    if len(tris) > BRUTE_FORCE_MAX_TRIANGLES:
-        order, lo, hi, first, count = bvh_builder.build_bvh(
-            tris[:, 0], tris[:, 1], tris[:, 2], tri_vel, tuple(camera.shutter))
-        tris, tri_mat, tri_vel = tris[order], tri_mat[order], tri_vel[order]
-    else:
-        lo, hi, first, count = bvh_builder.empty_bvh()
+    order, bvh = bvh_builder.scene_bvh(tris[:, 0], tris[:, 1], tris[:, 2], tri_vel, tuple(camera.shutter))
+    tris, tri_mat, tri_vel = tris[order], tri_mat[order], tri_vel[order]
     n_real_tris = len(tris)
     if n_real_tris == 0:  # padding: a degenerate triangle is never hit
         tris = np.zeros((1, 3, 3))
@@ -440,7 +435,7 @@ def _assemble(b, data, path, width, height, names, materials, tris, tri_mat, tri
         tri_material=tri_mat, tri_velocity=tri_vel,
         sphere_center=s_c, sphere_radius=s_r, sphere_material=s_m, sphere_velocity=s_v,
         materials=materials, lights=point_lights, emitters=emitters,
-        bvh=BVH(lo, hi, first.astype(np.int32), count.astype(np.int32)),
+        bvh=BVH(*bvh),
         camera=camera, background=background, ambient=ambient,
         epsilon=np.float64(EPSILON_SCALE * diagonal),
     )

@@ -16,10 +16,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import bvh as bvh_builder
-from ..intersection import BRUTE_FORCE_MAX_TRIANGLES, closest_hit, occluded, surface_at
+from ..intersection import closest_hit, occluded, surface_at
 from ..meshing import PatchMesh
 from ..scene import BVH, astype
-from .kernels import PatchArrays, _bar
+from .kernels import PatchArrays, _bar, on_devices, spread
 
 RAYS_PER_CALL = 32768  # shadow rays per call of the compiled ray caster (one compilation for all)
 
@@ -47,24 +47,48 @@ def _sample_patch(corners, is_triangle, normal, sphere_center, sphere_radius, u)
     return x, n
 
 
-def _strata(key, n, rays):
+def _mix32(x):
+    """triple32 (C. Wellons, "Hash function prospector", 2018): a bijection of uint32 whose every
+    input bit flips every output bit with probability ½ ± 0.02."""
+    x = x ^ (x >> 17)
+    x = x * jnp.uint32(0xED5AD4BB)
+    x = x ^ (x >> 11)
+    x = x * jnp.uint32(0xAC4C1B51)
+    x = x ^ (x >> 15)
+    x = x * jnp.uint32(0x31848BAB)
+    return x ^ (x >> 14)
+
+
+def _uniform(key, shape, stream):
+    """u ∈ [0, 1) (float32, 24 bits) of `shape`: word i of a counter-based stream of the key,
+    mix(mix(s + i·φ)) with s = mix(k₀ ⊕ mix(k₁ ⊕ mix(stream))) and φ = 2³²/golden ratio (as the
+    path tracer's numbers, `estimator.dimension_samples`): a few integer operations per number
+    where threefry takes twenty rounds (threefry was as costly as casting the shadow rays)."""
+    words = jax.random.key_data(key).astype(jnp.uint32)
+    s = _mix32(words[0] ^ _mix32(words[1] ^ _mix32(jnp.uint32(stream))))
+    i = jnp.arange(math.prod(shape), dtype=jnp.uint32)
+    w = _mix32(_mix32(s + i * jnp.uint32(0x9E3779B9)))
+    return ((w >> 8).astype(jnp.float32) * (1.0 / 16777216.0)).reshape(shape)
+
+
+def _strata(key, n, rays, stream=0):
     """Jittered stratified unit-square samples (n, rays, 2) on a √rays × √rays grid (rays a square)."""
     side = int(round(math.sqrt(rays)))
     k = jnp.arange(rays)
     cell = jnp.stack([k % side, k // side], axis=-1).astype(jnp.float32)
-    return (cell[None] + jax.random.uniform(key, (n, rays, 2))) / side
+    return (cell[None] + _uniform(key, (n, rays, 2), stream)) / side
 
 
 @partial(jax.jit, static_argnames=("rays",))
 def _shadow_rays(a, b, eps, key, rays):
     """Shadow rays (origin, direction, t_max), each (N·rays, ...), between stratified points of the
     patches a and b (tuples of per-pair corners, is_triangle, normal, sphere centre and radius)."""
-    k1, k2, k3 = jax.random.split(key, 3)
     n = a[0].shape[0]
-    ua = _strata(k1, n, rays)
-    # pair the strata of the two patches in a random order (a Latin pairing per pair)
-    perm = jnp.argsort(jax.random.uniform(k3, (n, rays)), axis=-1)
-    ub = jnp.take_along_axis(_strata(k2, n, rays), perm[..., None], axis=1)
+    ua = _strata(key, n, rays, 1)
+    ub = _strata(key, n, rays, 2)
+    if rays > 1:  # pair the strata of the two patches in a random order (a Latin pairing per pair)
+        perm = jnp.argsort(_uniform(key, (n, rays), 3), axis=-1)
+        ub = jnp.take_along_axis(ub, perm[..., None], axis=1)
     xa, na = _sample_patch(*a, ua)
     xb, nb = _sample_patch(*b, ub)
     o = xa + eps * na
@@ -108,7 +132,8 @@ def _pair_visibility(scene, a, b, ia, ib, eps, key, rays):
 
 def visibility(scene, a_arr, b_arr, ia, ib, rays, seed=0, progress=False, desc="visibility", bar=None):
     """V (len(ia),): the fraction of `rays` unoccluded shadow rays between patches a_arr[ia] and
-    b_arr[ib] (module docstring), RAYS_PER_CALL rays at a time; `bar` (optional) counts the pairs."""
+    b_arr[ib] (module docstring), RAYS_PER_CALL rays at a time on every local device
+    (`kernels.spread`); `bar` (optional) counts the pairs."""
     ia = np.asarray(ia, np.int32)
     ib = np.asarray(ib, np.int32)
     n = len(ia)
@@ -117,19 +142,26 @@ def visibility(scene, a_arr, b_arr, ia, ib, rays, seed=0, progress=False, desc="
         return out
     chunk = max(1, RAYS_PER_CALL // rays)
     key = jax.random.PRNGKey(seed)
-    eps = jnp.asarray(scene.epsilon)
-    a, b = _patch_fields(a_arr), _patch_fields(b_arr)
-    starts = range(0, n, chunk)
+    placed = on_devices((scene, _patch_fields(a_arr), _patch_fields(b_arr), jnp.asarray(scene.epsilon)))
     own = _bar(progress, n, desc) if bar is None else None
-    for c, s in enumerate(starts):
-        m = min(chunk, n - s)
-        sel_a = np.concatenate([ia[s:s + m], np.repeat(ia[s + m - 1], chunk - m)])
-        sel_b = np.concatenate([ib[s:s + m], np.repeat(ib[s + m - 1], chunk - m)])
-        v = _pair_visibility(scene, a, b, jnp.asarray(sel_a), jnp.asarray(sel_b), eps, jax.random.fold_in(key, c), rays)
-        out[s:s + m] = np.asarray(v)[:m]
+
+    def calls():
+        for c, s in enumerate(range(0, n, chunk)):
+            m = min(chunk, n - s)
+            sel_a = np.concatenate([ia[s:s + m], np.repeat(ia[s + m - 1], chunk - m)])
+            sel_b = np.concatenate([ib[s:s + m], np.repeat(ib[s + m - 1], chunk - m)])
+            k = np.asarray(jax.random.fold_in(key, c))
+            yield (lambda d, dev, sel_a=sel_a, sel_b=sel_b, k=k: _pair_visibility(
+                *placed[d][:3], *jax.device_put((sel_a, sel_b), dev), placed[d][3], jax.device_put(k, dev), rays)), (s, m)
+
+    def put(at, v):
+        s, m = at
+        out[s:s + m] = v[:m]
         for shown in (own, bar):
             if shown:
                 shown.update(m)
+
+    spread(calls(), put)
     if own:
         own.close()
     return out
@@ -179,14 +211,11 @@ def occluder_scene(scene, dtype=jnp.float32):
         tv0, tv1, tv2 = v0[idx], v1[idx], v2[idx]
         tm = np.asarray(scene.tri_material)[idx]
         tvel = np.asarray(scene.tri_velocity)[idx]
-    if len(tv0) > BRUTE_FORCE_MAX_TRIANGLES:
-        order, lo, hi, first, count = bvh_builder.build_bvh(tv0, tv1, tv2)
-        tv0, tv1, tv2, tm, tvel = tv0[order], tv1[order], tv2[order], tm[order], tvel[order]
-    else:
-        lo, hi, first, count = bvh_builder.empty_bvh()
+    order, bvh = bvh_builder.scene_bvh(tv0, tv1, tv2)
+    tv0, tv1, tv2, tm, tvel = tv0[order], tv1[order], tv2[order], tm[order], tvel[order]
     shadow = scene._replace(tri_v0=tv0, tri_v1=tv1, tri_v2=tv2, tri_material=np.asarray(tm, np.int32),
                             tri_velocity=tvel,
-                            bvh=BVH(lo, hi, np.asarray(first, np.int32), np.asarray(count, np.int32)))
+                            bvh=BVH(*bvh))
     return astype(shadow, dtype), has_occluders
 
 
