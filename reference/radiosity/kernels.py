@@ -19,6 +19,26 @@ from .exact import _gauss_legendre_01
 FRONT_TOLERANCE = 1e-5  # a point must be this far (× the scene's size) in front of a plane to see it
 
 
+def _angle(y, x):
+    """atan2(y, x) for y ≥ 0, in [0, π]: Cephes' atanf (a degree-9 odd polynomial on
+    [0, tan π/8] after reducing by π/4 and π/2), one division for all the reductions. Within
+    2e-7 of the true angle relative, as XLA's atan2, and half its cost: the contour formula's
+    arctangents were 40 % of a tile of form factors. float64 takes XLA's atan2."""
+    if jnp.result_type(y) == jnp.float64:
+        return jnp.arctan2(y, x)
+    ax = jnp.abs(x)
+    lo, hi = jnp.minimum(y, ax), jnp.maximum(y, ax)
+    big = lo > 0.41421356237309503 * hi  # the ratio beyond tan π/8: atan(r) = π/4 + atan((r − 1)/(r + 1))
+    num = jnp.where(big, lo - hi, lo)
+    den = jnp.where(big, lo + hi, hi)
+    t = num / jnp.where(den > 0, den, 1.0)
+    z = t * t
+    r = (((8.05374449538e-2 * z - 1.38776856032e-1) * z + 1.99777106478e-1) * z - 3.33329491539e-1) * z * t + t
+    r = jnp.where(big, r + 0.25 * math.pi, r)
+    r = jnp.where(y > ax, 0.5 * math.pi - r, r)
+    return jnp.where(x < 0, math.pi - r, r)
+
+
 def _lambert(x, n, poly):
     """Lambert's contour formula, F(x → poly), broadcasting x (..., 3), n (..., 3), poly (..., K, 3).
 
@@ -37,7 +57,7 @@ def _lambert(x, n, poly):
         cz = ax[k] * ay[m] - ay[k] * ax[m]
         cn2 = cx * cx + cy * cy + cz * cz
         inv = jax.lax.rsqrt(jnp.maximum(cn2, jnp.finfo(cn2.dtype).tiny))
-        theta = jnp.arctan2(cn2 * inv, ax[k] * ax[m] + ay[k] * ay[m] + az[k] * az[m])
+        theta = _angle(cn2 * inv, ax[k] * ax[m] + ay[k] * ay[m] + az[k] * az[m])
         total = total + jnp.where(cn2 > 0, (cx * n[..., 0] + cy * n[..., 1] + cz * n[..., 2]) * theta * inv, 0.0)
     return -total / (2.0 * math.pi)
 
@@ -165,44 +185,90 @@ def _clipped_pairs(src: PatchArrays, dst: PatchArrays, i, j, front_tol):
 
 
 PAIRS_PER_CALL = 4096  # pairs per call of the clipped kernel
+IN_FLIGHT = 2  # calls queued on each device before the oldest result is read back
+
+
+def spread(jobs, consume, depth=IN_FLIGHT):
+    """Run `jobs` round-robin over the local devices, a few at a time on each, and hand each
+    result to `consume` in order. A job is (run, tag): run(k, device) starts a compiled call on
+    local device k (its inputs committed there) and returns its output without waiting for it;
+    consume(tag, output as NumPy). XLA runs one program on about one core, and a host device per
+    core (the command line's default) runs them side by side; the numbers are those of one device,
+    since every call is the same program on the same inputs wherever it runs."""
+    from collections import deque
+
+    devices = jax.local_devices()
+    pending = deque()
+    for n, (run, tag) in enumerate(jobs):
+        k = n % len(devices)
+        pending.append((tag, run(k, devices[k])))
+        if len(pending) >= depth * len(devices):
+            t, out = pending.popleft()
+            consume(t, jax.tree_util.tree_map(np.asarray, out))
+    while pending:
+        t, out = pending.popleft()
+        consume(t, jax.tree_util.tree_map(np.asarray, out))
+
+
+def on_devices(tree):
+    """A copy of `tree` on each local device (inputs every call of `spread` reads)."""
+    return [jax.device_put(tree, d) for d in jax.local_devices()]
 
 
 def unoccluded_form_factors(src: PatchArrays, dst: PatchArrays, n_src, n_dst, front_tol, tile=256,
                             progress=False, desc="form factors", skip=()):
     """Dense (n_src, n_dst) float32 matrix of unoccluded form factors, tile by tile; tiles (i0, j0)
     in `skip` are known to be 0. Pairs whose target straddles the source's plane are computed
-    again with the target clipped, PAIRS_PER_CALL at a time."""
+    again with the target clipped, PAIRS_PER_CALL at a time. Tiles run on every local device
+    (`spread`)."""
     out = np.zeros((n_src, n_dst), np.float32)
     rows = range(0, n_src, tile)
     bar = _bar(progress, len(rows) * len(range(0, n_dst, tile)), desc)
-    tol = jnp.asarray(front_tol, src.corners.dtype)
+    tol = np.asarray(front_tol, src.corners.dtype)
     # tiles are cut on the host: a slice of a device array would compile once per offset
     src_host, dst_host = (jax.tree_util.tree_map(np.asarray, a) for a in (src, dst))
     straddling = []
-    for i0 in rows:
-        s = jax.tree_util.tree_map(lambda a: a[i0:i0 + tile], src_host)
-        ni = min(tile, n_src - i0)
-        for j0 in range(0, n_dst, tile):
-            if (i0, j0) in skip:
-                if bar:
-                    bar.update(1)
-                continue
-            nj = min(tile, n_dst - j0)
-            d = jax.tree_util.tree_map(lambda a: a[j0:j0 + tile], dst_host)
-            block, straddles = _unoccluded_tile(s, d, tol)
-            out[i0:i0 + ni, j0:j0 + nj] = np.asarray(block)[:ni, :nj]
-            a, b = np.nonzero(np.asarray(straddles)[:ni, :nj])
-            if len(a):
-                straddling.append((a + i0, b + j0))
-            if bar:
-                bar.update(1)
+
+    def tiles():
+        for i0 in rows:
+            s = jax.tree_util.tree_map(lambda a: a[i0:i0 + tile], src_host)
+            for j0 in range(0, n_dst, tile):
+                if (i0, j0) in skip:
+                    if bar:
+                        bar.update(1)
+                    continue
+                d = jax.tree_util.tree_map(lambda a: a[j0:j0 + tile], dst_host)
+                yield (lambda k, dev, s=s, d=d: _unoccluded_tile(*jax.device_put((s, d, tol), dev))), (i0, j0)
+
+    def store(at, result):
+        i0, j0 = at
+        ni, nj = min(tile, n_src - i0), min(tile, n_dst - j0)
+        block, straddles = result
+        out[i0:i0 + ni, j0:j0 + nj] = block[:ni, :nj]
+        a, b = np.nonzero(straddles[:ni, :nj])
+        if len(a):
+            straddling.append((a + i0, b + j0))
+        if bar:
+            bar.update(1)
+
+    spread(tiles(), store)
     if straddling:
         ii = np.concatenate([a for a, _ in straddling])
         jj = np.concatenate([b for _, b in straddling])
-        for k in range(0, len(ii), PAIRS_PER_CALL):
-            m = min(PAIRS_PER_CALL, len(ii) - k)
-            pad = lambda x: jnp.asarray(np.concatenate([x[k:k + m], np.repeat(x[k + m - 1:k + m], PAIRS_PER_CALL - m)]))
-            out[ii[k:k + m], jj[k:k + m]] = np.asarray(_clipped_pairs(src, dst, pad(ii), pad(jj), tol))[:m]
+        arrays = on_devices((src, dst))
+
+        def calls():
+            for k in range(0, len(ii), PAIRS_PER_CALL):
+                m = min(PAIRS_PER_CALL, len(ii) - k)
+                pad = lambda x: np.concatenate([x[k:k + m], np.repeat(x[k + m - 1:k + m], PAIRS_PER_CALL - m)])
+                pi, pj = pad(ii), pad(jj)
+                yield (lambda n, dev, pi=pi, pj=pj: _clipped_pairs(*arrays[n], *jax.device_put((pi, pj, tol), dev))), (k, m)
+
+        def put(at, values):
+            k, m = at
+            out[ii[k:k + m], jj[k:k + m]] = values[:m]
+
+        spread(calls(), put)
     if bar:
         bar.close()
     return out

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..meshing import PatchMesh
-from .kernels import FRONT_TOLERANCE, _bar, _extent, patch_arrays, unoccluded_form_factors
+from .kernels import FRONT_TOLERANCE, _bar, _extent, on_devices, patch_arrays, spread, unoccluded_form_factors
 from .shadows import occluder_bounds, occluder_scene, visibility
 
 MATRIX_SOURCE_RAY_BUDGET = 8.0e6  # fewer rays per emitter pair where emitter pairs would need more
@@ -55,26 +55,31 @@ MAX_CULLING_BOXES = 256  # above this many occluders, every pair that sees the o
 @jax.jit
 def _may_be_occluded_tile(center_a, radius_a, center_b, radius_b, occ_lo, occ_hi):
     """`may_be_occluded` for every pair of a tile (I, J), occluder boxes (K, 3) a few at a time;
-    K a multiple of OCCLUDER_BOXES_PER_STEP."""
-    a = center_a[:, None, None, :]
-    d = center_b[None, :, None, :] - a
-    parallel = d == 0
-    inv = 1.0 / jnp.where(parallel, 1.0, d)
-    r = jnp.maximum(radius_a[:, None], radius_b[None, :])[:, :, None, None]
+    K a multiple of OCCLUDER_BOXES_PER_STEP. Written axis by axis on (I, J) arrays, so that XLA
+    fuses each box's slab test into one loop over the pairs (4× faster than on (I, J, K, 3))."""
+    a = [center_a[:, None, c] for c in range(3)]
+    d = [center_b[None, :, c] - a[c] for c in range(3)]
+    parallel = [dc == 0 for dc in d]
+    inv = [1.0 / jnp.where(par, 1.0, dc) for par, dc in zip(parallel, d)]
+    r = jnp.maximum(radius_a[:, None], radius_b[None, :])
     steps = occ_lo.shape[0] // OCCLUDER_BOXES_PER_STEP
 
     def step(k, hit):
-        lo = jax.lax.dynamic_slice_in_dim(occ_lo, k * OCCLUDER_BOXES_PER_STEP, OCCLUDER_BOXES_PER_STEP)[None, None] - r
-        hi = jax.lax.dynamic_slice_in_dim(occ_hi, k * OCCLUDER_BOXES_PER_STEP, OCCLUDER_BOXES_PER_STEP)[None, None] + r
-        t0, t1 = (lo - a) * inv, (hi - a) * inv
-        inside = (a >= lo) & (a <= hi)
-        t_near = jnp.where(parallel, jnp.where(inside, -jnp.inf, jnp.inf), jnp.minimum(t0, t1))
-        t_far = jnp.where(parallel, jnp.where(inside, jnp.inf, -jnp.inf), jnp.maximum(t0, t1))
-        enter = jnp.max(t_near, axis=3)
-        leave = jnp.min(t_far, axis=3)
-        return hit | jnp.any((enter <= leave) & (leave >= 0) & (enter <= 1), axis=2)
+        lo_k = jax.lax.dynamic_slice_in_dim(occ_lo, k * OCCLUDER_BOXES_PER_STEP, OCCLUDER_BOXES_PER_STEP)
+        hi_k = jax.lax.dynamic_slice_in_dim(occ_hi, k * OCCLUDER_BOXES_PER_STEP, OCCLUDER_BOXES_PER_STEP)
+        for b in range(OCCLUDER_BOXES_PER_STEP):
+            enter, leave = -jnp.inf, jnp.inf
+            for c in range(3):
+                lo, hi = lo_k[b, c] - r, hi_k[b, c] + r
+                t0, t1 = (lo - a[c]) * inv[c], (hi - a[c]) * inv[c]
+                inside = (a[c] >= lo) & (a[c] <= hi)
+                t_near = jnp.where(parallel[c], jnp.where(inside, -jnp.inf, jnp.inf), jnp.minimum(t0, t1))
+                t_far = jnp.where(parallel[c], jnp.where(inside, jnp.inf, -jnp.inf), jnp.maximum(t0, t1))
+                enter, leave = jnp.maximum(enter, t_near), jnp.minimum(leave, t_far)
+            hit = hit | ((enter <= leave) & (leave >= 0) & (enter <= 1))
+        return hit
 
-    return jax.lax.fori_loop(0, steps, step, jnp.zeros(d.shape[:2], bool))
+    return jax.lax.fori_loop(0, steps, step, jnp.zeros(r.shape, bool))
 
 
 def patch_spheres(mesh: PatchMesh, pad=0.0):
@@ -157,23 +162,36 @@ def form_factors(mesh: PatchMesh, scene, *, order=2, rays=1, source_rays=16, sou
     bar = _bar(progress, len(starts) * (len(starts) + 1) // 2, "visibility")
     cast = 0
     band = 4 * tile
+    boxes = on_devices((occ_lo, occ_hi)) if cull else None
     for rows in range(0, p, band):  # pairs i < j that see each other, a band of rows at a time
         found = []
-        for i0 in range(rows, min(p, rows + band), tile):
-            i1 = min(p, i0 + tile)
-            for j0 in range(i0, p, tile):
-                j1 = min(p, j0 + tile)
-                seen = (F[i0:i1, j0:j1] > 0) | (F[j0:j1, i0:i1].T > 0)
-                if i0 == j0:
-                    seen = np.triu(seen, k=1)
-                if cull and seen.any():
-                    near = _may_be_occluded_tile(c_host[i0:i0 + tile], r_host[i0:i0 + tile], c_host[j0:j0 + tile],
-                                                 r_host[j0:j0 + tile], occ_lo, occ_hi)
-                    seen &= np.asarray(near)[:i1 - i0, :j1 - j0]
-                i, j = np.nonzero(seen)
-                found.append((i + i0, j + j0))
-                if bar:
-                    bar.update(1)
+
+        def tiles():
+            for i0 in range(rows, min(p, rows + band), tile):
+                i1 = min(p, i0 + tile)
+                for j0 in range(i0, p, tile):
+                    j1 = min(p, j0 + tile)
+                    seen = (F[i0:i1, j0:j1] > 0) | (F[j0:j1, i0:i1].T > 0)
+                    if i0 == j0:
+                        seen = np.triu(seen, k=1)
+                    if bar:
+                        bar.update(1)
+                    if cull and seen.any():
+                        spheres = (c_host[i0:i0 + tile], r_host[i0:i0 + tile], c_host[j0:j0 + tile], r_host[j0:j0 + tile])
+                        yield (lambda k, dev, spheres=spheres: _may_be_occluded_tile(*jax.device_put(spheres, dev),
+                                                                                   *boxes[k])), (i0, j0, seen)
+                    elif seen.any():
+                        i, j = np.nonzero(seen)
+                        found.append((i + i0, j + j0))
+
+        def keep(at, near):
+            i0, j0, seen = at
+            i, j = np.nonzero(seen & near[:seen.shape[0], :seen.shape[1]])
+            found.append((i + i0, j + j0))
+
+        spread(tiles(), keep)
+        if not found:
+            continue
         i = np.concatenate([a for a, _ in found])
         j = np.concatenate([b for _, b in found])
         src = sources[i] | sources[j]

@@ -47,48 +47,24 @@ def _sample_patch(corners, is_triangle, normal, sphere_center, sphere_radius, u)
     return x, n
 
 
-def _mix32(x):
-    """triple32 (C. Wellons, "Hash function prospector", 2018): a bijection of uint32 whose every
-    input bit flips every output bit with probability ½ ± 0.02."""
-    x = x ^ (x >> 17)
-    x = x * jnp.uint32(0xED5AD4BB)
-    x = x ^ (x >> 11)
-    x = x * jnp.uint32(0xAC4C1B51)
-    x = x ^ (x >> 15)
-    x = x * jnp.uint32(0x31848BAB)
-    return x ^ (x >> 14)
-
-
-def _uniform(key, shape, stream):
-    """u ∈ [0, 1) (float32, 24 bits) of `shape`: word i of a counter-based stream of the key,
-    mix(mix(s + i·φ)) with s = mix(k₀ ⊕ mix(k₁ ⊕ mix(stream))) and φ = 2³²/golden ratio (as the
-    path tracer's numbers, `estimator.dimension_samples`): a few integer operations per number
-    where threefry takes twenty rounds (threefry was as costly as casting the shadow rays)."""
-    words = jax.random.key_data(key).astype(jnp.uint32)
-    s = _mix32(words[0] ^ _mix32(words[1] ^ _mix32(jnp.uint32(stream))))
-    i = jnp.arange(math.prod(shape), dtype=jnp.uint32)
-    w = _mix32(_mix32(s + i * jnp.uint32(0x9E3779B9)))
-    return ((w >> 8).astype(jnp.float32) * (1.0 / 16777216.0)).reshape(shape)
-
-
-def _strata(key, n, rays, stream=0):
+def _strata(key, n, rays):
     """Jittered stratified unit-square samples (n, rays, 2) on a √rays × √rays grid (rays a square)."""
     side = int(round(math.sqrt(rays)))
     k = jnp.arange(rays)
     cell = jnp.stack([k % side, k // side], axis=-1).astype(jnp.float32)
-    return (cell[None] + _uniform(key, (n, rays, 2), stream)) / side
+    return (cell[None] + jax.random.uniform(key, (n, rays, 2))) / side
 
 
 @partial(jax.jit, static_argnames=("rays",))
 def _shadow_rays(a, b, eps, key, rays):
     """Shadow rays (origin, direction, t_max), each (N·rays, ...), between stratified points of the
     patches a and b (tuples of per-pair corners, is_triangle, normal, sphere centre and radius)."""
+    k1, k2, k3 = jax.random.split(key, 3)
     n = a[0].shape[0]
-    ua = _strata(key, n, rays, 1)
-    ub = _strata(key, n, rays, 2)
-    if rays > 1:  # pair the strata of the two patches in a random order (a Latin pairing per pair)
-        perm = jnp.argsort(_uniform(key, (n, rays), 3), axis=-1)
-        ub = jnp.take_along_axis(ub, perm[..., None], axis=1)
+    ua = _strata(k1, n, rays)
+    # pair the strata of the two patches in a random order (a Latin pairing per pair)
+    perm = jnp.argsort(jax.random.uniform(k3, (n, rays)), axis=-1)
+    ub = jnp.take_along_axis(_strata(k2, n, rays), perm[..., None], axis=1)
     xa, na = _sample_patch(*a, ua)
     xb, nb = _sample_patch(*b, ub)
     o = xa + eps * na
