@@ -7,6 +7,7 @@ enclosure at any order (Σ_j F(x → j) = 1 at every point x).
 """
 
 import math
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -188,31 +189,107 @@ PAIRS_PER_CALL = 4096  # pairs per call of the clipped kernel
 IN_FLIGHT = 2  # calls queued on each device before the oldest result is read back
 
 
-def spread(jobs, consume, depth=IN_FLIGHT):
-    """Run `jobs` round-robin over the local devices, a few at a time on each, and hand each
-    result to `consume` in order. A job is (run, tag): run(k, device) starts a compiled call on
-    local device k (its inputs committed there) and returns its output without waiting for it;
-    consume(tag, output as NumPy). XLA runs one program on about one core, and a host device per
-    core (the command line's default) runs them side by side; the numbers are those of one device,
-    since every call is the same program on the same inputs wherever it runs."""
+def _async_dispatch():
+    """Whether JAX dispatches CPU computations asynchronously (its default), or runs them in the
+    calling thread (the command line's choice for the commands that render)."""
+    try:
+        return bool(jax.config.jax_cpu_enable_async_dispatch)
+    except AttributeError:
+        return True
+
+
+_MAPPED = {}
+
+
+def _mapped(fn, static):
+    key = (fn, static)
+    if key not in _MAPPED:
+        _MAPPED[key] = jax.pmap(partial(fn, **dict(static)))
+    return _MAPPED[key]
+
+
+def spread(fn, shared, jobs, consume, depth=IN_FLIGHT, **static):
+    """fn(*shared, *args, **static) (a compiled function) for each job (args, tag) of `jobs`, on
+    all local devices at once, up to `depth` calls in flight per device; each result goes to
+    consume(tag, NumPy output) in order, in the calling thread. `shared`: a tuple of inputs every
+    job reads (host arrays).
+
+    XLA runs one program on about one core, so a host device per core (the command line's
+    default) runs them side by side: with asynchronous dispatch, as one program mapped over the
+    devices (`jax.pmap`: compiled once for all of them), the calls of n jobs at a time in flight;
+    with CPU work run in the calling thread, a thread per device calls the function compiled for
+    its device (a program mapped over devices would then run them one after another). The numbers
+    do not depend on the device count: every job is the same program on the same inputs."""
     from collections import deque
 
-    devices = jax.local_devices()
+    n = jax.local_device_count()
     pending = deque()
-    for n, (run, tag) in enumerate(jobs):
-        k = n % len(devices)
-        pending.append((tag, run(k, devices[k])))
-        if len(pending) >= depth * len(devices):
-            t, out = pending.popleft()
-            consume(t, jax.tree_util.tree_map(np.asarray, out))
-    while pending:
-        t, out = pending.popleft()
-        consume(t, jax.tree_util.tree_map(np.asarray, out))
+
+    def collect():
+        tags, out = pending.popleft()
+        out = out.result() if hasattr(out, "result") else jax.tree_util.tree_map(np.asarray, out)
+        for k, tag in enumerate(tags):
+            consume(tag, jax.tree_util.tree_map(lambda a: a[k], out))
+
+    if _async_dispatch():
+        f = _mapped(fn, tuple(sorted(static.items())))
+        stacked = jax.tree_util.tree_map(lambda a: np.stack([np.asarray(a)] * n), tuple(shared))
+        batch = []
+
+        def launch():
+            args = [a for a, _ in batch] + [batch[-1][0]] * (n - len(batch))  # a device repeats the last job
+            stack = jax.tree_util.tree_map(lambda *x: np.stack(x), *args)
+            pending.append(([t for _, t in batch], f(*stacked, *stack)))
+            batch.clear()
+
+        for job in jobs:
+            batch.append(job)
+            if len(batch) == n:
+                launch()
+                if len(pending) > depth:
+                    collect()
+        if batch:
+            launch()
+        while pending:
+            collect()
+        return
+
+    from concurrent.futures import ThreadPoolExecutor
+
+    devices = jax.local_devices()
+    placed = [jax.device_put(tuple(shared), d) for d in devices]
+    call = partial(fn, **static)
+
+    def run(k, args):
+        out = call(*placed[k], *jax.device_put(args, devices[k]))
+        return jax.tree_util.tree_map(lambda a: np.asarray(a)[None], out)
+
+    pools = [ThreadPoolExecutor(1) for _ in devices]
+    try:
+        for m, (args, tag) in enumerate(jobs):
+            k = m % n
+            pending.append(([tag], pools[k].submit(run, k, args)))
+            if len(pending) > depth * n:
+                collect()
+        while pending:
+            collect()
+    finally:
+        for pool in pools:
+            pool.shutdown(wait=True, cancel_futures=True)
 
 
-def on_devices(tree):
-    """A copy of `tree` on each local device (inputs every call of `spread` reads)."""
-    return [jax.device_put(tree, d) for d in jax.local_devices()]
+def bucket(tree, minimum=4096):
+    """Host copies of arrays (N, ...) padded with zeros to the next power of two ≥ N (at least
+    `minimum`): the kernels that index them then compile once for the patches, the vertices and
+    the emitters of most scenes, not once for each count."""
+    n = jax.tree_util.tree_leaves(tree)[0].shape[0]
+    size = max(minimum, 1 << max(0, n - 1).bit_length())
+
+    def pad(a):
+        a = np.asarray(a)
+        return np.concatenate([a, np.zeros((size - len(a),) + a.shape[1:], a.dtype)])
+
+    return jax.tree_util.tree_map(pad, tree)
 
 
 def unoccluded_form_factors(src: PatchArrays, dst: PatchArrays, n_src, n_dst, front_tol, tile=256,
@@ -237,8 +314,7 @@ def unoccluded_form_factors(src: PatchArrays, dst: PatchArrays, n_src, n_dst, fr
                     if bar:
                         bar.update(1)
                     continue
-                d = jax.tree_util.tree_map(lambda a: a[j0:j0 + tile], dst_host)
-                yield (lambda k, dev, s=s, d=d: _unoccluded_tile(*jax.device_put((s, d, tol), dev))), (i0, j0)
+                yield (s, jax.tree_util.tree_map(lambda a: a[j0:j0 + tile], dst_host), tol), (i0, j0)
 
     def store(at, result):
         i0, j0 = at
@@ -251,24 +327,22 @@ def unoccluded_form_factors(src: PatchArrays, dst: PatchArrays, n_src, n_dst, fr
         if bar:
             bar.update(1)
 
-    spread(tiles(), store)
+    spread(_unoccluded_tile, (), tiles(), store)
     if straddling:
         ii = np.concatenate([a for a, _ in straddling])
         jj = np.concatenate([b for _, b in straddling])
-        arrays = on_devices((src, dst))
 
         def calls():
             for k in range(0, len(ii), PAIRS_PER_CALL):
                 m = min(PAIRS_PER_CALL, len(ii) - k)
                 pad = lambda x: np.concatenate([x[k:k + m], np.repeat(x[k + m - 1:k + m], PAIRS_PER_CALL - m)])
-                pi, pj = pad(ii), pad(jj)
-                yield (lambda n, dev, pi=pi, pj=pj: _clipped_pairs(*arrays[n], *jax.device_put((pi, pj, tol), dev))), (k, m)
+                yield (pad(ii).astype(np.int32), pad(jj).astype(np.int32), tol), (k, m)
 
         def put(at, values):
             k, m = at
             out[ii[k:k + m], jj[k:k + m]] = values[:m]
 
-        spread(calls(), put)
+        spread(_clipped_pairs, (bucket(src_host), bucket(dst_host)), calls(), put)
     if bar:
         bar.close()
     return out

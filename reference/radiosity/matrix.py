@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..meshing import PatchMesh
-from .kernels import FRONT_TOLERANCE, _bar, _extent, on_devices, patch_arrays, spread, unoccluded_form_factors
+from .kernels import FRONT_TOLERANCE, _bar, _extent, patch_arrays, spread, unoccluded_form_factors
 from .shadows import occluder_bounds, occluder_scene, visibility
 
 MATRIX_SOURCE_RAY_BUDGET = 8.0e6  # fewer rays per emitter pair where emitter pairs would need more
@@ -80,6 +80,11 @@ def _may_be_occluded_tile(center_a, radius_a, center_b, radius_b, occ_lo, occ_hi
         return hit
 
     return jax.lax.fori_loop(0, steps, step, jnp.zeros(r.shape, bool))
+
+
+@jax.jit
+def _cull_tile(occ_lo, occ_hi, center_a, radius_a, center_b, radius_b):
+    return _may_be_occluded_tile(center_a, radius_a, center_b, radius_b, occ_lo, occ_hi)
 
 
 def patch_spheres(mesh: PatchMesh, pad=0.0):
@@ -149,8 +154,8 @@ def form_factors(mesh: PatchMesh, scene, *, order=2, rays=1, source_rays=16, sou
     if cull:  # device float32: widen the boxes by a margin far above its rounding
         k = -(-len(occ_lo) // OCCLUDER_BOXES_PER_STEP) * OCCLUDER_BOXES_PER_STEP
         margin = 1e-4 * extent
-        occ_lo = jnp.asarray(np.concatenate([occ_lo, np.repeat(occ_lo[:1], k - len(occ_lo), 0)]) - margin, dtype)
-        occ_hi = jnp.asarray(np.concatenate([occ_hi, np.repeat(occ_hi[:1], k - len(occ_hi), 0)]) + margin, dtype)
+        occ_lo = (np.concatenate([occ_lo, np.repeat(occ_lo[:1], k - len(occ_lo), 0)]) - margin).astype(dtype)
+        occ_hi = (np.concatenate([occ_hi, np.repeat(occ_hi[:1], k - len(occ_hi), 0)]) + margin).astype(dtype)
         padded = -(-p // tile) * tile
         c_host = np.concatenate([center, np.zeros((padded - p, 3))]).astype(dtype)
         r_host = np.concatenate([radius, np.zeros(padded - p)]).astype(dtype)
@@ -162,7 +167,6 @@ def form_factors(mesh: PatchMesh, scene, *, order=2, rays=1, source_rays=16, sou
     bar = _bar(progress, len(starts) * (len(starts) + 1) // 2, "visibility")
     cast = 0
     band = 4 * tile
-    boxes = on_devices((occ_lo, occ_hi)) if cull else None
     for rows in range(0, p, band):  # pairs i < j that see each other, a band of rows at a time
         found = []
 
@@ -177,9 +181,8 @@ def form_factors(mesh: PatchMesh, scene, *, order=2, rays=1, source_rays=16, sou
                     if bar:
                         bar.update(1)
                     if cull and seen.any():
-                        spheres = (c_host[i0:i0 + tile], r_host[i0:i0 + tile], c_host[j0:j0 + tile], r_host[j0:j0 + tile])
-                        yield (lambda k, dev, spheres=spheres: _may_be_occluded_tile(*jax.device_put(spheres, dev),
-                                                                                   *boxes[k])), (i0, j0, seen)
+                        yield (c_host[i0:i0 + tile], r_host[i0:i0 + tile], c_host[j0:j0 + tile],
+                               r_host[j0:j0 + tile]), (i0, j0, seen)
                     elif seen.any():
                         i, j = np.nonzero(seen)
                         found.append((i + i0, j + j0))
@@ -189,7 +192,7 @@ def form_factors(mesh: PatchMesh, scene, *, order=2, rays=1, source_rays=16, sou
             i, j = np.nonzero(seen & near[:seen.shape[0], :seen.shape[1]])
             found.append((i + i0, j + j0))
 
-        spread(tiles(), keep)
+        spread(_cull_tile, (occ_lo, occ_hi), tiles(), keep)
         if not found:
             continue
         i = np.concatenate([a for a, _ in found])

@@ -19,7 +19,7 @@ from .. import bvh as bvh_builder
 from ..intersection import closest_hit, occluded, surface_at
 from ..meshing import PatchMesh
 from ..scene import BVH, astype
-from .kernels import PatchArrays, _bar, on_devices, spread
+from .kernels import PatchArrays, _bar, bucket, spread
 
 RAYS_PER_CALL = 32768  # shadow rays per call of the compiled ray caster (one compilation for all)
 
@@ -106,6 +106,11 @@ def _pair_visibility(scene, a, b, ia, ib, eps, key, rays):
     return 1.0 - jnp.mean(blocked.reshape(-1, rays).astype(o.dtype), axis=1)
 
 
+@partial(jax.jit, static_argnames=("rays",))
+def _pair_visibility_mapped(scene, a, b, eps, ia, ib, key, rays):
+    return _pair_visibility(scene, a, b, ia, ib, eps, key, rays)
+
+
 def visibility(scene, a_arr, b_arr, ia, ib, rays, seed=0, progress=False, desc="visibility", bar=None):
     """V (len(ia),): the fraction of `rays` unoccluded shadow rays between patches a_arr[ia] and
     b_arr[ib] (module docstring), RAYS_PER_CALL rays at a time on every local device
@@ -118,7 +123,8 @@ def visibility(scene, a_arr, b_arr, ia, ib, rays, seed=0, progress=False, desc="
         return out
     chunk = max(1, RAYS_PER_CALL // rays)
     key = jax.random.PRNGKey(seed)
-    placed = on_devices((scene, _patch_fields(a_arr), _patch_fields(b_arr), jnp.asarray(scene.epsilon)))
+    shared = (jax.tree_util.tree_map(np.asarray, scene), bucket(_patch_fields(a_arr)), bucket(_patch_fields(b_arr)),
+              np.asarray(scene.epsilon))
     own = _bar(progress, n, desc) if bar is None else None
 
     def calls():
@@ -126,9 +132,7 @@ def visibility(scene, a_arr, b_arr, ia, ib, rays, seed=0, progress=False, desc="
             m = min(chunk, n - s)
             sel_a = np.concatenate([ia[s:s + m], np.repeat(ia[s + m - 1], chunk - m)])
             sel_b = np.concatenate([ib[s:s + m], np.repeat(ib[s + m - 1], chunk - m)])
-            k = np.asarray(jax.random.fold_in(key, c))
-            yield (lambda d, dev, sel_a=sel_a, sel_b=sel_b, k=k: _pair_visibility(
-                *placed[d][:3], *jax.device_put((sel_a, sel_b), dev), placed[d][3], jax.device_put(k, dev), rays)), (s, m)
+            yield (sel_a, sel_b, np.asarray(jax.random.fold_in(key, c))), (s, m)
 
     def put(at, v):
         s, m = at
@@ -137,7 +141,7 @@ def visibility(scene, a_arr, b_arr, ia, ib, rays, seed=0, progress=False, desc="
             if shown:
                 shown.update(m)
 
-    spread(calls(), put)
+    spread(_pair_visibility_mapped, shared, calls(), put, rays=rays)
     if own:
         own.close()
     return out
