@@ -193,8 +193,8 @@ def _async_dispatch():
     """Whether JAX dispatches CPU computations asynchronously (its default), or runs them in the
     calling thread (the command line's choice for the commands that render)."""
     try:
-        return bool(jax.config.jax_cpu_enable_async_dispatch)
-    except AttributeError:
+        return bool(jax.config.read("jax_cpu_enable_async_dispatch"))
+    except (AttributeError, KeyError):  # a JAX without the option dispatches asynchronously
         return True
 
 

@@ -82,6 +82,48 @@ def _may_be_occluded_tile(center_a, radius_a, center_b, radius_b, occ_lo, occ_hi
     return jax.lax.fori_loop(0, steps, step, jnp.zeros(r.shape, bool))
 
 
+def _culling_boxes(occ_lo, occ_hi, extent, dtype):
+    """Occluder boxes for the compiled culling: a multiple of OCCLUDER_BOXES_PER_STEP (the first
+    repeated), widened by a margin far above the rounding of the device's float32."""
+    k = -(-len(occ_lo) // OCCLUDER_BOXES_PER_STEP) * OCCLUDER_BOXES_PER_STEP
+    margin = 1e-4 * extent
+    lo = (np.concatenate([occ_lo, np.repeat(occ_lo[:1], k - len(occ_lo), 0)]) - margin).astype(dtype)
+    hi = (np.concatenate([occ_hi, np.repeat(occ_hi[:1], k - len(occ_hi), 0)]) + margin).astype(dtype)
+    return lo, hi
+
+
+def may_be_occluded_grid(center_a, radius_a, center_b, radius_b, occ_lo, occ_hi, extent, dtype=jnp.float32,
+                         tile=256):
+    """`may_be_occluded` for every pair of a × b, (Na, Nb) bool, in the compiled tiles of the matrix
+    (the same program: b is padded to whole tiles). Above MAX_CULLING_BOXES occluders, all True."""
+    out = np.ones((len(center_a), len(center_b)), bool)
+    if len(occ_lo) == 0:
+        return ~out
+    if len(occ_lo) > MAX_CULLING_BOXES:
+        return out
+    lo, hi = _culling_boxes(occ_lo, occ_hi, extent, dtype)
+
+    def padded(c, r):
+        n = -(-len(c) // tile) * tile
+        return (np.concatenate([c, np.zeros((n - len(c), 3))]).astype(dtype),
+                np.concatenate([r, np.zeros(n - len(r))]).astype(dtype))
+
+    (ca, ra), (cb, rb) = padded(center_a, radius_a), padded(center_b, radius_b)
+
+    def tiles():
+        for i0 in range(0, len(center_a), tile):
+            for j0 in range(0, len(center_b), tile):
+                yield (ca[i0:i0 + tile], ra[i0:i0 + tile], cb[j0:j0 + tile], rb[j0:j0 + tile]), (i0, j0)
+
+    def put(at, near):
+        i0, j0 = at
+        block = out[i0:i0 + tile, j0:j0 + tile]
+        block[...] = near[:block.shape[0], :block.shape[1]]
+
+    spread(_cull_tile, (lo, hi), tiles(), put)
+    return out
+
+
 @jax.jit
 def _cull_tile(occ_lo, occ_hi, center_a, radius_a, center_b, radius_b):
     return _may_be_occluded_tile(center_a, radius_a, center_b, radius_b, occ_lo, occ_hi)
@@ -151,11 +193,8 @@ def form_factors(mesh: PatchMesh, scene, *, order=2, rays=1, source_rays=16, sou
     center, radius = patch_spheres(mesh, 2 * eps)
     occ_lo, occ_hi = occluder_bounds(shadow)
     cull = len(occ_lo) <= MAX_CULLING_BOXES
-    if cull:  # device float32: widen the boxes by a margin far above its rounding
-        k = -(-len(occ_lo) // OCCLUDER_BOXES_PER_STEP) * OCCLUDER_BOXES_PER_STEP
-        margin = 1e-4 * extent
-        occ_lo = (np.concatenate([occ_lo, np.repeat(occ_lo[:1], k - len(occ_lo), 0)]) - margin).astype(dtype)
-        occ_hi = (np.concatenate([occ_hi, np.repeat(occ_hi[:1], k - len(occ_hi), 0)]) + margin).astype(dtype)
+    if cull:
+        occ_lo, occ_hi = _culling_boxes(occ_lo, occ_hi, extent, dtype)
         padded = -(-p // tile) * tile
         c_host = np.concatenate([center, np.zeros((padded - p, 3))]).astype(dtype)
         r_host = np.concatenate([radius, np.zeros(padded - p)]).astype(dtype)

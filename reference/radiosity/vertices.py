@@ -13,7 +13,7 @@ import numpy as np
 from ..meshing import PatchMesh
 from .kernels import FRONT_TOLERANCE, PatchArrays, _extent, _pad, point_arrays, quadrature, unoccluded_form_factors
 from .lights import point_lights_irradiance
-from .matrix import may_be_occluded, patch_spheres
+from .matrix import may_be_occluded_grid, patch_spheres
 from .system import RadiositySystem
 from .shadows import buried, occluder_bounds, occluder_scene, visibility
 
@@ -99,7 +99,8 @@ def vertex_radiosity(system: RadiositySystem, B, scene, mode="gather", source_ra
             eps = float(np.asarray(scene.epsilon))
             center, radius = patch_spheres(mesh, 2 * eps)
             occ_lo, occ_hi = occluder_bounds(shadow)
-            near = may_be_occluded(x[iv], np.full(len(iv), 2 * eps), center[src[js]], radius[src[js]], occ_lo, occ_hi)
+            near = may_be_occluded_grid(x, np.full(len(x), 2 * eps), center[src], radius[src], occ_lo, occ_hi,
+                                        _extent(mesh), dtype)[iv, js]
             iv, js = iv[near], js[near]
             rays = source_rays
             while rays > 1 and len(iv) * rays > GATHER_RAY_BUDGET:
