@@ -106,9 +106,26 @@ def _pair_visibility(scene, a, b, ia, ib, eps, key, rays):
     return 1.0 - jnp.mean(blocked.reshape(-1, rays).astype(o.dtype), axis=1)
 
 
-@partial(jax.jit, static_argnames=("rays",))
-def _pair_visibility_mapped(scene, a, b, eps, ia, ib, key, rays):
-    return _pair_visibility(scene, a, b, ia, ib, eps, key, rays)
+@jax.jit
+def _ray_visibility(scene, a, b, eps, ia, ib, stratum, pair, side, key):
+    """Blocked (RAYS_PER_CALL,) for shadow rays between patches a[ia] and b[ib] (per ray), ray k
+    in stratum[k] of its pair's side × side grid, `pair` its pair in the call (padding rays a
+    larger number): `_shadow_rays` ray for ray, the pairs' counts of rays in the data, so that one
+    compiled program casts them for any count (threefry's numbers of a shape are a prefix of a
+    longer one's; the Latin pairing sorts each pair's rays by (pair, number) at once)."""
+    k1, k2, k3 = jax.random.split(key, 3)
+    n = ia.shape[0]
+    cell = jnp.stack([stratum % side, stratum // side], axis=-1).astype(jnp.float32)
+    ua = (cell + jax.random.uniform(k1, (n, 2))) / side.astype(jnp.float32)
+    ub = (cell + jax.random.uniform(k2, (n, 2))) / side.astype(jnp.float32)
+    _, _, order = jax.lax.sort((pair, jax.random.uniform(k3, (n,)), jnp.arange(n)), num_keys=2, is_stable=True)
+    xa, na = _sample_patch(*(x[ia] for x in a), ua[:, None])
+    xb, nb = _sample_patch(*(x[ib] for x in b), ub[order][:, None])
+    o = xa + eps * na
+    d = xb + eps * nb - o
+    dist = jnp.sqrt(jnp.sum(d * d, axis=-1))
+    d = d / jnp.where(dist > 0, dist, 1.0)[..., None]
+    return occluded(scene, o.reshape(-1, 3), d.reshape(-1, 3), jnp.maximum(dist - eps, 0.0).reshape(-1))
 
 
 def visibility(scene, a_arr, b_arr, ia, ib, rays, seed=0, progress=False, desc="visibility", bar=None):
@@ -126,22 +143,26 @@ def visibility(scene, a_arr, b_arr, ia, ib, rays, seed=0, progress=False, desc="
     shared = (jax.tree_util.tree_map(np.asarray, scene), bucket(_patch_fields(a_arr)), bucket(_patch_fields(b_arr)),
               np.asarray(scene.epsilon))
     own = _bar(progress, n, desc) if bar is None else None
+    spare = RAYS_PER_CALL - chunk * rays
+    stratum = np.concatenate([np.tile(np.arange(rays, dtype=np.int32), chunk), np.zeros(spare, np.int32)])
+    pair = np.concatenate([np.repeat(np.arange(chunk, dtype=np.int32), rays), np.full(spare, chunk, np.int32)])
+    side = np.int32(round(math.sqrt(rays)))
 
     def calls():
         for c, s in enumerate(range(0, n, chunk)):
             m = min(chunk, n - s)
-            sel_a = np.concatenate([ia[s:s + m], np.repeat(ia[s + m - 1], chunk - m)])
-            sel_b = np.concatenate([ib[s:s + m], np.repeat(ib[s + m - 1], chunk - m)])
-            yield (sel_a, sel_b, np.asarray(jax.random.fold_in(key, c))), (s, m)
+            per_ray = lambda x: np.concatenate([np.repeat(x[s:s + m], rays), np.repeat(x[s + m - 1], RAYS_PER_CALL - m * rays)])
+            yield (per_ray(ia), per_ray(ib), stratum, pair, side, np.asarray(jax.random.fold_in(key, c))), (s, m)
 
-    def put(at, v):
+    def put(at, blocked):
         s, m = at
-        out[s:s + m] = v[:m]
+        hits = blocked[:m * rays].reshape(m, rays).sum(axis=1, dtype=np.float32)
+        out[s:s + m] = np.float32(1.0) - hits / np.float32(rays)
         for shown in (own, bar):
             if shown:
                 shown.update(m)
 
-    spread(_pair_visibility_mapped, shared, calls(), put, rays=rays)
+    spread(_ray_visibility, shared, calls(), put)
     if own:
         own.close()
     return out
