@@ -198,8 +198,13 @@ def main(argv=None):
     except ValueError as e:
         raise R.RaySetError(f"bench intersect: {e}") from None
     results, notes = [], []
+    try:
+        on = sorted(os.sched_getaffinity(0))
+        where = f"this process on core {on[0]}" if len(on) == 1 else f"this process on {len(on)} cores"
+    except (AttributeError, OSError):
+        where = "this process on every core"
     print(f"load average {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f} on "
-          f"{os.cpu_count()} cores; rays per {args.clock} second, best of {args.repeat} interleaved runs")
+          f"{os.cpu_count()} cores ({where}); rays per {args.clock} second, best of {args.repeat} interleaved runs")
     header = f"{'scene':<16}{'triangles':>10} {'kind':<8} {'engine':<15}{'rays/s':>12}{'×embree':>9}{'agree %':>9}{'compile s':>10}"
     print(header)
     for name, loaded in bench_scenes(_csv(args.scenes), sizes, args.mesh_file):

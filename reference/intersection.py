@@ -165,8 +165,7 @@ def intersect_triangle(o, d, v0, v1, v2, t_min=0.0):
 # so that every operation below runs along a tile of rays, the axis XLA vectorises.
 
 SORT_RAYS = True  # BVH scenes: rays regrouped by origin and direction before tiling (callers' order is kept)
-RAY_TILE = 256  # rays per tile on a CPU: a tile's working set (a few dozen arrays of RAY_TILE floats) stays in L1/L2
-BVH_RAY_TILE = 512  # rays per tile through a BVH on a CPU: more lanes share each round of leaf tests (measured: 128, 256, 1024 slower)
+RAY_TILE = 512  # rays per tile on a CPU: a tile's working set (a few dozen arrays of RAY_TILE floats) stays in L2 (measured against 128, 256 and 1024: bench intersect, path)
 ACCELERATOR_RAY_TILE = 65536  # on a GPU, tiles run one after another too: each must fill the device
 _EDGES_FROM = (2, 0, 1)  # edge functions U, V, W run over the edges v2→v1, v0→v2, v1→v0
 _EDGES_TO = (1, 2, 0)
@@ -453,8 +452,7 @@ def _batched(scene: Scene, o, d, t_min, t_max, time, any_hit):
     n = math.prod(batch)
     dtype = o.dtype
     n_tri = scene.tri_v0.shape[0]
-    full = (RAY_TILE if n_tri <= BRUTE_FORCE_MAX_TRIANGLES else BVH_RAY_TILE) if jax.default_backend() == "cpu" \
-        else ACCELERATOR_RAY_TILE
+    full = RAY_TILE if jax.default_backend() == "cpu" else ACCELERATOR_RAY_TILE
     tile = full if n >= full else max(8, -(-n // 8) * 8)
     n_tiles = max(1, -(-n // tile))
     pad = n_tiles * tile - n

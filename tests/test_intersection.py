@@ -182,3 +182,38 @@ def test_closest_hit_keeps_any_leading_shape_under_vmap():
     assert np.isfinite(np.asarray(flat.t)).sum() > 20
     np.testing.assert_array_equal(np.asarray(shaped.t).ravel(), np.asarray(flat.t))
     np.testing.assert_array_equal(np.asarray(shaped.prim).ravel(), np.asarray(flat.prim))
+
+
+def test_traversal_links_walk_every_node_once_in_each_octant():
+    """bvh.traversal_links: for each of the 8 octants, following hit links from the root (a ray that
+    enters every box) visits every node once, parents before children, and ends past the last node;
+    a node's miss link is the first node after its subtree in that walk; the nearer child (by box
+    centre along the octant's diagonal) comes first."""
+    from gi_oracle.reference.bvh import OCTANT_SIGNS, traversal_links
+
+    rng = np.random.default_rng(5)
+    v0, v1, v2 = (rng.normal(size=(700, 3)) for _ in range(3))
+    order, lo, hi, first, count = build_bvh(v0, v1, v2)
+    hit, miss = traversal_links(lo, hi, first, count)
+    n = len(count)
+    assert hit.shape == miss.shape == (8, n) and hit.dtype == np.int32
+    for s in range(8):
+        walk, k = [], 0
+        while k < n:
+            walk.append(k)
+            k = int(hit[s, k])
+        assert sorted(walk) == list(range(n))
+        position = {node: i for i, node in enumerate(walk)}
+        size = np.ones(n, int)
+        for node in reversed(range(n)):  # subtree sizes (children come after parents)
+            if count[node] == 0:
+                size[node] = 1 + size[node + 1] + size[first[node]]
+        for node in range(n):
+            after = position[node] + size[node]
+            assert int(miss[s, node]) == (walk[after] if after < n else n)
+            if count[node] == 0:
+                near = int(hit[s, node])
+                far = first[node] if near == node + 1 else node + 1
+                assert near in (node + 1, first[node])
+                c_near, c_far = lo[near] + hi[near], lo[far] + hi[far]
+                assert (c_near - c_far) @ OCTANT_SIGNS[s] <= 0

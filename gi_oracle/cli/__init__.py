@@ -13,7 +13,13 @@ once JAX has started):
   count; without them, an XLA_FLAGS that already names the flag is left as it is;
 - JAX's persistent compilation cache in $GI_ORACLE_CACHE/jax (default ~/.cache/gi-oracle/jax),
   every program cached whatever its compile time or size, so a command compiles a program once per
-  user, not once per run; $JAX_COMPILATION_CACHE_DIR, when set, wins.
+  user, not once per run; $JAX_COMPILATION_CACHE_DIR, when set, wins;
+- for the commands that render, CPU computations run in the thread that calls them (JAX's
+  asynchronous CPU dispatch off), so that each device's thread, kept on its own core
+  (reference.film.device_threads), runs its program there;
+- the one-device benchmarks (`bench intersect|rays|score`) run on one core, the process pinned
+  before JAX starts: XLA's threads, and every peer engine's, then share that core, and rays per
+  CPU-second compare one core with one core (Embree runs on one thread).
 """
 
 import argparse
@@ -101,6 +107,27 @@ def configure_runtime(devices=None, environ=os.environ):
 ONE_DEVICE_BENCHMARKS = ("intersect", "rays", "score")
 
 
+INLINE_DISPATCH_COMMANDS = ("render", "radiosity", "tree", "grade", "bench")
+
+
+def inline_cpu_dispatch():
+    """CPU computations run in the calling thread (before JAX's CPU client is made; else nothing)."""
+    import jax
+
+    try:
+        jax.config.update("jax_cpu_enable_async_dispatch", False)
+    except (AttributeError, KeyError):  # a JAX without the option
+        pass
+
+
+def one_core():
+    """Pin this process to the first core it may use (Linux; elsewhere nothing)."""
+    try:
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    except (AttributeError, OSError):
+        pass
+
+
 def _devices(args, environ=os.environ):
     if args.devices is not None or environ.get("GI_ORACLE_DEVICES", "").strip():
         return args.devices
@@ -114,6 +141,10 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     try:
         configure_runtime(_devices(args))
+        if args.command == "bench" and getattr(args, "what", None) in ONE_DEVICE_BENCHMARKS:
+            one_core()
+        if args.command in INLINE_DISPATCH_COMMANDS:
+            inline_cpu_dispatch()
         code = args._run(args)
         return int(code or 0)
     except KeyboardInterrupt:
