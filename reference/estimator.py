@@ -47,10 +47,8 @@ at once; with JAX's persistent compilation cache, `jax_compilation_cache_dir`, t
 one). A different `lanes` gives the same image up to float rounding, not bit for bit.
 """
 
-import contextlib
 import functools
 import math
-from concurrent.futures import ThreadPoolExecutor
 from typing import Callable, NamedTuple
 
 import jax
@@ -58,7 +56,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import SingleDeviceSharding
 
-from .film import finite_image, run_tiles
+from .film import device_threads, finite_image, run_tiles
+from .programs import describe, persistent_jit
 
 
 from .camera import primary_rays
@@ -90,13 +89,16 @@ class SceneTraits(NamedTuple):
     point_lights: bool = True
     area_lights: bool = True  # emitter triangles to sample
     lens: bool = True  # a thin lens (aperture > 0): camera rays from points of the lens
+    specular: bool = True  # some material has a mirror or dielectric lobe (path's delta lobes)
 
 
 def scene_traits(scene) -> SceneTraits:
     shutter = np.asarray(scene.camera.shutter)
     moving = bool(np.any(np.asarray(scene.tri_velocity) != 0) or np.any(np.asarray(scene.sphere_velocity) != 0))
+    mats = scene.materials
+    specular = bool(np.any(np.asarray(mats.mirror) != 0) or np.any(np.asarray(mats.dielectric)))
     return SceneTraits(moving and bool(shutter[1] > shutter[0]), int(scene.lights.count) > 0,
-                       int(scene.emitters.count) > 0, bool(np.asarray(scene.camera.aperture_radius) > 0))
+                       int(scene.emitters.count) > 0, bool(np.asarray(scene.camera.aperture_radius) > 0), specular)
 
 
 class Integrator(NamedTuple):
@@ -257,9 +259,11 @@ def pixel_estimates(integrator: Integrator, scene, pixels, seed, first, count, s
 
 @functools.lru_cache(maxsize=None)
 def device_estimator(integrator: Integrator):
-    """`pixel_estimates` for a fixed integrator as one single-device program (jit, compiled once per
-    shape and device), which every device runs on its own share of the pixels."""
-    return jax.jit(functools.partial(pixel_estimates, integrator))
+    """`pixel_estimates` for a fixed integrator as one single-device program (compiled once per
+    shape and device, its lowered form kept across processes: reference.programs), which every
+    device runs on its own share of the pixels."""
+    static = (describe(integrator.begin), describe(integrator.advance), integrator.traits)
+    return persistent_jit("estimator", functools.partial(pixel_estimates, integrator), static)
 
 
 def replicate(tree, devices):
@@ -361,7 +365,7 @@ def estimate(integrator, scene, pixels, *, seed, first, count, width, height, pa
             total = part if total is None else combine(total, part)
         return total.mean, total.m2
 
-    with ThreadPoolExecutor(n_dev) if n_dev > 1 else contextlib.nullcontext() as pool:
+    with device_threads(n_dev) as pool:
         mean, m2 = run_tiles(tile, n_px, per_device * n_dev, progress, desc=desc)
     return Estimate(np.asarray(mean, np.float64), np.asarray(m2, np.float64), np.full(n_px, count, np.int64))
 

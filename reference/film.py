@@ -6,10 +6,20 @@ A leaf of `reference/`: it imports no method, so `render` (the dispatcher) and t
 Precision is per call, never a process-wide switch: `precision_scope("float64")` turns on JAX's
 64-bit mode for the code inside it only (`jax.enable_x64`, thread-local), so a float64 render does
 not leave later float32 work in the same process running in float64.
+
+Devices work at once from threads (`device_threads`), one per local device, each thread kept on one
+core of those the process may use. On a CPU with computations run in the calling thread (the
+command line turns JAX's asynchronous CPU dispatch off), a device's program then stays on its core
+and keeps its caches: measured on 2 cores, a path-traced Cornell box took 1.5–2.2 s with pinned
+threads against 2.7–3.7 s without, the same image bit for bit.
 """
 
 import contextlib
+import itertools
 import math
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import jax
@@ -43,6 +53,33 @@ def precision_scope(precision):
             yield
     else:
         yield
+
+
+def _pin_to_core(cores, counter, lock):
+    """Keep the calling thread on the next core of `cores` (Linux; elsewhere nothing)."""
+    with lock:
+        k = next(counter)
+    try:
+        os.sched_setaffinity(0, {cores[k % len(cores)]})  # pid 0: this thread only
+    except (AttributeError, OSError):
+        pass
+
+
+@contextlib.contextmanager
+def device_threads(n_devices):
+    """A pool of one thread per device (None for one device: the caller's thread does the work),
+    each thread on its own core of the process's CPU set when the devices are the host's."""
+    if n_devices <= 1:
+        yield None
+        return
+    initializer = None
+    if jax.default_backend() == "cpu" and hasattr(os, "sched_getaffinity"):
+        cores = sorted(os.sched_getaffinity(0))
+        if len(cores) > 1:
+            state = (cores, itertools.count(), threading.Lock())
+            initializer = lambda: _pin_to_core(*state)  # noqa: E731
+    with ThreadPoolExecutor(n_devices, initializer=initializer) as pool:
+        yield pool
 
 
 def run_tiles(fn, n_pixels, tile, progress=True, desc="render"):

@@ -247,6 +247,10 @@ def advance(options: PathOptions, scene, st: PathState, key, params):
 
     wi_d, pdf_cos = sample_cosine_hemisphere(u_dir, n)
     cos_d = _dot(wi_d, n)
+    if not options.traits.specular:  # Lambertian lobes only: every bounce is diffuse (is_d above)
+        throughput = st.throughput * (albedo / jnp.where(p_d > 0, p_d, 1.0)[:, None])
+        return _next_state(st, alive, radiance, found & (total > 0) & (cos_d > 0) & (pdf_cos > 0), wi_d, above,
+                           throughput, st.eta_scale, is_d, cos_d, p_d, u_rr)
     wi_r = normalize(reflect(st.direction, n))
     n1 = jnp.where(front, 1.0, ior).astype(dtype)
     n2 = jnp.where(front, ior, 1.0).astype(dtype)
@@ -263,9 +267,13 @@ def advance(options: PathOptions, scene, st: PathState, key, params):
                                  (safe_total * jnp.where(transmit, ratio2, 1.0))[:, None]))
     throughput = st.throughput * factor
     eta_scale = st.eta_scale * jnp.where(transmit, 1.0 / ratio2, 1.0)
-    bounce = st.bounce + 1
     ok = found & (total > 0) & jnp.where(is_d, (cos_d > 0) & (pdf_cos > 0), True)
+    return _next_state(st, alive, radiance, ok, direction, origin, throughput, eta_scale, is_d, cos_d, p_d, u_rr)
 
+
+def _next_state(st: PathState, alive, radiance, ok, direction, origin, throughput, eta_scale, is_d, cos_d, p_d, u_rr):
+    """The state after a vertex: Russian roulette, then every field kept where the path ended."""
+    bounce = st.bounce + 1
     throughput, survive = russian_roulette(throughput, eta_scale, bounce, u_rr, bounce >= RR_MIN_BOUNCES)
     alive_next = ok & survive & (bounce < MAX_BOUNCES)
 

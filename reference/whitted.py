@@ -22,11 +22,9 @@ any surface. The pixel is the post-order accumulation, run over the levels deepe
 for k's reflected child r and transmitted child t.
 """
 
-import contextlib
 import functools
 import math
 import threading
-from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import jax
@@ -35,10 +33,11 @@ import numpy as np
 from jax.sharding import SingleDeviceSharding
 
 from .camera import pixel_coordinates, primary_rays
-from .film import RenderResult, finite_image, run_tiles
+from .film import RenderResult, device_threads, finite_image, run_tiles
 from .illumination import light_term
 from .intersection import closest_hit, occluded, surface_at
 from .optics import dot, normalize, reflect, refract
+from .programs import persistent_jit
 from .scene import Scene
 
 
@@ -283,12 +282,25 @@ CAPACITY_PER_PIXEL = 16  # node slots per pixel a tile starts with (glass needs 
 MIN_CAPACITY = 1 << 13  # ... and at least this many: a small image's deep tree compiles once
 
 
-@functools.partial(jax.jit, static_argnames=("width", "height", "max_depth", "features", "capacity"))
-def _whitted_tile(scene, pixels, width, height, max_depth, features, capacity):
+def _trace_pixels(scene, pixels, width, height, *, max_depth, features, capacity):
+    """Values of the pixels' trees, with the overflow flag, the slots needed and the depth reached."""
     i, j = pixel_coordinates(pixels, width)
-    o, d = primary_rays(scene.camera, i, j, width, height)
+    dtype = scene.camera.position.dtype
+    o, d = primary_rays(scene.camera, i, j, width.astype(dtype), height.astype(dtype))
     tree = trace_tree(scene, o, d, max_depth, features, capacity)
     return tree.value[: pixels.shape[0]], tree.overflow, tree.needed, tree.depth
+
+
+@functools.lru_cache(maxsize=None)
+def _program(max_depth, features, capacity):
+    """The tile program for one depth, feature set and capacity: compiled once per scene shape and
+    tile, whatever the image size (width and height are arguments), kept across processes."""
+    return persistent_jit("whitted", functools.partial(_trace_pixels, max_depth=max_depth, features=features,
+                                                       capacity=capacity), (max_depth, features, capacity))
+
+
+def _whitted_tile(scene, pixels, width, height, max_depth, features, capacity):
+    return _program(int(max_depth), features, int(capacity))(scene, pixels, jnp.int32(width), jnp.int32(height))
 
 
 def tile_size(n_pixels, n_devices=1):
@@ -340,7 +352,7 @@ def render_whitted(scene: Scene, *, width, height, max_depth, features: Features
             with lock:
                 capacity[0] = max(capacity[0], grown)
 
-    with ThreadPoolExecutor(len(devices)) if len(devices) > 1 else contextlib.nullcontext() as pool:
+    with device_threads(len(devices)) as pool:
         def fn(px):
             shares = np.asarray(px).reshape(len(devices), tile)
             if pool is None:

@@ -1,0 +1,117 @@
+"""Device programs kept across processes, so that a second run neither traces nor lowers them.
+
+JAX's persistent compilation cache (which the command line turns on) keeps XLA's compiled code,
+but every process still traces the Python function and lowers it to StableHLO before it can look
+the code up: for the path tracer that was 0.5–0.7 s of a 4 s command. `persistent_jit` keeps the
+lowered program itself (`jax.export`, serialised) in a `programs` folder beside the compilation
+cache, keyed by everything the program depends on: the function's name and static options, the
+arguments' tree, shapes and dtypes, the JAX version, the backend, 64-bit mode and a fingerprint of
+the oracle's source files. A process that finds the file deserialises it and goes straight to the
+compilation cache.
+
+Cold or warm, cached on disk or not, the program that runs is the exported one (`Exported.call`
+under `jax.jit`), so the numbers are the same bit for bit whichever way it was obtained. A function
+that cannot be exported runs as plain `jax.jit`.
+"""
+
+import functools
+import hashlib
+import os
+import tempfile
+import threading
+from pathlib import Path
+
+import jax
+
+_lock = threading.Lock()
+_programs = {}  # key -> jitted callable over the flat leaves
+
+
+@functools.lru_cache(maxsize=1)
+def source_fingerprint() -> str:
+    """A hash of the oracle's Python sources (reference/): a program changes when they do."""
+    h = hashlib.sha256()
+    root = Path(__file__).resolve().parent
+    for path in sorted(root.rglob("*.py")):
+        h.update(str(path.relative_to(root)).encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def program_folder():
+    """Where exported programs are kept: beside JAX's compilation cache, None when there is none."""
+    cache = jax.config.jax_compilation_cache_dir
+    return Path(cache).parent / "programs" if cache else None
+
+
+def _key(name, static, tree, leaves):
+    parts = [name, repr(static), str(tree), repr([(tuple(x.shape), str(x.dtype)) for x in leaves]),
+             jax.__version__, jax.default_backend(), str(bool(jax.config.jax_enable_x64)), source_fingerprint()]
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:40]
+
+
+def _load(path):
+    from jax import export
+
+    try:
+        return export.deserialize(bytearray(path.read_bytes()))
+    except Exception:  # noqa: BLE001 -- unreadable, damaged (flatbuffers raises struct.error, IndexError ...)
+        return None  # or from another version: made again
+
+
+def _save(path, exported):
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-")
+        with os.fdopen(fd, "wb") as f:
+            f.write(exported.serialize())
+        os.replace(tmp, path)  # atomic: a concurrent reader sees the whole file or none
+    except (OSError, ImportError):
+        pass  # a read-only cache (or no flatbuffers) costs only the next run's tracing
+
+
+def _program(name, static, fn, tree, leaves):
+    from jax import export
+
+    def flat(*xs):
+        return fn(*jax.tree_util.tree_unflatten(tree, xs))
+
+    folder = program_folder()
+    path = folder / f"{name}-{_key(name, static, tree, leaves)}.jaxexport" if folder else None
+    exported = _load(path) if path is not None and path.exists() else None
+    if exported is None:
+        try:
+            exported = export.export(jax.jit(flat))(*[jax.ShapeDtypeStruct(x.shape, x.dtype) for x in leaves])
+        except Exception:  # noqa: BLE001 -- not exportable: plain jit, the same computation
+            return jax.jit(flat)
+        if path is not None:
+            _save(path, exported)
+    return jax.jit(exported.call)
+
+
+def describe(f) -> str:
+    """A function's name (partial applications with their arguments) that every process spells alike."""
+    if isinstance(f, functools.partial):
+        return f"{describe(f.func)}{tuple(describe(a) if callable(a) else a for a in f.args)!r}{f.keywords!r}"
+    return f"{getattr(f, '__module__', '?')}.{getattr(f, '__qualname__', repr(f))}"
+
+
+def persistent_jit(name, fn, static=()):
+    """fn(*args), compiled once per argument shape, its lowered form kept across processes.
+
+    `static` is what `fn` closes over that changes the program (its options); its repr must be the
+    same in every process (no object addresses: see `describe`). Arguments are pytrees of arrays."""
+
+    def call(*args):
+        leaves, tree = jax.tree_util.tree_flatten(args)
+        key = (name, static, tree, tuple((tuple(x.shape), str(x.dtype)) for x in leaves),
+               bool(jax.config.jax_enable_x64))
+        program = _programs.get(key)
+        if program is None:
+            with _lock:
+                program = _programs.get(key)
+                if program is None:
+                    program = _programs[key] = _program(name, static, fn, tree, leaves)
+        return program(*leaves)
+
+    return call

@@ -1,0 +1,97 @@
+"""Programs kept across processes (reference.programs) and device threads (reference.film)."""
+
+import os
+import threading
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gi_oracle.reference import film, programs
+
+
+def _poly(x, params):
+    a, b = params
+    return jnp.sin(x) * a + b * x * x, jnp.sum(x)
+
+
+@pytest.fixture
+def cache_dir(tmp_path, monkeypatch):
+    monkeypatch.setattr(programs, "program_folder", lambda: tmp_path / "programs")
+    monkeypatch.setattr(programs, "_programs", {})
+    return tmp_path / "programs"
+
+
+def test_a_program_is_saved_once_and_loaded_alike(cache_dir, monkeypatch):
+    x = jnp.linspace(0.0, 3.0, 64, dtype=jnp.float32)
+    params = (jnp.float32(1.5), jnp.float32(-0.25))
+    first = programs.persistent_jit("poly", _poly)(x, params)
+    files = sorted(cache_dir.glob("poly-*.jaxexport"))
+    assert len(files) == 1 and files[0].stat().st_size > 0
+    expected = np.sin(np.asarray(x)) * 1.5 - 0.25 * np.asarray(x) ** 2
+    np.testing.assert_allclose(np.asarray(first[0]), expected, rtol=1e-5, atol=1e-6)
+
+    # as a new process would: the program comes from the file, nothing is traced again
+    programs._programs.clear()
+    loaded, calls = programs._load, []
+    monkeypatch.setattr(programs, "_load", lambda path: calls.append(path) or loaded(path))
+
+    def no_export(*args, **kwargs):
+        raise AssertionError("exported again")
+
+    monkeypatch.setattr(jax.export, "export", no_export)
+    again = programs.persistent_jit("poly", _poly)(x, params)
+    assert calls == files
+    for a, b in zip(first, again):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    monkeypatch.undo()
+    monkeypatch.setattr(programs, "program_folder", lambda: cache_dir)
+    # another shape or other static options are another program
+    programs.persistent_jit("poly", _poly)(x[:32], params)
+    programs.persistent_jit("poly", _poly, static=("other",))(x, params)
+    assert len(list(cache_dir.glob("poly-*.jaxexport"))) == 3
+
+
+def test_a_damaged_program_file_is_made_again(cache_dir):
+    x = jnp.arange(8, dtype=jnp.float32)
+    params = (jnp.float32(2.0), jnp.float32(1.0))
+    programs.persistent_jit("poly", _poly)(x, params)
+    (path,) = cache_dir.glob("poly-*.jaxexport")
+    path.write_bytes(b"not a program")
+    programs._programs.clear()
+    out = programs.persistent_jit("poly", _poly)(x, params)
+    np.testing.assert_allclose(np.asarray(out[1]), 28.0)
+    assert path.stat().st_size > len(b"not a program")
+
+
+def test_describe_spells_functions_without_addresses():
+    import functools
+
+    text = programs.describe(functools.partial(_poly, params=(1, 2)))
+    assert text == "tests.test_programs._poly(){'params': (1, 2)}" or text.endswith("_poly(){'params': (1, 2)}")
+    assert "0x" not in text
+
+
+def test_the_fingerprint_follows_the_sources():
+    assert len(programs.source_fingerprint()) == 64
+    assert programs.source_fingerprint() == programs.source_fingerprint()
+
+
+def test_device_threads_keep_each_thread_on_its_own_core():
+    with film.device_threads(1) as pool:
+        assert pool is None
+    cores = sorted(os.sched_getaffinity(0))
+    seen = []
+    barrier = threading.Barrier(2)
+
+    def where(k):
+        barrier.wait(timeout=10)  # both threads alive at once: two workers, not one reused
+        seen.append(sorted(os.sched_getaffinity(0)))
+        return k * k
+
+    with film.device_threads(2) as pool:
+        assert list(pool.map(where, range(2))) == [0, 1]
+    if len(cores) > 1 and jax.default_backend() == "cpu":
+        assert sorted(s[0] for s in seen) == cores[:2] and all(len(s) == 1 for s in seen)
+    assert sorted(os.sched_getaffinity(0)) == cores  # the caller's thread is left as it was
