@@ -67,15 +67,17 @@ def _pin_to_core(cores, counter, lock):
 
 @contextlib.contextmanager
 def device_threads(n_devices):
-    """A pool of one thread per device (None for one device: the caller's thread does the work),
-    each thread on its own core of the process's CPU set when the devices are the host's."""
+    """A pool of one thread per device (None for one device: the caller's thread does the work).
+    When the devices are the host's cores, one each (the command line's default), each thread is
+    kept on its own core of the process's CPU set; other counts leave the threads where they are
+    (fewer devices than cores: another process may be using the rest)."""
     if n_devices <= 1:
         yield None
         return
     initializer = None
     if jax.default_backend() == "cpu" and hasattr(os, "sched_getaffinity"):
         cores = sorted(os.sched_getaffinity(0))
-        if len(cores) > 1:
+        if len(cores) == n_devices:
             state = (cores, itertools.count(), threading.Lock())
             initializer = lambda: _pin_to_core(*state)  # noqa: E731
     with ThreadPoolExecutor(n_devices, initializer=initializer) as pool:

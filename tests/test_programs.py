@@ -79,19 +79,23 @@ def test_the_fingerprint_follows_the_sources():
 
 
 def test_device_threads_keep_each_thread_on_its_own_core():
+    """One thread per device; with as many devices as cores, each on its own core, the caller untouched."""
     with film.device_threads(1) as pool:
         assert pool is None
     cores = sorted(os.sched_getaffinity(0))
+    n = max(2, len(cores))
     seen = []
-    barrier = threading.Barrier(2)
+    barrier = threading.Barrier(n)
 
     def where(k):
-        barrier.wait(timeout=10)  # both threads alive at once: two workers, not one reused
+        barrier.wait(timeout=30)  # every thread alive at once: n workers, none reused
         seen.append(sorted(os.sched_getaffinity(0)))
         return k * k
 
-    with film.device_threads(2) as pool:
-        assert list(pool.map(where, range(2))) == [0, 1]
+    with film.device_threads(n) as pool:
+        assert list(pool.map(where, range(n))) == [k * k for k in range(n)]
     if len(cores) > 1 and jax.default_backend() == "cpu":
-        assert sorted(s[0] for s in seen) == cores[:2] and all(len(s) == 1 for s in seen)
-    assert sorted(os.sched_getaffinity(0)) == cores  # the caller's thread is left as it was
+        assert sorted(s[0] for s in seen) == cores and all(len(s) == 1 for s in seen)
+    else:
+        assert all(s == cores for s in seen)
+    assert sorted(os.sched_getaffinity(0)) == cores
