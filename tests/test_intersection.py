@@ -217,3 +217,15 @@ def test_traversal_links_walk_every_node_once_in_each_octant():
                 assert near in (node + 1, first[node])
                 c_near, c_far = lo[near] + hi[near], lo[far] + hi[far]
                 assert (c_near - c_far) @ OCTANT_SIGNS[s] <= 0
+
+
+def test_bvh_of_coincident_triangles_splits_at_the_median():
+    """Centroids that no SAH bin boundary separates (1000 copies of one triangle) still build a tree
+    of leaves of at most LEAF_SIZE that holds every triangle once."""
+    from gi_oracle.reference.bvh import LEAF_SIZE
+
+    v0 = np.zeros((1000, 3))
+    v1, v2 = np.tile([1.0, 0, 0], (1000, 1)), np.tile([0, 1.0, 0], (1000, 1))
+    order, lo, hi, first, count = build_bvh(v0, v1, v2)
+    assert sorted(order) == list(range(1000)) and count.sum() == 1000
+    assert count.max() <= LEAF_SIZE and len(count) < 2 * 1000 / (LEAF_SIZE / 2)
