@@ -3,10 +3,11 @@
 Binned surface-area heuristic (Wald 2007; pbrt-v4 §7.3.2): at each node the triangles' centroids
 are dropped into SAH_BINS bins along each axis and the node is split at the bin boundary of least
 area(L)·n(L) + area(R)·n(R). The builder works a level at a time, every node of the level in the
-same few NumPy calls, so 10⁶ triangles build in seconds. A node of at most LEAF_SIZE triangles is a
-leaf (the kernel tests a leaf as LEAF_SIZE × tile dense work, so a smaller leaf costs the same); a
-node whose centroids all fall in one bin is split at its median instead. Moving triangles are
-bounded over the whole shutter interval (linear motion: the union of the boxes at its two ends).
+same few NumPy calls (sorts and segmented reductions): 2 s for 2·10⁵ triangles, 11 s for 10⁶ on one
+core. A node of at most LEAF_SIZE triangles is a leaf (the kernel tests a leaf as LEAF_SIZE × tile
+dense work, so a smaller leaf costs the same); a node whose centroids all fall in one bin is split
+at its median instead. Moving triangles are bounded over the whole shutter interval (linear
+motion: the union of the boxes at its two ends).
 
 The tree is flattened depth first: an inner node's left child is the next node, its right child is
 the node `first`; a leaf has `count` > 0 triangles starting at `first` in the reordered triangle
@@ -40,14 +41,31 @@ def _half_area(lo, hi):
     return e[..., 0] * e[..., 1] + e[..., 1] * e[..., 2] + e[..., 2] * e[..., 0]
 
 
+def _group_bounds(key, n_groups, lo, hi, fill):
+    """Per group g < n_groups: the min of lo and the max of hi over the rows whose key is g ((n_groups, 3)
+    each; `fill`, −fill for a group without rows). A stable sort and reduceat: ufunc.at over (n, 3)
+    rows took 60 % of building a 10⁶-triangle tree."""
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    starts = np.flatnonzero(np.concatenate([[True], ks[1:] != ks[:-1]])) if len(ks) else np.zeros(0, np.int64)
+    glo = np.full((n_groups, 3), fill)
+    ghi = np.full((n_groups, 3), -fill)
+    if len(ks):
+        glo[ks[starts]] = np.minimum.reduceat(lo[order], starts, axis=0)
+        ghi[ks[starts]] = np.maximum.reduceat(hi[order], starts, axis=0)
+    return glo, ghi
+
+
+def _segment_bounds(offsets, lo, hi):
+    """min of lo and max of hi over consecutive segments starting at `offsets` (none empty)."""
+    return np.minimum.reduceat(lo, offsets, axis=0), np.maximum.reduceat(hi, offsets, axis=0)
+
+
 def _sah_split(lo_t, hi_t, centroid, seg, n_seg, sizes, bins):
     """For each segment (node) of a level: the chosen axis, the bin of each triangle along it and the
     last bin of the left side (−1 where no bin boundary separates the centroids)."""
     big = 1e300  # empty bins: a box that any real one replaces (and whose extent stays finite)
-    cmin = np.full((n_seg, 3), np.inf)
-    cmax = np.full((n_seg, 3), -np.inf)
-    np.minimum.at(cmin, seg, centroid)
-    np.maximum.at(cmax, seg, centroid)
+    cmin, cmax = _segment_bounds(np.cumsum(sizes) - sizes, centroid, centroid)
     extent = cmax - cmin
     scale = np.where(extent > 0, bins / np.where(extent > 0, extent, 1.0), 0.0)
     b = np.clip(((centroid - cmin[seg]) * scale[seg]).astype(np.int64), 0, bins - 1)  # (n, 3)
@@ -57,10 +75,7 @@ def _sah_split(lo_t, hi_t, centroid, seg, n_seg, sizes, bins):
     for axis in range(3):
         key = seg * bins + b[:, axis]
         count = np.bincount(key, minlength=n_seg * bins).reshape(n_seg, bins)
-        blo = np.full((n_seg * bins, 3), big)
-        bhi = np.full((n_seg * bins, 3), -big)
-        np.minimum.at(blo, key, lo_t)
-        np.maximum.at(bhi, key, hi_t)
+        blo, bhi = _group_bounds(key, n_seg * bins, lo_t, hi_t, big)
         blo, bhi = blo.reshape(n_seg, bins, 3), bhi.reshape(n_seg, bins, 3)
         left_n = np.cumsum(count, axis=1)[:, :-1]
         left_a = _half_area(np.minimum.accumulate(blo, axis=1), np.maximum.accumulate(bhi, axis=1))[:, :-1]
@@ -92,10 +107,7 @@ def build_bvh(v0, v1, v2, velocity=None, shutter=(0.0, 0.0), leaf_size=LEAF_SIZE
         seg = np.repeat(np.arange(n_seg), seg_size)  # segment of each position of this level
         pos = np.repeat(seg_start - np.cumsum(seg_size) + seg_size, seg_size) + np.arange(seg_size.sum())
         tri = order[pos]
-        lo = np.full((n_seg, 3), np.inf)
-        hi = np.full((n_seg, 3), -np.inf)
-        np.minimum.at(lo, seg, lo_t[tri])
-        np.maximum.at(hi, seg, hi_t[tri])
+        lo, hi = _segment_bounds(np.cumsum(seg_size) - seg_size, lo_t[tri], hi_t[tri])
         left = np.full(n_seg, -1, np.int64)
         inner = seg_size > leaf_size
         if inner.any():
