@@ -26,7 +26,9 @@ Images of a solution are `reference/radiosity_view.py`; the solution knows nothi
 
 **At scale.** The matrix is computed in 256 × 256 tiles of pairs; a tile skips clipping except for
 the few pairs whose target straddles the source's plane, and the pairs that may be occluded are
-found in compiled tiles and cast in batches of 32,768 shadow rays through `intersection.occluded`.
+found in compiled tiles and cast in batches of 32,768 shadow rays through `intersection.occluded`
+(one compiled program for any number of rays per pair). Each kernel's calls run on all local
+devices at once, a host device per core (`kernels.spread`), the numbers the same on any count.
 That keeps the exact per-pair numbers of the matrix up to MATRIX_MAX_PATCHES = 20,000 patches
 (1.6 GB of float32; 10⁴ patches take 400 MB). Beyond, a dense float32 matrix would need
 4 N² bytes (40 GB at 10⁵), so the system is solved without it, by progressive refinement that
@@ -47,7 +49,7 @@ from .kernels import (FRONT_TOLERANCE, PatchArrays, _lambert, patch_arrays, poin
                       unoccluded_form_factors)
 from .lights import point_lights_irradiance
 from .matrix import (MATRIX_SOURCE_RAY_BUDGET, FormFactors, blind_tiles, form_factor_matrix, form_factors,
-                     may_be_occluded, patch_spheres)
+                     may_be_occluded, may_be_occluded_grid, patch_spheres)
 from .shooting import shoot_without_matrix
 from .solution import MATRIX_MAX_PATCHES, MatrixTooLarge, RadiositySolution, solve_scene
 from .solvers import (DEFAULT_TOLERANCE, SOLVERS, ShootingState, SolveResult, ambient_term, displayed,

@@ -97,13 +97,9 @@ def _patch_fields(arrays: PatchArrays):
                                          arrays.sphere_center, arrays.sphere_radius))
 
 
-@partial(jax.jit, static_argnames=("rays",))
-def _pair_visibility(scene, a, b, ia, ib, eps, key, rays):
-    """Fraction of `rays` unoccluded shadow rays between patches a[ia] and b[ib] (field tuples of
-    `_patch_fields`): the rays are made and cast in one compiled call."""
-    o, d, t_max = _shadow_rays(tuple(x[ia] for x in a), tuple(x[ib] for x in b), eps, key, rays)
-    blocked = occluded(scene, o, d, t_max)
-    return 1.0 - jnp.mean(blocked.reshape(-1, rays).astype(o.dtype), axis=1)
+@jax.jit
+def _chunk_keys(key, chunks):
+    return jax.vmap(lambda c: jax.random.fold_in(key, c))(chunks)
 
 
 @jax.jit
@@ -147,12 +143,16 @@ def visibility(scene, a_arr, b_arr, ia, ib, rays, seed=0, progress=False, desc="
     stratum = np.concatenate([np.tile(np.arange(rays, dtype=np.int32), chunk), np.zeros(spare, np.int32)])
     pair = np.concatenate([np.repeat(np.arange(chunk, dtype=np.int32), rays), np.full(spare, chunk, np.int32)])
     side = np.int32(round(math.sqrt(rays)))
+    # chunk c's key is fold_in(key, c), all made in one call (a call each cost 2 ms), for a power of
+    # two of chunks (a program for each count would compile)
+    count = 1 << max(0, -(-n // chunk) - 1).bit_length()
+    keys = np.asarray(_chunk_keys(key, jnp.arange(count, dtype=jnp.uint32)))
 
     def calls():
         for c, s in enumerate(range(0, n, chunk)):
             m = min(chunk, n - s)
             per_ray = lambda x: np.concatenate([np.repeat(x[s:s + m], rays), np.repeat(x[s + m - 1], RAYS_PER_CALL - m * rays)])
-            yield (per_ray(ia), per_ray(ib), stratum, pair, side, np.asarray(jax.random.fold_in(key, c))), (s, m)
+            yield (per_ray(ia), per_ray(ib), stratum, pair, side, keys[c]), (s, m)
 
     def put(at, blocked):
         s, m = at

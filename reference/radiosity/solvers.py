@@ -88,7 +88,7 @@ def gauss_seidel(F, rho, E, tol=DEFAULT_TOLERANCE, max_iterations=10000) -> Solv
             gathered = start[i] + inner[i] @ (new - old) - d[i] * old[i]
             return new.at[i].set((e[i] + r[i] * gathered) / (1.0 - r[i] * d[i]))
 
-        return jax.lax.dynamic_update_slice_in_dim(B, jax.lax.fori_loop(0, t, row, old, unroll=16), r0, 0)
+        return jax.lax.dynamic_update_slice_in_dim(B, jax.lax.fori_loop(0, t, row, old), r0, 0)
 
     def cond(state):
         _, k, change = state
