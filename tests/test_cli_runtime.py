@@ -65,3 +65,16 @@ def test_second_render_compiles_nothing(tmp_path):
     assert len(first) > 0
     second = render(12, 3)
     assert second == first, sorted(second - first)
+
+
+def test_ray_tracing_commands_dispatch_inline_and_radiosity_does_not():
+    from gi_oracle.cli import build_parser, inline_dispatch
+
+    parse = build_parser().parse_args
+    assert inline_dispatch(parse(["render", "cornell_box", "-o", "x.exr", "--method", "path"]))
+    assert inline_dispatch(parse(["render", "cornell_box", "-o", "x.exr"]))
+    assert not inline_dispatch(parse(["render", "cornell_box", "-o", "x.exr", "--method", "radiosity"]))
+    assert not inline_dispatch(parse(["radiosity", "cornell_box"]))
+    assert inline_dispatch(parse(["bench", "intersect"]))
+    assert not inline_dispatch(parse(["bench", "radiosity"]))
+    assert not inline_dispatch(parse(["scenes"]))

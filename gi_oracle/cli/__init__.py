@@ -14,9 +14,10 @@ once JAX has started):
 - JAX's persistent compilation cache in $GI_ORACLE_CACHE/jax (default ~/.cache/gi-oracle/jax),
   every program cached whatever its compile time or size, so a command compiles a program once per
   user, not once per run; $JAX_COMPILATION_CACHE_DIR, when set, wins;
-- for the commands that render, CPU computations run in the thread that calls them (JAX's
-  asynchronous CPU dispatch off), so that each device's thread, kept on its own core
-  (reference.film.device_threads), runs its program there;
+- for the commands that render by ray tracing (render, tree, grade, bench intersect|rays|score|
+  render; not `--method radiosity`), CPU computations run in the thread that calls them (JAX's asynchronous CPU dispatch
+  off), so that each device's thread, kept on its own core (reference.film.device_threads), runs
+  its program there; radiosity keeps asynchronous dispatch (see INLINE_DISPATCH_COMMANDS);
 - the one-device benchmarks (`bench intersect|rays|score`) run on one core, the process pinned
   before JAX starts: XLA's threads, and every peer engine's, then share that core, and rays per
   CPU-second compare one core with one core (Embree runs on one thread).
@@ -107,7 +108,11 @@ def configure_runtime(devices=None, environ=os.environ):
 ONE_DEVICE_BENCHMARKS = ("intersect", "rays", "score")
 
 
-INLINE_DISPATCH_COMMANDS = ("render", "radiosity", "tree", "grade", "bench")
+# radiosity is left asynchronous: its kernels then run as one program mapped over the devices
+# (reference.radiosity.kernels.spread), compiled once rather than once per device (measured, 3658
+# patches: 8.9 s warm and 14.1 s cold against 10.0 s and 17.2 s inline)
+INLINE_DISPATCH_COMMANDS = ("render", "tree", "grade", "bench")
+INLINE_DISPATCH_BENCHMARKS = ("intersect", "rays", "score", "render")
 
 
 def inline_cpu_dispatch():
@@ -118,6 +123,13 @@ def inline_cpu_dispatch():
         jax.config.update("jax_cpu_enable_async_dispatch", False)
     except (AttributeError, KeyError):  # a JAX without the option
         pass
+
+
+def inline_dispatch(args) -> bool:
+    """Whether this command runs JAX's CPU computations in the calling thread (see the module doc)."""
+    if args.command == "bench":
+        return getattr(args, "what", None) in INLINE_DISPATCH_BENCHMARKS
+    return args.command in INLINE_DISPATCH_COMMANDS and getattr(args, "method", None) != "radiosity"
 
 
 def one_core():
@@ -143,7 +155,7 @@ def main(argv=None) -> int:
         configure_runtime(_devices(args))
         if args.command == "bench" and getattr(args, "what", None) in ONE_DEVICE_BENCHMARKS:
             one_core()
-        if args.command in INLINE_DISPATCH_COMMANDS:
+        if inline_dispatch(args):
             inline_cpu_dispatch()
         code = args._run(args)
         return int(code or 0)
