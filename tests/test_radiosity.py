@@ -233,3 +233,23 @@ def test_solve_scene_shoots_without_the_matrix_above_its_limit(monkeypatch):
     s = R.solve_scene(loaded, 0.3, "progressive", tol=1e-7)
     assert s.system.form_factors is None and s.vertex_mode == "average"
     props.check_enclosure(s.radiosity, np.pi * EMISSION, ALBEDO, rtol=2e-5)
+
+
+def test_the_floor_under_a_block_is_buried_and_the_rest_exposed():
+    """exposed_fraction: the floor patches under the small Cornell box's block lie inside a closed
+    object (share 0), every other patch is wholly exposed. (Boxes per triangle once left all 36
+    exposed: the floor under a block lies in none of its faces' boxes.)"""
+    from builders import load, small_cornell
+
+    from gi_oracle.reference.meshing import mesh_scene
+    from gi_oracle.reference.radiosity import exposed_fraction
+
+    loaded = load(small_cornell())
+    mesh = mesh_scene(loaded, 0.05)
+    share = exposed_fraction(mesh, loaded.scene)
+    c = mesh.corners.mean(axis=1)
+    under = ((np.abs(mesh.normal[:, 1] - 1) < 1e-6) & (np.abs(c[:, 1]) < 1e-9) & (c[:, 0] > 0.2) & (c[:, 0] < 0.5)
+             & (c[:, 2] > 0.4) & (c[:, 2] < 0.7))
+    assert under.sum() == 36
+    np.testing.assert_array_equal(share[under], 0.0)
+    np.testing.assert_array_equal(share[~under], 1.0)

@@ -280,13 +280,15 @@ def exposed_fraction(mesh: PatchMesh, scene, samples=4, dtype=jnp.float32):
         x = np.where(on_sphere[:, None, None], mesh.sphere_center[:, None] + mesh.sphere_radius[:, None, None] * unit, x)
         normal = np.where(on_sphere[:, None, None], unit, normal)
     x, normal = x.reshape(-1, 3), normal.reshape(-1, 3)
-    # a point inside a closed object lies in that object's box: only those are tested
+    # a point inside a closed object lies in the box of all the occluders: only those are tested.
+    # (Not in one triangle's box: the floor under a block lies in none of its faces' boxes, and
+    # boxes per triangle left every patch exposed.)
     shadow, _ = occluder_scene(scene, dtype)
     lo, hi = occluder_bounds(shadow)
     pad = 2 * float(np.asarray(scene.epsilon))
     maybe = np.zeros(len(x), bool)
-    for a, b in zip(lo - pad, hi + pad):
-        maybe |= np.all((x >= a) & (x <= b), axis=1)
+    if len(lo):
+        maybe = np.all((x >= lo.min(axis=0) - pad) & (x <= hi.max(axis=0) + pad), axis=1)
     inside = np.zeros(len(x), bool)
     inside[maybe] = buried(scene, x[maybe], normal[maybe], dtype)
     return 1.0 - inside.reshape(mesh.num_patches, -1).mean(axis=1)
