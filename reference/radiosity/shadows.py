@@ -18,6 +18,7 @@ import numpy as np
 from .. import bvh as bvh_builder
 from ..intersection import closest_hit, occluded, surface_at
 from ..meshing import PatchMesh
+from ..programs import persistent_jit
 from ..scene import BVH, astype
 from .kernels import PatchArrays, _bar, bucket, spread
 
@@ -226,11 +227,13 @@ def occluder_scene(scene, dtype=jnp.float32):
 BURIED_TILT_DEG = 60.0
 
 
-@jax.jit
-def _back_face_hits(scene, o, d):
+def _back_face_hits_of(scene, o, d):
     hit = closest_hit(scene, o, d)
     sp = surface_at(scene, o, d, hit)
     return jnp.isfinite(hit.t) & (jnp.sum(d * sp.normal, axis=-1) > 0)
+
+
+_back_face_hits = persistent_jit("back_face_hits", _back_face_hits_of)  # a warm run neither traces nor lowers it
 
 
 def buried(scene, points, normals, dtype=jnp.float32, chunk=RAYS_PER_CALL):
@@ -280,18 +283,59 @@ def exposed_fraction(mesh: PatchMesh, scene, samples=4, dtype=jnp.float32):
         x = np.where(on_sphere[:, None, None], mesh.sphere_center[:, None] + mesh.sphere_radius[:, None, None] * unit, x)
         normal = np.where(on_sphere[:, None, None], unit, normal)
     x, normal = x.reshape(-1, 3), normal.reshape(-1, 3)
-    # a point inside a closed object lies in the box of all the occluders: only those are tested.
-    # (Not in one triangle's box: the floor under a block lies in none of its faces' boxes, and
-    # boxes per triangle left every patch exposed.)
+    # a point inside a closed object lies in that object's box: only those are tested (an object's
+    # box, not one triangle's: the floor under a block lies in none of its faces' boxes)
     shadow, _ = occluder_scene(scene, dtype)
-    lo, hi = occluder_bounds(shadow)
     pad = 2 * float(np.asarray(scene.epsilon))
     maybe = np.zeros(len(x), bool)
-    if len(lo):
-        maybe = np.all((x >= lo.min(axis=0) - pad) & (x <= hi.max(axis=0) + pad), axis=1)
+    for a, b in zip(*object_bounds(shadow, pad)):
+        maybe |= np.all((x >= a) & (x <= b), axis=1)
     inside = np.zeros(len(x), bool)
     inside[maybe] = buried(scene, x[maybe], normal[maybe], dtype)
     return 1.0 - inside.reshape(mesh.num_patches, -1).mean(axis=1)
+
+
+MAX_OBJECTS = 2048  # more separate pieces than this: one box around all the occluders
+
+
+def object_bounds(shadow, pad):
+    """Boxes (lo, hi), (K, 3) each, that hold every closed object of a shadow-ray scene: triangles
+    that share a vertex are one piece, and pieces whose boxes (grown by `pad`) touch are one object
+    (faces given as separate quads), each sphere its own. Past MAX_OBJECTS pieces, one box."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    v = np.stack([np.asarray(shadow.tri_v0), np.asarray(shadow.tri_v1), np.asarray(shadow.tri_v2)], axis=1)
+    v = v[np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1) > 0].astype(np.float64)
+    lo, hi = [], []
+    if len(v):
+        _, vertex = np.unique(v.reshape(-1, 3), axis=0, return_inverse=True)
+        k = len(v)
+        tri = np.repeat(np.arange(k), 3)
+        graph = coo_matrix((np.ones(len(tri)), (tri, k + vertex.ravel())), shape=(k + vertex.max() + 1,) * 2)
+        n_pieces, label = connected_components(graph, directed=False)
+        label = label[:k]
+        order = np.argsort(label, kind="stable")
+        starts = np.flatnonzero(np.concatenate([[True], np.diff(label[order]) != 0]))
+        p_lo = np.minimum.reduceat(v.min(axis=1)[order], starts, axis=0) - pad
+        p_hi = np.maximum.reduceat(v.max(axis=1)[order], starts, axis=0) + pad
+        if len(p_lo) > MAX_OBJECTS:
+            p_lo, p_hi = p_lo.min(axis=0, keepdims=True), p_hi.max(axis=0, keepdims=True)
+        else:  # merge pieces whose boxes touch, until none do
+            while len(p_lo) > 1:
+                touch = np.all((p_lo[:, None] <= p_hi[None]) & (p_hi[:, None] >= p_lo[None]), axis=-1)
+                n, group = connected_components(touch, directed=False)
+                if n == len(p_lo):
+                    break
+                p_lo = np.stack([p_lo[group == g].min(axis=0) for g in range(n)])
+                p_hi = np.stack([p_hi[group == g].max(axis=0) for g in range(n)])
+        lo.append(p_lo)
+        hi.append(p_hi)
+    r = np.asarray(shadow.sphere_radius)
+    c = np.asarray(shadow.sphere_center)
+    lo.append((c - r[:, None])[r > 0] - pad)
+    hi.append((c + r[:, None])[r > 0] + pad)
+    return np.concatenate(lo).astype(np.float64), np.concatenate(hi).astype(np.float64)
 
 
 def occluder_bounds(shadow):
