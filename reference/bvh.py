@@ -3,8 +3,8 @@
 Binned surface-area heuristic (Wald 2007; pbrt-v4 §7.3.2): at each node the triangles' centroids
 are dropped into SAH_BINS bins along each axis and the node is split at the bin boundary of least
 area(L)·n(L) + area(R)·n(R). The builder works a level at a time, every node of the level in the
-same few NumPy calls (sorts and segmented reductions): 2 s for 2·10⁵ triangles, 11 s for 10⁶ on one
-core. A node of at most LEAF_SIZE triangles is a leaf (the kernel tests a leaf as LEAF_SIZE × tile
+same few NumPy calls (sorts and segmented reductions): 1.4 s for 2·10⁵ triangles, 9.8 s for 10⁶ on
+one core (best of 2, a quiet 2-core machine). A node of at most LEAF_SIZE triangles is a leaf (the kernel tests a leaf as LEAF_SIZE × tile
 dense work, so a smaller leaf costs the same); a node whose centroids all fall in one bin is split
 at its median instead. Moving triangles are bounded over the whole shutter interval (linear
 motion: the union of the boxes at its two ends).

@@ -27,15 +27,20 @@ _lock = threading.Lock()
 _programs = {}  # key -> jitted callable over the flat leaves
 
 
-@functools.lru_cache(maxsize=1)
-def source_fingerprint() -> str:
-    """A hash of the oracle's Python sources (reference/): a program changes when they do."""
+def fingerprint(root) -> str:
+    """A hash of the names and contents of the Python files under `root`."""
     h = hashlib.sha256()
-    root = Path(__file__).resolve().parent
+    root = Path(root)
     for path in sorted(root.rglob("*.py")):
         h.update(str(path.relative_to(root)).encode())
         h.update(path.read_bytes())
     return h.hexdigest()
+
+
+@functools.lru_cache(maxsize=1)
+def source_fingerprint() -> str:
+    """The fingerprint of the oracle's sources (reference/): a program changes when they do."""
+    return fingerprint(Path(__file__).resolve().parent)
 
 
 def program_folder():

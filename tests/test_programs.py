@@ -2,6 +2,7 @@
 
 import os
 import threading
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -73,9 +74,21 @@ def test_describe_spells_functions_without_addresses():
     assert "0x" not in text
 
 
-def test_the_fingerprint_follows_the_sources():
-    assert len(programs.source_fingerprint()) == 64
-    assert programs.source_fingerprint() == programs.source_fingerprint()
+def test_the_fingerprint_follows_the_sources(tmp_path):
+    """A changed, added or renamed source file is another fingerprint (so another program file)."""
+    (tmp_path / "a.py").write_text("x = 1\n")
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "b.py").write_text("y = 2\n")
+    seen = [programs.fingerprint(tmp_path)]
+    assert programs.fingerprint(tmp_path) == seen[0]
+    (tmp_path / "a.py").write_text("x = 2\n")
+    seen.append(programs.fingerprint(tmp_path))
+    (tmp_path / "sub" / "c.py").write_text("")
+    seen.append(programs.fingerprint(tmp_path))
+    (tmp_path / "sub" / "c.py").rename(tmp_path / "sub" / "d.py")
+    seen.append(programs.fingerprint(tmp_path))
+    assert len(set(seen)) == 4
+    assert programs.source_fingerprint() == programs.fingerprint(Path(programs.__file__).resolve().parent)
 
 
 def test_device_threads_keep_each_thread_on_its_own_core():

@@ -331,11 +331,17 @@ def object_bounds(shadow, pad):
                 p_hi = np.stack([p_hi[group == g].max(axis=0) for g in range(n)])
         lo.append(p_lo)
         hi.append(p_hi)
+    s_lo, s_hi = _sphere_bounds(shadow)
+    lo.append(s_lo - pad)
+    hi.append(s_hi + pad)
+    return np.concatenate(lo).astype(np.float64), np.concatenate(hi).astype(np.float64)
+
+
+def _sphere_bounds(shadow):
+    """Boxes (lo, hi) of the real spheres of a shadow-ray scene."""
     r = np.asarray(shadow.sphere_radius)
     c = np.asarray(shadow.sphere_center)
-    lo.append((c - r[:, None])[r > 0] - pad)
-    hi.append((c + r[:, None])[r > 0] + pad)
-    return np.concatenate(lo).astype(np.float64), np.concatenate(hi).astype(np.float64)
+    return (c - r[:, None])[r > 0], (c + r[:, None])[r > 0]
 
 
 def occluder_bounds(shadow):
@@ -343,8 +349,7 @@ def occluder_bounds(shadow):
     v = np.stack([np.asarray(shadow.tri_v0), np.asarray(shadow.tri_v1), np.asarray(shadow.tri_v2)], axis=1)
     real = np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1) > 0
     lo, hi = [v[real].min(axis=1)], [v[real].max(axis=1)]
-    r = np.asarray(shadow.sphere_radius)
-    c = np.asarray(shadow.sphere_center)
-    lo.append((c - r[:, None])[r > 0])
-    hi.append((c + r[:, None])[r > 0])
+    s_lo, s_hi = _sphere_bounds(shadow)
+    lo.append(s_lo)
+    hi.append(s_hi)
     return np.concatenate(lo).astype(np.float64), np.concatenate(hi).astype(np.float64)
