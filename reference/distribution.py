@@ -52,7 +52,7 @@ from .intersection import closest_hit, occluded, surface_at
 from .film import RenderResult
 from .optics import normalize, reflect, refract
 from .path import MAX_BOUNCES, RR_MIN_BOUNCES, russian_roulette
-from .sampling import sample_phong_lobe, sample_triangle_light
+from .sampling import pick_from_cdf, sample_phong_lobe, sample_triangle_light
 from .whitted import Features
 
 
@@ -93,7 +93,7 @@ def area_light_sample(scene, u_pick, u_point, p, time):
     as a point light seen from p: (position (N, 3), intensity (N, 3)) with I = Le·A·max(0, n_y·(−L))/pmf
     (zero without emitters)."""
     em = scene.emitters
-    e = jnp.clip(jnp.searchsorted(em.cdf, u_pick[:, 0], side="right"), 0, em.cdf.shape[0] - 1)
+    e = pick_from_cdf(em.cdf, u_pick[:, 0])
     tri = em.triangle[e]
     shift = scene.tri_velocity[tri] * time[:, None]
     le = scene.materials.emission[scene.tri_material[tri]]

@@ -53,7 +53,7 @@ from . import estimator
 from .intersection import closest_hit, occluded, surface_at
 from .optics import fresnel_dielectric, normalize, reflect, refract
 from .film import RenderResult
-from .sampling import sample_cosine_hemisphere, sample_triangle
+from .sampling import pick_from_cdf, sample_cosine_hemisphere, sample_triangle
 
 RR_MIN_BOUNCES = 3
 RR_THRESHOLD = 0.05
@@ -126,7 +126,7 @@ def direct_light(scene, u_pick, u_point, x, n, f, p_diffuse, time, mis: bool, tr
     if time is None:
         time = jnp.zeros(x.shape[:1], dtype)
     # emitter triangle by its cdf, then a uniform point on it
-    e = jnp.clip(jnp.searchsorted(em.cdf, u_pick[:, 0], side="right"), 0, em.cdf.shape[0] - 1)
+    e = pick_from_cdf(em.cdf, u_pick[:, 0])
     tri = em.triangle[e]
     v0, v1, v2 = _moved_triangle(scene, tri, time)
     y, _ = sample_triangle(u_point, v0, v1, v2)

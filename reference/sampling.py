@@ -267,34 +267,88 @@ def jittered_offset(u, sample_index, n):
 
 # --- keys -------------------------------------------------------------------------------------
 
+def pick_from_cdf(cdf, u):
+    """The entry each u ∈ [0, 1) selects from a cumulative distribution (E,): the first k with
+    cdf[k] > u (searchsorted, side right), clipped to the last entry. Short tables are compared
+    whole (one dense kernel, E ≤ CDF_COMPARE_ALL); longer ones by JAX's binary search."""
+    method = "compare_all" if cdf.shape[0] <= CDF_COMPARE_ALL else "scan"
+    return jnp.clip(jnp.searchsorted(cdf, u, side="right", method=method), 0, cdf.shape[0] - 1)
+
+
+CDF_COMPARE_ALL = 64
+
+
+def threefry2x32(k0, k1, x0, x1):
+    """Threefry-2x32 with 20 rounds (Salmon et al. 2011), the block function of `jax.random`'s
+    threefry2x32 keys, on uint32 arrays that broadcast: (y0, y1).
+
+    Written out round by round in plain integer operations: the same numbers as
+    `jax.random` (tests/test_sampling.py checks keys, fold_in and uniform against it), but one fused
+    kernel where JAX's CPU lowering rolls the rounds into a while loop of five iterations, several
+    small kernels each, per call (37.7 µs against 4.3 µs for a camera sample's three calls on 1024
+    lanes, measured one core)."""
+    u32 = jnp.uint32
+    k0, k1, x0, x1 = (jnp.asarray(a, u32) for a in (k0, k1, x0, x1))
+    ks = (k0, k1, k0 ^ k1 ^ u32(0x1BD11BDA))
+    x0, x1 = x0 + ks[0], x1 + ks[1]
+    for i in range(5):
+        for r in _THREEFRY_ROTATIONS[i % 2]:
+            x0 = x0 + x1
+            x1 = ((x1 << u32(r)) | (x1 >> u32(32 - r))) ^ x0
+        x0, x1 = x0 + ks[(i + 1) % 3], x1 + ks[(i + 2) % 3] + u32(i + 1)
+    return x0, x1
+
+
+_THREEFRY_ROTATIONS = ((13, 15, 26, 6), (17, 29, 16, 24))
+
+
+def _fold_in(words, data):
+    """jax.random.fold_in on key data (..., 2): threefry of the key over the counter (0, data)."""
+    y0, y1 = threefry2x32(words[..., 0], words[..., 1], jnp.zeros_like(data), data)
+    return jnp.stack([y0, y1], axis=-1)
+
+
+def _key_words(key):
+    return jax.random.key_data(key).astype(jnp.uint32)
+
+
+def _wrap(words):
+    # the barrier keeps the words computed once: XLA would otherwise copy the rounds into every
+    # kernel that reads the key (measured: a path tracer 2.3 times slower)
+    return jax.random.wrap_key_data(jax.lax.optimization_barrier(words), impl=PRNG_IMPL)
+
+
 def pixel_key(seed, pixel_index, sample_index):
     """The `jax.random` key of one sample of one pixel: fold_in(fold_in(key(seed), pixel), sample).
 
     A pure function of its three integers (seed and indices in [0, 2³²)), so any batching, tiling or
-    sharding of the image draws the same numbers. Vectorise it with `jax.vmap` or call it on arrays
-    of indices (it broadcasts).
+    sharding of the image draws the same numbers. It broadcasts over arrays of indices.
     """
     seed, pixel_index, sample_index = jnp.broadcast_arrays(
         jnp.asarray(seed, jnp.uint32), jnp.asarray(pixel_index, jnp.uint32),
         jnp.asarray(sample_index, jnp.uint32))
-    shape = seed.shape
-    keys = jax.vmap(_pixel_key)(seed.ravel(), pixel_index.ravel(), sample_index.ravel())
-    return keys.reshape(shape)
-
-
-def _pixel_key(seed, pixel_index, sample_index):
-    key = jax.random.key(seed, impl=PRNG_IMPL)
-    return jax.random.fold_in(jax.random.fold_in(key, pixel_index), sample_index)
+    words = jnp.stack([jnp.zeros_like(seed), seed], axis=-1)  # key(seed): threefry's seed words (0, seed)
+    return _wrap(_fold_in(_fold_in(words, pixel_index), sample_index))
 
 
 def dimension_key(key, dimension):
     """The key of one decision along a sample's path (lens, time, light, bounce k, …):
     fold_in(key, dimension), so adding a decision never shifts the numbers of another."""
-    fold = jnp.vectorize(jax.random.fold_in, signature="(),()->()")
-    return fold(key, jnp.asarray(dimension, jnp.uint32))
+    words = _key_words(key)
+    return _wrap(_fold_in(words, jnp.broadcast_to(jnp.asarray(dimension, jnp.uint32), words.shape[:-1])))
 
 
 def uniform_2d(key, dtype=jnp.float32):
-    """u ∈ [0,1)² from a key (or an array of keys), shape key.shape + (2,)."""
-    draw = jnp.vectorize(lambda k: jax.random.uniform(k, (2,), dtype), signature="()->(n)")
-    return draw(key)
+    """u ∈ [0,1)² from a key (or an array of keys), shape key.shape + (2,): jax.random.uniform(key,
+    (2,), dtype) as JAX draws it by default (threefry_partitionable): number j from the block of
+    counter (0, j), its two words xor-ed (32 bits) or joined (64), the mantissa filled from the top."""
+    words = _key_words(key)
+    zero = jnp.zeros(words.shape[:-1], jnp.uint32)
+    blocks = [threefry2x32(words[..., 0], words[..., 1], zero, zero + jnp.uint32(j)) for j in range(2)]
+    if jnp.dtype(dtype) == jnp.float64:
+        bits = jnp.stack([(y0.astype(jnp.uint64) << 32) | y1.astype(jnp.uint64) for y0, y1 in blocks], -1)
+        one = jax.lax.bitcast_convert_type((bits >> 12) | jnp.uint64(0x3FF0000000000000), jnp.float64)
+    else:
+        bits = jnp.stack([y0 ^ y1 for y0, y1 in blocks], -1)
+        one = jax.lax.bitcast_convert_type((bits >> 9) | jnp.uint32(0x3F800000), jnp.float32)
+    return (one - 1.0).astype(dtype)

@@ -301,3 +301,43 @@ def test_other_seed_sample_or_dimension_gives_other_numbers():
     for other in (_uniforms(43, PIXELS, SAMPLES, 0), _uniforms(42, PIXELS, SAMPLES + SPP, 0),
                   _uniforms(42, PIXELS, SAMPLES, 1)):
         assert not np.any(np.all(np.asarray(other) == base, axis=-1))
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_the_unrolled_threefry_draws_what_jax_random_draws(dtype):
+    """sampling's threefry (written out, one kernel) against jax.random's own, bit for bit: the key of
+    a seed, fold_in of a pixel, a sample and a dimension, and uniform numbers in both precisions, on
+    indices up to 2³² − 1 (JAX's default counters, threefry_partitionable)."""
+    rng = np.random.default_rng(5)
+    seed, pixel, sample, dimension = (rng.integers(0, 2 ** 32, 500, dtype=np.uint64).astype(np.uint32)
+                                      for _ in range(4))
+    pixel[:3] = [0, 1, 2 ** 32 - 1]
+
+    def theirs(s, p, k, d):
+        key = jax.random.fold_in(jax.random.fold_in(jax.random.key(s, impl=S.PRNG_IMPL), p), k)
+        key = jax.random.fold_in(key, d)
+        return jax.random.key_data(key), jax.random.uniform(key, (2,), jnp.dtype(dtype))
+
+    with jax.enable_x64(dtype == "float64"), jax.threefry_partitionable(True):
+        words, u = jax.jit(jax.vmap(theirs))(seed, pixel, sample, dimension)
+        key = S.dimension_key(S.pixel_key(seed, pixel, sample), dimension)
+        mine = S.uniform_2d(key, jnp.dtype(dtype))
+        np.testing.assert_array_equal(np.asarray(jax.random.key_data(key)), np.asarray(words))
+        assert mine.dtype == jnp.dtype(dtype)
+        np.testing.assert_array_equal(np.asarray(mine), np.asarray(u))
+    assert len(np.unique(np.asarray(u)[:, 0])) == len(seed)
+
+
+@pytest.mark.parametrize("entries", [1, 3, S.CDF_COMPARE_ALL, S.CDF_COMPARE_ALL + 1, 1000])
+def test_pick_from_cdf_is_searchsorted_on_short_and_long_tables(entries):
+    """Both ways of picking (whole-table comparison, binary search) give searchsorted's index,
+    ties on a cdf value (u = cdf[k] picks k + 1) and the last entry included."""
+    rng = np.random.default_rng(entries)
+    pmf = rng.uniform(0.0, 1.0, entries)
+    pmf[rng.uniform(size=entries) < 0.2] = 0.0  # empty entries repeat a cdf value
+    pmf[-1] += 0.1
+    cdf = np.cumsum(pmf) / pmf.sum()
+    u = np.concatenate([rng.uniform(size=2000), cdf[:-1], [0.0, np.nextafter(1.0, 0.0)]]).astype(np.float32)
+    got = np.asarray(S.pick_from_cdf(jnp.asarray(cdf, jnp.float32), jnp.asarray(u)))
+    want = np.clip(np.searchsorted(cdf.astype(np.float32), u, side="right"), 0, entries - 1)
+    np.testing.assert_array_equal(got, want)
