@@ -11,6 +11,10 @@ once JAX has started):
   runs most of one program on one core and the Monte Carlo estimator shards pixels over the local
   devices, bit-identically for any count; `--devices N` or $GI_ORACLE_DEVICES choose another
   count; without them, an XLA_FLAGS that already names the flag is left as it is;
+- XLA's CPU code generator told to prefer 512-bit vectors (`--xla_cpu_prefer_vector_width=512`,
+  unless XLA_FLAGS names it): LLVM otherwise keeps to 256 bits on AVX-512 machines, and the path
+  tracer's program ran 15–20 % faster with it (one core: 98 against 120 ms per 65,536 samples;
+  ignored where the CPU has no wider vectors);
 - JAX's persistent compilation cache in $GI_ORACLE_CACHE/jax (default ~/.cache/gi-oracle/jax),
   every program cached whatever its compile time or size, so a command compiles a program once per
   user, not once per run; $JAX_COMPILATION_CACHE_DIR, when set, wins;
@@ -68,6 +72,8 @@ def build_parser():
 
 
 DEVICE_FLAG = "--xla_force_host_platform_device_count"
+VECTOR_FLAG = "--xla_cpu_prefer_vector_width"
+VECTOR_WIDTH = 512
 
 
 def cores() -> int:
@@ -97,6 +103,8 @@ def configure_runtime(devices=None, environ=os.environ):
         flags = re.sub(rf"{DEVICE_FLAG}=\S*", "", flags)
     if DEVICE_FLAG not in flags:
         flags = f"{flags} {DEVICE_FLAG}={devices or cores()}"
+    if VECTOR_FLAG not in flags:
+        flags = f"{flags} {VECTOR_FLAG}={VECTOR_WIDTH}"
     environ["XLA_FLAGS"] = " ".join(flags.split())
     environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(cache_root(environ) / "jax"))
     environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
