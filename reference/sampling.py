@@ -19,6 +19,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .optics import dot, normalize
 
@@ -287,8 +288,10 @@ def threefry2x32(k0, k1, x0, x1):
     kernel where JAX's CPU lowering rolls the rounds into a while loop of five iterations, several
     small kernels each, per call (37.7 µs against 4.3 µs for a camera sample's three calls on 1024
     lanes, measured one core)."""
-    u32 = jnp.uint32
-    k0, k1, x0, x1 = (jnp.asarray(a, u32) for a in (k0, k1, x0, x1))
+    return _threefry_rounds(*(jnp.asarray(a, jnp.uint32) for a in (k0, k1, x0, x1)), jnp.uint32)
+
+
+def _threefry_rounds(k0, k1, x0, x1, u32):
     ks = (k0, k1, k0 ^ k1 ^ u32(0x1BD11BDA))
     x0, x1 = x0 + ks[0], x1 + ks[1]
     for i in range(5):
@@ -306,6 +309,25 @@ def _fold_in(words, data):
     """jax.random.fold_in on key data (..., 2): threefry of the key over the counter (0, data)."""
     y0, y1 = threefry2x32(words[..., 0], words[..., 1], jnp.zeros_like(data), data)
     return jnp.stack([y0, y1], axis=-1)
+
+
+def host_fold_in(key, data):
+    """jax.random.fold_in(key, d) for each d of `data`, in NumPy on the host: (len(data), 2) uint32
+    key data. `key` is raw key data (2,) uint32 (jax.random.PRNGKey's). No compiled program: a
+    program per count of keys cost 0.1 s of compilation each."""
+    words = np.asarray(key, np.uint32).reshape(2)
+    data = np.asarray(data, np.uint32).reshape(-1)
+    with np.errstate(over="ignore"):
+        y0, y1 = _threefry_rounds(np.full_like(data, words[0]), np.full_like(data, words[1]), np.zeros_like(data),
+                                  data, np.uint32)
+    return np.stack([y0, y1], axis=-1)
+
+
+def host_prng_key(seed):
+    """jax.random.PRNGKey(seed)'s data for a seed in [0, 2⁶⁴), made on the host: its high and low words."""
+    if not 0 <= int(seed) < 2 ** 64:
+        raise ValueError(f"seed must be in [0, 2⁶⁴), not {seed}")
+    return np.array([int(seed) >> 32, int(seed) & 0xFFFFFFFF], np.uint32)
 
 
 def _key_words(key):

@@ -341,3 +341,17 @@ def test_pick_from_cdf_is_searchsorted_on_short_and_long_tables(entries):
     got = np.asarray(S.pick_from_cdf(jnp.asarray(cdf, jnp.float32), jnp.asarray(u)))
     want = np.clip(np.searchsorted(cdf.astype(np.float32), u, side="right"), 0, entries - 1)
     np.testing.assert_array_equal(got, want)
+
+
+def test_host_fold_in_is_jax_random_fold_in():
+    """The NumPy threefry (radiosity's chunk keys, made without a compiled program) against jax.random."""
+    data = np.array([0, 1, 7, 2 ** 31, 2 ** 32 - 1], np.uint32)
+    for seed in (0, 5, 2 ** 31 - 1):
+        key = jax.random.PRNGKey(seed)
+        np.testing.assert_array_equal(S.host_prng_key(seed), np.asarray(key))
+        want = np.stack([np.asarray(jax.random.fold_in(key, int(d))) for d in data])
+        np.testing.assert_array_equal(S.host_fold_in(S.host_prng_key(seed), data), want)
+    with jax.enable_x64(True):
+        np.testing.assert_array_equal(S.host_prng_key(2 ** 40 + 3), np.asarray(jax.random.PRNGKey(2 ** 40 + 3)))
+    with pytest.raises(ValueError, match="seed"):
+        S.host_prng_key(-1)

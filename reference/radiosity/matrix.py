@@ -9,6 +9,7 @@ occluder can come between (`may_be_occluded`) needs no ray.
 """
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import jax
@@ -183,10 +184,16 @@ def form_factors(mesh: PatchMesh, scene, *, order=2, rays=1, source_rays=16, sou
     p = mesh.num_patches
     arrays = patch_arrays(mesh, order, dtype, pad_to=tile)
     extent = _extent(mesh)
-    F = unoccluded_form_factors(arrays, arrays, p, p, FRONT_TOLERANCE * extent, tile, progress,
-                                skip=blind_tiles(mesh, tile, FRONT_TOLERANCE * extent))
-    np.fill_diagonal(F, 0.0)  # a planar patch does not see itself
     shadow, has_occluders = occluder_scene(scene, dtype)
+    with ThreadPoolExecutor(1) as pool:
+        # the shadow-ray program (the largest, 1.4-1.7 s to compile) is made by a first call on one
+        # pair in another thread, while the unoccluded form factors are computed
+        warm = pool.submit(visibility, shadow, arrays, arrays, [0], [min(1, p - 1)], rays) if has_occluders else None
+        F = unoccluded_form_factors(arrays, arrays, p, p, FRONT_TOLERANCE * extent, tile, progress,
+                                    skip=blind_tiles(mesh, tile, FRONT_TOLERANCE * extent))
+        if warm is not None:
+            warm.result()
+    np.fill_diagonal(F, 0.0)  # a planar patch does not see itself
     if not has_occluders:
         return FormFactors(F, 0)
     eps = float(np.asarray(scene.epsilon))

@@ -19,6 +19,7 @@ from .. import bvh as bvh_builder
 from ..intersection import closest_hit, occluded, surface_at
 from ..meshing import PatchMesh
 from ..programs import persistent_jit
+from ..sampling import host_fold_in, host_prng_key
 from ..scene import BVH, astype
 from .kernels import PatchArrays, _bar, bucket, spread
 
@@ -99,11 +100,6 @@ def _patch_fields(arrays: PatchArrays):
 
 
 @jax.jit
-def _chunk_keys(key, chunks):
-    return jax.vmap(lambda c: jax.random.fold_in(key, c))(chunks)
-
-
-@jax.jit
 def _ray_visibility(scene, a, b, eps, ia, ib, stratum, pair, side, key):
     """Blocked (RAYS_PER_CALL,) for shadow rays between patches a[ia] and b[ib] (per ray), ray k
     in stratum[k] of its pair's side × side grid, `pair` its pair in the call (padding rays a
@@ -136,7 +132,6 @@ def visibility(scene, a_arr, b_arr, ia, ib, rays, seed=0, progress=False, desc="
     if n == 0:
         return out
     chunk = max(1, RAYS_PER_CALL // rays)
-    key = jax.random.PRNGKey(seed)
     shared = (jax.tree_util.tree_map(np.asarray, scene), bucket(_patch_fields(a_arr)), bucket(_patch_fields(b_arr)),
               np.asarray(scene.epsilon))
     own = _bar(progress, n, desc) if bar is None else None
@@ -144,10 +139,8 @@ def visibility(scene, a_arr, b_arr, ia, ib, rays, seed=0, progress=False, desc="
     stratum = np.concatenate([np.tile(np.arange(rays, dtype=np.int32), chunk), np.zeros(spare, np.int32)])
     pair = np.concatenate([np.repeat(np.arange(chunk, dtype=np.int32), rays), np.full(spare, chunk, np.int32)])
     side = np.int32(round(math.sqrt(rays)))
-    # chunk c's key is fold_in(key, c), all made in one call (a call each cost 2 ms), for a power of
-    # two of chunks (a program for each count would compile)
-    count = 1 << max(0, -(-n // chunk) - 1).bit_length()
-    keys = np.asarray(_chunk_keys(key, jnp.arange(count, dtype=jnp.uint32)))
+    # chunk c's key is fold_in(PRNGKey(seed), c), made on the host (sampling.host_fold_in)
+    keys = host_fold_in(host_prng_key(seed), np.arange(-(-n // chunk)))
 
     def calls():
         for c, s in enumerate(range(0, n, chunk)):

@@ -6,6 +6,7 @@ its exposed share (`exposed_fraction`), so that B_i is the radiosity of the part
 """
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -55,15 +56,17 @@ def build_system(loaded, mesh: PatchMesh, *, order=2, rays=1, source_rays=16, se
     sources = np.any(emitted > 0, axis=1)
     t0 = time.perf_counter()
     F, shadow_rays = None, 0
-    if matrix:
-        F, shadow_rays = form_factors(mesh, scene, order=order, rays=rays, source_rays=source_rays,
-                                      sources=sources, seed=seed, progress=progress, dtype=dtype)
     exposed = np.ones(mesh.num_patches)
-    if occluder_scene(scene, dtype)[1]:
-        exposed = exposed_fraction(mesh, scene, dtype=dtype)
-        part = (exposed > 0) & (exposed < 1)
-        if F is not None:
-            F[part] /= exposed[part, None].astype(np.float32)
+    with ThreadPoolExecutor(1) as pool:
+        shares = pool.submit(exposed_fraction, mesh, scene, dtype=dtype) if occluder_scene(scene, dtype)[1] else None
+        if matrix:
+            F, shadow_rays = form_factors(mesh, scene, order=order, rays=rays, source_rays=source_rays,
+                                          sources=sources, seed=seed, progress=progress, dtype=dtype)
+        if shares is not None:
+            exposed = shares.result()
+    part = (exposed > 0) & (exposed < 1)
+    if F is not None:
+        F[part] /= exposed[part, None].astype(np.float32)
     irradiance = np.zeros_like(rho)
     if int(np.asarray(scene.lights.count)):
         x, w = quadrature(mesh.corners, order)
