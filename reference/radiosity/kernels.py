@@ -41,15 +41,19 @@ def _angle(y, x):
 
 
 def _lambert(x, n, poly):
-    """Lambert's contour formula, F(x → poly), broadcasting x (..., 3), n (..., 3), poly (..., K, 3).
+    """Lambert's contour formula, F(x → poly), broadcasting x (..., 3), n (..., 3), poly (..., K, 3)."""
+    return _contour([x[..., c] for c in range(3)], [n[..., c] for c in range(3)],
+                    [[poly[..., k, c] for c in range(3)] for k in range(poly.shape[-2])])
 
-    Written edge by edge on components so that XLA fuses it into one loop (10× faster on CPU than
-    the vectorised cross products).
-    """
-    k_count = poly.shape[-2]
-    ax = [poly[..., k, 0] - x[..., 0] for k in range(k_count)]
-    ay = [poly[..., k, 1] - x[..., 1] for k in range(k_count)]
-    az = [poly[..., k, 2] - x[..., 2] for k in range(k_count)]
+
+def _contour(x, n, corners):
+    """Lambert's contour formula on components: x and n three arrays each, corners K triples, all
+    broadcasting to one shape. Written edge by edge so that XLA fuses it into one loop (10× faster
+    on CPU than the vectorised cross products)."""
+    k_count = len(corners)
+    ax = [corners[k][0] - x[0] for k in range(k_count)]
+    ay = [corners[k][1] - x[1] for k in range(k_count)]
+    az = [corners[k][2] - x[2] for k in range(k_count)]
     total = 0.0
     for k in range(k_count):
         m = (k + 1) % k_count
@@ -59,7 +63,7 @@ def _lambert(x, n, poly):
         cn2 = cx * cx + cy * cy + cz * cz
         inv = jax.lax.rsqrt(jnp.maximum(cn2, jnp.finfo(cn2.dtype).tiny))
         theta = _angle(cn2 * inv, ax[k] * ax[m] + ay[k] * ay[m] + az[k] * az[m])
-        total = total + jnp.where(cn2 > 0, (cx * n[..., 0] + cy * n[..., 1] + cz * n[..., 2]) * theta * inv, 0.0)
+        total = total + jnp.where(cn2 > 0, (cx * n[0] + cy * n[1] + cz * n[2]) * theta * inv, 0.0)
     return -total / (2.0 * math.pi)
 
 
@@ -150,12 +154,6 @@ def _pad(arrays, multiple, dtype):
     return PatchArrays(*(pad(a) for a in arrays))
 
 
-def _seen(src: PatchArrays, dst_centroid, dst_normal, lam, front_tol):
-    """Lambert's F(x → j) where x lies in front of j (one-sided j) and j in front of x."""
-    height = jnp.sum((src.points[:, None] - dst_centroid[None, :, None]) * dst_normal[None, :, None], axis=-1)
-    return jnp.where((height > front_tol) & (lam > 0), lam, 0.0)
-
-
 @jax.jit
 def _unoccluded_tile(src: PatchArrays, dst: PatchArrays, front_tol):
     """F_ij without occlusion for i in src (I), j in dst (J): (I, J), and (I, J) True where j
@@ -168,9 +166,20 @@ def _unoccluded_tile(src: PatchArrays, dst: PatchArrays, front_tol):
     offset = jnp.sum(src.normal * src.centroid, axis=-1)
     side = jnp.einsum("jkc,ic->ijk", dst.corners, src.normal) - offset[:, None, None]  # a matrix product
     straddles = jnp.any(side >= 0, axis=-1) & jnp.any(side < 0, axis=-1)  # (I, J)
-    lam = _lambert(src.points[:, None, :, :], src.normal[:, None, None, :], dst.corners[None, :, None, :, :])
-    seen = _seen(src, dst.centroid, dst.normal, lam, front_tol)
-    return jnp.sum(seen * src.weights[:, None, :], axis=-1), straddles
+    # component arrays, made contiguous (the barriers keep XLA from reading them strided again), with
+    # the targets j last: the formula's loop then runs over (Q, I, J) in full vectors along j
+    # (17.7 -> 10.0 ms a 256 x 256 tile on one core, against (I, J, Q) from interleaved xyz)
+    points = jax.lax.optimization_barrier(jnp.transpose(src.points, (2, 1, 0)))  # (3, Q, I)
+    normal = jax.lax.optimization_barrier(src.normal.T)  # (3, I)
+    corners = jax.lax.optimization_barrier(jnp.transpose(dst.corners, (1, 2, 0)))  # (K, 3, J)
+    plane = jax.lax.optimization_barrier(jnp.concatenate([dst.centroid.T, dst.normal.T]))  # (6, J)
+    x = [points[c][:, :, None] for c in range(3)]
+    lam = _contour(x, [normal[c][None, :, None] for c in range(3)],
+                   [[corners[k, c] for c in range(3)] for k in range(corners.shape[0])])  # (Q, I, J)
+    # Lambert's F(x → j) where x lies in front of j (one-sided j) and j in front of x
+    height = sum((x[c] - plane[c]) * plane[3 + c] for c in range(3))
+    seen = jnp.where((height > front_tol) & (lam > 0), lam, 0.0)
+    return jnp.sum(seen * src.weights.T[:, :, None], axis=0), straddles
 
 
 @jax.jit
