@@ -286,8 +286,8 @@ def threefry2x32(k0, k1, x0, x1):
     Written out round by round in plain integer operations: the same numbers as
     `jax.random` (tests/test_sampling.py checks keys, fold_in and uniform against it), but one fused
     kernel where JAX's CPU lowering rolls the rounds into a while loop of five iterations, several
-    small kernels each, per call (37.7 µs against 4.3 µs for a camera sample's three calls on 1024
-    lanes, measured one core)."""
+    small kernels each, per call (a sample's key, a dimension's key and its two numbers for 1024
+    lanes: 37.7 µs against 4.3 µs, one core)."""
     return _threefry_rounds(*(jnp.asarray(a, jnp.uint32) for a in (k0, k1, x0, x1)), jnp.uint32)
 
 
