@@ -75,12 +75,15 @@ def _save(path, exported):
         pass  # a read-only cache (or no flatbuffers) costs only the next run's tracing
 
 
-def _program(name, static, fn, tree, leaves):
+def _program(name, static, fn, tree, leaves, in_axes=None):
+    """The program of fn over flat leaves (shapes of one device's arguments): jax.jit of the exported
+    form, or with `in_axes` (one entry per leaf) jax.pmap of it over the local devices."""
     from jax import export
 
     def flat(*xs):
         return fn(*jax.tree_util.tree_unflatten(tree, xs))
 
+    wrap = jax.jit if in_axes is None else functools.partial(jax.pmap, in_axes=tuple(in_axes))
     folder = program_folder()
     path = folder / f"{name}-{_key(name, static, tree, leaves)}.jaxexport" if folder else None
     exported = _load(path) if path is not None and path.exists() else None
@@ -88,10 +91,10 @@ def _program(name, static, fn, tree, leaves):
         try:
             exported = export.export(jax.jit(flat))(*[jax.ShapeDtypeStruct(x.shape, x.dtype) for x in leaves])
         except Exception:  # noqa: BLE001 -- not exportable: plain jit, the same computation
-            return jax.jit(flat)
+            return wrap(flat)
         if path is not None:
             _save(path, exported)
-    return jax.jit(exported.call)
+    return wrap(exported.call)
 
 
 def describe(f) -> str:
@@ -118,5 +121,30 @@ def persistent_jit(name, fn, static=()):
                 if program is None:
                     program = _programs[key] = _program(name, static, fn, tree, leaves)
         return program(*leaves)
+
+    return call
+
+
+def persistent_pmap(name, fn, static=(), mapped=(1,)):
+    """fn(*args) on every local device at once by jax.pmap: one compilation for all the devices
+    (a program per device compiles once per device). The positional arguments at `mapped` carry a
+    leading axis of one entry per device, the others go to every device whole. Each device runs
+    the program `persistent_jit` keeps for one device's arguments (the same exported file), so a
+    pixel gets the same value either way (tests/test_programs.py)."""
+
+    def call(*args):
+        one = [jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), a) if i in mapped else a
+               for i, a in enumerate(args)]
+        leaves, tree = jax.tree_util.tree_flatten(tuple(one))
+        in_axes = [0 if i in mapped else None for i, a in enumerate(args) for _ in jax.tree_util.tree_leaves(a)]
+        key = (name, static, tree, tuple((tuple(x.shape), str(x.dtype)) for x in leaves),
+               bool(jax.config.jax_enable_x64), "pmap", jax.local_device_count())
+        program = _programs.get(key)
+        if program is None:
+            with _lock:
+                program = _programs.get(key)
+                if program is None:
+                    program = _programs[key] = _program(name, static, fn, tree, leaves, in_axes)
+        return program(*jax.tree_util.tree_leaves(args))
 
     return call

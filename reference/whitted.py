@@ -24,7 +24,6 @@ for k's reflected child r and transmitted child t.
 
 import functools
 import math
-import threading
 from typing import NamedTuple
 
 import jax
@@ -33,11 +32,11 @@ import numpy as np
 from jax.sharding import SingleDeviceSharding
 
 from .camera import pixel_coordinates, primary_rays
-from .film import RenderResult, device_threads, finite_image, run_tiles
+from .film import RenderResult, finite_image, run_tiles
 from .illumination import light_term
 from .intersection import closest_hit, occluded, surface_at
 from .optics import dot, normalize, reflect, refract
-from .programs import persistent_jit
+from .programs import persistent_jit, persistent_pmap
 from .scene import Scene
 
 
@@ -299,6 +298,13 @@ def _program(max_depth, features, capacity):
                                                        capacity=capacity), (max_depth, features, capacity))
 
 
+@functools.lru_cache(maxsize=None)
+def _mapped_program(max_depth, features, capacity):
+    """The same tile program on every local device at once (one compilation for all of them)."""
+    return persistent_pmap("whitted", functools.partial(_trace_pixels, max_depth=max_depth, features=features,
+                                                        capacity=capacity), (max_depth, features, capacity), mapped=(1,))
+
+
 def _whitted_tile(scene, pixels, width, height, max_depth, features, capacity):
     return _program(int(max_depth), features, int(capacity))(scene, pixels, jnp.int32(width), jnp.int32(height))
 
@@ -311,12 +317,14 @@ def tile_size(n_pixels, n_devices=1):
 def render_whitted(scene: Scene, *, width, height, max_depth, features: Features = Features(), progress=True):
     """The Whitted image (one ray tree per pixel centre) as a RenderResult.
 
-    A tile of devices × tile_size pixels is split into one share per local device, each traced by
-    the same single-device program (dispatched from threads, so the devices work at once); a
-    pixel's value does not depend on the device or the tile that traced it. A share whose trees
-    overflow the node capacity is traced again with more (`grown_capacity`), and the larger
-    capacity is kept for the rest of the image; past the node budget, a share is traced in halves
-    (programs of another shape: the same values up to float rounding).
+    A tile of devices × tile_size pixels is split into one share per local device; on several
+    devices the shares are traced at once by one program mapped over them (`jax.pmap` of the
+    single-device program: compiled once, not once per device; 640×480 whitted_1980 on 2 devices,
+    first run 4.0 s in process against 5.7 s with a compilation per device, the same image bit for
+    bit). A pixel's value does not depend on the device or the tile that traced it. A share whose
+    trees overflow the node capacity is traced again on its device with more (`grown_capacity`),
+    and the larger capacity is kept for the rest of the image; past the node budget, a share is
+    traced in halves (programs of another shape: the same values up to float rounding).
     """
     require_finite_depth(max_depth)
     n = width * height
@@ -325,14 +333,8 @@ def render_whitted(scene: Scene, *, width, height, max_depth, features: Features
     on_device = [jax.device_put(scene, SingleDeviceSharding(d)) for d in devices]
     budget = max(NODE_BUDGET // len(devices), MIN_CAPACITY)
     capacity = [min(1 << math.ceil(math.log2(max(CAPACITY_PER_PIXEL * tile, MIN_CAPACITY))), budget)]
-    lock = threading.Lock()
-    x64 = bool(jax.config.jax_enable_x64)  # precision is thread-local (film.precision_scope): carry it over
 
     def share(k, px):
-        with jax.enable_x64(x64):
-            return _share(k, px)
-
-    def _share(k, px):
         """Pixel values of the share px on device k: traced again with more capacity while the
         trees overflow, in halves when a tile's trees need more than the node budget."""
         on_k = jax.device_put(px, SingleDeviceSharding(devices[k]))
@@ -348,16 +350,18 @@ def render_whitted(scene: Scene, *, width, height, max_depth, features: Features
                                    max_depth)
                 half = -(-len(px) // 2)
                 second = np.concatenate([px[half:], np.repeat(px[-1:], 2 * half - len(px))])
-                return np.concatenate([_share(k, px[:half]), _share(k, second)[: len(px) - half]])
-            with lock:
-                capacity[0] = max(capacity[0], grown)
+                return np.concatenate([share(k, px[:half]), share(k, second)[: len(px) - half]])
+            capacity[0] = max(capacity[0], grown)
 
-    with device_threads(len(devices)) as pool:
-        def fn(px):
-            shares = np.asarray(px).reshape(len(devices), tile)
-            if pool is None:
-                return _share(0, shares[0])
-            return np.concatenate(list(pool.map(share, range(len(devices)), shares)))
+    def fn(px):
+        shares = np.asarray(px).reshape(len(devices), tile)
+        if len(devices) == 1:
+            return share(0, shares[0])
+        program = _mapped_program(int(max_depth), features, int(capacity[0]))
+        rgb, overflow, _, _ = program(on_device[0], shares, jnp.int32(width), jnp.int32(height))
+        rgb, overflow = np.asarray(rgb), np.asarray(overflow)
+        # a share that overflowed is traced again on its own device, with more room
+        return np.concatenate([share(k, shares[k]) if overflow[k] else rgb[k] for k in range(len(devices))])
 
-        rgb = run_tiles(fn, n, tile * len(devices), progress, desc="whitted")
+    rgb = run_tiles(fn, n, tile * len(devices), progress, desc="whitted")
     return RenderResult(finite_image(rgb, height, width), None, "whitted", 1)

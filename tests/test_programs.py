@@ -112,3 +112,20 @@ def test_device_threads_keep_each_thread_on_its_own_core():
     else:
         assert all(s == cores for s in seen)
     assert sorted(os.sched_getaffinity(0)) == cores
+
+
+def test_a_mapped_program_is_the_one_device_program_on_every_device(cache_dir):
+    """persistent_pmap runs the exported one-device program (the same file persistent_jit keeps) on
+    each local device: every device's share comes out as the one-device call gives it, bit for bit."""
+    n = jax.local_device_count()
+    x = jnp.linspace(-2.0, 2.0, 48 * n, dtype=jnp.float32).reshape(n, 48)
+    params = (jnp.float32(0.75), jnp.float32(3.0))
+    mapped = programs.persistent_pmap("poly", _poly, mapped=(0,))(x, params)
+    assert len(list(cache_dir.glob("poly-*.jaxexport"))) == 1
+    single = programs.persistent_jit("poly", _poly)
+    assert len(list(cache_dir.glob("poly-*.jaxexport"))) == 1  # the same program file
+    assert mapped[0].shape == (n, 48) and mapped[1].shape == (n,)
+    for k in range(n):
+        one = single(x[k], params)
+        np.testing.assert_array_equal(np.asarray(mapped[0][k]), np.asarray(one[0]))
+        np.testing.assert_array_equal(np.asarray(mapped[1][k]), np.asarray(one[1]))
