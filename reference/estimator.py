@@ -31,20 +31,20 @@ Pixel samplers (anti-aliasing), over the unit square of the pixel (contract §3)
   more samples depends on the first pass.
 
 Devices: a tile of lanes × devices pixels is split into one share of LANES pixels per local
-device; every device runs the same single-device program on its share (dispatched
-asynchronously, so the devices work at once), the scene replicated on each
-(`jax.sharding.SingleDeviceSharding`). Nothing is communicated.
+device; the devices trace their shares at once, by one program mapped over them (`jax.pmap` of
+the exported single-device program, reference.programs.persistent_pmap: compiled once for all the
+devices, where a program per device compiled once per device). Nothing is communicated.
 
 Bit for bit: XLA's CPU code generator contracts a multiply and an add into one fused multiply-add
 wherever the two end up in the same kernel, so the rounding of a value depends on how the program
-was fused, which depends on the array shapes and, for an SPMD program (`shard_map`, NamedSharding,
-pmap), on the partitioner's passes: a 4-way SPMD program rounds differently from the 1-device
-one. Hence one program of one shape everywhere: every device always estimates LANES pixels per call
-(the last tile padded), through the same single-device pipeline, and within one program a lane's
-value does not depend on its position. The image is then the same, bit for bit, for every image
-size, tiling and number of devices; the price is one compilation per device (they run in threads,
-at once; with JAX's persistent compilation cache, `jax_compilation_cache_dir`, the devices share
-one). A different `lanes` gives the same image up to float rounding, not bit for bit.
+was fused, which depends on the array shapes and, for a program partitioned by JAX (`shard_map`
+or NamedSharding of the traced function), on the partitioner's passes: such a 4-way program rounds
+differently from the 1-device one. Hence one program of one shape everywhere: every device always
+estimates LANES pixels per call (the last tile padded) through the same single-device program,
+lowered once (`jax.export`) and mapped as it is, and within one program a lane's value does not
+depend on its position. The image is then the same, bit for bit, for every image size, tiling and
+number of devices (tests/test_estimator.py, 1 against 4 devices). A different `lanes` gives the
+same image up to float rounding, not bit for bit.
 """
 
 import functools
@@ -54,10 +54,9 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import SingleDeviceSharding
 
-from .film import device_threads, finite_image, run_tiles
-from .programs import describe, persistent_jit
+from .film import finite_image, run_tiles
+from .programs import describe, persistent_jit, persistent_pmap
 
 
 from .camera import primary_rays
@@ -260,15 +259,18 @@ def pixel_estimates(integrator: Integrator, scene, pixels, seed, first, count, s
 @functools.lru_cache(maxsize=None)
 def device_estimator(integrator: Integrator):
     """`pixel_estimates` for a fixed integrator as one single-device program (compiled once per
-    shape and device, its lowered form kept across processes: reference.programs), which every
-    device runs on its own share of the pixels."""
+    shape, its lowered form kept across processes: reference.programs)."""
     static = (describe(integrator.begin), describe(integrator.advance), integrator.traits)
     return persistent_jit("estimator", functools.partial(pixel_estimates, integrator), static)
 
 
-def replicate(tree, devices):
-    """One copy of a pytree on each device (SingleDeviceSharding)."""
-    return [jax.device_put(tree, SingleDeviceSharding(d)) for d in devices]
+@functools.lru_cache(maxsize=None)
+def mapped_estimator(integrator: Integrator):
+    """The same single-device program run by every local device on its own share of the pixels
+    (the second argument, one row per device), mapped over them by jax.pmap: compiled once for all
+    the devices, each of which runs the single-device program (the same exported file)."""
+    static = (describe(integrator.begin), describe(integrator.advance), integrator.traits)
+    return persistent_pmap("estimator", functools.partial(pixel_estimates, integrator), static, mapped=(1,))
 
 
 def pad_scene(scene, *, triangles=None, spheres=None, lights=None, emitters=None, materials=None):
@@ -332,41 +334,25 @@ def estimate(integrator, scene, pixels, *, seed, first, count, width, height, pa
     n_px = len(pixels)
     if n_px == 0:
         return Estimate(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64))
-    devices = jax.local_devices()
-    n_dev = len(devices)
+    n_dev = jax.local_device_count()
     per_device = int(lanes)  # the compiled shape: the same for every image, tiling and device count
-    fn = device_estimator(integrator)
+    fn = device_estimator(integrator) if n_dev == 1 else mapped_estimator(integrator)
     calls = [(k, min(SAMPLES_PER_CALL, count - k)) for k in range(0, count, SAMPLES_PER_CALL)]
     common = (jnp.int32(max(1, math.isqrt(count))), jnp.bool_(grid), jnp.int32(width), jnp.int32(height), params)
-    on_device = replicate((scene, jnp.uint32(seed), common), devices)
-
-    x64 = bool(jax.config.jax_enable_x64)
+    scene, seed = jax.device_put((scene, jnp.uint32(seed)))
 
     def tile(idx):
         chunks = np.asarray(pixels)[np.asarray(idx)].reshape(n_dev, per_device)
-        placed = [jax.device_put(chunks[k], SingleDeviceSharding(devices[k])) for k in range(n_dev)]
-
-        def call(k, start, size):
-            with jax.enable_x64(x64):  # precision is thread-local (film.precision_scope): carry it over
-                return _call(k, start, size)
-
-        def _call(k, start, size):
-            scene_k, seed_k, common_k = on_device[k]
-            return fn(scene_k, placed[k], seed_k, jnp.int32(first + start), jnp.int32(size), jnp.int32(start),
-                      *common_k)
-
+        share = chunks[0] if n_dev == 1 else chunks  # one device's pixels, or every device's at once
         total = None
         for start, size in calls:
-            # every device's call is dispatched before any result is read back (JAX runs them
-            # asynchronously); from threads, so that the first tile's compilations overlap too
-            parts = list(pool.map(lambda k: call(k, start, size), range(n_dev))) if pool else [call(0, start, size)]
-            mean, m2 = (np.concatenate([np.asarray(p[j], np.float64) for p in parts]) for j in range(2))
+            mean, m2 = fn(scene, share, seed, jnp.int32(first + start), jnp.int32(size), jnp.int32(start), *common)
+            mean, m2 = (np.asarray(a, np.float64).reshape(-1, 3) for a in (mean, m2))
             part = Estimate(mean, m2, np.full(len(mean), size, np.int64))
             total = part if total is None else combine(total, part)
         return total.mean, total.m2
 
-    with device_threads(n_dev) as pool:
-        mean, m2 = run_tiles(tile, n_px, per_device * n_dev, progress, desc=desc)
+    mean, m2 = run_tiles(tile, n_px, per_device * n_dev, progress, desc=desc)
     return Estimate(np.asarray(mean, np.float64), np.asarray(m2, np.float64), np.full(n_px, count, np.int64))
 
 

@@ -7,19 +7,12 @@ Precision is per call, never a process-wide switch: `precision_scope("float64")`
 64-bit mode for the code inside it only (`jax.enable_x64`, thread-local), so a float64 render does
 not leave later float32 work in the same process running in float64.
 
-Devices work at once from threads (`device_threads`), one per local device, each thread kept on one
-core of those the process may use. On a CPU with computations run in the calling thread (the
-command line turns JAX's asynchronous CPU dispatch off), a device's program then stays on its core
-and keeps its caches: measured on 2 cores, a path-traced Cornell box took 1.5–2.2 s with pinned
-threads against 2.7–3.7 s without, the same image bit for bit.
+Several devices work at once: one program is mapped over them (reference.programs.persistent_pmap)
+and called from the rendering thread.
 """
 
 import contextlib
-import itertools
 import math
-import os
-import threading
-from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import jax
@@ -53,35 +46,6 @@ def precision_scope(precision):
             yield
     else:
         yield
-
-
-def _pin_to_core(cores, counter, lock):
-    """Keep the calling thread on the next core of `cores` (Linux; elsewhere nothing)."""
-    with lock:
-        k = next(counter)
-    try:
-        os.sched_setaffinity(0, {cores[k % len(cores)]})  # pid 0: this thread only
-    except (AttributeError, OSError):
-        pass
-
-
-@contextlib.contextmanager
-def device_threads(n_devices):
-    """A pool of one thread per device (None for one device: the caller's thread does the work).
-    When the devices are the host's cores, one each (the command line's default), each thread is
-    kept on its own core of the process's CPU set; other counts leave the threads where they are
-    (fewer devices than cores: another process may be using the rest)."""
-    if n_devices <= 1:
-        yield None
-        return
-    initializer = None
-    if jax.default_backend() == "cpu" and hasattr(os, "sched_getaffinity"):
-        cores = sorted(os.sched_getaffinity(0))
-        if len(cores) == n_devices:
-            state = (cores, itertools.count(), threading.Lock())
-            initializer = lambda: _pin_to_core(*state)  # noqa: E731
-    with ThreadPoolExecutor(n_devices, initializer=initializer) as pool:
-        yield pool
 
 
 def run_tiles(fn, n_pixels, tile, progress=True, desc="render"):

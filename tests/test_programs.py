@@ -1,7 +1,5 @@
-"""Programs kept across processes (reference.programs) and device threads (reference.film)."""
+"""Programs kept across processes, for one device or mapped over all (reference.programs)."""
 
-import os
-import threading
 from pathlib import Path
 
 import jax
@@ -9,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gi_oracle.reference import film, programs
+from gi_oracle.reference import programs
 
 
 def _poly(x, params):
@@ -89,29 +87,6 @@ def test_the_fingerprint_follows_the_sources(tmp_path):
     seen.append(programs.fingerprint(tmp_path))
     assert len(set(seen)) == 4
     assert programs.source_fingerprint() == programs.fingerprint(Path(programs.__file__).resolve().parent)
-
-
-def test_device_threads_keep_each_thread_on_its_own_core():
-    """One thread per device; with as many devices as cores, each on its own core, the caller untouched."""
-    with film.device_threads(1) as pool:
-        assert pool is None
-    cores = sorted(os.sched_getaffinity(0))
-    n = max(2, len(cores))
-    seen = []
-    barrier = threading.Barrier(n)
-
-    def where(k):
-        barrier.wait(timeout=30)  # every thread alive at once: n workers, none reused
-        seen.append(sorted(os.sched_getaffinity(0)))
-        return k * k
-
-    with film.device_threads(n) as pool:
-        assert list(pool.map(where, range(n))) == [k * k for k in range(n)]
-    if len(cores) > 1 and jax.default_backend() == "cpu":
-        assert sorted(s[0] for s in seen) == cores and all(len(s) == 1 for s in seen)
-    else:
-        assert all(s == cores for s in seen)
-    assert sorted(os.sched_getaffinity(0)) == cores
 
 
 def test_a_mapped_program_is_the_one_device_program_on_every_device(cache_dir):

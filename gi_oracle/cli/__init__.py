@@ -19,9 +19,10 @@ once JAX has started):
   every program cached whatever its compile time or size, so a command compiles a program once per
   user, not once per run; $JAX_COMPILATION_CACHE_DIR, when set, wins;
 - for the commands that render by ray tracing (render, tree, grade, bench intersect|rays|score|
-  render; not `--method radiosity`), CPU computations run in the thread that calls them (JAX's asynchronous CPU dispatch
-  off), so that each device's thread, kept on its own core (reference.film.device_threads), runs
-  its program there; radiosity keeps asynchronous dispatch (see INLINE_DISPATCH_COMMANDS);
+  render; not `--method radiosity`), CPU computations run in the thread that calls them (JAX's
+  asynchronous CPU dispatch off): the devices' mapped program ran faster so (a path-traced Cornell
+  box in process, 2 devices: 0.93-1.13 s against 1.23-1.88 s); radiosity keeps asynchronous
+  dispatch (see INLINE_DISPATCH_COMMANDS);
 - the one-device benchmarks (`bench intersect|rays|score`) run on one core, the process pinned
   before JAX starts: XLA's threads, and every peer engine's, then share that core, and rays per
   CPU-second compare one core with one core (Embree runs on one thread).
