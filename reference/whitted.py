@@ -320,8 +320,8 @@ def render_whitted(scene: Scene, *, width, height, max_depth, features: Features
     A tile of devices × tile_size pixels is split into one share per local device; on several
     devices the shares are traced at once by one program mapped over them (`jax.pmap` of the
     single-device program: compiled once, not once per device; 640×480 whitted_1980 on 2 devices,
-    first run 4.0 s in process against 5.7 s with a compilation per device, the same image bit for
-    bit). A pixel's value does not depend on the device or the tile that traced it. A share whose
+    the command's first run 4.2-5.4 s against 5.6-5.7 s with a compilation per device, the same
+    image bit for bit). A pixel's value does not depend on the device or the tile that traced it. A share whose
     trees overflow the node capacity is traced again on its device with more (`grown_capacity`),
     and the larger capacity is kept for the rest of the image; past the node budget, a share is
     traced in halves (programs of another shape: the same values up to float rounding).
