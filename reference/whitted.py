@@ -358,9 +358,12 @@ def render_whitted(scene: Scene, *, width, height, max_depth, features: Features
         if len(devices) == 1:
             return share(0, shares[0])
         program = _mapped_program(int(max_depth), features, int(capacity[0]))
-        rgb, overflow, _, _ = program(on_device[0], shares, jnp.int32(width), jnp.int32(height))
-        rgb, overflow = np.asarray(rgb), np.asarray(overflow)
-        # a share that overflowed is traced again on its own device, with more room
+        rgb, overflow, needed, depth = (np.asarray(a) for a in program(on_device[0], shares, jnp.int32(width),
+                                                                          jnp.int32(height)))
+        # a share that overflowed is traced again on its own device, with room for what it needed
+        for k in np.flatnonzero(overflow):
+            capacity[0] = max(capacity[0], min(grown_capacity(int(needed[k]), int(depth[k]), max_depth,
+                                                               capacity[0], budget), budget))
         return np.concatenate([share(k, shares[k]) if overflow[k] else rgb[k] for k in range(len(devices))])
 
     rgb = run_tiles(fn, n, tile * len(devices), progress, desc="whitted")
