@@ -127,16 +127,17 @@ def persistent_jit(name, fn, static=()):
 
 def persistent_pmap(name, fn, static=(), mapped=(1,)):
     """fn(*args) on every local device at once by jax.pmap: one compilation for all the devices
-    (a program per device compiles once per device). The positional arguments at `mapped` carry a
-    leading axis of one entry per device, the others go to every device whole. Each device runs
+    (a program per device compiles once per device). The positional arguments at `mapped` (None:
+    all of them) carry a leading axis of one entry per device, the others go to every device whole. Each device runs
     the program `persistent_jit` keeps for one device's arguments (the same exported file), so a
     pixel gets the same value either way (tests/test_programs.py)."""
 
     def call(*args):
-        one = [jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), a) if i in mapped else a
-               for i, a in enumerate(args)]
+        split = [mapped is None or i in mapped for i in range(len(args))]
+        one = [jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), a) if m else a
+               for a, m in zip(args, split)]
         leaves, tree = jax.tree_util.tree_flatten(tuple(one))
-        in_axes = [0 if i in mapped else None for i, a in enumerate(args) for _ in jax.tree_util.tree_leaves(a)]
+        in_axes = [0 if m else None for a, m in zip(args, split) for _ in jax.tree_util.tree_leaves(a)]
         key = (name, static, tree, tuple((tuple(x.shape), str(x.dtype)) for x in leaves),
                bool(jax.config.jax_enable_x64), "pmap", jax.local_device_count())
         program = _programs.get(key)

@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..meshing import PatchMesh
+from ..programs import describe, persistent_jit, persistent_pmap
 from .exact import _gauss_legendre_01
 
 FRONT_TOLERANCE = 1e-5  # a point must be this far (× the scene's size) in front of a plane to see it
@@ -207,14 +208,20 @@ def _async_dispatch():
         return True
 
 
-_MAPPED = {}
+_PROGRAMS = {}
 
 
-def _mapped(fn, static):
-    key = (fn, static)
-    if key not in _MAPPED:
-        _MAPPED[key] = jax.pmap(partial(fn, **dict(static)))
-    return _MAPPED[key]
+def _program(fn, static, mapped):
+    """fn with its static options (sorted items) as a program, its lowered form kept across
+    processes (reference.programs: a warm run neither traces nor lowers the kernels, 2-3 s of a
+    7.9 s warm run at 3658 patches): mapped over the local devices, every argument with a leading
+    device axis, or for one device."""
+    key = (fn, static, mapped)
+    if key not in _PROGRAMS:
+        bound = partial(fn, **dict(static))
+        _PROGRAMS[key] = (persistent_pmap(describe(fn), bound, static, mapped=None) if mapped
+                          else persistent_jit(describe(fn), bound, static))
+    return _PROGRAMS[key]
 
 
 def spread(fn, shared, jobs, consume, depth=IN_FLIGHT, **static):
@@ -241,7 +248,7 @@ def spread(fn, shared, jobs, consume, depth=IN_FLIGHT, **static):
             consume(tag, jax.tree_util.tree_map(lambda a: a[k], out))
 
     if _async_dispatch():
-        f = _mapped(fn, tuple(sorted(static.items())))
+        f = _program(fn, tuple(sorted(static.items())), mapped=True)
         stacked = jax.tree_util.tree_map(lambda a: np.stack([np.asarray(a)] * n), tuple(shared))
         batch = []
 
@@ -267,7 +274,7 @@ def spread(fn, shared, jobs, consume, depth=IN_FLIGHT, **static):
 
     devices = jax.local_devices()
     placed = [jax.device_put(tuple(shared), d) for d in devices]
-    call = partial(fn, **static)
+    call = _program(fn, tuple(sorted(static.items())), mapped=False)
 
     def run(k, args):
         out = call(*placed[k], *jax.device_put(args, devices[k]))
