@@ -56,7 +56,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .film import finite_image, run_tiles
-from .programs import describe, persistent_jit, persistent_pmap
+from .programs import describe, persistent_jit, persistent_pmap, replicate
 
 
 from .camera import primary_rays
@@ -267,10 +267,11 @@ def device_estimator(integrator: Integrator):
 @functools.lru_cache(maxsize=None)
 def mapped_estimator(integrator: Integrator):
     """The same single-device program run by every local device on its own share of the pixels
-    (the second argument, one row per device), mapped over them by jax.pmap: compiled once for all
-    the devices, each of which runs the single-device program (the same exported file)."""
+    (the second argument, one row per device; the scene, the first, replicated by
+    programs.replicate), mapped over them by jax.pmap: compiled once for all the devices, each of
+    which runs the single-device program (the same exported file)."""
     static = (describe(integrator.begin), describe(integrator.advance), integrator.traits)
-    return persistent_pmap("estimator", functools.partial(pixel_estimates, integrator), static, mapped=(1,))
+    return persistent_pmap("estimator", functools.partial(pixel_estimates, integrator), static, mapped=(0, 1))
 
 
 def pad_scene(scene, *, triangles=None, spheres=None, lights=None, emitters=None, materials=None):
@@ -339,7 +340,8 @@ def estimate(integrator, scene, pixels, *, seed, first, count, width, height, pa
     fn = device_estimator(integrator) if n_dev == 1 else mapped_estimator(integrator)
     calls = [(k, min(SAMPLES_PER_CALL, count - k)) for k in range(0, count, SAMPLES_PER_CALL)]
     common = (jnp.int32(max(1, math.isqrt(count))), jnp.bool_(grid), jnp.int32(width), jnp.int32(height), params)
-    scene, seed = jax.device_put((scene, jnp.uint32(seed)))
+    seed = jnp.uint32(seed)
+    scene = jax.device_put(scene) if n_dev == 1 else replicate(scene)  # one copy on each device, placed once
 
     def tile(idx):
         chunks = np.asarray(pixels)[np.asarray(idx)].reshape(n_dev, per_device)

@@ -36,7 +36,7 @@ from .film import RenderResult, finite_image, run_tiles
 from .illumination import light_term
 from .intersection import closest_hit, occluded, surface_at
 from .optics import dot, normalize, reflect, refract
-from .programs import persistent_jit, persistent_pmap
+from .programs import persistent_jit, persistent_pmap, replicate
 from .scene import Scene
 
 
@@ -300,9 +300,10 @@ def _program(max_depth, features, capacity):
 
 @functools.lru_cache(maxsize=None)
 def _mapped_program(max_depth, features, capacity):
-    """The same tile program on every local device at once (one compilation for all of them)."""
+    """The same tile program on every local device at once (one compilation for all of them); the
+    scene (programs.replicate) and the pixels with a leading axis of one entry per device."""
     return persistent_pmap("whitted", functools.partial(_trace_pixels, max_depth=max_depth, features=features,
-                                                        capacity=capacity), (max_depth, features, capacity), mapped=(1,))
+                                                        capacity=capacity), (max_depth, features, capacity), mapped=(0, 1))
 
 
 def _whitted_tile(scene, pixels, width, height, max_depth, features, capacity):
@@ -331,6 +332,7 @@ def render_whitted(scene: Scene, *, width, height, max_depth, features: Features
     devices = jax.local_devices()
     tile = tile_size(n, len(devices))
     on_device = [jax.device_put(scene, SingleDeviceSharding(d)) for d in devices]
+    replicated = replicate(scene) if len(devices) > 1 else None  # the mapped program's copy, placed once
     budget = max(NODE_BUDGET // len(devices), MIN_CAPACITY)
     capacity = [min(1 << math.ceil(math.log2(max(CAPACITY_PER_PIXEL * tile, MIN_CAPACITY))), budget)]
 
@@ -358,7 +360,7 @@ def render_whitted(scene: Scene, *, width, height, max_depth, features: Features
         if len(devices) == 1:
             return share(0, shares[0])
         program = _mapped_program(int(max_depth), features, int(capacity[0]))
-        rgb, overflow, needed, depth = (np.asarray(a) for a in program(on_device[0], shares, jnp.int32(width),
+        rgb, overflow, needed, depth = (np.asarray(a) for a in program(replicated, shares, jnp.int32(width),
                                                                           jnp.int32(height)))
         # a share that overflowed is traced again on its own device, with room for what it needed
         for k in np.flatnonzero(overflow):

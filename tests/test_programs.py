@@ -104,3 +104,19 @@ def test_a_mapped_program_is_the_one_device_program_on_every_device(cache_dir):
         one = single(x[k], params)
         np.testing.assert_array_equal(np.asarray(mapped[0][k]), np.asarray(one[0]))
         np.testing.assert_array_equal(np.asarray(mapped[1][k]), np.asarray(one[1]))
+
+
+def test_replicated_arguments_are_mapped_like_whole_ones(cache_dir):
+    """programs.replicate gives every device its own copy (a leading device axis): mapped, it makes
+    the same numbers as the argument given whole to every device."""
+    n = jax.local_device_count()
+    x = jnp.linspace(0.0, 1.0, 16 * n, dtype=jnp.float32).reshape(n, 16)
+    params = (jnp.float32(-1.25), jnp.float32(0.5))
+    copies = programs.replicate(params)
+    assert [c.shape for c in copies] == [(n,), (n,)]
+    assert all(len(c.sharding.device_set) == n for c in copies)
+    whole = programs.persistent_pmap("poly", _poly, mapped=(0,))(x, params)
+    mapped = programs.persistent_pmap("poly", _poly, mapped=(0, 1))(x, copies)
+    for a, b in zip(whole, mapped):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert len(list(cache_dir.glob("poly-*.jaxexport"))) == 1
