@@ -192,7 +192,6 @@ def advance(options: PathOptions, scene, st: PathState, key, params):
     """One vertex of every live path: what it sees, the direct light there, the next direction."""
     mats = scene.materials
     dtype = st.origin.dtype
-    tiny = jnp.finfo(dtype).tiny
     alive = st.alive
     time = st.time if options.traits.motion else None
     hit = closest_hit(scene, st.origin, st.direction, time=time)

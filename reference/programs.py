@@ -75,6 +75,17 @@ def _save(path, exported):
         pass  # a read-only cache (or no flatbuffers) costs only the next run's tracing
 
 
+def _cached(key, make):
+    """The program of `key` in this process, made once (threads asking at once wait for the first)."""
+    program = _programs.get(key)
+    if program is None:
+        with _lock:
+            program = _programs.get(key)
+            if program is None:
+                program = _programs[key] = make()
+    return program
+
+
 def _program(name, static, fn, tree, leaves, in_axes=None):
     """The program of fn over flat leaves (shapes of one device's arguments): jax.jit of the exported
     form, or with `in_axes` (one entry per leaf) jax.pmap of it over the local devices."""
@@ -114,13 +125,7 @@ def persistent_jit(name, fn, static=()):
         leaves, tree = jax.tree_util.tree_flatten(args)
         key = (name, static, tree, tuple((tuple(x.shape), str(x.dtype)) for x in leaves),
                bool(jax.config.jax_enable_x64))
-        program = _programs.get(key)
-        if program is None:
-            with _lock:
-                program = _programs.get(key)
-                if program is None:
-                    program = _programs[key] = _program(name, static, fn, tree, leaves)
-        return program(*leaves)
+        return _cached(key, lambda: _program(name, static, fn, tree, leaves))(*leaves)
 
     return call
 
@@ -128,9 +133,10 @@ def persistent_jit(name, fn, static=()):
 def persistent_pmap(name, fn, static=(), mapped=(1,)):
     """fn(*args) on every local device at once by jax.pmap: one compilation for all the devices
     (a program per device compiles once per device). The positional arguments at `mapped` (None:
-    all of them) carry a leading axis of one entry per device, the others go to every device whole. Each device runs
-    the program `persistent_jit` keeps for one device's arguments (the same exported file), so a
-    pixel gets the same value either way (tests/test_programs.py)."""
+    all of them) carry a leading axis of one entry per device (`replicate` makes one), the others
+    go to every device whole. Each device runs the program `persistent_jit` keeps for one device's
+    arguments (the same exported file), so a pixel gets the same value either way
+    (tests/test_programs.py)."""
 
     def call(*args):
         split = [mapped is None or i in mapped for i in range(len(args))]
@@ -140,13 +146,7 @@ def persistent_pmap(name, fn, static=(), mapped=(1,)):
         in_axes = [0 if m else None for a, m in zip(args, split) for _ in jax.tree_util.tree_leaves(a)]
         key = (name, static, tree, tuple((tuple(x.shape), str(x.dtype)) for x in leaves),
                bool(jax.config.jax_enable_x64), tuple(in_axes), jax.local_device_count())
-        program = _programs.get(key)
-        if program is None:
-            with _lock:
-                program = _programs.get(key)
-                if program is None:
-                    program = _programs[key] = _program(name, static, fn, tree, leaves, in_axes)
-        return program(*jax.tree_util.tree_leaves(args))
+        return _cached(key, lambda: _program(name, static, fn, tree, leaves, in_axes))(*jax.tree_util.tree_leaves(args))
 
     return call
 

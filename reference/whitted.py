@@ -331,8 +331,10 @@ def render_whitted(scene: Scene, *, width, height, max_depth, features: Features
     n = width * height
     devices = jax.local_devices()
     tile = tile_size(n, len(devices))
-    on_device = [jax.device_put(scene, SingleDeviceSharding(d)) for d in devices]
-    replicated = replicate(scene) if len(devices) > 1 else None  # the mapped program's copy, placed once
+    # the mapped program's copies, placed once; a device's own copy only when a share is traced
+    # there alone (one device, or a share that overflowed)
+    replicated = replicate(scene) if len(devices) > 1 else None
+    on_device = functools.cache(lambda k: jax.device_put(scene, SingleDeviceSharding(devices[k])))
     budget = max(NODE_BUDGET // len(devices), MIN_CAPACITY)
     capacity = [min(1 << math.ceil(math.log2(max(CAPACITY_PER_PIXEL * tile, MIN_CAPACITY))), budget)]
 
@@ -342,7 +344,7 @@ def render_whitted(scene: Scene, *, width, height, max_depth, features: Features
         on_k = jax.device_put(px, SingleDeviceSharding(devices[k]))
         while True:
             cap = capacity[0]
-            rgb, overflow, needed, depth = _whitted_tile(on_device[k], on_k, width, height, max_depth, features, cap)
+            rgb, overflow, needed, depth = _whitted_tile(on_device(k), on_k, width, height, max_depth, features, cap)
             if not bool(overflow):
                 return np.asarray(rgb)
             grown = grown_capacity(int(needed), int(depth), max_depth, cap, budget)

@@ -213,9 +213,10 @@ _PROGRAMS = {}
 
 def _program(fn, static, mapped):
     """fn with its static options (sorted items) as a program, its lowered form kept across
-    processes (reference.programs: a warm run neither traces nor lowers the kernels, 2-3 s of a
-    7.9 s warm run at 3658 patches): mapped over the local devices, every argument with a leading
-    device axis, or for one device."""
+    processes (reference.programs): mapped over the local devices, every argument with a leading
+    device axis, or for one device. A warm run then neither traces nor lowers the kernels: at 3658
+    patches, tracing and lowering summed over the threads 0.36 s against 3.6 s, and the whole run
+    took 7.0-7.2 s against 7.3-8.9 s."""
     key = (fn, static, mapped)
     if key not in _PROGRAMS:
         bound = partial(fn, **dict(static))
