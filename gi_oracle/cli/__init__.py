@@ -45,6 +45,7 @@ COMMANDS = {
     "check": "property-test a student's reflect, refract, intersect_sphere ... functions",
     "grade": "score a student's image against the oracle and say what is wrong",
     "bench": "benchmarks: intersect, rays, score, render, radiosity",
+    "autograder": "write a Gradescope autograder zip or a PrairieLearn question that grades with this gi-oracle",
 }
 
 

@@ -1,0 +1,20 @@
+#!/usr/bin/env bash
+# Gradescope runs this once, when it builds the autograder's image (as root, in $AUTOGRADER_ROOT/source).
+# It installs Python 3 where the image has none, then THIS kit's gi-oracle from the wheel inside the
+# kit (gi-oracle is not on PyPI), with its dependencies from PyPI, into a virtual environment of its own.
+set -euo pipefail
+ROOT="${AUTOGRADER_ROOT:-/autograder}"
+KIT="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
+WHEEL="$KIT/@WHEEL@"
+if ! python3 -c 'import sys, venv, ensurepip; sys.exit(sys.version_info < (3, 10))' 2>/dev/null; then
+    if command -v apt-get >/dev/null; then
+        apt-get update
+        DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends python3 python3-venv python3-pip
+    fi
+fi
+python3 -c 'import sys; sys.exit(sys.version_info < (3, 10))' || {
+    echo "setup.sh: gi-oracle needs Python 3.10 or newer; this image has $(python3 -V 2>&1)" >&2; exit 1; }
+python3 -m venv "$ROOT/gi-oracle-venv"
+"$ROOT/gi-oracle-venv/bin/python" -m pip install --upgrade pip
+"$ROOT/gi-oracle-venv/bin/python" -m pip install "$WHEEL"
+"$ROOT/gi-oracle-venv/bin/gi-oracle" --version
