@@ -263,9 +263,11 @@ def test_prairielearn_code_question(tmp_path):
     correct = _prairielearn_run(root, {"raytracer.py": (STUDENTS / "correct.py").read_bytes()})
     stubs = _prairielearn_run(root, {"raytracer.py": (STUDENTS / "stub_constant.py").read_bytes()})
     other = _prairielearn_run(root, {"main.py": (STUDENTS / "correct.py").read_bytes()})
+    hangs = _prairielearn_run(root, {"raytracer.py": b"import time\nwhile True:\n    time.sleep(1)\n"})
     assert (correct["gradable"], correct["score"]) == (True, 1)
     assert (stubs["gradable"], stubs["score"]) == (True, 0)
     assert other["score"] == 0 and "raytracer.py" in other["message"] and "main.py" in other["message"]
+    assert (hangs["gradable"], hangs["score"]) == (True, 0) and "did not start" in hangs["message"]
 
 
 # --- The kit grader when gi-oracle misbehaves (fast: a stand-in for gi-oracle) -----------------

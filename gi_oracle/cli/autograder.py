@@ -94,8 +94,10 @@ def run(args):
         raise UsageError(f"-o {output}: the folder {output.absolute().parent} does not exist")
     if args.platform == "gradescope" and output.suffix.lower() != ".zip":
         raise UsageError(f"-o {output}: a Gradescope autograder is a .zip file")
-    if args.platform == "prairielearn" and output.exists() and any(output.iterdir()):
-        raise UsageError(f"-o {output}: the folder exists and is not empty")
+    if args.platform == "prairielearn":
+        for folder in (output, _image_folder(output)):
+            if folder.exists() and (not folder.is_dir() or any(folder.iterdir())):
+                raise UsageError(f"-o {output}: {folder} exists and is not an empty folder")
 
     with tempfile.TemporaryDirectory(prefix="gi-oracle-kit-") as tmp:
         kit = Path(tmp) / "kit"
@@ -349,11 +351,9 @@ def _write_prairielearn(kit, config, output, args):
 
     output.mkdir(exist_ok=True)
     tests = output / "tests"
-    image_dir = output.with_name(output.name + "-grader-image")
+    image_dir = _image_folder(output)
     wheel = Path(config["wheel"])
-    if image_dir.exists():
-        shutil.rmtree(image_dir)
-    image_dir.mkdir()
+    image_dir.mkdir(exist_ok=True)
     shutil.copyfile(kit / wheel, image_dir / wheel.name)
     docker_image = args.docker_image or f"gi-oracle-grader:{__version__}"
     (image_dir / "Dockerfile").write_text(_template("Dockerfile").replace("@WHEEL@", wheel.name)
@@ -376,6 +376,11 @@ def _write_prairielearn(kit, config, output, args):
         shutil.copytree(kit / Path(config["scene"]).parent, files)
     (output / "README.md").write_text(_prairielearn_readme(config, docker_image, image_dir.name), encoding="utf-8")
     return image_dir
+
+
+def _image_folder(question):
+    """Where the grading image's Dockerfile and wheel go: beside the question, not in it."""
+    return question.with_name(question.name + "-grader-image")
 
 
 def _question_html(config):
