@@ -243,13 +243,12 @@ def test_prairielearn_image_question(tmp_path):
         "flipped": _prairielearn_run(root, {"render.exr": _image_bytes(ref[::-1], ".exr", tmp_path)}),
         "small": _prairielearn_run(root, {"render.exr": _image_bytes(ref[:24, :32], ".exr", tmp_path)}),
         "missing": _prairielearn_run(root, {}),
-        "bomb": _prairielearn_run(root, {"render.png": png_bomb()}),
-    }
+    }  # the bomb and the rest: the same kit_grader, run by the Gradescope test
     for result in results.values():
         assert result["gradable"] is True and 0 <= result["score"] <= 1 and result["message"] and result["tests"]
     assert results["correct"]["score"] == 1
     assert results["flipped"]["score"] < 0.5
-    assert results["small"]["score"] == results["missing"]["score"] == results["bomb"]["score"] == 0
+    assert results["small"]["score"] == results["missing"]["score"] == 0
     assert "32×24" in results["small"]["message"] and "render.exr" in results["missing"]["message"]
 
 

@@ -281,11 +281,14 @@ def build_wheel(folder) -> Path:
 
     from gi_oracle import __version__
 
-    dist = importlib.metadata.distribution("gi-oracle")
-    metadata = dist.read_text("METADATA") or dist.read_text("PKG-INFO")
-    if not metadata or dist.version != __version__:
-        raise UsageError(f"the installed gi-oracle's metadata (version {dist.version}) is not the running gi-oracle "
-                         f"{__version__}'s: reinstall it (pip install -e .) or give --wheel FILE.whl")
+    # an installed dist-info first: a source tree's egg-info (found through the current folder) may be stale
+    found = [d for d in importlib.metadata.distributions(name="gi-oracle") if d.version == __version__]
+    found.sort(key=lambda d: d.read_text("METADATA") is None)
+    dist = found[0] if found else None
+    metadata = dist and (dist.read_text("METADATA") or dist.read_text("PKG-INFO"))
+    if not metadata:
+        raise UsageError(f"no installed metadata of gi-oracle {__version__} (the running one): reinstall it "
+                         "(pip install -e .) or give --wheel FILE.whl")
     files = {}
     for package in PACKAGES:
         root = Path(importlib.import_module(package).__file__).parent
