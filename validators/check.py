@@ -117,6 +117,7 @@ class FunctionResult:
     passed: bool  # None: not defined and not asked for
     properties: list = field(default_factory=list)
     messages: list = field(default_factory=list)
+    laws: int = 0  # the laws it would have been judged by: the points a required function that is absent loses
 
     @property
     def counted(self):
@@ -134,7 +135,7 @@ class FunctionResult:
 
     @property
     def max_score(self):
-        return max(1, len(self.counted))
+        return max(1, len(self.counted) or self.laws)
 
     @property
     def score(self):
@@ -393,9 +394,9 @@ def check_implementation(impl, functions=None, *, max_examples=100, seed=0, requ
         if name not in defined:
             why = escape(absent_reasons.get(name, "not defined"))
             fr = FunctionResult(name, present=False, passed=False if require else None,
-                                messages=[why + ("" if require else ": not checked")])
+                                messages=[why + ("" if require else ": not checked")], laws=_laws(name, strict))
         elif name in probe_failures:
-            fr = FunctionResult(name, present=True, passed=False,
+            fr = FunctionResult(name, present=True, passed=False, laws=_laws(name, strict),
                                 messages=[f"the first call {name}{_probe_text(name)} "
                                           f"{escape(probe_failures[name].message)}"])
         else:
@@ -421,6 +422,10 @@ def check_implementation(impl, functions=None, *, max_examples=100, seed=0, requ
     return result
 
 
+def _laws(name, strict):
+    return sum(1 for prop in P.properties_of(name) if strict or prop.tier == REQUIRED)
+
+
 def _probe_text(name):
     from .student import PROBE_ARGS
 
@@ -437,7 +442,8 @@ def failed_to_start(source, message, functions=None, *, seed=0, max_examples=100
     result = CheckResult(source=source, seed=seed, max_examples=max_examples, functions={}, errors=[message],
                          precision=precision, strict=strict, sandbox=sandbox)
     for name in wanted:
-        result.functions[name] = FunctionResult(name, present=False, passed=False, messages=[message])
+        result.functions[name] = FunctionResult(name, present=False, passed=False, messages=[message],
+                                                laws=_laws(name, strict))
     return result
 
 

@@ -31,14 +31,18 @@ reported as "unconfined", loudly.
 
 import ctypes
 import functools
+import glob
 import json
 import os
 import shutil
 import signal
 import site
+import stat
 import subprocess
 import sys
+import sysconfig
 import tempfile
+import time
 from dataclasses import asdict, dataclass
 
 from .cgroups import Cgroups
@@ -57,6 +61,11 @@ _LAUNCH = (
     "        resource.setrlimit(getattr(resource, name), (soft, hard))\n"
     "    except (ValueError, OSError):\n"
     "        pass\n"
+    "if config['user']:\n"
+    "    os.umask(0o077)\n"
+    "    os.setgroups([])\n"
+    "    os.setgid(config['user'][1])\n"
+    "    os.setuid(config['user'][0])\n"
     "os.execv(sys.argv[2], sys.argv[2:])\n"
 )
 
@@ -76,6 +85,11 @@ class Limits:
     file_mb: int = 64  # the largest file it may write
     tmp_mb: int = 64  # its private /tmp
     open_files: int = 256
+    submission_mb: int = 256  # the submission's folder, copied for the sandbox
+    submission_files: int = 20000
+
+
+MODES = ("auto", "bubblewrap", "unprivileged-user", "unconfined")
 
 
 class SandboxError(ValueError):
@@ -133,44 +147,77 @@ def _write(path, text):
 
 # -- what the sandbox sees -------------------------------------------------------------------------------
 
-def _forms(path):
-    """A path as given and with its links resolved: a folder is shown at both."""
-    return {os.path.abspath(path), os.path.realpath(path)}
+def interpreter():
+    """sys.executable with `.` and `..` taken out (bwrap cannot exec /x/venv/../venv/bin/python), a venv's
+    own path kept (its pyvenv.cfg makes it the venv); its real path where the spelling would change it."""
+    given = os.path.abspath(sys.executable)
+    plain = os.path.normpath(given)
+    return plain if os.path.realpath(plain) == os.path.realpath(given) else os.path.realpath(given)
+
+
+def _outside_usr(path):
+    return path not in ("/", "/usr") and not path.startswith("/usr/")
 
 
 def _python_roots():
-    """Folders holding the interpreter and its standard library (outside /usr, e.g. a pyenv or a venv)."""
-    roots = set()
-    for p in (sys.prefix, sys.base_prefix, sys.exec_prefix, sys.base_exec_prefix,
-              os.path.dirname(os.path.realpath(sys.executable)), os.path.dirname(sys.executable)):
-        roots |= {f for f in _forms(p) if f != "/" and f != "/usr" and not f.startswith("/usr/") and os.path.isdir(f)}
-    # the outermost of nested roots is enough
+    """Real folders holding the interpreter and its standard library outside /usr (a pyenv, a venv, a conda
+    root): each shown as its bin, lib, lib64 and pyvenv.cfg only."""
+    exe = os.path.realpath(interpreter())
+    places = {sys.prefix, sys.base_prefix, sys.exec_prefix, sys.base_exec_prefix,
+              os.path.dirname(os.path.dirname(exe)), os.path.dirname(os.path.dirname(interpreter()))}
+    roots = {os.path.realpath(p) for p in places}
+    roots = {r for r in roots if _outside_usr(r) and os.path.isdir(r)}
     return sorted(r for r in roots if not any(r != o and r.startswith(o + "/") for o in roots))
 
 
-def _package_folders():
-    """Every folder Python installs packages into: hidden, then NumPy is shown again."""
-    folders = list(site.getsitepackages()) if hasattr(site, "getsitepackages") else []
+def _under(path, trees):
+    return any(path == t or path.startswith(t.rstrip("/") + "/") for t in trees)
+
+
+def _package_folders(trees):
+    """The real path of every folder Python installs packages into that lies in a shown tree: hidden,
+    whichever link leads there (lib64 -> lib, a pyenv's shims), then NumPy alone is shown again."""
+    prefixes = {sys.prefix, sys.base_prefix, sys.exec_prefix, sys.base_exec_prefix}
+    found = set(site.getsitepackages(list(prefixes))) if hasattr(site, "getsitepackages") else set()
     try:
-        folders.append(site.getusersitepackages())
+        found.add(site.getusersitepackages())
     except Exception:
         pass
-    folders += [p for p in sys.path if p.endswith(("site-packages", "dist-packages"))]
-    return sorted(set().union(*(_forms(p) for p in folders if os.path.isdir(p))))
+    found |= {p for p in sys.path if p.rstrip("/").endswith(("site-packages", "dist-packages"))}
+    for tree in set(trees) | {"/usr", "/usr/local"}:
+        for pattern in ("lib*/python*/site-packages", "lib*/python*/dist-packages", "local/lib*/python*/*-packages"):
+            found |= set(glob.glob(os.path.join(tree, pattern)))
+    real = {os.path.realpath(p) for p in found if os.path.isdir(p)}
+    return sorted(p for p in real if _under(p, trees))
 
 
 def _numpy_folders():
+    """Real paths of NumPy and its bundled libraries (numpy.libs: OpenBLAS)."""
     try:
         import numpy
     except ImportError:
         return []
-    folders = set()
-    for folder in _forms(os.path.dirname(numpy.__file__)):
-        folders |= {folder} | ({folder + ".libs"} if os.path.isdir(folder + ".libs") else set())  # bundled OpenBLAS
-    return sorted(folders)
+    folder = os.path.realpath(os.path.dirname(numpy.__file__))
+    return [folder] + ([folder + ".libs"] if os.path.isdir(folder + ".libs") else [])
 
 
-def _mount_arguments(folder, inside, exposed, home, tmp_mb):
+def _links_to(path, trees):
+    """--symlink arguments that make `path` lead inside where it leads outside, for each link on the way
+    that lies outside the trees shown (a venv's bin/python -> a pyenv's, a /home that is a link)."""
+    args, current = [], "/"
+    for part in os.path.normpath(os.path.abspath(path)).strip("/").split("/"):
+        step = os.path.join(current, part)
+        if os.path.islink(step):
+            if not _under(step, trees):
+                args += ["--symlink", os.readlink(step), step]
+            step = os.path.realpath(step)
+        current = step
+    return args
+
+
+def _mount_arguments(box):
+    """bwrap's arguments for the filesystem of `box` (a Sandbox): every folder shown at its real path, so
+    that a link inside leads where a hidden folder hides it; every writable filesystem sized."""
     args = ["--ro-bind", "/usr", "/usr"]
     for top in ("bin", "sbin", "lib", "lib32", "lib64", "libx32"):
         path = "/" + top
@@ -183,28 +230,101 @@ def _mount_arguments(folder, inside, exposed, home, tmp_mb):
     for name in sorted(os.listdir("/etc")) if os.path.isdir("/etc") else []:
         if name.startswith("java"):  # a JVM's configuration
             args += ["--ro-bind-try", "/etc/" + name, "/etc/" + name]
-    args += ["--ro-bind", os.path.join(home, "passwd"), "/etc/passwd",
-             "--ro-bind", os.path.join(home, "group"), "/etc/group"]
-    # the private /tmp first: the interpreter (a venv), NumPy and the submission may all lie under /tmp,
-    # and are bound on top of it below
-    if tmp_mb:
-        args += ["--size", str(tmp_mb << 20)]
-    args += ["--tmpfs", "/tmp"]
+    args += ["--ro-bind", os.path.join(box._home, "passwd"), "/etc/passwd",
+             "--ro-bind", os.path.join(box._home, "group"), "/etc/group"]
+    # the private /tmp first: the interpreter, NumPy and the submission may all lie under /tmp; then the
+    # submission (writable until the end, so that the folders bound below find their mount points)
+    args += ["--size", str(max(1, box.limits.tmp_mb) << 20), "--tmpfs", "/tmp",
+             "--bind", box.submission, box.inside]
+    trees = ["/usr"] + [os.path.realpath("/" + t) for t in ("bin", "sbin", "lib", "lib32", "lib64", "libx32")
+                        if os.path.isdir("/" + t) and not os.path.islink("/" + t)]
     for root in _python_roots():  # its programs and libraries, not the rest (a conda root's package cache)
         for part in ("bin", "lib", "lib64", "pyvenv.cfg"):
-            args += ["--ro-bind-try", os.path.join(root, part), os.path.join(root, part)]
-    interpreter = _forms(os.path.dirname(sys.executable)) | {os.path.dirname(os.path.realpath(sys.executable))}
-    for place in sorted(interpreter):
-        args += ["--ro-bind-try", place, place]
-    for packages in _package_folders():
-        args += ["--tmpfs", packages]
+            path = os.path.join(root, part)
+            if os.path.islink(path):
+                args += ["--symlink", os.readlink(path), path]
+            elif os.path.exists(path):
+                args += ["--ro-bind", path, path]
+                trees.append(path)
+    for path in sorted({interpreter(), sys.executable}):
+        args += _links_to(path, trees)
+    for i, packages in enumerate(_package_folders(trees)):
+        args += ["--ro-bind", box._hidden(i, packages), packages]
     for numpy_folder in _numpy_folders():
         args += ["--ro-bind", numpy_folder, numpy_folder]
-    args += ["--proc", "/proc", "--dev", "/dev"]
-    for seen, host in exposed.items():
+    # /dev: the usual devices only, read-only, its /dev/shm sized like /tmp
+    args += ["--proc", "/proc", "--dev", "/dev", "--size", str(max(1, box.limits.tmp_mb) << 20),
+             "--tmpfs", "/dev/shm", "--remount-ro", "/dev"]
+    for seen, host in box._exposed.items():
         args += ["--ro-bind", host, seen]
-    args += ["--ro-bind", folder, inside]
-    return args
+    return args + ["--remount-ro", box.inside]
+
+
+SKIPPED_NAMES = 20  # entries of the submission not copied, named in the report
+MAX_DEPTH = 32  # folders in folders of a submission
+
+
+def copy_submission(source, target, max_mb, max_files):
+    """Copy the submission's folder: regular files and folders, links only where they stay inside it; a
+    file with hard links elsewhere is left out (it may be the teacher's). Returns the names left out."""
+    source = os.path.realpath(source)
+    inodes = {}
+    for folder, dirs, files in os.walk(source):
+        if folder.count("/") - source.count("/") >= MAX_DEPTH:
+            dirs.clear()  # os.walk recurses: 1,500 nested folders would overflow Python's stack
+        for name in files:
+            try:
+                st = os.lstat(os.path.join(folder, name))
+            except OSError:
+                continue
+            if stat.S_ISREG(st.st_mode) and st.st_nlink > 1:
+                inodes[(st.st_dev, st.st_ino)] = inodes.get((st.st_dev, st.st_ino), 0) + 1
+    skipped, count, total = [], 0, 0
+    os.makedirs(target, exist_ok=True)
+    for folder, dirs, files in os.walk(source):
+        here = os.path.join(target, os.path.relpath(folder, source))
+        if folder.count("/") - source.count("/") >= MAX_DEPTH:
+            skipped += [f"{os.path.relpath(os.path.join(folder, d), source)} (nested deeper than {MAX_DEPTH} folders)"
+                        for d in dirs]
+            dirs.clear()
+        for name in dirs + files:
+            path, copy = os.path.join(folder, name), os.path.join(here, name)
+            try:
+                st = os.lstat(path)
+            except OSError:
+                continue
+            count += 1
+            if max_files and count > max_files:
+                raise SandboxError(f"the submission's folder holds more than {max_files} files and folders: "
+                                   "give each submission a folder of its own")
+            if stat.S_ISDIR(st.st_mode):
+                os.mkdir(copy)
+            elif stat.S_ISLNK(st.st_mode):
+                target_text = os.readlink(path)
+                if not os.path.isabs(target_text) and _under(os.path.realpath(path), [source]):
+                    os.symlink(target_text, copy)
+                else:
+                    skipped.append(f"{os.path.relpath(path, source)} (a link out of the folder)")
+                    if name in dirs:
+                        dirs.remove(name)
+            elif not stat.S_ISREG(st.st_mode):
+                skipped.append(f"{os.path.relpath(path, source)} (not a regular file)")
+            elif st.st_nlink > 1 and inodes.get((st.st_dev, st.st_ino), 0) < st.st_nlink:
+                skipped.append(f"{os.path.relpath(path, source)} (a hard link to a file outside the folder)")
+            else:
+                total += st.st_size
+                if max_mb and total > max_mb << 20:
+                    raise SandboxError(f"the submission's folder holds more than {max_mb} MiB: give each "
+                                       "submission a folder of its own")
+                try:
+                    fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+                except OSError as exc:
+                    skipped.append(f"{os.path.relpath(path, source)} ({exc.strerror})")
+                    continue
+                with os.fdopen(fd, "rb") as src, open(copy, "wb") as dst:
+                    shutil.copyfileobj(src, dst, 1 << 20)
+                os.chmod(copy, 0o755 if st.st_mode & 0o100 else 0o644)
+    return skipped
 
 
 # -- the unconfined fallback ---------------------------------------------------------------------------
@@ -255,56 +375,117 @@ _LIVE = set()  # pids of the sandboxes' leaders now running in this process (nev
 
 class Sandbox:
     """Where one submission's processes run. `popen(argv)` starts one; `kill(proc)` ends it and every
-    process it made; `close()` removes what the sandbox made (its cgroups, its temporary folder).
+    process it made; `close()` removes what the sandbox made (its cgroups, its copies, its user).
 
-    folder: the submission's folder, visible read-only and the programs' working folder; at `seen_at`
-    (e.g. /submission, so that no path of the teacher's shows) or, by default, at its own path.
-    exposed: {path seen inside: host file} for the grader's own files the program needs (the worker).
-    mode: "auto" (bubblewrap where it works, else unconfined), "bubblewrap" (SandboxError where it does
-    not work) or "unconfined"; "auto" takes the environment variable GI_ORACLE_SANDBOX where it is set.
+    folder: the submission's folder. The sandbox runs on a private copy of it (copy_submission), never
+    on the folder itself, seen read-only at `seen_at` (e.g. /submission, so that no path of the
+    teacher's shows) or, by default, at the folder's own path; it is the programs' working folder.
+    exposed: {path seen inside: host file} for the grader's own files the program needs (the worker),
+    copied into the sandbox's folder too.
+    mode: "auto" (bubblewrap where it works; else, for a grader running as root, an unprivileged user
+    made for the sandbox; else unconfined), "bubblewrap" (SandboxError where it does not work),
+    "unprivileged-user" or "unconfined"; "auto" takes the environment variable GI_ORACLE_SANDBOX
+    where it is set. python: the programs are the grader's Python (the module worker), which an
+    unprivileged user must be able to read.
     """
 
-    def __init__(self, folder, limits=Limits(), *, exposed=None, mode="auto", seen_at=None):
+    def __init__(self, folder, limits=Limits(), *, exposed=None, mode="auto", seen_at=None, python=False):
         if mode == "auto":
             mode = os.environ.get("GI_ORACLE_SANDBOX", "").strip() or "auto"
-        if mode not in ("auto", "bubblewrap", "unconfined"):
-            raise SandboxError(f"GI_ORACLE_SANDBOX={mode!r}: choose auto, bubblewrap or unconfined")
-        self.folder = os.path.abspath(folder)  # a link in the submission to elsewhere leads nowhere inside
+        if mode not in MODES:
+            raise SandboxError(f"GI_ORACLE_SANDBOX={mode!r}: choose {', '.join(MODES)}")
+        self.folder = os.path.abspath(folder)
         if os.path.realpath(self.folder) in ("/", os.path.realpath(os.path.expanduser("~"))):
             raise SandboxError(f"{self.folder} would be shown whole to the student's code: give each submission a "
                                "folder of its own (a module's folder, or the current folder for --exec)")
         self.limits = limits
-        self.bwrap, self.why = (None, "asked for (mode 'unconfined')") if mode == "unconfined" else bubblewrap()
+        self.bwrap, self.why = (None, f"asked for (mode {mode!r})") if mode in ("unconfined", "unprivileged-user") \
+            else bubblewrap()
         if mode == "bubblewrap" and self.bwrap is None:
             raise SandboxError(f"GI_ORACLE_SANDBOX=bubblewrap, and no sandbox can be made here: {self.why}")
-        self._exposed_hosts = dict(exposed or {})
+        self.user = None  # (uid, gid) of the unprivileged user, where one runs the programs
+        if self.bwrap is None and mode != "unconfined":
+            self.user, why = _unprivileged_user(python)
+            if self.user is None:
+                if mode == "unprivileged-user":
+                    raise SandboxError(f"no unprivileged user can run the student's code: {why}")
+                self.why += f"; {why}"
         self.inside = seen_at if seen_at and self.confined else self.folder  # where the program sees the folder
         self._home = tempfile.mkdtemp(prefix="gi-oracle-sandbox-")
-        os.chmod(self._home, 0o755)
-        _write(os.path.join(self._home, "passwd"), f"student:x:{SANDBOX_UID}:{SANDBOX_UID}::/tmp:/bin/sh\n")
-        _write(os.path.join(self._home, "group"), f"student:x:{SANDBOX_UID}:\n")
-        os.mkdir(os.path.join(self._home, "home"))
+        try:
+            self._prepare(exposed or {})
+        except BaseException:
+            self.close()
+            raise
         self.cgroups = Cgroups(limits, overhead=2 if self.bwrap else 0)
         if self.bwrap is None:
             _become_subreaper()
         self._started = {}  # leader pid → its start time, for the orphan sweep
 
+    def _prepare(self, exposed):
+        os.chmod(self._home, 0o711)  # the unprivileged user passes through to its own folders, lists nothing
+        _write(os.path.join(self._home, "passwd"), f"student:x:{SANDBOX_UID}:{SANDBOX_UID}::/tmp:/bin/sh\n")
+        _write(os.path.join(self._home, "group"), f"student:x:{SANDBOX_UID}:\n")
+        for name in ("passwd", "group"):
+            os.chmod(os.path.join(self._home, name), 0o644)
+        os.mkdir(os.path.join(self._home, "home"))
+        if self.user:
+            os.chown(os.path.join(self._home, "home"), *self.user)
+            os.chmod(os.path.join(self._home, "home"), 0o700)
+        self.submission = os.path.join(self._home, "submission")
+        self.skipped = copy_submission(self.folder, self.submission, self.limits.submission_mb,
+                                       self.limits.submission_files)
+        self._exposed, self._exposed_hosts = {}, {}
+        for i, (seen, host) in enumerate(sorted(exposed.items())):
+            copy = os.path.join(self._home, "run", str(i), os.path.basename(host))
+            os.makedirs(os.path.dirname(copy))
+            shutil.copyfile(host, copy)
+            self._exposed[seen] = copy
+            self._exposed_hosts[seen] = copy
+        if self.user:  # the copies are the user's alone: no other student's user reads them
+            for top in (self.submission, os.path.join(self._home, "run")):
+                _own(top, self.user)
+
+    def _hidden(self, i, packages):
+        """An empty folder to show over the package folder `packages`, with the mount points NumPy needs."""
+        empty = os.path.join(self._home, "hidden", str(i))
+        os.makedirs(empty, exist_ok=True)
+        for numpy_folder in _numpy_folders():
+            if os.path.dirname(numpy_folder) == packages:
+                os.makedirs(os.path.join(empty, os.path.basename(numpy_folder)), exist_ok=True)
+        return empty
+
     @property
     def confined(self):
+        """True where bubblewrap's namespaces hold the programs (the paths inside differ from the host's)."""
         return self.bwrap is not None
 
+    @property
+    def confinement(self):
+        return "bubblewrap" if self.bwrap else "unprivileged-user" if self.user else "unconfined"
+
     def path(self, inside):
-        """Where the program finds the exposed file `inside` (its host path when unconfined)."""
+        """Where the program finds the exposed file `inside` (its host path when not in bubblewrap)."""
         return inside if self.confined else self._exposed_hosts[inside]
+
+    def program_folder(self):
+        """The programs' working folder, as they see it."""
+        return self.inside if self.confined else self.submission
 
     def describe(self):
         """What this sandbox guarantees, for the reports."""
-        return {"confined": self.confined, "tool": "bubblewrap" if self.confined else None,
-                "why_unconfined": None if self.confined else self.why,
-                "memory_limit": ("the whole sandbox" if "memory" in self.cgroups.enforced else "each process")
-                                if self.limits.memory_mb else None,
-                "process_limit": "cgroup" if "processes" in self.cgroups.enforced else "RLIMIT_NPROC",
-                "limits": asdict(self.limits)}
+        out = {"confined": self.confinement != "unconfined", "confinement": self.confinement,
+               "tool": self.confinement if self.confinement != "unconfined" else None,
+               "why_unconfined": None if self.confined else self.why,
+               "memory_limit": ("the whole sandbox" if "memory" in self.cgroups.enforced else "each process")
+                               if self.limits.memory_mb else None,
+               "process_limit": "cgroup" if "processes" in self.cgroups.enforced else "RLIMIT_NPROC",
+               "limits": asdict(self.limits)}
+        if self.user:
+            out["uid"] = self.user[0]
+        if self.skipped:
+            out["not_copied"] = self.skipped[:SKIPPED_NAMES]
+        return out
 
     def _rlimits(self):
         """name → (soft, hard) limit; the CPU's soft limit a second early, so SIGXCPU says why."""
@@ -320,7 +501,7 @@ class Sandbox:
             out["RLIMIT_NOFILE"] = int(lim.open_files)
         if lim.processes:
             # unconfined, the count is of all the teacher's processes and threads: leave room for those
-            others = 0 if self.confined else _tasks_of(os.getuid())
+            others = 0 if self.confined or self.user else _tasks_of(os.getuid())
             out["RLIMIT_NPROC"] = int(lim.processes) + others
         return {name: (value, value + 1 if name == "RLIMIT_CPU" else value) for name, value in out.items()}
 
@@ -331,25 +512,29 @@ class Sandbox:
 
     def popen(self, argv, **kwargs):
         """subprocess.Popen of `argv` in the sandbox (stdin/stdout/stderr and bufsize from kwargs)."""
-        launch = [sys.executable, "-I", "-S", "-c", _LAUNCH]
-        outside = {"cgroups": self.cgroups.procs, "rlimits": {"RLIMIT_CORE": (0, 0)}}
+        python = os.path.realpath(interpreter())
+        launch = [python, "-I", "-S", "-c", _LAUNCH]
+        outside = {"cgroups": self.cgroups.procs, "rlimits": {"RLIMIT_CORE": (0, 0)}, "user": None}
         if self.confined:
             env = self.environment("/tmp")
-            inner = [*launch, json.dumps({"cgroups": [], "rlimits": self._rlimits()}), *argv]
+            inner = [*launch, json.dumps({"cgroups": [], "rlimits": self._rlimits(), "user": None}), *argv]
             command = [*self.bwrap, "--uid", str(SANDBOX_UID), "--gid", str(SANDBOX_UID),
                        "--hostname", "sandbox", "--clearenv"]
             for name, value in env.items():
                 command += ["--setenv", name, value]
-            command += _mount_arguments(self.folder, self.inside, self._exposed_hosts, self._home, self.limits.tmp_mb)
+            command += _mount_arguments(self)
             command += ["--remount-ro", "/", "--chdir", self.inside, "--", *inner]
             full = [*launch, json.dumps(outside), *command]
             cwd = None
         else:
             home = tempfile.mkdtemp(dir=os.path.join(self._home, "home"))
+            if self.user:
+                os.chown(home, *self.user)
             env = self.environment(home)
             outside["rlimits"] = self._rlimits()
+            outside["user"] = self.user
             full = [*launch, json.dumps(outside), *argv]
-            cwd = self.folder
+            cwd = self.submission
         proc = subprocess.Popen(full, env=env, cwd=cwd, start_new_session=True, close_fds=True, **kwargs)
         _LIVE.add(proc.pid)
         self._started[proc.pid] = _start_time(proc.pid)
@@ -371,6 +556,8 @@ class Sandbox:
             os.killpg(proc.pid, signal.SIGKILL)  # bwrap: its PID namespace dies with it (--die-with-parent)
         except (ProcessLookupError, PermissionError):
             pass
+        if self.user:
+            _kill_user(self.user[0])
         try:
             proc.wait(timeout=10)
         except subprocess.TimeoutExpired:
@@ -382,7 +569,7 @@ class Sandbox:
         self._started.pop(proc.pid, None)
 
     def _sweep(self, since):
-        """Unconfined: kill the orphans the student left (reparented to us, the subreaper), and reap them."""
+        """Not in bubblewrap: kill the orphans the student left (reparented to us, the subreaper), and reap them."""
         for _ in range(100):
             orphans = [pid for pid, start in _children_of(os.getpid())
                        if pid not in _LIVE and (since is None or start >= since)]
@@ -400,11 +587,168 @@ class Sandbox:
                     pass
 
     def close(self):
-        self.cgroups.remove()
+        if hasattr(self, "cgroups"):
+            self.cgroups.remove()
+        if self.user:
+            _kill_user(self.user[0])
+            _remove_owned(self.user[0])
+            _release_uid(self.user[0])
+            self.user = None
         shutil.rmtree(self._home, ignore_errors=True)
 
     def ran_out_of_memory(self):
         return self.cgroups.out_of_memory()
+
+
+# -- the unprivileged user (a grader running as root where bubblewrap cannot run) --------------------------
+
+UID_RANGE = range(61000, 62000)  # one uid (and gid) per sandbox, none of /etc/passwd's or /etc/group's
+WORLD_WRITABLE = ("/tmp", "/var/tmp", "/dev/shm", "/dev/mqueue")  # where such a user may leave files
+
+
+def _claims():
+    folder = os.path.join("/run" if os.access("/run", os.W_OK) else tempfile.gettempdir(), "gi-oracle-uids")
+    os.makedirs(folder, mode=0o700, exist_ok=True)
+    return folder
+
+
+def _uid_in_use(uid):
+    import grp
+    import pwd
+
+    for lookup in (pwd.getpwuid, grp.getgrgid):
+        try:
+            lookup(uid)
+            return True
+        except KeyError:
+            pass
+    return bool(_processes_of(uid))
+
+
+def _claim_uid():
+    """A uid of UID_RANGE no other sandbox (of any grader) holds, claimed by a folder named after it."""
+    folder = _claims()
+    start = (os.getpid() * 37 + Cgroups._count) % len(UID_RANGE)
+    for k in range(len(UID_RANGE)):
+        uid = UID_RANGE[(start + k) % len(UID_RANGE)]
+        claim = os.path.join(folder, str(uid))
+        try:
+            os.mkdir(claim)
+        except FileExistsError:
+            try:  # a claim of a grader that died is taken over
+                with open(os.path.join(claim, "pid")) as f:
+                    os.kill(int(f.read()), 0)
+                continue
+            except (OSError, ValueError):
+                shutil.rmtree(claim, ignore_errors=True)
+                try:
+                    os.mkdir(claim)
+                except OSError:
+                    continue
+        if _uid_in_use(uid):
+            os.rmdir(claim)
+            continue
+        _write(os.path.join(claim, "pid"), str(os.getpid()))
+        return uid
+    return None
+
+
+def _release_uid(uid):
+    shutil.rmtree(os.path.join(_claims(), str(uid)), ignore_errors=True)
+
+
+def _readable_by_others(path):
+    """Whether a user of no group of the owner's can reach `path` (every folder on the way o+x) and read it."""
+    path = os.path.realpath(path)
+    parts = path.strip("/").split("/")
+    for i in range(len(parts)):
+        try:
+            st = os.stat("/" + "/".join(parts[:i]))
+        except OSError:
+            return False
+        if not st.st_mode & stat.S_IXOTH:
+            return False
+    try:
+        return bool(os.stat(path).st_mode & stat.S_IROTH)
+    except OSError:
+        return False
+
+
+def _unprivileged_user(python):
+    """((uid, gid), None) for a fresh unprivileged user, or (None, why there is none)."""
+    if not sys.platform.startswith("linux") or os.geteuid() != 0:
+        return None, "the grader is not root, so it cannot run the code as another user"
+    if python:
+        needed = [os.path.realpath(interpreter()), sysconfig.get_paths()["stdlib"], *_numpy_folders()[:1]]
+        private = [p for p in needed if not _readable_by_others(p)]
+        if private:
+            return None, (f"{private[0]} cannot be read by an unprivileged user (a folder on its path is "
+                          "private): install Python where other users can read it")
+    uid = _claim_uid()
+    if uid is None:
+        return None, f"every uid of {UID_RANGE.start}-{UID_RANGE.stop - 1} is in use"
+    return (uid, uid), None
+
+
+def _own(top, user):
+    """Give `top` and everything in it to `user`, readable by that user alone."""
+    for folder, dirs, files in os.walk(top):
+        os.chown(folder, *user)
+        os.chmod(folder, 0o500)
+        for name in files + dirs:
+            path = os.path.join(folder, name)
+            if os.path.islink(path):
+                os.lchown(path, *user)
+            elif os.path.isfile(path):
+                os.chown(path, *user)
+                os.chmod(path, 0o500 if os.stat(path).st_mode & 0o100 else 0o400)
+
+
+def _processes_of(uid):
+    found = []
+    for name in os.listdir("/proc"):
+        if name.isdigit():
+            try:
+                if os.stat(f"/proc/{name}").st_uid == uid:
+                    found.append(int(name))
+            except OSError:
+                pass
+    return found
+
+
+def _kill_user(uid, timeout=5.0):
+    """SIGKILL every process of `uid` until none is left (it may fork while we kill: each round finds the new)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        pids = [p for p in _processes_of(uid) if p != os.getpid()]
+        if not pids:
+            return
+        for pid in pids:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
+        time.sleep(0.01)
+
+
+def _remove_owned(uid):
+    """Remove what the user left in the folders every user may write."""
+    for top in WORLD_WRITABLE:
+        try:
+            names = os.listdir(top)
+        except OSError:
+            continue
+        for name in names:
+            path = os.path.join(top, name)
+            try:
+                if os.lstat(path).st_uid != uid:
+                    continue
+                if os.path.isdir(path) and not os.path.islink(path):
+                    shutil.rmtree(path, ignore_errors=True)
+                else:
+                    os.unlink(path)
+            except OSError:
+                pass
 
 
 def _tasks_of(uid):

@@ -75,6 +75,25 @@ class CallFailed(Exception):
         self.restarted = kind != "error"
 
 
+class Deadline:
+    """The time limit of a whole check: after it every call fails at once, with `message`."""
+
+    def __init__(self, seconds):
+        self.seconds = float(seconds)
+        self.end = time.monotonic() + self.seconds
+        self.message = f"not run: the check's time limit ({self.seconds:g} s) was reached"
+        self.hit = False  # a call was refused or cut short by it
+
+    def left(self):
+        return self.end - time.monotonic()
+
+    def passed(self):
+        if self.left() > 0:
+            return False
+        self.hit = True
+        return True
+
+
 class StudentImportError(Exception):
     """The submission could not be started: the module does not import, or the worker died at once."""
 
@@ -114,8 +133,9 @@ class StudentProcess:
     """One student process speaking JSON lines; restarted after every crash, hang or garbled answer."""
 
     def __init__(self, argv, *, label, sandbox, time_limit=DEFAULT_TIME_LIMIT_S,
-                 startup_s=DEFAULT_STARTUP_S, handshake=False):
+                 startup_s=DEFAULT_STARTUP_S, handshake=False, deadline=None):
         self.argv = list(argv)
+        self.deadline = deadline
         self.label = label
         self.sandbox = sandbox
         self.memory_mb = sandbox.limits.memory_mb
@@ -283,6 +303,8 @@ class StudentProcess:
     # -- calling -----------------------------------------------------------------------------
     def call(self, fn, args):
         """Send one call and return the decoded JSON result; CallFailed when there is none."""
+        if self.deadline is not None and self.deadline.passed():
+            raise CallFailed("timeout", self.deadline.message)
         if not self.alive():
             if self._proc is not None:
                 self.kill()
@@ -293,6 +315,8 @@ class StudentProcess:
         self._next_id += 1
         call_id = self._next_id
         limit = self.time_limit + (self.startup_s if self._fresh else 0.0)
+        if self.deadline is not None:
+            limit = min(limit, max(0.0, self.deadline.left()))
         request = json.dumps({"id": call_id, "fn": fn, "args": args}, allow_nan=True) + "\n"
         try:
             self._proc.stdin.write(request.encode())
@@ -307,6 +331,8 @@ class StudentProcess:
                 raw = self._read_line(deadline)
             except _Timeout:
                 self.kill()
+                if self.deadline is not None and self.deadline.passed():
+                    raise CallFailed("timeout", self.deadline.message) from None
                 raise CallFailed("timeout", f"did not answer within {limit:g} s (a hang?)") from None
             except _EndOfOutput:
                 kind, message = self._death_message()
@@ -426,45 +452,53 @@ class StudentImplementation(Mapping):
         self.close()
 
 
-def _sandbox(folder, memory_mb, sandbox, limits, exposed=None, seen_at=None):
+def _sandbox(folder, memory_mb, sandbox, limits, exposed=None, seen_at=None, python=False):
     limits = limits or sandboxes.Limits(memory_mb=int(memory_mb or 0))
-    return sandboxes.Sandbox(folder, limits, exposed=exposed, mode=sandbox, seen_at=seen_at)
+    try:
+        return sandboxes.Sandbox(folder, limits, exposed=exposed, mode=sandbox, seen_at=seen_at, python=python)
+    except OSError as exc:  # the folder could not be copied (unreadable)
+        raise StudentImportError(f"the submission's folder could not be copied: {printable(str(exc))}") from None
+
+
+_CONTRACT_DEF = re.compile(r"^def (" + "|".join(FUNCTIONS) + r")\(", re.MULTILINE)
+
+
+def defines_contract_functions(path):
+    """Whether the Python file `path` defines (at its top level) a function of the contract."""
+    try:
+        with open(path, encoding="utf-8", errors="replace") as f:
+            return bool(_CONTRACT_DEF.search(f.read(1 << 20)))
+    except OSError:
+        return False
 
 
 def other_submissions(path):
     """Python files beside the module `path` that define a function of the contract: the module's
     sandbox shows its whole folder, so it could import them (a folder per student avoids it)."""
     folder, name = os.path.split(os.path.abspath(path))
-    pattern = re.compile(r"^def (" + "|".join(FUNCTIONS) + r")\(", re.MULTILINE)
-    found = []
-    for other in sorted(os.listdir(folder)):
-        full = os.path.join(folder, other)
-        if other != name and other.endswith(".py") and os.path.isfile(full):
-            try:
-                with open(full, encoding="utf-8", errors="replace") as f:
-                    if pattern.search(f.read(1 << 20)):
-                        found.append(other)
-            except OSError:
-                pass
-    return found
+    return [other for other in sorted(os.listdir(folder))
+            if other != name and other.endswith(".py") and os.path.isfile(os.path.join(folder, other))
+            and defines_contract_functions(os.path.join(folder, other))]
 
 
 def open_module(path, *, time_limit=DEFAULT_TIME_LIMIT_S, memory_mb=DEFAULT_MEMORY_MB,
-                startup_s=DEFAULT_STARTUP_S, sandbox="auto", limits=None):
+                startup_s=DEFAULT_STARTUP_S, sandbox="auto", limits=None, deadline=None):
     """A student's Python module, imported in the worker process. StudentImportError if it does not import.
 
     The worker runs in a Sandbox (mode `sandbox`: "auto", "bubblewrap" or "unconfined"; `limits`, a
     sandbox.Limits, default: its defaults with `memory_mb`) that shows the module's own folder,
     read-only at /submission, so that it may import its helpers and learns no path of the teacher's.
+    deadline: a Deadline for the whole check (every call after it fails at once).
     """
     path = os.path.abspath(path)  # not resolved: a module that links to a file outside its folder is not found
     worker = os.path.join(sandboxes.WORKER_FOLDER, "student_worker.py")
-    box = _sandbox(os.path.dirname(path), memory_mb, sandbox, limits, exposed={worker: WORKER}, seen_at="/submission")
-    argv = [sys.executable, "-I", "-B", box.path(worker),  # -B: no __pycache__ beside the student's file
-            os.path.join(box.inside, os.path.basename(path))]
+    box = _sandbox(os.path.dirname(path), memory_mb, sandbox, limits, exposed={worker: WORKER}, seen_at="/submission",
+                   python=True)
+    argv = [sandboxes.interpreter(), "-I", "-B", box.path(worker),  # -B: no __pycache__ beside the student's file
+            os.path.join(box.program_folder(), os.path.basename(path))]
     label = printable(os.path.basename(path), 120)  # a student may name a file with escape codes
     process = StudentProcess(argv, label=label, sandbox=box, time_limit=time_limit, startup_s=startup_s,
-                             handshake=True)
+                             handshake=True, deadline=deadline)
     try:
         process.start()
     except BaseException:
@@ -474,16 +508,16 @@ def open_module(path, *, time_limit=DEFAULT_TIME_LIMIT_S, memory_mb=DEFAULT_MEMO
 
 
 def open_program(command, *, functions=None, time_limit=DEFAULT_TIME_LIMIT_S, memory_mb=DEFAULT_MEMORY_MB,
-                 startup_s=DEFAULT_STARTUP_S, cwd=None, sandbox="auto", limits=None):
+                 startup_s=DEFAULT_STARTUP_S, cwd=None, sandbox="auto", limits=None, deadline=None):
     """Any program speaking the JSON-lines protocol (`--exec`), run by /bin/sh in a Sandbox.
 
-    The sandbox shows the folder `cwd` (default: the current folder), read-only at its own path, as
-    the program's working folder. With `functions` given those are taken as present; otherwise each
-    function is probed once.
+    The sandbox shows a copy of the folder `cwd` (default: the current folder), read-only at the
+    folder's own path, as the program's working folder. With `functions` given those are taken as
+    present; otherwise each function is probed once.
     """
     box = _sandbox(cwd or os.getcwd(), memory_mb, sandbox, limits)
     process = StudentProcess(["/bin/sh", "-c", command], label=command, sandbox=box, time_limit=time_limit,
-                             startup_s=startup_s)
+                             startup_s=startup_s, deadline=deadline)
     if functions is not None:
         return StudentImplementation(process, functions, command)
     try:

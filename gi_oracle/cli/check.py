@@ -1,24 +1,44 @@
 """gi-oracle check: property-test a student's reflect, refract, intersect_sphere ... (contract §5, §6).
 
     gi-oracle check (STUDENT.py | --exec "CMD") [--functions f1,f2] [--max-examples N] [--seed S]
-                    [--json R.json] [--gradescope results.json]
+                    [--time-limit S] [--json R.json] [--gradescope results.json]
+    gi-oracle check --class FOLDER [--out DIR] [--jobs N] [--module NAME] ...
+
+The functions of the assignment are required: without --functions the contract's six (reflect,
+refract, intersect_sphere, intersect_triangle, shade_phong, fresnel_dielectric; intersect_mesh too
+where the submission defines it). A missing one, or one an --exec program answers with an error
+("not implemented"), fails with 0 of its points, and the total counts them. The whole check has a
+time limit (--time-limit, default 300 s): the calls after it fail at once ("the check's time
+limit"), so the functions not reached score 0.
 
 Exit 0 when every function checked passes, 1 when one fails (or the module does not import), 2 for
 unusable input (no such file, an unknown function name, a command that cannot be run). The work is
 done by gi_oracle.validators.check (properties), gi_oracle.validators.student (the protocol) and
 gi_oracle.validators.sandbox (what the student's code may touch). The reports are written here, by
 the grader alone, once every process of the student's is gone; the JSON report says under
-"sandbox" what confined the student's code ("confined": false where nothing could).
+"sandbox" what confined the student's code ("confinement": "bubblewrap", "unprivileged-user" or
+"unconfined"). Hypothesis keeps its files in a temporary folder of the grader's, never in the
+current folder (which may be the submission's).
+
+--class FOLDER: one sub-folder or .py file per student (class.py); each student is checked by a
+`gi-oracle check` process of its own (a grader that one student takes down costs that student
+only), under --time-limit and --memory-limit; DIR (default FOLDER-checks) gets STUDENT.json,
+STUDENT.gradescope.json and summary.csv (student, passed, score, max_score, functions_failed, error,
+confinement).
 """
 
 import json
 import os
+import shutil
 import sys
+import tempfile
 
 from .errors import UsageError, output_path
 
 FUNCTIONS = ("reflect", "refract", "intersect_sphere", "intersect_triangle", "shade_phong", "fresnel_dielectric",
              "intersect_mesh")
+ASSIGNMENT = FUNCTIONS[:6]  # contract §6: the course's six; intersect_mesh is checked where it is defined
+TIME_LIMIT_S = 300.0
 
 
 def add_arguments(parser):
@@ -26,9 +46,11 @@ def add_arguments(parser):
                         help="the student's Python module (run in a separate process)")
     parser.add_argument("--exec", metavar="CMD", dest="exec_command",
                         help='a program speaking the JSON-lines protocol on stdin/stdout, e.g. "./renderer --check"')
+    parser.add_argument("--class", dest="class_folder", metavar="FOLDER",
+                        help="check a whole class: one sub-folder or .py file per student")
     parser.add_argument("--functions", metavar="f1,f2",
-                        help="check only these (default: every function the submission defines): "
-                             + ", ".join(FUNCTIONS))
+                        help="the functions required (default: " + ", ".join(ASSIGNMENT)
+                             + ", and intersect_mesh where it is defined); choose from " + ", ".join(FUNCTIONS))
     parser.add_argument("--max-examples", type=int, default=100, metavar="N",
                         help="hypothesis examples per property (default 100)")
     parser.add_argument("--seed", type=int, default=0, metavar="S",
@@ -45,9 +67,18 @@ def add_arguments(parser):
                         help="time limit per call (default 2)")
     parser.add_argument("--startup-timeout", type=float, default=10.0, metavar="SECONDS",
                         help="extra time for the first call after the program (re)starts (default 10)")
+    parser.add_argument("--time-limit", type=float, default=TIME_LIMIT_S, metavar="SECONDS",
+                        help="time limit of the whole check (of each student with --class; default 300, 0 for "
+                             "none): the functions not reached fail with 0 points")
     parser.add_argument("--memory-limit", type=int, default=4096, metavar="MiB",
                         help="memory of the student's sandbox, all its processes together where the OS allows a "
                              "cgroup (else each process), 0 for none (default 4096)")
+    parser.add_argument("--out", metavar="DIR", help="with --class: where the reports go (default FOLDER-checks)")
+    parser.add_argument("--jobs", type=int, default=None, metavar="N",
+                        help="with --class: students checked at once (default: cores)")
+    parser.add_argument("--module", metavar="NAME",
+                        help="with --class: the file to check in each student's folder (default: its one module "
+                             "that defines functions of the contract)")
 
 
 def _functions(text):
@@ -63,14 +94,24 @@ def _functions(text):
 
 def run(args):
     functions = _functions(args.functions)
-    if (args.student is None) == (args.exec_command is None):
-        raise UsageError("give either a student module STUDENT.py or --exec \"CMD\" (exactly one)")
     if args.max_examples < 1:
         raise UsageError(f"--max-examples must be at least 1, not {args.max_examples}")
     if args.timeout <= 0 or args.startup_timeout < 0:
         raise UsageError("--timeout must be positive and --startup-timeout not negative")
     if args.memory_limit < 0:
         raise UsageError("--memory-limit must be 0 (none) or a number of MiB")
+    if args.time_limit < 0:
+        raise UsageError("--time-limit must be 0 (none) or a number of seconds")
+    if args.class_folder is not None:
+        if args.student is not None or args.exec_command is not None or args.json or args.gradescope:
+            raise UsageError("--class checks a folder of students: give no STUDENT.py, --exec, --json or "
+                             "--gradescope with it (the reports go to --out DIR)")
+        return _check_class(args)
+    for flag in ("out", "jobs", "module"):
+        if getattr(args, flag) is not None:
+            raise UsageError(f"--{flag} goes with --class FOLDER")
+    if (args.student is None) == (args.exec_command is None):
+        raise UsageError("give either a student module STUDENT.py or --exec \"CMD\" (exactly one)")
     json_path = output_path(args.json, "--json")
     gradescope_path = output_path(args.gradescope, "--gradescope")
     if args.student is not None:
@@ -78,12 +119,30 @@ def run(args):
             raise UsageError(f"{args.student}: no such file")
         if not os.path.isfile(args.student):
             raise UsageError(f"{args.student} is not a file (a Python module is expected)")
+    # hypothesis writes a cache (.hypothesis/) in the current folder, which may be the submission's
+    hypothesis_home = tempfile.mkdtemp(prefix="gi-oracle-hypothesis-")
+    os.environ["HYPOTHESIS_STORAGE_DIRECTORY"] = hypothesis_home
+    try:
+        return _check(args, functions, json_path, gradescope_path, hypothesis_home)
+    finally:
+        shutil.rmtree(hypothesis_home, ignore_errors=True)
 
+
+def _check(args, functions, json_path, gradescope_path, hypothesis_home):
     from gi_oracle.validators import check, student
 
+    try:
+        from hypothesis.configuration import set_hypothesis_home_dir
+
+        set_hypothesis_home_dir(hypothesis_home)  # where hypothesis was imported before the variable was set
+    except ImportError:
+        pass
     if hasattr(sys.stdout, "reconfigure"):
         sys.stdout.reconfigure(errors="replace")
-    limits = {"time_limit": args.timeout, "memory_mb": args.memory_limit, "startup_s": args.startup_timeout}
+    deadline = student.Deadline(args.time_limit) if args.time_limit else None
+    limits = {"time_limit": args.timeout, "memory_mb": args.memory_limit, "startup_s": args.startup_timeout,
+              "deadline": deadline}
+    required = list(functions) if functions is not None else list(ASSIGNMENT)
     source = student.printable(args.student if args.student is not None else f"--exec {args.exec_command!r}")
     impl = None
     sandbox = None
@@ -97,7 +156,7 @@ def run(args):
             try:
                 impl = student.open_module(args.student, **limits)
             except student.StudentImportError as exc:
-                result = check.failed_to_start(source, str(exc), functions, seed=args.seed,
+                result = check.failed_to_start(source, str(exc), required, seed=args.seed,
                                                max_examples=args.max_examples, precision=args.precision,
                                                strict=args.strict)
         else:
@@ -107,15 +166,18 @@ def run(args):
                 raise UsageError(str(exc)) from None
         if impl is not None:
             sandbox = impl.sandbox
-            if not sandbox["confined"]:
-                print(_UNCONFINED.format(why=sandbox["why_unconfined"]), file=sys.stderr, flush=True)
+            _warn(sandbox)
             header = check.CheckResult(source, args.seed, args.max_examples, {}, precision=args.precision,
                                        strict=args.strict, sandbox=sandbox)
             print(check.format_header(header) + "\n", flush=True)
+            wanted = required + [f for f in FUNCTIONS if f not in required and functions is None and f in impl]
             result = check.check_implementation(
-                impl, functions, max_examples=args.max_examples, seed=args.seed, source=source,
+                impl, wanted, require=True, max_examples=args.max_examples, seed=args.seed, source=source,
                 precision=args.precision, strict=args.strict,
                 on_function=lambda fr: print("\n".join(check.format_function(fr)), flush=True))
+            if deadline is not None and deadline.hit:
+                result.errors.append(f"the check's time limit ({args.time_limit:g} s) was reached: the calls after "
+                                     "it failed at once, and the functions they belong to score 0")
             print("\n" + check.format_summary(result))
         else:
             print(check.format_report(result))
@@ -123,22 +185,213 @@ def run(args):
         if impl is not None:
             impl.close()  # every student process is gone before a report is opened
     if sandbox is None:
-        from gi_oracle.validators import sandbox as sandboxes
-
-        tool, why = sandboxes.bubblewrap()
-        sandbox = {"confined": tool is not None, "tool": "bubblewrap" if tool else None, "why_unconfined": why}
+        sandbox = _sandbox_here()
     if json_path:
         _write(json_path, {**result.to_json(), "sandbox": sandbox})
     if gradescope_path:
         grades = check.gradescope(result)
-        if not sandbox["confined"]:
+        if sandbox.get("confinement") == "unconfined":
             grades["output"] = "UNCONFINED: the student's code ran without a sandbox.\n" + grades["output"]
         _write(gradescope_path, grades)
     return 0 if result.passed else 1
 
 
+def _sandbox_here():
+    """What would have confined the code, for the report of a submission that never started."""
+    from gi_oracle.validators import sandbox as sandboxes
+
+    tool, why = sandboxes.bubblewrap()
+    if tool:
+        return {"confined": True, "confinement": "bubblewrap", "tool": "bubblewrap", "why_unconfined": None}
+    if os.environ.get("GI_ORACLE_SANDBOX") != "unconfined" and hasattr(os, "geteuid") and os.geteuid() == 0:
+        return {"confined": True, "confinement": "unprivileged-user", "tool": "unprivileged-user",
+                "why_unconfined": why}
+    return {"confined": False, "confinement": "unconfined", "tool": None, "why_unconfined": why}
+
+
+def _warn(sandbox):
+    if sandbox["confinement"] == "unconfined":
+        print(_UNCONFINED.format(why=sandbox["why_unconfined"]), file=sys.stderr, flush=True)
+    elif sandbox["confinement"] == "unprivileged-user":
+        print(_UNPRIVILEGED.format(why=sandbox["why_unconfined"], uid=sandbox.get("uid")), file=sys.stderr, flush=True)
+
+
 _UNCONFINED = ("warning: UNCONFINED: no sandbox could be made ({why}); the student's code runs with your "
                "permissions, limited only by rlimits, and can read your files. The reports say \"unconfined\".")
+_UNPRIVILEGED = ("warning: no bubblewrap ({why}): the student's code runs as the unprivileged user {uid}, made "
+                 "for it: it can read what every user may read (installed packages too), not your private files. "
+                 "The reports say \"unprivileged-user\".")
+
+
+# --- a class ----------------------------------------------------------------------------------
+
+SUMMARY_FIELDS = ("student", "passed", "score", "max_score", "functions_failed", "error", "confinement")
+PREFERRED_MODULES = ("student.py", "submission.py", "solution.py")
+
+
+def _report_names(students):
+    """Unique file names for the students' reports ('a b' and 'a_b', 'heidi/' and 'heidi.py' apart)."""
+    import re
+
+    names, taken = [], set()
+    for student in students:
+        base = re.sub(r"[^A-Za-z0-9._-]", "_", student).strip(".") or "student"
+        name, k = base, 1
+        while name.lower() in taken:
+            k += 1
+            name = f"{base}-{k}"
+        taken.add(name.lower())
+        names.append(name)
+    return names
+
+
+def _module_in(folder, module):
+    """(the student's module in `folder`, None) or (None, why there is none)."""
+    import stat
+
+    from gi_oracle.validators.student import defines_contract_functions
+
+    if module is not None:
+        path = os.path.join(folder, module)
+        try:
+            st = os.lstat(path)
+        except OSError:
+            return None, f"no {module} in the folder"
+        return (path, None) if stat.S_ISREG(st.st_mode) else (None, f"{module} is not a regular file")
+    found = []
+    for name in sorted(os.listdir(folder)):
+        path = os.path.join(folder, name)
+        if name.endswith(".py") and not name.startswith(".") and stat.S_ISREG(os.lstat(path).st_mode) \
+                and defines_contract_functions(path):
+            found.append(name)
+    if len(found) > 1:
+        preferred = [n for n in PREFERRED_MODULES if n in found]
+        if not preferred:
+            return None, (f"several modules define functions of the contract ({', '.join(found[:5])}): "
+                          "choose one with --module")
+        found = preferred[:1]
+    if not found:
+        return None, "no Python module in the folder defines a function of the contract"
+    return os.path.join(folder, found[0]), None
+
+
+def class_entries(folder):
+    """[(student, path of a folder or .py file, None) or (name, None, why it is skipped)]: each entry of
+    `folder`, links and anything but folders and .py files named with their reason."""
+    import stat
+
+    out = []
+    for name in sorted(os.listdir(folder)):
+        path = os.path.join(folder, name)
+        st = os.lstat(path)
+        if name.startswith("."):
+            out.append((name, None, "skipped: a hidden entry"))
+        elif stat.S_ISLNK(st.st_mode):
+            out.append((name, None, "skipped: a link (a student's work is a folder or a file of its own)"))
+        elif stat.S_ISDIR(st.st_mode):
+            out.append((name, path, None))
+        elif stat.S_ISREG(st.st_mode) and name.endswith(".py"):
+            out.append((name[:-3], path, None))
+        else:
+            out.append((name, None, "skipped: neither a student's folder nor a .py file"))
+    return out
+
+
+def _check_class(args):
+    import csv
+    from concurrent.futures import ThreadPoolExecutor
+
+    from gi_oracle.benchmarks.reports import safe_cell
+
+    folder = os.path.abspath(args.class_folder)
+    if not os.path.isdir(folder):
+        raise UsageError(f"{args.class_folder}: no such folder")
+    out = os.path.abspath(args.out) if args.out else folder.rstrip("/") + "-checks"
+    if os.path.realpath(out) == os.path.realpath(folder) or os.path.realpath(out).startswith(os.path.realpath(folder) + "/"):
+        raise UsageError(f"--out {out} lies in the class folder: the reports would be checked as students")
+    if args.jobs is not None and args.jobs < 1:
+        raise UsageError(f"--jobs must be at least 1, not {args.jobs}")
+    entries = class_entries(folder)
+    students = [(s, p) for s, p, why in entries if why is None]
+    if not students:
+        raise UsageError(f"{args.class_folder}: no student sub-folders or .py files")
+    os.makedirs(out, exist_ok=True)
+    os.chmod(out, 0o700)  # a student run as an unprivileged user reads no other student's report
+    names = dict(zip((s for s, _ in students), _report_names([s for s, _ in students])))
+    staging = tempfile.mkdtemp(prefix="gi-oracle-class-")
+    try:
+        def one(student_path):
+            student, path = student_path
+            return _check_student(args, student, path, os.path.join(out, names[student]),
+                                  os.path.join(staging, names[student]))
+
+        jobs = max(1, min(args.jobs or os.cpu_count() or 1, len(students)))
+        with ThreadPoolExecutor(max_workers=jobs) as pool:
+            rows = list(pool.map(one, students))
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    rows += [{"student": name, "passed": "", "score": "", "max_score": "", "functions_failed": "", "error": why,
+              "confinement": ""} for name, _, why in entries if why is not None]
+    rows.sort(key=lambda r: r["student"])
+    summary = os.path.join(out, "summary.csv")
+    with open(summary, "w", newline="", encoding="utf-8") as f:
+        writer = csv.DictWriter(f, fieldnames=SUMMARY_FIELDS)
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: safe_cell(v) if isinstance(v, str) else v for k, v in row.items()})
+    passed = sum(1 for r in rows if r["passed"] is True)
+    print(f"{passed} of {len(students)} students passed; summary in {summary}, reports in {out}")
+    return 0 if passed == len(students) else 1
+
+
+def _check_student(args, student, path, report, staging):
+    """One student's row, from a `gi-oracle check` process of its own."""
+    import subprocess
+
+    row = {"student": student, "passed": False, "score": 0, "max_score": "", "functions_failed": "", "error": "",
+           "confinement": ""}
+    if os.path.isdir(path):
+        module, why = _module_in(path, args.module)
+    else:  # a file in the class folder: checked from a folder of its own, beside no other student
+        os.makedirs(staging)
+        module, why = os.path.join(staging, os.path.basename(path)), None
+        try:
+            with open(path, "rb") as src, open(module, "wb") as dst:
+                shutil.copyfileobj(src, dst)
+        except OSError as exc:
+            why = f"could not be read: {exc.strerror}"
+    if why is not None:
+        row["error"] = why
+        return row
+    command = [sys.executable, "-m", "gi_oracle", "check", module, "--json", report + ".json",
+               "--gradescope", report + ".gradescope.json", "--max-examples", str(args.max_examples),
+               "--seed", str(args.seed), "--precision", args.precision, "--timeout", str(args.timeout),
+               "--startup-timeout", str(args.startup_timeout), "--time-limit", str(args.time_limit),
+               "--memory-limit", str(args.memory_limit)]
+    if args.functions:
+        command += ["--functions", args.functions]
+    if args.strict:
+        command.append("--strict")
+    wall = args.time_limit + args.startup_timeout + 120 if args.time_limit else None
+    try:
+        run = subprocess.run(command, stdin=subprocess.DEVNULL, capture_output=True, text=True, errors="replace",
+                             timeout=wall, cwd=os.path.dirname(report))
+    except subprocess.TimeoutExpired:
+        row["error"] = f"the check did not end within {wall:g} s"
+        return row
+    try:
+        with open(report + ".json", encoding="utf-8") as f:
+            result = json.load(f)
+    except (OSError, ValueError):
+        said = [line for line in run.stderr.splitlines() if line.strip()]
+        row["error"] = said[-1] if said else f"the check ended with status {run.returncode} and no report"
+        return row
+    summary = result.get("summary", {})
+    row.update(passed=bool(result.get("passed")), score=summary.get("score", 0), max_score=summary.get("max_score", ""),
+               functions_failed=";".join(name for name, f in result.get("functions", {}).items() if f.get("passed") is False),
+               error="; ".join(result.get("errors", [])),
+               confinement=(result.get("sandbox") or {}).get("confinement", ""))
+    return row
 
 
 def _write(path, data):
