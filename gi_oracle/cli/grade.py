@@ -8,8 +8,10 @@
 Exit 0 when the grade passes, 1 when it fails (for a class: when any student fails), 2 when the
 input is unusable. A submission whose header gives another size than the scene's is refused
 before it is decoded (exit 2; in a class, that student's row says why). A class folder holds one
-sub-folder or one image file per student; the grades go to DIR (default FOLDER-grades next to
-FOLDER): summary.csv and STUDENT.json / STUDENT.html.
+sub-folder or one image file per student, enumerated by `classroom.students`: only regular files
+of the student's own are graded (no symbolic link, no hard link, no folder that is a link), and
+every entry not graded is a row of the summary with its reason. The grades go to DIR (default
+FOLDER-grades next to FOLDER): summary.csv and STEM.json / STEM.html, STEM unique to the student.
 
 A class is graded in spawned worker processes, each under a memory limit (RLIMIT_AS,
 --memory-limit) and each student under a time limit (--time-limit). A submission that crashes its
@@ -122,29 +124,32 @@ def _grade_single(args, options, grading, reports):
 
 # --- A class --------------------------------------------------------------------------------
 
-def find_submissions(folder, exclude=()):
-    """[(student, image path or None, problem)]: each sub-folder (its image) or image file in `folder`."""
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise UsageError(f"{folder}: no such folder")
-    out = []
-    excluded = {Path(e).resolve() for e in exclude}
-    for entry in sorted(folder.iterdir(), key=lambda p: p.name):
-        if entry.name.startswith(".") or entry.resolve() in excluded:
-            continue
-        if entry.is_dir():
-            images = sorted((p for p in entry.rglob("*") if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS
-                             and not p.name.startswith(".")),
-                            key=lambda p: (IMAGE_EXTENSIONS.index(p.suffix.lower()), len(p.parts), p.name))
-            if images:
-                out.append((entry.name, images[0], ""))
-            else:
-                out.append((entry.name, None, "no image file in the folder"))
-        elif entry.suffix.lower() in IMAGE_EXTENSIONS:  # a FIFO or a device too: refused by name, unread
-            out.append((entry.stem, entry, ""))
-    if not out:
-        raise UsageError(f"{folder}: no student sub-folders or image files")
-    return out
+def find_submissions(folder, exclude=(), protect=()):
+    """([Submission], [Skipped]) of a class folder: see `classroom.students` (regular files of the
+    student's own only; every entry not graded named with its reason)."""
+    from .classroom import students
+
+    try:
+        found, skipped = students(folder, IMAGE_EXTENSIONS, exclude=exclude, protect=protect, kind="image file")
+    except NotADirectoryError:
+        raise UsageError(f"{folder}: no such folder") from None
+    if not found:
+        raise UsageError(f"{folder}: no student sub-folders or image files"
+                         + (f" (skipped: {', '.join(s.name for s in skipped[:5])})" if skipped else ""))
+    return found, skipped
+
+
+def _protected(args):
+    """The teacher's own files, which no student's file may be another name of."""
+    files = [args.reference] if args.reference else []
+    if args.scene:
+        from gi_oracle.scenes.loader import SceneError, resolve_scene_path
+
+        try:
+            files.append(str(resolve_scene_path(args.scene)))
+        except SceneError:
+            pass  # named by the reference's own error
+    return files
 
 
 def _grade_class(args, options, grading, reports):
@@ -156,7 +161,7 @@ def _grade_class(args, options, grading, reports):
 
     folder = Path(args.class_folder)
     out = Path(args.out) if args.out else folder.resolve().parent / f"{folder.resolve().name}-grades"
-    students = find_submissions(folder, exclude=[out])
+    students, skipped = find_submissions(folder, exclude=[out], protect=_protected(args))
     ref, variants = _reference(args, grading)
     arrays = {"rgb": ref.rgb, "spp": np.int64(ref.spp or 0)}
     if ref.variance is not None:
@@ -170,8 +175,8 @@ def _grade_class(args, options, grading, reports):
     with tempfile.TemporaryDirectory() as tmp:
         ref_file = os.path.join(tmp, "reference.npz")
         np.savez(ref_file, **arrays)
-        tasks = [(student, str(path) if path else None, problem, ref_file, ref.method, ref.label,
-                  dataclasses.asdict(options), str(out)) for student, path, problem in students]
+        tasks = [(s.student, str(s.path) if s.path else None, s.problem, ref_file, ref.method, ref.label,
+                  dataclasses.asdict(options), str(out), s.stem) for s in students]
         jobs = max(1, min(args.jobs or os.cpu_count() or 1, len(tasks)))
         bar = progress(total=len(tasks), desc="grading", unit="student")
         rows = grade_in_workers(tasks, jobs=jobs, time_limit=args.time_limit,
@@ -179,10 +184,20 @@ def _grade_class(args, options, grading, reports):
         bar.close()
     rows.sort(key=lambda r: r["student"])
     summary = Path(args.csv) if args.csv else out / "summary.csv"
-    reports.write_csv(rows, summary)
+    reports.write_csv(rows + [_skipped_row(s) for s in skipped], summary)
     passed = sum(bool(r["passed"]) for r in rows)
-    print(f"{passed} of {len(rows)} students passed; summary in {summary}, reports in {out}")
+    for s in skipped:
+        print(f"skipped {s.name}: {s.reason}")
+    print(f"{passed} of {len(rows)} students passed; summary in {summary}, reports in {out}"
+          + (f"; {len(skipped)} entries skipped (named in the summary)" if skipped else ""))
     return 0 if passed == len(rows) else 1
+
+
+def _skipped_row(skipped):
+    """A summary row for an entry that is no student's grade: no pass, no score, the reason."""
+    from gi_oracle.benchmarks import reports
+
+    return dict(reports.csv_row(skipped.name, "", None, f"skipped: {skipped.reason}"), passed="", score="")
 
 
 # --- Workers that one submission cannot take down -------------------------------------------
@@ -352,7 +367,10 @@ def grade_student(task):
 
     from gi_oracle.benchmarks import grading, reports
 
-    student, path, problem, ref_file, method, label, options, out = task
+    from .classroom import report_stem
+
+    student, path, problem, ref_file, method, label, options, out = task[:8]
+    stem = task[8] if len(task) > 8 else report_stem(student)
     if path is None:
         return reports.csv_row(student, "", None, problem)
     with np.load(ref_file, allow_pickle=False) as z:
@@ -369,7 +387,6 @@ def grade_student(task):
         raise  # the supervisor words it
     except Exception as e:  # one broken submission must not stop the class
         return reports.csv_row(student, path, None, f"internal error: {type(e).__name__}: {e}")
-    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in student)
-    reports.write_json(result, os.path.join(out, f"{safe}.json"))
-    reports.write_html(result, os.path.join(out, f"{safe}.html"), title=f"gi-oracle grade: {student}")
+    reports.write_json(result, os.path.join(out, f"{stem}.json"))
+    reports.write_html(result, os.path.join(out, f"{stem}.html"), title=f"gi-oracle grade: {student}")
     return reports.csv_row(student, path, result)
