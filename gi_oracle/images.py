@@ -16,8 +16,12 @@ Formats:
 - PPM/PGM (.ppm, .pgm): P6/P5 binary and P3/P2 ascii, maxval up to 65535, sRGB-encoded.
 - Radiance RGBE (.hdr, .pic): flat or run-length encoded scanlines, any of the eight
   orientations of the resolution line, EXPOSURE applied.
-- Anything else Pillow can open (JPEG, BMP, TGA, TIFF...) is read as sRGB 8 bit.
-The format is found from the file's first bytes, so a misnamed file still reads.
+- JPEG, BMP, TIFF and TGA, by Pillow, as sRGB 8 bit. Pillow is handed only these formats
+  (`formats=[...]`), each found from the file's first bytes (TGA, which has no magic number, from
+  its suffix and a header that makes sense): never PostScript, EPS or PDF, whose plugins run
+  Ghostscript on the file, nor any other plugin Pillow would pick by itself.
+The format is found from the file's first bytes, so a misnamed file still reads (and a PostScript
+file named render.png is refused as one).
 
 Files are untrusted (students hand them in): only a regular file is opened (a FIFO, a device, a
 folder is refused without blocking), its header is read and checked before any pixel is decoded
@@ -41,7 +45,7 @@ import zlib
 import numpy as np
 
 
-__all__ = ["Image", "ImageError", "ImageHeader", "MAX_PIXELS", "read_image", "read_image_header", "write_image", "srgb_encode", "srgb_decode", "quantise_srgb"]
+__all__ = ["Image", "ImageError", "ImageSizeError", "ImageHeader", "MAX_PIXELS", "read_image", "read_image_header", "write_image", "srgb_encode", "srgb_decode", "quantise_srgb"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -50,6 +54,14 @@ __all__ = ["Image", "ImageError", "ImageHeader", "MAX_PIXELS", "read_image", "re
 
 class ImageError(ValueError):
     """An image file that cannot be read or written; the message names the file and what is wrong."""
+
+
+class ImageSizeError(ImageError):
+    """An image of another size than the one asked for: `size` and `expected` are (width, height)."""
+
+    def __init__(self, message, size, expected):
+        super().__init__(message)
+        self.size, self.expected = tuple(size), tuple(expected)
 
 
 def srgb_encode(linear):
@@ -294,6 +306,7 @@ class ImageHeader:
     size: tuple | None
     max_bytes: int
     decoded_bytes: int = 0  # what the decoder allocates where it may exceed the size (an EXR's parts)
+    pillow: str = ""  # for format 'pillow': the one Pillow format the file may be opened as
 
 
 def read_image(path, *, expected_size=None, max_pixels=MAX_PIXELS) -> Image:
@@ -318,7 +331,8 @@ def read_image(path, *, expected_size=None, max_pixels=MAX_PIXELS) -> Image:
             _check_header(header, path, size, expected_size, max_pixels)
             data = head + f.read(size - len(head))
             if header.format == "pillow":  # the size is known once open: checked before loading
-                image = _read_pillow(data, path, lambda wh: _check_size(wh, path, expected_size, max_pixels))
+                image = _read_pillow(data, path, lambda wh: _check_size(wh, path, expected_size, max_pixels),
+                                     header.pillow)
             else:
                 image = _READERS[header.format](data, path)
         except ImageError:
@@ -403,7 +417,8 @@ def _check_size(size, path, expected_size, max_pixels):
     if expected_size is not None and (w, h) != tuple(expected_size):
         ew, eh = expected_size
         words = " (width and height swapped)" if (w, h) == (eh, ew) else ""
-        raise ImageError(f"{path}: the image is {w}×{h} pixels, the scene asks for {ew}×{eh}{words}")
+        raise ImageSizeError(f"{path}: the image is {w}×{h} pixels, the scene asks for {ew}×{eh}{words}",
+                             (w, h), (ew, eh))
     if w * h > max_pixels:
         raise ImageError(f"{path}: the image is {w}×{h} pixels, more than the {max_pixels} pixels "
                          f"gi-oracle reads")
@@ -426,7 +441,39 @@ def _probe(head, path, max_pixels) -> ImageHeader:
     if head.startswith(b"#?"):
         (_, columns, n1, _, _, n2), _ = _hdr_resolution(head, path)
         return ImageHeader("hdr", (n1, n2) if columns == b"X" else (n2, n1), 2 * n1 * n2 * 4 + _SLACK_BYTES)
-    return ImageHeader("pillow", None, 8 * max_pixels + _SLACK_BYTES)
+    pillow = _pillow_format(head, path)
+    if pillow is None:
+        raise ImageError(f"{path}: not an image format gi-oracle reads ({_what_it_is(head)}; EXR, PFM, PNG, PPM, "
+                         f"Radiance HDR, JPEG, BMP, TIFF and TGA are read)")
+    return ImageHeader("pillow", None, 8 * max_pixels + _SLACK_BYTES, pillow=pillow)
+
+
+# Pillow decodes these and nothing else: a plugin picked by Pillow itself may call out (EPS and PS
+# run Ghostscript on the file; PDF, XVThumb, ... are none of a renderer's outputs).
+_PILLOW_MAGIC = ((b"\xff\xd8\xff", "JPEG"), (b"BM", "BMP"), (b"II*\x00", "TIFF"), (b"MM\x00*", "TIFF"))
+_TGA_TYPES = {1, 2, 3, 9, 10, 11}  # colour-mapped, true-colour, grey; raw or run-length encoded
+_TGA_DEPTHS = {8, 15, 16, 24, 32}
+
+
+def _pillow_format(head, path):
+    """The Pillow format name of an allowed file (from its first bytes), or None."""
+    for magic, name in _PILLOW_MAGIC:
+        if head.startswith(magic):
+            return name
+    if str(path).lower().endswith((".tga", ".tpic", ".icb", ".vda", ".vst")) and len(head) >= 18:
+        colour_map, kind, depth = head[1], head[2], head[16]
+        if colour_map in (0, 1) and kind in _TGA_TYPES and depth in _TGA_DEPTHS:
+            return "TGA"
+    return None
+
+
+def _what_it_is(head):
+    """What a refused file looks like, in a few words, for the message."""
+    for magic, words in ((b"%!PS", "PostScript"), (b"\xc5\xd0\xd3\xc6", "EPS"), (b"%PDF", "PDF"),
+                         (b"GIF8", "GIF"), (b"PK\x03\x04", "a ZIP archive"), (b"RIFF", "RIFF (WebP?)")):
+        if head.startswith(magic):
+            return f"it is {words}"
+    return f"its first bytes are {head[:8]!r}"
 
 
 def _grey_to_rgb(a):
@@ -574,8 +621,8 @@ def _read_exr(content, path):
             sampling = {name: (ch.xSampling, ch.ySampling) for name, ch in part.channels.items()}
             if pixels:
                 break
-        else:
-            raise ImageError(f"{path}: the EXR file has no flat image part (deep images are not supported)")
+        else:  # the header (read first) said flat: the pixels are what is missing
+            raise ImageError(f"{path}: the EXR file is truncated or damaged: its header reads, but no pixels do")
         display = header.get("displayWindow")
         data = header.get("dataWindow")
     names = tuple(pixels)
@@ -713,9 +760,10 @@ def _pnm_header(data, path):
     return magic, w, h, maxval, offset
 
 
-def _ascii_values(body, count, path, shape):
+def _ascii_values(body, count, path, shape, maxval):
     """The first `count` whitespace-separated integers of `body`, parsed a block at a time (a
-    list of every token of a large file would take 40 bytes a value)."""
+    list of every token of a large file would take 40 bytes a value); one beyond int64 is out of
+    0..maxval, not an OverflowError."""
     out = np.empty(count, np.int64)
     n, i = 0, 0
     while n < count and i < len(body):
@@ -723,7 +771,10 @@ def _ascii_values(body, count, path, shape):
         while j < len(body) and not body[j:j + 1].isspace():
             j += 1  # end the block between two values
         tokens = body[i:j].split()[:count - n]
-        out[n:n + len(tokens)] = np.array(tokens, dtype=np.int64) if tokens else []
+        try:
+            out[n:n + len(tokens)] = np.array(tokens, dtype=np.int64) if tokens else []
+        except OverflowError:
+            raise ImageError(f"{path}: values outside 0..{maxval} (a number beyond 64 bits)") from None
         n, i = n + len(tokens), j
     if n < count:
         raise ImageError(f"{path}: {n} values, {count} expected for {shape}")
@@ -735,7 +786,7 @@ def _read_pnm(data, path):
     c = 3 if magic in ("P3", "P6") else 1
     count = w * h * c
     if magic in ("P3", "P2"):
-        a = _ascii_values(data[offset:], count, path, f"{w}x{h}x{c}")
+        a = _ascii_values(data[offset:], count, path, f"{w}x{h}x{c}", maxval)
         if a.max(initial=0) > maxval or a.min(initial=0) < 0:
             raise ImageError(f"{path}: values outside 0..{maxval}")
         a = a.astype(np.uint16)
@@ -861,7 +912,7 @@ def _read_png(data, path):
     else:
         from PIL import Image as PILImage
 
-        with PILImage.open(io.BytesIO(data)) as im:
+        with PILImage.open(io.BytesIO(data), formats=["PNG"]) as im:
             im.load()
             has_alpha = "A" in im.getbands() or "transparency" in im.info
             grey = im.mode in ("1", "L", "LA", "I", "I;16")
@@ -1000,14 +1051,13 @@ def _read_hdr(data, path):
 
 # --- Anything Pillow reads ------------------------------------------------------------------
 
-def _read_pillow(data, path, check_size):
+def _read_pillow(data, path, check_size, fmt):
     from PIL import Image as PILImage, UnidentifiedImageError
 
     try:
-        im = PILImage.open(io.BytesIO(data))
+        im = PILImage.open(io.BytesIO(data), formats=[fmt])  # that format's plugin, and no other
     except UnidentifiedImageError:
-        raise ImageError(f"{path}: not an image format gi-oracle reads "
-                         f"(EXR, PFM, PNG, PPM, Radiance HDR, or one Pillow knows)") from None
+        raise ImageError(f"{path}: not a readable {fmt} file") from None
     with im:
         check_size(im.size)  # from the header: before a pixel is decoded
         im.load()

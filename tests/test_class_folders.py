@@ -3,6 +3,7 @@ files, every skipped entry named with its reason, no student able to stop the cl
 another's report name (gi_oracle/cli/classroom.py)."""
 
 import csv
+import json
 import os
 import shutil
 from pathlib import Path
@@ -177,4 +178,6 @@ def test_grade_class_survives_the_hostile_folder(hostile_class, tmp_path):
         assert rows[name]["passed"] == "False" and float(rows[name]["score"]) == 0 and rows[name]["error"], name
     for name in ("ivan.zip", "notes.txt", ".hidden", "kim/copy.png"):
         assert rows[name]["error"].startswith("skipped: "), name
-    assert (out / "alice.json").is_file() and not (out / "carl.json").is_file()
+    assert json.loads((out / "alice.json").read_text())["score"] == 100
+    carl = json.loads((out / "carl.json").read_text())  # every student gets a report, the reason in it
+    assert carl["score"] == 0 and carl["diagnoses"] == ["unreadable"] and "hard link" in carl["checks"][0]["output"]

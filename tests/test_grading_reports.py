@@ -147,8 +147,10 @@ def test_cli_png_passes_and_flipped_fails(files, tmp_path):
 
 
 def test_cli_unusable_input_exits_2(files, tmp_path):
-    assert grade_cli("--image", files / "broken.exr", "--reference", files / "ref.exr") == 2
-    assert grade_cli("--image", tmp_path / "absent.png", "--reference", files / "ref.exr") == 2
+    # a student's unusable image is graded 0 with its reason, exit 1 (issue 19, item 3); the
+    # teacher's own unusable input stays exit 2
+    assert grade_cli("--image", files / "broken.exr", "--reference", files / "ref.exr") == 1
+    assert grade_cli("--image", tmp_path / "absent.png", "--reference", files / "ref.exr") == 1
     assert grade_cli("--image", files / "good.exr", "--reference", tmp_path / "absent.exr") == 2
     assert grade_cli("--image", files / "good.exr", "--reference", files / "ref.exr", "--out", tmp_path) == 2
     with pytest.raises(SystemExit):  # argparse: --image or --class is required
@@ -181,7 +183,8 @@ def test_cli_class_grades_every_student(files, tmp_path, truth):
 # --- Hostile submissions: refused in one line, or costing only their own student's grade ---------
 
 def test_cli_refuses_hostile_images_in_one_line(files, tmp_path):
-    """Each file is exit 2 with one line naming it, in a fresh process, fast and without allocating."""
+    """Each file is graded 0 (exit 1) with one line naming it on stderr, in a fresh process, fast and
+    without allocating."""
     import subprocess
     import sys
     from pathlib import Path
@@ -197,10 +200,10 @@ def test_cli_refuses_hostile_images_in_one_line(files, tmp_path):
               "print(json.dumps([out, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before]))\n")
     run = subprocess.run([sys.executable, "-c", script, str(Path(__file__).parent), str(tmp_path),
                           str(files / "ref.exr")], capture_output=True, text=True, timeout=300, check=True)
-    results, peak_kib = json.loads(run.stdout)
+    results, peak_kib = json.loads(run.stdout.splitlines()[-1])  # after each grade's own summary
     assert len(results) == 8
     for name, code, err in results:
-        assert code == 2 and err.count("\n") == 1 and name in err and "internal error" not in err, (name, err)
+        assert code == 1 and err.count("\n") == 1 and name in err and "internal error" not in err, (name, err)
     # what grading the eight files added to the peak (imports excluded): the 13000² PNG alone
     # decoded as floats would be 2 GB
     assert peak_kib < 600 << 10
@@ -208,7 +211,7 @@ def test_cli_refuses_hostile_images_in_one_line(files, tmp_path):
 
 def test_cli_refuses_a_submission_of_another_size(files, tmp_path, truth):
     write_image(tmp_path / "small.exr", mc(truth, 16, seed=4)[:-2])
-    assert grade_cli("--image", tmp_path / "small.exr", "--reference", files / "ref.exr", "--no-metrics") == 2
+    assert grade_cli("--image", tmp_path / "small.exr", "--reference", files / "ref.exr", "--no-metrics") == 1
 
 
 def test_cli_refuses_a_reference_that_is_one_value(files, tmp_path, truth):

@@ -6,8 +6,11 @@
                   [--time-limit S] [--memory-limit GIB]
 
 Exit 0 when the grade passes, 1 when it fails (for a class: when any student fails), 2 when the
-input is unusable. A submission whose header gives another size than the scene's is refused
-before it is decoded (exit 2; in a class, that student's row says why). A class folder holds one
+teacher's input is unusable (the scene, the reference, an option). Every submission gets a grade:
+one that cannot be graded (another size than the scene's, found from its header before a pixel is
+decoded; missing; not an image; refused by the header checks) scores 0 with its reason
+(`wrong_resolution` with both sizes, or `unreadable`) in --json, --gradescope and --report, and
+exits 1. A class folder holds one
 sub-folder or one image file per student, enumerated by `classroom.students`: only regular files
 of the student's own are graded (no symbolic link, no hard link, no folder that is a link), and
 every entry not graded is a row of the summary with its reason. The grades go to DIR (default
@@ -97,6 +100,8 @@ def _reference(args, grading):
 
 
 def _grade_single(args, options, grading, reports):
+    import sys
+
     from gi_oracle.images import read_image
 
     if args.reference:
@@ -104,12 +109,18 @@ def _grade_single(args, options, grading, reports):
         size = (ref.rgb.shape[1], ref.rgb.shape[0])
     else:
         size = grading.expected_size(args.scene)
-    # Unreadable, or another size than the scene's → ImageError (exit 2), before any rendering.
-    submission = read_image(args.image, expected_size=size)
-    if not args.reference:
-        ref, variants = _reference(args, grading)
-    result = grading.compare(submission, ref, variants=variants, options=options, label=args.image)
-    title = f"gi-oracle grade: {Path(args.image).name} against {ref.label}"
+    try:  # unreadable, or another size than the scene's: graded 0 with the reason, before any rendering
+        submission = read_image(args.image, expected_size=size)
+    except grading.ImageError as e:
+        submission, result = None, ungraded_result(e, label=args.image)
+        print(f"gi-oracle grade: {e}", file=sys.stderr)
+    if submission is not None:
+        if not args.reference:
+            ref, variants = _reference(args, grading)
+        result = grading.compare(submission, ref, variants=variants, options=options, label=args.image)
+        title = f"gi-oracle grade: {Path(args.image).name} against {ref.label}"
+    else:
+        title = f"gi-oracle grade: {Path(args.image).name}"
     if args.json:
         reports.write_json(result, args.json)
     if args.gradescope:
@@ -120,6 +131,28 @@ def _grade_single(args, options, grading, reports):
     for check in result.checks:
         print(f"  {'ok  ' if check.passed else 'FAIL'} {check.name}: {check.output}")
     return 0 if result.passed else 1
+
+
+def ungraded_result(error, label=""):
+    """The grade of a submission that cannot be graded (contract §7: every submission gets a report):
+    0 in every check, the reason in the first. An ImageSizeError is `wrong_resolution` with both
+    sizes (in the check's words and the metrics); any other ImageError (missing, not an image,
+    refused by the header checks) is `unreadable`."""
+    from gi_oracle.benchmarks.grading import POINTS, Check, GradeResult
+    from gi_oracle.images import ImageSizeError
+
+    if isinstance(error, ImageSizeError):
+        (w, h), (ew, eh) = error.size, error.expected
+        diagnosis, metrics = "wrong_resolution", {"width": w, "height": h, "expected_width": ew, "expected_height": eh}
+        words = f"The image is {w}×{h} pixels; the scene asks for {ew}×{eh}."
+        words += " Width and height are swapped." if (w, h) == (eh, ew) else ""
+        name, rest = "resolution", "Not run: the resolution is wrong."
+    else:
+        diagnosis, metrics = "unreadable", {}
+        words = f"The file cannot be graded: {error}"
+        name, rest = "resolution", "Not run: the image cannot be read."
+    checks = [Check(n, False, 0.0, float(points), words if n == name else rest) for n, points in POINTS.items()]
+    return GradeResult(False, 0.0, metrics, [diagnosis], checks, label=label)
 
 
 # --- A class --------------------------------------------------------------------------------
@@ -371,14 +404,21 @@ def grade_student(task):
 
     student, path, problem, ref_file, method, label, options, out = task[:8]
     stem = task[8] if len(task) > 8 else report_stem(student)
-    if path is None:
-        return reports.csv_row(student, "", None, problem)
+    if path is None:  # nothing of the student's own to grade: 0, with the reason, in a report too
+        result = ungraded_result(grading.ImageError(problem), label=student)
+        _write_reports(reports, result, out, stem, student)
+        return reports.csv_row(student, "", result, problem)
     with np.load(ref_file, allow_pickle=False) as z:
         ref = grading.Reference(z["rgb"], z["variance"] if "variance" in z.files else None,
                                 int(z["spp"]) or None, method, label)
         variants = {name: z[f"variant_{name}"] for name in grading.VARIANTS if f"variant_{name}" in z.files}
     try:
         submission = grading.read_image(path, expected_size=(ref.rgb.shape[1], ref.rgb.shape[0]))
+    except grading.ImageError as e:  # graded 0 with its reason: the student gets a report too
+        result = ungraded_result(e, label=student)
+        _write_reports(reports, result, out, stem, student)
+        return reports.csv_row(student, path, result, str(e))
+    try:
         result = grading.compare(submission, ref, variants=variants or None,
                                  options=grading.GradeOptions(**options), label=student)
     except (grading.ImageError, grading.GradingError) as e:
@@ -387,6 +427,10 @@ def grade_student(task):
         raise  # the supervisor words it
     except Exception as e:  # one broken submission must not stop the class
         return reports.csv_row(student, path, None, f"internal error: {type(e).__name__}: {e}")
+    _write_reports(reports, result, out, stem, student)
+    return reports.csv_row(student, path, result)
+
+
+def _write_reports(reports, result, out, stem, student):
     reports.write_json(result, os.path.join(out, f"{stem}.json"))
     reports.write_html(result, os.path.join(out, f"{stem}.html"), title=f"gi-oracle grade: {student}")
-    return reports.csv_row(student, path, result)
