@@ -135,10 +135,10 @@ def test_check_class_gives_each_student_its_verdict(tmp_path):
     assert rows["dave"]["passed"] == "False" and "reflect" in rows["dave"]["functions_failed"].split(";")
     dave = json.loads((out / "dave.json").read_text())
     assert "did not answer within 0.5 s" in json.dumps(dave["functions"]["reflect"])
-    assert "skipped" in rows["notes.txt"]["error"] and "a link" in rows["mallory.py"]["error"]
-    assert rows["mallory.py"]["passed"] == ""
-    assert {"a b", "a_b"} <= set(rows)
+    assert "skipped" in rows["notes.txt"]["error"] and rows["notes.txt"]["passed"] == ""
+    assert "symbolic link" in rows["mallory"]["error"] and rows["mallory"]["score"] == "0"
+    assert rows["a b"]["passed"] == rows["a_b"]["passed"] == "False"
     reports = sorted(p.name for p in out.glob("*.json") if not p.name.endswith(".gradescope.json"))
-    assert reports == ["a_b-2.json", "a_b.json", "alice.json", "bob.json", "carol.json", "dave.json"]
+    assert len(reports) == 6 and {"a_b.json", "alice.json", "bob.json", "carol.json", "dave.json"} < set(reports)
     assert json.loads((out / "alice.gradescope.json").read_text())["score"] == int(rows["alice"]["score"])
     assert not [p for p in course.rglob("*") if p.name.startswith(".hypothesis")]

@@ -20,7 +20,9 @@ the grader alone, once every process of the student's is gone; the JSON report s
 "unconfined"). Hypothesis keeps its files in a temporary folder of the grader's, never in the
 current folder (which may be the submission's).
 
---class FOLDER: one sub-folder or .py file per student (class.py); each student is checked by a
+--class FOLDER: one sub-folder or .py file per student, enumerated by classroom.py (only each
+student's own regular files; links and hard links refused, every skipped entry a row with its
+reason, report names unique); each student is checked by a
 `gi-oracle check` process of its own (a grader that one student takes down costs that student
 only), under --time-limit and --memory-limit; DIR (default FOLDER-checks) gets STUDENT.json,
 STUDENT.gradescope.json and summary.csv (student, passed, score, max_score, functions_failed, error,
@@ -229,72 +231,30 @@ SUMMARY_FIELDS = ("student", "passed", "score", "max_score", "functions_failed",
 PREFERRED_MODULES = ("student.py", "submission.py", "solution.py")
 
 
-def _report_names(students):
-    """Unique file names for the students' reports ('a b' and 'a_b', 'heidi/' and 'heidi.py' apart)."""
-    import re
-
-    names, taken = [], set()
-    for student in students:
-        base = re.sub(r"[^A-Za-z0-9._-]", "_", student).strip(".") or "student"
-        name, k = base, 1
-        while name.lower() in taken:
-            k += 1
-            name = f"{base}-{k}"
-        taken.add(name.lower())
-        names.append(name)
-    return names
-
-
-def _module_in(folder, module):
-    """(the student's module in `folder`, None) or (None, why there is none)."""
-    import stat
-
+def _module_of(submission, module):
+    """(the student's module, None) or (None, why there is none): the module named `module`, else the one
+    module at the top of the student's folder that defines functions of the contract."""
     from gi_oracle.validators.student import defines_contract_functions
 
+    top = [f for f in submission.files if f.parent == submission.folder]
     if module is not None:
-        path = os.path.join(folder, module)
-        try:
-            st = os.lstat(path)
-        except OSError:
-            return None, f"no {module} in the folder"
-        return (path, None) if stat.S_ISREG(st.st_mode) else (None, f"{module} is not a regular file")
-    found = []
-    for name in sorted(os.listdir(folder)):
-        path = os.path.join(folder, name)
-        if name.endswith(".py") and not name.startswith(".") and stat.S_ISREG(os.lstat(path).st_mode) \
-                and defines_contract_functions(path):
-            found.append(name)
+        chosen = [f for f in top if f.name == module]
+        return (chosen[0], None) if chosen else (None, f"no regular file {module} at the top of the folder")
+    found = [f for f in top if defines_contract_functions(f)]
     if len(found) > 1:
-        preferred = [n for n in PREFERRED_MODULES if n in found]
+        preferred = [f for name in PREFERRED_MODULES for f in found if f.name == name]
         if not preferred:
-            return None, (f"several modules define functions of the contract ({', '.join(found[:5])}): "
-                          "choose one with --module")
+            return None, (f"several modules define functions of the contract "
+                          f"({', '.join(f.name for f in found[:5])}): choose one with --module")
         found = preferred[:1]
     if not found:
-        return None, "no Python module in the folder defines a function of the contract"
-    return os.path.join(folder, found[0]), None
+        return None, "no Python module at the top of the folder defines a function of the contract"
+    return found[0], None
 
 
-def class_entries(folder):
-    """[(student, path of a folder or .py file, None) or (name, None, why it is skipped)]: each entry of
-    `folder`, links and anything but folders and .py files named with their reason."""
-    import stat
-
-    out = []
-    for name in sorted(os.listdir(folder)):
-        path = os.path.join(folder, name)
-        st = os.lstat(path)
-        if name.startswith("."):
-            out.append((name, None, "skipped: a hidden entry"))
-        elif stat.S_ISLNK(st.st_mode):
-            out.append((name, None, "skipped: a link (a student's work is a folder or a file of its own)"))
-        elif stat.S_ISDIR(st.st_mode):
-            out.append((name, path, None))
-        elif stat.S_ISREG(st.st_mode) and name.endswith(".py"):
-            out.append((name[:-3], path, None))
-        else:
-            out.append((name, None, "skipped: neither a student's folder nor a .py file"))
-    return out
+def _row(student, error="", passed=False, score=0):
+    return {"student": student, "passed": passed, "score": score, "max_score": "", "functions_failed": "",
+            "error": error, "confinement": ""}
 
 
 def _check_class(args):
@@ -303,35 +263,35 @@ def _check_class(args):
 
     from gi_oracle.benchmarks.reports import safe_cell
 
+    from . import classroom
+
     folder = os.path.abspath(args.class_folder)
     if not os.path.isdir(folder):
         raise UsageError(f"{args.class_folder}: no such folder")
     out = os.path.abspath(args.out) if args.out else folder.rstrip("/") + "-checks"
-    if os.path.realpath(out) == os.path.realpath(folder) or os.path.realpath(out).startswith(os.path.realpath(folder) + "/"):
-        raise UsageError(f"--out {out} lies in the class folder: the reports would be checked as students")
     if args.jobs is not None and args.jobs < 1:
         raise UsageError(f"--jobs must be at least 1, not {args.jobs}")
-    entries = class_entries(folder)
-    students = [(s, p) for s, p, why in entries if why is None]
-    if not students:
+    submissions, skipped = classroom.students(folder, (".py",), exclude=[out], kind="Python module")
+    if not submissions:
         raise UsageError(f"{args.class_folder}: no student sub-folders or .py files")
     os.makedirs(out, exist_ok=True)
     os.chmod(out, 0o700)  # a student run as an unprivileged user reads no other student's report
-    names = dict(zip((s for s, _ in students), _report_names([s for s, _ in students])))
     staging = tempfile.mkdtemp(prefix="gi-oracle-class-")
     try:
-        def one(student_path):
-            student, path = student_path
-            return _check_student(args, student, path, os.path.join(out, names[student]),
-                                  os.path.join(staging, names[student]))
+        def one(submission):
+            try:
+                return _check_student(args, submission, os.path.join(out, submission.stem),
+                                      os.path.join(staging, submission.stem))
+            except (OSError, ValueError) as exc:  # an unreadable folder: this student's row says so
+                return _row(submission.student, f"could not be checked: {type(exc).__name__}: {exc}")
 
-        jobs = max(1, min(args.jobs or os.cpu_count() or 1, len(students)))
+        jobs = max(1, min(args.jobs or os.cpu_count() or 1, len(submissions)))
         with ThreadPoolExecutor(max_workers=jobs) as pool:
-            rows = list(pool.map(one, students))
+            rows = list(pool.map(one, submissions))
     finally:
         shutil.rmtree(staging, ignore_errors=True)
-    rows += [{"student": name, "passed": "", "score": "", "max_score": "", "functions_failed": "", "error": why,
-              "confinement": ""} for name, _, why in entries if why is not None]
+    rows += [{**_row(entry.name, f"skipped: {entry.reason}", passed="", score=""), "max_score": ""}
+             for entry in skipped]
     rows.sort(key=lambda r: r["student"])
     summary = os.path.join(out, "summary.csv")
     with open(summary, "w", newline="", encoding="utf-8") as f:
@@ -340,30 +300,28 @@ def _check_class(args):
         for row in rows:
             writer.writerow({k: safe_cell(v) if isinstance(v, str) else v for k, v in row.items()})
     passed = sum(1 for r in rows if r["passed"] is True)
-    print(f"{passed} of {len(students)} students passed; summary in {summary}, reports in {out}")
-    return 0 if passed == len(students) else 1
+    print(f"{passed} of {len(submissions)} students passed; summary in {summary}, reports in {out}")
+    return 0 if passed == len(submissions) else 1
 
 
-def _check_student(args, student, path, report, staging):
+def _check_student(args, submission, report, staging):
     """One student's row, from a `gi-oracle check` process of its own."""
     import subprocess
 
-    row = {"student": student, "passed": False, "score": 0, "max_score": "", "functions_failed": "", "error": "",
-           "confinement": ""}
-    if os.path.isdir(path):
-        module, why = _module_in(path, args.module)
+    row = _row(submission.student, submission.problem)
+    if submission.problem:
+        return row
+    if submission.folder is not None:
+        module, why = _module_of(submission, args.module)
     else:  # a file in the class folder: checked from a folder of its own, beside no other student
         os.makedirs(staging)
-        module, why = os.path.join(staging, os.path.basename(path)), None
-        try:
-            with open(path, "rb") as src, open(module, "wb") as dst:
-                shutil.copyfileobj(src, dst)
-        except OSError as exc:
-            why = f"could not be read: {exc.strerror}"
+        module, why = os.path.join(staging, "student.py"), None
+        with open(submission.path, "rb") as src, open(module, "wb") as dst:
+            shutil.copyfileobj(src, dst)
     if why is not None:
         row["error"] = why
         return row
-    command = [sys.executable, "-m", "gi_oracle", "check", module, "--json", report + ".json",
+    command = [sys.executable, "-m", "gi_oracle", "check", str(module), "--json", report + ".json",
                "--gradescope", report + ".gradescope.json", "--max-examples", str(args.max_examples),
                "--seed", str(args.seed), "--precision", args.precision, "--timeout", str(args.timeout),
                "--startup-timeout", str(args.startup_timeout), "--time-limit", str(args.time_limit),
