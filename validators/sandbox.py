@@ -1,20 +1,28 @@
-"""A sandbox for untrusted student code: namespaces by bubblewrap, limits by cgroups and rlimits.
+"""A sandbox for untrusted student code: namespaces by bubblewrap (else an unprivileged user), limits by
+cgroups and rlimits.
 
 A student's process (the module worker or an `--exec` program) is started as
 
     python -I -S -c LAUNCH  →  bwrap …  →  python -I -S -c LAUNCH  →  the program
     (joins the cgroups)        (namespaces)   (sets the rlimits)
 
-What the program gets, with bubblewrap (`confined`):
+What the program gets, with bubblewrap (confinement "bubblewrap"):
 - fresh user, mount, PID, network, IPC and UTS namespaces: no network, no process of the grader to
   see or signal (its PID namespace holds only itself), a uid of its own, no capabilities, no user
   namespace of its own (where the bwrap can forbid it), a new session (no controlling terminal to
   push keystrokes into);
 - a read-only filesystem holding /usr (and the /bin, /lib links), a few files of /etc, the Python
-  interpreter with its standard library and NumPy only (every other installed package, gi-oracle
-  included, is hidden under an empty folder), the submission's own folder (a module's at
-  /submission, an --exec program's current folder at its own path), and a private, size-capped
-  /tmp, which is also its HOME; no other file of the teacher;
+  interpreter with its standard library and NumPy only. Every folder is shown at its real path and
+  every link on the way is made again as a link (a venv's lib64 -> lib, its bin/python -> a
+  pyenv's), so that an empty read-only folder over the real path of each site-packages and
+  dist-packages (the venv's, the base interpreter's, /usr's) hides every route to the packages,
+  gi-oracle's .pth files and editable finders included; NumPy alone is shown again;
+- a private, read-only copy of the submission's folder (copy_submission: regular files, links that
+  stay inside, no link out, no hard link to a file outside; at most Limits.submission_mb), at
+  /submission for a module, at the folder's own path for an --exec program; the copy, and not the
+  teacher's folder, is what /proc/self/mountinfo names;
+- a private /tmp (also its HOME) and /dev/shm, tmpfs of Limits.tmp_mb each; /dev with the usual
+  devices only, read-only; no other file of the teacher;
 - an environment of PATH, HOME, TMPDIR, LANG and single-threaded BLAS only;
 - limits: memory for the whole sandbox together (a cgroup, see cgroups.py, where the OS lets us
   make one; each process's address space is capped too), CPU seconds per process, processes and
@@ -22,11 +30,17 @@ What the program gets, with bubblewrap (`confined`):
 - death with its parent: when the grader kills the sandbox (or dies), the kernel ends every process
   in the PID namespace, whatever session or process group it made for itself.
 
-Where bubblewrap cannot start (no user namespaces: a hardened kernel, a container), `unconfined`
-runs the program with what the OS gives without privileges: the grader becomes a child subreaper
-and kills every descendant it finds, a fresh temporary HOME and TMPDIR, the scrubbed environment, the
-same rlimits and cgroups. Such a run can read the teacher's files and signal the grader; it is
-reported as "unconfined", loudly.
+Where bubblewrap cannot start (no user namespaces: a hardened kernel, Docker's default profile) and
+the grader is root (a Gradescope or PrairieLearn container), "unprivileged-user" runs the program
+as a uid of UID_RANGE claimed for this sandbox alone (LAUNCH drops to it after joining the cgroups
+and setting the rlimits): the copy of the submission and its own HOME/TMPDIR are that uid's alone
+(no other student's uid reads them), the grader's private files are closed to it by their modes,
+every process of the uid is killed at the end and what it left in /tmp and /dev/shm removed. It
+can still read what every user may read (installed packages too). Otherwise "unconfined" runs the
+program with what the OS gives without privileges: the grader becomes a child subreaper and kills
+every descendant it finds, a fresh temporary HOME and TMPDIR, the scrubbed environment, the same
+rlimits and cgroups. Such a run can read the teacher's files and signal the grader; it is reported
+as "unconfined", loudly.
 """
 
 import ctypes

@@ -11,9 +11,10 @@ Two kinds of submission speak the same JSON-lines protocol (see student_worker.p
   answer ("unknown function", "not implemented", ...) means absent; an answer means present; a
   crash, hang or garbled line means present and failed at once. `--functions` skips the probes.
 
-Both run in a validators.sandbox.Sandbox: no network, no file of the teacher's but the submission's
-folder (read-only), only the standard library and NumPy, limits on memory, CPU, processes and output.
-Every call has a wall-clock limit. A crash, a hang, a line that is not a JSON answer or a wrong id
+Both run in a validators.sandbox.Sandbox: no network, no file of the teacher's but a private copy of
+the submission's folder (read-only), only the standard library and NumPy, limits on memory, CPU,
+processes and output. Every call has a wall-clock limit, and a Deadline may bound the whole check
+(the calls after it fail at once, "not run: the check's time limit (N s) was reached"). A crash, a hang, a line that is not a JSON answer or a wrong id
 ends that call with `CallFailed` and a message that says which; the process is killed (with every
 process it started) and started afresh for the next call, so one bad answer never stops the rest of
 the check. Whatever the student's code writes reaches a message only through `printable`: control
