@@ -290,3 +290,16 @@ def test_an_unprivileged_user_cannot_read_another_students_copy(tmp_path, monkey
             readable, public_readable, uid = impl["reflect"]([0.0, 0.0, -1.0], [0.0, 0.0, 1.0])
             assert uid != first.sandbox["uid"]
     assert readable == 0.0 and public_readable == 1.0
+
+
+@as_root
+def test_without_bubblewrap_a_module_runs_as_the_user_or_says_why_it_cannot(monkeypatch):
+    monkeypatch.setattr(sandbox, "bubblewrap", lambda: (None, "bubblewrap made unavailable by the test"))
+    with student.open_module(CORRECT) as impl:
+        described = impl.sandbox
+        assert list(impl["reflect"]([0.6, 0.0, -0.8], [0.0, 0.0, 1.0])) == pytest.approx([0.6, 0.0, 0.8])
+    if described["confinement"] == "unprivileged-user":
+        assert not os.path.exists(os.path.join(sandbox._claims(), str(described["uid"])))  # the uid given back
+    else:  # a Python under a private folder (a pyenv in /root) cannot be run by another user: said
+        assert described["confinement"] == "unconfined"
+        assert "cannot be read by an unprivileged user" in described["why_unconfined"]
