@@ -22,7 +22,7 @@ from gi_oracle.reference import bvh as bvh_builder
 from gi_oracle.reference.scene import (BVH, Camera, Emitters, Materials, PointLights, Scene)
 
 from . import spectra
-from .meshes import MeshError, load_mesh
+from .meshes import MeshError, load_mesh, read_regular_file
 
 FORMAT = "gi-oracle-scene"
 VERSION = 1
@@ -32,6 +32,10 @@ MAX_NESTING = 64  # arrays and objects inside each other; a scene needs about 5
 MAX_NUMBER = float(np.finfo(np.float32).max)  # the oracle renders in float32: a larger number is no number to it
 MAX_DEPTH_LIMIT = 2 ** 31 - 1  # a max_depth above this is no limit in practice: no tree that deep fits in memory
 MAX_INTEGER_DIGITS = 300
+MAX_SCENE_BYTES = 32 << 20  # a scene file; 10⁵ spheres take 9 MB, and a large mesh belongs in a PLY file
+MAX_RADIANCE = 1e12  # emission, intensity, background, ambient: the estimator squares them in float32 (≤ 3.4e38)
+MAX_HALF_FOV_DEG = 89.5  # fov < 179° across either axis: at 180° the film is infinitely wide
+MIN_TAN_HALF_FOV = 1e-6  # below this every pixel looks the same way in float32
 
 
 class SceneError(ValueError):
@@ -92,10 +96,61 @@ def resolve_scene_path(scene) -> Path:
     raise SceneError(f"{scene}: no such file, and no bundled scene of that name (bundled: {known})")
 
 
-def load_scene(scene, width=None, height=None) -> LoadedScene:
-    """Read, validate and convert a scene file; `width`/`height` override the camera's."""
+def load_scene(scene, width=None, height=None, memory_budget=None) -> LoadedScene:
+    """Read, validate and convert a scene file; `width`/`height` override the camera's.
+    memory_budget: bytes a render of it may take (default MEMORY_BUDGET; see `memory_estimate`):
+    a scene over it is a SceneError, found from its counts before a mesh is read."""
     path = resolve_scene_path(scene)
-    return scene_from_dict(parse_json(path), path, width=width, height=height)
+    return scene_from_dict(parse_json(path), path, width=width, height=height, memory_budget=memory_budget)
+
+
+# What a render holds in memory per item of the scene, in bytes, from peak RSS (`/usr/bin/time -f
+# %M gi-oracle render ...`): whitted 64² 468 MB, 512² 543 MB (290 B a pixel); 2,000 spheres 80 MB
+# more (40 kB each: a tile of rays is tested against every sphere); 10⁶ point lights 3.5 GB and a
+# 10⁷-triangle PLY over 6 GB (issue 18's figures: 3.5 kB a light, over 600 B a triangle).
+MEMORY_BUDGET = 8 << 30
+BYTES_PER_PIXEL = 300
+BYTES_PER_TRIANGLE = 1000
+BYTES_PER_SPHERE = 40_000
+BYTES_PER_LIGHT = 4_000
+BASE_BYTES = 600 << 20  # JAX, XLA and the compiled programs: 468-574 MB for a small whitted or path render
+
+
+class SceneSize(NamedTuple):
+    """What a scene file asks for before it is built: pixels and the counts that cost memory."""
+
+    pixels: int
+    triangles: int  # triangles and quads (2 each); meshes counted as they are read
+    spheres: int
+    lights: int
+
+
+def scene_size(data, width=None, height=None) -> SceneSize:
+    """The SceneSize a parsed scene file asks for (its camera's film, or width × height), read
+    without trusting it: what is not what the schema wants counts as nothing."""
+    get = lambda d, k: d.get(k) if isinstance(d, dict) else None
+    cam = get(data, "camera")
+    w, h = width or get(cam, "width"), height or get(cam, "height")
+    pixels = w * h if all(isinstance(v, int) and v > 0 for v in (w, h)) else 0
+    shapes, lights = get(data, "shapes"), get(data, "lights")
+    kinds = [get(shape, "type") for shape in shapes] if isinstance(shapes, list) else []
+    return SceneSize(pixels, kinds.count("triangle") + 2 * kinds.count("quad"), kinds.count("sphere"),
+                     len(lights) if isinstance(lights, list) else 0)
+
+
+def memory_estimate(size: SceneSize) -> int:
+    """Bytes a render of a scene of this size needs, by the per-item figures above."""
+    return (BASE_BYTES + size.pixels * BYTES_PER_PIXEL + size.triangles * BYTES_PER_TRIANGLE
+            + size.spheres * BYTES_PER_SPHERE + size.lights * BYTES_PER_LIGHT)
+
+
+def _check_budget(b, size, budget):
+    need = memory_estimate(size)
+    if need > budget:
+        parts = [f"{n} {what}" for n, what in ((size.pixels, "pixels"), (size.triangles, "triangles"),
+                                               (size.spheres, "spheres"), (size.lights, "point lights")) if n]
+        b.fail("(top level)", f"a render of {', '.join(parts)} needs about {need / 2 ** 30:.1f} GiB, more than "
+                              f"the memory budget of {budget / 2 ** 30:g} GiB (render --memory-budget GIB raises it)")
 
 
 class _NotANumber(str):
@@ -128,11 +183,10 @@ def _int(text):
 
 
 def parse_json(path: Path):
-    """The JSON value of a file, read strictly: UTF-8, no NaN/Infinity, no key twice (SceneError)."""
-    try:
-        raw = path.read_bytes()
-    except OSError as e:
-        raise SceneError(f"{path}: cannot read ({e.strerror})") from None
+    """The JSON value of a file, read strictly: UTF-8, no NaN/Infinity, no key twice (SceneError).
+    Only a regular file of at most MAX_SCENE_BYTES is read (a FIFO, a device, /dev/zero: refused
+    before a byte is read)."""
+    raw = read_regular_file(path, MAX_SCENE_BYTES, "scene file", lambda message: SceneError(f"{path}: {message}"))
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as e:
@@ -231,14 +285,20 @@ class _Builder:
     def colour(self, value, field, kind):
         """RGB of a colour field: a triple, a grey number, or a spectrum (kind: reflectance|radiance)."""
         if isinstance(value, (int, float)):
-            return np.full(3, float(value))
-        if isinstance(value, dict):
+            rgb = np.full(3, float(value))
+        elif isinstance(value, dict):
             wl, vals = value["wavelengths"], value["values"]
             if len(wl) != len(vals):
                 self.fail(field, f"a spectrum needs as many values ({len(vals)}) as wavelengths ({len(wl)})")
             convert = spectra.reflectance_to_rgb if kind == "reflectance" else spectra.radiance_to_rgb
-            return convert(wl, vals)
-        return np.asarray(value, np.float64)
+            rgb = np.asarray(convert(wl, vals), np.float64)
+        else:
+            rgb = np.asarray(value, np.float64)
+        if kind == "radiance" and not np.all(np.abs(rgb) <= MAX_RADIANCE):
+            self.fail(field, f"{float(np.max(np.abs(rgb))):.4g} is beyond the {MAX_RADIANCE:.0e} the oracle renders "
+                             f"(its Monte Carlo estimates and their variances must stay finite in float32): "
+                             f"change the scene's units")
+        return rgb
 
 
 def _normalize(v):
@@ -266,6 +326,13 @@ def _camera(b, cam, width, height):
         film_h = film[1] if isinstance(film, list) else film
         tan_y = (film_h / 2) / cam["focal_length"]
     tan_x = (width / height) * tan_y
+    field = "camera.fov_y_deg" if "fov_y_deg" in cam else "camera.focal_length"
+    limit = math.tan(math.radians(MAX_HALF_FOV_DEG))
+    if not (math.isfinite(tan_x) and MIN_TAN_HALF_FOV <= min(tan_x, tan_y) and max(tan_x, tan_y) <= limit):
+        fov = lambda t: 2 * math.degrees(math.atan(t)) if math.isfinite(t) else 180.0
+        b.fail(field, f"a degenerate camera: the field of view is {fov(tan_x):.6g}° × {fov(tan_y):.6g}° "
+                      f"(across × up); it must be below {2 * MAX_HALF_FOV_DEG:g}° and above "
+                      f"{fov(MIN_TAN_HALF_FOV):.2g}° both ways, or the pixels' directions are degenerate")
     aperture = float(cam.get("aperture_radius", 0.0))
     if "focus_distance" in cam:
         focus = float(cam["focus_distance"])
@@ -315,9 +382,13 @@ def _materials(b, mats):
     return names, Materials(**arrays)
 
 
-def scene_from_dict(data, path=None, width=None, height=None) -> LoadedScene:
-    """Build a LoadedScene from the parsed JSON of a scene file (`path` for messages and meshes)."""
+def scene_from_dict(data, path=None, width=None, height=None, memory_budget=None) -> LoadedScene:
+    """Build a LoadedScene from the parsed JSON of a scene file (`path` for messages and meshes);
+    a scene whose counts need more than `memory_budget` bytes (default MEMORY_BUDGET) is refused."""
     b = _Builder(data, path)
+    budget = MEMORY_BUDGET if memory_budget is None else memory_budget
+    size = scene_size(data, width, height)
+    _check_budget(b, size, budget)  # from the counts, before the schema's slower look at every shape
     validate(data, b.where)
     cam = data["camera"]
     least, greatest = image_size_bounds()
@@ -363,15 +434,20 @@ def scene_from_dict(data, path=None, width=None, height=None) -> LoadedScene:
             else:
                 polygons.append((v, mat, s_idx))
         else:
-            mesh_path = (folder / shape["file"]).resolve()
+            try:
+                mesh_path = (folder / shape["file"]).resolve()
+            except (RuntimeError, OSError) as e:  # a symbolic link loop (RuntimeError up to Python 3.12)
+                b.fail(f"{f}.file", f"{shape['file']!r} cannot be resolved: a symbolic link loop ({e})")
             if Path(shape["file"]).is_absolute() or not mesh_path.is_relative_to(folder):
                 b.fail(f"{f}.file", f"{shape['file']!r} lies outside the scene's folder; meshes must be inside it")
             if not mesh_path.is_file():
                 b.fail(f"{f}.file", f"no such mesh file {shape['file']!r} (looked in {folder})")
+            room = max(0, (budget - memory_estimate(size)) // BYTES_PER_TRIANGLE)
             try:
-                v, faces = load_mesh(mesh_path)
+                v, faces = load_mesh(mesh_path, max_triangles=room)
             except MeshError as e:
                 b.fail(f"{f}.file", f"{shape['file']}: {e}")
+            size = size._replace(triangles=size.triangles + len(faces))
             for face in faces:
                 polygons.append((v[list(face)], mat, s_idx))
         for face in faces:

@@ -1,10 +1,13 @@
 """OBJ and PLY triangle meshes (host-side NumPy). Polygons are fan-triangulated.
 
-A broken file is a MeshError, never a crash or a huge allocation: a PLY header's counts are
-checked against the file's size before anything is read, and a face's list count against what
-is left of the file.
+A broken file is a MeshError, never a crash or a huge allocation: only a regular file is read
+(a FIFO or a device is refused unread), a PLY header's counts are checked against the file's size
+and against `max_triangles` (the caller's memory budget) before anything else is read, an OBJ
+stops at `max_triangles`, and a face's list count is checked against what is left of the file.
 """
 
+import os
+import stat
 import struct
 from pathlib import Path
 
@@ -15,27 +18,69 @@ class MeshError(ValueError):
     """A mesh file that cannot be used (the loader adds the scene file and the field)."""
 
 
-def load_mesh(path: Path):
-    """(vertices (V, 3) float64, faces (F, 3) int64) of an OBJ or PLY file."""
+MAX_MESH_BYTES = 2 << 30  # a mesh file: 10⁷ binary PLY triangles take about 300 MB
+
+
+def load_mesh(path: Path, max_triangles=None):
+    """(vertices (V, 3) float64, faces (F, 3) int64) of an OBJ or PLY file; MeshError when it holds
+    (a PLY: when its header claims) more than `max_triangles` triangles."""
     suffix = path.suffix.lower()
+    if suffix not in (".obj", ".ply"):
+        raise MeshError(f"unsupported mesh format {suffix!r} (use .obj or .ply)")
+    data = read_regular_file(path, MAX_MESH_BYTES, "mesh file", MeshError)
     if suffix == ".obj":
-        return _load_obj(path)
-    if suffix == ".ply":
-        return _load_ply(path)
-    raise MeshError(f"unsupported mesh format {suffix!r} (use .obj or .ply)")
+        return _load_obj(data, max_triangles)
+    return _load_ply(data, max_triangles)
+
+
+def _too_many(claim, max_triangles):
+    return MeshError(f"{claim}, more than the {max_triangles} triangles the memory budget allows "
+                     f"(render --memory-budget GIB raises it)")
+
+
+def read_regular_file(path, limit, what, error):
+    """The bytes of a regular file of at most `limit` bytes, else `error(message)` raised: stat
+    before open (a FIFO would block the open itself), open non-blocking, fstat the descriptor,
+    read no more than `limit` + 1 bytes. The loader reads scene files with it too."""
+    try:
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        raise error("no such file") from None
+    except OSError as e:
+        raise error(f"cannot read ({e.strerror or e})") from None
+    if not stat.S_ISREG(mode):
+        raise error(f"is {_file_kind(mode)}, not a regular {what}: refused unread")
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
+    except OSError as e:
+        raise error(f"cannot read ({e.strerror})") from None
+    with os.fdopen(fd, "rb") as f:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise error(f"is {_file_kind(st.st_mode)}, not a regular {what}: refused unread")
+        if st.st_size > limit:
+            raise error(f"{st.st_size} bytes, more than the {limit >> 20} MiB a {what} may have")
+        raw = f.read(limit + 1)
+    if len(raw) > limit:
+        raise error(f"more than the {limit >> 20} MiB a {what} may have")
+    return raw
+
+
+def _file_kind(mode):
+    return ("a folder" if stat.S_ISDIR(mode) else "a FIFO" if stat.S_ISFIFO(mode) else
+            "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) else "a socket" if stat.S_ISSOCK(mode)
+            else "not a file")
 
 
 def _fan(polygon):
     return [(polygon[0], polygon[k], polygon[k + 1]) for k in range(1, len(polygon) - 1)]
 
 
-def _load_obj(path):
+def _load_obj(data, max_triangles=None):
+    import io
+
     vertices, faces = [], []
-    try:
-        f = open(path, encoding="utf-8", errors="replace")
-    except OSError as e:
-        raise MeshError(f"cannot read ({e.strerror})") from None
-    with f:
+    with io.StringIO(data.decode("utf-8", errors="replace")) as f:
         for lineno, line in enumerate(f, 1):
             parts = line.split()
             if not parts or parts[0].startswith("#"):
@@ -55,6 +100,8 @@ def _load_obj(path):
                     if len(idx) < 3:
                         raise MeshError(f"line {lineno}: a face needs 3 vertices")
                     faces.extend(_fan(idx))
+                    if max_triangles is not None and len(faces) > max_triangles:
+                        raise _too_many(f"{len(faces)} triangles by line {lineno}", max_triangles)
             except (ValueError, IndexError) as e:
                 if isinstance(e, MeshError):
                     raise
@@ -124,12 +171,11 @@ def _ply_header(data):
     return fmt, elements, body
 
 
-def _load_ply(path):
-    try:
-        data = path.read_bytes()
-    except OSError as e:
-        raise MeshError(f"cannot read ({e.strerror})") from None
+def _load_ply(data, max_triangles=None):
     fmt, elements, body = _ply_header(data)
+    claimed = sum(count for name, count, _ in elements if name == "face")  # each face ≥ 1 triangle
+    if max_triangles is not None and claimed > max_triangles:
+        raise _too_many(f"the header claims {claimed} faces", max_triangles)
     vertices, faces = [], []
     try:
         if fmt == "ascii":

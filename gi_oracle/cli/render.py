@@ -1,5 +1,14 @@
-"""gi-oracle render SCENE -o OUT.{exr,png,pfm,ppm} [--method M] [--spp N] [--seed S] [--width W --height H]"""
+"""gi-oracle render SCENE -o OUT.{exr,png,pfm,ppm} [--method M] [--spp N] [--seed S] [--width W --height H]
 
+Before any work: the scene file is read only if it is a regular file (a FIFO or /dev/zero is
+refused unread) of at most 32 MiB; a scene whose film and counts need more memory than
+--memory-budget (default 8 GiB, by `scenes.loader.memory_estimate`) is refused from its counts,
+before a mesh is read; a render estimated to take over a minute says so first, with the estimate
+(`time_estimate`). An image that came out non-finite (radiance beyond float32) is refused, not
+written.
+"""
+
+import sys
 
 from .errors import UsageError, output_path
 
@@ -22,6 +31,8 @@ def add_arguments(p):
     p.add_argument("--solver", choices=("jacobi", "gauss-seidel", "progressive"), default=None,
                    help="radiosity: linear solver")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--memory-budget", type=float, default=None, metavar="GIB",
+                   help="refuse a scene whose render needs more memory than this (default 8 GiB)")
 
 
 def check_image_size(args):
@@ -50,7 +61,8 @@ def run(args):
     from gi_oracle.scenes import load_scene
     from gi_oracle.scenes.loader import finite_max_depth
 
-    loaded = load_scene(args.scene, width=args.width, height=args.height)
+    budget = memory_budget(args.memory_budget)
+    loaded = load_scene(args.scene, width=args.width, height=args.height, memory_budget=budget)
     if args.method == "whitted":
         finite_max_depth(loaded, "whitted")
     options = {}
@@ -59,10 +71,70 @@ def run(args):
             options["patch_size"] = args.patch_size
         if args.solver is not None:
             options["solver"] = args.solver
+    warn_if_slow(loaded, args.method, args.spp)
     result = render(loaded, args.method, spp=args.spp, seed=args.seed, precision=args.precision,
                     sampler=args.sampler, progress=not args.no_progress, **options)
+    require_finite(result, args.scene)
     metadata = {"spp": result.spp, "method": args.method, "seed": args.seed} if out.suffix.lower() == ".exr" else None
     write_image(out, result.rgb, variance=result.variance, metadata=metadata)
     h, w, _ = result.rgb.shape
     print(f"wrote {out} ({w}×{h}, {args.method}, {result.spp} spp)")
     return 0
+
+
+def memory_budget(gib):
+    """--memory-budget GIB in bytes (None: the loader's default)."""
+    if gib is None:
+        return None
+    if not gib > 0:
+        raise UsageError(f"--memory-budget must be a positive number of GiB, not {gib:g}")
+    return int(gib * 2 ** 30)
+
+
+# Seconds per sample of the oracle, measured on a loaded 2-core machine with its programs cached:
+# path, the bundled Cornell box at 128² and 64 spp, 17 s; whitted, a 12-triangle box with a point
+# light, 22 s more at 512² than at 64². What each sphere, point light and BVH level adds to a
+# sample, relative to it, is a rough figure (a sphere and a light cost about one triangle test
+# of a tile each).
+SECONDS_PER_SAMPLE = {"whitted": 8e-5, "distribution": 3e-5, "path": 1.6e-5, "radiosity": 8e-5}
+SPHERE_COST, LIGHT_COST, TRIANGLE_LEVEL_COST = 0.01, 0.01, 0.1
+SLOW_SECONDS = 60.0
+
+
+def time_estimate(loaded, method, spp=None) -> float:
+    """A rough estimate of a render's seconds (within a factor of a few): samples × seconds per
+    sample × (1 + per-sphere + per-light + per-BVH-level costs), compile time excluded."""
+    import math
+
+    from gi_oracle.reference.estimator import DEFAULT_SPP
+
+    samples = loaded.width * loaded.height * (1 if method in ("whitted", "radiosity") else (spp or DEFAULT_SPP))
+    triangles = len(loaded.polygons)
+    lights = int(loaded.scene.lights.count)
+    work = (1 + SPHERE_COST * len(loaded.spheres) + LIGHT_COST * lights
+            + TRIANGLE_LEVEL_COST * math.log2(1 + triangles / 256))
+    return samples * SECONDS_PER_SAMPLE[method] * work
+
+
+def warn_if_slow(loaded, method, spp=None, stream=None):
+    """Say so before a render estimated to take more than a minute, with the estimate."""
+    seconds = time_estimate(loaded, method, spp)
+    if seconds > SLOW_SECONDS:
+        shown = (f"{seconds:.0f} s" if seconds < 120 else f"{seconds / 60:.0f} minutes" if seconds < 7200
+                 else f"{seconds / 3600:.0f} hours")
+        print(f"gi-oracle render: warning: this render will take about {shown} ({loaded.width}×{loaded.height} "
+              f"pixels, {len(loaded.polygons)} triangles, {len(loaded.spheres)} spheres, "
+              f"{int(loaded.scene.lights.count)} point lights, by {method}); Ctrl-C stops it",
+              file=stream or sys.stderr, flush=True)
+    return seconds
+
+
+def require_finite(result, scene):
+    """UsageError (exit 2) for an image with a NaN or an infinity: the scene's radiance overflowed float32."""
+    import numpy as np
+
+    for name, image in (("radiance", result.rgb), ("variance", result.variance)):
+        if image is not None and not np.all(np.isfinite(image)):
+            bad = int(np.sum(~np.isfinite(image)))
+            raise UsageError(f"{scene}: the render's {name} overflowed float32 in {bad} values: the scene's "
+                             f"emission or intensities are too large for it (rescale the scene's units)")
