@@ -12,7 +12,7 @@ Formats:
 - PFM (.pfm): 'PF' colour or 'Pf' grey, float32, the scale's sign gives the byte order
   (negative: little-endian), rows stored bottom to top (Paul Debevec's definition).
 - PNG (.png): sRGB-encoded and clipped, 8 bit or 16 bit. Read: grey, grey+alpha, RGB, RGBA,
-  palette, 8 or 16 bit. A gAMA chunk of 1.0 without an sRGB chunk marks linear data.
+  palette, 8 or 16 bit, interlaced (Adam7) or not. A gAMA chunk of 1.0 without an sRGB chunk marks linear data.
 - PPM/PGM (.ppm, .pgm): P6/P5 binary and P3/P2 ascii, maxval up to 65535, sRGB-encoded.
 - Radiance RGBE (.hdr, .pic): flat or run-length encoded scanlines, any of the eight
   orientations of the resolution line, EXPOSURE applied.
@@ -859,6 +859,8 @@ def _png_unfilter(raw, h, stride, bpp):
 
 
 _PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+# Adam7's seven passes (PNG spec §8.2): first column and row, column and row steps
+_ADAM7 = ((0, 0, 8, 8), (4, 0, 8, 8), (0, 4, 4, 8), (2, 0, 4, 4), (0, 2, 2, 4), (1, 0, 2, 2), (0, 1, 1, 2))
 _PNG_CHANNELS = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}  # by colour type: grey, RGB, palette, grey+alpha, RGBA
 
 
@@ -898,17 +900,25 @@ def _read_png(data, path):
     if gamma and b"sRGB" not in kinds and b"iCCP" not in kinds and abs(gamma[0] - 1.0) < 0.01:
         encoding = "linear"  # gAMA 1.0: the file says its values are linear
     if depth == 16 and colour_type in (0, 2, 4, 6):
-        if interlace:
-            raise ImageError(f"{path}: interlaced 16-bit PNG is not supported: write it without interlacing")
         if b"IDAT" not in kinds:
             raise ImageError(f"{path}: PNG without image data")
         c = _PNG_CHANNELS[colour_type]
-        raw = _inflate(b"".join(b for k, b in chunks if k == b"IDAT"), _png_raw_bytes(w, h, c, 16), path)
-        try:
-            rows = _png_unfilter(raw, h, w * c * 2, c * 2)
-        except ImageError as e:
-            raise ImageError(f"{path}: {e}") from None
-        code, top, bits = rows.view(">u2").reshape(h, w, c), 65535, 16
+        passes = _ADAM7 if interlace else ((0, 0, 1, 1),)
+        sizes = [(-(-(w - x0) // dx), -(-(h - y0) // dy)) for x0, y0, dx, dy in passes]
+        need = sum(ph * (1 + pw * c * 2) for pw, ph in sizes if pw > 0 and ph > 0)
+        raw = _inflate(b"".join(b for k, b in chunks if k == b"IDAT"), need, path)
+        code, start = np.empty((h, w, c), ">u2"), 0
+        for (x0, y0, dx, dy), (pw, ph) in zip(passes, sizes):
+            if pw <= 0 or ph <= 0:
+                continue  # a pass with no pixels has no scanlines (PNG spec §8.2)
+            stride = pw * c * 2
+            try:
+                rows = _png_unfilter(raw[start:start + ph * (1 + stride)], ph, stride, c * 2)
+            except ImageError as e:
+                raise ImageError(f"{path}: {e}") from None
+            code[y0::dy, x0::dx] = rows.view(">u2").reshape(ph, pw, c)
+            start += ph * (1 + stride)
+        top, bits = 65535, 16
     else:
         from PIL import Image as PILImage
 

@@ -144,3 +144,35 @@ def test_a_truncated_exr_is_called_truncated_not_deep(tmp_path):
         with pytest.raises(ImageError) as e:
             read_image(tmp_path / "cut.exr")
         assert "deep" not in str(e.value) and "truncated" in str(e.value), (cut, str(e.value))
+
+
+# --- Files honest renderers write, read (issue 18, item 13) ------------------------------------
+
+ADAM7 = ((0, 0, 8, 8), (4, 0, 8, 8), (0, 4, 4, 8), (2, 0, 4, 4), (0, 2, 2, 4), (1, 0, 2, 2), (0, 1, 1, 2))
+
+
+def png_16bit_interlaced(path, code):
+    """An Adam7-interlaced 16-bit RGB PNG of `code` (H, W, 3) uint16, each pass's rows filter 0."""
+    h, w, _ = code.shape
+    raw = b""
+    for x0, y0, dx, dy in ADAM7:
+        sub = code[y0::dy, x0::dx]
+        if sub.size:
+            raw += b"".join(b"\0" + row.astype(">u2").tobytes() for row in sub)
+
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 16, 2, 0, 0, 1))
+                     + chunk(b"sRGB", b"\0") + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b""))
+
+
+@pytest.mark.parametrize("size", [(1, 1), (3, 5), (8, 8), (13, 7)])
+def test_a_16_bit_interlaced_png_reads(tmp_path, size):
+    w, h = size
+    code = np.random.default_rng(w * h).integers(0, 65536, (h, w, 3)).astype(np.uint16)
+    png_16bit_interlaced(tmp_path / "i.png", code)
+    image = read_image(tmp_path / "i.png", expected_size=size)
+    from gi_oracle.images import srgb_decode
+
+    assert image.bits == 16 and np.allclose(image.rgb, srgb_decode(code / 65535.0), atol=1e-6)
