@@ -507,6 +507,40 @@ def _exr_header(head, path) -> ImageHeader:
     def fail(why):
         return ImageError(f"{path}: not a readable OpenEXR file ({why})")
 
+    parts, flags, _ = _exr_parts(head, path)
+    if not parts:
+        raise fail("no header")
+    decoded, size = 0, None
+    for attrs in parts:
+        kind = attrs.get("type", ("string", b""))[1].rstrip(b"\0").decode("latin-1")
+        if kind.startswith("deep") or flags & _EXR_DEEP:
+            raise ImageError(f"{path}: the EXR file holds deep image data (deep images are not supported)")
+        windows = []
+        for key in ("dataWindow", "displayWindow"):
+            value = attrs.get(key, ("", b""))[1]
+            if len(value) != 16:
+                raise fail(f"no {key}")
+            x0, y0, x1, y1 = struct.unpack("<4i", value)
+            if x1 < x0 or y1 < y0:
+                raise fail(f"empty {key} ({x0}, {y0})–({x1}, {y1})")
+            windows.append((x1 - x0 + 1, y1 - y0 + 1))
+        channels = _exr_channel_bytes(attrs.get("channels", ("", b""))[1])
+        (dw, dh), display = windows
+        decoded += dw * dh * channels
+        if size is None and channels:
+            size = display
+    if size is None:
+        raise ImageError(f"{path}: the EXR file has no flat image part (deep images are not supported)")
+    return ImageHeader("exr", size, 2 * decoded + _SLACK_BYTES, decoded_bytes=decoded)
+
+
+def _exr_parts(head, path):
+    """([{attribute: (type, bytes)}] of each part's header, the version flags, and the offset just
+    past the headers: name\\0 type\\0 size value ..., an empty name ending a header; a multi-part
+    file's list ends with an empty header (OpenEXR file layout §2))."""
+    def fail(why):
+        return ImageError(f"{path}: not a readable OpenEXR file ({why})")
+
     def cstring(i):
         end = head.find(b"\0", i, i + 256)
         if end < 0:
@@ -536,30 +570,7 @@ def _exr_header(head, path) -> ImageHeader:
         parts.append(attrs)
         if not flags & _EXR_MULTIPART:
             break
-    if not parts:
-        raise fail("no header")
-    decoded, size = 0, None
-    for attrs in parts:
-        kind = attrs.get("type", ("string", b""))[1].rstrip(b"\0").decode("latin-1")
-        if kind.startswith("deep") or flags & _EXR_DEEP:
-            raise ImageError(f"{path}: the EXR file holds deep image data (deep images are not supported)")
-        windows = []
-        for key in ("dataWindow", "displayWindow"):
-            value = attrs.get(key, ("", b""))[1]
-            if len(value) != 16:
-                raise fail(f"no {key}")
-            x0, y0, x1, y1 = struct.unpack("<4i", value)
-            if x1 < x0 or y1 < y0:
-                raise fail(f"empty {key} ({x0}, {y0})–({x1}, {y1})")
-            windows.append((x1 - x0 + 1, y1 - y0 + 1))
-        channels = _exr_channel_bytes(attrs.get("channels", ("", b""))[1])
-        (dw, dh), display = windows
-        decoded += dw * dh * channels
-        if size is None and channels:
-            size = display
-    if size is None:
-        raise ImageError(f"{path}: the EXR file has no flat image part (deep images are not supported)")
-    return ImageHeader("exr", size, 2 * decoded + _SLACK_BYTES, decoded_bytes=decoded)
+    return parts, flags, i
 
 
 def _exr_channel_bytes(chlist):
@@ -606,25 +617,15 @@ def _layer_rgb(pixels, members):
 
 
 def _read_exr(content, path):
-    import OpenEXR
-
     try:
-        f = OpenEXR.File(io.BytesIO(content), separate_channels=True)
-    except Exception as e:  # OpenEXR raises a bare RuntimeError on damaged files
-        raise ImageError(f"{path}: not a readable OpenEXR file ({e})") from e
-    with f:
-        for part in f.parts:
-            header = dict(part.header)  # the file clears its dicts when it closes
-            if str(header.get("type", "")).endswith(("deepscanline", "deeptile")):
-                continue
-            pixels = {name: np.array(ch.pixels) for name, ch in part.channels.items()}
-            sampling = {name: (ch.xSampling, ch.ySampling) for name, ch in part.channels.items()}
-            if pixels:
-                break
-        else:  # the header (read first) said flat: the pixels are what is missing
-            raise ImageError(f"{path}: the EXR file is truncated or damaged: its header reads, but no pixels do")
-        display = header.get("displayWindow")
-        data = header.get("dataWindow")
+        pixels, sampling, header = _exr_pixels(content, path)
+    except ImageError:
+        found = _exr_tiled_base_level(content, path)  # None: not a file the fallback reads
+        if found is None:
+            raise
+        pixels, sampling, header = found
+    display = header.get("displayWindow")
+    data = header.get("dataWindow")
     names = tuple(pixels)
     if any(s != (1, 1) for s in sampling.values()):
         raise ImageError(f"{path}: subsampled EXR channels (luminance/chroma) are not supported: "
@@ -674,6 +675,120 @@ def _read_exr(content, path):
                 if k not in _EXR_STANDARD and isinstance(v, (int, float, str)) and not isinstance(v, bool)}
     return Image(rgb=rgb, variance=variance, encoding="linear", bits=bits, dtype=dtype, format="exr",
                  has_alpha=alpha is not None, channels=names, alpha=alpha, metadata=metadata)
+
+
+def _exr_pixels(content, path):
+    """({channel: (H, W) array}, {channel: sampling}, header) of the first flat part, by OpenEXR."""
+    import OpenEXR
+
+    try:
+        f = OpenEXR.File(io.BytesIO(content), separate_channels=True)
+    except Exception as e:  # OpenEXR raises a bare RuntimeError on damaged files
+        raise ImageError(f"{path}: not a readable OpenEXR file ({e})") from e
+    with f:
+        for part in f.parts:
+            header = dict(part.header)  # the file clears its dicts when it closes
+            if str(header.get("type", "")).endswith(("deepscanline", "deeptile")):
+                continue
+            pixels = {name: np.array(ch.pixels) for name, ch in part.channels.items()}
+            sampling = {name: (ch.xSampling, ch.ySampling) for name, ch in part.channels.items()}
+            if pixels:
+                return pixels, sampling, header
+    # the header (read first) said flat: the pixels are what is missing
+    raise ImageError(f"{path}: the EXR file is truncated or damaged: its header reads, but no pixels do")
+
+
+_EXR_DTYPES = {0: "<u4", 1: "<f2", 2: "<f4"}
+
+
+def _exr_tiled_base_level(content, path):
+    """The base level of a single-part tiled EXR whose chunk table OpenEXR's generic reader refuses
+    (a mipmapped file whose smaller levels were never written, as OpenEXR's own Python writer makes
+    them): its level-0 tiles decoded here (OpenEXR file layout: a table of 64-bit chunk offsets,
+    level 0 first; each tile x, y, level x, y, size, then per scanline each channel's values;
+    NO, RLE, ZIPS and ZIP compression). None for any other file."""
+    try:
+        parts, flags, table = _exr_parts(content, path)
+    except ImageError:
+        return None
+    if flags & _EXR_MULTIPART or len(parts) != 1 or "tiles" not in parts[0] or not flags & 0x200:
+        return None
+    attrs = parts[0]
+    x0, y0, x1, y1 = struct.unpack("<4i", attrs["dataWindow"][1])
+    w, h = x1 - x0 + 1, y1 - y0 + 1
+    tw, th = struct.unpack_from("<II", attrs["tiles"][1])
+    compression = attrs.get("compression", ("", b"\0"))[1][0]
+    if compression not in (0, 1, 2, 3) or tw < 1 or th < 1:
+        raise ImageError(f"{path}: a tiled EXR that OpenEXR cannot read, in a compression gi-oracle does not "
+                         f"decode itself ({compression}): write it as scanlines, or with ZIP compression")
+    channels = _exr_channels(attrs["channels"][1])
+    nx, ny = -(-w // tw), -(-h // th)
+    if table + 8 * nx * ny > len(content):
+        raise ImageError(f"{path}: the EXR file is truncated (its tile table ends early)")
+    pixels = {name: np.zeros((h, w), _EXR_DTYPES[kind]) for name, kind in channels}
+    for off in struct.unpack_from(f"<{nx * ny}Q", content, table):
+        if not 0 < off <= len(content) - 20:
+            raise ImageError(f"{path}: the EXR file is truncated (a tile of the base level is missing)")
+        cx, cy, lx, ly, size = struct.unpack_from("<5i", content, off)
+        if (lx, ly) != (0, 0) or not (0 <= cx < nx and 0 <= cy < ny) or not 0 <= size <= len(content) - off - 20:
+            raise ImageError(f"{path}: the EXR file is damaged (tile {cx}, {cy} of level {lx}, {ly} at {off})")
+        bw, bh = min(tw, w - cx * tw), min(th, h - cy * th)
+        widths = [np.dtype(_EXR_DTYPES[kind]).itemsize for _, kind in channels]
+        raw = _exr_decompress(content[off + 20:off + 20 + size], compression, bh * bw * sum(widths), path)
+        pos = 0
+        for y in range(cy * th, cy * th + bh):
+            for (name, kind), width in zip(channels, widths):
+                pixels[name][y, cx * tw:cx * tw + bw] = np.frombuffer(raw, _EXR_DTYPES[kind], bw, pos)
+                pos += bw * width
+    header = {"dataWindow": (np.array([x0, y0]), np.array([x1, y1]))}
+    dx0, dy0, dx1, dy1 = struct.unpack("<4i", attrs["displayWindow"][1])
+    header["displayWindow"] = (np.array([dx0, dy0]), np.array([dx1, dy1]))
+    return ({n: a.astype(np.float32) if a.dtype.kind == "f" else a for n, a in pixels.items()},
+            {n: (1, 1) for n, _ in channels}, header)
+
+
+def _exr_channels(chlist):
+    """[(name, pixel type)] of a chlist attribute, in the file's (alphabetical) order."""
+    out, i = [], 0
+    while i < len(chlist) and chlist[i] != 0:
+        end = chlist.index(b"\0", i)
+        kind, _, xs, ys = struct.unpack_from("<iB3xii", chlist, end + 1)
+        if kind not in _EXR_DTYPES or (xs, ys) != (1, 1):
+            raise ImageError("subsampled or unknown EXR channels")
+        out.append((chlist[i:end].decode("latin-1"), kind))
+        i = end + 17
+    return out
+
+
+def _exr_decompress(data, compression, need, path):
+    """A chunk's pixel bytes: stored as they are when compressing did not help (len == need), else
+    RLE or zlib (no more than `need` bytes inflated), then OpenEXR's predictor and byte interleave undone."""
+    if compression == 0 or len(data) == need:
+        raw = data
+    elif compression == 1:  # signed run counts: −n copies n bytes, n repeats the next byte n + 1 times
+        out, i = bytearray(), 0
+        while i < len(data) and len(out) < need:
+            n = struct.unpack_from("b", data, i)[0]
+            if n < 0:
+                out += data[i + 1:i + 1 - n]
+                i += 1 - n
+            else:
+                out += data[i + 1:i + 2] * (n + 1)
+                i += 2
+        raw = bytes(out)
+    else:
+        raw = zlib.decompressobj().decompress(data, need)
+    if len(raw) != need:
+        raise ImageError(f"{path}: the EXR file is truncated or damaged (a tile holds {len(raw)} bytes, {need} expected)")
+    if compression == 0 or len(data) == need:
+        return raw
+    t = np.frombuffer(raw, np.uint8).astype(np.int64)
+    t[1:] -= 128
+    t = (np.cumsum(t) & 255).astype(np.uint8)  # the predictor: each byte a difference from the last
+    half = (need + 1) // 2
+    out = np.empty(need, np.uint8)
+    out[0::2], out[1::2] = t[:half], t[half:]
+    return out.tobytes()
 
 
 def _place_in_display_window(a, data, display):

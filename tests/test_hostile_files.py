@@ -176,3 +176,37 @@ def test_a_16_bit_interlaced_png_reads(tmp_path, size):
     from gi_oracle.images import srgb_decode
 
     assert image.bits == 16 and np.allclose(image.rgb, srgb_decode(code / 65535.0), atol=1e-6)
+
+
+def tiled_exr(path, rgb, mode, compression="ZIP_COMPRESSION"):
+    """A tiled EXR by OpenEXR's own writer; with MIPMAP_LEVELS it writes the base level only (its
+    chunk table lists the other levels at offset 0), which OpenEXR's generic reader then refuses."""
+    import OpenEXR
+
+    tiles = OpenEXR.TileDescription()
+    tiles.xSize, tiles.ySize = 16, 8
+    tiles.mode, tiles.roundingMode = getattr(OpenEXR, mode), OpenEXR.ROUND_DOWN
+    channels = {c: np.ascontiguousarray(rgb[..., k]) for k, c in enumerate("RGB")}
+    channels["A"] = np.ones(rgb.shape[:2], np.float16)
+    header = {"compression": getattr(OpenEXR, compression), "type": OpenEXR.tiledimage, "tiles": tiles}
+    with OpenEXR.File(header, channels) as f:
+        f.write(str(path))
+    return path
+
+
+@pytest.mark.parametrize("mode,compression", [("ONE_LEVEL", "ZIP_COMPRESSION"), ("MIPMAP_LEVELS", "ZIP_COMPRESSION"),
+                                              ("MIPMAP_LEVELS", "RLE_COMPRESSION"), ("RIPMAP_LEVELS", "NO_COMPRESSION"),
+                                              ("MIPMAP_LEVELS", "ZIPS_COMPRESSION")])
+def test_a_tiled_or_mipmapped_exr_reads_its_base_level(tmp_path, mode, compression):
+    rgb = np.random.default_rng(1).random((37, 70, 3)).astype(np.float32)
+    rgb[:, :30] = 0.25  # runs, for RLE
+    image = read_image(tiled_exr(tmp_path / "t.exr", rgb, mode, compression), expected_size=(70, 37))
+    assert np.array_equal(image.rgb, rgb) and image.alpha is not None and image.alpha.min() == 1
+
+
+def test_a_truncated_mipmapped_exr_is_called_truncated(tmp_path):
+    rgb = np.random.default_rng(2).random((37, 70, 3)).astype(np.float32)
+    data = tiled_exr(tmp_path / "t.exr", rgb, "MIPMAP_LEVELS").read_bytes()
+    (tmp_path / "cut.exr").write_bytes(data[:len(data) - 100])
+    with pytest.raises(ImageError, match="truncated"):
+        read_image(tmp_path / "cut.exr")
