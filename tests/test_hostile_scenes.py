@@ -147,6 +147,14 @@ def test_radiance_beyond_what_float32_estimates_hold_is_refused(where):
         scene_from_dict(data)
 
 
+def test_render_by_path_of_emission_3e38_is_exit_2_not_an_internal_error(tmp_path):
+    data = small_cornell(8, 8)
+    next(m for m in data["materials"].values() if "emission" in m)["emission"] = 3e38
+    assert render_cli(write_scene(tmp_path, data), "-o", tmp_path / "x.exr", "--method", "path", "--spp", 2,
+                      "--no-progress") == 2
+    assert not (tmp_path / "x.exr").exists()
+
+
 def test_a_mesh_that_is_a_link_to_itself_is_refused(tmp_path):
     os.symlink("loop.obj", tmp_path / "loop.obj")
     data = small_cornell(16, 16)

@@ -96,19 +96,24 @@ def memory_budget(gib):
 # light, 22 s more at 512² than at 64². What each sphere, point light and BVH level adds to a
 # sample, relative to it, is a rough figure (a sphere and a light cost about one triangle test
 # of a tile each).
-SECONDS_PER_SAMPLE = {"whitted": 8e-5, "distribution": 3e-5, "path": 1.6e-5, "radiosity": 8e-5}
+SECONDS_PER_SAMPLE = {"whitted": 8e-5, "distribution": 3e-5, "path": 1.6e-5}
 SPHERE_COST, LIGHT_COST, TRIANGLE_LEVEL_COST = 0.01, 0.01, 0.1
 SLOW_SECONDS = 60.0
 
 
 def time_estimate(loaded, method, spp=None) -> float:
-    """A rough estimate of a render's seconds (within a factor of a few): samples × seconds per
-    sample × (1 + per-sphere + per-light + per-BVH-level costs), compile time excluded."""
+    """A rough estimate of a render's seconds (within a factor of a few on an idle machine; a
+    512² path render at 16 spp, estimated at 67 s, took 665 s with 15 processes on 2 cores):
+    samples × seconds per sample × (1 + per-sphere + per-light + per-BVH-level costs), compile
+    time excluded. 0 for radiosity, whose cost is its patches' (bounded by its own options)."""
     import math
 
     from gi_oracle.reference.estimator import DEFAULT_SPP
 
-    samples = loaded.width * loaded.height * (1 if method in ("whitted", "radiosity") else (spp or DEFAULT_SPP))
+    if method not in SECONDS_PER_SAMPLE:
+        return 0.0
+
+    samples = loaded.width * loaded.height * (1 if method == "whitted" else (spp or DEFAULT_SPP))
     triangles = len(loaded.polygons)
     lights = int(loaded.scene.lights.count)
     work = (1 + SPHERE_COST * len(loaded.spheres) + LIGHT_COST * lights
