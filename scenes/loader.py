@@ -105,11 +105,12 @@ def load_scene(scene, width=None, height=None, memory_budget=None) -> LoadedScen
 
 
 # What a render holds in memory per item of the scene, in bytes, from peak RSS (`/usr/bin/time -f
-# %M gi-oracle render ...`): whitted 64² 468 MB, 512² 543 MB (290 B a pixel); 2,000 spheres 80 MB
-# more (40 kB each: a tile of rays is tested against every sphere); 10⁶ point lights 3.5 GB and a
+# %M gi-oracle render ...`, programs cached): whitted 512² 386 MB and 1024² 413 MB (35 B a pixel,
+# taken as 100: the image, its variance and the copies written); 2,000 spheres 80 MB more than none
+# (40 kB each: a tile of rays is tested against every sphere); 10⁶ point lights 3.5 GB and a
 # 10⁷-triangle PLY over 6 GB (issue 18's figures: 3.5 kB a light, over 600 B a triangle).
 MEMORY_BUDGET = 8 << 30
-BYTES_PER_PIXEL = 300
+BYTES_PER_PIXEL = 100
 BYTES_PER_TRIANGLE = 1000
 BYTES_PER_SPHERE = 40_000
 BYTES_PER_LIGHT = 4_000

@@ -87,6 +87,9 @@ def test_a_scene_over_the_memory_budget_is_refused_from_its_counts(tmp_path):
     assert load_scene(write_scene(tmp_path, spheres_scene(20), "few.json"), memory_budget=1 << 30).spheres
     assert render_cli(path, "-o", tmp_path / "x.exr", "--memory-budget", 1, "--no-progress") == 2
     assert render_cli(path, "-o", tmp_path / "x.exr", "--memory-budget", 0) == 2  # not a budget
+    film = write_scene(tmp_path, small_cornell(16384, 16384), "film.json")
+    with pytest.raises(SceneError, match=r"268435456 pixels.*needs about \d+\.\d GiB, more than the memory budget of 8 GiB"):
+        load_scene(film)  # the default budget
 
 
 def test_a_ply_over_the_budget_is_refused_from_its_header(tmp_path):

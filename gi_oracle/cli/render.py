@@ -91,18 +91,19 @@ def memory_budget(gib):
     return int(gib * 2 ** 30)
 
 
-# Seconds per sample of the oracle, measured on a loaded 2-core machine with its programs cached:
-# path, the bundled Cornell box at 128² and 64 spp, 17 s; whitted, a 12-triangle box with a point
-# light, 22 s more at 512² than at 64². What each sphere, point light and BVH level adds to a
-# sample, relative to it, is a rough figure (a sphere and a light cost about one triangle test
-# of a tile each).
-SECONDS_PER_SAMPLE = {"whitted": 8e-5, "distribution": 3e-5, "path": 1.6e-5}
+# CPU seconds per sample of the oracle, programs cached, from the difference of two sizes
+# (`/usr/bin/time -f %U gi-oracle render SCENE --width N --height N ...`, a 12-triangle box with a
+# point light): path at 16 spp, 128² 7.5 s and 256² 19.8 s (1.6e-5 a sample); whitted, 512² 2.9 s
+# and 1024² 4.0 s (1.4e-6 a pixel, rounded up). distribution is taken as path (not measured). What
+# each sphere, point light and BVH level adds to a sample, relative to it, is a rough figure (a
+# sphere and a light cost about one triangle test of a tile each).
+SECONDS_PER_SAMPLE = {"whitted": 2e-6, "distribution": 1.6e-5, "path": 1.6e-5}
 SPHERE_COST, LIGHT_COST, TRIANGLE_LEVEL_COST = 0.01, 0.01, 0.1
 SLOW_SECONDS = 60.0
 
 
 def time_estimate(loaded, method, spp=None) -> float:
-    """A rough estimate of a render's seconds (within a factor of a few on an idle machine; a
+    """A rough estimate of a render's seconds on one idle core (a loaded machine takes longer: a
     512² path render at 16 spp, estimated at 67 s, took 665 s with 15 processes on 2 cores):
     samples × seconds per sample × (1 + per-sphere + per-light + per-BVH-level costs), compile
     time excluded. 0 for radiosity, whose cost is its patches' (bounded by its own options)."""
