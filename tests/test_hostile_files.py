@@ -144,3 +144,69 @@ def test_a_truncated_exr_is_called_truncated_not_deep(tmp_path):
         with pytest.raises(ImageError) as e:
             read_image(tmp_path / "cut.exr")
         assert "deep" not in str(e.value) and "truncated" in str(e.value), (cut, str(e.value))
+
+
+# --- Files honest renderers write, read (issue 18, item 13) ------------------------------------
+
+ADAM7 = ((0, 0, 8, 8), (4, 0, 8, 8), (0, 4, 4, 8), (2, 0, 4, 4), (0, 2, 2, 4), (1, 0, 2, 2), (0, 1, 1, 2))
+
+
+def png_16bit_interlaced(path, code):
+    """An Adam7-interlaced 16-bit RGB PNG of `code` (H, W, 3) uint16, each pass's rows filter 0."""
+    h, w, _ = code.shape
+    raw = b""
+    for x0, y0, dx, dy in ADAM7:
+        sub = code[y0::dy, x0::dx]
+        if sub.size:
+            raw += b"".join(b"\0" + row.astype(">u2").tobytes() for row in sub)
+
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 16, 2, 0, 0, 1))
+                     + chunk(b"sRGB", b"\0") + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b""))
+
+
+@pytest.mark.parametrize("size", [(1, 1), (3, 5), (8, 8), (13, 7)])
+def test_a_16_bit_interlaced_png_reads(tmp_path, size):
+    w, h = size
+    code = np.random.default_rng(w * h).integers(0, 65536, (h, w, 3)).astype(np.uint16)
+    png_16bit_interlaced(tmp_path / "i.png", code)
+    image = read_image(tmp_path / "i.png", expected_size=size)
+    from gi_oracle.images import srgb_decode
+
+    assert image.bits == 16 and np.allclose(image.rgb, srgb_decode(code / 65535.0), atol=1e-6)
+
+
+def tiled_exr(path, rgb, mode, compression="ZIP_COMPRESSION"):
+    """A tiled EXR by OpenEXR's own writer; with MIPMAP_LEVELS it writes the base level only (its
+    chunk table lists the other levels at offset 0), which OpenEXR's generic reader then refuses."""
+    import OpenEXR
+
+    tiles = OpenEXR.TileDescription()
+    tiles.xSize, tiles.ySize = 16, 8
+    tiles.mode, tiles.roundingMode = getattr(OpenEXR, mode), OpenEXR.ROUND_DOWN
+    channels = {c: np.ascontiguousarray(rgb[..., k]) for k, c in enumerate("RGB")}
+    channels["A"] = np.ones(rgb.shape[:2], np.float16)
+    header = {"compression": getattr(OpenEXR, compression), "type": OpenEXR.tiledimage, "tiles": tiles}
+    with OpenEXR.File(header, channels) as f:
+        f.write(str(path))
+    return path
+
+
+@pytest.mark.parametrize("mode,compression", [("ONE_LEVEL", "ZIP_COMPRESSION"), ("MIPMAP_LEVELS", "ZIP_COMPRESSION"),
+                                              ("MIPMAP_LEVELS", "RLE_COMPRESSION"), ("RIPMAP_LEVELS", "NO_COMPRESSION"),
+                                              ("MIPMAP_LEVELS", "ZIPS_COMPRESSION")])
+def test_a_tiled_or_mipmapped_exr_reads_its_base_level(tmp_path, mode, compression):
+    rgb = np.random.default_rng(1).random((37, 70, 3)).astype(np.float32)
+    rgb[:, :30] = 0.25  # runs, for RLE
+    image = read_image(tiled_exr(tmp_path / "t.exr", rgb, mode, compression), expected_size=(70, 37))
+    assert np.array_equal(image.rgb, rgb) and image.alpha is not None and image.alpha.min() == 1
+
+
+def test_a_truncated_mipmapped_exr_is_called_truncated(tmp_path):
+    rgb = np.random.default_rng(2).random((37, 70, 3)).astype(np.float32)
+    data = tiled_exr(tmp_path / "t.exr", rgb, "MIPMAP_LEVELS").read_bytes()
+    (tmp_path / "cut.exr").write_bytes(data[:len(data) - 100])
+    with pytest.raises(ImageError, match="truncated"):
+        read_image(tmp_path / "cut.exr")
