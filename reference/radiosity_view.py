@@ -15,7 +15,8 @@ pixel centre).
 
 `render_radiosity` (what `render --method radiosity` calls) keeps the solutions it has computed,
 keyed by the scene's geometry, materials and lights and the solver's settings, so another camera
-or image size of the same scene does not solve again.
+or image size of the same scene does not solve again; and on disk (`radiosity/store.py`), so the
+next process (`grade --method radiosity` after `render`) reads the solution instead of solving.
 """
 
 import hashlib
@@ -308,7 +309,8 @@ def scene_fingerprint(loaded):
 
 
 def solution_for(loaded, patch_size=None, solver="gauss-seidel", dtype=jnp.float32, progress=False, **options):
-    """The scene's RadiositySolution, solved once per scene and settings (kept in a small cache)."""
+    """The scene's RadiositySolution, solved once per scene and settings: kept in a small cache in
+    memory, and on disk for the next process (`radiosity.store`)."""
     key = (scene_fingerprint(loaded), patch_size, solver, jnp.dtype(dtype).name, tuple(sorted(options.items())))
     if key in _SOLUTIONS:
         _SOLUTIONS.move_to_end(key)
@@ -316,7 +318,11 @@ def solution_for(loaded, patch_size=None, solver="gauss-seidel", dtype=jnp.float
         if solution.loaded is not loaded:  # same scene, maybe another camera: view through it
             solution = _rebind(solution, loaded)
         return solution
-    solution = radiosity.solve_scene(loaded, patch_size, solver, dtype=dtype, progress=progress, **options)
+    stored = radiosity.solution_path(repr(key))  # another process may have solved it: read it back
+    solution = radiosity.load_solution(stored, loaded)
+    if solution is None:
+        solution = radiosity.solve_scene(loaded, patch_size, solver, dtype=dtype, progress=progress, **options)
+        radiosity.save_solution(stored, solution)
     _SOLUTIONS[key] = solution
     while len(_SOLUTIONS) > CACHE_SIZE:
         _SOLUTIONS.popitem(last=False)

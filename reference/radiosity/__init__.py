@@ -21,7 +21,8 @@ The package, one idea per file, in the order the method runs:
 - `shooting.py`: progressive refinement without the matrix, each shot computing its column;
 - `system.py`: a meshed scene's system B = E + ρ F B;
 - `vertices.py`: radiosity at the mesh's vertices for Gouraud display;
-- `solution.py`: mesh, system, solve and vertices in one call (`solve_scene`).
+- `solution.py`: mesh, system, solve and vertices in one call (`solve_scene`);
+- `store.py`: solutions kept on disk ($GI_ORACLE_CACHE/radiosity), so the next process reads one back.
 Images of a solution are `reference/radiosity_view.py`; the solution knows nothing of views.
 
 **At scale.** The matrix is computed in 256 × 256 tiles of pairs; a tile skips clipping except for
@@ -52,6 +53,7 @@ from .matrix import (MATRIX_SOURCE_RAY_BUDGET, FormFactors, blind_tiles, form_fa
                      may_be_occluded, may_be_occluded_grid, patch_spheres)
 from .shooting import shoot_without_matrix
 from .solution import MATRIX_MAX_PATCHES, MatrixTooLarge, RadiositySolution, solve_scene
+from .store import load_solution, save_solution, solution_folder, solution_path
 from .solvers import (DEFAULT_TOLERANCE, SOLVERS, ShootingState, SolveResult, ambient_term, displayed,
                       gauss_seidel, jacobi, progressive_passes, progressive_refinement, residual, shoot_pass, solve,
                       unshot_fraction)

@@ -1,0 +1,89 @@
+"""Radiosity solutions kept on disk, so that a scene solved once is not solved again by the next
+process: `render --method radiosity` solves, and `grade --method radiosity` (whose reference is
+the same render) or another view of the scene reads the solution back.
+
+A solution is kept in $GI_ORACLE_CACHE/radiosity (default ~/.cache/gi-oracle/radiosity) as one
+.npz file: the patch mesh, the system's reflectances and emission (not its form-factor matrix,
+4 P² bytes that no view needs), the patch and vertex radiosity and how the solve went. Its name
+holds a digest of what the solution depends on: the caller's key (the scene's geometry, materials
+and lights and the solver's settings), the gi-oracle version and a fingerprint of the oracle's
+source files, so a change of the scene, an option or the code misses the cache and solves again.
+A solution read back is the one that was written, bit for bit.
+"""
+
+import dataclasses
+import hashlib
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ..meshing import PatchMesh, Surfaces
+from .solution import RadiositySolution
+from .solvers import SolveResult
+from .system import RadiositySystem
+
+_SYSTEM_ARRAYS = ("reflectance", "emission", "emitted", "light_irradiance", "sources", "exposed")
+
+
+def solution_folder(environ=os.environ) -> Path:
+    """$GI_ORACLE_CACHE/radiosity, else ~/.cache/gi-oracle/radiosity."""
+    root = environ.get("GI_ORACLE_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "gi-oracle")
+    return Path(root) / "radiosity"
+
+
+def solution_path(key, folder=None) -> Path:
+    """The file of the solution whose settings `key` (a string) names, with the version and sources."""
+    from gi_oracle import __version__
+
+    from ..programs import source_fingerprint
+
+    digest = hashlib.sha256(f"{key}|{__version__}|{source_fingerprint()}".encode()).hexdigest()[:32]
+    return Path(folder or solution_folder()) / f"solution-{digest}.npz"
+
+
+def save_solution(path, solution: RadiositySolution):
+    """Write a solution (atomically: a reader sees the whole file or none); a read-only cache is
+    left as it is."""
+    mesh, system = solution.mesh, solution.system
+    arrays = {f"mesh.{f.name}": np.asarray(getattr(mesh, f.name)) for f in dataclasses.fields(PatchMesh)
+              if f.name != "surfaces"}
+    arrays.update({f"surfaces.{f.name}": np.asarray(getattr(mesh.surfaces, f.name))
+                   for f in dataclasses.fields(Surfaces)})
+    arrays.update({f"system.{name}": np.asarray(getattr(system, name)) for name in _SYSTEM_ARRAYS})
+    arrays.update({"system.seconds": np.float64(system.seconds), "system.shadow_rays": np.int64(system.shadow_rays),
+                   "radiosity": solution.radiosity, "vertex_radiosity": solution.vertex_radiosity,
+                   "residual": np.float64(solution.residual), "iterations": np.int64(solution.iterations),
+                   "solver": np.str_(solution.solver), "seconds_solve": np.float64(solution.seconds_solve),
+                   "vertex_mode": np.str_(solution.vertex_mode)})
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".npz")
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **arrays)
+        os.replace(tmp, path)
+    except OSError:
+        pass  # the next process solves again
+
+
+def load_solution(path, loaded):
+    """The RadiositySolution kept in `path`, seen from the LoadedScene `loaded`; None when there is
+    none or it cannot be read (then the caller solves again)."""
+    path = Path(path)
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            surfaces = Surfaces(**{f.name: z[f"surfaces.{f.name}"] for f in dataclasses.fields(Surfaces)})
+            fields = {f.name: z[f"mesh.{f.name}"] for f in dataclasses.fields(PatchMesh) if f.name != "surfaces"}
+            fields["patch_size"] = float(fields["patch_size"])
+            mesh = PatchMesh(surfaces=surfaces, **fields)
+            system = RadiositySystem(mesh, None, *(z[f"system.{name}"] for name in _SYSTEM_ARRAYS),
+                                     float(z["system.seconds"]), int(z["system.shadow_rays"]))
+            result = SolveResult(z["radiosity"], float(z["residual"]), int(z["iterations"]))
+            return RadiositySolution(loaded, system, z["radiosity"], z["vertex_radiosity"], result, str(z["solver"]),
+                                     float(z["seconds_solve"]), str(z["vertex_mode"]))
+    except (OSError, ValueError, KeyError, TypeError):  # damaged, or written by another layout
+        return None
