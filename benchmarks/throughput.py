@@ -12,7 +12,8 @@ the box's floor, back wall and ceiling. Ray kinds as in benchmarks.rays. Each en
 same rays; the engines' runs are interleaved (engine A, B, C, A, B, C, ...) and each figure is the
 best of `--repeat` runs after a warm-up (compilation is reported apart), timed by the process's CPU
 time (`--clock wall` for wall time), so that a shared machine's load falls on none: compare the
-ratios of one run, not figures of different runs. Every
+ratios of one run, not figures of different runs (the header says how XLA is set up: devices, vector
+width, cache; `python -m gi_oracle.benchmarks.library_call` measures a user's plain process). Every
 engine's answers are scored against the oracle in float64 (`--reference`): agreement is the
 fraction of rays with the same verdict (benchmarks.rays.agreement), so a fast wrong engine shows
 as wrong. The machine's load (os.getloadavg) is printed with the figures.
@@ -205,6 +206,9 @@ def main(argv=None):
         where = "this process on every core"
     print(f"load average {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f} on "
           f"{os.cpu_count()} cores ({where}); rays per {args.clock} second, best of {args.repeat} interleaved runs")
+    from gi_oracle.reference import runtime
+
+    print(runtime.describe())  # the configuration the oracle runs with here
     header = f"{'scene':<16}{'triangles':>10} {'kind':<8} {'engine':<15}{'rays/s':>12}{'×embree':>9}{'agree %':>9}{'compile s':>10}"
     print(header)
     for name, loaded in bench_scenes(_csv(args.scenes), sizes, args.mesh_file):

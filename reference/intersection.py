@@ -14,6 +14,7 @@ together. Everything that depends on the triangles only (edge orders, boxes) is 
 call, not per ray.
 """
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -505,14 +506,64 @@ def closest_hit(scene: Scene, o, d, t_max=jnp.inf, time=None, t_min=0.0) -> Hit:
     """The nearest surface along each ray o + t d, t_min < t < t_max (o, d: (..., 3), d unit).
 
     `time` ∈ [0, 1] (per ray or shared) moves every primitive by velocity × time (motion blur).
+    Called from Python (not under a trace), the rays are spread over the local CPU devices.
     """
-    return _batched(scene, o, d, t_min, t_max, time, any_hit=False)
+    return _hits(scene, o, d, t_min, t_max, time, any_hit=False)
 
 
 def occluded(scene: Scene, o, d, t_max, time=None, t_min=0.0):
     """True where some surface lies along o + t d with t_min < t < t_max (shadow rays)."""
-    hit = _batched(scene, o, d, t_min, t_max, time, any_hit=True)
+    o = jnp.asarray(o)
+    hit = _hits(scene, o, d, t_min, t_max, time, any_hit=True)
     return hit.t < jnp.asarray(t_max, o.dtype)
+
+
+# --- a call from Python: one compiled program, the rays spread over the devices -----------------
+
+def _traced(*trees):
+    return any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(trees))
+
+
+def _flat_hits(scene, o, d, t_min, t_max, time, any_hit):
+    return tuple(_batched(scene, o, d, t_min, t_max, time, any_hit))  # a tuple: exported programs keep it
+
+
+def _hits(scene, o, d, t_min, t_max, time, any_hit):
+    """`_batched` inside a caller's trace; called from Python, the rays (whole tiles of them) go to
+    the local CPU devices in equal shares, one program mapped over the devices, compiled once and its
+    lowered form kept across processes (`programs`): a user's call runs as the benchmark's does, on
+    every core. Each ray's hit depends on that ray alone, so the hits are the same bit for bit on
+    any number of devices (tests/test_speed_devices.py)."""
+    if _traced(scene, o, d, t_min, t_max, time):
+        return _batched(scene, o, d, t_min, t_max, time, any_hit)
+    from . import programs
+
+    o = jnp.asarray(o)
+    dtype = o.dtype
+    batch = o.shape[:-1]
+    n = math.prod(batch)
+    rays = [o.reshape(n, 3), jnp.asarray(d, dtype).reshape(n, 3),
+            jnp.broadcast_to(jnp.asarray(t_max, dtype), batch).reshape(n),
+            None if time is None else jnp.broadcast_to(jnp.asarray(time, dtype), batch).reshape(n)]
+    t_min = jnp.asarray(t_min, dtype)
+    k = jax.local_device_count() if jax.default_backend() == "cpu" else 1
+    k = max(1, min(k, n // RAY_TILE))
+    if k == 1:
+        run = programs.persistent_jit("closest_hit", functools.partial(_flat_hits, any_hit=any_hit), (any_hit,))
+        out = run(scene, *rays[:2], t_min, *rays[2:])
+    else:
+        share = -(-n // (k * RAY_TILE)) * RAY_TILE  # whole tiles on every device
+        pad = k * share - n
+        # padding rays point along +z and end at once (t_max 0), as _batched's own
+        fills = (0.0, jnp.array([0.0, 0.0, 1.0], dtype), 0.0, 0.0)
+        rays = [None if x is None else
+                jnp.concatenate([x, jnp.broadcast_to(jnp.asarray(f, dtype), (pad,) + x.shape[1:])]).reshape(
+                    (k, share) + x.shape[1:]) for x, f in zip(rays, fills)]
+        run = programs.persistent_pmap("closest_hit", functools.partial(_flat_hits, any_hit=any_hit), (any_hit,),
+                                       mapped=(1, 2, 4, 5))
+        out = run(scene, *rays[:2], t_min, *rays[2:])
+        out = jax.tree_util.tree_map(lambda x: x.reshape((k * share,) + x.shape[2:])[:n], out)
+    return Hit(*(x.reshape(batch + x.shape[1:]) for x in out))
 
 
 class SurfacePoint(NamedTuple):

@@ -31,9 +31,7 @@ once JAX has started):
 import argparse
 import importlib
 import os
-import re
 import sys
-from pathlib import Path
 
 from .errors import UsageError, exit_code
 
@@ -72,22 +70,8 @@ def build_parser():
     return parser
 
 
-DEVICE_FLAG = "--xla_force_host_platform_device_count"
-VECTOR_FLAG = "--xla_cpu_prefer_vector_width"
-VECTOR_WIDTH = 512
-
-
-def cores() -> int:
-    """The cores this process may run on."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        return os.cpu_count() or 1
-
-
-def cache_root(environ=os.environ) -> Path:
-    """$GI_ORACLE_CACHE, else ~/.cache/gi-oracle: the user's cache (compiled programs, grading references)."""
-    return Path(environ.get("GI_ORACLE_CACHE") or Path.home() / ".cache" / "gi-oracle")
+# the flags themselves are the library's (reference/runtime.py), which sets them up at import too
+from gi_oracle.reference.runtime import DEVICE_FLAG, VECTOR_FLAG, VECTOR_WIDTH, cache_root, cores, xla_flags  # noqa: E402
 
 
 def configure_runtime(devices=None, environ=os.environ):
@@ -99,14 +83,8 @@ def configure_runtime(devices=None, environ=os.environ):
         if not text.isdigit() or int(text) < 1:
             raise UsageError(f"GI_ORACLE_DEVICES must be a positive integer, not {text!r}")
         devices = int(text)
-    flags = environ.get("XLA_FLAGS", "")
-    if devices is not None:  # asked for: it replaces a count XLA_FLAGS may hold
-        flags = re.sub(rf"{DEVICE_FLAG}=\S*", "", flags)
-    if DEVICE_FLAG not in flags:
-        flags = f"{flags} {DEVICE_FLAG}={devices or cores()}"
-    if VECTOR_FLAG not in flags:
-        flags = f"{flags} {VECTOR_FLAG}={VECTOR_WIDTH}"
-    environ["XLA_FLAGS"] = " ".join(flags.split())
+    # devices asked for replace a count XLA_FLAGS may hold
+    environ["XLA_FLAGS"] = xla_flags(environ.get("XLA_FLAGS", ""), devices)
     environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(cache_root(environ) / "jax"))
     environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
     environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
