@@ -3,7 +3,8 @@ imports `gi_oracle.reference.intersection` and calls `closest_hit` / `occluded` 
 rays, beside Embree on one thread, on the same rays.
 
     python -m gi_oracle.benchmarks.library_call [--meshes 200000] [--rays 65536] [--repeat 3]
-                                                [--kinds primary,diffuse,shadow] [--jax-first] [--json R.json]
+                                                [--kinds primary,diffuse,shadow] [--jax-first] [--devices N]
+                                                [--json R.json]
 
 Scenes: the Cornell box and, for each of --meshes, a torus of about that many triangles standing
 in the Cornell room (floor, ceiling, back wall, light). Each figure is the best of --repeat calls
@@ -56,8 +57,12 @@ def main(argv=None):
     parser.add_argument("--kinds", default="primary,diffuse,shadow")
     parser.add_argument("--no-box", action="store_true", help="meshes only")
     parser.add_argument("--jax-first", action="store_true", help="JAX imported and started before the oracle")
+    parser.add_argument("--devices", type=int, default=None,
+                        help="XLA host devices, set in XLA_FLAGS before JAX starts, as a user may (default: the oracle's)")
     parser.add_argument("--json", default=None)
     args = parser.parse_args(argv)
+    if args.devices:  # the user's own flag, which the oracle keeps
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={args.devices}"
     if args.jax_first:
         import jax.numpy as jnp
 

@@ -308,10 +308,14 @@ def scene_fingerprint(loaded):
     return h.hexdigest()
 
 
+def _solution_key(loaded, patch_size, solver, dtype, options):
+    return (scene_fingerprint(loaded), patch_size, solver, jnp.dtype(dtype).name, tuple(sorted(options.items())))
+
+
 def solution_for(loaded, patch_size=None, solver="gauss-seidel", dtype=jnp.float32, progress=False, **options):
     """The scene's RadiositySolution, solved once per scene and settings: kept in a small cache in
     memory, and on disk for the next process (`radiosity.store`)."""
-    key = (scene_fingerprint(loaded), patch_size, solver, jnp.dtype(dtype).name, tuple(sorted(options.items())))
+    key = _solution_key(loaded, patch_size, solver, dtype, options)
     if key in _SOLUTIONS:
         _SOLUTIONS.move_to_end(key)
         solution = _SOLUTIONS[key]
@@ -365,10 +369,26 @@ def render_radiosity(loaded, *, width=None, height=None, patch_size=None, solver
     """Linear radiance image (H, W, 3) float32 of a LoadedScene by radiosity (`--method radiosity`).
 
     The solution is computed once per scene and settings and kept; `options` go to
-    `radiosity.solve_scene` (order, rays, source_rays, vertex_mode, tol, seed).
+    `radiosity.solve_scene` (order, rays, source_rays, vertex_mode, tol, seed). The image is kept
+    on disk too, keyed by the solution's settings, the camera, the background, the size and the
+    shading: the next process asking for it (grading's reference after `render`) reads it back.
     """
+    width = int(width or loaded.width)
+    height = int(height or loaded.height)
+    scene = loaded.scene
+    view = hashlib.sha256()
+    for a in (*scene.camera, scene.background):
+        view.update(np.ascontiguousarray(a, np.float64).tobytes())
+    key = repr((_solution_key(loaded, patch_size, solver, dtype, options), view.hexdigest(), width, height, shading,
+                int(pixel_grid)))
+    stored = radiosity.solution_path(key, kind="view")
+    image = radiosity.load_view(stored)
+    if image is not None:
+        return image
     solution = solution_for(loaded, patch_size, solver, dtype, progress, **options)
-    return view_solution(solution, None, width, height, shading, dtype, progress, pixel_grid)
+    image = view_solution(solution, None, width, height, shading, dtype, progress, pixel_grid)
+    radiosity.save_view(stored, image)
+    return image
 
 
 # --- the coloured mesh (pyvista / ParaView) --------------------------------------------------------

@@ -1,5 +1,6 @@
-"""Radiosity solutions kept on disk: the next process reads a solution back instead of solving,
-and a changed option or scene solves again."""
+"""Radiosity solutions and their views kept on disk: the next process reads a solution (and an
+image rendered before) back instead of solving (tracing) again, and a changed option or scene
+solves again, a changed camera views again."""
 
 import json
 
@@ -28,18 +29,45 @@ def solves(monkeypatch, tmp_path):
     return calls
 
 
+@pytest.fixture
+def views(monkeypatch):
+    """The list of view_solution calls made (each an image traced)."""
+    calls = []
+    view = V.view_solution
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return view(*args, **kwargs)
+
+    monkeypatch.setattr(V, "view_solution", counted)
+    return calls
+
+
 def new_process():
     """What a new process starts with: nothing solved in memory."""
     V._SOLUTIONS.clear()
 
 
-def test_the_next_process_reads_the_solution_back_bit_for_bit(solves):
+def test_the_next_process_reads_the_image_back_bit_for_bit(solves, views):
     loaded = load(furnace_box(albedo=0.4, emission=1.0))
     first = V.render_radiosity(loaded, patch_size=0.5, progress=False)
     new_process()
     again = V.render_radiosity(load(furnace_box(albedo=0.4, emission=1.0)), patch_size=0.5, progress=False)
-    assert len(solves) == 1
+    assert len(solves) == 1 and len(views) == 1
     np.testing.assert_array_equal(again, first)
+
+
+def test_another_camera_views_the_stored_solution(solves, views):
+    data = furnace_box(albedo=0.4, emission=1.0)
+    first = V.render_radiosity(load(data), patch_size=0.5, progress=False)
+    new_process()
+    data["camera"]["position"] = [1.2, 0.5, 1.0]
+    moved = V.render_radiosity(load(data), patch_size=0.5, progress=False)
+    new_process()
+    wider = V.render_radiosity(load(data), width=12, height=8, patch_size=0.5, progress=False)
+    assert len(solves) == 1 and len(views) == 3
+    assert wider.shape == (8, 12, 3) and first.shape == (16, 24, 3)
+    np.testing.assert_allclose(moved, 1.0 / 0.6, rtol=1e-4)  # a closed furnace: Le/(1 − ρ) everywhere
 
 
 def test_a_changed_option_or_scene_solves_again(solves):

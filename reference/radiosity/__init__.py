@@ -53,7 +53,7 @@ from .matrix import (MATRIX_SOURCE_RAY_BUDGET, FormFactors, blind_tiles, form_fa
                      may_be_occluded, may_be_occluded_grid, patch_spheres)
 from .shooting import shoot_without_matrix
 from .solution import MATRIX_MAX_PATCHES, MatrixTooLarge, RadiositySolution, solve_scene
-from .store import load_solution, save_solution, solution_folder, solution_path
+from .store import load_solution, load_view, save_solution, save_view, solution_folder, solution_path
 from .solvers import (DEFAULT_TOLERANCE, SOLVERS, ShootingState, SolveResult, ambient_term, displayed,
                       gauss_seidel, jacobi, progressive_passes, progressive_refinement, residual, shoot_pass, solve,
                       unshot_fraction)

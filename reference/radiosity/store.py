@@ -8,7 +8,10 @@ A solution is kept in $GI_ORACLE_CACHE/radiosity (default ~/.cache/gi-oracle/rad
 holds a digest of what the solution depends on: the caller's key (the scene's geometry, materials
 and lights and the solver's settings), the gi-oracle version and a fingerprint of the oracle's
 source files, so a change of the scene, an option or the code misses the cache and solves again.
-A solution read back is the one that was written, bit for bit.
+A solution read back is the one that was written, bit for bit. Beside it the views of it that were
+rendered (`render --method radiosity` keeps its image, keyed by the solution's key, the camera, the
+image size and the shading), so that the next process asking for the same image (the grade's
+reference is the render of the same scene) reads it instead of tracing it again.
 """
 
 import dataclasses
@@ -33,14 +36,44 @@ def solution_folder(environ=os.environ) -> Path:
     return Path(root) / "radiosity"
 
 
-def solution_path(key, folder=None) -> Path:
-    """The file of the solution whose settings `key` (a string) names, with the version and sources."""
+def solution_path(key, folder=None, kind="solution") -> Path:
+    """The file of the solution (kind "view": the image) whose settings `key` (a string) names, with
+    the version and the oracle's sources."""
     from gi_oracle import __version__
 
     from ..programs import source_fingerprint
 
-    digest = hashlib.sha256(f"{key}|{__version__}|{source_fingerprint()}".encode()).hexdigest()[:32]
-    return Path(folder or solution_folder()) / f"solution-{digest}.npz"
+    digest = hashlib.sha256(f"{kind}|{key}|{__version__}|{source_fingerprint()}".encode()).hexdigest()[:32]
+    return Path(folder or solution_folder()) / f"{kind}-{digest}.npz"
+
+
+def _write(path, **arrays):
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".npz")
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **arrays)
+        os.replace(tmp, path)  # atomic: a reader sees the whole file or none
+    except OSError:
+        pass  # a read-only cache: the next process computes it again
+
+
+def save_view(path, image):
+    """Keep a view's image (H, W, 3)."""
+    _write(path, image=np.asarray(image))
+
+
+def load_view(path):
+    """The image kept in `path`, None when there is none or it cannot be read."""
+    path = Path(path)
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return z["image"]
+    except (OSError, ValueError, KeyError):
+        return None
 
 
 def save_solution(path, solution: RadiositySolution):
@@ -57,15 +90,7 @@ def save_solution(path, solution: RadiositySolution):
                    "residual": np.float64(solution.residual), "iterations": np.int64(solution.iterations),
                    "solver": np.str_(solution.solver), "seconds_solve": np.float64(solution.seconds_solve),
                    "vertex_mode": np.str_(solution.vertex_mode)})
-    path = Path(path)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".npz")
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-        os.replace(tmp, path)
-    except OSError:
-        pass  # the next process solves again
+    _write(path, **arrays)
 
 
 def load_solution(path, loaded):
