@@ -26,7 +26,7 @@ JSON report (`--json`):
                                "messages": [...],
                                "properties": [{"name", "statement", "tier", "required", "status",
                                                "passed", "examples", "exercised", "undecidable",
-                                               "violations", "rate_examples", "message", "skipped",
+                                               "violations", "rate_examples", "rate_note", "message", "skipped",
                                                "counterexample": {arg: value},
                                                "calls": [{"call", "args", "got", "error", "expected"}]}]}}}
 "passed": null for a function that is not defined and was not asked for. A law's "status" is
@@ -54,7 +54,7 @@ ALL_FUNCTIONS = P.FUNCTIONS
 FUNCTIONS = tuple(f for f in ALL_FUNCTIONS if f != "intersect_mesh")
 MAX_PROCESS_FAILURES = 3
 SHRINK_SECONDS = 20.0
-RATE_SECONDS = 10.0
+RATE_SECONDS = 300.0  # a failed law's rate batch; a batch cut short says so (PropertyResult.rate_note)
 
 
 @dataclass
@@ -83,9 +83,10 @@ class PropertyResult:
     exercised: int = 0  # examples that said something about the law
     undecidable: int = 0  # examples the precision cannot decide
     needed: int = 1  # exercised examples needed for the law to count as tested
-    violations: int = None  # k of `rate_examples` examples of the fixed-seed batch violate
-    rate_examples: int = None
+    violations: int = None  # k of `rate_examples` examples violate (the search's, then the fixed-seed batch's)
+    rate_examples: int = None  # max_examples, unless `rate_note` says why fewer ran
     precision: str = "float64"
+    rate_note: str = None  # why rate_examples < max_examples (a time limit, crashes), None when all ran
 
     @property
     def status(self):
@@ -98,13 +99,15 @@ class PropertyResult:
     def rate_text(self):
         if self.violations is None:
             return None
-        return f"{self.violations} of {self.rate_examples} examples violate"
+        text = f"{self.violations} of {self.rate_examples} examples violate"
+        return text + (f" ({self.rate_note})" if self.rate_note else "")
 
     def to_json(self):
         return {"name": self.name, "statement": self.statement, "tier": self.tier, "required": self.required,
                 "status": self.status, "passed": self.passed, "examples": self.examples,
                 "exercised": self.exercised, "undecidable": self.undecidable, "violations": self.violations,
-                "rate_examples": self.rate_examples, "message": self.message, "skipped": self.skipped,
+                "rate_examples": self.rate_examples, "rate_note": self.rate_note, "message": self.message,
+                "skipped": self.skipped,
                 "counterexample": self.counterexample,
                 "calls": [{"call": c.call, "args": c.args, "got": c.got, "error": c.error, "expected": c.expected}
                           for c in self.calls]}
@@ -257,16 +260,22 @@ def _settings(examples, phases):
 
 
 def failure_rate(prop, subject, examples, seed, seconds=RATE_SECONDS):
-    """(k, n): k of n examples of a fixed-seed batch of `examples` violate `prop` (n < examples where
-    the batch ran out of time or the strategy has fewer distinct examples)."""
+    """(k, n, why): k of n examples of a fixed-seed batch of `examples` violate `prop`; where n <
+    examples, `why` says why (the batch ran out of `seconds`, the function crashed or hung, or
+    hypothesis found no more distinct examples). seconds None: no time limit."""
     from hypothesis import Phase, find
     from hypothesis.errors import HypothesisException, NoSuchExample
 
     seen = [0, 0]
-    until = time.monotonic() + seconds
+    until = math.inf if seconds is None else time.monotonic() + seconds
+    why = [None]
 
     def judge(example):
-        if time.monotonic() > until or subject.process_failures:
+        if time.monotonic() > until:
+            why[0] = f"the rate batch stopped after its {seconds:.0f} s"
+            raise _Stop
+        if subject.process_failures:
+            why[0] = "the rate batch stopped: the function crashed or hung"
             raise _Stop
         example = {k: rounded(v, subject.precision) for k, v in example.items()}
         outcome, _ = _evaluate(prop, subject, example)
@@ -279,7 +288,9 @@ def failure_rate(prop, subject, examples, seed, seconds=RATE_SECONDS):
         find(prop.strategy, judge, settings=_settings(prop.examples or examples, [Phase.generate]), random=rng)
     except (NoSuchExample, _Stop, HypothesisException):
         pass
-    return seen[0], seen[1]
+    if seen[1] < examples and why[0] is None:
+        why[0] = "hypothesis found no more distinct examples"
+    return seen[0], seen[1], why[0]
 
 
 def _stop():
@@ -287,7 +298,7 @@ def _stop():
 
 
 def run_property(prop, subject, *, max_examples=100, seed=0, max_process_failures=MAX_PROCESS_FAILURES,
-                 shrink_seconds=SHRINK_SECONDS, strict=False, rate=True):
+                 shrink_seconds=SHRINK_SECONDS, strict=False, rate=True, rate_seconds=RATE_SECONDS):
     """Search `prop`'s examples for a violation; shrink the first one found; count how many examples
     exercised the law, how many the precision could not decide, and (where it failed) how many of a
     fixed-seed batch violate it. Returns a PropertyResult."""
@@ -343,6 +354,8 @@ def run_property(prop, subject, *, max_examples=100, seed=0, max_process_failure
     if not found:
         if result.message is None:
             result.violations, result.rate_examples = 0, count
+            if count < examples:
+                result.rate_note = "hypothesis found no more distinct examples"
             result.passed = result.exercised >= result.needed
         return result
 
@@ -356,15 +369,20 @@ def run_property(prop, subject, *, max_examples=100, seed=0, max_process_failure
     # fixed-seed batch for the rest
     before = min(tally["before"], examples - 1)
     result.violations, result.rate_examples = 1, before + 1
-    if rate and not subject.process_failures and before + 1 < examples:
-        k, n = failure_rate(prop, subject, examples - before - 1, seed)
-        result.violations, result.rate_examples = 1 + k, before + 1 + n
+    if before + 1 < examples:
+        if not rate:
+            result.rate_note = "no rate batch was asked for"
+        elif subject.process_failures:
+            result.rate_note = "no rate batch: the function crashed or hung"
+        else:
+            k, n, why = failure_rate(prop, subject, examples - before - 1, seed, seconds=rate_seconds)
+            result.violations, result.rate_examples, result.rate_note = 1 + k, before + 1 + n, why
     return result
 
 
 def check_implementation(impl, functions=None, *, max_examples=100, seed=0, require=None, source=None,
                          on_function=None, max_process_failures=MAX_PROCESS_FAILURES, strict=False,
-                         precision="float64", shrink_seconds=SHRINK_SECONDS):
+                         precision="float64", shrink_seconds=SHRINK_SECONDS, rate_seconds=RATE_SECONDS):
     """Check every law of every function `impl` defines (or of `functions`).
 
     impl: a module, an object or a mapping of the callables listed in docs/pytest_plugin.md
@@ -373,6 +391,10 @@ def check_implementation(impl, functions=None, *, max_examples=100, seed=0, requ
     strict: the robustness laws count too (by default they are advice).
     precision: "float64", or "float32" (inputs rounded to float32, float32's tolerances).
     shrink_seconds: how long each counterexample may be shrunk.
+    rate_seconds: how long a failed law's rate batch may run (None: until max_examples have run).
+    A dict is checked on the functions it gives (or those asked for); a module, an object or a
+    submission (StudentImplementation) on the course's six (those it lacks reported as not
+    defined) and intersect_mesh where it has it.
     on_function(FunctionResult) is called as each function finishes (progress)."""
     P.tolerances(precision)  # a ValueError for an unknown precision, before anything runs
     defined = P.implementation_functions(impl)
@@ -382,8 +404,9 @@ def check_implementation(impl, functions=None, *, max_examples=100, seed=0, requ
             raise ValueError(f"unknown function(s) {', '.join(unknown)}; "
                              f"the functions checked are {', '.join(ALL_FUNCTIONS)}")
     require = functions is not None if require is None else require
+    given = isinstance(impl, dict)  # a renderer's own functions: those it gives, not the course's six
     wanted = [f for f in ALL_FUNCTIONS if (f in functions if functions is not None
-                                            else f in FUNCTIONS or f in defined)]
+                                            else f in defined or (f in FUNCTIONS and not given))]
     probe_failures = getattr(impl, "probe_failures", {}) or {}
     absent_reasons = getattr(impl, "absent_reasons", {}) or {}
     result = CheckResult(source=source or getattr(impl, "label", None) or getattr(impl, "__name__", "implementation"),
@@ -411,7 +434,7 @@ def check_implementation(impl, functions=None, *, max_examples=100, seed=0, requ
                     continue
                 fr.properties.append(run_property(prop, subject, max_examples=max_examples, seed=seed,
                                                   max_process_failures=max_process_failures, strict=strict,
-                                                  shrink_seconds=shrink_seconds))
+                                                  shrink_seconds=shrink_seconds, rate_seconds=rate_seconds))
             fr.passed = all(p.passed for p in fr.counted)
         result.functions[name] = fr
         if on_function is not None:

@@ -208,6 +208,17 @@ def triangle_case(o, d, v0, v1, v2, tol=FLOAT64):
     return TriangleCase(None, t, u, v, scale, bary_err)
 
 
+def t_tolerance(tol, o, d, vertex_norm, t, cos, scale, limit=1e-2):
+    """How far t may be off: geom·scale plus what rounding the inputs by one unit of `tol`'s precision
+    does to the exact t = (V0 − P0)·N / (O·N): moving P0 by ε|P0|, O by ε|O| and a vertex by ε|V|
+    moves the plane point by ε(|P0| + |t|·|O| + max|V|), and t by that over |cos θ| (θ between the ray
+    and the normal: 1/cos at grazing angles), times 16 for the few roundings of any implementation.
+    NaN where that alone exceeds `limit` of the scene's size (undecidable). Works on arrays of faces."""
+    with np.errstate(all="ignore"):
+        extra = 16 * tol.eps * (S.norm(o) + np.abs(t) * S.norm(d) + vertex_norm) / np.abs(cos)
+        return np.where(extra > limit * scale, np.nan, tol.geom * scale + extra)
+
+
 def check_in_triangle(hit, case, tol=FLOAT64, what="intersect_triangle"):
     """t > 0, u ≥ 0, v ≥ 0, u + v ≤ 1 (within the rounding error of the case)."""
     t, u, v = hit
@@ -343,8 +354,15 @@ def triangle_watertight(s, mesh, o, d):
                   f"t = {fmt(t_exit)} ({fmt(o + t_exit * d)}) but hits none of its {len(mesh.faces)} triangles: "
                   "it leaks through an edge or a vertex")
     scale = mesh_scale(mesh, o)
+    triangles = mesh.triangles()
     for k, (t, u, v) in hits:
-        require(abs(t - t_exit) <= s.tol.geom * scale,
+        v0, v1, v2 = triangles[k]
+        normal = np.cross(v1 - v0, v2 - v0)
+        cos = float(np.dot(d, normal)) / (S.norm(normal) * S.norm(d))
+        tol = float(t_tolerance(s.tol, o, d, max(S.norm(v0), S.norm(v1), S.norm(v2)), t_exit, cos, scale))
+        if not np.isfinite(tol):
+            return UNDECIDABLE
+        require(abs(t - t_exit) <= tol,
                 f"triangle {k} of the {mesh.name} reports a hit at t = {fmt(t)}, but the ray from inside "
                 f"leaves the mesh at t = {fmt(t_exit)}")
 
