@@ -3,6 +3,7 @@
 optional `mitsuba` package is installed; each block ends in the asserts it promises)."""
 
 import re
+import runpy
 import subprocess
 import sys
 from pathlib import Path
@@ -15,29 +16,64 @@ DOC = Path(__file__).resolve().parents[1] / "docs" / "renderer_authors.md"
 OWN_FILES = ("statistics.py", "image_tests.py", "__init__.py")
 
 
-def _sections():
-    """{section title: [python blocks]} of the document; the blocks before the first section
-    (imports, Mitsuba's variant) are the preamble of every section."""
+def _blocks(text):
+    return re.findall(r"```python\n(.*?)```", text, flags=re.S)
+
+
+def _examples():
+    """{title: code} of every example the document works through, each as a reader runs it: the
+    blocks before the first section (imports), then its section's blocks up to it that belong to
+    no other worked example (shared helpers), then its own. A section without a "### Worked
+    example" is one example."""
     text = DOC.read_text(encoding="utf-8")
     parts = re.split(r"^## (.+)$", text, flags=re.M)
-    blocks = lambda part: re.findall(r"```python\n(.*?)```", part, flags=re.S)
-    sections = {"": blocks(parts[0])}
+    preamble = _blocks(parts[0])
+    examples = {}
     for title, body in zip(parts[1::2], parts[2::2]):
-        if blocks(body):
-            sections[title.strip()] = blocks(body)
-    return sections
+        pieces = re.split(r"^### (.+)$", body, flags=re.M)
+        shared = _blocks(pieces[0])
+        worked = False
+        for sub, sub_body in zip(pieces[1::2], pieces[2::2]):
+            if sub.startswith("Worked example"):
+                worked = True
+                if _blocks(sub_body):
+                    examples[f"{title.strip()} / {sub.strip()}"] = preamble + shared + _blocks(sub_body)
+            else:
+                shared = shared + _blocks(sub_body)
+        if not worked and shared:
+            examples[title.strip()] = preamble + shared
+    return examples
 
 
-SECTIONS = _sections()
-EXAMPLES = [title for title in SECTIONS if title]
+EXAMPLES = _examples()
+ENGINES = {"mitsuba": r"^import mitsuba", "embreex": r"^from embreex|^import embreex", "warp": r"^import warp",
+           "open3d": r"^import open3d"}
 
 
-def test_the_document_has_the_three_worked_examples():
-    assert any("Samplers" in t for t in EXAMPLES) and any("Geometry" in t for t in EXAMPLES)
-    assert any("Images" in t for t in EXAMPLES)
-    code = "".join(sum(SECTIONS.values(), []))
-    for used in ("sample_dim=3", "np.nan", "intersect_mesh", "moment", "compare_renders"):
+def test_the_document_has_its_worked_examples():
+    titles = " | ".join(EXAMPLES)
+    for part in ("Samplers", "BSDFs", "mesh path / Worked example: Mitsuba", "mesh path / Worked example: Embree",
+                 "mesh path / Worked example: NVIDIA Warp", "Images"):
+        assert part in titles, (part, titles)
+    code = "".join(sum(EXAMPLES.values(), []))
+    for used in ("sample_dim=3", "np.nan", "intersect_mesh", "moment", "compare_renders", "xfail"):
         assert used in code, used
+
+
+def test_every_result_field_is_in_the_document():
+    from gi_oracle.validators.check import CheckResult, FunctionResult, PropertyResult
+
+    text = DOC.read_text(encoding="utf-8")
+    for cls in (CheckResult, FunctionResult, PropertyResult):
+        public = [name for name in list(cls.__dataclass_fields__) + [n for n, v in vars(cls).items()
+                                                                     if isinstance(v, property)]
+                  if not name.startswith("_")]
+        missing = [name for name in public if f"`{name}`" not in text]
+        assert not missing, (cls.__name__, missing)
+    exported = text[text.index("## What is exported"):]
+    for name in V.__all__:
+        if name != "strategies":
+            assert f"`{name}`" in exported, name
 
 
 def test_everything_exported_resolves():
@@ -65,10 +101,30 @@ def test_no_docstring_here_cites_a_document_users_do_not_have():
         assert "contract §" not in text, name
 
 
+def _run_regression_tests(namespace, title):
+    """The example's own test_* functions, as pytest would run them: those marked xfail (strict)
+    under a true condition must fail, the others pass."""
+    for name, fn in list(namespace.items()):
+        if not (name.startswith("test_") and callable(fn)):
+            continue
+        xfail = [m for m in getattr(fn, "pytestmark", []) if m.name == "xfail" and (not m.args or m.args[0])]
+        if xfail:
+            with pytest.raises(AssertionError):
+                fn()
+        else:
+            fn()
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("title", EXAMPLES)
-def test_worked_example_runs_as_written(title):
-    pytest.importorskip("mitsuba")  # an optional peer: the examples are Mitsuba 3's
-    namespace = {"__name__": "renderer_authors_example"}
-    for block in SECTIONS[""] + SECTIONS[title]:
-        exec(compile(block, f"{DOC.name}: {title}", "exec"), namespace)
+@pytest.mark.parametrize("title", EXAMPLES, ids=[re.sub(r"\W+", "_", t.split(":")[0] + " " + t.split("/")[-1])
+                                                 .strip("_").lower()[:60] for t in EXAMPLES])
+def test_worked_example_runs_as_written(title, tmp_path):
+    code = "\n\n".join(EXAMPLES[title])
+    for module, pattern in ENGINES.items():
+        if re.search(pattern, code, flags=re.M):
+            pytest.importorskip(module)  # an optional peer: `pip install gi-oracle[test]` brings it
+    # run from a file, as a reader's script would: Warp compiles its kernels from their source
+    script = tmp_path / "renderer_authors_example.py"
+    script.write_text(f"# {DOC.name}: {title}\n" + code, encoding="utf-8")
+    namespace = runpy.run_path(str(script), run_name="renderer_authors_example")
+    _run_regression_tests(namespace, title)

@@ -27,6 +27,8 @@ per-sample variance s² itself. Neither is a standard deviation.
   pixel count, one-sided p_b = 1 − F_t(t_b; n_b − 1), Šidák-corrected over the blocks and
   channels. Averaging over a block makes the test blind to zero-mean noise and to how a renderer
   spreads radiance over neighbouring pixels (its pixel filter), and sensitive to bias.
+- `smallest_bias_caught`, `render_samples_needed`: the power of `compare_renders`, stated: the
+  smallest bias it catches from given variances, and the spp a wanted sensitivity needs.
 - `noise_ratio`: how noisy x is, in units of a per-sample variance image s² (the variance of one
   sample of the oracle's estimator). From the high-pass residual d = r − box₃(r), whose variance is
   (8/9)·σ² for independent pixel noise, ρ = mean_p min(d²_p / ((8/9)·s̄²_p), c), s̄² = box₅(s²) (a
@@ -92,7 +94,7 @@ def pixel_z_test(image, reference, variance, reference_variance=None, *, alpha=0
     share = float(ok[selected].mean())
     passed = share >= required_share
     message = (f"{100 * share:.2f} % of {n} pixel values are consistent with the reference and its variance "
-               f"(z-test at α = {alpha} Šidák-corrected to {a_px:.2e} per value; {100 * required_share:.2f} % needed)")
+               f"(z-test at α = {alpha:.4g} Šidák-corrected to {a_px:.2e} per value; {100 * required_share:.2f} % needed)")
     return PixelZTest(passed, share, required_share, alpha, a_px, z, p, ok, message)
 
 
@@ -161,7 +163,7 @@ def block_bias_test(image, reference, *, block=16, tolerance=0.0, weight=None, a
     share = float(ok[tested].mean())
     passed = share >= required_share
     message = (f"{100 * share:.2f} % of {count} blocks of {block}×{block} pixels (per channel) have a mean "
-               f"error within tolerance (t-test at α = {alpha}, Šidák-corrected to {a_b:.2e} per block; "
+               f"error within tolerance (t-test at α = {alpha:.4g}, Šidák-corrected to {a_b:.2e} per block; "
                f"{100 * required_share:.2f} % needed)")
     return BlockBiasTest(passed, share, required_share, alpha, a_b, block, mean, delta, t, p, ok, tested, message)
 
@@ -213,7 +215,7 @@ def pooled_bias_test(image, reference, variance, reference_variance=None, *, alp
     passed = bool(np.all(p > a_c))
     worst = int(np.argmax(np.abs(z)))
     message = (f"pooled error {100 * rel[worst]:+.2f} % (channel {worst}): Z = {z[worst]:+.2f}, "
-               f"p = {p[worst]:.3g} {'>' if passed else '≤'} α = {a_c:.2e} (α = {alpha} Šidák over "
+               f"p = {p[worst]:.3g} {'>' if passed else '≤'} α = {a_c:.2e} (α = {alpha:.4g} Šidák over "
                f"{z.size} channels)")
     return PooledBiasTest(passed, z, p, alpha, a_c, rel, message)
 
@@ -299,9 +301,51 @@ def compare_renders(image, reference, var_image, var_reference=None, *, alpha=0.
             warnings.warn(variance_warning, VarianceWarning, stacklevel=2)
     passed = pixel.passed and blocks.passed and pooled.passed
     verdict = "the renders agree" if passed else "the renders differ"
-    message = (f"{verdict} (α = {alpha}, {a3:.4g} per test): pixels: {pixel.message}; blocks: {blocks.message}; "
+    message = (f"{verdict} (α = {alpha:.4g}, {a3:.4g} per test): pixels: {pixel.message}; blocks: {blocks.message}; "
                f"pooled: {pooled.message}" + (f"; WARNING: {variance_warning}" if variance_warning else ""))
     return RenderComparison(bool(passed), pixel, blocks, pooled, mean_z2, variance_warning, alpha, message)
+
+
+def _pooled_critical(alpha, power, channels):
+    """z_{1−α_c/2} + z_power: the pooled Z a bias must reach to be caught with probability `power`,
+    α_c the level compare_renders holds each channel's pooled test to."""
+    a_c = float(sidak_alpha(float(sidak_alpha(alpha, 3)), channels))
+    return float(stats.norm.isf(a_c / 2) + stats.norm.isf(1.0 - power))
+
+
+def _pooled_sums(reference, var_image, var_reference, local_variance):
+    mu = np.asarray(reference, np.float64)
+    var_x = _values(var_image, mu.shape, "var_image")
+    var_r = np.zeros(mu.shape) if var_reference is None else _values(var_reference, mu.shape, "var_reference")
+    if local_variance:
+        var_x, var_r = _local_variance(var_x), _local_variance(var_r)
+    axes = tuple(range(min(2, mu.ndim)))
+    return np.atleast_1d(mu.sum(axis=axes)), np.atleast_1d(var_x.sum(axis=axes)), np.atleast_1d(var_r.sum(axis=axes))
+
+
+def smallest_bias_caught(reference, var_image, var_reference=None, *, alpha=0.01, power=0.9,
+                         local_variance=True):
+    """The smallest relative bias b (every pixel b·100 % too bright, per channel) that
+    `compare_renders` catches with probability `power`, through its pooled test:
+        b = (z_{1−α_c/2} + z_power) · √Σ(σ²_x + σ²_μ̂) / Σ μ̂,
+    α_c = Šidák(Šidák(α, 3), channels), the variances taken as compare_renders takes them. A light
+    k % too bright in a scene it alone lights is a bias of k %. The variances scale as 1/spp, so b
+    as 1/√spp (`render_samples_needed` inverts it)."""
+    mu, var_x, var_r = _pooled_sums(reference, var_image, var_reference, local_variance)
+    return _pooled_critical(alpha, power, mu.size) * np.sqrt(var_x + var_r) / np.abs(mu)
+
+
+def render_samples_needed(bias, reference, var_image, spp, var_reference=None, *, alpha=0.01, power=0.9,
+                          local_variance=True):
+    """The samples per pixel the image needs (its variances `var_image` measured at `spp`, the
+    reference's kept) for `compare_renders` to catch a relative bias `bias` with probability `power`,
+    per channel: the spp' solving b·Σμ̂ = (z_{1−α_c/2} + z_power)·√(Σσ²_x·spp/spp' + Σσ²_μ̂);
+    inf where the reference's own noise alone hides the bias (render the reference longer)."""
+    mu, var_x, var_r = _pooled_sums(reference, var_image, var_reference, local_variance)
+    room = (float(bias) * np.abs(mu) / _pooled_critical(alpha, power, mu.size)) ** 2 - var_r
+    with np.errstate(divide="ignore"):
+        needed = spp * var_x / np.where(room > 0, room, 1.0)
+        return np.where(room > 0, np.ceil(needed * (1 - 1e-12)), np.inf)  # 64.00000000001 is 64
 
 
 def high_pass(a):

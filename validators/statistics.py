@@ -2,6 +2,8 @@
 
 - `chi2_test`: Pearson's chi-square goodness-of-fit test of a sampler against its claimed pdf, the
   test pbrt-v4 and Mitsuba run on every warp and BSDF (Mitsuba 3's `chi2.py`).
+- `chi2_samples_needed`: the power of `chi2_test`, stated: the samples it needs to tell a pdf from
+  a wrong one.
 - `t_test`: Student's one-sample t-test of a Monte Carlo estimator against a closed form (Nori).
 - `directional_albedo`, `energy_conservation_test`, `reciprocity_test`: energy ρ(ωo) ≤ 1 and
   Helmholtz reciprocity f(ωi, ωo) = f(ωo, ωi) of a BSDF given as a function.
@@ -23,6 +25,7 @@ called on NumPy arrays and their results read back with `np.asarray`. A walk-thr
 is docs/renderer_authors.md.
 """
 
+import math
 from typing import Callable, NamedTuple
 
 import numpy as np
@@ -483,6 +486,58 @@ def chi2_test(sample: Callable, pdf: Callable, chart, *, n_samples=1_000_000, re
     message = (f"X² = {statistic:.2f}, dof = {dof}, p = {p_value:.4g} "
                f"{'≥' if passed else '<'} α_run = {alpha_run:.4g}; ∫pdf = {pdf_integral:.6f}{lost_text}")
     return result(passed, statistic, dof, p_value, message)
+
+
+def _cell_masses(pdf, chart, resolution, order=4, max_depth=12, tolerance=1e-7):
+    """∫pdf over each cell of `chart` at `resolution` (flat), and the mass outside the chart."""
+    res = tuple(int(r) for r in resolution)
+    bounds = np.asarray(chart.bounds, np.float64)
+    edges = [np.linspace(bounds[i, 0], bounds[i, 1], res[i] + 1) for i in range(2)]
+    gx, gy = np.meshgrid(np.arange(res[0]), np.arange(res[1]), indexing="ij")
+    lo = np.stack([edges[0][gx.ravel()], edges[1][gy.ravel()]], axis=-1)
+    hi = np.stack([edges[0][gx.ravel() + 1], edges[1][gy.ravel() + 1]], axis=-1)
+    pdf = _checked_pdf(pdf)
+
+    def density(p):
+        return _evaluate(pdf, chart.from_chart(p)).reshape(p.shape[:-1]) * chart.jacobian(p)
+
+    cells, _ = integrate_cells(density, lo, hi, np.full(len(lo), tolerance), order, max_depth)
+    return cells, max(1.0 - float(cells.sum()), 0.0)
+
+
+def chi2_samples_needed(pdf, sampled_pdf, chart, *, resolution=(32, 64), alpha=0.01, runs=1, power=0.9,
+                        min_expected=5.0):
+    """How many samples `chi2_test` needs to reject, with probability `power`, a sampler whose
+    points follow `sampled_pdf` while `pdf` is claimed (e.g. the pdf of a roughness 10 % off).
+
+    Under that alternative X² is noncentral χ² with noncentrality λ = n·w², w² = Σ_k (q_k − p_k)²/p_k
+    over the cells (and the outside cell) of the chart at `resolution`, p and q the two pdfs' cell
+    masses (Cohen's effect size); the answer is the least n with P(χ²(dof, λ) > χ²_{1−α_run}(dof)) ≥
+    power, dof the cells expecting `min_expected` or more at that n. Returns (n, w²); n is inf where
+    the pdfs agree on every cell (no resolution of this chart tells them apart)."""
+    alpha_run = float(sidak_alpha(alpha, runs))
+    p, p_out = _cell_masses(pdf, chart, resolution)
+    q, q_out = _cell_masses(sampled_pdf, chart, resolution)
+    p, q = np.append(p, p_out), np.append(q, q_out)
+    keep = p > 0
+    w2 = float(np.sum((q[keep] - p[keep]) ** 2 / p[keep]))
+    if not w2 > 0:
+        return math.inf, w2
+
+    def caught(n):
+        dof = max(int(np.count_nonzero(n * p >= min_expected)), 2) - 1
+        return stats.ncx2.sf(stats.chi2.isf(alpha_run, dof), dof, n * w2) >= power
+
+    hi = 16
+    while not caught(hi):
+        hi *= 2
+        if hi > 1e13:
+            return math.inf, w2
+    lo = hi // 2
+    while hi - lo > max(1, lo // 1000):
+        mid = (lo + hi) // 2
+        lo, hi = (lo, mid) if caught(mid) else (mid, hi)
+    return int(hi), w2
 
 
 # --- Student's t-test -------------------------------------------------------------------------
