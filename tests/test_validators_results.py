@@ -50,8 +50,8 @@ def test_significance_levels_print_rounded():
     image = reference + 0.01 * rng.standard_normal(reference.shape)
     result = compare_renders(image, reference, np.full(reference.shape, 1e-4), warn=False)
     for text in (result.message, result.pixel.message, result.block.message, result.pooled.message):
-        assert "0.0033445" not in text or "0.0033445065874036367" not in text, text
-        assert "0.003345" in result.message
+        assert "0.00334450658" not in text, text  # α₃ = 0.0033445065874036367 in full
+    assert "0.003345 per test" in result.message
     assert result.pooled.alpha == pytest.approx(1 - 0.99 ** (1 / 3), rel=1e-12)  # full precision kept
 
 
