@@ -6,7 +6,9 @@ scene shape, whatever its resolution. Precision is per call (`film.precision_sco
 
 import numpy as np
 
+from .cone import render_cones
 from .distribution import render_distribution
+from .estimator import SamplingError
 from .film import RenderResult, dtype_of, precision_scope
 from .path import render_path
 from .radiosity_view import render_radiosity
@@ -23,6 +25,9 @@ def render(loaded, method="whitted", *, spp=None, seed=0, width=None, height=Non
     """Render a LoadedScene by `method`; returns linear radiance (H, W, 3) and its variance if stochastic."""
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    if sampler == "cone" and method != "whitted":
+        raise SamplingError(f"the cone sampler (Amanatides' cones, one per pixel) is for --method whitted, "
+                            f"not {method}")
     width = int(width or loaded.width)
     height = int(height or loaded.height)
     if (width, height) != (loaded.width, loaded.height):
@@ -32,6 +37,9 @@ def render(loaded, method="whitted", *, spp=None, seed=0, width=None, height=Non
     with precision_scope(precision):
         dtype = dtype_of(precision)
         scene = astype(loaded.scene, dtype)
+        if method == "whitted" and sampler == "cone":
+            return render_cones(scene, width=width, height=height, max_depth=loaded.max_depth,
+                                features=features, progress=progress)
         if method == "whitted":
             return render_whitted(scene, width=width, height=height, max_depth=loaded.max_depth,
                                   features=features, progress=progress)

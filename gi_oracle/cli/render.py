@@ -15,8 +15,9 @@ def add_arguments(p):
     p.add_argument("--seed", type=int, default=0, help="random seed: the same seed gives the same image")
     p.add_argument("--width", type=int, default=None, help="override the camera's width")
     p.add_argument("--height", type=int, default=None, help="override the camera's height")
-    p.add_argument("--sampler", choices=("grid", "jitter", "adaptive"), default=None,
-                   help="pixel sampler for distribution/path (default: jitter)")
+    p.add_argument("--sampler", choices=("grid", "jitter", "adaptive", "cone"), default=None,
+                   help="pixel sampler for distribution/path (default: jitter); cone: whitted by "
+                        "Amanatides' cones, one per pixel")
     p.add_argument("--precision", choices=("float32", "float64"), default="float32")
     p.add_argument("--patch-size", type=float, default=None, help="radiosity: largest patch edge (scene units)")
     p.add_argument("--solver", choices=("jacobi", "gauss-seidel", "progressive"), default=None,

@@ -1,6 +1,6 @@
 """gi-oracle tree SCENE --pixel I J [-o tree.png | --vtk tree.vtm | --json tree.json | --show]
 
-One pixel's Whitted ray tree (contract §5): drawn off screen to a PNG by default, or written as a
+One pixel's Whitted ray tree (contract §5), or with --sampler cone its tree of cones: drawn off screen to a PNG by default, or written as a
 VTK MultiBlock ParaView opens, or as JSON in the contract's form, or shown in a window. The
 outputs may be combined; with none given, the tree is drawn to tree.png.
 """
@@ -24,6 +24,9 @@ def add_arguments(p):
     p.add_argument("--width", type=int, default=None, help="override the camera's width (as for render)")
     p.add_argument("--height", type=int, default=None, help="override the camera's height (as for render)")
     p.add_argument("--precision", choices=("float32", "float64"), default="float32")
+    p.add_argument("--sampler", choices=("ray", "cone"), default="ray",
+                   help="ray: Whitted's tree of the centre ray (default); cone: the pixel's tree of "
+                        "Amanatides' cones (render --sampler cone), drawn with their radii")
 
 
 def _has_display():
@@ -50,11 +53,14 @@ def run(args):
     finite_max_depth(loaded, "whitted (the method `tree` draws)")
     i, j = args.pixel
     tree_view.check_pixel(loaded, i, j)
-    doc = tree_view.pixel_tree(loaded, i, j, precision=args.precision)
+    if args.sampler == "cone":
+        doc = tree_view.pixel_cone_tree(loaded, i, j, precision=args.precision)
+    else:
+        doc = tree_view.pixel_tree(loaded, i, j, precision=args.precision)
     n_rays = sum(n["kind"] != "shadow" for n in doc["nodes"])
     v = doc["value"]
     print(f"pixel ({i}, {j}) of {loaded.name}: value ({v[0]:.6g}, {v[1]:.6g}, {v[2]:.6g}), "
-          f"{n_rays} rays, {len(doc['nodes']) - n_rays} shadow rays")
+          f"{n_rays} {'cones' if args.sampler == 'cone' else 'rays'}, {len(doc['nodes']) - n_rays} shadow rays")
     if js:
         js.write_text(json.dumps(doc, indent=1) + "\n")
         print(f"wrote {js}")

@@ -10,10 +10,11 @@ legend.
 
 import numpy as np
 
+from gi_oracle.reference.cone_tree import pixel_cone_tree
 from gi_oracle.reference.tree import accumulate, check_pixel, pixel_tree, trace_pixel
 
-__all__ = ["accumulate", "check_pixel", "pixel_tree", "trace_pixel", "tree_blocks", "plot_tree",
-           "render_png", "show"]
+__all__ = ["accumulate", "check_pixel", "pixel_tree", "pixel_cone_tree", "trace_pixel", "tree_blocks",
+           "plot_tree", "render_png", "show", "cone_outlines"]
 
 KINDS = ("primary", "reflected", "transmitted", "shadow")
 BLOCKED = "blocked shadow"
@@ -55,6 +56,35 @@ def ray_segments(loaded, doc):
         else:
             out.append((n, o, o + length * np.asarray(n["direction"]), "miss"))
     return out
+
+
+CONE_RING = 32  # segments of a cone's cross-section circle
+
+
+def cone_outlines(loaded, doc):
+    """Line segments (a, b) that draw each cone of a cone tree: its cross-section circles where it
+    starts and where it ends (the hit it draws to) and four of its edge lines between them."""
+    pairs = []
+    for n, start, end, _ in ray_segments(loaded, doc):
+        cone = n.get("cone")
+        if cone is None:
+            continue
+        axis = np.asarray(cone["axis"], np.float64)
+        a = np.array([1.0, 0, 0]) if abs(axis[0]) < 0.9 else np.array([0, 1.0, 0])
+        e1 = np.cross(axis, a)
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(axis, e1)
+        depth = float(np.dot(end - start, axis))
+        r_start, r_end = cone["radius"], cone["radius"] + cone["spread"] * max(depth, 0.0)
+        phi = np.linspace(0, 2 * np.pi, CONE_RING + 1)
+        ring = np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2
+        for centre, r in ((start, r_start), (start + depth * axis, r_end)):
+            if r > 0:
+                pts = centre + r * ring
+                pairs += list(zip(pts[:-1], pts[1:]))
+        for q in range(0, CONE_RING, CONE_RING // 4):
+            pairs.append((start + r_start * ring[q], start + depth * axis + r_end * ring[q]))
+    return pairs
 
 
 def _tree_points(doc):
@@ -131,6 +161,9 @@ def tree_blocks(loaded, doc):
     blocks = pv.MultiBlock()
     blocks["scene"] = scene_mesh(loaded)
     blocks["rays"] = rays
+    outlines = cone_outlines(loaded, doc)
+    if outlines:
+        blocks["cones"] = _lines(outlines)
     blocks["hits"] = hits
     blocks["lights"] = lights
     return blocks
@@ -180,6 +213,9 @@ def plot_tree(loaded, doc, plotter, labels=True):
     for style in ("primary", "reflected", "transmitted", "shadow", BLOCKED):
         if style in by_style:
             plotter.add_mesh(_lines(by_style[style]), color=COLOURS[style], line_width=widths[style])
+    outlines = cone_outlines(loaded, doc)
+    if outlines:  # a cone tree: each cone's cross-sections and edges, thin, in white
+        plotter.add_mesh(_lines(outlines), color="white", line_width=1, opacity=0.7)
 
     import pyvista as pv
 

@@ -1,0 +1,485 @@
+"""Cone tracing (Amanatides, "Ray tracing with cones", SIGGRAPH 1984): one cone per pixel.
+
+The lecture's third anti-aliasing method: instead of the ray through a pixel's centre, the cone
+from the eye whose cross-section is the pixel's footprint (the disc of the pixel's solid angle,
+tan α = √(pixel area on the image plane · cos³θ / π)), so one cone answers what the pixel's area
+sees, where supersampling needs many rays.
+
+At each node of the cone tree (reference.cone_coverage gives the closed forms):
+- every triangle and sphere's coverage of the cone's cross-section, where the cone meets it;
+- the K surfaces that cover most of it, blended front to back (nearest first) by coverage: surface k takes
+  w_k = min(c_k, 1 − Σ_{j<k} w_j), the background what is left. Coverage adds up across surfaces
+  that tile the footprint (a quad's two triangles, walls meeting at a corner) and a nearer surface
+  hides what it covers of a farther one (a sphere before a wall), which is what the box-filtered
+  pixel does in those cases; the farther surface is seen at the centroid of what is left of it;
+- each surface is shaded as Whitted shades it (reference.whitted, the local model of
+  reference.illumination; shadows by shadow rays from its point), seen along the cone's line through
+  the centroid of its visible part;
+- each spawns a reflected and a transmitted cone of weight w_k·kr, w_k·kt, from where Whitted
+  would (p ± εN), their radius the footprint ρ, their spread changed by the surface's curvature κ
+  (1/R for a sphere seen from outside, −1/R from inside, 0 for a triangle), to first order:
+      reflected   s' = s + 2ρκ,     transmitted   s' = (n1·s − (n2 − n1)·ρκ)/n2,
+  a cone the formula would focus (s' < 0) keeps its width (s' = 0), while level < max_depth.
+The tree's nodes are cones, and the pixel is the post-order sum value = local + Σ weight ⊙ value(child)
+with local = Σ_k w_k·local_k + (1 − Σ w_k)·background.
+
+Where one surface covers the whole cone, the node is the Whitted node of the cone's axis (the
+pixel's centre ray): the same hit, shading and children. The cone trees of a tile are traced level
+by level in node slots, as reference.whitted traces ray trees: memory follows the cones spawned.
+"""
+
+import functools
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .camera import pixel_coordinates, primary_rays
+from .cone_coverage import sphere_coverage, triangle_coverage
+from .film import RenderResult, finite_image, run_tiles
+from .illumination import light_term
+from .intersection import Hit, closest_hit, intersect_sphere, occluded, surface_at
+from .optics import dot, normalize, reflect, refract
+from .sampling import orthonormal_basis
+from .scene import Scene
+from .whitted import Features, require_finite_depth, too_deep
+
+K_SURFACES = 4  # surfaces blended per cone: the K that cover most of it
+SLIVER = 1e-6  # coverage below this is the closed forms' round-off, not a surface
+FULL = 1.0 - 1e-5  # a coverage this close to 1 is the whole cone (the closed forms round off to ~1e-7)
+SURFACE_CHUNK = 32  # triangles whose coverage is computed at once for a chunk of cones
+CHUNK = 256  # cones shaded per step of a level
+TILE_PIXELS = 1 << 13
+CAPACITY_PER_PIXEL = 8  # node slots per pixel a tile starts with; doubled while a tile overflows
+NODE_BUDGET = 1 << 22
+
+
+class Cones(NamedTuple):
+    """Cones: origin, unit axis, radius at the origin, spread dr/dz ≥ 0."""
+
+    origin: jax.Array  # (..., 3)
+    axis: jax.Array  # (..., 3)
+    radius: jax.Array  # (...,)
+    spread: jax.Array  # (...,)
+
+
+def pixel_cones(camera, i, j, width, height) -> Cones:
+    """The cones of pixels (i, j): apex at the eye, axis the centre ray, and the spread tan α of the
+    disc of the pixel's solid angle, π tan²α = (pixel area on the image plane)·cos³θ."""
+    o, d = primary_rays(camera, i, j, width, height)
+    area = 4.0 * camera.tan_half_fov[0] * camera.tan_half_fov[1] / (width * height)
+    cos_theta = jnp.sum(d * camera.forward, axis=-1)
+    spread = jnp.sqrt(area * cos_theta ** 3 / jnp.pi)
+    return Cones(o, d, jnp.zeros_like(spread), spread)
+
+
+# --- which surfaces a cone meets ---------------------------------------------------------------
+
+class Blend(NamedTuple):
+    """The K surfaces blended at a cone node, nearest first."""
+
+    surface: jax.Array  # (..., K) int32 prim index (triangles, then spheres T + j, as Hit.prim)
+    coverage: jax.Array  # (..., K) fraction of the cross-section the surface covers
+    weight: jax.Array  # (..., K) its share of the node, w_k
+    centroid: jax.Array  # (..., K, 2) where in the unit disc the cone sees it (its visible part's centroid)
+    full: jax.Array  # (..., K) bool: the surface covers the whole cone (seen along the axis)
+
+
+def _largest_k(depth, cov, cen, ids, k):
+    """The k entries of largest coverage along the last axis (slivers give way to what the cone sees)."""
+    _, idx = jax.lax.top_k(cov, k)
+    take = lambda x: jnp.take_along_axis(x, idx, axis=-1)
+    return take(depth), take(cov), jnp.take_along_axis(cen, idx[..., None], axis=-2), take(ids)
+
+
+def _nearest_first(depth, cov, cen, ids):
+    """The entries sorted by depth, the uncovered ones last."""
+    idx = jnp.argsort(jnp.where(cov > 0, depth, jnp.inf), axis=-1)
+    take = lambda x: jnp.take_along_axis(x, idx, axis=-1)
+    return take(cov), jnp.take_along_axis(cen, idx[..., None], axis=-2), take(ids)
+
+
+def _plane_depth(v0, normal, o, d, centroid, cones, e1, e2):
+    """Depth along the axis where the cone's line through `centroid` meets the plane (v0, normal)."""
+    o_c, d_c = _line(cones, e1, e2, centroid)
+    t = jnp.sum(normal * (v0 - o_c), -1) / _safe(jnp.sum(normal * d_c, -1))
+    return jnp.sum((o_c + t[..., None] * d_c - o) * d, -1)
+
+
+def _safe(x):
+    return jnp.where(x != 0, x, jnp.finfo(x.dtype).tiny)
+
+
+def _line(cones, e1, e2, u):
+    """The cone's line through u of its unit disc: origin o + r0·(u·E), direction d + s·(u·E)."""
+    across = u[..., 0:1] * e1[..., None, :] + u[..., 1:2] * e2[..., None, :]
+    o = cones.origin[..., None, :] + cones.radius[..., None, None] * across
+    d = cones.axis[..., None, :] + cones.spread[..., None, None] * across
+    return o, d
+
+
+def surfaces_met(scene: Scene, cones: Cones, k=K_SURFACES) -> Blend:
+    """The K surfaces that cover most of each cone (cones: (n,) batch), nearest first, and their blend."""
+    o, d, r0, s = cones
+    e1, e2 = orthonormal_basis(d)
+    z_near = scene.epsilon
+    n = o.shape[0]
+    dtype = o.dtype
+    T = scene.tri_v0.shape[0]
+    n_chunks = -(-T // SURFACE_CHUNK)
+    pad = n_chunks * SURFACE_CHUNK - T
+    padded = lambda x: jnp.concatenate([x, jnp.zeros((pad,) + x.shape[1:], x.dtype)]) if pad else x
+    v0, v1, v2 = padded(scene.tri_v0), padded(scene.tri_v1), padded(scene.tri_v2)
+    normal = jnp.cross(v1 - v0, v2 - v0)
+    valid = jnp.sum(normal * normal, -1) > 0
+    bcast = lambda x: x[:, None]
+
+    def chunk(c, best):
+        sl = lambda x: jax.lax.dynamic_slice_in_dim(x, c * SURFACE_CHUNK, SURFACE_CHUNK)[None]
+        cov = triangle_coverage(sl(v0), sl(v1), sl(v2), bcast(o), bcast(d), bcast(e1), bcast(e2),
+                                bcast(r0), bcast(s), z_near)
+        frac = jnp.where(sl(valid), cov.fraction, 0.0)
+        depth = _plane_depth(sl(v0), sl(normal), bcast(o), bcast(d), cov.centroid, cones, e1, e2)
+        frac = jnp.where((depth > 0) & (frac > SLIVER), frac, 0.0)
+        ids = jnp.broadcast_to(c * SURFACE_CHUNK + jnp.arange(SURFACE_CHUNK, dtype=jnp.int32), frac.shape)
+        kept, total = best
+        merged = [jnp.concatenate(pair, axis=1) for pair in zip(kept, (depth, frac, cov.centroid, ids))]
+        return _largest_k(*merged, k), total + jnp.sum(frac, -1)
+
+    best = ((jnp.full((n, k), jnp.inf, dtype), jnp.zeros((n, k), dtype), jnp.zeros((n, k, 2), dtype),
+             jnp.zeros((n, k), jnp.int32)), jnp.zeros(n, dtype))
+    kept, total = jax.lax.fori_loop(0, n_chunks, chunk, best)
+    sph, depth, _ = sphere_coverage(scene.sphere_center[None], scene.sphere_radius[None], bcast(o), bcast(d),
+                                    bcast(e1), bcast(e2), bcast(r0), bcast(s))
+    frac = jnp.where(sph.fraction > SLIVER, sph.fraction, 0.0)
+    S = scene.sphere_center.shape[0]
+    ids = jnp.broadcast_to(T + jnp.arange(S, dtype=jnp.int32), frac.shape)
+    merged = [jnp.concatenate(pair, axis=1) for pair in zip(kept, (depth, frac, sph.centroid, ids))]
+    cov, cen, ids = _nearest_first(*_largest_k(*merged, k))
+    return blend(cov, cen, ids, jnp.minimum(total + jnp.sum(frac, -1), 1.0))
+
+
+def blend(cov, cen, ids, total=None) -> Blend:
+    """Front to back by coverage: w_k = min(c_k, 1 − Σ_{j<k} w_j). Where surface k covers more than
+    is left, the nearer surfaces hide that much of it, taken to be where they lie: its visible
+    part's centroid is (c_k·m_k − (overlap / covered so far)·Σ_{j<k} w_j·m_j) / w_k.
+
+    `total`, min(1, Σ coverage) over every surface, is what the background leaves: where more
+    surfaces than K share the footprint (a far checkerboard), the K kept ones are scaled up to it."""
+    full = cov >= FULL
+    cov = jnp.where(full, 1.0, cov)
+    cen = jnp.where(full[..., None], 0.0, cen)
+    covered = jnp.zeros(cov.shape[:-1], cov.dtype)
+    moment = jnp.zeros(cen.shape[:-2] + (2,), cov.dtype)
+    weights, centroids, fulls = [], [], []
+    for k in range(cov.shape[-1]):
+        w = jnp.minimum(cov[..., k], 1.0 - covered)
+        overlap = cov[..., k] - w
+        hidden = jnp.where(covered > 0, overlap / jnp.where(covered > 0, covered, 1.0), 0.0)
+        visible = cov[..., k, None] * cen[..., k, :] - hidden[..., None] * moment
+        c = jnp.where((w > 0)[..., None], visible / jnp.where(w > 0, w, 1.0)[..., None], 0.0)
+        seen_whole = full[..., k] & (covered == 0)  # the whole cone: seen along its axis
+        c = jnp.where(seen_whole[..., None], 0.0, c)
+        weights.append(w)
+        centroids.append(c)
+        fulls.append(seen_whole)
+        covered = covered + w
+        moment = moment + w[..., None] * c
+    weights = jnp.stack(weights, -1)
+    if total is not None:
+        kept = jnp.sum(weights, -1)
+        scale = jnp.where((kept > 0) & (total > kept), total / jnp.where(kept > 0, kept, 1.0), 1.0)
+        weights = weights * scale[..., None]
+    return Blend(ids, cov, weights, jnp.stack(centroids, -2), jnp.stack(fulls, -1))
+
+
+def _surface_hit(scene: Scene, o, d, prim):
+    """The hit of rays o, d (..., 3) on their own surface `prim` (the plane of a triangle; a sphere,
+    or the ray's nearest point to it where the ray, seen through the cone's approximation, misses)."""
+    T = scene.tri_v0.shape[0]
+    is_sphere = prim >= T
+    k_tri = jnp.clip(prim, 0, T - 1)
+    k_sph = jnp.clip(prim - T, 0, scene.sphere_center.shape[0] - 1)
+    v0 = scene.tri_v0[k_tri]
+    n = jnp.cross(scene.tri_v1[k_tri] - v0, scene.tri_v2[k_tri] - v0)
+    t_tri = jnp.sum(n * (v0 - o), -1) / _safe(jnp.sum(n * d, -1))
+    c, r = scene.sphere_center[k_sph], scene.sphere_radius[k_sph]
+    t_sph = intersect_sphere(o, d, c, r)
+    t_sph = jnp.where(jnp.isfinite(t_sph), t_sph, jnp.maximum(jnp.sum((c - o) * d, -1), 0.0))
+    t = jnp.where(is_sphere, t_sph, t_tri)
+    return Hit(t, prim, jnp.zeros_like(t), jnp.zeros_like(t))
+
+
+# --- shading: Whitted's node, at a given hit -----------------------------------------------------
+
+def shade_hit(scene: Scene, o, d, hit: Hit, active, features: Features):
+    """Whitted's node (reference.whitted._shade) for rays o, d whose hit is given: local colour,
+    the shadow rays and the two children. The same arithmetic, so that for the hit of the centre
+    ray it is Whitted's node."""
+    mats = scene.materials
+    eps = scene.epsilon
+    did_hit = jnp.isfinite(hit.t) & active
+    surf = surface_at(scene, o, d, hit)
+    m = surf.material
+    cos_out = dot(d, surf.normal)
+    front = cos_out[..., 0] < 0
+    n = jnp.where(front[..., None], surf.normal, -surf.normal)
+    p = surf.point
+
+    lights = scene.lights
+    to_light = lights.position - p[..., None, :]
+    dist = jnp.sqrt(jnp.sum(to_light * to_light, axis=-1))
+    l_dir = to_light / jnp.maximum(dist, jnp.finfo(dist.dtype).tiny)[..., None]
+    s_origin = jnp.broadcast_to((p + eps * n)[..., None, :], l_dir.shape)
+    n_dot_l = jnp.sum(n[..., None, :] * l_dir, axis=-1)
+    s_to = lights.position - s_origin
+    s_dist = jnp.sqrt(jnp.sum(s_to * s_to, axis=-1))
+    s_dir = s_to / jnp.maximum(s_dist, jnp.finfo(dist.dtype).tiny)[..., None]
+    if features.shadows:
+        blocked = occluded(scene, s_origin, s_dir, s_dist - eps)
+    else:
+        blocked = jnp.zeros(dist.shape, bool)
+    emitter = jnp.any(mats.emission[m] > 0, axis=-1) & front
+    visible = (n_dot_l > 0) & ~blocked & (lights.intensity.sum(-1) > 0) & ~emitter[..., None]
+    falloff = jnp.where(lights.inverse_square, 1.0 / jnp.maximum(dist * dist, jnp.finfo(dist.dtype).tiny), 1.0)
+    radiance = lights.intensity * falloff[..., None]
+    term = light_term(n[..., None, :], l_dir, -d[..., None, :], mats.kd[m][..., None, :],
+                      mats.ks[m][..., None, :], mats.ns[m][..., None], radiance)
+    term = jnp.where(visible[..., None], term, 0.0)
+    emission = jnp.where(front[..., None], mats.emission[m], 0.0)
+    local = jnp.where(emitter[..., None], emission, mats.ka[m] * scene.ambient + term.sum(axis=-2))
+    local = jnp.where(did_hit[..., None], local, scene.background)
+    local = jnp.where(active[..., None], local, 0.0)
+
+    shaded = did_hit & ~emitter
+    kr = jnp.where(shaded[..., None], mats.kr[m], 0.0)
+    kt = jnp.where(shaded[..., None], mats.kt[m], 0.0)
+    r_dir = normalize(reflect(d, n))
+    ior = mats.ior[m]
+    n1 = jnp.where(front, 1.0, ior)
+    n2 = jnp.where(front, ior, 1.0)
+    t_dir, t_ok = refract(d, n, n1, n2)
+    t_dir = normalize(t_dir)
+    spawn_r = shaded & jnp.any(kr > 0, axis=-1) & features.reflection
+    spawn_t = shaded & jnp.any(kt > 0, axis=-1) & t_ok & features.refraction
+    T = scene.tri_v0.shape[0]
+    radius = scene.sphere_radius[jnp.clip(hit.prim - T, 0, scene.sphere_center.shape[0] - 1)]
+    curvature = jnp.where(surf.is_sphere, jnp.where(front, 1.0, -1.0) / jnp.where(radius > 0, radius, 1.0), 0.0)
+    children = ((p + eps * n, r_dir, spawn_r, kr), (p - eps * n, t_dir, spawn_t, kt))
+    record = dict(local=local, hit=did_hit, point=p, normal=n, shadow_origin=s_origin, shadow_direction=s_dir,
+                  shadow_distance=s_dist, shadow_blocked=~visible, shadow_contribution=term)
+    return record, children, (curvature, n1, n2)
+
+
+def shade_cones(scene: Scene, cones: Cones, active, features: Features, k=K_SURFACES):
+    """One level's cones (n,): the blended local colour, the per-surface record and the 2K child
+    cones (reflected of each surface, then transmitted of each) with their weights and flags."""
+    b = surfaces_met(scene, cones, k)
+    e1, e2 = orthonormal_basis(cones.axis)
+    o_k, d_k = _line(cones, e1, e2, b.centroid)
+    full = b.full
+    o_k = jnp.where(full[..., None], cones.origin[:, None], o_k)
+    d_k = jnp.where(full[..., None], cones.axis[:, None], normalize(d_k))
+    seen = (b.weight > 0) & active[:, None]
+    own = _surface_hit(scene, o_k, d_k, b.surface)
+    axis = closest_hit(scene, cones.origin, cones.axis)
+    hit = Hit(*(jnp.where(full, a[:, None], h) for a, h in zip(axis, own)))
+    # a surface that covers the whole cone is the one the axis hits (nothing nearer covers any of it)
+    record, children, (curvature, n1, n2) = shade_hit(scene, o_k, d_k, hit, seen, features)
+    w = jnp.where(seen, b.weight, 0.0)
+    background = jnp.where(active, 1.0 - jnp.sum(w, -1), 0.0)
+    local = jnp.sum(w[..., None] * record["local"], axis=-2) + background[:, None] * scene.background
+    # where the whole cone sees one surface the node is that surface's Whitted node exactly
+    local = jnp.where(full[:, 0:1] & active[:, None], record["local"][:, 0], local)
+    local = jnp.where(active[:, None], local, 0.0)
+
+    z_hit = jnp.sum((record["point"] - cones.origin[:, None]) * cones.axis[:, None], -1)
+    rho = cones.radius[:, None] + cones.spread[:, None] * jnp.maximum(z_hit, 0.0)
+    s_in = cones.spread[:, None]
+    s_r = jnp.maximum(s_in + 2.0 * rho * curvature, 0.0)
+    s_t = jnp.maximum((n1 * s_in - (n2 - n1) * rho * curvature) / n2, 0.0)
+    (ro, rd, ra, rw), (to, td, ta, tw) = children
+    one = jnp.where(full[..., None], 1.0, w[..., None])  # w = 1 exactly where full: kr, kt as Whitted's
+    kids = Cones(jnp.concatenate([ro, to], 1), jnp.concatenate([rd, td], 1),
+                 jnp.concatenate([rho, rho], 1), jnp.concatenate([s_r, s_t], 1))
+    flags = jnp.concatenate([ra & seen, ta & seen], 1)
+    weights = jnp.concatenate([one * rw, one * tw], 1)
+    record = dict(record, surface=b.surface, coverage=b.coverage, blend=w, full=full, shading_origin=o_k,
+                  shading_direction=d_k)
+    return local, record, (kids, flags, weights)
+
+
+# --- the cone tree ------------------------------------------------------------------------------
+
+class ConeTree(NamedTuple):
+    """The cone trees of P pixels in node slots, as reference.whitted.RayTree (children: up to 2K
+    per node, the reflected cones of the K surfaces, then their transmitted ones)."""
+
+    count: jax.Array
+    depth: jax.Array
+    overflow: jax.Array
+    needed: jax.Array
+    level_start: jax.Array
+    parent: jax.Array  # (N,)
+    child: jax.Array  # (N, 2K)
+    cones: Cones  # (N, ...)
+    weight: jax.Array  # (N, 3)
+    local: jax.Array  # (N, 3)
+    value: jax.Array  # (N, 3)
+    whole: jax.Array  # (N,) bool: every cone of the node's subtree saw one surface whole (or nothing)
+    record: dict | None = None  # per-surface fields of every node (record="full")
+
+
+FULL_RECORD = ("surface", "coverage", "blend", "full", "hit", "point", "normal", "shading_origin",
+               "shading_direction", "shadow_origin", "shadow_direction", "shadow_distance", "shadow_blocked",
+               "shadow_contribution")
+
+
+def trace_cones(scene: Scene, cones: Cones, max_depth: int, features: Features = Features(),
+                capacity: int | None = None, k=K_SURFACES, record: str = "render") -> ConeTree:
+    """The cone trees of P primary cones in `capacity` node slots (overflow: trace again with more)."""
+    P = cones.origin.shape[0]
+    N = max(int(capacity or CAPACITY_PER_PIXEL * P), P)
+    depth_cap = min(int(max_depth), N)
+    max_depth = jnp.int32(min(int(max_depth), 2 ** 31 - 1))
+    dtype = cones.origin.dtype
+    lanes = min(CHUNK, N)
+    n_kids = 2 * k
+    full_record = record == "full"
+
+    store = {
+        "origin": jnp.zeros((N, 3), dtype).at[:P].set(cones.origin),
+        "axis": jnp.zeros((N, 3), dtype).at[:P].set(cones.axis),
+        "radius": jnp.zeros(N, dtype).at[:P].set(cones.radius),
+        "spread": jnp.zeros(N, dtype).at[:P].set(cones.spread),
+        "weight": jnp.zeros((N, 3), dtype).at[:P].set(1.0),
+        "local": jnp.zeros((N, 3), dtype),
+        "whole": jnp.zeros(N, bool),
+        "parent": jnp.full(N, -1, jnp.int32),
+        "child": jnp.full((N, n_kids), -1, jnp.int32),
+    }
+    if full_record:
+        probe = jax.eval_shape(lambda c: shade_cones(scene, c, jnp.ones(1, bool), features, k)[1],
+                               Cones(*(x[:1] for x in cones)))
+        for name in FULL_RECORD:
+            store["r_" + name] = jnp.zeros((N,) + probe[name].shape[1:], probe[name].dtype)
+    level_start = jnp.zeros(depth_cap + 1, jnp.int32).at[1].set(P)
+
+    def shade_level(level, start, end, store):
+        deeper = level < max_depth
+
+        def chunk(c, carry):
+            store, spawned = carry
+            idx = start + c * lanes + jnp.arange(lanes, dtype=jnp.int32)
+            valid = idx < end
+            at = jnp.where(valid, idx, N)
+            src = jnp.minimum(idx, N - 1)
+            node = Cones(store["origin"][src], store["axis"][src], store["radius"][src], store["spread"][src])
+            local, rec, (kids, flags, weights) = shade_cones(scene, node, valid, features, k)
+            whole = rec["full"][:, 0] | (jnp.sum(rec["blend"], -1) == 0)
+            store = dict(store, local=store["local"].at[at].set(local, mode="drop"),
+                         whole=store["whole"].at[at].set(whole, mode="drop"))
+            if full_record:
+                store.update({"r_" + f: store["r_" + f].at[at].set(rec[f], mode="drop") for f in FULL_RECORD})
+            flags = (flags & (valid & deeper)[:, None]).reshape(-1)
+            slot = end + spawned + jnp.cumsum(flags, dtype=jnp.int32) - 1
+            fits = flags & (slot < N)
+            to = jnp.where(fits, slot, N)
+            flat = lambda x: x.reshape((lanes * n_kids,) + x.shape[2:])
+            for name, x in zip(("origin", "axis", "radius", "spread"), kids):
+                store[name] = store[name].at[to].set(flat(x), mode="drop")
+            store["weight"] = store["weight"].at[to].set(flat(weights), mode="drop")
+            store["parent"] = store["parent"].at[to].set(jnp.repeat(idx, n_kids), mode="drop")
+            store["child"] = store["child"].at[at].set(jnp.where(fits, slot, -1).reshape(lanes, n_kids), mode="drop")
+            return store, spawned + jnp.sum(flags, dtype=jnp.int32)
+
+        return jax.lax.fori_loop(0, (end - start + lanes - 1) // lanes, chunk, (store, jnp.int32(0)))
+
+    def more(state):
+        level, start, end = state[:3]
+        return (level <= max_depth) & (end > start) & (level <= depth_cap)
+
+    def level_step(state):
+        level, start, end, store, level_start, needed = state
+        store, spawned = shade_level(level, start, end, store)
+        stored = jnp.minimum(spawned, N - end)
+        level_start = level_start.at[jnp.minimum(level + 1, depth_cap)].set(end + stored)
+        return level + 1, end, end + stored, store, level_start, jnp.maximum(needed, end + spawned)
+
+    level, _, count, store, level_start, needed = jax.lax.while_loop(
+        more, level_step, (jnp.int32(1), jnp.int32(0), jnp.int32(P), store, level_start, jnp.int32(P)))
+    depth = level - 1
+
+    def accumulate_level(i, value):
+        level = depth - 1 - i
+        start, end = level_start[level - 1], level_start[level]
+
+        def chunk(c, carry):
+            value, whole = carry
+            idx = start + c * lanes + jnp.arange(lanes, dtype=jnp.int32)
+            valid = idx < end
+            src = jnp.minimum(idx, N - 1)
+            kids = store["child"][src]
+            has = kids >= 0
+            kk = jnp.maximum(kids, 0)
+            below = jnp.where(has[..., None], store["weight"][kk] * value[kk], 0.0)
+            v = store["local"][src] + jnp.sum(below, axis=1)
+            wh = whole[src] & jnp.all(~has | whole[kk], axis=1)
+            at = jnp.where(valid, idx, N)
+            return value.at[at].set(v, mode="drop"), whole.at[at].set(wh, mode="drop")
+
+        return jax.lax.fori_loop(0, (end - start + lanes - 1) // lanes, chunk, value)
+
+    value, whole = jax.lax.fori_loop(0, jnp.maximum(depth - 1, 0), accumulate_level, (store["local"], store["whole"]))
+    rec = {f: store["r_" + f] for f in FULL_RECORD} if full_record else None
+    return ConeTree(count, depth, needed > N, needed, level_start, store["parent"], store["child"],
+                    Cones(store["origin"], store["axis"], store["radius"], store["spread"]),
+                    store["weight"], store["local"], value, whole, rec)
+
+
+# --- the image ------------------------------------------------------------------------------------
+
+@functools.partial(jax.jit, static_argnames=("max_depth", "features", "capacity", "k"))
+def _cone_tile(scene, pixels, width, height, max_depth, features, capacity, k):
+    i, j = pixel_coordinates(pixels, width)
+    dtype = scene.camera.position.dtype
+    cones = pixel_cones(scene.camera, i, j, width.astype(dtype), height.astype(dtype))
+    tree = trace_cones(scene, cones, max_depth, features, capacity, k)
+    P = pixels.shape[0]
+    return tree.value[:P], tree.whole[:P], tree.overflow, tree.needed
+
+
+def render_cones(scene: Scene, *, width, height, max_depth, features: Features = Features(), k=K_SURFACES,
+                 progress=True) -> RenderResult:
+    """The image by cone tracing, one cone per pixel (Amanatides 1984), as a RenderResult (spp 1)."""
+    rgb, _ = cone_image(scene, width=width, height=height, max_depth=max_depth, features=features, k=k,
+                        progress=progress)
+    return RenderResult(rgb, None, "whitted", 1)
+
+
+def cone_image(scene: Scene, *, width, height, max_depth, features: Features = Features(), k=K_SURFACES,
+               progress=True):
+    """The cone-traced image (H, W, 3) and where every cone of a pixel's tree saw one surface whole
+    (H, W) bool: there the pixel is the Whitted centre ray's.
+
+    Pixels go in tiles of TILE_PIXELS on the first device; a tile whose trees overflow their node
+    slots is traced again with twice the slots (kept for the rest of the image)."""
+    require_finite_depth(max_depth)
+    n = width * height
+    tile = max(1, min(n, TILE_PIXELS))
+    capacity = [max(CAPACITY_PER_PIXEL * tile, 1024)]
+
+    def fn(px):
+        while True:
+            rgb, whole, overflow, needed = _cone_tile(scene, px, jnp.int32(width), jnp.int32(height),
+                                                      int(max_depth), features, capacity[0], int(k))
+            if not bool(overflow):
+                return np.asarray(rgb), np.asarray(whole)
+            if capacity[0] >= NODE_BUDGET:
+                raise too_deep("a tile's cone trees", NODE_BUDGET, max_depth)
+            capacity[0] = min(1 << math.ceil(math.log2(max(2 * capacity[0], int(needed)))), NODE_BUDGET)
+
+    rgb, whole = run_tiles(fn, n, tile, progress, desc="cones")
+    return finite_image(rgb, height, width), whole.reshape(height, width)

@@ -1,0 +1,238 @@
+"""How much of a cone's cross-section a surface covers, in closed form (Amanatides 1984).
+
+A cone is its origin o, unit axis d, radius r0 at o and spread s = dr/dz ≥ 0: at depth z along the
+axis its cross-section is the disc of radius ρ(z) = r0 + s·z (a primary cone has r0 = 0 and its
+apex at the eye). Its rays are the lines o + r0·(u·E) + z·(d + s·(u·E)) for u in the unit disc,
+E = (e1, e2) an orthonormal frame across d. A point X is seen through the cone at
+
+    u(X) = X⊥ / ρ(X_z),   X_z = (X − o)·d,  X⊥ = ((X − o)·e1, (X − o)·e2),
+
+the central projection from the cone's (virtual) apex onto its unit disc, in which every cone is
+the same disc |u| ≤ 1. A surface covers the part of the unit disc its projection overlaps:
+
+- a triangle, clipped to the depths in front of o, projects to a convex polygon; the area of the
+  unit disc inside it is the sum over its directed edges (a, b) of the signed area of the disc inside
+  the triangle (0, a, b): a sector 1/2·∠(a, b) where the edge runs outside the disc and the triangle
+  1/2·a×b where it runs inside (edges and corners together, exactly);
+- a sphere's silhouette, the circle of lines through the apex tangent to it, is a disc (an ellipse
+  off the axis, taken as the circle through the silhouette's point nearest the axis, so that the
+  edge's position is exact); disc against disc is the lens of two circular segments.
+
+Each returns the covered fraction of the disc and the covered region's centroid (in u), which is
+where the cone sees the surface. Segments are computed from their heights (differences of the
+inputs, never of large areas) so that a small cone against a large sphere keeps its precision.
+"""
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+
+class Coverage(NamedTuple):
+    """What a surface covers of a cone's unit disc."""
+
+    fraction: jnp.ndarray  # (...,) covered area / π, in [0, 1]
+    centroid: jnp.ndarray  # (..., 2) the covered region's centroid in the unit disc (0 where nothing is covered)
+
+
+def _cross(a, b):
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def _dot2(a, b):
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]
+
+
+def segment_area(r, h):
+    """Area r²·(φ − sin φ cos φ) of the circular segment of height h (0 ≤ h ≤ 2r) of a disc of radius r.
+
+    φ = atan2(c, r − h) is the half angle, c = √(h(2r − h)) the half chord; below φ = 0.2 the
+    series (2/3)φ³ − (2/15)φ⁵ + (4/315)φ⁷ replaces the difference, which cancels."""
+    h = jnp.clip(h, 0.0, 2.0 * r)
+    c = jnp.sqrt(jnp.maximum(h * (2.0 * r - h), 0.0))
+    phi = jnp.arctan2(c, r - h)
+    p2 = phi * phi
+    series = phi * p2 * (2.0 / 3.0 - p2 * (2.0 / 15.0 - p2 * (4.0 / 315.0)))
+    direct = phi - 0.5 * jnp.sin(2.0 * phi)
+    return r * r * jnp.where(phi < 0.2, series, direct)
+
+
+def disc_disc(radius, gap):
+    """The unit disc against a disc of `radius` b whose boundary lies at signed distance `gap` g from
+    the unit disc's centre, along the line of the centres (g < 0: the centre is inside it; the
+    centres are g + b apart). Returns (fraction, offset): the covered fraction of the unit disc and
+    its centroid's distance from the centre towards the other disc.
+
+    The lens is the unit disc's segment of height h1 = (1 − g)(2b + g − 1)/(2δ) plus the other disc's
+    of height h2 = (1 − g²)/(2δ), δ = g + b; its first moment about the unit disc's centre is the
+    second segment's area times δ (the two segments share their chord, whose moments cancel)."""
+    b = jnp.maximum(radius, 0.0)
+    g = gap
+    delta = g + b
+    safe = jnp.where(delta > 0, delta, 1.0)
+    h1 = (1.0 - g) * (2.0 * b + g - 1.0) / (2.0 * safe)
+    h2 = (1.0 - g) * (1.0 + g) / (2.0 * safe)
+    a2 = segment_area(b, h2)
+    lens = segment_area(jnp.ones_like(b), h1) + a2
+    lens_moment = a2 * delta
+    outside = g >= 1.0
+    holds_other = g + 2.0 * b <= 1.0  # the other disc lies inside the unit disc
+    inside_other = g <= -1.0  # the unit disc lies inside the other
+    area = jnp.where(outside, 0.0, jnp.where(inside_other, jnp.pi, jnp.where(holds_other, jnp.pi * b * b, lens)))
+    moment = jnp.where(outside | inside_other, 0.0, jnp.where(holds_other, jnp.pi * b * b * delta, lens_moment))
+    fraction = jnp.clip(area / jnp.pi, 0.0, 1.0)
+    offset = jnp.where(area > 0, moment / jnp.where(area > 0, area, 1.0), 0.0)
+    return fraction, offset
+
+
+def _unit(p):
+    n = jnp.sqrt(_dot2(p, p))
+    return p / jnp.where(n > 0, n, 1.0)[..., None]
+
+
+def _sector(p, q):
+    """Signed area and first moment of the unit disc's sector swept from direction p to q (short way)."""
+    area = 0.5 * jnp.arctan2(_cross(p, q), _dot2(p, q))
+    pu, qu = _unit(p), _unit(q)
+    moment = jnp.stack([qu[..., 1] - pu[..., 1], pu[..., 0] - qu[..., 0]], axis=-1) / 3.0
+    return area, moment
+
+
+def _triangle(p, q):
+    """Signed area and first moment of the triangle (0, p, q)."""
+    area = 0.5 * _cross(p, q)
+    return area, area[..., None] * (p + q) / 3.0
+
+
+def edge_piece(a, b):
+    """Signed area and first moment of the unit disc inside the triangle (0, a, b), a, b: (..., 2).
+
+    The edge's line meets the circle at a + t·(b − a), t = t* ∓ √((1 − m²)/|b − a|²), around its
+    nearest point to the centre (t*, at distance m); clamped to [0, 1] these cut the edge into an
+    outside part (a sector), an inside part (a triangle) and an outside part (a sector)."""
+    e = b - a
+    ee = _dot2(e, e)
+    safe_ee = jnp.where(ee > 0, ee, 1.0)
+    t_near = -_dot2(a, e) / safe_ee
+    near = a + t_near[..., None] * e
+    m2 = _dot2(near, near)
+    half = jnp.sqrt(jnp.maximum(1.0 - m2, 0.0) / safe_ee)
+    crosses = (m2 < 1.0) & (ee > 0)
+    t1 = jnp.where(crosses, jnp.clip(t_near - half, 0.0, 1.0), 1.0)
+    t2 = jnp.where(crosses, jnp.clip(t_near + half, 0.0, 1.0), 1.0)
+    m1 = a + t1[..., None] * e
+    m2_ = a + t2[..., None] * e
+    s1, s1m = _sector(a, m1)
+    tr, trm = _triangle(m1, m2_)
+    s2, s2m = _sector(m2_, b)
+    return s1 + tr + s2, s1m + trm + s2m
+
+
+def polygon_coverage(points) -> Coverage:
+    """Coverage of the unit disc by the polygon whose directed edges are points[..., k, 0] →
+    points[..., k, 1] (k edges, any winding; a zero-length edge adds nothing)."""
+    area, moment = edge_piece(points[..., 0, :], points[..., 1, :])
+    area = jnp.sum(area, axis=-1)
+    moment = jnp.sum(moment, axis=-2)
+    fraction = jnp.clip(jnp.abs(area) / jnp.pi, 0.0, 1.0)
+    centroid = jnp.where((area != 0)[..., None], moment / jnp.where(area != 0, area, 1.0)[..., None], 0.0)
+    return Coverage(fraction, centroid)
+
+
+def project(x, o, d, e1, e2, r0, s):
+    """The cone's coordinates of points x (..., 3): depth z along the axis and u = X⊥/ρ(z) (..., 2)."""
+    rel = x - o
+    z = jnp.sum(rel * d, axis=-1)
+    rho = r0 + s * z
+    safe = jnp.where(rho > 0, rho, 1.0)
+    u = jnp.stack([jnp.sum(rel * e1, axis=-1), jnp.sum(rel * e2, axis=-1)], axis=-1) / safe[..., None]
+    return z, u
+
+
+BOX = 2.0  # the projected polygon is clipped to the square |u_x|, |u_y| ≤ BOX around the unit disc
+MAX_VERTICES = 8  # a triangle clipped by five planes
+
+
+def _clip(poly, count, f):
+    """Sutherland–Hodgman: the convex polygon poly (..., M, 4) of `count` vertices, clipped to
+    f(vertex) ≥ 0 for a function f linear in the vertex's homogeneous coordinates (x, y, z, w);
+    the vertices kept and the crossings, packed in order into M slots."""
+    M = poly.shape[-2]
+    slots = jnp.arange(M)
+    prev = jnp.where(slots == 0, count[..., None] - 1, slots - 1)
+    prev = jnp.clip(prev, 0, M - 1)
+    e, s = poly, jnp.take_along_axis(poly, jnp.broadcast_to(prev[..., None], poly.shape[:-1] + (1,)), axis=-2)
+    fe, fs = f(e), f(s)
+    valid = slots < count[..., None]
+    e_in, s_in = fe >= 0, fs >= 0
+    tau = fs / jnp.where(fs != fe, fs - fe, 1.0)
+    crossing = s + tau[..., None] * (e - s)
+    cand = jnp.stack([crossing, e], axis=-2).reshape(poly.shape[:-2] + (2 * M, 4))
+    flags = jnp.stack([valid & (e_in != s_in), valid & e_in], axis=-1).reshape(poly.shape[:-2] + (2 * M,))
+    pos = jnp.cumsum(flags, axis=-1) - 1
+    place = (flags[..., None] & (pos[..., None] == slots)).astype(poly.dtype)  # (..., 2M, M)
+    return jnp.einsum("...jm,...jc->...mc", place, cand), jnp.sum(flags, axis=-1)
+
+
+def triangle_coverage(v0, v1, v2, o, d, e1, e2, r0, s, z_near) -> Coverage:
+    """Coverage of the cone (o, d, r0, s; frame e1, e2) by triangles v0, v1, v2 (broadcasting).
+
+    Each vertex in the cone's homogeneous coordinates (x, y, z, w) = (X⊥, depth, ρ(depth)), u = (x, y)/w;
+    the triangle is clipped, as a rasteriser clips to its frustum, to the depths in front of the
+    origin (z ≥ z_near) and to the square |x|, |y| ≤ BOX·w around the disc, which leaves the disc's
+    part unchanged and keeps every coordinate of the area's sum small (a floor that runs behind
+    the eye projects to points without bound)."""
+    vs = jnp.stack(jnp.broadcast_arrays(v0, v1, v2), axis=-2)  # (..., 3, 3)
+    rel = vs - o[..., None, :]
+    z = jnp.sum(rel * d[..., None, :], axis=-1)
+    x = jnp.sum(rel * e1[..., None, :], axis=-1)
+    y = jnp.sum(rel * e2[..., None, :], axis=-1)
+    w = jnp.asarray(r0)[..., None] + jnp.asarray(s)[..., None] * z
+    poly = jnp.stack([x, y, z, w], axis=-1)
+    poly = jnp.concatenate([poly, jnp.zeros(poly.shape[:-2] + (MAX_VERTICES - 3, 4), poly.dtype)], axis=-2)
+    count = jnp.full(poly.shape[:-2], 3, jnp.int32)
+    planes = (lambda p: p[..., 2] - z_near,
+              lambda p: BOX * p[..., 3] - p[..., 0], lambda p: BOX * p[..., 3] + p[..., 0],
+              lambda p: BOX * p[..., 3] - p[..., 1], lambda p: BOX * p[..., 3] + p[..., 1])
+    for f in planes:
+        poly, count = _clip(poly, count, f)
+    w = poly[..., 3]
+    u = poly[..., :2] / jnp.where(w > 0, w, 1.0)[..., None]
+    slots = jnp.arange(MAX_VERTICES)
+    nxt = jnp.where(slots + 1 < count[..., None], slots + 1, 0)
+    u_next = jnp.take_along_axis(u, jnp.broadcast_to(nxt[..., None], u.shape), axis=-2)
+    keep = (slots < count[..., None])[..., None]
+    edges = jnp.stack([jnp.where(keep, u, 0.0), jnp.where(keep, u_next, 0.0)], axis=-2)
+    return polygon_coverage(edges)
+
+
+def sphere_coverage(center, radius, o, d, e1, e2, r0, s) -> tuple[Coverage, jnp.ndarray, jnp.ndarray]:
+    """Coverage of the cone by spheres, with the depth the cone meets each at and whether the
+    cone's origin lies inside it (then it covers everything: the cone leaves through it).
+
+    With t_c = (c − o)·d, δ the centre's distance from the axis, ρ_c = r0 + s·t_c and q = s/ρ_c
+    (one over the apex's distance from the centre's depth plane), the silhouette's point nearest
+    the axis lies at lateral distance g = (δ − R/w)/(1 + q²δR/w), w = √(1 + q²(δ² − R²)), at that
+    depth: the tangent lines through the apex. In the unit disc the silhouette is taken as the
+    circle through that point centred where the centre projects: gap g/ρ_c, radius (δ − g)/ρ_c."""
+    rel = center - o
+    t_c = jnp.sum(rel * d, axis=-1)
+    perp = jnp.stack([jnp.sum(rel * e1, axis=-1), jnp.sum(rel * e2, axis=-1)], axis=-1)
+    delta = jnp.sqrt(_dot2(perp, perp))
+    rho_c = r0 + s * t_c
+    ok = (radius > 0) & (t_c > 0) & (rho_c > 0)
+    safe_rho = jnp.where(rho_c > 0, rho_c, 1.0)
+    q = s / safe_rho
+    w = jnp.sqrt(jnp.maximum(1.0 + q * q * (delta * delta - radius * radius), 1e-12))
+    gap = (delta - radius / w) / (1.0 + q * q * delta * radius / w)
+    frac, offset = disc_disc((delta - gap) / safe_rho, gap / safe_rho)
+    towards = perp / jnp.where(delta > 0, delta, 1.0)[..., None]
+    inside = jnp.sum(rel * rel, axis=-1) < radius * radius
+    frac = jnp.where(inside, 1.0, jnp.where(ok, frac, 0.0))
+    centroid = jnp.where((ok & ~inside)[..., None], offset[..., None] * towards, 0.0)
+    # depth: where the axis enters (leaves, from inside), else the silhouette's depth
+    chord = jnp.sqrt(jnp.maximum(radius * radius - delta * delta, 0.0))
+    dist2 = jnp.maximum(jnp.sum(rel * rel, axis=-1), jnp.finfo(t_c.dtype).tiny)
+    depth = jnp.where(inside, t_c + chord,
+                      jnp.where(delta < radius, t_c - chord, t_c - radius * radius / jnp.sqrt(dist2) * t_c / jnp.sqrt(dist2)))
+    return Coverage(frac, centroid), depth, inside
