@@ -19,7 +19,8 @@ At each node of the cone tree (reference.cone_coverage gives the closed forms):
   would (p ± εN), their radius the footprint ρ, their spread changed by the surface's curvature κ
   (1/R for a sphere seen from outside, −1/R from inside, 0 for a triangle), to first order:
       reflected   s' = s + 2ρκ,     transmitted   s' = (n1·s − (n2 − n1)·ρκ)/n2,
-  a cone the formula would focus (s' < 0) keeps its width (s' = 0), while level < max_depth.
+  a cone the formula focuses (s' < 0, glass spheres) narrows to its apex and widens beyond it,
+  while level < max_depth (the footprint is taken across the axis; obliquity is left out).
 The tree's nodes are cones, and the pixel is the post-order sum value = local + Σ weight ⊙ value(child)
 with local = Σ_k w_k·local_k + (1 − Σ w_k)·background.
 
@@ -57,7 +58,7 @@ NODE_BUDGET = 1 << 22
 
 
 class Cones(NamedTuple):
-    """Cones: origin, unit axis, radius at the origin, spread dr/dz ≥ 0."""
+    """Cones: origin, unit axis, radius ≥ 0 at the origin, spread dr/dz (< 0: focusing)."""
 
     origin: jax.Array  # (..., 3)
     axis: jax.Array  # (..., 3)
@@ -296,10 +297,11 @@ def shade_cones(scene: Scene, cones: Cones, active, features: Features, k=K_SURF
     local = jnp.where(active[:, None], local, 0.0)
 
     z_hit = jnp.sum((record["point"] - cones.origin[:, None]) * cones.axis[:, None], -1)
-    rho = cones.radius[:, None] + cones.spread[:, None] * jnp.maximum(z_hit, 0.0)
-    s_in = cones.spread[:, None]
-    s_r = jnp.maximum(s_in + 2.0 * rho * curvature, 0.0)
-    s_t = jnp.maximum((n1 * s_in - (n2 - n1) * rho * curvature) / n2, 0.0)
+    signed = cones.radius[:, None] + cones.spread[:, None] * jnp.maximum(z_hit, 0.0)
+    rho = jnp.abs(signed)
+    s_in = jnp.where(signed < 0, -1.0, 1.0) * cones.spread[:, None]  # past a focus the cone widens
+    s_r = s_in + 2.0 * rho * curvature
+    s_t = (n1 * s_in - (n2 - n1) * rho * curvature) / n2
     (ro, rd, ra, rw), (to, td, ta, tw) = children
     one = jnp.where(full[..., None], 1.0, w[..., None])  # w = 1 exactly where full: kr, kt as Whitted's
     kids = Cones(jnp.concatenate([ro, to], 1), jnp.concatenate([rd, td], 1),

@@ -1,8 +1,8 @@
 """How much of a cone's cross-section a surface covers, in closed form (Amanatides 1984).
 
-A cone is its origin o, unit axis d, radius r0 at o and spread s = dr/dz ≥ 0: at depth z along the
-axis its cross-section is the disc of radius ρ(z) = r0 + s·z (a primary cone has r0 = 0 and its
-apex at the eye). Its rays are the lines o + r0·(u·E) + z·(d + s·(u·E)) for u in the unit disc,
+A cone is its origin o, unit axis d, radius r0 ≥ 0 at o and spread s = dr/dz: at depth z along the
+axis its cross-section is the disc of radius |ρ(z)|, ρ(z) = r0 + s·z (a primary cone has r0 = 0 and
+its apex at the eye; a focusing one, s < 0, passes through its apex at ρ = 0 and widens again). Its rays are the lines o + r0·(u·E) + z·(d + s·(u·E)) for u in the unit disc,
 E = (e1, e2) an orthonormal frame across d. A point X is seen through the cone at
 
     u(X) = X⊥ / ρ(X_z),   X_z = (X − o)·d,  X⊥ = ((X − o)·e1, (X − o)·e2),
@@ -188,7 +188,20 @@ def triangle_coverage(v0, v1, v2, o, d, e1, e2, r0, s, z_near) -> Coverage:
     x = jnp.sum(rel * e1[..., None, :], axis=-1)
     y = jnp.sum(rel * e2[..., None, :], axis=-1)
     w = jnp.asarray(r0)[..., None] + jnp.asarray(s)[..., None] * z
-    poly = jnp.stack([x, y, z, w], axis=-1)
+    near = _clipped_area(jnp.stack([x, y, z, w], axis=-1), z_near)
+    # a focusing cone (s < 0) crosses its apex at ρ = 0 and widens again, its image turned over:
+    # the part beyond the apex is the same clipping of (−x, −y, z, −w) (the same u, with w > 0)
+    beyond = _clipped_area(jnp.stack([-x, -y, z, -w], axis=-1), z_near)
+    area, moment = near[0] + beyond[0], near[1] + beyond[1]
+    fraction = jnp.clip(jnp.abs(area) / jnp.pi, 0.0, 1.0)
+    centroid = jnp.where((area != 0)[..., None], moment / jnp.where(area != 0, area, 1.0)[..., None], 0.0)
+    return Coverage(fraction, centroid)
+
+
+def _clipped_area(poly, z_near):
+    """Signed area and moment of the unit disc inside the triangle poly (..., 3, 4) clipped to
+    z ≥ z_near, w > 0 and the square |x|, |y| ≤ BOX·w; oriented as the triangle runs around the
+    axis, so that the parts of one triangle before and beyond a focus add up."""
     poly = jnp.concatenate([poly, jnp.zeros(poly.shape[:-2] + (MAX_VERTICES - 3, 4), poly.dtype)], axis=-2)
     count = jnp.full(poly.shape[:-2], 3, jnp.int32)
     planes = (lambda p: p[..., 2] - z_near,
@@ -202,8 +215,8 @@ def triangle_coverage(v0, v1, v2, o, d, e1, e2, r0, s, z_near) -> Coverage:
     nxt = jnp.where(slots + 1 < count[..., None], slots + 1, 0)
     u_next = jnp.take_along_axis(u, jnp.broadcast_to(nxt[..., None], u.shape), axis=-2)
     keep = (slots < count[..., None])[..., None]
-    edges = jnp.stack([jnp.where(keep, u, 0.0), jnp.where(keep, u_next, 0.0)], axis=-2)
-    return polygon_coverage(edges)
+    area, moment = edge_piece(jnp.where(keep, u, 0.0), jnp.where(keep, u_next, 0.0))
+    return jnp.sum(area, axis=-1), jnp.sum(moment, axis=-2)
 
 
 def sphere_coverage(center, radius, o, d, e1, e2, r0, s) -> tuple[Coverage, jnp.ndarray, jnp.ndarray]:
@@ -219,20 +232,20 @@ def sphere_coverage(center, radius, o, d, e1, e2, r0, s) -> tuple[Coverage, jnp.
     t_c = jnp.sum(rel * d, axis=-1)
     perp = jnp.stack([jnp.sum(rel * e1, axis=-1), jnp.sum(rel * e2, axis=-1)], axis=-1)
     delta = jnp.sqrt(_dot2(perp, perp))
-    rho_c = r0 + s * t_c
+    signed_rho = r0 + s * t_c  # < 0 beyond a focusing cone's apex: the image turns over
+    rho_c = jnp.abs(signed_rho)
     ok = (radius > 0) & (t_c > 0) & (rho_c > 0)
     safe_rho = jnp.where(rho_c > 0, rho_c, 1.0)
     q = s / safe_rho
     w = jnp.sqrt(jnp.maximum(1.0 + q * q * (delta * delta - radius * radius), 1e-12))
     gap = (delta - radius / w) / (1.0 + q * q * delta * radius / w)
     frac, offset = disc_disc((delta - gap) / safe_rho, gap / safe_rho)
-    towards = perp / jnp.where(delta > 0, delta, 1.0)[..., None]
-    inside = jnp.sum(rel * rel, axis=-1) < radius * radius
+    towards = jnp.where(signed_rho < 0, -1.0, 1.0)[..., None] * perp / jnp.where(delta > 0, delta, 1.0)[..., None]
+    inside = (jnp.sum(rel * rel, axis=-1) < radius * radius) & (radius > 0)  # padding has radius −1
     frac = jnp.where(inside, 1.0, jnp.where(ok, frac, 0.0))
     centroid = jnp.where((ok & ~inside)[..., None], offset[..., None] * towards, 0.0)
-    # depth: where the axis enters (leaves, from inside), else the silhouette's depth
+    # depth: where the axis enters (leaves, from inside), else how far the silhouette is
     chord = jnp.sqrt(jnp.maximum(radius * radius - delta * delta, 0.0))
-    dist2 = jnp.maximum(jnp.sum(rel * rel, axis=-1), jnp.finfo(t_c.dtype).tiny)
-    depth = jnp.where(inside, t_c + chord,
-                      jnp.where(delta < radius, t_c - chord, t_c - radius * radius / jnp.sqrt(dist2) * t_c / jnp.sqrt(dist2)))
+    tangent = jnp.sqrt(jnp.maximum(jnp.sum(rel * rel, axis=-1) - radius * radius, 0.0))  # to the silhouette
+    depth = jnp.where(inside, t_c + chord, jnp.where(delta < radius, t_c - chord, tangent))
     return Coverage(frac, centroid), depth, inside

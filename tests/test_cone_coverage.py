@@ -1,0 +1,123 @@
+"""reference.cone_coverage: the closed forms of a cone's covered fraction, against their textbook
+formulas in float64 (the lens of two circles; a circle's segment) and against a direct count of
+points of the disc.
+"""
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gi_oracle.reference.cone_coverage import disc_disc, polygon_coverage, segment_area, sphere_coverage, \
+    triangle_coverage
+
+
+def lens_area(r, b, delta):
+    """The textbook area of two overlapping discs of radii r, b, centres delta apart (float64)."""
+    if delta >= r + b:
+        return 0.0
+    if delta <= abs(r - b):
+        return math.pi * min(r, b) ** 2
+    a1 = r * r * math.acos((delta * delta + r * r - b * b) / (2 * delta * r))
+    a2 = b * b * math.acos((delta * delta + b * b - r * r) / (2 * delta * b))
+    return a1 + a2 - 0.5 * math.sqrt((-delta + r + b) * (delta + r - b) * (delta - r + b) * (delta + r + b))
+
+
+def half_plane_fraction(g):
+    """The fraction of the unit disc beyond a line at distance g from its centre, g in [−1, 1]."""
+    return (math.acos(g) - g * math.sqrt(1 - g * g)) / math.pi
+
+
+@pytest.mark.parametrize("b, g", [(0.5, 0.2), (3.0, -0.5), (0.3, 0.1), (2.0, -2.5), (0.8, 0.95), (1.0, 0.0),
+                                  (0.2, -0.6), (40.0, 0.3)])
+def test_disc_against_disc_is_the_lens(b, g):
+    frac, _ = disc_disc(jnp.float32(b), jnp.float32(g))
+    assert float(frac) == pytest.approx(lens_area(1.0, b, g + b) / math.pi, abs=2e-6)
+
+
+@pytest.mark.parametrize("g", [-0.9, -0.4, 0.0, 0.35, 0.8, 0.99])
+def test_disc_against_a_half_plane(g):
+    """A disc of radius 1e5 is a half-plane at the cone's scale; and a triangle far larger than the
+    cone, one edge at distance g, is one too: both give the segment formula, and the centroid of the
+    covered part, at (2/3)(1 − g²)^{3/2}/area from the centre (the segment's moment)."""
+    covered = 1.0 - half_plane_fraction(g)  # the side of the centre
+    frac, offset = disc_disc(jnp.float32(1e5), jnp.float32(g))
+    assert float(frac) == pytest.approx(half_plane_fraction(g), abs=2e-6)
+    moment = 2.0 / 3.0 * (1 - g * g) ** 1.5
+    assert float(offset) == pytest.approx(moment / (math.pi * half_plane_fraction(g)), rel=1e-4)
+
+    big = np.array([[g, -1e3], [g, 1e3], [-1e3, 0.0]])  # the unit disc left of x = g
+    cov = polygon_coverage(jnp.asarray(np.stack([big, np.roll(big, -1, 0)], 1), jnp.float32))
+    assert float(cov.fraction) == pytest.approx(covered, abs=2e-6)
+    assert float(cov.centroid[0]) == pytest.approx(-moment / (math.pi * covered), rel=1e-4, abs=1e-6)
+
+
+def test_segment_area_small_and_large():
+    for r, h in [(1.0, 1e-4), (1.0, 0.3), (1.0, 1.7), (1e4, 1e-3), (2.0, 4.0)]:
+        phi = math.acos(1 - h / r)
+        exact = r * r * (phi - math.sin(phi) * math.cos(phi))
+        assert float(segment_area(jnp.float32(r), jnp.float32(h))) == pytest.approx(exact, rel=1e-5, abs=1e-12)
+
+
+def _disc_points(n, seed=0):
+    rng = np.random.default_rng(seed)
+    p = rng.uniform(-1, 1, (2 * n, 2))
+    return p[(p ** 2).sum(1) < 1][:n]
+
+
+def test_triangle_against_counted_points():
+    """A triangle with a corner inside the disc (two edges and their corner): the closed form
+    against the fraction of 400,000 points of the disc inside it (binomial sd 7e-4)."""
+    p = _disc_points(400_000)
+    tri = np.array([[-0.3, -2.0], [2.0, 0.4], [-0.5, 1.5]])
+    cross = lambda a, b: a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    side = [cross(tri[(k + 1) % 3] - tri[k], p - tri[k]) for k in range(3)]
+    inside = np.all(np.array(side) > 0, axis=0)
+    cov = polygon_coverage(jnp.asarray(np.stack([tri, np.roll(tri, -1, 0)], 1), jnp.float32))
+    assert abs(float(cov.fraction) - inside.mean()) < 4 * 7e-4
+    assert np.allclose(np.asarray(cov.centroid), p[inside].mean(0), atol=4e-3)
+
+
+AXIS = jnp.asarray([0.0, 0.0, 1.0]), jnp.asarray([1.0, 0.0, 0.0]), jnp.asarray([0.0, 1.0, 0.0])
+
+
+@pytest.mark.parametrize("r0, s, depth", [(0.0, 0.01, 2.0), (0.02, 0.0, 5.0), (0.03, -0.01, 4.0)])
+def test_triangle_across_the_cone_in_3d(r0, s, depth):
+    """A triangle at `depth` with an edge at lateral distance x0: the cone's disc there has radius
+    |r0 + s·depth|, so the edge cuts it at g = x0/|ρ| (a focusing cone, s < 0, beyond its apex too).
+    One vertex lies behind the cone's origin: the near-plane clipping must not change the answer."""
+    d, e1, e2 = AXIS
+    rho = abs(r0 + s * depth)
+    x0 = 0.4 * rho
+    tri = jnp.asarray([[x0, -50.0, depth], [x0, 50.0, depth], [-50.0, 0.0, -3.0]], jnp.float32)
+    cov = triangle_coverage(tri[0], tri[1], tri[2], jnp.zeros(3), d, e1, e2, r0, s, 1e-4)
+    # the third vertex is behind, so the triangle's part in front is near x ≤ x0 ... up to where it
+    # comes back in front: far outside the disc; the cone sees x < x0 at `depth`
+    assert float(cov.fraction) == pytest.approx(1 - half_plane_fraction(0.4), abs=3e-6)
+
+
+@pytest.mark.parametrize("D, R, off", [(5.0, 1.0, 0.5), (3.0, 2.0, -0.7), (20.0, 0.5, 0.0), (8.0, 1.0, 1.5)])
+def test_sphere_silhouette_from_the_eye(D, R, off):
+    """A sphere seen from a cone's apex, its silhouette's edge `off` cone radii from the axis, far off
+    the sphere's own axis: the closed form against the fraction of 200,000 of the cone's rays that hit
+    the sphere (float64; binomial sd ≤ 1.1e-3). Its edge is where the tangent lines from the apex
+    graze the sphere, asin(R/D) from the direction to its centre."""
+    d, e1, e2 = AXIS
+    s = 1e-3
+    beta = math.asin(R / D)
+    theta = beta + math.atan(off * s)
+    centre = D * np.array([math.sin(theta), 0.0, math.cos(theta)])
+    cov, depth, inside = sphere_coverage(jnp.asarray(centre, jnp.float32), jnp.float32(R), jnp.zeros(3), d, e1,
+                                         e2, 0.0, s)
+    u = _disc_points(200_000)
+    rays = np.column_stack([s * u, np.ones(len(u))])
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    b = rays @ centre
+    hits = b * b - (centre @ centre - R * R) > 0
+    assert abs(float(cov.fraction) - hits.mean()) < 4 * 1.1e-3
+    assert not bool(inside)
+    # the depth the surfaces are sorted by: where the axis enters the sphere, else how far its silhouette is
+    b0, c0 = centre[2], centre @ centre - R * R
+    entry = b0 - math.sqrt(b0 * b0 - c0) if b0 * b0 > c0 else math.sqrt(c0)
+    assert float(depth) == pytest.approx(entry, rel=1e-5)
