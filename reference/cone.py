@@ -135,13 +135,18 @@ def surfaces_met(scene: Scene, cones: Cones, k=K_SURFACES) -> Blend:
     v0, v1, v2 = padded(scene.tri_v0), padded(scene.tri_v1), padded(scene.tri_v2)
     normal = jnp.cross(v1 - v0, v2 - v0)
     valid = jnp.sum(normal * normal, -1) > 0
+    unit_normal = normal / jnp.where(valid, jnp.sqrt(jnp.sum(normal * normal, -1)), 1.0)[:, None]
     bcast = lambda x: x[:, None]
 
     def chunk(c, best):
         sl = lambda x: jax.lax.dynamic_slice_in_dim(x, c * SURFACE_CHUNK, SURFACE_CHUNK)[None]
         cov = triangle_coverage(sl(v0), sl(v1), sl(v2), bcast(o), bcast(d), bcast(e1), bcast(e2),
                                 bcast(r0), bcast(s), z_near)
-        frac = jnp.where(sl(valid), cov.fraction, 0.0)
+        # a cone leaving a plane (reflected, transmitted) starts ε off it, its cross-section of radius
+        # r0 ≫ ε half through it: the plane it leaves, and those it shares, are behind its lines
+        height = jnp.sum(sl(unit_normal) * (bcast(o) - sl(v0)), -1)
+        leaves = (jnp.abs(height) <= 4 * z_near) & (height * jnp.sum(sl(unit_normal) * bcast(d), -1) > 0)
+        frac = jnp.where(sl(valid) & ~leaves, cov.fraction, 0.0)
         depth = _plane_depth(sl(v0), sl(normal), bcast(o), bcast(d), cov.centroid, cones, e1, e2)
         frac = jnp.where((depth > 0) & (frac > SLIVER), frac, 0.0)
         ids = jnp.broadcast_to(c * SURFACE_CHUNK + jnp.arange(SURFACE_CHUNK, dtype=jnp.int32), frac.shape)

@@ -2,7 +2,8 @@
 
 A cone is its origin o, unit axis d, radius r0 ≥ 0 at o and spread s = dr/dz: at depth z along the
 axis its cross-section is the disc of radius |ρ(z)|, ρ(z) = r0 + s·z (a primary cone has r0 = 0 and
-its apex at the eye; a focusing one, s < 0, passes through its apex at ρ = 0 and widens again). Its rays are the lines o + r0·(u·E) + z·(d + s·(u·E)) for u in the unit disc,
+its apex at the eye; a focusing one, s < 0, passes through its apex at ρ = 0 and widens again).
+Its rays are the lines o + r0·(u·E) + z·(d + s·(u·E)) for u in the unit disc,
 E = (e1, e2) an orthonormal frame across d. A point X is seen through the cone at
 
     u(X) = X⊥ / ρ(X_z),   X_z = (X − o)·d,  X⊥ = ((X − o)·e1, (X − o)·e2),

@@ -118,7 +118,8 @@ def pixel_cone_tree(loaded, i, j, precision="float32", features=None, k=K_SURFAC
                     "distance": float(rec["shadow_distance"][slot, q, l]),
                     "contribution": _vec(contribution), "pixel_contribution": _vec(throughput * contribution),
                 })
-        children = [(int(c), ("reflected", "transmitted")[m // k], m % k) for m, c in enumerate(t.child[slot]) if c >= 0]
+        children = [(int(c), ("reflected", "transmitted")[m // k], m % k)
+                    for m, c in enumerate(t.child[slot]) if c >= 0]
         for child, child_kind, q in reversed(children):
             stack.append((child, child_kind, node_id, throughput, level + 1, q))
 

@@ -107,7 +107,8 @@ def edge_scene(offset, tilt_deg=23.0):
     the fraction of its cone the triangle covers. One edge, tilted by tilt_deg, crosses pixel (16, 12)
     `offset` pixel widths from its centre (positive: the centre is on the triangle's side)."""
     pixel_angle = 2 * math.tan(math.radians(20.0)) / H  # a pixel's side on the image plane at distance 1
-    cx, cy = (2 * 16.5 / W - 1) * math.tan(math.radians(20.0)) * W / H, (1 - 2 * 12.5 / H) * math.tan(math.radians(20.0))
+    tan_y = math.tan(math.radians(20.0))
+    cx, cy = (2 * 16.5 / W - 1) * tan_y * W / H, (1 - 2 * 12.5 / H) * tan_y
     forward, up = np.array([0.0, 0.0, 1.0]), np.array([0.0, 1.0, 0.0])
     right = np.cross(forward, up)  # the contract's basis: (−1, 0, 0) here
     z = 5.0
@@ -124,7 +125,8 @@ def edge_scene(offset, tilt_deg=23.0):
             "camera": {"position": [0, 0, 0], "look_at": [0, 0, 1], "up": [0, 1, 0], "fov_y_deg": 40.0,
                        "width": W, "height": H},
             "materials": {"flat": {"ka": 1.0, "kd": 0.0, "ks": 0.0}},
-            "shapes": [{"type": "triangle", "vertices": [[float(c) for c in v] for v in tri], "material": "flat"}]}, (a, b)
+            "shapes": [{"type": "triangle", "vertices": [[float(c) for c in v] for v in tri],
+                        "material": "flat"}]}, (a, b)
 
 
 def disc_fraction(scene, edge, centre_inside):

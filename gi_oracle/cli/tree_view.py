@@ -5,7 +5,8 @@ nodes depth first; `accumulate`: the post-order sum that equals the rendered pix
 only draws it. `tree_blocks` turns a tree into a pyvista MultiBlock (the scene, the rays as lines
 with cell data, the hit points, the lights) and `plot_tree` draws it: rays coloured by kind,
 blocked shadow rays dashed red up to their blocker, hit points sized by contribution, labels and a
-legend.
+legend. A cone tree (`reference.cone_tree`, `tree --sampler cone`) is drawn the same way, each
+cone's axis as its ray, with its cross-sections where it starts and ends and four of its edges.
 """
 
 import numpy as np
