@@ -50,7 +50,7 @@ from .whitted import Features, require_finite_depth, too_deep
 K_SURFACES = 4  # surfaces blended per cone: the K that cover most of it
 SLIVER = 1e-6  # coverage below this is the closed forms' round-off, not a surface
 FULL = 1.0 - 1e-5  # a coverage this close to 1 is the whole cone (the closed forms round off to ~1e-7)
-SURFACE_CHUNK = 32  # triangles whose coverage is computed at once for a chunk of cones
+CANDIDATES = 16  # triangles per cone whose coverage is computed: those whose bounds come nearest its axis
 CHUNK = 256  # cones shaded per step of a level
 TILE_PIXELS = 1 << 13
 CAPACITY_PER_PIXEL = 8  # node slots per pixel a tile starts with; doubled while a tile overflows
@@ -122,49 +122,55 @@ def _line(cones, e1, e2, u):
 
 
 def surfaces_met(scene: Scene, cones: Cones, k=K_SURFACES) -> Blend:
-    """The K surfaces that cover most of each cone (cones: (n,) batch), nearest first, and their blend."""
+    """The K surfaces that cover most of each cone (cones: (n,) batch), nearest first, and their blend.
+
+    A cheap bound first: a triangle can meet the cone only if its bounding sphere (centroid, farthest
+    vertex) comes within the cone's radius of the axis, δ − R ≤ max |ρ| over the sphere's depths;
+    the CANDIDATES triangles that come nearest are the ones whose coverage is computed in closed form."""
     o, d, r0, s = cones
     e1, e2 = orthonormal_basis(d)
     z_near = scene.epsilon
-    n = o.shape[0]
-    dtype = o.dtype
     T = scene.tri_v0.shape[0]
-    n_chunks = -(-T // SURFACE_CHUNK)
-    pad = n_chunks * SURFACE_CHUNK - T
-    padded = lambda x: jnp.concatenate([x, jnp.zeros((pad,) + x.shape[1:], x.dtype)]) if pad else x
-    v0, v1, v2 = padded(scene.tri_v0), padded(scene.tri_v1), padded(scene.tri_v2)
+    v0, v1, v2 = scene.tri_v0, scene.tri_v1, scene.tri_v2
     normal = jnp.cross(v1 - v0, v2 - v0)
     valid = jnp.sum(normal * normal, -1) > 0
-    unit_normal = normal / jnp.where(valid, jnp.sqrt(jnp.sum(normal * normal, -1)), 1.0)[:, None]
+    centroid = (v0 + v1 + v2) / 3.0
+    bound = jnp.sqrt(jnp.max(jnp.stack([jnp.sum((v - centroid) ** 2, -1) for v in (v0, v1, v2)]), axis=0))
     bcast = lambda x: x[:, None]
 
-    def chunk(c, best):
-        sl = lambda x: jax.lax.dynamic_slice_in_dim(x, c * SURFACE_CHUNK, SURFACE_CHUNK)[None]
-        cov = triangle_coverage(sl(v0), sl(v1), sl(v2), bcast(o), bcast(d), bcast(e1), bcast(e2),
-                                bcast(r0), bcast(s), z_near)
-        # a cone leaving a plane (reflected, transmitted) starts ε off it, its cross-section of radius
-        # r0 ≫ ε half through it: the plane it leaves, and those it shares, are behind its lines
-        height = jnp.sum(sl(unit_normal) * (bcast(o) - sl(v0)), -1)
-        leaves = (jnp.abs(height) <= 4 * z_near) & (height * jnp.sum(sl(unit_normal) * bcast(d), -1) > 0)
-        frac = jnp.where(sl(valid) & ~leaves, cov.fraction, 0.0)
-        depth = _plane_depth(sl(v0), sl(normal), bcast(o), bcast(d), cov.centroid, cones, e1, e2)
-        frac = jnp.where((depth > 0) & (frac > SLIVER), frac, 0.0)
-        ids = jnp.broadcast_to(c * SURFACE_CHUNK + jnp.arange(SURFACE_CHUNK, dtype=jnp.int32), frac.shape)
-        kept, total = best
-        merged = [jnp.concatenate(pair, axis=1) for pair in zip(kept, (depth, frac, cov.centroid, ids))]
-        return _largest_k(*merged, k), total + jnp.sum(frac, -1)
+    rel = centroid[None] - bcast(o)  # (n, T, 3)
+    t_c = jnp.sum(rel * bcast(d), -1)
+    delta = jnp.sqrt(jnp.maximum(jnp.sum(rel * rel, -1) - t_c * t_c, 0.0))
+    rho_max = jnp.maximum(jnp.abs(bcast(r0) + bcast(s) * (t_c - bound)), jnp.abs(bcast(r0) + bcast(s) * (t_c + bound)))
+    margin = delta - bound - rho_max
+    may = valid[None] & (margin <= 0) & (t_c + bound > z_near)
+    c = min(CANDIDATES, T)
+    _, ids = jax.lax.top_k(jnp.where(may, -margin, -jnp.inf), c)  # (n, c)
+    candidate = jnp.take_along_axis(may, ids, axis=-1)
+    cv0, cv1, cv2, cn = v0[ids], v1[ids], v2[ids], normal[ids]
+    cov = triangle_coverage(cv0, cv1, cv2, bcast(o), bcast(d), bcast(e1), bcast(e2), bcast(r0), bcast(s), z_near)
+    depth = _plane_depth(cv0, cn, bcast(o), bcast(d), cov.centroid, cones, e1, e2)
+    # a cone leaving a plane (reflected, transmitted) starts ε off it, its cross-section of radius
+    # r0 ≫ ε half through it: the plane it leaves, and those it shares, are behind its lines
+    unit_normal = cn / jnp.maximum(jnp.sqrt(jnp.sum(cn * cn, -1, keepdims=True)), jnp.finfo(cn.dtype).tiny)
+    height = jnp.sum(unit_normal * (bcast(o) - cv0), -1)
+    leaves = (jnp.abs(height) <= 4 * z_near) & (height * jnp.sum(unit_normal * bcast(d), -1) > 0)
+    frac = jnp.where(candidate & ~leaves & (depth > 0) & (cov.fraction > SLIVER), cov.fraction, 0.0)
 
-    best = ((jnp.full((n, k), jnp.inf, dtype), jnp.zeros((n, k), dtype), jnp.zeros((n, k, 2), dtype),
-             jnp.zeros((n, k), jnp.int32)), jnp.zeros(n, dtype))
-    kept, total = jax.lax.fori_loop(0, n_chunks, chunk, best)
-    sph, depth, _ = sphere_coverage(scene.sphere_center[None], scene.sphere_radius[None], bcast(o), bcast(d),
-                                    bcast(e1), bcast(e2), bcast(r0), bcast(s))
-    frac = jnp.where(sph.fraction > SLIVER, sph.fraction, 0.0)
+    sph, s_depth, _ = sphere_coverage(scene.sphere_center[None], scene.sphere_radius[None], bcast(o), bcast(d),
+                                      bcast(e1), bcast(e2), bcast(r0), bcast(s))
+    s_frac = jnp.where(sph.fraction > SLIVER, sph.fraction, 0.0)
     S = scene.sphere_center.shape[0]
-    ids = jnp.broadcast_to(T + jnp.arange(S, dtype=jnp.int32), frac.shape)
-    merged = [jnp.concatenate(pair, axis=1) for pair in zip(kept, (depth, frac, sph.centroid, ids))]
-    cov, cen, ids = _nearest_first(*_largest_k(*merged, k))
-    return blend(cov, cen, ids, jnp.minimum(total + jnp.sum(frac, -1), 1.0))
+    s_ids = jnp.broadcast_to(T + jnp.arange(S, dtype=jnp.int32), s_frac.shape)
+    merged = [jnp.concatenate(pair, axis=1) for pair in zip((depth, frac, cov.centroid, ids.astype(jnp.int32)),
+                                                             (s_depth, s_frac, sph.centroid, s_ids))]
+    total = jnp.minimum(jnp.sum(frac, -1) + jnp.sum(s_frac, -1), 1.0)
+    short = k - merged[0].shape[1]
+    if short > 0:  # fewer surfaces than K in the scene: empty slots
+        merged = [jnp.concatenate([x, jnp.zeros(x.shape[:1] + (short,) + x.shape[2:], x.dtype)], axis=1)
+                  for x in merged]
+    cov_k, cen_k, ids_k = _nearest_first(*_largest_k(*merged, k))
+    return blend(cov_k, cen_k, ids_k, total)
 
 
 def blend(cov, cen, ids, total=None) -> Blend:
