@@ -26,6 +26,7 @@ inputs, never of large areas) so that a small cone against a large sphere keeps 
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 
@@ -192,7 +193,9 @@ def triangle_coverage(v0, v1, v2, o, d, e1, e2, r0, s, z_near) -> Coverage:
     near = _clipped_area(jnp.stack([x, y, z, w], axis=-1), z_near)
     # a focusing cone (s < 0) crosses its apex at ρ = 0 and widens again, its image turned over:
     # the part beyond the apex is the same clipping of (−x, −y, z, −w) (the same u, with w > 0)
-    beyond = _clipped_area(jnp.stack([-x, -y, z, -w], axis=-1), z_near)
+    flipped = jnp.stack([-x, -y, z, -w], axis=-1)
+    beyond = jax.lax.cond(jnp.any(w < 0), lambda p: _clipped_area(p, z_near),  # only where a cone focuses
+                          lambda p: jax.tree_util.tree_map(jnp.zeros_like, near), flipped)
     area, moment = near[0] + beyond[0], near[1] + beyond[1]
     fraction = jnp.clip(jnp.abs(area) / jnp.pi, 0.0, 1.0)
     centroid = jnp.where((area != 0)[..., None], moment / jnp.where(area != 0, area, 1.0)[..., None], 0.0)
