@@ -261,7 +261,8 @@ def plot_tree(loaded, doc, plotter, labels=True):
     v = doc["value"]
     plotter.add_text(f"{loaded.name}  pixel ({doc['pixel'][0]}, {doc['pixel'][1]})  "
                      f"value ({v[0]:.4g}, {v[1]:.4g}, {v[2]:.4g})  "
-                     f"{sum(n['kind'] != 'shadow' for n in doc['nodes'])} rays, "
+                     f"{sum(n['kind'] != 'shadow' for n in doc['nodes'])} "
+                     f"{'cones' if doc.get('sampler') == 'cone' else 'rays'}, "
                      f"{sum(n['kind'] == 'shadow' for n in doc['nodes'])} shadow rays",
                      position="upper_left", font_size=10, color="white")
     _frame(loaded, doc, plotter)
