@@ -147,7 +147,7 @@ def search_defects(x, ref, variants, display, opts, fit):
             dec = srgb_decode(cur_x) if clipped else _srgb_decode_extended(cur_x)
             consider("gamma_encoded", dec, ref_for, info={"curve": "sRGB"})
             consider("gamma_encoded", np.maximum(cur_x, 0) ** 2.2, ref_for, info={"curve": "gamma 2.2"})
-            if display:
+            if display == "srgb":  # (a PNG marked linear, gAMA 1.0, holds linear values by right)
                 consider("not_gamma_encoded", srgb_encode(cur_x))
         if "exposure_scale" not in accepted:
             k = _exposure_factor(cur_x_s, cur_ref_s, fit.mask, display)

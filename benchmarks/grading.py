@@ -36,7 +36,7 @@ contract §7's list.
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, Mapping
+from typing import Callable, Mapping, NamedTuple
 
 import numpy as np
 from scipy import ndimage
@@ -59,6 +59,26 @@ __all__ = ["compare", "grade", "GradeOptions", "GradeResult", "Check", "VOCABULA
            "relmse", "rmse", "ssim", "flip", "mean_delta_e2000"]
 
 POINTS = {"resolution": 10, "finite": 10, "unbiased": 50, "no_systematic_defect": 15, "noise": 15}
+
+# What no renderer of the scene writes. A pixel brighter than OUTLIER_FACTOR × the reference's
+# brightest is an outlier: a handful (MAX_OUTLIERS, or MAX_OUTLIER_SHARE of the pixels) are a
+# correct Monte Carlo render's fireflies, replaced by their neighbours' median with a note; more
+# fail the image. Beyond IMPOSSIBLE_FACTOR × the brightest, or below −NEGATIVE_SHARE × the
+# reference's brightest within 2 px (deeper than a pixel filter's negative lobe), a value is not
+# radiance at all, and fails the image.
+OUTLIER_FACTOR = 4.0
+IMPOSSIBLE_FACTOR = 1e8
+MAX_OUTLIERS = 4
+MAX_OUTLIER_SHARE = 2e-4
+NEGATIVE_SHARE = 0.1
+# A block whose mean error passes GROSS_TOLERANCE × its tolerance plus GROSS_Z standard errors of
+# the noisiest image that passes (the oracle's estimator at min_spp) fails whatever its own spread
+# says: noise that large is itself the defect.
+GROSS_TOLERANCE = 10.0
+GROSS_Z = 6.0
+# Against a deterministic reference no noise is expected: the residual's local noise σ may reach
+# this share of the mean radiance (plus the file's rounding), for another renderer's sampling.
+DETERMINISTIC_NOISE = 0.05
 
 
 @dataclasses.dataclass(frozen=True)
@@ -136,7 +156,10 @@ def compare(submission, reference: Reference, *, variants: Mapping | Callable | 
     when the reference carries no information (nearly all one value)."""
     opts = options
     submission = _as_image(submission)
-    display = submission.encoding == "srgb"
+    # An integer file (PNG, PPM) holds clip(L, 0, 1) in code values: sRGB-encoded, or linear where
+    # the file says so (PNG gAMA 1.0); `display` is that curve, False for float data.
+    integer = str(getattr(submission, "dtype", "") or "").startswith("uint")
+    display = "srgb" if submission.encoding == "srgb" else ("linear" if integer else False)
     bits = submission.bits if display else 32
     x_raw = np.asarray(submission.rgb, np.float64)
     ref = np.asarray(reference.rgb, np.float64)
@@ -152,10 +175,17 @@ def compare(submission, reference: Reference, *, variants: Mapping | Callable | 
     x, bad = _fill_non_finite(x_raw)
     n_bad = int(bad.any(axis=-1).sum())
     metrics["nan_or_inf_pixels"] = n_bad
-    checks.append(_finite_check(bad, n_bad))
+    # ... and radiance: nothing negative or beyond what the scene can give; a few fireflies replaced.
+    s2 = reference.per_sample_variance
+    x, plausible = _plausibility(x, ref, bad, opts, s2)
+    metrics.update(negative_pixels=plausible.negative, outlier_pixels=plausible.outliers,
+                   impossible_pixels=plausible.impossible)
+    checks.append(_finite_check(bad, n_bad, plausible))
     if n_bad:
         diagnoses.append("nan_or_inf")
-    blank = not n_bad and one_value_share(x_raw) >= BLANK_SHARE
+    diagnoses.extend(plausible.diagnoses)
+    failed_image = bool(n_bad) or bool(plausible.diagnoses)
+    blank = not failed_image and one_value_share(x) >= BLANK_SHARE
     if blank:
         diagnoses.append("blank_image")
 
@@ -164,12 +194,13 @@ def compare(submission, reference: Reference, *, variants: Mapping | Callable | 
     weight = _bias_weight(x, ref, ref_c, bad, display)
 
     # 3. Bias: the noise-aware block test.
-    unbiased_check, share = _unbiased_check(x, ref_c, weight, display, bits, opts, (h, w))
+    unbiased_check, share, gross = _unbiased_check(x, ref_c, weight, display, bits, opts, (h, w), s2)
     metrics["unbiased_block_share"] = share
+    metrics["gross_error_blocks"] = gross
 
     # 4. Systematic defects: the vocabulary's hypotheses.
     defect_check, found, final_x, final_ref, details = _defect_check(x, ref_c, variants, display, bits, opts,
-                                                                     weight, unbiased_check.passed)
+                                                                     weight, unbiased_check.passed, s2)
     diagnoses.extend(found)
     metrics.update(_defect_metrics(details))
     checks += [unbiased_check, defect_check]
@@ -181,7 +212,12 @@ def compare(submission, reference: Reference, *, variants: Mapping | Callable | 
                                             mask=None if moved else ~bad.any(axis=-1), weight=weight)
     metrics.update(noise_metrics)
     metrics["equivalent_spp"] = eq_spp
-    checks.append(_noise_check(eq_spp, opts))
+    if s2 is None or not reference.spp:  # deterministic: no noise expected
+        sigma, allowed = _deterministic_noise(nx, nr, None if moved else weight, display, bits, ref)
+        metrics["noise_sigma_relative"] = sigma
+        checks.append(_deterministic_noise_check(sigma, allowed))
+    else:
+        checks.append(_noise_check(eq_spp, opts, noise_metrics))
     if not checks[-1].passed:
         diagnoses.append("too_noisy")
 
@@ -189,7 +225,7 @@ def compare(submission, reference: Reference, *, variants: Mapping | Callable | 
     more, error_map = _reported_metrics(x, ref_c, display, opts)
     metrics.update(more)
 
-    checks = _points_for_work(checks, failed_image=bool(n_bad) or blank, share=share)
+    checks = _points_for_work(checks, failed_image=failed_image or blank, share=share)
     passed = all(c.passed for c in checks) and not blank
     score = sum(c.score for c in checks)
     if not passed:
@@ -217,14 +253,74 @@ def _wrong_resolution(shape, ref_shape, label):
     return GradeResult(False, 0.0, {"width": w, "height": h}, ["wrong_resolution"], checks, label=label)
 
 
-def _finite_check(bad, n_bad):
-    if not n_bad:
-        return Check("finite", True, POINTS["finite"], POINTS["finite"], "Every pixel is a finite number.")
-    row, col = np.argwhere(bad)[0][:2]
+class _Plausibility(NamedTuple):
+    negative: int  # pixels below −NEGATIVE_SHARE × the reference's local brightest
+    impossible: int  # pixels beyond IMPOSSIBLE_FACTOR × the reference's brightest
+    outliers: int  # pixels beyond OUTLIER_FACTOR × the reference's brightest (the impossible ones too)
+    allowed: int  # outliers a correct render may have (fireflies)
+    diagnoses: list  # 'negative_radiance', 'impossible_values', 'outliers': the image fails
+    words: str
+
+
+def _plausibility(x, ref, bad, opts, s2=None):
+    """(x with implausible pixels replaced by their 3×3 neighbours' median, what was found).
+
+    Radiance is never negative (below the noise an image that passes may have), and a pixel brighter than any radiance of the scene by a wide
+    margin is an outlier: a few are a Monte Carlo render's fireflies (a path of tiny pdf), replaced
+    with a note; more, a value no estimator of the scene gives, or negative radiance fail the image."""
+    finite = ~bad.any(axis=-1)
+    top = max(float(np.max(np.abs(ref))), 1e-12)
+    floor = (NEGATIVE_SHARE * ndimage.maximum_filter(np.abs(ref).max(axis=-1), size=5)
+             + opts.abs_tolerance * max(float(np.mean(np.abs(ref))), 1e-12))
+    if s2 is not None:  # and the noise of an image that passes (min_spp of the oracle's samples), 6σ
+        floor = floor + 6.0 * np.sqrt(ndimage.maximum_filter(np.asarray(s2, np.float64).max(axis=-1), size=5)
+                                      / opts.min_spp)
+    low, high = x.min(axis=-1), x.max(axis=-1)
+    negative = finite & (low < -floor)
+    impossible = finite & (high > IMPOSSIBLE_FACTOR * top)
+    outlier = finite & (high > OUTLIER_FACTOR * top)
+    n_neg, n_imp, n_out = int(negative.sum()), int(impossible.sum()), int(outlier.sum())
+    allowed = max(MAX_OUTLIERS, int(MAX_OUTLIER_SHARE * finite.size))
+    diagnoses, words = [], []
+    if n_neg:
+        r, c = np.argwhere(negative)[0]
+        words.append(f"{n_neg} pixels hold negative radiance (down to {float(low[negative].min()):.3g}, the first "
+                     f"at column {c}, row {r})")
+        diagnoses.append("negative_radiance")
+    if n_imp:
+        words.append(f"{n_imp} pixels exceed {IMPOSSIBLE_FACTOR:.0e} times the brightest radiance of the "
+                     f"reference (up to {float(high[impossible].max()):.3g}), which no render of the scene gives")
+        diagnoses.append("impossible_values")
+    if n_out > allowed:
+        words.append(f"{n_out} pixels are brighter than {OUTLIER_FACTOR:g} times the reference's brightest pixel "
+                     f"({OUTLIER_FACTOR * top:.3g}): more than the {allowed} fireflies a correct render may have")
+        diagnoses.append("outliers")
+    elif n_out and not diagnoses:
+        words.append(f"{n_out} isolated pixel{'s' if n_out > 1 else ''} (fireflies: up to "
+                     f"{float(high[outlier].max()):.3g}, brighter than {OUTLIER_FACTOR:g} times the reference's "
+                     f"brightest pixel) {'were' if n_out > 1 else 'was'} replaced by the median of "
+                     f"{'their' if n_out > 1 else 'its'} neighbours before grading; more than {allowed} would "
+                     f"fail the image")
+    spikes = negative | outlier
+    if spikes.any():
+        x = np.where(spikes[..., None], ndimage.median_filter(x, size=(3, 3, 1), mode="nearest"), x)
+    return x, _Plausibility(n_neg, n_imp, n_out, allowed, diagnoses, "; ".join(words))
+
+
+def _finite_check(bad, n_bad, plausible):
+    if not n_bad and not plausible.diagnoses:
+        note = f" Note: {plausible.words}." if plausible.words else ""
+        return Check("finite", True, POINTS["finite"], POINTS["finite"],
+                     "Every pixel is a finite, plausible radiance." + note)
+    words = []
+    if n_bad:
+        row, col = np.argwhere(bad)[0][:2]
+        words.append(f"{n_bad} pixels hold NaN or infinity (the first at column {col}, row {row})")
+    if plausible.diagnoses:
+        words.append(plausible.words)
     return Check("finite", False, 0, POINTS["finite"],
-                 f"{n_bad} pixels hold NaN or infinity (the first at column {col}, row {row}): the image "
-                 f"fails and earns no points; they were filled from their neighbours only to look for other "
-                 f"defects.")
+                 f"{'; '.join(words)}: the image fails and earns no points; those pixels were filled from their "
+                 f"neighbours only to look for other defects.")
 
 
 def _bias_weight(x, ref, ref_c, bad, display):
@@ -237,19 +333,19 @@ def _bias_weight(x, ref, ref_c, bad, display):
     return weight[..., 0]
 
 
-def _unbiased_check(x, ref_c, weight, display, bits, opts, size):
+def _unbiased_check(x, ref_c, weight, display, bits, opts, size, s2=None):
     """(the check, the share of good blocks: when the check fails, those that pass with the noise
-    small enough to show a bias)."""
+    small enough to show a bias; the number of blocks off by far more than any noise)."""
     h, w = size
-    test, share, unbiased = _bias_test(x, ref_c, weight, display, bits, opts)
+    test, share, unbiased, gross = _bias_test(x, ref_c, weight, display, bits, opts, s2)
     if test is None:
         return Check("unbiased", False, 0, POINTS["unbiased"],
-                     "Not testable: every pixel is clipped or missing, so nothing shows the picture is right."), 0.0
+                     "Not testable: every pixel is clipped or missing, so nothing shows the picture is right."), 0.0, 0
     if unbiased:
         return Check("unbiased", True, POINTS["unbiased"], POINTS["unbiased"],
                      f"The image matches the reference up to noise: {100 * share:.1f} % of its "
                      f"{test.block}×{test.block}-pixel blocks have a mean within {100 * opts.rel_tolerance:.0f} % "
-                     f"of the reference's (t-test, α = {opts.alpha}, Šidák-corrected over the blocks)."), share
+                     f"of the reference's (t-test, α = {opts.alpha}, Šidák-corrected over the blocks)."), share, gross
     evidence = _evidence_share(test, x, ref_c, weight)
     worst = np.unravel_index(np.argmax(np.where(test.tested, test.t, -np.inf)), test.t.shape)
     by, bx, _ = worst
@@ -259,13 +355,17 @@ def _unbiased_check(x, ref_c, weight, display, bits, opts, size):
              f"{bx * test.block}–{min(w, (bx + 1) * test.block) - 1}, rows {by * test.block}–"
              f"{min(h, (by + 1) * test.block) - 1}, {'RGB'[worst[2]]} channel: "
              f"{100 * rel:+.1f} % from the reference.")
+    if gross:
+        words += (f" {gross} blocks are off by more than {GROSS_TOLERANCE:g} times their tolerance, far beyond the "
+                  f"noise of an image that passes: they fail whatever their own spread.")
     if evidence < share:
         words += (f" Partial points count the {100 * evidence:.1f} % of blocks whose noise is small enough "
                   f"for their match to mean something.")
-    return Check("unbiased", False, round(0.8 * POINTS["unbiased"] * evidence, 2), POINTS["unbiased"], words), evidence
+    return (Check("unbiased", False, round(0.8 * POINTS["unbiased"] * evidence, 2), POINTS["unbiased"], words),
+            evidence, gross)
 
 
-def _defect_check(x, ref_c, variants, display, bits, opts, weight, unbiased):
+def _defect_check(x, ref_c, variants, display, bits, opts, weight, unbiased, s2=None):
     """(the check, the diagnoses found, the submission and reference with the defects undone, details)."""
     fit = Fit(ref_c.shape, margin=2 * opts.max_shift)
     found, final_x, final_ref, details = search_defects(x, ref_c, variants, display, opts, fit)
@@ -275,7 +375,7 @@ def _defect_check(x, ref_c, variants, display, bits, opts, weight, unbiased):
                       "shadows/reflection/refraction explains the differences.")
         return check, [] if unbiased else ["biased"], final_x, final_ref, details
     moved = any(d in found for d in ("vertical_flip", "horizontal_flip", "misaligned"))
-    _, _, final_ok = _bias_test(final_x, final_ref, None if moved else weight, display, bits, opts)
+    _, _, final_ok, _ = _bias_test(final_x, final_ref, None if moved else weight, display, bits, opts, s2)
     explained = "; ".join(found_words(d, details[d]) for d in found)
     check = Check("no_systematic_defect", False, 0, POINTS["no_systematic_defect"],
                   f"A systematic defect explains the error: {explained}.")
@@ -300,7 +400,7 @@ def _equivalent_spp(x, ref, ref_c, nx, nr, reference, display, bits, opts, mask,
     metrics, eq_spp = {}, None
     s2c = s2
     if display:  # where rounding to code values is not small against the noise, s² says little
-        q = 2 * _half_code_value(ref, bits)
+        q = 2 * _half_code_value(ref, bits, display)
         s2c = np.where((s2 / opts.min_spp > 10 * q * q / 12) & (ref < 1.0), s2, 0.0)
     rho = noise_ratio(nx, nr, s2c, reference_variance=var_ref, mask=mask)
     if np.isfinite(rho):
@@ -314,10 +414,36 @@ def _equivalent_spp(x, ref, ref_c, nx, nr, reference, display, bits, opts, mask,
     return eq_spp, metrics
 
 
-def _noise_check(eq_spp, opts):
+def _deterministic_noise(x, ref_c, weight, display, bits, ref):
+    """(σ, allowed), relative to the reference's mean radiance: the residual's noise, from the local
+    median of its high-pass square (robust to edges, where another renderer's sampling differs),
+    against DETERMINISTIC_NOISE plus the file's rounding."""
+    d2 = high_pass(x - ref_c) ** 2
+    local = ndimage.median_filter(d2, size=(5, 5, 1), mode="nearest") / (0.45494 * 8 / 9)
+    keep = np.ones(local.shape[:2], bool) if weight is None else np.asarray(weight, bool)
+    mean = max(float(np.mean(np.abs(ref_c))), 1e-12)
+    if not keep.any():
+        return 0.0, DETERMINISTIC_NOISE
+    sigma = float(np.sqrt(np.mean(local[keep]))) / mean
+    rounding = 0.0
+    if display and bits < 32:  # rounding to code values: uniform over a step, σ = step/√12
+        rounding = float(np.mean(2 * _half_code_value(ref, bits, display)[keep])) / np.sqrt(12) / mean
+    return sigma, DETERMINISTIC_NOISE + 2 * rounding
+
+
+def _deterministic_noise_check(sigma, allowed):
+    words = (f"The reference is deterministic, so no noise is expected: the image's noise is "
+             f"σ = {100 * sigma:.2g} % of the mean radiance (at most {100 * allowed:.2g} % allowed).")
+    if sigma <= allowed:
+        return Check("noise", True, POINTS["noise"], POINTS["noise"], words)
+    return Check("noise", False, round(0.9 * POINTS["noise"] * allowed / sigma, 2), POINTS["noise"],
+                 words + " Trace the rays the method asks for, without random numbers.")
+
+
+def _noise_check(eq_spp, opts, noise_metrics=None):
     if eq_spp is None:
         return Check("noise", True, POINTS["noise"], POINTS["noise"],
-                     "Not judged: the reference is deterministic or has no variance image.")
+                     "Not judged: the reference has no variance image.")
     if eq_spp >= opts.min_spp:
         return Check("noise", True, POINTS["noise"], POINTS["noise"],
                      f"The noise is that of the oracle at {_spp_words(eq_spp)} samples per pixel "
@@ -377,30 +503,42 @@ def _fill_non_finite(x):
     return np.where(bad, np.where(den > 1e-6, num / np.maximum(den, 1e-6), fallback), x), bad
 
 
-def _half_code_value(ref, bits):
-    """Half an sRGB code value, in linear radiance, at each pixel: ½·step·dL/dV."""
+def _half_code_value(ref, bits, curve="srgb"):
+    """Half a code value, in linear radiance, at each pixel: ½·step·dL/dV (dL/dV = 1 for a file
+    of linear code values)."""
+    if curve == "linear":
+        return np.full(np.shape(ref), 0.5 / ((1 << bits) - 1))
     v = srgb_encode(ref)
     slope = np.where(v <= 0.04045, 1 / 12.92, 2.4 / 1.055 * ((v + 0.055) / 1.055) ** 1.4)
     return 0.5 / ((1 << bits) - 1) * slope
 
 
-def _bias_test(x, ref, weight, display, bits, opts):
+def _bias_test(x, ref, weight, display, bits, opts, s2=None):
+    """(the block test, with `gross` marking the blocks off by far more than any noise; the share
+    of good blocks; passed). s2: the oracle's per-sample variance, which bounds the noise an image
+    that passes may have (that of min_spp samples)."""
     h, w = x.shape[:2]
     block = opts.block or int(min(16, max(4, min(h, w) // 8)))
     ref_block = _block_mean(ref, block)
     tol = opts.rel_tolerance * np.abs(ref_block) + opts.abs_tolerance * max(float(np.mean(ref)), 1e-12)
     if display and bits < 32:
-        tol = tol + _block_mean(_half_code_value(ref, bits), block)
+        tol = tol + _block_mean(_half_code_value(ref, bits, display), block)
     try:
         test = block_bias_test(x, ref, block=block, tolerance=tol, weight=weight, alpha=opts.alpha,
                                required_share=0.0)
     except ValueError:  # no block left to test (all clipped or NaN): judged by the other checks
-        return None, 1.0, True
+        return None, 1.0, True, 0
+    # An error far beyond the tolerance fails whatever the block's own spread (huge noise is no excuse).
+    w = np.ones(x.shape[:2] + (1,)) if weight is None else np.asarray(weight, np.float64)[..., None]
+    se_allowed = 0.0 if s2 is None else np.sqrt(block_sums(np.asarray(s2, np.float64) * w, block)
+                                                 / np.maximum(block_sums(w, block), 1) ** 2 / opts.min_spp)
+    gross = test.tested & (np.abs(test.mean_error) > GROSS_TOLERANCE * test.tolerance + GROSS_Z * se_allowed)
+    test = test._replace(block_passed=test.block_passed & ~gross)
     # A block passes when all its channels pass; the share of blocks is what is judged.
     tested = test.tested.any(axis=-1)
     ok = test.block_passed.all(axis=-1)
     share = float(ok[tested].mean()) if tested.any() else 1.0
-    return test, share, share >= opts.required_share
+    return test, share, share >= opts.required_share, int(gross.any(axis=-1).sum())
 
 
 def _evidence_share(test, x, ref, weight):

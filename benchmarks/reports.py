@@ -73,6 +73,30 @@ def display_png(rgb):
     return png_bytes(np.rint(srgb_encode(np.nan_to_num(rgb)) * 255).astype(np.uint8))
 
 
+REFERENCE_REDUCTION = 4  # the reference is shown at a quarter of its width and height ...
+REFERENCE_LEVELS = 16  # ... in 16 levels of sRGB per channel: enough to see, nothing to hand in
+
+
+def reduced(rgb, factor=REFERENCE_REDUCTION):
+    """The mean of each factor×factor tile (the last partial tiles included)."""
+    rgb = np.nan_to_num(np.asarray(rgb, np.float64))
+    h, w = rgb.shape[:2]
+    by, bx = -(-h // factor), -(-w // factor)
+    pad = [(0, by * factor - h), (0, bx * factor - w)] + [(0, 0)] * (rgb.ndim - 2)
+    ones = np.pad(np.ones((h, w) + rgb.shape[2:]), pad)
+    sums = np.pad(rgb, pad).reshape(by, factor, bx, factor, *rgb.shape[2:]).sum(axis=(1, 3))
+    return sums / ones.reshape(by, factor, bx, factor, *rgb.shape[2:]).sum(axis=(1, 3))
+
+
+def reference_png(rgb):
+    """The reference as a student's report shows it: a quarter of the resolution, 16 sRGB levels.
+    The student's page must hold nothing that grades well when handed in (an upsampled copy of
+    this fails the grade: tests/test_grading_reports.py pulls every image out of a report)."""
+    v = srgb_encode(np.clip(reduced(rgb), 0, 1))
+    steps = REFERENCE_LEVELS - 1
+    return png_bytes(np.rint(np.rint(v * steps) / steps * 255).astype(np.uint8))
+
+
 def png_bytes(code):
     from PIL import Image as PILImage
 
@@ -88,8 +112,9 @@ def _img_tag(png, alt, width):
 
 
 def html_report(result: GradeResult, title="gi-oracle grade"):
-    """One self-contained HTML page: verdict, diagnoses in words, the submission, the reference,
-    an error heat map, each check in words, the metrics."""
+    """One self-contained HTML page: verdict, diagnoses in words, the submission, the reference
+    (reduced: `reference_png`) and an error heat map (reduced too: with a flat image it would map
+    the reference), each check in words, the metrics."""
     esc = html.escape
     verdict = "passed" if result.passed else "failed"
     figures = ""
@@ -98,8 +123,9 @@ def html_report(result: GradeResult, title="gi-oracle grade"):
         width = int(min(480, max(240, w)))
         figures = "".join([
             _img_tag(display_png(result.submission), "your image", width),
-            _img_tag(display_png(result.reference), "the reference", width),
-            _img_tag(png_bytes(heat_map(result.error_map)), "error (FLIP: black none, yellow large)", width),
+            _img_tag(reference_png(result.reference), "the reference (reduced)", width),
+            _img_tag(png_bytes(heat_map(reduced(result.error_map))), "error (FLIP: black none, yellow large; reduced)",
+                     width),
         ])
     diag = "".join(f"<li><b>{esc(d)}</b>: {esc(VOCABULARY.get(d, d))}</li>" for d in result.diagnoses)
     diag = f"<ul>{diag}</ul>" if diag else "<p>None: nothing is wrong.</p>"
@@ -124,7 +150,8 @@ tr.ok td:first-child {{ color: #1b7f3b; }} tr.bad td:first-child {{ color: #b000
 <h2>Images</h2>{figures}
 <h2>Checks</h2><table><tr><th></th><th>check</th><th>points</th><th>what it found</th></tr>{rows}</table>
 <h2>Metrics</h2><table>{metrics}</table>
-<p><small>Images are shown sRGB-encoded and clipped to [0, 1]; the comparison itself is in linear radiance.</small></p>
+<p><small>Images are shown sRGB-encoded and clipped to [0, 1]; the reference and the error map at a quarter of the
+resolution (the reference in 16 levels); the comparison itself is in linear radiance at full resolution.</small></p>
 </body></html>
 """
 

@@ -86,12 +86,72 @@ def test_html_report_is_self_contained_with_three_images(tmp_path, failed):
     assert "student &lt;x&gt;" in page and "FAILED" in page and "upside down" in page
     images = re.findall(r'src="data:image/png;base64,([^"]+)"', page)
     assert len(images) == 3  # submission, reference, error heat map
-    for data in images:
-        im = PILImage.open(io.BytesIO(base64.b64decode(data)))
-        assert im.size == (failed.reference.shape[1], failed.reference.shape[0])
+    h, w = failed.reference.shape[:2]
+    sizes = [PILImage.open(io.BytesIO(base64.b64decode(data))).size for data in images]
+    # the submission as it is; the reference and the error map reduced (nothing in them grades well)
+    assert sizes == [(w, h)] + [(-(-w // reports.REFERENCE_REDUCTION), -(-h // reports.REFERENCE_REDUCTION))] * 2
     for check in failed.checks:
         assert check.name in page
     assert "http" not in page.replace("http-equiv", "")  # nothing fetched from elsewhere
+
+
+def _images_in(page):
+    """Every image a page carries inline (data: URIs of any type), decoded by Pillow."""
+    from PIL import Image as PILImage
+
+    found = re.findall(r"data:image/[A-Za-z0-9.+-]+;base64,([A-Za-z0-9+/=\s]+)", page)
+    assert found
+    return [PILImage.open(io.BytesIO(base64.b64decode(data))).convert("RGB") for data in found]
+
+
+def _handed_in(image, size):
+    """What a student makes of an image pulled out of the report: upsampled to the scene's size
+    (nearest, bilinear, bicubic), as the 8-bit PNG it is and decoded to linear radiance."""
+    from PIL import Image as PILImage
+
+    from gi_oracle.images import Image, srgb_decode
+
+    for resample in (PILImage.NEAREST, PILImage.BILINEAR, PILImage.BICUBIC):
+        code = np.asarray(image.resize(size, resample), np.float64) / 255
+        linear = srgb_decode(code).astype(np.float32)
+        yield resample, linear
+        yield resample, Image(rgb=linear, variance=None, encoding="srgb", bits=8, format="png", has_alpha=False,
+                              channels=("R", "G", "B"), dtype="uint8")
+
+
+def _report_images_fail(reference, garbage, tmp_path):
+    report = compare(garbage, reference, options=GradeOptions(metrics=False))
+    reports.write_html(report, tmp_path / "r.html")
+    h, w = reference.rgb.shape[:2]
+    for k, image in enumerate(_images_in((tmp_path / "r.html").read_text())):
+        for resample, candidate in _handed_in(image, (w, h)):
+            result = compare(candidate, reference, options=GradeOptions(metrics=False))
+            assert not result.passed and result.score < 90, (k, resample, result.score, result.diagnoses)
+
+
+def test_nothing_in_a_report_grades_well_synthetic(truth, reference, tmp_path):
+    """Issue 18: the report carried the reference at full resolution; handed in, it scored 100."""
+    noise = np.random.default_rng(50).random(truth.shape).astype(np.float32)
+    _report_images_fail(reference, noise, tmp_path / "path")  # Monte Carlo reference
+    _report_images_fail(Reference(truth, None, 1, "whitted"), noise, tmp_path / "whitted")  # deterministic
+
+
+@pytest.mark.slow
+def test_nothing_in_a_report_grades_well_oracle(tmp_path):
+    """The oracle's own references: Whitted's 1980 scene (shipped) and the path-traced Cornell box."""
+    from gi_oracle.benchmarks.grading import reference_from_file, reference_provider
+    from gi_oracle.scenes import load_scene, scene_from_dict
+
+    whitted = reference_from_file("tests/references/whitted_1980.exr")
+    rng = np.random.default_rng(51)
+    _report_images_fail(whitted, rng.random(whitted.rgb.shape).astype(np.float32), tmp_path / "whitted")
+    raw = load_scene("cornell_box").raw
+    raw["camera"].update(width=48, height=48)
+    (tmp_path / "box").mkdir()
+    scene = tmp_path / "box" / "cornell_48.json"
+    scene.write_text(json.dumps(raw))
+    box = reference_provider(str(scene), "path", spp=64, cache=tmp_path / "cache")
+    _report_images_fail(box, rng.random(box.rgb.shape).astype(np.float32), tmp_path / "box")
 
 
 def test_heat_map_runs_from_dark_to_bright():
