@@ -1,13 +1,17 @@
 """The diagnosis: which defect of the vocabulary explains a submission's error (contract §7).
 
 Each hypothesis is tried against the reference: does flipping, swapping R and B, decoding sRGB,
-rescaling or shifting the submission, or rendering the oracle without shadows / reflection /
-refraction, explain most of its error? Errors are measured after a Gaussian blur of σ = 1 px (so
+rescaling or shifting the submission, rendering the oracle without shadows / reflection /
+refraction or with paths cut after k bounces, rescaling one material (per channel, from the
+oracle's material-index buffer) or undoing a fitted monotone tone curve, explain most of its error? Errors are measured after a Gaussian blur of σ = 1 px (so
 noise weighs little): E(a, b) = mean((a − b)² / (b² + ε)). A hypothesis T is accepted when it
 removes more than half of the error above the noise floor E_noise:
 E(x) − E(T x) > ½ (E(x) − E_noise), with E(x) > 2 E_noise. Accepted hypotheses are applied one
 after the other (greedy, at most three). The oracle's variants cost a render each, so they are
-looked at only when no cheap hypothesis explains nearly all of the error.
+looked at only when no cheap hypothesis explains nearly all of the error. A fitted tone curve
+(binned isotonic regression of μ̂ on x per channel) fits anything a gamma curve or a factor fits,
+so it is named only when every other hypothesis leaves 5 % of the excess error E(x) − E_noise
+unexplained, and the curve less than half of what the best of them leaves.
 """
 
 from __future__ import annotations
@@ -36,13 +40,23 @@ VOCABULARY = {
     "missing_shadows": "Shadows are missing: cast a shadow ray to each light before adding its term.",
     "missing_reflection": "Mirror reflections are missing (kr · reflected ray).",
     "missing_refraction": "Refraction is missing (kt · transmitted ray by Snell's law).",
+    "tone_mapped": "The image is a tone-mapped, display-referred picture (a monotone non-linear curve of the "
+                   "radiance, such as Filmic, AgX, Reinhard or ACES): write linear radiance, with no view transform.",
+    "missing_indirect": "Indirect light is missing: your paths stop too early (after k bounces); let them go on "
+                        "(Russian roulette ends them without bias).",
+    "wrong_material": "The error sits on one material: check its albedo (or emission) and how it is read.",
     "too_noisy": "The image is too noisy: use more samples per pixel.",
     "blank_image": "The image is (nearly) all one value: nothing of the scene was rendered.",
     "biased": "The image differs from the reference by more than noise, in a way none of the other "
               "diagnoses explains.",
 }
 _VARIANT_DIAGNOSIS = {"no_shadows": "missing_shadows", "no_reflection": "missing_reflection",
-                      "no_refraction": "missing_refraction"}
+                      "no_refraction": "missing_refraction",
+                      **{v: "missing_indirect" for v in VARIANTS if v.startswith("bounces_")}}
+TONE_PREFERENCE = 2.0  # a fitted tone curve must leave half the excess error of any simpler explanation ...
+TONE_LEFT = 0.05  # ... which must leave this share of the excess unexplained
+MATERIAL_SHARE = 0.005  # least share of the pixels a material must cover to be judged alone
+MATERIAL_REST = 0.03  # the other materials' ratio must stay within this of 1 (the error is confined)
 
 
 def _srgb_decode_extended(v):
@@ -98,13 +112,88 @@ def _exposure_factor(x_s, r_s, mask, display):
     return float(np.sum(w * x_s * r_s) / den) if den > 0 else 1.0
 
 
-def search_defects(x, ref, variants, display, opts, fit):
+def _monotone_inverse(x_s, r_s, mask, bins=64):
+    """Per channel, the increasing function g with g(x) ≈ μ̂ (binned isotonic regression on the
+    smoothed images: the medians of x in quantile bins of μ̂, made increasing), as (xs, rs) knots
+    for np.interp. None when a channel has too few distinct values."""
+    knots = []
+    for c in range(x_s.shape[-1]):
+        xs, rs = x_s[..., c][mask[..., 0]], r_s[..., c][mask[..., 0]]
+        edges = np.unique(np.quantile(rs, np.linspace(0, 1, bins + 1)))
+        if len(edges) < 4:
+            return None
+        which = np.clip(np.searchsorted(edges, rs, side="right") - 1, 0, len(edges) - 2)
+        xm, rm = [], []
+        for b in range(len(edges) - 1):
+            inside = which == b
+            if inside.any():
+                xm.append(np.median(xs[inside]))
+                rm.append(np.median(rs[inside]))
+        xm = np.maximum.accumulate(np.asarray(xm))
+        # bins whose x is the same (a saturated curve) are one knot, at their mean μ̂
+        xu, first = np.unique(xm, return_inverse=True)
+        ru = np.bincount(first, weights=np.asarray(rm)) / np.bincount(first)
+        if len(xu) < 4:
+            return None
+        knots.append((xu, np.maximum.accumulate(ru)))
+    return knots
+
+
+def _undo_tone_curve(x, knots):
+    """x through the fitted inverse curve, per channel (held at the ends beyond the knots)."""
+    out = np.empty_like(x)
+    for c, (xm, rm) in enumerate(knots):
+        out[..., c] = np.interp(x[..., c], xm, rm)
+    return out
+
+
+def _material_candidates(cur_x, cur_ref, cur_x_s, cur_ref_s, ids, names, fit):
+    """For each material covering enough of the image, (x with that material's pixels divided by
+    its per-channel ratio Σx/Σμ̂, info) when the other materials match (ratio within MATERIAL_REST
+    of 1): the error is confined to it. Pixels within 1 px of another material are left out of the
+    ratios (edges mix materials)."""
+    out = []
+    inner = fit.mask[..., 0]
+    for m in np.unique(ids):
+        if m < 0:
+            continue
+        own = ids == m
+        core = ndimage.binary_erosion(own, iterations=1) & inner
+        rest = ndimage.binary_erosion(~own & (ids >= 0), iterations=1) & inner
+        if core.sum() < MATERIAL_SHARE * ids.size or rest.sum() < MATERIAL_SHARE * ids.size:
+            continue
+        num, den = cur_x_s[core].sum(axis=0), cur_ref_s[core].sum(axis=0)
+        rest_ratio = cur_x_s[rest].sum(axis=0) / np.maximum(cur_ref_s[rest].sum(axis=0), 1e-12)
+        if not np.all(np.abs(rest_ratio - 1) <= MATERIAL_REST) or not np.all(den > 0):
+            continue
+        ratio = num / den
+        if not np.all(ratio > 0):
+            continue
+        fixed = np.where(own[..., None], cur_x / ratio, cur_x)
+        name = str(names[m]) if names is not None and m < len(names) else f"material {m}"
+        out.append((fixed, {"material": name, "ratio": [float(r) for r in ratio]}))
+    return out
+
+
+def search_defects(x, ref, variants, display, opts, fit, biased=False):
     """Greedy search over the vocabulary's hypotheses. Returns (accepted diagnoses, final image,
-    final reference, details)."""
+    final reference, details). `biased`: the block test found a bias, so a cause is looked for
+    even when E(x) is below twice the noise floor (a small defect under much noise)."""
     accepted, details = [], {}
     cur_x, cur_ref = x, ref
     cur_x_s, cur_ref_s = _smooth(cur_x), _smooth(cur_ref)
     variant_cache = {}
+
+    def raw_variant(name):
+        try:
+            v = variants(name) if callable(variants) else (variants or {}).get(name)
+        except Exception:  # a variant that cannot be had only costs its diagnosis
+            return None
+        return None if v is None else np.asarray(v)
+
+    ids = raw_variant("material_ids")
+    ids = ids[..., 0].astype(np.int64) if ids is not None and ids.shape == ref.shape else None
+    names = raw_variant("material_names") if ids is not None else None
 
     def variant_image(name):
         if name not in variant_cache:
@@ -123,7 +212,7 @@ def search_defects(x, ref, variants, display, opts, fit):
         floor = fit.noise_floor(cur_x, cur_ref, cur_ref_s)
         details.setdefault("fit_error", e0)
         details.setdefault("noise_floor", floor)
-        if e0 <= opts.excess * floor or e0 < 1e-10:
+        if e0 <= (1.0 if biased else opts.excess) * floor or e0 < 1e-10:
             break
         candidates = []  # (error, diagnosis, new_x, new_ref, info)
 
@@ -178,13 +267,31 @@ def search_defects(x, ref, variants, display, opts, fit):
         # hypothesis explains nearly all of the error.
         e_cheap = min(c[0] for c in candidates)
         if not (e0 - e_cheap > 0.9 * (e0 - floor)):
-            for v in VARIANTS:
+            for v in _VARIANT_DIAGNOSIS:
                 diagnosis = _VARIANT_DIAGNOSIS[v]
                 if any(d in accepted for d in _VARIANT_DIAGNOSIS.values()):
                     break
                 img = variant_image(v)
                 if img is not None:
-                    consider(diagnosis, new_ref=img)
+                    info = {"bounces": int(v.split("_")[1])} if v.startswith("bounces_") else None
+                    consider(diagnosis, new_ref=img, info=info)
+            if ids is not None and "wrong_material" not in accepted:
+                for fixed, info in _material_candidates(cur_x, cur_ref, cur_x_s, cur_ref_s, ids, names, fit):
+                    consider("wrong_material", fixed, info=info)
+        # A fitted tone curve competes with all of them, at a handicap (it fits what they fit). It
+        # explains anything a little: only an error above the tolerance, (rel_tolerance)² in E.
+        if e0 > opts.rel_tolerance ** 2 and not any(
+                d in accepted for d in ("tone_mapped", "gamma_encoded", "not_gamma_encoded", "exposure_scale")):
+            knots = _monotone_inverse(cur_x_s, cur_ref_s, fit.mask)
+            if knots is not None:
+                e_other = min(c[0] for c in candidates)
+                undone = _undo_tone_curve(cur_x, knots)
+                e_tone = fit.error(_smooth(undone), cur_ref_s)
+                # not a gamma curve, a factor or a variant: those leave a share of the excess error
+                # unexplained, and the curve explains most of what they leave
+                if (e_other - floor > TONE_LEFT * (e0 - floor)
+                        and TONE_PREFERENCE * (e_tone - floor) < e_other - floor):
+                    consider("tone_mapped", undone, info={"curve": "monotone (fitted)"})
 
         e_best, name, nx, nr, nx_s, nr_s, info = min(candidates, key=lambda c: c[0])
         if not (e0 - e_best > opts.explained * (e0 - floor)):
@@ -202,6 +309,18 @@ def found_words(name, info):
     if name == "misaligned":
         sx, sy = info["shift_pixels"]
         return f"the image is shifted by {sx:+g} px horizontally and {sy:+g} px vertically (misaligned)"
+    if name == "missing_indirect":
+        k = info["bounces"]
+        return ("the image matches the oracle's render with paths stopped after "
+                f"{k} bounce{'' if k == 1 else 's'}{' (direct light only)' if k == 0 else ''}: your paths stop "
+                f"after {k} bounce{'' if k == 1 else 's'} (missing_indirect)")
+    if name == "wrong_material":
+        worst = int(np.argmax(np.abs(np.log(info["ratio"]))))
+        return (f"{info['material']} is {info['ratio'][worst]:.2f} of the reference in {'RGB'[worst]} "
+                f"(R, G, B: {', '.join(f'{r:.2f}' for r in info['ratio'])}) while the rest matches (wrong_material)")
+    if name == "tone_mapped":
+        return ("the image is a monotone non-linear curve of the reference's radiance, neither a gamma curve nor "
+                "a global factor: write linear radiance, not a display-referred picture (tone_mapped)")
     if name == "gamma_encoded":
         return f"the values are {info.get('curve', 'sRGB')}-encoded instead of linear (gamma_encoded)"
     return f"{VOCABULARY[name][0].lower()}{VOCABULARY[name][1:].split(':')[0].rstrip('.')} ({name})"

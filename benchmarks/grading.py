@@ -120,16 +120,24 @@ class GradeResult:
     reference: np.ndarray | None = None
     error_map: np.ndarray | None = None  # (H, W) in [0, 1] (FLIP where computed)
     label: str = ""
+    score_if_fixed: float | None = None  # the score with the defects that can be undone undone
+    fixed: tuple = ()  # those defects
 
     def to_json(self):
-        """The contract §7 object."""
-        return {"passed": bool(self.passed), "score": round(float(self.score), 2),
-                "metrics": {k: _json_number(v) for k, v in self.metrics.items()},
-                "diagnoses": list(self.diagnoses), "checks": [c.to_json() for c in self.checks]}
+        """The contract §7 object (with `score_if_fixed` where a defect can be undone)."""
+        out = {"passed": bool(self.passed), "score": round(float(self.score), 2),
+               "metrics": {k: _json_number(v) for k, v in self.metrics.items()},
+               "diagnoses": list(self.diagnoses), "checks": [c.to_json() for c in self.checks]}
+        if self.score_if_fixed is not None:
+            out["score_if_fixed"] = round(float(self.score_if_fixed), 2)
+        return out
 
     def explain(self):
-        """Diagnoses in words, one per line."""
-        return [f"{d}: {VOCABULARY.get(d, d)}" for d in self.diagnoses]
+        """Diagnoses in words, one per line; then what fixing the undoable ones is worth."""
+        lines = [f"{d}: {VOCABULARY.get(d, d)}" for d in self.diagnoses]
+        if self.score_if_fixed is not None:
+            lines.append(f"score_if_fixed: fix {', '.join(self.fixed)} and you get {self.score_if_fixed:.0f}/100.")
+        return lines
 
 
 def _json_number(v):
@@ -147,8 +155,14 @@ def _json_number(v):
 # The comparison, in the order a teacher looks
 # ---------------------------------------------------------------------------------------------
 
+# Defects of the submission's own values that `search_defects` undoes (the others are the
+# oracle's variants, what the renderer failed to compute): `score_if_fixed` grades the image undone.
+UNDOABLE = ("vertical_flip", "horizontal_flip", "channel_order_bgr", "gamma_encoded", "not_gamma_encoded",
+            "exposure_scale", "misaligned", "tone_mapped")
+
+
 def compare(submission, reference: Reference, *, variants: Mapping | Callable | None = None,
-            options: GradeOptions = GradeOptions(), label="") -> GradeResult:
+            options: GradeOptions = GradeOptions(), label="", _fixing=False) -> GradeResult:
     """Judge `submission` (an `Image` or an (H, W, 3) linear array) against `reference`.
 
     variants: {'no_shadows': rgb, ...} or a function variant → rgb (or None), the oracle's image
@@ -212,12 +226,12 @@ def compare(submission, reference: Reference, *, variants: Mapping | Callable | 
                                             mask=None if moved else ~bad.any(axis=-1), weight=weight)
     metrics.update(noise_metrics)
     metrics["equivalent_spp"] = eq_spp
+    sigma, allowed = _deterministic_noise(nx, nr, None if moved else weight, display, bits, ref)
+    metrics["noise_sigma_relative"] = sigma
     if s2 is None or not reference.spp:  # deterministic: no noise expected
-        sigma, allowed = _deterministic_noise(nx, nr, None if moved else weight, display, bits, ref)
-        metrics["noise_sigma_relative"] = sigma
         checks.append(_deterministic_noise_check(sigma, allowed))
     else:
-        checks.append(_noise_check(eq_spp, opts, noise_metrics))
+        checks.append(_noise_check(eq_spp, opts, noise_metrics, sigma))
     if not checks[-1].passed:
         diagnoses.append("too_noisy")
 
@@ -231,8 +245,15 @@ def compare(submission, reference: Reference, *, variants: Mapping | Callable | 
     if not passed:
         score = min(score, 95.0)
     diagnoses = list(dict.fromkeys(diagnoses))
+    fixed = tuple(d for d in found if d in UNDOABLE)
+    score_if_fixed = None
+    if fixed and not _fixing and not failed_image:
+        again = compare(dataclasses.replace(submission, rgb=np.asarray(final_x, np.float32)), reference,
+                        variants=variants, options=dataclasses.replace(opts, metrics=False), _fixing=True)
+        score_if_fixed = max(float(again.score), float(score))
+        metrics["score_if_fixed"] = score_if_fixed
     return GradeResult(passed, float(score), metrics, diagnoses, checks, submission=x, reference=ref_c,
-                       error_map=error_map, label=label)
+                       error_map=error_map, label=label, score_if_fixed=score_if_fixed, fixed=fixed)
 
 
 def _as_image(submission):
@@ -368,7 +389,7 @@ def _unbiased_check(x, ref_c, weight, display, bits, opts, size, s2=None):
 def _defect_check(x, ref_c, variants, display, bits, opts, weight, unbiased, s2=None):
     """(the check, the diagnoses found, the submission and reference with the defects undone, details)."""
     fit = Fit(ref_c.shape, margin=2 * opts.max_shift)
-    found, final_x, final_ref, details = search_defects(x, ref_c, variants, display, opts, fit)
+    found, final_x, final_ref, details = search_defects(x, ref_c, variants, display, opts, fit, biased=not unbiased)
     if not found:
         check = Check("no_systematic_defect", True, POINTS["no_systematic_defect"], POINTS["no_systematic_defect"],
                       "No flip, channel swap, gamma encoding, exposure factor, shift or missing "
@@ -404,9 +425,12 @@ def _equivalent_spp(x, ref, ref_c, nx, nr, reference, display, bits, opts, mask,
         s2c = np.where((s2 / opts.min_spp > 10 * q * q / 12) & (ref < 1.0), s2, 0.0)
     rho = noise_ratio(nx, nr, s2c, reference_variance=var_ref, mask=mask)
     if np.isfinite(rho):
+        # The reference's own noise (1/spp of it) bounds what can be told: a smoother image is
+        # "at least" the reference's spp, a number, never infinity.
         rho_sub = rho - 1.0 / reference.spp
-        eq_spp = float(1.0 / rho_sub) if rho_sub > 1e-9 else float("inf")
+        eq_spp = float(1.0 / max(rho_sub, 1.0 / reference.spp))
         metrics["noise_ratio"] = rho
+        metrics["equivalent_spp_at_least"] = bool(rho_sub <= 1.0 / reference.spp)
     if var_ref is not None and eq_spp and np.isfinite(eq_spp) and weight.any():
         # Mitsuba's per-pixel z-test, the submission's variance estimated as s²/spp_equivalent.
         z = pixel_z_test(x, ref_c, s2 / eq_spp, var_ref, alpha=opts.alpha, mask=weight[..., None])
@@ -440,17 +464,20 @@ def _deterministic_noise_check(sigma, allowed):
                  words + " Trace the rays the method asks for, without random numbers.")
 
 
-def _noise_check(eq_spp, opts, noise_metrics=None):
+def _noise_check(eq_spp, opts, noise_metrics=None, sigma=None):
+    measured = f"The image's noise is σ = {100 * sigma:.2g} % of the mean radiance" if sigma is not None else \
+        "The image's noise"
     if eq_spp is None:
         return Check("noise", True, POINTS["noise"], POINTS["noise"],
-                     "Not judged: the reference has no variance image.")
+                     f"{measured}; not judged: the oracle's noise could not be measured against it.")
+    at_least = (noise_metrics or {}).get("equivalent_spp_at_least")
+    spp = f"at least {eq_spp:.0f} (the reference's own noise hides any more)" if at_least else f"{eq_spp:.1f}"
     if eq_spp >= opts.min_spp:
         return Check("noise", True, POINTS["noise"], POINTS["noise"],
-                     f"The noise is that of the oracle at {_spp_words(eq_spp)} samples per pixel "
-                     f"(at least {opts.min_spp:g} needed).")
+                     f"{measured}: that of the oracle at {spp} samples per pixel (at least {opts.min_spp:g} needed).")
     return Check("noise", False, round(0.9 * POINTS["noise"] * max(eq_spp, 0) / opts.min_spp, 2), POINTS["noise"],
-                 f"The image is as noisy as the oracle's at {_spp_words(eq_spp)} samples per pixel; "
-                 f"at least {opts.min_spp:g} are needed.")
+                 f"{measured}: as noisy as the oracle's at {spp} samples per pixel; at least {opts.min_spp:g} "
+                 f"are needed.")
 
 
 def _reported_metrics(x, ref_c, display, opts):
@@ -559,10 +586,6 @@ def _evidence_share(test, x, ref, weight):
 def _block_mean(a, block):
     n = block_sums(np.ones(a.shape[:2] + (1,)), block)
     return block_sums(a, block) / n
-
-
-def _spp_words(n):
-    return "∞ (no measurable noise)" if not np.isfinite(n) else f"{n:.1f}"
 
 
 def grade(image, *, scene=None, method="whitted", reference=None, spp=None, seed=0, cache=None,

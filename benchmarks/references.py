@@ -21,7 +21,12 @@ from gi_oracle.images import read_image
 
 from .metrics import one_value_share
 
-VARIANTS = ("no_shadows", "no_reflection", "no_refraction")
+# The oracle's renders a diagnosis compares with: without a feature, with paths cut after k
+# bounces (`path`), and what each pixel centre sees (material indices, −1 for the background, in
+# every channel; the names come with them as `material_names`). Rendered once, cached.
+BOUNCE_CUTS = (0, 1, 2)
+VARIANTS = ("no_shadows", "no_reflection", "no_refraction") + tuple(f"bounces_{k}" for k in BOUNCE_CUTS) + (
+    "material_ids", "material_names")
 BLANK_SHARE = 0.95  # an image this much one value shows nothing to grade
 
 
@@ -155,9 +160,31 @@ def _features(variant):
     return features._replace(**{field: False})
 
 
+def _render_options(method, variant):
+    """(features, keyword options of `render`) for a variant."""
+    if variant is not None and variant.startswith("bounces_"):
+        return _features(None), {"max_bounces": int(variant.split("_")[1])}
+    if method == "path" and variant in ("no_reflection", "no_refraction"):  # path's lobes, not Whitted's features
+        return _features(None), {variant[3:]: False}
+    return _features(variant), {}
+
+
+def material_names(scene):
+    """(M,) str: each material's name with the shapes that carry it, 'red (left_wall)'."""
+    from gi_oracle.scenes import load_scene
+
+    loaded = load_scene(scene)
+    shapes = (loaded.raw or {}).get("shapes", []) or []
+    out = []
+    for name in loaded.material_names:
+        named = [s.get("name") for s in shapes if isinstance(s, dict) and s.get("material") == name and s.get("name")]
+        out.append(f"{name} ({', '.join(named[:3])}{', …' if len(named) > 3 else ''})" if named else name)
+    return np.array(out)
+
+
 def reference_provider(scene, method="whitted", variant=None, *, spp=None, seed=0, cache=None, progress=False):
-    """The oracle's image of `scene` by `method`, optionally without one feature
-    (variant ∈ {None, 'no_shadows', 'no_reflection', 'no_refraction'}); rendered once, then read
+    """The oracle's image of `scene` by `method`, optionally a variant (one of VARIANTS: without a
+    feature, paths cut after k bounces, the material indices seen); rendered once, then read
     from the cache (keyed by the scene files' hash, method, spp, seed and variant)."""
     from gi_oracle import __version__
     from gi_oracle.scenes import load_scene, resolve_scene_path
@@ -179,10 +206,18 @@ def reference_provider(scene, method="whitted", variant=None, *, spp=None, seed=
     from gi_oracle.reference.render import render
 
     loaded = load_scene(path)
-    result = render(loaded, method=method, spp=spp, seed=seed, features=_features(variant), progress=progress)
-    rgb = np.asarray(result.rgb, np.float32)
-    var = None if result.variance is None else np.asarray(result.variance, np.float32)
-    spp_done = int(getattr(result, "spp", spp) or spp)
+    if variant == "material_ids":
+        from gi_oracle.reference.path import material_ids
+        from gi_oracle.reference.scene import astype
+
+        ids = np.asarray(material_ids(astype(loaded.scene, np.float32), loaded.width, loaded.height))
+        rgb, var, spp_done = np.repeat(ids[..., None], 3, axis=-1).astype(np.float32), None, 1
+    else:
+        features, options = _render_options(method, variant)
+        result = render(loaded, method=method, spp=spp, seed=seed, features=features, progress=progress, **options)
+        rgb = np.asarray(result.rgb, np.float32)
+        var = None if result.variance is None else np.asarray(result.variance, np.float32)
+        spp_done = int(getattr(result, "spp", spp) or spp)
     root.mkdir(parents=True, exist_ok=True)
     tmp = file.with_suffix(f".{os.getpid()}.tmp.npz")
     arrays = {"rgb": rgb, "spp": np.int64(spp_done)}
@@ -211,16 +246,22 @@ def scene_variants(scene, method, *, spp=None, seed=0, cache=None, provider=refe
         raw = load_scene(scene).raw
     except Exception:
         raw = {}
-    available = scene_features(raw)
-    if method not in ("whitted", "distribution"):
-        return None  # path and radiosity have no switchable features
+    available = scene_features(raw) + ["material_ids", "material_names"]
+    if method == "path":  # lobes, not shadows (next-event estimation is the estimator's own), and bounces
+        available = [v for v in available if v != "no_shadows"] + [f"bounces_{k}" for k in BOUNCE_CUTS]
+    elif method == "radiosity":
+        available = ["material_ids", "material_names"]
     ref_spp = int(spp or DEFAULT_SPP.get(method, 64))
     vspp = max(1, ref_spp // VARIANT_SPP_SHARE)
 
     def variant(name):
         if name not in available:
             return None
-        return provider(scene, method, name, spp=vspp, seed=seed + 1, cache=cache).rgb
+        if name == "material_names":
+            return material_names(scene)
+        # the material indices are the method's own neither: one cache entry per scene
+        m, s = ("whitted", 1) if name == "material_ids" else (method, vspp)
+        return provider(scene, m, name, spp=s, seed=seed + 1, cache=cache).rgb
 
     return variant
 

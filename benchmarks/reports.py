@@ -130,8 +130,12 @@ def html_report(result: GradeResult, title="gi-oracle grade"):
     diag = "".join(f"<li><b>{esc(d)}</b>: {esc(VOCABULARY.get(d, d))}</li>" for d in result.diagnoses)
     diag = f"<ul>{diag}</ul>" if diag else "<p>None: nothing is wrong.</p>"
     rows = "".join(
-        f"<tr class='{'ok' if c.passed else 'bad'}'><td>{'✓' if c.passed else '✗'}</td><td>{esc(c.name)}</td>"
-        f"<td>{c.score:g} / {c.max_score:g}</td><td>{esc(c.output)}</td></tr>" for c in result.checks)
+        f"<tr class='{_mark(c)[1]}'><td>{_mark(c)[0]}</td><td>{esc(c.name)}</td>"
+        f"<td>{c.score:g} / {c.max_score:g}{' (partial)' if _mark(c)[1] == 'partial' else ''}</td>"
+        f"<td>{esc(c.output)}</td></tr>" for c in result.checks)
+    if result.score_if_fixed is not None:
+        diag += (f"<p class='fix'>Fix {esc(', '.join(result.fixed))} and you get "
+                 f"<b>{result.score_if_fixed:.0f} / 100</b>.</p>")
     metrics = "".join(f"<tr><td>{esc(k)}</td><td>{_fmt(v)}</td></tr>" for k, v in result.metrics.items())
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{esc(title)}</title>
@@ -143,6 +147,7 @@ figure {{ display: inline-block; margin: 0 1em 1em 0; }}
 img {{ image-rendering: pixelated; border: 1px solid #999; }}
 table {{ border-collapse: collapse; margin: 1em 0; }} td, th {{ border: 1px solid #ccc; padding: .3em .6em; vertical-align: top; }}
 tr.ok td:first-child {{ color: #1b7f3b; }} tr.bad td:first-child {{ color: #b00020; }}
+tr.partial td:first-child {{ color: #b86e00; }} .fix {{ font-weight: 500; }}
 </style></head><body>
 <h1>{esc(title)}</h1>
 <p class="verdict {verdict}">{verdict.upper()} — {result.score:.0f} / 100</p>
@@ -154,6 +159,13 @@ tr.ok td:first-child {{ color: #1b7f3b; }} tr.bad td:first-child {{ color: #b000
 resolution (the reference in 16 levels); the comparison itself is in linear radiance at full resolution.</small></p>
 </body></html>
 """
+
+
+def _mark(check):
+    """(symbol, class): ✓ only with full points, ◐ for partial points, ✗ for none."""
+    if check.passed and check.score >= check.max_score:
+        return "✓", "ok"
+    return ("◐", "partial") if check.score > 0 else ("✗", "bad")
 
 
 def _fmt(v):

@@ -80,6 +80,10 @@ class PathState(NamedTuple):
 class PathOptions(NamedTuple):
     next_event: bool = True  # False: BSDF sampling only (emitters found by hitting them)
     traits: estimator.SceneTraits = estimator.SceneTraits()  # what the code must handle
+    # Variants for grading's diagnoses (the defaults trace the image above, bit for bit):
+    max_bounces: int = -1  # k ≥ 0: paths stop after k bounces (0: direct light only); −1: no cut
+    reflection: bool = True  # False: the mirror lobe absorbs (a render without mirror reflection)
+    refraction: bool = True  # False: a dielectric absorbs what it would transmit (no refraction)
 
 
 def _dot(a, b):
@@ -234,7 +238,10 @@ def advance(options: PathOptions, scene, st: PathState, key, params):
     if options.next_event:
         direct = direct_light(scene, u[:, 0], u[:, 1], p, n, albedo / jnp.pi, p_d, time, mis=True,
                               traits=options.traits)
-        radiance = radiance + jnp.where((found & (w_d > 0))[:, None], st.throughput * direct, 0.0)
+        lit = found & (w_d > 0)
+        if options.max_bounces >= 0:  # the light a vertex past the cut would add is left out
+            lit = lit & (st.bounce <= options.max_bounces)
+        radiance = radiance + jnp.where(lit[:, None], st.throughput * direct, 0.0)
 
     # next direction
     u_lobe, u_dir, u_rr = u[:, 2], u[:, 3], u[:, 4, 0]
@@ -248,8 +255,8 @@ def advance(options: PathOptions, scene, st: PathState, key, params):
     cos_d = _dot(wi_d, n)
     if not options.traits.specular:  # Lambertian lobes only: every bounce is diffuse (is_d above)
         throughput = st.throughput * (albedo / jnp.where(p_d > 0, p_d, 1.0)[:, None])
-        return _next_state(st, alive, radiance, found & (total > 0) & (cos_d > 0) & (pdf_cos > 0), wi_d, above,
-                           throughput, st.eta_scale, is_d, cos_d, p_d, u_rr)
+        return _cut(options, _next_state(st, alive, radiance, found & (total > 0) & (cos_d > 0) & (pdf_cos > 0),
+                                         wi_d, above, throughput, st.eta_scale, is_d, cos_d, p_d, u_rr))
     wi_r = normalize(reflect(st.direction, n))
     n1 = jnp.where(front, 1.0, ior).astype(dtype)
     n2 = jnp.where(front, ior, 1.0).astype(dtype)
@@ -267,7 +274,20 @@ def advance(options: PathOptions, scene, st: PathState, key, params):
     throughput = st.throughput * factor
     eta_scale = st.eta_scale * jnp.where(transmit, 1.0 / ratio2, 1.0)
     ok = found & (total > 0) & jnp.where(is_d, (cos_d > 0) & (pdf_cos > 0), True)
-    return _next_state(st, alive, radiance, ok, direction, origin, throughput, eta_scale, is_d, cos_d, p_d, u_rr)
+    if not options.reflection:
+        ok = ok & ~is_m
+    if not options.refraction:
+        ok = ok & ~transmit
+    return _cut(options, _next_state(st, alive, radiance, ok, direction, origin, throughput, eta_scale, is_d, cos_d,
+                                     p_d, u_rr))
+
+
+def _cut(options: PathOptions, st: PathState):
+    """Paths stopped after options.max_bounces bounces: a path goes on to the vertex after its
+    last bounce only to see an emitter there (the BSDF-sampled half of that bounce's direct light)."""
+    if options.max_bounces < 0:
+        return st
+    return st._replace(alive=st.alive & (st.bounce <= options.max_bounces + 1))
 
 
 def _next_state(st: PathState, alive, radiance, ok, direction, origin, throughput, eta_scale, is_d, cos_d, p_d, u_rr):
@@ -294,10 +314,13 @@ def integrator(options: PathOptions = PathOptions()) -> estimator.Integrator:
 
 
 def render_path(loaded, scene, *, spp=None, seed=0, width=None, height=None, sampler=None, progress=True,
-                next_event=True, lanes=estimator.LANES, **unknown):
+                next_event=True, lanes=estimator.LANES, max_bounces=-1, reflection=True, refraction=True,
+                **unknown):
     """Path-traced radiance of a LoadedScene: RenderResult with the variance of each pixel's mean.
 
     `next_event=False` traces BSDF sampling only (an independent estimator of the same image).
+    `max_bounces` k ≥ 0, `reflection=False`, `refraction=False`: the variants grading compares
+    with (paths cut after k bounces, mirror or transmission lobes absorbing; see PathOptions).
     `lanes`: pixels per device and call, the compiled shape (see reference.estimator: the image is
     bit-identical for any device count and tiling at one `lanes`).
     """
@@ -305,8 +328,23 @@ def render_path(loaded, scene, *, spp=None, seed=0, width=None, height=None, sam
         raise estimator.SamplingError(f"path: unknown option(s) {', '.join(sorted(unknown))}")
     width = int(width or loaded.width)
     height = int(height or loaded.height)
-    options = PathOptions(bool(next_event), estimator.scene_traits(scene))
+    options = PathOptions(bool(next_event), estimator.scene_traits(scene), int(max_bounces), bool(reflection),
+                          bool(refraction))
     rgb, variance, spp = estimator.render_image(
         integrator(options), scene, spp=spp, seed=seed, width=width, height=height,
         sampler=sampler, params=(), lanes=lanes, progress=progress, desc="path")
     return RenderResult(rgb, variance, "path", spp)
+
+
+def material_ids(scene, width, height):
+    """(H, W) int32: the material index of what each pixel centre's primary ray hits, −1 where it
+    leaves the scene (grading's per-material ratios: `wrong_material`)."""
+    from .camera import primary_rays
+
+    index = jnp.arange(width * height)
+    i, j = index % width, index // width
+    o, d = primary_rays(scene.camera, i, j, width, height)
+    hit = closest_hit(scene, o, d)
+    surf = surface_at(scene, o, d, hit)
+    ids = jnp.where(jnp.isfinite(hit.t), surf.material, -1)
+    return ids.reshape(height, width).astype(jnp.int32)

@@ -154,6 +154,21 @@ def test_nothing_in_a_report_grades_well_oracle(tmp_path):
     _report_images_fail(box, rng.random(box.rgb.shape).astype(np.float32), tmp_path / "box")
 
 
+def test_a_tick_only_with_full_points(passed):
+    """Issue 19: a ✓ stood beside a check that earned 0.53 of 15 points."""
+    import dataclasses
+
+    from gi_oracle.benchmarks.grading import Check
+
+    checks = [dataclasses.replace(c) for c in passed.checks]
+    checks[-1] = Check("noise", True, 0.53, 15, "partial")
+    checks[-2] = Check("no_systematic_defect", False, 0, 15, "none")
+    page = reports.html_report(dataclasses.replace(passed, checks=checks))
+    rows = {name: row for row, name in re.findall(r"(<tr class='[a-z]+'><td>[^<]*</td><td>([a-z_]+)</td>.*?</tr>)", page)}
+    assert "✓" in rows["unbiased"] and "✓" not in rows["noise"] and "◐" in rows["noise"]
+    assert "0.53 / 15 (partial)" in rows["noise"] and "✗" in rows["no_systematic_defect"]
+
+
 def test_heat_map_runs_from_dark_to_bright():
     m = reports.heat_map(np.array([[0.0, 0.5, 1.0]]))
     assert m.dtype == np.uint8 and m.shape == (1, 3, 3)
