@@ -163,7 +163,7 @@ def _features(variant):
 def _render_options(method, variant):
     """(features, keyword options of `render`) for a variant."""
     if variant is not None and variant.startswith("bounces_"):
-        return _features(None), {"max_bounces": int(variant.split("_")[1])}
+        return _features(None), {"stop_after_bounces": int(variant.split("_")[1])}
     if method == "path" and variant in ("no_reflection", "no_refraction"):  # path's lobes, not Whitted's features
         return _features(None), {variant[3:]: False}
     return _features(variant), {}

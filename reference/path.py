@@ -81,7 +81,7 @@ class PathOptions(NamedTuple):
     next_event: bool = True  # False: BSDF sampling only (emitters found by hitting them)
     traits: estimator.SceneTraits = estimator.SceneTraits()  # what the code must handle
     # Variants for grading's diagnoses (the defaults trace the image above, bit for bit):
-    max_bounces: int = -1  # k ≥ 0: paths stop after k bounces (0: direct light only); −1: no cut
+    stop_after_bounces: int = -1  # k ≥ 0: paths stop after k bounces (0: direct light only); −1: no cut
     reflection: bool = True  # False: the mirror lobe absorbs (a render without mirror reflection)
     refraction: bool = True  # False: a dielectric absorbs what it would transmit (no refraction)
 
@@ -239,8 +239,8 @@ def advance(options: PathOptions, scene, st: PathState, key, params):
         direct = direct_light(scene, u[:, 0], u[:, 1], p, n, albedo / jnp.pi, p_d, time, mis=True,
                               traits=options.traits)
         lit = found & (w_d > 0)
-        if options.max_bounces >= 0:  # the light a vertex past the cut would add is left out
-            lit = lit & (st.bounce <= options.max_bounces)
+        if options.stop_after_bounces >= 0:  # the light a vertex past the cut would add is left out
+            lit = lit & (st.bounce <= options.stop_after_bounces)
         radiance = radiance + jnp.where(lit[:, None], st.throughput * direct, 0.0)
 
     # next direction
@@ -283,11 +283,11 @@ def advance(options: PathOptions, scene, st: PathState, key, params):
 
 
 def _cut(options: PathOptions, st: PathState):
-    """Paths stopped after options.max_bounces bounces: a path goes on to the vertex after its
+    """Paths stopped after options.stop_after_bounces bounces: a path goes on to the vertex after its
     last bounce only to see an emitter there (the BSDF-sampled half of that bounce's direct light)."""
-    if options.max_bounces < 0:
+    if options.stop_after_bounces < 0:
         return st
-    return st._replace(alive=st.alive & (st.bounce <= options.max_bounces + 1))
+    return st._replace(alive=st.alive & (st.bounce <= options.stop_after_bounces + 1))
 
 
 def _next_state(st: PathState, alive, radiance, ok, direction, origin, throughput, eta_scale, is_d, cos_d, p_d, u_rr):
@@ -314,12 +314,12 @@ def integrator(options: PathOptions = PathOptions()) -> estimator.Integrator:
 
 
 def render_path(loaded, scene, *, spp=None, seed=0, width=None, height=None, sampler=None, progress=True,
-                next_event=True, lanes=estimator.LANES, max_bounces=-1, reflection=True, refraction=True,
+                next_event=True, lanes=estimator.LANES, stop_after_bounces=-1, reflection=True, refraction=True,
                 **unknown):
     """Path-traced radiance of a LoadedScene: RenderResult with the variance of each pixel's mean.
 
     `next_event=False` traces BSDF sampling only (an independent estimator of the same image).
-    `max_bounces` k ≥ 0, `reflection=False`, `refraction=False`: the variants grading compares
+    `stop_after_bounces` k ≥ 0, `reflection=False`, `refraction=False`: the variants grading compares
     with (paths cut after k bounces, mirror or transmission lobes absorbing; see PathOptions).
     `lanes`: pixels per device and call, the compiled shape (see reference.estimator: the image is
     bit-identical for any device count and tiling at one `lanes`).
@@ -328,7 +328,7 @@ def render_path(loaded, scene, *, spp=None, seed=0, width=None, height=None, sam
         raise estimator.SamplingError(f"path: unknown option(s) {', '.join(sorted(unknown))}")
     width = int(width or loaded.width)
     height = int(height or loaded.height)
-    options = PathOptions(bool(next_event), estimator.scene_traits(scene), int(max_bounces), bool(reflection),
+    options = PathOptions(bool(next_event), estimator.scene_traits(scene), int(stop_after_bounces), bool(reflection),
                           bool(refraction))
     rgb, variance, spp = estimator.render_image(
         integrator(options), scene, spp=spp, seed=seed, width=width, height=height,

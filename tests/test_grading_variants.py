@@ -19,7 +19,7 @@ def test_paths_cut_after_k_bounces_in_a_furnace(k):
 
     a, le = 0.7, 0.4
     result = render(load(furnace_box(albedo=a, emission=le)), method="path", spp=16, seed=0, progress=False,
-                    max_bounces=k)
+                    stop_after_bounces=k)
     expected = le * sum(a ** i for i in range(k + 2))
     se = float(np.sqrt(np.asarray(result.variance).mean() / np.asarray(result.rgb)[..., 0].size))
     assert np.asarray(result.rgb).mean() == pytest.approx(expected, abs=max(5 * se, 1e-3))
