@@ -11,7 +11,7 @@ after the other (greedy, at most three). The oracle's variants cost a render eac
 looked at only when no cheap hypothesis explains nearly all of the error. A fitted tone curve
 (binned isotonic regression of μ̂ on x per channel) fits anything a gamma curve or a factor fits,
 so it is named only when every other hypothesis leaves 5 % of the excess error E(x) − E_noise
-unexplained, and the curve less than half of what the best of them leaves.
+unexplained, and the curve at most 25 % of it and less than half of what the best of them leaves.
 """
 
 from __future__ import annotations
@@ -54,7 +54,9 @@ _VARIANT_DIAGNOSIS = {"no_shadows": "missing_shadows", "no_reflection": "missing
                       "no_refraction": "missing_refraction",
                       **{v: "missing_indirect" for v in VARIANTS if v.startswith("bounces_")}}
 TONE_PREFERENCE = 2.0  # a fitted tone curve must leave half the excess error of any simpler explanation ...
-TONE_LEFT = 0.05  # ... which must leave this share of the excess unexplained
+TONE_LEFT = 0.05  # ... which must leave this share of the excess unexplained; and the curve at most
+TONE_LEAVES = 0.25  # this share
+TONE_RANK = 0.9  # and the image must keep the reference's order of pixels (a flipped image is no curve of it)
 MATERIAL_SHARE = 0.005  # least share of the pixels a material must cover to be judged alone
 MATERIAL_REST = 0.03  # the other materials' ratio must stay within this of 1 (the error is confined)
 
@@ -112,38 +114,52 @@ def _exposure_factor(x_s, r_s, mask, display):
     return float(np.sum(w * x_s * r_s) / den) if den > 0 else 1.0
 
 
-def _monotone_inverse(x_s, r_s, mask, bins=64):
-    """Per channel, the increasing function g with g(x) ≈ μ̂ (binned isotonic regression on the
-    smoothed images: the medians of x in quantile bins of μ̂, made increasing), as (xs, rs) knots
-    for np.interp. None when a channel has too few distinct values."""
+def tone_curve(x_s, r_s, mask, bins=64):
+    """Per channel, the increasing curve f with x ≈ f(μ̂): the medians of the smoothed x in
+    quantile bins of μ̂, made increasing (binned isotonic regression of x on μ̂; regressing on the
+    reference, the image with little noise, keeps the curve from flattening), as (μ̂, x) knots."""
     knots = []
     for c in range(x_s.shape[-1]):
         xs, rs = x_s[..., c][mask[..., 0]], r_s[..., c][mask[..., 0]]
-        edges = np.unique(np.quantile(rs, np.linspace(0, 1, bins + 1)))
-        if len(edges) < 4:
+        order = np.argsort(rs, kind="stable")
+        groups = np.array_split(order, min(bins, len(order)))
+        rm = np.array([np.median(rs[g]) for g in groups])
+        xm = np.array([np.median(xs[g]) for g in groups])
+        ru, which = np.unique(rm, return_inverse=True)
+        if len(ru) < 4:
             return None
-        which = np.clip(np.searchsorted(edges, rs, side="right") - 1, 0, len(edges) - 2)
-        xm, rm = [], []
-        for b in range(len(edges) - 1):
-            inside = which == b
-            if inside.any():
-                xm.append(np.median(xs[inside]))
-                rm.append(np.median(rs[inside]))
-        xm = np.maximum.accumulate(np.asarray(xm))
-        # bins whose x is the same (a saturated curve) are one knot, at their mean μ̂
-        xu, first = np.unique(xm, return_inverse=True)
-        ru = np.bincount(first, weights=np.asarray(rm)) / np.bincount(first)
-        if len(xu) < 4:
-            return None
-        knots.append((xu, np.maximum.accumulate(ru)))
+        xu = np.bincount(which, weights=xm) / np.bincount(which)
+        knots.append((ru, np.maximum.accumulate(xu)))
     return knots
 
 
-def _undo_tone_curve(x, knots):
-    """x through the fitted inverse curve, per channel (held at the ends beyond the knots)."""
+def _same_order(x_s, r_s, mask):
+    """A curve keeps the order of the pixels: Spearman's rank correlation of the smoothed x and μ̂
+    at least TONE_RANK in every channel (a correct or tone-mapped render ≥ 0.95, a flipped one < 0.45)."""
+    from scipy import stats
+
+    m = mask[..., 0]
+    for c in range(x_s.shape[-1]):
+        a, b = x_s[..., c][m], r_s[..., c][m]
+        if np.ptp(a) <= 0 or np.ptp(b) <= 0 or not stats.spearmanr(a, b)[0] >= TONE_RANK:
+            return False
+    return True
+
+
+def apply_tone_curve(ref, knots):
+    """μ̂ through the fitted curve f, per channel (held at the end knots beyond them)."""
+    out = np.empty_like(ref)
+    for c, (ru, xu) in enumerate(knots):
+        out[..., c] = np.interp(ref[..., c], ru, xu)
+    return out
+
+
+def undo_tone_curve(x, knots):
+    """x through the fitted curve's inverse, per channel (what score_if_fixed grades)."""
     out = np.empty_like(x)
-    for c, (xm, rm) in enumerate(knots):
-        out[..., c] = np.interp(x[..., c], xm, rm)
+    for c, (ru, xu) in enumerate(knots):
+        xs, first = np.unique(xu, return_index=True)
+        out[..., c] = np.interp(x[..., c], xs, ru[first])
     return out
 
 
@@ -167,11 +183,11 @@ def _material_candidates(cur_x, cur_ref, cur_x_s, cur_ref_s, ids, names, fit):
         if not np.all(np.abs(rest_ratio - 1) <= MATERIAL_REST) or not np.all(den > 0):
             continue
         ratio = num / den
-        if not np.all(ratio > 0):
+        if not np.all(ratio > 0) or np.all(np.abs(ratio - 1) <= MATERIAL_REST):
             continue
         fixed = np.where(own[..., None], cur_x / ratio, cur_x)
         name = str(names[m]) if names is not None and m < len(names) else f"material {m}"
-        out.append((fixed, {"material": name, "ratio": [float(r) for r in ratio]}))
+        out.append((fixed, {"material": name, "index": int(m), "ratio": [float(r) for r in ratio]}))
     return out
 
 
@@ -282,19 +298,28 @@ def search_defects(x, ref, variants, display, opts, fit, biased=False):
         # explains anything a little: only an error above the tolerance, (rel_tolerance)² in E.
         if e0 > opts.rel_tolerance ** 2 and not any(
                 d in accepted for d in ("tone_mapped", "gamma_encoded", "not_gamma_encoded", "exposure_scale")):
-            knots = _monotone_inverse(cur_x_s, cur_ref_s, fit.mask)
+            knots = tone_curve(cur_x_s, cur_ref_s, fit.mask) if _same_order(cur_x_s, cur_ref_s, fit.mask) else None
             if knots is not None:
                 e_other = min(c[0] for c in candidates)
-                undone = _undo_tone_curve(cur_x, knots)
-                e_tone = fit.error(_smooth(undone), cur_ref_s)
+                toned = apply_tone_curve(cur_ref, knots)
+                e_tone = fit.error(cur_x_s, _smooth(toned))
                 # not a gamma curve, a factor or a variant: those leave a share of the excess error
                 # unexplained, and the curve explains most of what they leave
-                if (e_other - floor > TONE_LEFT * (e0 - floor)
+                if (e_other - floor > TONE_LEFT * (e0 - floor) and e_tone - floor < TONE_LEAVES * (e0 - floor)
                         and TONE_PREFERENCE * (e_tone - floor) < e_other - floor):
-                    consider("tone_mapped", undone, info={"curve": "monotone (fitted)"})
+                    consider("tone_mapped", new_ref=toned, info={"knots": knots})
 
         e_best, name, nx, nr, nx_s, nr_s, info = min(candidates, key=lambda c: c[0])
-        if not (e0 - e_best > opts.explained * (e0 - floor)):
+        accept = e0 - e_best > opts.explained * (e0 - floor)
+        if name == "wrong_material":  # judged where it is, on the material's own pixels (the
+            # image's error elsewhere, noise the floor underrates included, is not its to explain)
+            local = Fit(ref.shape, margin=0)
+            local.mask = (ids == info["index"])[..., None] & fit.mask
+            e_own, e_fixed = local.error(cur_x_s, cur_ref_s), local.error(nx_s, nr_s)
+            floor_own = local.noise_floor(cur_x, cur_ref, cur_ref_s)
+            accept = e_best < e0 and e_own > opts.excess * floor_own and \
+                e_own - e_fixed > opts.explained * (e_own - floor_own)
+        if not accept:
             details["best_rejected"] = {"diagnosis": name, "fit_error": e_best}
             break
         accepted.append(name)

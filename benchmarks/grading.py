@@ -45,7 +45,7 @@ from gi_oracle.images import Image, ImageError, read_image, srgb_encode
 from gi_oracle.validators.image_tests import (block_bias_test, block_sums, high_pass, noise_ratio,
                                               pixel_z_test)
 
-from .diagnosis import VOCABULARY, Fit, found_words, search_defects
+from .diagnosis import VOCABULARY, Fit, found_words, search_defects, undo_tone_curve
 from .metrics import flip, mean_delta_e2000, one_value_share, relmse, rmse, ssim
 from .references import (BLANK_SHARE, DEFAULT_SPP, VARIANT_SPP_SHARE, VARIANTS, GradingError, Reference,
                          cache_dir, expected_size, reference_from_file, reference_provider, require_information,
@@ -248,7 +248,10 @@ def compare(submission, reference: Reference, *, variants: Mapping | Callable | 
     fixed = tuple(d for d in found if d in UNDOABLE)
     score_if_fixed = None
     if fixed and not _fixing and not failed_image:
-        again = compare(dataclasses.replace(submission, rgb=np.asarray(final_x, np.float32)), reference,
+        fixed_x = final_x
+        if "tone_mapped" in fixed:  # found on the reference's side (x ≈ f(μ̂)): undone on the image's
+            fixed_x = undo_tone_curve(final_x, details["tone_mapped"]["knots"])
+        again = compare(dataclasses.replace(submission, rgb=np.asarray(fixed_x, np.float32)), reference,
                         variants=variants, options=dataclasses.replace(opts, metrics=False), _fixing=True)
         score_if_fixed = max(float(again.score), float(score))
         metrics["score_if_fixed"] = score_if_fixed
