@@ -35,6 +35,11 @@ device; the devices trace their shares at once, by one program mapped over them 
 the exported single-device program, reference.programs.persistent_pmap: compiled once for all the
 devices, where a program per device compiled once per device). Nothing is communicated.
 
+Processes (hosts, `jax.distributed`): the pixels are cut into blocks of LANES, block b estimated
+by process b mod P over its local devices, and the blocks' statistics gathered into every process
+(reference.processes): the same one-device program on the same pixels, so the same image, bit for
+bit, on any number of processes (tests/test_distributed.py, 2 against 1).
+
 Bit for bit: XLA's CPU code generator contracts a multiply and an add into one fused multiply-add
 wherever the two end up in the same kernel, so the rounding of a value depends on how the program
 was fused, which depends on the array shapes and, for a program partitioned by JAX (`shard_map`
@@ -55,9 +60,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import processes
 from .film import finite_image, run_tiles
 from .programs import describe, persistent_jit, persistent_pmap, replicate
-
 
 from .camera import primary_rays
 from .sampling import dimension_key, grid_offset, jittered_offset, pixel_key, square_to_concentric_disk, uniform_2d
@@ -327,14 +332,18 @@ class Estimate(NamedTuple):
 
 
 def estimate(integrator, scene, pixels, *, seed, first, count, width, height, params, grid=False,
-             lanes=LANES, progress=True, desc="render"):
+             lanes=LANES, progress=True, desc="render", local=False):
     """Estimates of the given pixels from samples first … first + count − 1 (one pass of the
     sampler: strata 0 … count − 1), in tiles of lanes × devices pixels (the last one padded), at
-    most SAMPLES_PER_CALL samples per call (calls pooled by `combine`, in order)."""
+    most SAMPLES_PER_CALL samples per call (calls pooled by `combine`, in order); shared by the
+    processes of a distributed run unless `local`."""
     pixels = np.asarray(pixels, np.int32)
     n_px = len(pixels)
     if n_px == 0:
         return Estimate(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64))
+    if not local and processes.count() > 1:
+        return _estimate_shared(integrator, scene, pixels, seed=seed, first=first, count=count, width=width,
+                                height=height, params=params, grid=grid, lanes=lanes, progress=progress, desc=desc)
     n_dev = jax.local_device_count()
     per_device = int(lanes)  # the compiled shape: the same for every image, tiling and device count
     fn = device_estimator(integrator) if n_dev == 1 else mapped_estimator(integrator)
@@ -354,8 +363,26 @@ def estimate(integrator, scene, pixels, *, seed, first, count, width, height, pa
             total = part if total is None else combine(total, part)
         return total.mean, total.m2
 
-    mean, m2 = run_tiles(tile, n_px, per_device * n_dev, progress, desc=desc)
+    mean, m2 = run_tiles(tile, n_px, per_device * n_dev, progress, desc=desc, across_processes=False)
     return Estimate(np.asarray(mean, np.float64), np.asarray(m2, np.float64), np.full(n_px, count, np.int64))
+
+
+def _estimate_shared(integrator, scene, pixels, *, lanes, progress, **options):
+    """`estimate` over the processes of a distributed run: blocks of `lanes` pixels, block b on
+    process b mod P, the blocks' statistics gathered into every process (reference.processes)."""
+    n_px, block = len(pixels), int(lanes)
+    n_blocks = -(-n_px // block)
+    mine = processes.share(n_blocks)
+    padded = np.concatenate([pixels, np.repeat(pixels[-1:], n_blocks * block - n_px)]).reshape(n_blocks, block)
+    if len(mine):
+        own = estimate(integrator, scene, padded[mine].reshape(-1), lanes=lanes, local=True,
+                       progress=progress and processes.is_root(), **options)
+        mean, m2 = own.mean.reshape(len(mine), block, 3), own.m2.reshape(len(mine), block, 3)
+    else:  # more processes than blocks
+        mean = m2 = np.zeros((0, block, 3))
+    mean, m2 = processes.gather_units(n_blocks, [mean, m2])
+    count = options["count"]
+    return Estimate(mean.reshape(-1, 3)[:n_px], m2.reshape(-1, 3)[:n_px], np.full(n_px, count, np.int64))
 
 
 def combine(a: Estimate, b: Estimate) -> Estimate:

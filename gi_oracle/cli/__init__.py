@@ -157,30 +157,59 @@ def _devices(args, environ=os.environ):
     return None
 
 
+def start_processes(args, argv):
+    """Several processes of one run (jax.distributed: --coordinator/--num-processes/--process-id,
+    or SLURM/Open MPI), before JAX starts: None to go on here, else the exit code of this process
+    (gi_oracle.cli.distributed)."""
+    from . import distributed
+
+    return distributed.start(args, argv)
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        supervised = start_processes(args, argv)
+        if supervised is not None:
+            return supervised
         configure_runtime(_devices(args))
         if args.command == "bench" and getattr(args, "what", None) in ONE_DEVICE_BENCHMARKS:
             one_core()
         if inline_dispatch(args):
             inline_cpu_dispatch()
         code = args._run(args)
-        return int(code or 0)
+        return _finish(int(code or 0))
     except KeyboardInterrupt:
         print("gi-oracle: interrupted", file=sys.stderr)
-        return 130
+        return _finish(130)
     except Exception as e:  # an internal error is still one line, never a traceback
         code = exit_code(e)
         if code is not None:
             print(f"gi-oracle {args.command}: {e}", file=sys.stderr)
-            return code
+            return _finish(code)
+        lost = _lost_process(e)
+        if lost is not None:
+            print(f"gi-oracle {args.command}: {lost}", file=sys.stderr)
+            return _finish(2)
         if os.environ.get("GI_ORACLE_DEBUG"):
             raise
         print(f"gi-oracle {args.command}: internal error: {type(e).__name__}: {e} "
               "(set GI_ORACLE_DEBUG=1 for the traceback)", file=sys.stderr)
-        return 2
+        return _finish(2)
+
+
+def _finish(code):
+    """A process of a distributed run that failed ends at once (gi_oracle.cli.distributed.finish)."""
+    from . import distributed
+
+    return distributed.finish(code)
+
+
+def _lost_process(error):
+    from . import distributed
+
+    return distributed.one_line(error)
 
 
 if __name__ == "__main__":

@@ -16,6 +16,7 @@ average of their patches.
 
 from pathlib import Path
 
+from . import distributed
 from .errors import UsageError, output_path
 from .render import FORMATS as RENDER_FORMATS
 
@@ -42,6 +43,7 @@ def add_arguments(p):
                    help="progressive: stop after this many shots (default: when the unshot fraction is below --tol)")
     p.add_argument("--seed", type=int, default=0, help="seed of the shadow rays' sample points")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    distributed.add_arguments(p)
 
 
 def run(args):
@@ -82,6 +84,8 @@ def run(args):
                          f"patches (this mesh has {mesh.num_patches}); give a larger --patch-size")
     solution = solve_scene(loaded, solver=args.solver, tol=args.tol, seed=args.seed, progress=progress, mesh=mesh,
                            max_shots=args.max_shots)
+    if not distributed.writes():  # another process of a distributed run: process 0 writes and reports
+        return 0
     print(f"{loaded.name}: {mesh.num_patches} patches (patch size {mesh.patch_size:.4g}), {mesh.num_vertices} vertices; "
           f"form factors {solution.seconds_form_factors:.2f} s, {args.solver} {solution.seconds_solve:.2f} s, "
           f"{solution.iterations} {'shots' if args.solver == 'progressive' else 'sweeps'}, "

@@ -1,6 +1,7 @@
 """gi-oracle render SCENE -o OUT.{exr,png,pfm,ppm} [--method M] [--spp N] [--seed S] [--width W --height H]"""
 
 
+from . import distributed
 from .errors import UsageError, output_path
 
 METHODS = ("whitted", "distribution", "path", "radiosity")
@@ -22,6 +23,7 @@ def add_arguments(p):
     p.add_argument("--solver", choices=("jacobi", "gauss-seidel", "progressive"), default=None,
                    help="radiosity: linear solver")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    distributed.add_arguments(p)
 
 
 def check_image_size(args):
@@ -61,6 +63,8 @@ def run(args):
             options["solver"] = args.solver
     result = render(loaded, args.method, spp=args.spp, seed=args.seed, precision=args.precision,
                     sampler=args.sampler, progress=not args.no_progress, **options)
+    if not distributed.writes():  # another process of a distributed run: process 0 writes
+        return 0
     metadata = {"spp": result.spp, "method": args.method, "seed": args.seed} if out.suffix.lower() == ".exr" else None
     write_image(out, result.rgb, variance=result.variance, metadata=metadata)
     h, w, _ = result.rgb.shape

@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import processes
 from ..meshing import PatchMesh
 from ..programs import describe, persistent_jit, persistent_pmap
 from .exact import _gauss_legendre_01
@@ -236,8 +237,15 @@ def spread(fn, shared, jobs, consume, depth=IN_FLIGHT, **static):
     devices (`jax.pmap`: compiled once for all of them), the calls of n jobs at a time in flight;
     with CPU work run in the calling thread, a thread per device calls the function compiled for
     its device (a program mapped over devices would then run them one after another). The numbers
-    do not depend on the device count: every job is the same program on the same inputs."""
+    do not depend on the device count: every job is the same program on the same inputs.
+
+    In a distributed run (`jax.distributed`, reference.processes) job m runs on process m mod P
+    and every result is gathered into every process before `consume` sees them all, in order: the
+    processes then go on alike, with the numbers of one process."""
     from collections import deque
+
+    if processes.count() > 1 and not isinstance(jobs, _local):
+        return _spread_over_processes(fn, shared, jobs, consume, depth, static)
 
     n = jax.local_device_count()
     pending = deque()
@@ -293,6 +301,50 @@ def spread(fn, shared, jobs, consume, depth=IN_FLIGHT, **static):
     finally:
         for pool in pools:
             pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _spread_over_processes(fn, shared, jobs, consume, depth, static):
+    """`spread` with this process's share of the jobs, the results gathered (see `spread`)."""
+    me, n_proc = processes.index(), processes.count()
+    tags, mine = [], []
+    for m, (args, tag) in enumerate(jobs):
+        tags.append(tag)
+        if m % n_proc == me:
+            mine.append((args, m))
+    results = {}
+    spread(fn, shared, _local(mine), lambda m, out: results.__setitem__(m, out), depth, **static)
+    outs = [results[m] for _, m in mine]
+    tree = jax.tree_util.tree_structure(outs[0]) if outs else None
+    leaves = [np.stack(x) for x in zip(*(jax.tree_util.tree_leaves(o) for o in outs))]
+    every = processes.allgather_arrays(leaves, _gather_name(fn))
+    width = max(len(e) for e in every)
+    for m, tag in enumerate(tags):
+        p, k = m % n_proc, m // n_proc
+        got = [leaf[k] for leaf in every[p]]
+        if tree is not None:
+            consume(tag, jax.tree_util.tree_unflatten(tree, got))
+        else:  # this process ran no job: the result's structure is its leaves'
+            consume(tag, got[0] if width == 1 else tuple(got))
+
+
+_GATHERS = {}  # spreads of each kernel so far, for the names of their gathers
+
+
+def _gather_name(fn):
+    """A name for the gather of a spread outside the main thread, the same in every process: the
+    kernel and how many such spreads of it came before (one side thread at a time calls them, in
+    the same order in every process)."""
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        return None  # the main thread's gathers are collectives, in program order
+    name = describe(fn)
+    _GATHERS[name] = _GATHERS.get(name, 0) + 1
+    return f"{name}#{_GATHERS[name]}"
+
+
+class _local(list):
+    """Jobs already shared out: `spread` runs them here (a list is not re-shared)."""
 
 
 def bucket(tree, minimum=4096):
