@@ -60,6 +60,8 @@ def add_arguments(parser):
                         help="with --class: address space of each worker, GiB (default %(default)g; 0: none)")
     parser.add_argument("--cache", metavar="DIR", help="reference cache (default $GI_ORACLE_CACHE or ~/.cache/gi-oracle)")
     parser.add_argument("--no-metrics", action="store_true", help="skip SSIM, FLIP and ΔE2000 (faster)")
+    parser.add_argument("--scheduler", metavar="tcp://HOST:PORT", default=None,
+                        help="with --class: grade the students on this Dask scheduler's workers (gi_oracle.cli.cluster)")
 
 
 def run(args):
@@ -69,7 +71,7 @@ def run(args):
     if args.spp is not None and args.spp < 1:
         raise UsageError("--spp must be at least 1")
     if args.class_folder is None:
-        for flag in ("out", "csv", "jobs"):
+        for flag in ("out", "csv", "jobs", "scheduler"):
             if getattr(args, flag) is not None:
                 raise UsageError(f"--{flag} goes with --class")
         return _grade_single(args, options, grading, reports)
@@ -174,8 +176,15 @@ def _grade_class(args, options, grading, reports):
                   dataclasses.asdict(options), str(out)) for student, path, problem in students]
         jobs = max(1, min(args.jobs or os.cpu_count() or 1, len(tasks)))
         bar = progress(total=len(tasks), desc="grading", unit="student")
-        rows = grade_in_workers(tasks, jobs=jobs, time_limit=args.time_limit,
-                                memory_limit=int(args.memory_limit * 2 ** 30), on_row=lambda row: bar.update())
+        if args.scheduler:  # a Dask cluster: one task per student, the same limits (gi_oracle.cli.cluster)
+            from .cluster import grade_class
+
+            rows = grade_class(args.scheduler, tasks, grade_in_workers=grade_in_workers, failed_row=_failed_row,
+                               time_limit=args.time_limit, memory_limit=int(args.memory_limit * 2 ** 30),
+                               on_row=lambda row: bar.update())
+        else:
+            rows = grade_in_workers(tasks, jobs=jobs, time_limit=args.time_limit,
+                                    memory_limit=int(args.memory_limit * 2 ** 30), on_row=lambda row: bar.update())
         bar.close()
     rows.sort(key=lambda r: r["student"])
     summary = Path(args.csv) if args.csv else out / "summary.csv"
