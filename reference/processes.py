@@ -77,6 +77,34 @@ def initialize(coordinator=None, num_processes=None, process_id=None, *, heartbe
                                heartbeat_timeout_seconds=int(heartbeat_timeout),
                                initialization_timeout=int(initialization_timeout),
                                shutdown_timeout_seconds=SHUTDOWN_WAIT_S)
+    _cache_from_every_process()
+
+
+def _cache_from_every_process():
+    """Let every process write JAX's persistent compilation cache, not process 0 alone (JAX's rule,
+    against write contention on one key): a local program's key holds its device's id, which is
+    process k's own (k·2048 on CPU), so without this every other process compiled its programs
+    again on every run (measured: 21 s for the path estimator in process 1 of 2, a cache hit in
+    process 0). The keys differ by process, so the writes do not contend. Private JAX API: where
+    it is missing, nothing changes."""
+    try:
+        from jax._src import compiler, distributed
+    except ImportError:
+        return
+    write = getattr(compiler, "_cache_write", None)
+    if write is None or getattr(write, "_every_process", False):
+        return
+
+    def write_from_any_process(*args, **kwargs):
+        state = distributed.global_state
+        own, state.process_id = state.process_id, 0
+        try:
+            return write(*args, **kwargs)
+        finally:
+            state.process_id = own
+
+    write_from_any_process._every_process = True
+    compiler._cache_write = write_from_any_process
 
 
 def share(n_units, processes=None, me=None) -> np.ndarray:

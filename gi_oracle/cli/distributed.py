@@ -28,6 +28,7 @@ CHILD = "GI_ORACLE_PROCESS_CHILD"  # set in the child: the file descriptors of t
 HEARTBEAT_TIMEOUT_S = 100  # JAX's default
 INIT_TIMEOUT_S = 300
 LOST = 75  # a child's exit code: JAX's runtime failed (a peer or the coordinator is gone)
+_child = [False]  # whether this process is the supervised child of a distributed run
 
 
 def add_arguments(p):
@@ -154,7 +155,8 @@ def start(args, argv):
     if CHILD not in os.environ:
         label = f"process {args.process_id} of {args.num_processes}" if args.process_id is not None else "process"
         return supervise(sys.argv[1:] if argv is None else list(argv), args.command, label)
-    out, err = (int(fd) for fd in os.environ[CHILD].split(","))
+    out, err = (int(fd) for fd in os.environ.pop(CHILD).split(","))  # not for this child's own children
+    _child[0] = True
     sys.stdout = open(out, "w", buffering=1, closefd=False)
     sys.stderr = open(err, "w", buffering=1, closefd=False)
     from gi_oracle.reference import processes
@@ -163,13 +165,15 @@ def start(args, argv):
                          heartbeat_timeout=args.heartbeat_timeout, initialization_timeout=args.init_timeout)
     if processes.index() != 0:
         args.no_progress = True
+        if args.command == "bench":  # process 0 reports the figures
+            sys.stdout = open(os.devnull, "w")
     return None
 
 
 def finish(code) -> int:
     """In a child that failed: end now, before JAX's shutdown barrier waits for peers that may be
     gone (its message is printed); else the code."""
-    if CHILD in os.environ and code:
+    if _child[0] and code:
         sys.stderr.flush()
         sys.stdout.flush()
         os._exit(code)
@@ -182,7 +186,7 @@ def one_line(error) -> str | None:
     with LOST: the supervisor says why in one line, whether this or JAX's abort came first."""
     if type(error).__name__ == "ProcessesError":
         return str(error)
-    if type(error).__name__ in ("JaxRuntimeError", "XlaRuntimeError") and CHILD in os.environ:
+    if type(error).__name__ in ("JaxRuntimeError", "XlaRuntimeError") and _child[0]:
         os.write(2, f"{type(error).__name__}: {error}\n".encode(errors="replace"))
         os._exit(LOST)
     return None
@@ -190,7 +194,7 @@ def one_line(error) -> str | None:
 
 def writes() -> bool:
     """Whether this process writes the outputs: process 0 of a distributed run, or the only one."""
-    if CHILD not in os.environ:
+    if not _child[0]:
         return True
     from gi_oracle.reference import processes
 
