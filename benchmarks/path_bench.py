@@ -284,8 +284,13 @@ def main(argv=None):
     parser.add_argument("--no-whole", action="store_true", help="only the in-process figures")
     parser.add_argument("--json", default=None, help="write the results here")
     parser.add_argument("--plot", default=None, help="write a bar chart here (PNG)")
+    parser.add_argument("--processes", type=int, nargs="+", default=None, metavar="N",
+                        help="instead: the first case as N local processes of one jax.distributed run, "
+                             "time and efficiency for each N (benchmarks.scaling), e.g. 1 2 4")
     args = parser.parse_args(argv)
     cases = parse_cases(args.cases)
+    if args.processes:
+        return _scaling(cases[0], args)
 
     import jax
 
@@ -319,6 +324,28 @@ def main(argv=None):
         Path(args.json).write_text(json.dumps(results, indent=1))
     if args.plot:
         plot(results, args.plot)
+    return 0
+
+
+def _scaling(case, args):
+    """`--processes`: strong scaling of one case over local processes (benchmarks.scaling)."""
+    from .scaling import scaling
+
+    method, scene = case
+    if any(n < 1 for n in args.processes):
+        raise SystemExit("--processes: counts must be positive")
+
+    def command(i, folder):
+        return ["render", scene, "--method", method, "--spp", str(args.spp), "--width", str(args.size),
+                "--height", str(args.size), "-o", os.path.join(folder, f"p{i}.exr"), "--no-progress"]
+
+    print(f"{method} {scene} {args.size}×{args.size} {args.spp} spp over local processes, one device each "
+          f"({len(os.sched_getaffinity(0))} cores, load {load():.2f})")
+    report = scaling(command, args.processes)
+    report.update(method=method, scene=scene, size=args.size, spp=args.spp)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(report, f, indent=1)
     return 0
 
 

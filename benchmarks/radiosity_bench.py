@@ -108,13 +108,42 @@ def main(argv=None):
     parser.add_argument("--shots", type=int, default=200, help="shots of the matrix-free solve (default 200)")
     parser.add_argument("--json", default=None, help="also write the figures as JSON")
     parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--processes", type=int, nargs="+", default=None, metavar="N",
+                        help="instead: `gi-oracle radiosity SCENE --patch-size S` as N local processes of one "
+                             "jax.distributed run, time and efficiency for each N (benchmarks.scaling), e.g. 1 2 4")
+    parser.add_argument("--patch-size", type=float, default=None, help="with --processes: the patch size")
     args = parser.parse_args(argv)
+    if args.processes:
+        return _scaling(args)
     if any(n < 1 for n in args.patches):
         parser.error("patch counts must be positive")
     if args.shots < 1:
         parser.error("--shots must be positive")
     report = bench(args.scene, args.patches, args.solvers, progress=not args.no_progress,
                    matrix_free=args.matrix_free, shots=args.shots)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(report, f, indent=1)
+    return 0
+
+
+def _scaling(args):
+    """`--processes`: strong scaling of one radiosity solution over local processes (benchmarks.scaling)."""
+    import os
+
+    from .scaling import scaling
+
+    if any(n < 1 for n in args.processes):
+        raise SystemExit("--processes: counts must be positive")
+    size = [] if args.patch_size is None else ["--patch-size", str(args.patch_size)]
+
+    def command(i, folder):
+        return ["radiosity", args.scene, *size, "--solver", args.solvers[0], "--no-progress"]
+
+    print(f"radiosity {args.scene} {' '.join(size)} {args.solvers[0]} over local processes, one device each "
+          f"({len(os.sched_getaffinity(0))} cores, load {os.getloadavg()[0]:.2f})")
+    report = scaling(command, args.processes)
+    report.update(scene=args.scene, patch_size=args.patch_size, solver=args.solvers[0])
     if args.json:
         with open(args.json, "w") as f:
             json.dump(report, f, indent=1)
