@@ -10,6 +10,7 @@ written.
 
 import sys
 
+from . import distributed
 from .errors import UsageError, output_path
 
 METHODS = ("whitted", "distribution", "path", "radiosity")
@@ -34,6 +35,7 @@ def add_arguments(p):
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--memory-budget", type=float, default=None, metavar="GIB",
                    help="refuse a scene whose render needs more memory than this (default 8 GiB)")
+    distributed.add_arguments(p)
 
 
 def check_image_size(args):
@@ -75,6 +77,8 @@ def run(args):
     warn_if_slow(loaded, args.method, args.spp)
     result = render(loaded, args.method, spp=args.spp, seed=args.seed, precision=args.precision,
                     sampler=args.sampler, progress=not args.no_progress, **options)
+    if not distributed.writes():  # another process of a distributed run: process 0 writes
+        return 0
     require_finite(result, args.scene)
     metadata = {"spp": result.spp, "method": args.method, "seed": args.seed} if out.suffix.lower() == ".exr" else None
     write_image(out, result.rgb, variance=result.variance, metadata=metadata)
