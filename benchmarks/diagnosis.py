@@ -28,6 +28,7 @@ __all__ = ["VOCABULARY", "search_defects", "found_words", "Fit"]
 
 VOCABULARY = {
     "wrong_resolution": "The image does not have the scene's width and height.",
+    "unreadable": "The file is not an image the grader can read, or its header was refused.",
     "nan_or_inf": "Some pixels are NaN or infinite: look for a division by zero, sqrt of a negative "
                   "number or an uninitialised value.",
     "vertical_flip": "The image is upside down: row 0 is the top of the picture (y = 1 − 2(j+0.5)/H).",

@@ -134,10 +134,20 @@ class GradeResult:
 
     def explain(self):
         """Diagnoses in words, one per line; then what fixing the undoable ones is worth."""
-        lines = [f"{d}: {VOCABULARY.get(d, d)}" for d in self.diagnoses]
+        lines = [f"{d}: {VOCABULARY.get(d, d)}{self._specifics(d)}" for d in self.diagnoses]
         if self.score_if_fixed is not None:
             lines.append(f"score_if_fixed: fix {', '.join(self.fixed)} and you get {self.score_if_fixed:.0f}/100.")
         return lines
+
+    def _specifics(self, diagnosis):
+        """What a diagnosis's fixed words leave out: the two sizes of a wrong resolution."""
+        m = self.metrics
+        if diagnosis == "wrong_resolution" and {"width", "height", "expected_width", "expected_height"} <= set(m):
+            return (f" It is {m['width']}×{m['height']} pixels; the scene asks for "
+                    f"{m['expected_width']}×{m['expected_height']}.")
+        if diagnosis == "unreadable" and self.checks:  # why: the reader's own words, in the first check
+            return f" {self.checks[0].output}"
+        return ""
 
 
 def _json_number(v):
@@ -274,7 +284,8 @@ def _wrong_resolution(shape, ref_shape, label):
     checks = [Check("resolution", False, 0, POINTS["resolution"], words)]
     for name in ("finite", "unbiased", "no_systematic_defect", "noise"):
         checks.append(Check(name, False, 0, POINTS[name], "Not run: the resolution is wrong."))
-    return GradeResult(False, 0.0, {"width": w, "height": h}, ["wrong_resolution"], checks, label=label)
+    sizes = {"width": w, "height": h, "expected_width": rw, "expected_height": rh}
+    return GradeResult(False, 0.0, sizes, ["wrong_resolution"], checks, label=label)
 
 
 class _Plausibility(NamedTuple):
