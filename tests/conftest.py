@@ -1,4 +1,4 @@
-"""Project-wide pytest options (kept cheap: nothing heavy is imported here)."""
+"""Project-wide pytest options (kept cheap: JAX alone is imported here, to fix its device count)."""
 
 import os
 import tempfile
@@ -10,6 +10,22 @@ from pathlib import Path
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(Path(tempfile.gettempdir()) / "gi-oracle-jax-cache"))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
+
+# The tests that run in this process keep one XLA host device, as they were written for: importing
+# gi_oracle.reference would otherwise give the process one device per core (reference.runtime), and
+# tests that count a share's pixels assume one. Multi-device behaviour is tested in subprocesses with
+# the count they name. JAX's backend is started here with that flag, and XLA_FLAGS put back, so the
+# CLI subprocesses the tests start still get their own settings (one device per core).
+_flags = os.environ.get("XLA_FLAGS")
+if "--xla_force_host_platform_device_count" not in (_flags or ""):
+    os.environ["XLA_FLAGS"] = f"{_flags or ''} --xla_force_host_platform_device_count=1".strip()
+    import jax  # noqa: E402
+
+    jax.devices()
+    if _flags is None:
+        del os.environ["XLA_FLAGS"]
+    else:
+        os.environ["XLA_FLAGS"] = _flags
 
 
 def pytest_addoption(parser):

@@ -3,6 +3,7 @@ two workers started here on 127.0.0.1, one of them killed while it grades: every
 gets the verdict of a local run."""
 
 import csv
+import json
 import os
 import shutil
 import signal
@@ -140,3 +141,37 @@ def test_an_unreachable_scheduler_is_one_line_and_exit_2(tmp_path):
                          capture_output=True, text=True, timeout=300, env=dict(os.environ, GI_ORACLE_CLUSTER_TIMEOUT="5"))
     assert run.returncode == 2
     assert len(run.stderr.strip().splitlines()) == 1 and "--scheduler" in run.stderr, run.stderr
+
+
+@pytest.mark.slow
+def test_check_class_on_a_cluster_gives_every_student_the_local_verdict(cluster, tmp_path):
+    """check --class --scheduler: each student's modules go to a worker as bytes and are checked there
+    by the local run's own per-student check; the summary is the local one."""
+    address, _ = cluster
+    students = Path(__file__).parent / "students"
+    folder = tmp_path / "class"
+    (folder / "alice").mkdir(parents=True)
+    shutil.copy(students / "correct.py", folder / "alice" / "student.py")
+    shutil.copy(students / "bug_reflect_sign.py", folder / "bob.py")
+    shutil.copy(students / "stub_constant.py", folder / "carol.py")
+    (folder / "notes.txt").write_text("not a module")
+
+    def check(out, *extra):
+        run = subprocess.run([sys.executable, "-m", "gi_oracle", "check", "--class", str(folder), "--out", str(out),
+                              "--functions", "reflect", "--max-examples", "20", *extra],
+                             capture_output=True, text=True, timeout=600)
+        assert run.returncode in (0, 1), run.stderr
+        return {r["student"]: {k: r[k] for k in ("passed", "score", "max_score", "functions_failed")}
+                for r in csv.DictReader(open(out / "summary.csv"))}
+
+    local = check(tmp_path / "local")
+    remote = check(tmp_path / "remote", "--scheduler", address)
+    assert remote == local
+    assert local["alice"]["passed"] == "True" and local["bob"]["passed"] == "False"
+    assert "reflect" in local["bob"]["functions_failed"] and float(local["carol"]["score"]) == 0
+    reports = sorted(p.name for p in (tmp_path / "local").glob("*.json"))
+    assert len(reports) == 6 and reports == sorted(p.name for p in (tmp_path / "remote").glob("*.json"))
+    for name in reports:
+        if not name.endswith(".gradescope.json"):
+            mine, theirs = (json.loads((tmp_path / side / name).read_text()) for side in ("local", "remote"))
+            assert mine["passed"] == theirs["passed"] and mine["summary"] == theirs["summary"]

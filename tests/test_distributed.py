@@ -125,7 +125,8 @@ def test_a_process_that_dies_ends_the_other_with_one_line(tmp_path):
     code, stdout, stderr = finished(procs[:1], timeout=120)[0]
     procs[1].wait()
     assert code not in (0, None)
-    lines = [line for line in stderr.splitlines() if line.strip()]
+    # the long render's own warning (its time estimate) may come first: then one line on the lost process
+    lines = [line for line in stderr.splitlines() if line.strip() and "warning: this render will take" not in line]
     assert len(lines) == 1, stderr
     assert "process 0 of 2" in lines[0] and "heartbeats" in lines[0], lines[0]
     assert time.time() - start < 60  # found by the heartbeat (5 s), not a hang

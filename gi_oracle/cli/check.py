@@ -2,7 +2,7 @@
 
     gi-oracle check (STUDENT.py | --exec "CMD") [--functions f1,f2] [--max-examples N] [--seed S]
                     [--time-limit S] [--json R.json] [--gradescope results.json]
-    gi-oracle check --class FOLDER [--out DIR] [--jobs N] [--module NAME] ...
+    gi-oracle check --class FOLDER [--out DIR] [--jobs N] [--module NAME] [--scheduler tcp://HOST:PORT] ...
 
 The functions of the assignment are required: without --functions the contract's six (reflect,
 refract, intersect_sphere, intersect_triangle, shade_phong, fresnel_dielectric; intersect_mesh too
@@ -29,6 +29,7 @@ STUDENT.gradescope.json and summary.csv (student, passed, score, max_score, func
 confinement).
 """
 
+import functools
 import json
 import os
 import shutil
@@ -78,6 +79,8 @@ def add_arguments(parser):
     parser.add_argument("--out", metavar="DIR", help="with --class: where the reports go (default FOLDER-checks)")
     parser.add_argument("--jobs", type=int, default=None, metavar="N",
                         help="with --class: students checked at once (default: cores)")
+    parser.add_argument("--scheduler", metavar="tcp://HOST:PORT", default=None,
+                        help="with --class: check the students on this Dask scheduler's workers (gi_oracle.cli.cluster)")
     parser.add_argument("--module", metavar="NAME",
                         help="with --class: the file to check in each student's folder (default: its one module "
                              "that defines functions of the contract)")
@@ -109,7 +112,7 @@ def run(args):
             raise UsageError("--class checks a folder of students: give no STUDENT.py, --exec, --json or "
                              "--gradescope with it (the reports go to --out DIR)")
         return _check_class(args)
-    for flag in ("out", "jobs", "module"):
+    for flag in ("out", "jobs", "module", "scheduler"):
         if getattr(args, flag) is not None:
             raise UsageError(f"--{flag} goes with --class FOLDER")
     if (args.student is None) == (args.exec_command is None):
@@ -285,9 +288,15 @@ def _check_class(args):
             except (OSError, ValueError) as exc:  # an unreadable folder: this student's row says so
                 return _row(submission.student, f"could not be checked: {type(exc).__name__}: {exc}")
 
-        jobs = max(1, min(args.jobs or os.cpu_count() or 1, len(submissions)))
-        with ThreadPoolExecutor(max_workers=jobs) as pool:
-            rows = list(pool.map(one, submissions))
+        if args.scheduler:  # a Dask cluster: one task per student, the same limits (gi_oracle.cli.cluster)
+            from .cluster import check_class
+
+            rows = check_class(args.scheduler, submissions, functools.partial(_check_student, args), out,
+                               failed_row=_row)
+        else:
+            jobs = max(1, min(args.jobs or os.cpu_count() or 1, len(submissions)))
+            with ThreadPoolExecutor(max_workers=jobs) as pool:
+                rows = list(pool.map(one, submissions))
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     rows += [{**_row(entry.name, f"skipped: {entry.reason}", passed="", score=""), "max_score": ""}

@@ -1,4 +1,4 @@
-"""A class graded on a Dask cluster: one task per student (`grade --class ... --scheduler tcp://HOST:PORT`).
+"""A class graded on a Dask cluster: one task per student (`grade|check --class ... --scheduler tcp://HOST:PORT`).
 
 Needs the `cluster` extra (`pip install -e ".[cluster]"`: `distributed` and the `dask` command) on
 the client and on every worker, with the same gi-oracle. docs/clusters.md shows how to start a
@@ -12,6 +12,11 @@ crashes, floods memory or hangs costs its own grade, never the Dask worker. The 
 row and the student's report files; the client writes them as results arrive. A task whose worker
 dies (a node lost, a worker killed) is run again on another worker by the scheduler (Dask's
 `allowed-failures`, 3 by default), so the summary is the one a local run writes.
+
+`check --class` sends each student's modules (the .py files of their folder, or the one file) the
+same way; the worker rebuilds them in a folder of its own and checks them by check.py's own
+per-student function, which runs `gi-oracle check` in a process of its own with the same sandbox
+and limits; the row and the two reports come back to the client.
 
 Workers must be allowed to start processes: start them with DASK_DISTRIBUTED__WORKER__DAEMON=False
 (a nanny's worker is a daemon process otherwise, and a daemon may not have children).
@@ -73,7 +78,7 @@ def run_tasks(scheduler, function, items, on_result, *, shared=None, name="gi-or
 def _grade_on_worker(item, shared):
     """On a Dask worker: one student's grade by the local run's supervisor (grade.grade_in_workers)."""
     reference, time_limit, memory_limit, grade_in_workers = shared
-    student, name, data, problem, method, label, options, original = item
+    student, name, data, problem, method, label, options, original, stem = item
     with tempfile.TemporaryDirectory(prefix="gi-oracle-task-") as tmp:
         tmp = Path(tmp)
         ref_file = tmp / "reference.npz"
@@ -86,6 +91,7 @@ def _grade_on_worker(item, shared):
         out = tmp / "out"
         out.mkdir()
         task = (student, str(path) if path else None, problem, str(ref_file), method, label, options, str(out))
+        task += (stem,) if stem is not None else ()
         row = grade_in_workers([task], jobs=1, time_limit=time_limit, memory_limit=memory_limit)[0]
         files = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
     if path is not None:  # messages name the student's file as the client knows it, not this copy
@@ -104,7 +110,9 @@ def grade_class(scheduler, tasks, *, grade_in_workers, failed_row, time_limit, m
     ref_file = tasks[0][3]
     reference = Path(ref_file).read_bytes()
     items = []
-    for student, path, problem, _, method, label, options, out in tasks:
+    for task in tasks:
+        student, path, problem, _, method, label, options, out = task[:8]
+        stem = task[8] if len(task) > 8 else None  # the report's unique stem (classroom.students)
         data = None
         if path is not None:
             try:
@@ -112,7 +120,7 @@ def grade_class(scheduler, tasks, *, grade_in_workers, failed_row, time_limit, m
             except OSError as e:
                 problem, path = f"cannot read the submission: {e.strerror or e}", None
         items.append((student, Path(path).name if path else None, data, problem, method, label, options,
-                      str(path or "")))
+                      str(path or ""), stem))
     rows = [None] * len(tasks)
 
     def arrived(k, result, error):
@@ -148,3 +156,60 @@ def _submission_bytes(path):
         raise OSError(0, f"{st.st_size} bytes, more than any gradable image")
     with open(path, "rb") as f:
         return f.read()
+
+
+def check_class(scheduler, submissions, check_student, out, *, failed_row):
+    """The summary rows of `check --class` (one per classroom.Submission) from the scheduler's workers:
+    `check_student(submission, report, staging)` (check.py's, its options bound) runs on a worker over
+    a copy of the student's modules; the reports it writes there are written to `out` here as results
+    arrive; `failed_row(student, reason)` for a task the cluster could not run."""
+    items = []
+    for s in submissions:
+        files, problem = {}, s.problem
+        if not problem:
+            base = s.folder if s.folder is not None else s.path.parent
+            try:
+                files = {str(Path(f).relative_to(base)): _submission_bytes(f) for f in s.files}
+            except (OSError, ValueError) as e:
+                problem = f"cannot read the submission: {getattr(e, 'strerror', None) or e}"
+        items.append((s.student, s.stem, s.folder is not None, files, problem))
+    rows = [None] * len(items)
+
+    def arrived(k, result, error):
+        if error is not None:
+            rows[k] = failed_row(items[k][0], f"the cluster could not check this submission ({error})")
+            return
+        row, reports = result
+        for name, content in reports.items():
+            Path(out, name).write_bytes(content)
+        rows[k] = row
+
+    if items:
+        run_tasks(scheduler, _check_on_worker, items, arrived, shared=check_student, name="gi-oracle-check")
+    return rows
+
+
+def _check_on_worker(item, check_student):
+    """On a Dask worker: one student's check, over their modules rebuilt in a temporary folder."""
+    from .classroom import Submission
+
+    student, stem, in_folder, files, problem = item
+    with tempfile.TemporaryDirectory(prefix="gi-oracle-task-") as tmp:
+        tmp = Path(tmp)
+        folder = tmp / "submission"
+        folder.mkdir()
+        paths = []
+        for name, data in files.items():
+            path = (folder / name).resolve()
+            if folder.resolve() not in path.parents:  # names come from the client's walk; never outside
+                continue
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(data)
+            paths.append(path)
+        out = tmp / "out"
+        out.mkdir()
+        submission = Submission(student, stem, paths[0] if paths else None, tuple(paths),
+                                folder.resolve() if in_folder else None, problem)
+        row = check_student(submission, str(out / stem), str(tmp / "staging" / stem))
+        reports = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    return row, reports
