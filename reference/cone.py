@@ -40,12 +40,11 @@ import numpy as np
 from .camera import pixel_coordinates, primary_rays
 from .cone_coverage import sphere_coverage, triangle_coverage
 from .film import RenderResult, finite_image, run_tiles
-from .illumination import light_term
-from .intersection import Hit, closest_hit, intersect_sphere, occluded, surface_at
-from .optics import dot, normalize, reflect, refract
+from .intersection import Hit, closest_hit, intersect_sphere
+from .optics import normalize
 from .sampling import orthonormal_basis
 from .scene import Scene
-from .whitted import Features, require_finite_depth, too_deep
+from .whitted import Features, require_finite_depth, shade_node, too_deep
 
 K_SURFACES = 4  # surfaces blended per cone: the K that cover most of it
 SLIVER = 1e-6  # coverage below this is the closed forms' round-off, not a surface
@@ -227,62 +226,15 @@ def _surface_hit(scene: Scene, o, d, prim):
 # --- shading: Whitted's node, at a given hit -----------------------------------------------------
 
 def shade_hit(scene: Scene, o, d, hit: Hit, active, features: Features):
-    """Whitted's node (reference.whitted._shade) for rays o, d whose hit is given: local colour,
-    the shadow rays and the two children. The same arithmetic, so that for the hit of the centre
-    ray it is Whitted's node."""
-    mats = scene.materials
-    eps = scene.epsilon
-    did_hit = jnp.isfinite(hit.t) & active
-    surf = surface_at(scene, o, d, hit)
-    m = surf.material
-    cos_out = dot(d, surf.normal)
-    front = cos_out[..., 0] < 0
-    n = jnp.where(front[..., None], surf.normal, -surf.normal)
-    p = surf.point
-
-    lights = scene.lights
-    to_light = lights.position - p[..., None, :]
-    dist = jnp.sqrt(jnp.sum(to_light * to_light, axis=-1))
-    l_dir = to_light / jnp.maximum(dist, jnp.finfo(dist.dtype).tiny)[..., None]
-    s_origin = jnp.broadcast_to((p + eps * n)[..., None, :], l_dir.shape)
-    n_dot_l = jnp.sum(n[..., None, :] * l_dir, axis=-1)
-    s_to = lights.position - s_origin
-    s_dist = jnp.sqrt(jnp.sum(s_to * s_to, axis=-1))
-    s_dir = s_to / jnp.maximum(s_dist, jnp.finfo(dist.dtype).tiny)[..., None]
-    if features.shadows:
-        blocked = occluded(scene, s_origin, s_dir, s_dist - eps)
-    else:
-        blocked = jnp.zeros(dist.shape, bool)
-    emitter = jnp.any(mats.emission[m] > 0, axis=-1) & front
-    visible = (n_dot_l > 0) & ~blocked & (lights.intensity.sum(-1) > 0) & ~emitter[..., None]
-    falloff = jnp.where(lights.inverse_square, 1.0 / jnp.maximum(dist * dist, jnp.finfo(dist.dtype).tiny), 1.0)
-    radiance = lights.intensity * falloff[..., None]
-    term = light_term(n[..., None, :], l_dir, -d[..., None, :], mats.kd[m][..., None, :],
-                      mats.ks[m][..., None, :], mats.ns[m][..., None], radiance)
-    term = jnp.where(visible[..., None], term, 0.0)
-    emission = jnp.where(front[..., None], mats.emission[m], 0.0)
-    local = jnp.where(emitter[..., None], emission, mats.ka[m] * scene.ambient + term.sum(axis=-2))
-    local = jnp.where(did_hit[..., None], local, scene.background)
-    local = jnp.where(active[..., None], local, 0.0)
-
-    shaded = did_hit & ~emitter
-    kr = jnp.where(shaded[..., None], mats.kr[m], 0.0)
-    kt = jnp.where(shaded[..., None], mats.kt[m], 0.0)
-    r_dir = normalize(reflect(d, n))
-    ior = mats.ior[m]
-    n1 = jnp.where(front, 1.0, ior)
-    n2 = jnp.where(front, ior, 1.0)
-    t_dir, t_ok = refract(d, n, n1, n2)
-    t_dir = normalize(t_dir)
-    spawn_r = shaded & jnp.any(kr > 0, axis=-1) & features.reflection
-    spawn_t = shaded & jnp.any(kt > 0, axis=-1) & t_ok & features.refraction
+    """Whitted's node (reference.whitted.shade_node) for rays o, d whose hit is given: local colour,
+    the shadow rays and the two children, so that for the hit of the centre ray it is Whitted's
+    node; and the surface's signed curvature (1/R on a sphere's outside, −1/R inside, 0 on a plane)
+    with the two indices, which set the child cones' spread."""
+    record, children, face = shade_node(scene, o, d, hit, active, features)
     T = scene.tri_v0.shape[0]
     radius = scene.sphere_radius[jnp.clip(hit.prim - T, 0, scene.sphere_center.shape[0] - 1)]
-    curvature = jnp.where(surf.is_sphere, jnp.where(front, 1.0, -1.0) / jnp.where(radius > 0, radius, 1.0), 0.0)
-    children = ((p + eps * n, r_dir, spawn_r, kr), (p - eps * n, t_dir, spawn_t, kt))
-    record = dict(local=local, hit=did_hit, point=p, normal=n, shadow_origin=s_origin, shadow_direction=s_dir,
-                  shadow_distance=s_dist, shadow_blocked=~visible, shadow_contribution=term)
-    return record, children, (curvature, n1, n2)
+    curvature = jnp.where(face.is_sphere, jnp.where(face.front, 1.0, -1.0) / jnp.where(radius > 0, radius, 1.0), 0.0)
+    return record, children, (curvature, face.n1, face.n2)
 
 
 def shade_cones(scene: Scene, cones: Cones, active, features: Features, k=K_SURFACES):

@@ -86,11 +86,27 @@ class RayTree(NamedTuple):
 FULL_FIELDS = RayTree._fields[RayTree._fields.index("hit"):]
 
 
+class Interface(NamedTuple):
+    """What a node's hit tells the rays it spawns beyond their directions (the cones' spread reads it)."""
+
+    front: jax.Array  # bool: the ray hit the surface's front (outward) side
+    is_sphere: jax.Array  # bool
+    n1: jax.Array  # refractive index the ray travels in
+    n2: jax.Array  # refractive index beyond the surface
+
+
 def _shade(scene: Scene, o, d, active, features: Features):
     """Intersect one chunk of rays and compute local colour, spawn data and shadow rays."""
+    record, children, _ = shade_node(scene, o, d, closest_hit(scene, o, d), active, features)
+    return record, children
+
+
+def shade_node(scene: Scene, o, d, hit, active, features: Features):
+    """Whitted's node for rays o, d whose closest hit is `hit`: (record, children, Interface), the
+    record holding the local colour and the shadow rays, the children the reflected and transmitted
+    rays with their weights (reference.cone shades its surfaces by this too)."""
     mats = scene.materials
     eps = scene.epsilon
-    hit = closest_hit(scene, o, d)
     did_hit = jnp.isfinite(hit.t) & active
     surf = surface_at(scene, o, d, hit)
     m = surf.material
@@ -144,7 +160,7 @@ def _shade(scene: Scene, o, d, active, features: Features):
     record = dict(local=local, hit=did_hit, point=p, normal=n, shadow_origin=s_origin,
                   shadow_direction=s_dir, shadow_distance=s_dist,
                   shadow_blocked=~visible, shadow_contribution=term)
-    return record, children
+    return record, children, Interface(front, surf.is_sphere, n1, n2)
 
 
 CHUNK = 1024  # rays shaded per step of a level (512–1024 ran fastest, against 256, 2048 and 8192)
