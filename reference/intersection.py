@@ -20,6 +20,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .bvh import BRUTE_FORCE_MAX_TRIANGLES, LEAF_SIZE
 from .scene import Scene
@@ -228,7 +229,7 @@ def _triangles_tile(frame: RayFrame, rows, time, t_min, t_max):
     """The watertight test of C triangles against each ray of a tile, all at once.
 
     rows (C, R|1, 16): TriangleConstants rows, the same C triangles for every ray (R = 1) or C per
-    ray (a BVH leaf). Returns (hit, t, e_v, e_w, det), (C, R) each, hit where t_min < t < t_max.
+    ray (a BVH leaf). Returns (hit, t, e_v, e_w, det), (C, R) each, hit where t_min < t < t_max, t = inf elsewhere.
     Every vertex's sheared coordinates come from the same expression, and each edge function from
     its endpoints in canonical order, so whatever XLA fuses, two triangles sharing an edge give it
     exactly opposite values and nothing leaks between them. Written component by component, (C, R)
@@ -258,9 +259,13 @@ def _triangles_tile(frame: RayFrame, rows, time, t_min, t_max):
     pos = (e_u > 0) | (e_v > 0) | (e_w > 0)
     det = e_u + e_v + e_w
     t_scaled = (e_u * xyz[0][2] + e_v * xyz[1][2] + e_w * xyz[2][2]) * frame.sz
-    t = t_scaled / jnp.where(det != 0, det, 1.0)
-    hit = ~(neg & pos) & (det != 0) & (rows[..., ROW_VALID] > 0) & (t > t_min) & (t < t_max)
-    return hit, t, e_v, e_w, det
+    # t is masked where it is made, and the range test reads the masked t: XLA then computes the edge
+    # functions once per pair (with `hit` and `t` as two results it evaluated them twice, 184 against
+    # 116 (C, R) operations per tile, the same hits bit for bit)
+    inside = ~(neg & pos) & (det != 0) & (rows[..., ROW_VALID] > 0)
+    t = jnp.where(inside, t_scaled / jnp.where(det != 0, det, 1.0), jnp.inf)
+    t = jnp.where((t > t_min) & (t < t_max), t, jnp.inf)
+    return t < jnp.inf, t, e_v, e_w, det
 
 
 TRIANGLE_CHUNK = 32  # triangles tested at once against a tile: (32 × RAY_TILE) arrays, skipped together
@@ -513,9 +518,8 @@ def closest_hit(scene: Scene, o, d, t_max=jnp.inf, time=None, t_min=0.0) -> Hit:
 
 def occluded(scene: Scene, o, d, t_max, time=None, t_min=0.0):
     """True where some surface lies along o + t d with t_min < t < t_max (shadow rays)."""
-    o = jnp.asarray(o)
     hit = _hits(scene, o, d, t_min, t_max, time, any_hit=True)
-    return hit.t < jnp.asarray(t_max, o.dtype)
+    return hit.t < jnp.asarray(t_max, hit.t.dtype)
 
 
 # --- a call from Python: one compiled program, the rays spread over the devices -----------------
@@ -533,9 +537,45 @@ def _hits(scene, o, d, t_min, t_max, time, any_hit):
     the local CPU devices in equal shares, one program mapped over the devices, compiled once and its
     lowered form kept across processes (`programs`): a user's call runs as the benchmark's does, on
     every core. Each ray's hit depends on that ray alone, so the hits are the same bit for bit on
-    any number of devices (tests/test_speed_devices.py)."""
+    any number of devices (tests/test_speed_devices.py).
+
+    On a CPU the call's own work is host work: the rays are cut into shares with NumPy and the scene
+    is placed on the devices once (`_placed_scene`), not at every call; eager JAX operations and the
+    fifty arrays of a scene copied to every device were 1.5–3 ms of a 7 ms call on the Cornell box."""
     if _traced(scene, o, d, t_min, t_max, time):
         return _batched(scene, o, d, t_min, t_max, time, any_hit)
+    if jax.default_backend() != "cpu":
+        return _hits_on_accelerator(scene, o, d, t_min, t_max, time, any_hit)
+    from . import programs
+
+    o = np.asarray(o)
+    dtype = np.dtype(jax.dtypes.canonicalize_dtype(o.dtype))
+    batch = o.shape[:-1]
+    n = math.prod(batch)
+    rays = [o.reshape(n, 3).astype(dtype, copy=False), np.asarray(d, dtype).reshape(n, 3),
+            np.broadcast_to(np.asarray(t_max, dtype), batch).reshape(n),
+            None if time is None else np.broadcast_to(np.asarray(time, dtype), batch).reshape(n)]
+    t_min = np.asarray(t_min, dtype)
+    k = max(1, min(jax.local_device_count(), n // RAY_TILE))
+    if k == 1:
+        run = programs.persistent_jit("closest_hit", functools.partial(_flat_hits, any_hit=any_hit), (any_hit,))
+        out = run(_placed_scene(scene, 1), *rays[:2], t_min, *rays[2:])
+        return Hit(*(x.reshape(batch + x.shape[1:]) for x in out))
+    share = -(-n // (k * RAY_TILE)) * RAY_TILE  # whole tiles on every device
+    pad = k * share - n
+    # padding rays point along +z and end at once (t_max 0), as _batched's own
+    fills = (0.0, np.array([0.0, 0.0, 1.0], dtype), 0.0, 0.0)
+    rays = [None if x is None else
+            np.concatenate([x, np.broadcast_to(np.asarray(f, dtype), (pad,) + x.shape[1:])]).reshape(
+                (k, share) + x.shape[1:]) for x, f in zip(rays, fills)]
+    run = programs.persistent_pmap("closest_hit", functools.partial(_flat_hits, any_hit=any_hit), (any_hit,),
+                                   mapped=(0, 1, 2, 4, 5))
+    out = jax.device_get(run(_placed_scene(scene, k), *rays[:2], t_min, *rays[2:]))
+    return Hit(*(jnp.asarray(x.reshape((k * share,) + x.shape[2:])[:n].reshape(batch + x.shape[2:])) for x in out))
+
+
+def _hits_on_accelerator(scene, o, d, t_min, t_max, time, any_hit):
+    """One device (a GPU's tiles fill it): the rays stay where they are."""
     from . import programs
 
     o = jnp.asarray(o)
@@ -545,25 +585,33 @@ def _hits(scene, o, d, t_min, t_max, time, any_hit):
     rays = [o.reshape(n, 3), jnp.asarray(d, dtype).reshape(n, 3),
             jnp.broadcast_to(jnp.asarray(t_max, dtype), batch).reshape(n),
             None if time is None else jnp.broadcast_to(jnp.asarray(time, dtype), batch).reshape(n)]
-    t_min = jnp.asarray(t_min, dtype)
-    k = jax.local_device_count() if jax.default_backend() == "cpu" else 1
-    k = max(1, min(k, n // RAY_TILE))
-    if k == 1:
-        run = programs.persistent_jit("closest_hit", functools.partial(_flat_hits, any_hit=any_hit), (any_hit,))
-        out = run(scene, *rays[:2], t_min, *rays[2:])
-    else:
-        share = -(-n // (k * RAY_TILE)) * RAY_TILE  # whole tiles on every device
-        pad = k * share - n
-        # padding rays point along +z and end at once (t_max 0), as _batched's own
-        fills = (0.0, jnp.array([0.0, 0.0, 1.0], dtype), 0.0, 0.0)
-        rays = [None if x is None else
-                jnp.concatenate([x, jnp.broadcast_to(jnp.asarray(f, dtype), (pad,) + x.shape[1:])]).reshape(
-                    (k, share) + x.shape[1:]) for x, f in zip(rays, fills)]
-        run = programs.persistent_pmap("closest_hit", functools.partial(_flat_hits, any_hit=any_hit), (any_hit,),
-                                       mapped=(1, 2, 4, 5))
-        out = run(scene, *rays[:2], t_min, *rays[2:])
-        out = jax.tree_util.tree_map(lambda x: x.reshape((k * share,) + x.shape[2:])[:n], out)
+    run = programs.persistent_jit("closest_hit", functools.partial(_flat_hits, any_hit=any_hit), (any_hit,))
+    out = run(scene, *rays[:2], jnp.asarray(t_min, dtype), *rays[2:])
     return Hit(*(x.reshape(batch + x.shape[1:]) for x in out))
+
+
+_PLACED_SCENES = []  # (devices, tree, leaves, host copies of writeable leaves, placed tree), newest first
+_PLACED_KEEP = 4
+
+
+def _placed_scene(scene, k):
+    """The scene on the k local devices (k = 1: on the default device; else a leading axis of one
+    copy per device, persistent_pmap's mapped form), placed once and reused while its arrays are
+    unchanged: the same objects, and a writeable NumPy array equal to the copy taken when it was
+    placed (an array changed in place is placed again, never traced stale)."""
+    from . import programs
+
+    leaves, tree = jax.tree_util.tree_flatten(scene)
+    for entry in _PLACED_SCENES:
+        devices, tree_, leaves_, copies, placed = entry
+        if devices == k and tree_ == tree and all(a is b for a, b in zip(leaves, leaves_)) and all(
+                np.array_equal(leaves[i], c, equal_nan=True) for i, c in copies):
+            return placed
+    placed = programs.replicate(scene) if k > 1 else jax.device_put(scene)
+    copies = [(i, np.array(x)) for i, x in enumerate(leaves) if isinstance(x, np.ndarray) and x.flags.writeable]
+    _PLACED_SCENES.insert(0, (k, tree, leaves, copies, placed))
+    del _PLACED_SCENES[_PLACED_KEEP:]
+    return placed
 
 
 class SurfacePoint(NamedTuple):
