@@ -198,31 +198,25 @@ def triangle_constants(v0, v1, v2, velocity) -> TriangleConstants:
 
 
 class RayFrame(NamedTuple):
-    """A tile of rays, component by component: origin and the sheared basis of Woop et al. (2013).
+    """A tile of rays, component by component: origin, permuted axes and shear of Woop et al. (2013).
 
-    A vertex p relative to the origin has sheared coordinates x = (p − o)·u_x, y = (p − o)·u_y,
-    z = (p − o)·u_z with u_x = e_kx − S_x e_kz, u_y = e_ky − S_y e_kz, u_z = e_kz: dot products instead
-    of per-ray component selects, with the same rounding (the other terms are exact zeros)."""
+    A vertex p relative to the origin, r = p − o, has sheared coordinates z = r_kz, x = r_kx − S_x z,
+    y = r_ky − S_y z: each component picked by the ray's axis (two selects) rather than dotted with
+    a basis vector (three products, two of them by zero)."""
 
     o: jax.Array  # (3, R)
-    ux: jax.Array  # (3, R)
-    uy: jax.Array  # (3, R)
-    uz: jax.Array  # (3, R)
+    kx: jax.Array  # (R,) int32
+    ky: jax.Array  # (R,) int32
+    kz: jax.Array  # (R,) int32
+    sx: jax.Array  # (R,)
+    sy: jax.Array  # (R,)
     sz: jax.Array  # (R,)
 
 
 def ray_frame(o, d) -> RayFrame:
     """RayFrame of rays o, d: (R, 3)."""
     shear = ray_shear(d)
-    axes = jnp.arange(3)
-
-    def unit(k):
-        return (axes == k[:, None]).astype(d.dtype)
-
-    ez = unit(shear.kz)
-    ux = unit(shear.kx) - shear.sx[:, None] * ez
-    uy = unit(shear.ky) - shear.sy[:, None] * ez
-    return RayFrame(o.T, ux.T, uy.T, ez.T, shear.sz)
+    return RayFrame(o.T, shear.kx, shear.ky, shear.kz, shear.sx, shear.sy, shear.sz)
 
 
 def _triangles_tile(frame: RayFrame, rows, time, t_min, t_max):
@@ -234,15 +228,16 @@ def _triangles_tile(frame: RayFrame, rows, time, t_min, t_max):
     its endpoints in canonical order, so whatever XLA fuses, two triangles sharing an edge give it
     exactly opposite values and nothing leaks between them. Written component by component, (C, R)
     arrays only: XLA fuses it into a few vectorised loops."""
-    o, ux, uy, uz = frame.o, frame.ux, frame.uy, frame.uz
+    o = frame.o
+    first = [(frame.kx == 0, frame.kx == 1), (frame.ky == 0, frame.ky == 1), (frame.kz == 0, frame.kz == 1)]
 
     def sheared(j):
         p = [rows[..., 3 * j + c] for c in range(3)]
         if time is not None:
             p = [p[c] + rows[..., ROW_VELOCITY + c] * time for c in range(3)]
         r = [p[c] - o[c] for c in range(3)]
-        return (r[0] * ux[0] + r[1] * ux[1] + r[2] * ux[2], r[0] * uy[0] + r[1] * uy[1] + r[2] * uy[2],
-                r[0] * uz[0] + r[1] * uz[1] + r[2] * uz[2])
+        x, y, z = (jnp.where(is0, r[0], jnp.where(is1, r[1], r[2])) for is0, is1 in first)
+        return x - frame.sx * z, y - frame.sy * z, z
 
     xyz = [sheared(j) for j in range(3)]
 
