@@ -425,18 +425,17 @@ def _closest_tile(scene: Scene, tris: TriangleConstants, boxes, any_hit, t_min, 
         inv_d = 1.0 / jnp.where(d == 0, jnp.finfo(d.dtype).tiny, d).T
         best_t, k = _brute_force_tile(tris, boxes, frame, inv_d, time, t_min, *best, any_hit)
     t_tri = jnp.where(best_t < t_max, best_t, jnp.inf)
-    # the barycentrics of the one triangle each ray hits: the same test once more, for that triangle alone
-    _, _, e_v, e_w, det = _triangles_tile(frame, _per_ray(tris, k[None]), time, t_min, jnp.inf)
-    safe_det = jnp.where(det[0] != 0, det[0], 1.0)
     t_sph, k_sph = _spheres_tile(scene, o, d, time, t_min, t_max)
     sphere_wins = t_sph < t_tri
     n_tri = scene.tri_v0.shape[0]
-    return Hit(
-        t=jnp.where(sphere_wins, t_sph, t_tri),
-        prim=jnp.where(sphere_wins, n_tri + k_sph, k),
-        u=jnp.where(sphere_wins, 0.0, e_v[0] / safe_det).astype(o.dtype),
-        v=jnp.where(sphere_wins, 0.0, e_w[0] / safe_det).astype(o.dtype),
-    )
+    t, prim = jnp.where(sphere_wins, t_sph, t_tri), jnp.where(sphere_wins, n_tri + k_sph, k)
+    if any_hit:  # a shadow ray asks only whether t < t_max: no barycentrics
+        return Hit(t, prim, jnp.zeros_like(t), jnp.zeros_like(t))
+    # the barycentrics of the one triangle each ray hits: the same test once more, for that triangle alone
+    _, _, e_v, e_w, det = _triangles_tile(frame, _per_ray(tris, k[None]), time, t_min, jnp.inf)
+    safe_det = jnp.where(det[0] != 0, det[0], 1.0)
+    return Hit(t, prim, jnp.where(sphere_wins, 0.0, e_v[0] / safe_det).astype(o.dtype),
+               jnp.where(sphere_wins, 0.0, e_w[0] / safe_det).astype(o.dtype))
 
 
 def _padded(tris: TriangleConstants, chunk) -> TriangleConstants:
