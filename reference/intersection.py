@@ -411,8 +411,9 @@ def _spheres_tile(scene: Scene, o, d, time, t_min, t_max):
         centers = centers + scene.sphere_velocity[None] * time[:, None, None]
     t = intersect_sphere(o[:, None], d[:, None], centers, scene.sphere_radius[None], t_min)
     t = jnp.where(t < t_max[:, None], t, jnp.inf)
-    k = jnp.argmin(t, axis=1)
-    return jnp.take_along_axis(t, k[:, None], axis=1)[:, 0], k.astype(jnp.int32)
+    # the nearest t by a min, not a gather at the argmin (the same number: a gather per ray cost as much
+    # as the rest of the sphere test)
+    return jnp.min(t, axis=1), jnp.argmin(t, axis=1).astype(jnp.int32)
 
 
 def _closest_tile(scene: Scene, tris: TriangleConstants, boxes, any_hit, t_min, o, d, t_max, time):
