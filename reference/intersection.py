@@ -25,6 +25,7 @@ from .bvh import BRUTE_FORCE_MAX_TRIANGLES, LEAF_SIZE
 from .scene import Scene
 
 LEAF_BATCH = 0.5  # fraction of a tile's rays that must hold a leaf before the leaves are tested together
+LEAF_QUEUE = 128  # most rays whose leaves are tested at once: (LEAF_SIZE × 128) dense work, the holders gathered side by side
 
 
 class Hit(NamedTuple):
@@ -344,8 +345,12 @@ def _bvh_tile(tris: TriangleConstants, bvh, frame: RayFrame, d, time, t_min, bes
     a box it meets before its closest hit so far, else on to the node's miss link (skip pointers,
     Smits 1998, one set per octant). Per step and ray: one node's box and no stack traffic, which
     is what a tile of lanes stepping together under XLA wants. A ray that reaches a leaf waits there
-    until enough of the tile's rays hold one, and then all those leaves are tested at once."""
+    until LEAF_QUEUE rays (or LEAF_BATCH of those still going) hold one; then up to LEAF_QUEUE of
+    them, gathered side by side, have their leaves tested at once (the rest keep theirs for the next
+    test). Each ray's walk depends on that ray alone, not on the others of its tile."""
     n_nodes = bvh.count.shape[0]
+    n_rays = frame.sz.shape[0]
+    queue = min(LEAF_QUEUE, n_rays)
     octant = ((d[0] < 0).astype(jnp.int32) * 4 + (d[1] < 0).astype(jnp.int32) * 2 + (d[2] < 0).astype(jnp.int32))
     base = octant * n_nodes
     hit_link, miss_link = bvh.hit.reshape(-1), bvh.miss.reshape(-1)
@@ -354,13 +359,24 @@ def _bvh_tile(tris: TriangleConstants, bvh, frame: RayFrame, d, time, t_min, bes
     t_max = best_t
     slots = jnp.arange(LEAF_SIZE, dtype=jnp.int32)[:, None]
 
-    def test_leaves(args):
-        leaf, best = args
-        node = jnp.maximum(leaf, 0)
-        ok = (leaf >= 0) & (slots < bvh.count[node])
-        k = jnp.where(ok, bvh.first[node] + slots, 0)  # (LEAF_SIZE, R)
-        hit, t, *_ = _triangles_tile(frame, _per_ray(tris, k), time, t_min, best[0])
-        return _nearest(hit & ok, t, k, *best)
+    def test_leaves(leaf, best):
+        """The leaves of the first `queue` rays holding one, tested as (LEAF_SIZE × queue) dense work."""
+        holding = leaf >= 0
+        rank = jnp.cumsum(holding.astype(jnp.int32)) - 1
+        lane = jnp.full(queue, n_rays, jnp.int32).at[jnp.where(holding, rank, queue)].set(
+            jnp.arange(n_rays, dtype=jnp.int32), mode="drop")  # the lane in each queue slot (n_rays: none)
+        used = lane < n_rays
+        at = jnp.minimum(lane, n_rays - 1)
+        node = jnp.where(used, leaf[at], 0)
+        ok = used & (slots < bvh.count[node])
+        k = jnp.where(ok, bvh.first[node] + slots, 0)  # (LEAF_SIZE, queue)
+        sub = RayFrame(frame.o[:, at], frame.ux[:, at], frame.uy[:, at], frame.uz[:, at], frame.sz[at])
+        sub_best = (best[0][at], best[1][at])
+        hit, t, *_ = _triangles_tile(sub, _per_ray(tris, k), None if time is None else time[at], t_min, sub_best[0])
+        new_t, new_prim = _nearest(hit & ok, t, k, *sub_best)
+        put = jnp.where(used, lane, n_rays)
+        best = (best[0].at[put].set(new_t, mode="drop"), best[1].at[put].set(new_prim, mode="drop"))
+        return leaf.at[put].set(-1, mode="drop"), best
 
     def going(node, best):
         return (node < n_nodes) & ~(any_hit & (best[0] < t_max))
@@ -380,26 +396,24 @@ def _bvh_tile(tris: TriangleConstants, bvh, frame: RayFrame, d, time, t_min, bes
         return node, leaf, best
 
     def leaves_wait(state):
-        """Keep walking while fewer than LEAF_BATCH of the rays still going hold a leaf."""
+        """Keep walking while the queue is not full and fewer than LEAF_BATCH of the rays still going hold a leaf."""
         node, leaf, best = state
-        on = ~(any_hit & (best[0] < t_max))
-        holding = jnp.sum(on & (leaf >= 0))
+        holding = jnp.sum(leaf >= 0)
         still = jnp.sum(walking(state))
-        return (still > 0) & ((holding == 0) | (holding < LEAF_BATCH * (holding + still)))
+        return (still > 0) & (holding < queue) & ((holding == 0) | (holding < LEAF_BATCH * (holding + still)))
 
     def round_(state):
         # the walk and the leaf tests are separate loops, not a lax.cond: a cond's branch that reads
         # the triangles would pass (and XLA may copy) the whole triangle array at every step
         node, leaf, best = jax.lax.while_loop(leaves_wait, step, state)
         on = ~(any_hit & (best[0] < t_max))
-        best = test_leaves((jnp.where(on, leaf, -1), best))
-        return node, jnp.full_like(leaf, -1), best
+        leaf, best = test_leaves(jnp.where(on, leaf, -1), best)
+        return node, leaf, best
 
     def live(state):
         node, leaf, best = state
         return jnp.any(going(node, best) | (leaf >= 0))
 
-    n_rays = frame.sz.shape[0]
     state = (jnp.zeros(n_rays, jnp.int32), jnp.full(n_rays, -1, jnp.int32), (best_t, best_prim))
     return jax.lax.while_loop(live, round_, state)[-1]
 
