@@ -355,7 +355,6 @@ def _bvh_tile(tris: TriangleConstants, bvh, frame: RayFrame, d, time, t_min, bes
     base = octant * n_nodes
     hit_link, miss_link = bvh.hit.reshape(-1), bvh.miss.reshape(-1)
     inv_d = 1.0 / jnp.where(d == 0, jnp.finfo(d.dtype).tiny, d)
-    lo, hi = bvh.lo.T, bvh.hi.T
     t_max = best_t
     slots = jnp.arange(LEAF_SIZE, dtype=jnp.int32)[:, None]
 
@@ -389,7 +388,8 @@ def _bvh_tile(tris: TriangleConstants, bvh, frame: RayFrame, d, time, t_min, bes
         node, leaf, best = state
         walk = walking(state)
         at = jnp.minimum(node, n_nodes - 1)
-        enter = walk & (_slab(frame.o, inv_d, lo[:, at], hi[:, at], best[0]) < best[0])
+        # rows gathered, then the small (R, 3) turned: bvh.lo.T would copy the whole (3, N) per tile
+        enter = walk & (_slab(frame.o, inv_d, bvh.lo[at].T, bvh.hi[at].T, best[0]) < best[0])
         is_leaf = bvh.count[at] > 0
         leaf = jnp.where(enter & is_leaf, at, leaf)
         node = jnp.where(walk, jnp.where(enter, hit_link[base + at], miss_link[base + at]), node)
