@@ -25,6 +25,7 @@ from .bvh import BRUTE_FORCE_MAX_TRIANGLES, LEAF_SIZE
 from .scene import Scene
 
 LEAF_BATCH = 0.5  # fraction of a tile's rays that must hold a leaf before the leaves are tested together
+WALK_WIDTHS = (128, 32)  # narrower tiles the last rays of a tile's walk are gathered into (its long tail)
 LEAF_QUEUE = 128  # most rays whose leaves are tested at once: (LEAF_SIZE × 128) dense work, the holders gathered side by side
 
 
@@ -339,23 +340,26 @@ def _slab(frame_o, inv_d, lo, hi, t_max):
     return jnp.where(hit, jnp.maximum(t_near, 0.0), jnp.inf)
 
 
-def _bvh_tile(tris: TriangleConstants, bvh, frame: RayFrame, d, time, t_min, best_t, best_prim, any_hit):
-    """Closest (any, for shadow rays) hit of each ray of the tile through the BVH, without a stack:
-    each ray walks the nodes depth first, nearer child first for its direction's octant, down into
-    a box it meets before its closest hit so far, else on to the node's miss link (skip pointers,
-    Smits 1998, one set per octant). Per step and ray: one node's box and no stack traffic, which
-    is what a tile of lanes stepping together under XLA wants. A ray that reaches a leaf waits there
-    until LEAF_QUEUE rays (or LEAF_BATCH of those still going) hold one; then up to LEAF_QUEUE of
-    them, gathered side by side, have their leaves tested at once (the rest keep theirs for the next
-    test). Each ray's walk depends on that ray alone, not on the others of its tile."""
+class _Walkers(NamedTuple):
+    """The rays of a tile that walk the BVH, lane by lane: what each needs besides its state."""
+
+    frame: RayFrame
+    inv_d: jax.Array  # (3, R)
+    base: jax.Array  # (R,) octant × N: where the ray's links start
+    time: jax.Array  # (R,) or None
+    t_max: jax.Array  # (R,) the ray's own end (a shadow ray is done once it is hit before it)
+
+
+def _lanes(x, at):
+    """Lanes `at` of a per-lane array (R,) or (3, R)."""
+    return None if x is None else x[..., at]
+
+
+def _bvh_walk(tris, bvh, rays: _Walkers, state, t_min, any_hit, queue, until):
+    """Rounds of walking and leaf tests (see _bvh_tile) while more than `until` rays are still going."""
     n_nodes = bvh.count.shape[0]
-    n_rays = frame.sz.shape[0]
-    queue = min(LEAF_QUEUE, n_rays)
-    octant = ((d[0] < 0).astype(jnp.int32) * 4 + (d[1] < 0).astype(jnp.int32) * 2 + (d[2] < 0).astype(jnp.int32))
-    base = octant * n_nodes
+    n_rays = rays.frame.sz.shape[0]
     hit_link, miss_link = bvh.hit.reshape(-1), bvh.miss.reshape(-1)
-    inv_d = 1.0 / jnp.where(d == 0, jnp.finfo(d.dtype).tiny, d)
-    t_max = best_t
     slots = jnp.arange(LEAF_SIZE, dtype=jnp.int32)[:, None]
 
     def test_leaves(leaf, best):
@@ -369,16 +373,16 @@ def _bvh_tile(tris: TriangleConstants, bvh, frame: RayFrame, d, time, t_min, bes
         node = jnp.where(used, leaf[at], 0)
         ok = used & (slots < bvh.count[node])
         k = jnp.where(ok, bvh.first[node] + slots, 0)  # (LEAF_SIZE, queue)
-        sub = RayFrame(frame.o[:, at], frame.ux[:, at], frame.uy[:, at], frame.uz[:, at], frame.sz[at])
+        sub = RayFrame(*(_lanes(x, at) for x in rays.frame))
         sub_best = (best[0][at], best[1][at])
-        hit, t, *_ = _triangles_tile(sub, _per_ray(tris, k), None if time is None else time[at], t_min, sub_best[0])
+        hit, t, *_ = _triangles_tile(sub, _per_ray(tris, k), _lanes(rays.time, at), t_min, sub_best[0])
         new_t, new_prim = _nearest(hit & ok, t, k, *sub_best)
         put = jnp.where(used, lane, n_rays)
         best = (best[0].at[put].set(new_t, mode="drop"), best[1].at[put].set(new_prim, mode="drop"))
         return leaf.at[put].set(-1, mode="drop"), best
 
     def going(node, best):
-        return (node < n_nodes) & ~(any_hit & (best[0] < t_max))
+        return (node < n_nodes) & ~(any_hit & (best[0] < rays.t_max))
 
     def walking(state):
         node, leaf, best = state
@@ -389,10 +393,10 @@ def _bvh_tile(tris: TriangleConstants, bvh, frame: RayFrame, d, time, t_min, bes
         walk = walking(state)
         at = jnp.minimum(node, n_nodes - 1)
         # rows gathered, then the small (R, 3) turned: bvh.lo.T would copy the whole (3, N) per tile
-        enter = walk & (_slab(frame.o, inv_d, bvh.lo[at].T, bvh.hi[at].T, best[0]) < best[0])
+        enter = walk & (_slab(rays.frame.o, rays.inv_d, bvh.lo[at].T, bvh.hi[at].T, best[0]) < best[0])
         is_leaf = bvh.count[at] > 0
         leaf = jnp.where(enter & is_leaf, at, leaf)
-        node = jnp.where(walk, jnp.where(enter, hit_link[base + at], miss_link[base + at]), node)
+        node = jnp.where(walk, jnp.where(enter, hit_link[rays.base + at], miss_link[rays.base + at]), node)
         return node, leaf, best
 
     def leaves_wait(state):
@@ -406,16 +410,59 @@ def _bvh_tile(tris: TriangleConstants, bvh, frame: RayFrame, d, time, t_min, bes
         # the walk and the leaf tests are separate loops, not a lax.cond: a cond's branch that reads
         # the triangles would pass (and XLA may copy) the whole triangle array at every step
         node, leaf, best = jax.lax.while_loop(leaves_wait, step, state)
-        on = ~(any_hit & (best[0] < t_max))
+        on = ~(any_hit & (best[0] < rays.t_max))
         leaf, best = test_leaves(jnp.where(on, leaf, -1), best)
         return node, leaf, best
 
     def live(state):
         node, leaf, best = state
-        return jnp.any(going(node, best) | (leaf >= 0))
+        return jnp.sum(going(node, best) | (leaf >= 0)) > until
+
+    return jax.lax.while_loop(live, round_, state)
+
+
+def _bvh_tile(tris: TriangleConstants, bvh, frame: RayFrame, d, time, t_min, best_t, best_prim, any_hit):
+    """Closest (any, for shadow rays) hit of each ray of the tile through the BVH, without a stack:
+    each ray walks the nodes depth first, nearer child first for its direction's octant, down into
+    a box it meets before its closest hit so far, else on to the node's miss link (skip pointers,
+    Smits 1998, one set per octant). Per step and ray: one node's box and no stack traffic, which
+    is what a tile of lanes stepping together under XLA wants. A ray that reaches a leaf waits there
+    until a queue's worth of rays (or LEAF_BATCH of those still going) hold one; then up to a queue
+    of them, gathered side by side, have their leaves tested at once (the rest keep theirs for the
+    next test). The walk of a tile has a long tail (a few rays graze many boxes); once no more than
+    a narrower width's rays are still going, they are gathered into that width and walk on there
+    (WALK_WIDTHS), the steps and leaf tests of the tail costing a fraction of the whole tile's.
+    Each ray's walk depends on that ray alone, not on the others of its tile."""
+    n_nodes = bvh.count.shape[0]
+    octant = ((d[0] < 0).astype(jnp.int32) * 4 + (d[1] < 0).astype(jnp.int32) * 2 + (d[2] < 0).astype(jnp.int32))
+    inv_d = 1.0 / jnp.where(d == 0, jnp.finfo(d.dtype).tiny, d)
+    rays = _Walkers(frame, inv_d, octant * n_nodes, time, best_t)
+    n_rays = frame.sz.shape[0]
+    widths = [n_rays] + [w for w in WALK_WIDTHS if w < n_rays]
+
+    def walk(level, rays, state):
+        width = widths[level]
+        queue = min(LEAF_QUEUE, width) if level == 0 else min(LEAF_QUEUE, widths[level] // 4)
+        if level + 1 == len(widths):
+            return _bvh_walk(tris, bvh, rays, state, t_min, any_hit, queue, 0)
+        narrow = widths[level + 1]
+        node, leaf, best = _bvh_walk(tris, bvh, rays, state, t_min, any_hit, queue, narrow)
+        # the rays still going, gathered into the narrower width (lane `width`: an empty slot)
+        going = ((node < n_nodes) & ~(any_hit & (best[0] < rays.t_max))) | (leaf >= 0)
+        rank = jnp.cumsum(going.astype(jnp.int32)) - 1
+        lane = jnp.full(narrow, width, jnp.int32).at[jnp.where(going, rank, narrow)].set(
+            jnp.arange(width, dtype=jnp.int32), mode="drop")
+        used = lane < width
+        at = jnp.minimum(lane, width - 1)
+        sub_rays = jax.tree_util.tree_map(lambda x: _lanes(x, at), rays)
+        sub_state = (jnp.where(used, node[at], n_nodes), jnp.where(used, leaf[at], -1), (best[0][at], best[1][at]))
+        _, _, sub_best = walk(level + 1, sub_rays, sub_state)
+        put = jnp.where(used, lane, width)
+        best = (best[0].at[put].set(sub_best[0], mode="drop"), best[1].at[put].set(sub_best[1], mode="drop"))
+        return node, leaf, best
 
     state = (jnp.zeros(n_rays, jnp.int32), jnp.full(n_rays, -1, jnp.int32), (best_t, best_prim))
-    return jax.lax.while_loop(live, round_, state)[-1]
+    return walk(0, rays, state)[-1]
 
 
 def _spheres_tile(scene: Scene, o, d, time, t_min, t_max):
