@@ -9,9 +9,18 @@ and broadcast over leading axes.
 go in tiles of RAY_TILE, laid out component by component so that XLA vectorises along the tile;
 the same watertight test runs as dense (triangles × tile) arrays. Small scenes are brute force over
 Morton-ordered chunks of triangles, a chunk skipped when no ray of the tile meets its box; meshes
-go through the BVH, each tile's rays stepping together down skip pointers and testing their leaves
-together. Everything that depends on the triangles only (edge orders, boxes) is computed once per
-call, not per ray.
+go through the BVH, each tile's rays stepping together down skip pointers, the rays that reach a leaf
+queued and their leaves tested a queue at a time (the queued rays gathered side by side), and the
+last rays still walking gathered into narrower tiles, so that neither the leaf tests nor the long
+tail of a tile's walk run over idle lanes. Everything that depends on the triangles only (edge
+orders, boxes) is computed once per call, not per ray.
+
+The BVH walk as measured (200k-triangle torus in the Cornell room, 32768 rays, one device, A/B
+against the walk that tested every lane's leaf at once, CPU seconds, a loaded 2-core machine): the
+leaf queue 1.2–1.4× on every kind of ray; the narrower tail tiles a further 1.4–1.7× on diffuse and
+1.25× on shadow rays; gathering node boxes as rows 1.06–1.2×. Tried and not kept: walking two or
+four steps per loop iteration (0.94–1.0×), leaves of 8 or 12 triangles (diffuse 0.70×, 0.75×),
+gathering a leaf's triangles as one contiguous block per ray (no faster than row by row).
 """
 
 import functools
@@ -24,9 +33,9 @@ import jax.numpy as jnp
 from .bvh import BRUTE_FORCE_MAX_TRIANGLES, LEAF_SIZE
 from .scene import Scene
 
-LEAF_BATCH = 0.5  # fraction of a tile's rays that must hold a leaf before the leaves are tested together
-WALK_WIDTHS = (128, 32)  # narrower tiles the last rays of a tile's walk are gathered into (its long tail)
-LEAF_QUEUE = 128  # most rays whose leaves are tested at once: (LEAF_SIZE × 128) dense work, the holders gathered side by side
+LEAF_BATCH = 0.5  # fraction of the rays still going that must hold a leaf before leaves are tested (or a full queue)
+LEAF_QUEUE = 128  # most rays whose leaves are tested at once, gathered side by side: (16 × 128) dense work (measured against 64 and 256)
+WALK_WIDTHS = (128, 32)  # once no more rays than these are going, they walk on gathered into a tile this wide (queue: a quarter); (256, 64) and (128, 32, 8) measured alike
 
 
 class Hit(NamedTuple):
