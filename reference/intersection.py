@@ -630,13 +630,23 @@ def _hits(scene, o, d, t_min, t_max, time, any_hit):
     pad = k * share - n
     # padding rays point along +z and end at once (t_max 0), as _batched's own
     fills = (0.0, np.array([0.0, 0.0, 1.0], dtype), 0.0, 0.0)
-    rays = [None if x is None else
-            np.concatenate([x, np.broadcast_to(np.asarray(f, dtype), (pad,) + x.shape[1:])]).reshape(
-                (k, share) + x.shape[1:]) for x, f in zip(rays, fills)]
+    # tile b of the call goes to device b mod k: neighbouring rays cost alike (one part of an image sees
+    # the mesh, another the walls), so contiguous shares left one device waiting for the other
+    blocks = share // RAY_TILE
+
+    def dealt(x, fill):
+        x = np.concatenate([x, np.broadcast_to(np.asarray(fill, dtype), (pad,) + x.shape[1:])])
+        return x.reshape((blocks, k, RAY_TILE) + x.shape[1:]).swapaxes(0, 1).reshape((k, share) + x.shape[1:])
+
+    def gathered(x):
+        x = x.reshape((k, blocks, RAY_TILE) + x.shape[2:]).swapaxes(0, 1).reshape((k * share,) + x.shape[2:])
+        return jnp.asarray(x[:n].reshape(batch + x.shape[1:]))
+
+    rays = [None if x is None else dealt(x, fill) for x, fill in zip(rays, fills)]
     run = programs.persistent_pmap("closest_hit", functools.partial(_flat_hits, any_hit=any_hit), (any_hit,),
                                    mapped=(0, 1, 2, 4, 5))
     out = jax.device_get(run(_placed_scene(scene, k), *rays[:2], t_min, *rays[2:]))
-    return Hit(*(jnp.asarray(x.reshape((k * share,) + x.shape[2:])[:n].reshape(batch + x.shape[2:])) for x in out))
+    return Hit(*(gathered(x) for x in out))
 
 
 def _hits_on_accelerator(scene, o, d, t_min, t_max, time, any_hit):
