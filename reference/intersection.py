@@ -517,8 +517,9 @@ def _padded(tris: TriangleConstants, chunk) -> TriangleConstants:
         if extra else tris
 
 
-def _batched(scene: Scene, o, d, t_min, t_max, time, any_hit):
-    """Every ray of o, d (..., 3) in tiles of RAY_TILE (padded, then cut back to the leading shape)."""
+def _batched(scene: Scene, o, d, t_min, t_max, time, any_hit, sort_rays=SORT_RAYS):
+    """Every ray of o, d (..., 3) in tiles of RAY_TILE (padded, then cut back to the leading shape);
+    `sort_rays` False: the caller has put them in a coherent order already (`_coherent_order_host`)."""
     batch = o.shape[:-1]
     n = math.prod(batch)
     dtype = o.dtype
@@ -542,7 +543,7 @@ def _batched(scene: Scene, o, d, t_min, t_max, time, any_hit):
         xs += (tiles(jnp.broadcast_to(jnp.asarray(time, dtype), batch), 0),)
     tris = triangle_constants(scene.tri_v0, scene.tri_v1, scene.tri_v2, scene.tri_velocity)
     boxes = None
-    sort = SORT_RAYS and n_tiles > 1 and n_tri > BRUTE_FORCE_MAX_TRIANGLES
+    sort = sort_rays and n_tiles > 1 and n_tri > BRUTE_FORCE_MAX_TRIANGLES
     if sort:  # neighbouring rays in one tile visit the same nodes
         order = _coherent_order(xs[0].reshape(-1, 3), xs[1].reshape(-1, 3))
         xs = tuple(x.reshape((n_tiles * tile,) + x.shape[2:])[order].reshape(x.shape) for x in xs)
@@ -593,8 +594,8 @@ def _traced(*trees):
     return any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(trees))
 
 
-def _flat_hits(scene, o, d, t_min, t_max, time, any_hit):
-    return tuple(_batched(scene, o, d, t_min, t_max, time, any_hit))  # a tuple: exported programs keep it
+def _flat_hits(scene, o, d, t_min, t_max, time, any_hit, sort_rays=SORT_RAYS):
+    return tuple(_batched(scene, o, d, t_min, t_max, time, any_hit, sort_rays))  # a tuple: exported programs keep it
 
 
 def _hits(scene, o, d, t_min, t_max, time, any_hit):
@@ -621,32 +622,64 @@ def _hits(scene, o, d, t_min, t_max, time, any_hit):
             np.broadcast_to(np.asarray(t_max, dtype), batch).reshape(n),
             None if time is None else np.broadcast_to(np.asarray(time, dtype), batch).reshape(n)]
     t_min = np.asarray(t_min, dtype)
+    # a mesh's rays are put in a coherent order here, where NumPy sorts a 16-bit key by radix in
+    # 1 ms; XLA's comparison sort of the device took 14 ms of CPU per 32,768 rays
+    order = None
+    if SORT_RAYS and n > RAY_TILE and scene.tri_v0.shape[0] > BRUTE_FORCE_MAX_TRIANGLES:
+        order = _coherent_order_host(rays[0], rays[1])
+        rays = [None if x is None else x[order] for x in rays]
+    flat = functools.partial(_flat_hits, any_hit=any_hit, sort_rays=False)
     k = max(1, min(jax.local_device_count(), n // RAY_TILE))
     if k == 1:
-        run = programs.persistent_jit("closest_hit", functools.partial(_flat_hits, any_hit=any_hit), (any_hit,))
-        out = run(_placed_scene(scene, 1), *rays[:2], t_min, *rays[2:])
-        return Hit(*(x.reshape(batch + x.shape[1:]) for x in out))
-    share = -(-n // (k * RAY_TILE)) * RAY_TILE  # whole tiles on every device
-    pad = k * share - n
-    # padding rays point along +z and end at once (t_max 0), as _batched's own
-    fills = (0.0, np.array([0.0, 0.0, 1.0], dtype), 0.0, 0.0)
-    # tile b of the call goes to device b mod k: neighbouring rays cost alike (one part of an image sees
-    # the mesh, another the walls), so contiguous shares left one device waiting for the other
-    blocks = share // RAY_TILE
+        run = programs.persistent_jit("closest_hit", flat, (any_hit,))
+        out = jax.device_get(run(_placed_scene(scene, 1), *rays[:2], t_min, *rays[2:]))
+    else:
+        share = -(-n // (k * RAY_TILE)) * RAY_TILE  # whole tiles on every device
+        pad = k * share - n
+        # padding rays point along +z and end at once (t_max 0), as _batched's own
+        fills = (0.0, np.array([0.0, 0.0, 1.0], dtype), 0.0, 0.0)
+        # tile b of the call goes to device b mod k: neighbouring rays cost alike (one part of an image sees
+        # the mesh, another the walls), so contiguous shares left one device waiting for the other
+        blocks = share // RAY_TILE
 
-    def dealt(x, fill):
-        x = np.concatenate([x, np.broadcast_to(np.asarray(fill, dtype), (pad,) + x.shape[1:])])
-        return x.reshape((blocks, k, RAY_TILE) + x.shape[1:]).swapaxes(0, 1).reshape((k, share) + x.shape[1:])
+        def dealt(x, fill):
+            x = np.concatenate([x, np.broadcast_to(np.asarray(fill, dtype), (pad,) + x.shape[1:])])
+            return x.reshape((blocks, k, RAY_TILE) + x.shape[1:]).swapaxes(0, 1).reshape((k, share) + x.shape[1:])
 
-    def gathered(x):
-        x = x.reshape((k, blocks, RAY_TILE) + x.shape[2:]).swapaxes(0, 1).reshape((k * share,) + x.shape[2:])
-        return jnp.asarray(x[:n].reshape(batch + x.shape[1:]))
+        rays = [None if x is None else dealt(x, fill) for x, fill in zip(rays, fills)]
+        run = programs.persistent_pmap("closest_hit", flat, (any_hit,), mapped=(0, 1, 2, 4, 5))
+        out = jax.device_get(run(_placed_scene(scene, k), *rays[:2], t_min, *rays[2:]))
+        out = [x.reshape((k, blocks, RAY_TILE) + x.shape[2:]).swapaxes(0, 1).reshape((k * share,) + x.shape[2:])[:n]
+               for x in out]
+    if order is not None:  # back to the caller's order
+        out = _unsorted(out, order)
+    return Hit(*(jnp.asarray(x.reshape(batch + x.shape[1:])) for x in out))
 
-    rays = [None if x is None else dealt(x, fill) for x, fill in zip(rays, fills)]
-    run = programs.persistent_pmap("closest_hit", functools.partial(_flat_hits, any_hit=any_hit), (any_hit,),
-                                   mapped=(0, 1, 2, 4, 5))
-    out = jax.device_get(run(_placed_scene(scene, k), *rays[:2], t_min, *rays[2:]))
-    return Hit(*(gathered(x) for x in out))
+
+def _unsorted(xs, order):
+    """Arrays xs in the order before `order` was applied."""
+    result = []
+    for x in xs:
+        y = np.empty_like(x)
+        y[order] = x
+        result.append(y)
+    return result
+
+
+def _coherent_order_host(o, d):
+    """The permutation (NumPy) that puts rays of one direction octant and nearby origins side by side:
+    a stable radix sort of a 15-bit key, the octant and a 4-bit-per-axis Morton code of the origin
+    (what decides a tile of RAY_TILE rays out of tens of thousands; the order within a tile does not
+    matter, its rays step together). Every ray's hit depends on that ray alone, so an order changes
+    the time of a call, never its hits."""
+    octant = ((d[:, 0] < 0).astype(np.uint16) << 2) | ((d[:, 1] < 0).astype(np.uint16) << 1) | (d[:, 2] < 0)
+    lo, hi = o.min(axis=0), o.max(axis=0)
+    q = np.clip((o - lo) / np.where(hi > lo, hi - lo, 1.0) * 16, 0, 15).astype(np.uint16)
+    code = np.zeros(len(o), np.uint16)
+    for bit in range(4):
+        for axis in range(3):
+            code |= ((q[:, axis] >> bit) & 1) << (3 * bit + axis)
+    return np.argsort(code | (octant.astype(np.uint16) << 12), kind="stable")
 
 
 def _hits_on_accelerator(scene, o, d, t_min, t_max, time, any_hit):
@@ -660,7 +693,8 @@ def _hits_on_accelerator(scene, o, d, t_min, t_max, time, any_hit):
     rays = [o.reshape(n, 3), jnp.asarray(d, dtype).reshape(n, 3),
             jnp.broadcast_to(jnp.asarray(t_max, dtype), batch).reshape(n),
             None if time is None else jnp.broadcast_to(jnp.asarray(time, dtype), batch).reshape(n)]
-    run = programs.persistent_jit("closest_hit", functools.partial(_flat_hits, any_hit=any_hit), (any_hit,))
+    run = programs.persistent_jit("closest_hit", functools.partial(_flat_hits, any_hit=any_hit),
+                                 (any_hit, "sorted on the device"))
     out = run(scene, *rays[:2], jnp.asarray(t_min, dtype), *rays[2:])
     return Hit(*(x.reshape(batch + x.shape[1:]) for x in out))
 
