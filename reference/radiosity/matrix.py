@@ -140,23 +140,25 @@ def patch_spheres(mesh: PatchMesh, pad=0.0):
     return center, radius + pad
 
 
-def blind_tiles(mesh: PatchMesh, tile, tol):
+def blind_tiles(mesh: PatchMesh, tile, tol, targets=None):
     """(I, J) tiles in which no patch j lies in front of any patch i's plane: F = 0 there. Judged by
     the corners of the box around tile J (a linear function is largest at a corner of a box
-    holding the points): exact for the flat tiles of a wall, cautious for a tilted one."""
-    p = mesh.num_patches
-    starts = range(0, p, tile)
+    holding the points): exact for the flat tiles of a wall, cautious for a tilted one. `targets`
+    (anything with corners, default the mesh itself) are the j."""
+    targets = mesh if targets is None else targets
+    starts = range(0, mesh.num_patches, tile)
+    target_starts = range(0, targets.num_patches, tile)
     signs = np.array([[sx, sy, sz] for sx in (0, 1) for sy in (0, 1) for sz in (0, 1)], bool)
     boxes = []
-    for j0 in starts:
-        c = mesh.corners[j0:j0 + tile].reshape(-1, 3)
+    for j0 in target_starts:
+        c = targets.corners[j0:j0 + tile].reshape(-1, 3)
         boxes.append(np.where(signs, c.max(axis=0), c.min(axis=0)))  # (8, 3)
     boxes = np.stack(boxes)  # (T, 8, 3)
     height = np.einsum("tkc,pc->ptk", boxes, mesh.normal).max(axis=2) - np.sum(mesh.normal * mesh.centroid, axis=1)[:, None]
     out = set()
     for a, i0 in enumerate(starts):
         top = height[i0:i0 + tile].max(axis=0)
-        out.update((i0, j0) for b, j0 in enumerate(starts) if top[b] <= tol)
+        out.update((i0, j0) for b, j0 in enumerate(target_starts) if top[b] <= tol)
     return out
 
 
