@@ -18,7 +18,7 @@ import numpy as np
 
 from ..meshing import PatchMesh
 from .kernels import FRONT_TOLERANCE, _bar, _extent, patch_arrays, spread, unoccluded_form_factors
-from .shadows import occluder_bounds, occluder_scene, visibility
+from .shadows import occluder_bounds, occluder_planes, occluder_scene, visibility
 
 MATRIX_SOURCE_RAY_BUDGET = 8.0e6  # fewer rays per emitter pair where emitter pairs would need more
 
@@ -54,10 +54,11 @@ MAX_CULLING_BOXES = 256  # above this many occluders, every pair that sees the o
 
 
 @jax.jit
-def _may_be_occluded_tile(center_a, radius_a, center_b, radius_b, occ_lo, occ_hi):
-    """`may_be_occluded` for every pair of a tile (I, J), occluder boxes (K, 3) a few at a time;
-    K a multiple of OCCLUDER_BOXES_PER_STEP. Written axis by axis on (I, J) arrays, so that XLA
-    fuses each box's slab test into one loop over the pairs (4× faster than on (I, J, K, 3))."""
+def _may_be_occluded_tile(center_a, radius_a, center_b, radius_b, occ_lo, occ_hi, occ_plane, margin):
+    """`may_be_occluded` for every pair of a tile (I, J), occluder boxes (K, 3) and planes (K, 4) a
+    few at a time; K a multiple of OCCLUDER_BOXES_PER_STEP. Written axis by axis on (I, J) arrays,
+    so that XLA fuses each box's slab test into one loop over the pairs (4× faster than on
+    (I, J, K, 3))."""
     a = [center_a[:, None, c] for c in range(3)]
     d = [center_b[None, :, c] - a[c] for c in range(3)]
     parallel = [dc == 0 for dc in d]
@@ -68,6 +69,7 @@ def _may_be_occluded_tile(center_a, radius_a, center_b, radius_b, occ_lo, occ_hi
     def step(k, hit):
         lo_k = jax.lax.dynamic_slice_in_dim(occ_lo, k * OCCLUDER_BOXES_PER_STEP, OCCLUDER_BOXES_PER_STEP)
         hi_k = jax.lax.dynamic_slice_in_dim(occ_hi, k * OCCLUDER_BOXES_PER_STEP, OCCLUDER_BOXES_PER_STEP)
+        pl_k = jax.lax.dynamic_slice_in_dim(occ_plane, k * OCCLUDER_BOXES_PER_STEP, OCCLUDER_BOXES_PER_STEP)
         for b in range(OCCLUDER_BOXES_PER_STEP):
             enter, leave = -jnp.inf, jnp.inf
             for c in range(3):
@@ -77,32 +79,41 @@ def _may_be_occluded_tile(center_a, radius_a, center_b, radius_b, occ_lo, occ_hi
                 t_near = jnp.where(parallel[c], jnp.where(inside, -jnp.inf, jnp.inf), jnp.minimum(t0, t1))
                 t_far = jnp.where(parallel[c], jnp.where(inside, jnp.inf, -jnp.inf), jnp.maximum(t0, t1))
                 enter, leave = jnp.maximum(enter, t_near), jnp.minimum(leave, t_far)
-            hit = hit | ((enter <= leave) & (leave >= 0) & (enter <= 1))
+            side_a = sum(center_a[:, None, c] * pl_k[b, c] for c in range(3)) - pl_k[b, 3]  # (I, 1)
+            side_b = sum(center_b[None, :, c] * pl_k[b, c] for c in range(3)) - pl_k[b, 3]  # (1, J)
+            rr = r + margin
+            apart = ((side_a > rr) & (side_b > rr)) | ((side_a < -rr) & (side_b < -rr))
+            hit = hit | ((enter <= leave) & (leave >= 0) & (enter <= 1) & ~apart)
         return hit
 
     return jax.lax.fori_loop(0, steps, step, jnp.zeros(r.shape, bool))
 
 
-def _culling_boxes(occ_lo, occ_hi, extent, dtype):
-    """Occluder boxes for the compiled culling: a multiple of OCCLUDER_BOXES_PER_STEP (the first
-    repeated), widened by a margin far above the rounding of the device's float32."""
+def _culling_boxes(occ_lo, occ_hi, extent, dtype, occ_plane=None):
+    """Occluder boxes and planes for the compiled culling: a multiple of OCCLUDER_BOXES_PER_STEP
+    (the first repeated), widened by a margin far above the rounding of the device's float32
+    (returned too: the plane test widens by it). No planes: planes that separate nothing."""
     k = -(-len(occ_lo) // OCCLUDER_BOXES_PER_STEP) * OCCLUDER_BOXES_PER_STEP
     margin = 1e-4 * extent
-    lo = (np.concatenate([occ_lo, np.repeat(occ_lo[:1], k - len(occ_lo), 0)]) - margin).astype(dtype)
-    hi = (np.concatenate([occ_hi, np.repeat(occ_hi[:1], k - len(occ_hi), 0)]) + margin).astype(dtype)
-    return lo, hi
+    rep = lambda x: np.concatenate([x, np.repeat(x[:1], k - len(x), 0)])
+    lo = (rep(occ_lo) - margin).astype(dtype)
+    hi = (rep(occ_hi) + margin).astype(dtype)
+    plane = rep(np.zeros((len(occ_lo), 4)) if occ_plane is None else occ_plane).astype(dtype)
+    return lo, hi, plane, np.asarray(margin, dtype)
 
 
 def may_be_occluded_grid(center_a, radius_a, center_b, radius_b, occ_lo, occ_hi, extent, dtype=jnp.float32,
-                         tile=256):
+                         tile=256, occ_plane=None):
     """`may_be_occluded` for every pair of a × b, (Na, Nb) bool, in the compiled tiles of the matrix
-    (the same program: b is padded to whole tiles). Above MAX_CULLING_BOXES occluders, all True."""
+    (the same program: b is padded to whole tiles). Above MAX_CULLING_BOXES occluders, all True.
+    `occ_plane` (K, 4), each occluder's plane n·x = c (`occluder_planes`), clears besides a pair
+    whose centres lie on one side of it, both farther than r."""
     out = np.ones((len(center_a), len(center_b)), bool)
     if len(occ_lo) == 0:
         return ~out
     if len(occ_lo) > MAX_CULLING_BOXES:
         return out
-    lo, hi = _culling_boxes(occ_lo, occ_hi, extent, dtype)
+    lo, hi, plane, margin = _culling_boxes(occ_lo, occ_hi, extent, dtype, occ_plane)
 
     def padded(c, r):
         n = -(-len(c) // tile) * tile
@@ -121,13 +132,13 @@ def may_be_occluded_grid(center_a, radius_a, center_b, radius_b, occ_lo, occ_hi,
         block = out[i0:i0 + tile, j0:j0 + tile]
         block[...] = near[:block.shape[0], :block.shape[1]]
 
-    spread(_cull_tile, (lo, hi), tiles(), put)
+    spread(_cull_tile, (lo, hi, plane, margin), tiles(), put)
     return out
 
 
 @jax.jit
-def _cull_tile(occ_lo, occ_hi, center_a, radius_a, center_b, radius_b):
-    return _may_be_occluded_tile(center_a, radius_a, center_b, radius_b, occ_lo, occ_hi)
+def _cull_tile(occ_lo, occ_hi, occ_plane, margin, center_a, radius_a, center_b, radius_b):
+    return _may_be_occluded_tile(center_a, radius_a, center_b, radius_b, occ_lo, occ_hi, occ_plane, margin)
 
 
 def patch_spheres(mesh: PatchMesh, pad=0.0):
@@ -203,7 +214,7 @@ def form_factors(mesh: PatchMesh, scene, *, order=2, rays=1, source_rays=16, sou
     occ_lo, occ_hi = occluder_bounds(shadow)
     cull = len(occ_lo) <= MAX_CULLING_BOXES
     if cull:
-        occ_lo, occ_hi = _culling_boxes(occ_lo, occ_hi, extent, dtype)
+        culling = _culling_boxes(occ_lo, occ_hi, extent, dtype, occluder_planes(shadow))
         padded = -(-p // tile) * tile
         c_host = np.concatenate([center, np.zeros((padded - p, 3))]).astype(dtype)
         r_host = np.concatenate([radius, np.zeros(padded - p)]).astype(dtype)
@@ -240,7 +251,7 @@ def form_factors(mesh: PatchMesh, scene, *, order=2, rays=1, source_rays=16, sou
             i, j = np.nonzero(seen & near[:seen.shape[0], :seen.shape[1]])
             found.append((i + i0, j + j0))
 
-        spread(_cull_tile, (occ_lo, occ_hi), tiles(), keep)
+        spread(_cull_tile, culling, tiles(), keep)
         if not found:
             continue
         i = np.concatenate([a for a, _ in found])

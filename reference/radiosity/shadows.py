@@ -346,3 +346,18 @@ def occluder_bounds(shadow):
     lo.append(s_lo)
     hi.append(s_hi)
     return np.concatenate(lo).astype(np.float64), np.concatenate(hi).astype(np.float64)
+
+
+def occluder_planes(shadow):
+    """Planes (K, 4), n·x = c as (n, c), of the occluders of `occluder_bounds` in its order: a
+    triangle's own, a sphere's all zero (a plane that separates nothing). A segment whose points all
+    lie on one side of a triangle's plane cannot meet it."""
+    v = np.stack([np.asarray(shadow.tri_v0), np.asarray(shadow.tri_v1), np.asarray(shadow.tri_v2)],
+                 axis=1).astype(np.float64)
+    cross = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+    length = np.linalg.norm(cross, axis=1)
+    real = length > 0
+    n = cross[real] / length[real, None]
+    planes = np.concatenate([n, np.sum(n * v[real, 0], axis=1, keepdims=True)], axis=1)
+    spheres = np.zeros((len(_sphere_bounds(shadow)[0]), 4))
+    return np.concatenate([planes, spheres])

@@ -15,7 +15,7 @@ from .kernels import FRONT_TOLERANCE, PatchArrays, _extent, _pad, point_arrays, 
 from .lights import point_lights_irradiance
 from .matrix import may_be_occluded_grid, patch_spheres
 from .system import RadiositySystem
-from .shadows import buried, occluder_bounds, occluder_scene, visibility
+from .shadows import buried, occluder_bounds, occluder_planes, occluder_scene, visibility
 
 
 VERTEX_MODES = ("gather", "average")
@@ -100,7 +100,7 @@ def vertex_radiosity(system: RadiositySystem, B, scene, mode="gather", source_ra
             center, radius = patch_spheres(mesh, 2 * eps)
             occ_lo, occ_hi = occluder_bounds(shadow)
             near = may_be_occluded_grid(x, np.full(len(x), 2 * eps), center[src], radius[src], occ_lo, occ_hi,
-                                        _extent(mesh), dtype)[iv, js]
+                                        _extent(mesh), dtype, occ_plane=occluder_planes(shadow))[iv, js]
             iv, js = iv[near], js[near]
             rays = source_rays
             while rays > 1 and len(iv) * rays > GATHER_RAY_BUDGET:
