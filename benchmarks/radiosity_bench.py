@@ -9,10 +9,13 @@ form-factor matrix (unoccluded contour integrals and visibility, JIT compilation
 P is a new shape) and, for each solver, the seconds of a second, compiled solve with its
 iterations and residual; "peak MB" is the process's peak resident memory so far.
 
-Above radiosity.MATRIX_MAX_PATCHES patches (or with --matrix-free) there is no matrix: the row
-gives the seconds of the rest of the system (exposed shares, point lights) and then `--shots`
-shots of progressive refinement without the matrix (compilation included), with the unshot
-fraction left as the residual. A script, not a test: nothing here asserts a time.
+Above radiosity.MATRIX_MAX_PATCHES patches (or with --matrix-free) there is no matrix: for
+`progressive` the row gives the seconds of the rest of the system (exposed shares, point lights)
+and then `--shots` shots of progressive refinement without the matrix (compilation included), with
+the unshot fraction left as the residual; for `jacobi` and `gauss-seidel` the two-level solve
+(radiosity.two_level, what solve_scene runs there): the links from every patch to the clusters
+with a form factor above 0 ("pairs"), their shadow rays, the seconds of the system and the links,
+then of the clusters' solve and the gather. A script, not a test: nothing here asserts a time.
 """
 
 import argparse
@@ -53,7 +56,7 @@ def bench(scene="cornell_box", patches=DEFAULT_PATCHES, solvers=SOLVERS, progres
     for n in patches:
         mesh = mesh_scene(loaded, math.sqrt(area / n))
         if matrix_free or mesh.num_patches > R.MATRIX_MAX_PATCHES:
-            rows.append(_bench_matrix_free(R, loaded, mesh, n, shots, progress, out))
+            rows.append(_bench_matrix_free(R, loaded, mesh, n, shots, progress, out, solvers))
             continue
         t0 = time.perf_counter()
         system = R.build_system(loaded, mesh, progress=progress)
@@ -77,21 +80,40 @@ def bench(scene="cornell_box", patches=DEFAULT_PATCHES, solvers=SOLVERS, progres
     return {"scene": loaded.name, "device": str(jax.devices()[0]), "rows": rows}
 
 
-def _bench_matrix_free(R, loaded, mesh, n, shots, progress, out):
+def _bench_matrix_free(R, loaded, mesh, n, shots, progress, out, solvers=("progressive",)):
     import jax
+
+    from gi_oracle.reference.radiosity import two_level
 
     t0 = time.perf_counter()
     system = R.build_system(loaded, mesh, progress=progress, matrix=False)
     t_sys = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    result = R.shoot_without_matrix(system, loaded.scene, max_shots=shots)
-    jax.block_until_ready(result.radiosity)
-    t_shots = time.perf_counter() - t0
-    row = {"target": n, "patches": mesh.num_patches, "matrix": False, "system_s": t_sys, "shots": int(result.iterations),
-           "shots_s": t_shots, "unshot_fraction": float(result.residual), "peak_mb": _peak_mb()}
-    print(f"{n:>7} {mesh.num_patches:>6} {'no matrix':>10} {'':>10} {t_sys:>15.2f}  progressive without the matrix: "
-          f"{row['shots']} shots in {t_shots:.2f} s ({t_shots / max(row['shots'], 1):.3f} s/shot), unshot "
-          f"{row['unshot_fraction']:.2e}, peak {row['peak_mb']:.0f} MB", file=out, flush=True)
+    row = {"target": n, "patches": mesh.num_patches, "matrix": False, "system_s": t_sys}
+    for solver in solvers:
+        if solver == "progressive":
+            t0 = time.perf_counter()
+            result = R.shoot_without_matrix(system, loaded.scene, max_shots=shots)
+            jax.block_until_ready(result.radiosity)
+            t_shots = time.perf_counter() - t0
+            row.update(shots=int(result.iterations), shots_s=t_shots, unshot_fraction=float(result.residual),
+                       peak_mb=_peak_mb())
+            print(f"{n:>7} {mesh.num_patches:>6} {'no matrix':>10} {'':>10} {t_sys:>15.2f}  progressive without the "
+                  f"matrix: {row['shots']} shots in {t_shots:.2f} s ({t_shots / max(row['shots'], 1):.3f} s/shot), "
+                  f"unshot {row['unshot_fraction']:.2e}, peak {row['peak_mb']:.0f} MB", file=out, flush=True)
+            continue
+        t0 = time.perf_counter()
+        groups = two_level.clusters(mesh, two_level.cluster_factor(mesh.num_patches))
+        result = two_level.solve_two_level(system, loaded.scene, solver, groups=groups, progress=progress)
+        t_all = time.perf_counter() - t0
+        row.setdefault("two_level", {})[solver] = {
+            "factor": groups.factor, "clusters": groups.num_patches, "links": result.links,
+            "rays": result.shadow_rays, "links_s": result.seconds_links, "seconds": t_all,
+            "iterations": result.iterations, "residual": result.residual, "peak_mb": _peak_mb()}
+        r = row["two_level"][solver]
+        print(f"{n:>7} {mesh.num_patches:>6} {r['links']:>10} {r['rays']:>10} {t_sys + r['links_s']:>15.2f}  two-level "
+              f"({solver} on {r['clusters']} clusters of {groups.factor}×{groups.factor}): links {r['links_s']:.2f} s, "
+              f"solve and gather {t_all - r['links_s']:.2f} s, {r['iterations']} sweeps, residual {r['residual']:.1e}, "
+              f"peak {r['peak_mb']:.0f} MB", file=out, flush=True)
     return row
 
 

@@ -56,10 +56,11 @@ def test_two_level_meets_the_enclosure_law(furnace):
 
 
 def test_two_level_agrees_with_the_exact_matrix_solution():
-    """The bundled Cornell box at 1247 patches, clusters of 2 × 2 (594 clusters), against the
-    matrix's Gauss–Seidel solution. Measured: power −0.35 %, area-weighted |ΔB| 0.77 %, median
-    per-patch 0.89 % (k = 1, the matrix's links with other rays: 0.32 % and 0.26 %, the rays'
-    noise; k = 3: 1.5 % and 2.0 %, the error growing with the clusters). Bounds: twice those."""
+    """The bundled Cornell box at 1247 patches, clusters of 2 × 2 (354 clusters), against the
+    matrix's Gauss–Seidel solution. Measured: power −0.24 %, area-weighted |ΔB| 0.73 %, median
+    per-patch |ΔB|/B 0.92 % (k = 1, the matrix's links with other rays: 0.26 % and 0.26 %, the
+    rays' noise; k = 3: 1.5 % and 2.1 %, the error growing with the clusters). Bounds: about
+    twice those at k = 2."""
     from gi_oracle.scenes import load_scene
 
     loaded = load_scene("cornell_box")
@@ -72,7 +73,7 @@ def test_two_level_agrees_with_the_exact_matrix_solution():
     result = T.solve_two_level(free, loaded.scene, "gauss-seidel", 1e-7, factor=2)
     B = result.radiosity
     a = system.area[:, None]
-    assert mesh.num_patches == 1247 and len(result.clusters) == 594
+    assert mesh.num_patches == 1247 and len(result.clusters) == 354
     assert abs(np.sum(B * a) / np.sum(exact * a) - 1) < 0.007
     assert np.sum(np.abs(B - exact) * a) / np.sum(exact * a) < 0.015
     lit = ~system.sources & (exact.sum(axis=1) > 0)
@@ -91,3 +92,21 @@ def test_solve_scene_gathers_from_clusters_above_the_limit(monkeypatch):
     assert s.mesh.num_patches > 200 and s.system.form_factors is None and s.vertex_mode == "average"
     props.check_enclosure(s.radiosity, np.pi * EMISSION, ALBEDO, rtol=2e-5)
     props.check_enclosure(s.vertex_radiosity, np.pi * EMISSION, ALBEDO, rtol=2e-5)
+
+
+def test_a_triangles_clusters_are_the_cells_of_a_coarser_lattice():
+    # the cells tile the triangle (their areas add up to its own) and each point goes to the cell
+    # that holds it (its barycentric coordinates in that cell all ≥ 0)
+    t = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.2, 0.9, 0.1]])
+    rng = np.random.default_rng(0)
+    u = rng.random((2000, 2))
+    u = np.where(u.sum(axis=1, keepdims=True) > 1, 1 - u, u)
+    points = t[0] + u[:, :1] * (t[1] - t[0]) + u[:, 1:] * (t[2] - t[0])
+    cells, where = T._coarse_lattice(t, 5, points)
+    assert len(cells) == 25
+    area = lambda a, b, c: 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=-1)
+    np.testing.assert_allclose(area(cells[:, 0], cells[:, 1], cells[:, 2]).sum(), area(*t), rtol=1e-12)
+    c = cells[where]
+    whole = area(c[:, 0], c[:, 1], c[:, 2])
+    parts = area(points, c[:, 1], c[:, 2]) + area(c[:, 0], points, c[:, 2]) + area(c[:, 0], c[:, 1], points)
+    np.testing.assert_allclose(parts, whole, rtol=1e-9)  # inside: the three sub-triangles make the cell

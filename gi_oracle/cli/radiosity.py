@@ -9,9 +9,10 @@ default). `--passes-png PREFIX` shows progressive refinement pass by pass, off-s
 before any shot (the emitters, with the ambient term), then after each pass; pass k ends after
 n·(2^k − 1) shots, n the number of emitting patches, so pass 1 is the direct light.
 
-Above 20,000 patches (radiosity.MATRIX_MAX_PATCHES) the N² matrix is not built: only the
-progressive solver runs, shooting without it (`--max-shots` bounds it), and the vertices take the
-average of their patches.
+Above 20,000 patches (radiosity.MATRIX_MAX_PATCHES) the N² matrix is not built: Jacobi and
+Gauss–Seidel solve the two-level system (each patch gathering from clusters of patches,
+radiosity/two_level.py), the progressive solver shoots without it (`--max-shots` bounds it), and
+the vertices take the average of their patches.
 """
 
 from pathlib import Path

@@ -19,6 +19,7 @@ The package, one idea per file, in the order the method runs:
 - `lights.py`: point lights' direct irradiance as initial radiosity;
 - `solvers.py`: Jacobi, Gauss–Seidel and progressive refinement (shooting) on the matrix;
 - `shooting.py`: progressive refinement without the matrix, each shot computing its column;
+- `two_level.py`: above the matrix's limit, patches gathering from clusters of patches;
 - `system.py`: a meshed scene's system B = E + ρ F B;
 - `vertices.py`: radiosity at the mesh's vertices for Gouraud display;
 - `solution.py`: mesh, system, solve and vertices in one call (`solve_scene`);
@@ -27,21 +28,28 @@ Images of a solution are `reference/radiosity_view.py`; the solution knows nothi
 
 **At scale.** The matrix is computed in 256 × 256 tiles of pairs; a tile skips clipping except for
 the few pairs whose target straddles the source's plane, and the pairs that may be occluded are
-found in compiled tiles and cast in batches of 32,768 shadow rays through `intersection.occluded`
-(one compiled program for any number of rays per pair). Each kernel's calls run on all local
-devices at once, a host device per core (`kernels.spread`), the numbers the same on any count.
-That keeps the exact per-pair numbers of the matrix up to MATRIX_MAX_PATCHES = 20,000 patches
-(1.6 GB of float32; 10⁴ patches take 400 MB). Beyond, a dense float32 matrix would need
-4 N² bytes (40 GB at 10⁵), so the system is solved without it, by progressive refinement that
-shoots from one patch at a time and computes only the column it needs (`shooting.py`; Cohen,
-Chen, Wallace & Greenberg 1988, form factors at the receivers after Wallace, Elmquist & Haines
-1989): memory O(N), the same form factors and the same visibility estimator as the matrix, so its
-answer is the matrix's up to the shadow rays' noise, and the lecture's progressive pictures
-(B + ρ·ambient) still hold. Chosen over hierarchical radiosity (Hanrahan, Salzman & Aupperle
-1991), whose O(N) links would also cut the time but approximate each link by its node's mean
-radiosity and need a refinement oracle (BF) and visibility per link: a second approximation this
-oracle would then have to verify. Its cost is time: O(N) per shot, and a shot per patch or more
-to converge, so at 10⁵ patches it is a progressive preview bounded by `max_shots`.
+found in compiled tiles (each occluder's box, and its plane: a pair whose centres lie on one side
+of a triangle's plane, farther than the patches' radii, cannot be blocked by it) and cast in
+batches of 32,768 shadow rays through `intersection.occluded` (one compiled program for any
+number of rays per pair). Each kernel's calls run on all local devices at once, a host device per
+core (`kernels.spread`), the numbers the same on any count. That keeps the exact per-pair numbers
+of the matrix up to MATRIX_MAX_PATCHES = 20,000 patches (1.6 GB of float32; 10⁴ patches take
+400 MB). Beyond, a dense float32 matrix would need 4 N² bytes (40 GB at 10⁵), and two solves go
+without it. Jacobi and Gauss–Seidel become two-level (`two_level.py`): hierarchical radiosity's
+links (Hanrahan, Salzman & Aupperle 1991) on two levels, every patch gathering from clusters of
+k × k patches of its surface (k = ⌈√(P/2000)⌉), the clusters' system B = E + ρ F B solved exactly
+by the named solver, then one gather of every patch; memory and time O(P·C), C ≈ 2000 clusters
+(the bundled Cornell box at 117,137 patches: 1,898 clusters, 2.2·10⁸ links). Its one
+approximation beside the matrix's, a source cluster's radiosity taken constant over it, is
+measured against the matrix (tests/test_radiosity_two_level.py: at 1247 patches in 354 clusters,
+0.7 % area-weighted and 0.9 % median per patch, against 0.26 % between two matrices' shadow
+rays; it shrinks with the clusters' size, and at 10⁵ patches they are smaller than there);
+exact in a closed furnace. The progressive solver shoots from one patch at a time and computes
+only the column it needs (`shooting.py`; Cohen, Chen, Wallace & Greenberg 1988, form factors at
+the receivers after Wallace, Elmquist & Haines 1989): memory O(N), the matrix's own form factors
+and visibility estimator, so its answer is the matrix's up to the shadow rays' noise, and the
+lecture's progressive pictures (B + ρ·ambient) still hold; but O(N) per shot and a shot per
+patch or more to converge, so at 10⁵ patches it is a progressive preview bounded by `max_shots`.
 """
 
 from ..meshing import polygon_normal_area
@@ -52,6 +60,7 @@ from .lights import point_lights_irradiance
 from .matrix import (MATRIX_SOURCE_RAY_BUDGET, FormFactors, blind_tiles, form_factor_matrix, form_factors,
                      may_be_occluded, may_be_occluded_grid, patch_spheres)
 from .shooting import shoot_without_matrix
+from .two_level import Clusters, cluster_factor, clusters, solve_two_level
 from .solution import MATRIX_MAX_PATCHES, MatrixTooLarge, RadiositySolution, solve_scene
 from .store import load_solution, load_view, save_solution, save_view, solution_folder, solution_path
 from .solvers import (DEFAULT_TOLERANCE, SOLVERS, ShootingState, SolveResult, ambient_term, displayed,

@@ -3,7 +3,10 @@ links with two levels, Hanrahan, Salzman & Aupperle 1991).
 
 The patches of each meshed quad are grouped into k × k blocks of its grid, a cluster J being the
 quad of the block's outer corners (the bilinear map's iso-lines are straight, so the block's cells
-tile that quad exactly; triangles' and spheres' patches stay clusters of one). Patch i gathers
+tile that quad exactly); a triangle's lattice of n² patches into the cells of its lattice of
+⌈n/k⌉², each patch to the cell holding its centroid (the cells tile the triangle, so rows sum as
+the matrix's; a cluster's mean takes patches that straddle its edges whole); a sphere's patches
+stay clusters of one. Patch i gathers
 from cluster J through the one link F_iJ = Σ_{j∈J} F_ij (Lambert's contour formula is additive in
 the target: it is computed with J as one polygon, as the matrix's row, `kernels.py`), assuming
 J's radiosity constant over J, its area-weighted mean b_J = Σ_{i∈J} A_i B_i / A_J (the pull):
@@ -28,10 +31,10 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from ..meshing import QUAD, PatchMesh, _polygon_centroid, polygon_normal_area
+from ..meshing import QUAD, TRIANGLE, PatchMesh, _polygon_centroid, polygon_normal_area
 from .kernels import FRONT_TOLERANCE, _extent, patch_arrays, unoccluded_form_factors
 from .matrix import blind_tiles, may_be_occluded_grid, patch_spheres, MAX_CULLING_BOXES
-from .shadows import occluder_bounds, occluder_scene, visibility
+from .shadows import occluder_bounds, occluder_planes, occluder_scene, visibility
 from .solvers import DEFAULT_TOLERANCE, SolveResult, solve
 
 COARSE_PATCHES = 2000  # about this many clusters: k = ⌈√(P / COARSE_PATCHES)⌉
@@ -69,6 +72,15 @@ def clusters(mesh: PatchMesh, factor) -> Clusters:
     s = mesh.surfaces
     for k in range(len(s.kind)):
         first, n_u, n_v = int(s.first_patch[k]), int(s.n_u[k]), int(s.n_v[k])
+        if s.kind[k] == TRIANGLE and factor > 1:
+            ids = np.arange(first, first + n_u * n_u)
+            cells, where = _coarse_lattice(s.geometry[k][:3], -(-n_u // factor), mesh.centroid[ids])
+            owner[ids] = len(corners) + where
+            corners.extend(cells)
+            sc.extend(np.zeros((len(cells), 3)))
+            sr.extend(np.zeros(len(cells)))
+            tri.extend(np.ones(len(cells), bool))
+            continue
         if s.kind[k] != QUAD:
             count = (int(s.first_patch[k + 1]) if k + 1 < len(s.kind) else mesh.num_patches) - first
             ids = np.arange(first, first + count)
@@ -97,6 +109,29 @@ def clusters(mesh: PatchMesh, factor) -> Clusters:
                     np.asarray(sr, np.float64), owner, factor)
 
 
+def _coarse_lattice(t, m, points):
+    """The m² cells of triangle t's barycentric lattice (as `meshing`'s: up-cells and down-cells,
+    corners (4, 3) with the last repeated), and the cell holding each point."""
+    at = lambda i, j: t[0] + (i / m) * (t[1] - t[0]) + (j / m) * (t[2] - t[0])
+    cells, index = [], {}
+    for j in range(m):
+        for i in range(m - j):
+            index[i, j, 0] = len(cells)
+            cells.append([at(i, j), at(i + 1, j), at(i, j + 1), at(i, j + 1)])
+            if i < m - j - 1:
+                index[i, j, 1] = len(cells)
+                cells.append([at(i + 1, j), at(i + 1, j + 1), at(i, j + 1), at(i, j + 1)])
+    # barycentric (u, v) of each point, scaled to the lattice: cell (⌊mu⌋, ⌊mv⌋), down if the rest ≥ 1
+    e = np.stack([t[1] - t[0], t[2] - t[0]], axis=1)  # (3, 2)
+    uv = np.linalg.lstsq(e, (points - t[0]).T, rcond=None)[0].T * m
+    ij = np.clip(np.floor(uv).astype(np.int64), 0, m - 1)
+    ij[:, 0] = np.minimum(ij[:, 0], m - 1 - ij[:, 1])
+    rest = uv - ij
+    down = (rest.sum(axis=1) >= 1) & (ij[:, 0] < m - 1 - ij[:, 1])
+    where = np.array([index[a, b, int(d)] for (a, b), d in zip(ij, down)], np.int64)
+    return np.asarray(cells, np.float64), where
+
+
 class Links(NamedTuple):
     matrix: np.ndarray  # (P, C) float32 M_iJ = F_iJ · V_iJ, rows over the exposed share
     shadow_rays: int
@@ -121,11 +156,14 @@ def links(system, scene, groups: Clusters, *, order=2, rays=1, source_rays=16, s
         occ_lo, occ_hi = occluder_bounds(shadow)
         emits = np.zeros(c, bool)
         np.logical_or.at(emits, groups.owner, system.sources)
+        gathers = np.any(system.reflectance > 0, axis=1)  # a patch that reflects nothing needs no links
+        M[~gathers] = 0.0
         for r0 in range(0, p, ROWS_PER_BAND):
             r1 = min(p, r0 + ROWS_PER_BAND)
             seen = M[r0:r1] > 0
             if len(occ_lo) <= MAX_CULLING_BOXES:
-                seen &= may_be_occluded_grid(cf[r0:r1], rf[r0:r1], cc, rc, occ_lo, occ_hi, extent, dtype, tile)
+                seen &= may_be_occluded_grid(cf[r0:r1], rf[r0:r1], cc, rc, occ_lo, occ_hi, extent, dtype, tile,
+                                             occluder_planes(shadow))
             i, j = np.nonzero(seen)
             i += r0
             src = system.sources[i] | emits[j]
