@@ -41,10 +41,11 @@ k × k patches of its surface (k = ⌈√(P/2000)⌉), the clusters' system B = 
 by the named solver, then one gather of every patch; memory and time O(P·C), C ≈ 2000 clusters
 (the bundled Cornell box at 117,137 patches: 1,898 clusters, 2.2·10⁸ links). Its one
 approximation beside the matrix's, a source cluster's radiosity taken constant over it, is
-measured against the matrix (tests/test_radiosity_two_level.py: at 1247 patches in 354 clusters,
-0.7 % area-weighted and 0.9 % median per patch, against 0.26 % between two matrices' shadow
-rays; it shrinks with the clusters' size, and at 10⁵ patches they are smaller than there);
-exact in a closed furnace. The progressive solver shoots from one patch at a time and computes
+measured against the matrix: at 1247 patches in 354 clusters 0.7 % area-weighted |ΔB| and 0.9 %
+median per patch, against 0.26 % between two matrices' shadow rays (tests/test_radiosity_two_level.py);
+at 11,901 patches in the 1441 clusters of k = 3 (clusters a little larger than those of 10⁵
+patches) 0.32 % and 0.37 %, power −0.2 %, in a third of the matrix's time; exact in a closed
+furnace. The progressive solver shoots from one patch at a time and computes
 only the column it needs (`shooting.py`; Cohen, Chen, Wallace & Greenberg 1988, form factors at
 the receivers after Wallace, Elmquist & Haines 1989): memory O(N), the matrix's own form factors
 and visibility estimator, so its answer is the matrix's up to the shadow rays' noise, and the

@@ -20,8 +20,10 @@ pairs: at 10⁵ patches and k = 8, 2·10⁸ pairs against the matrix's 10¹⁰.
 
 The one approximation beside the matrix's is B constant over a source cluster: exact in a closed
 furnace (rows of F_iJ sum to 1 as the matrix's do), smallest for far clusters, largest between
-neighbours (near a room's corner); tests/test_radiosity_two_level.py measures it against the
-matrix. Visibility V_iJ: `rays` shadow rays between i and points of J (`source_rays` when either
+neighbours (near a room's corner). Against the exact matrix solution (bundled Cornell box):
+1247 patches, k = 2, 354 clusters: area-weighted |ΔB| 0.73 %, median per patch 0.92 %, power
+−0.24 % (tests/test_radiosity_two_level.py); 11,901 patches, k = 3, 1441 clusters: 0.32 %,
+0.37 %, −0.21 % (the matrix with other shadow rays differs from itself by 0.26 % at 1247). Visibility V_iJ: `rays` shadow rays between i and points of J (`source_rays` when either
 emits), as the matrix's (`matrix.py`); a row is divided by the patch's exposed share (`system.py`).
 """
 
