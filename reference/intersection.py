@@ -21,6 +21,17 @@ leaf queue 1.2–1.4× on every kind of ray; the narrower tail tiles a further 1
 1.25× on shadow rays; gathering node boxes as rows 1.06–1.2×. Tried and not kept: walking two or
 four steps per loop iteration (0.94–1.0×), leaves of 8 or 12 triangles (diffuse 0.70×, 0.75×),
 gathering a leaf's triangles as one contiguous block per ray (no faster than row by row).
+
+The triangle test itself, per pair of ray and triangle: the sheared coordinates pick the ray's axes
+(two selects a component) rather than dot products with a mostly-zero basis, and the mask and t are
+made in one expression so that XLA evaluates the edge functions once (184 -> 101 operations per
+pair in the compiled kernel); a shadow ray's tile skips the winner's barycentrics.
+
+A call from Python (not under a trace: a user's script, the radiosity's visibility) does its own
+work on the host: the scene is placed on the devices once and reused while its arrays are the same
+(`_placed_scene`), the rays of a mesh are put in a coherent order by a NumPy radix sort
+(`_coherent_order_host`), and the tiles are dealt to the devices in turn, tile b to device b mod k,
+so that a part of the image that is costly (the mesh) is shared by every device.
 """
 
 import functools
@@ -177,7 +188,7 @@ def intersect_triangle(o, d, v0, v1, v2, t_min=0.0):
 # --- the kernels: rays in cache-sized tiles, laid out component by component (struct of arrays),
 # so that every operation below runs along a tile of rays, the axis XLA vectorises.
 
-SORT_RAYS = True  # BVH scenes: rays regrouped by origin and direction before tiling (callers' order is kept)
+SORT_RAYS = True  # BVH scenes: rays regrouped by origin and direction before tiling (callers' order is kept; on the host for a call from Python)
 RAY_TILE = 512  # rays per tile on a CPU: a tile's working set (a few dozen arrays of RAY_TILE floats) stays in L2 (measured against 128, 256 and 1024: bench intersect, path)
 ACCELERATOR_RAY_TILE = 65536  # on a GPU, tiles run one after another too: each must fill the device
 _EDGES_FROM = (2, 0, 1)  # edge functions U, V, W run over the edges v2→v1, v0→v2, v1→v0
