@@ -1,17 +1,28 @@
-"""Device programs kept across processes, so that a second run neither traces nor lowers them.
+"""Device programs kept across processes, so that a second run neither traces, lowers nor compiles them.
 
 JAX's persistent compilation cache (which the command line turns on) keeps XLA's compiled code,
 but every process still traces the Python function and lowers it to StableHLO before it can look
-the code up: for the path tracer that was 0.5–0.7 s of a 4 s command. `persistent_jit` keeps the
-lowered program itself (`jax.export`, serialised) in a `programs` folder beside the compilation
-cache, keyed by everything the program depends on: the function's name and static options, the
-arguments' tree, shapes and dtypes, the JAX version, the backend, 64-bit mode and a fingerprint of
-the oracle's source files. A process that finds the file deserialises it and goes straight to the
-compilation cache.
+the code up: for the path tracer that was 0.5–0.7 s of a 4 s command. `persistent_jit` keeps, in a
+`programs` folder beside the compilation cache, two files per program:
+- the lowered program itself (`jax.export`, serialised, `.jaxexport`), keyed by everything the
+  program depends on: the function's name and static options, the arguments' tree, shapes and
+  dtypes, the JAX version, the backend, 64-bit mode and a fingerprint of the oracle's source files;
+- the compiled executable of that program (`jax.experimental.serialize_executable`, `.jaxexe`),
+  keyed by the same and by what the machine code depends on besides: XLA's flags, jaxlib's
+  version, the devices it runs on (ids, kind, platform version) and the CPU's model and features.
+A warm process loads the executable and calls it: nothing is traced, lowered or looked up (0.6 s
+of a 3.3 s `render`, with the LAPACK set-up, which pulls in scipy.linalg, that lowering an
+exported call does on CPU). Without the executable file (another machine, a first run) the
+exported program is deserialised and compiled through the compilation cache, and its executable
+written; without that either, the function is exported first. A call whose arguments lie on other
+devices than the executable's (a program per device, `whitted`, radiosity's kernels) runs the
+exported program under `jax.jit` as before.
 
 Cold or warm, cached on disk or not, the program that runs is the exported one (`Exported.call`
-under `jax.jit`), so the numbers are the same bit for bit whichever way it was obtained. A function
-that cannot be exported runs as plain `jax.jit`.
+under `jax.jit` or `jax.pmap`, or the executable XLA compiled from exactly that), so the numbers
+are the same bit for bit whichever way it was obtained (tests/test_programs.py). A function that
+cannot be exported runs as plain `jax.jit`. The files are the user's own cache: like JAX's, they
+are loaded without checks that a stranger's file would need (a pickle of XLA's executable).
 """
 
 import functools
@@ -24,6 +35,7 @@ from pathlib import Path
 import jax
 
 _lock = threading.Lock()
+_make_lock = threading.Lock()  # a program's jitted fallback, made on its first mismatched call
 _programs = {}  # key -> jitted callable over the flat leaves
 
 
@@ -66,13 +78,21 @@ def _load(path):
 
 def _save(path, exported):
     try:
+        data = exported.serialize()
+    except ImportError:
+        return  # no flatbuffers: the next run traces again
+    _write(path, data)
+
+
+def _write(path, data):
+    try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-")
         with os.fdopen(fd, "wb") as f:
-            f.write(exported.serialize())
+            f.write(data)
         os.replace(tmp, path)  # atomic: a concurrent reader sees the whole file or none
-    except (OSError, ImportError):
-        pass  # a read-only cache (or no flatbuffers) costs only the next run's tracing
+    except OSError:
+        pass  # a read-only cache costs only the next run's tracing
 
 
 def _cached(key, make):
@@ -86,9 +106,84 @@ def _cached(key, make):
     return program
 
 
-def _program(name, static, fn, tree, leaves, in_axes=None):
+@functools.lru_cache(maxsize=1)
+def _cpu_identity() -> str:
+    """The CPU's model and features (XLA compiles for the host's instruction set)."""
+    import platform
+
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+        wanted = [line for line in lines if line.startswith(("model name", "flags", "Features"))]
+        text = "\n".join(dict.fromkeys(wanted))
+    except OSError:
+        text = ""
+    return f"{platform.machine()}\n{platform.processor()}\n{text}"
+
+
+def _executable_key(key, devices, in_axes):
+    """`key` and what the compiled code depends on besides: XLA's flags, jaxlib, the devices, the CPU."""
+    import jaxlib
+
+    from .runtime import configured_flags
+
+    first = devices[0]
+    parts = [key, repr(in_axes), configured_flags() or os.environ.get("XLA_FLAGS", ""), jaxlib.__version__,
+             repr([d.id for d in devices]), first.device_kind, first.client.platform_version, _cpu_identity()]
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:40]
+
+
+def _load_executable(path, devices):
+    """The compiled program kept in `path`, loaded onto `devices`; None when missing or unusable."""
+    import pickle
+
+    try:
+        from jax.experimental import serialize_executable
+
+        serialized, in_tree, out_tree = pickle.loads(path.read_bytes())
+        return serialize_executable.deserialize_and_load(serialized, in_tree, out_tree,
+                                                         execution_devices=devices)
+    except Exception:  # noqa: BLE001 -- missing, damaged, from another jaxlib: compiled again
+        return None
+
+
+def _save_executable(path, compiled):
+    import pickle
+
+    try:
+        from jax.experimental import serialize_executable
+
+        data = pickle.dumps(serialize_executable.serialize(compiled))
+    except Exception:  # noqa: BLE001 -- an executable XLA cannot serialise: the next run compiles it
+        return
+    _write(path, data)
+
+
+class _Program:
+    """A program over flat leaves: the compiled executable where the arguments fit it (its devices
+    and shardings), else the exported program under jit/pmap, made when first needed."""
+
+    def __init__(self, compiled, make):
+        self._compiled, self._make, self._program = compiled, make, None
+
+    def __call__(self, *leaves):
+        compiled = self._compiled
+        if compiled is not None:
+            try:
+                return compiled(*leaves)
+            except (TypeError, ValueError):  # arguments on other devices: the jitted program places them
+                self._compiled = None
+        if self._program is None:
+            with _make_lock:
+                if self._program is None:
+                    self._program = self._make()
+        return self._program(*leaves)
+
+
+def _program(name, static, fn, tree, leaves, in_axes=None, call_leaves=()):
     """The program of fn over flat leaves (shapes of one device's arguments): jax.jit of the exported
-    form, or with `in_axes` (one entry per leaf) jax.pmap of it over the local devices."""
+    form, or with `in_axes` (one entry per leaf) jax.pmap of it over the local devices, first called
+    with `call_leaves`. Its exported form and its compiled executable are read from the program
+    folder, or made now and written there."""
     from jax import export
 
     def flat(*xs):
@@ -96,8 +191,9 @@ def _program(name, static, fn, tree, leaves, in_axes=None):
 
     wrap = jax.jit if in_axes is None else functools.partial(jax.pmap, in_axes=tuple(in_axes))
     folder = program_folder()
-    path = folder / f"{name}-{_key(name, static, tree, leaves)}.jaxexport" if folder else None
-    exported = _load(path) if path is not None and path.exists() else None
+    key = _key(name, static, tree, leaves)
+    path = folder / f"{name}-{key}.jaxexport" if folder else None
+    exported = _load(path) if path is not None and path.exists() else None  # 8 ms for the path tracer's
     if exported is None:
         try:
             exported = export.export(jax.jit(flat))(*[jax.ShapeDtypeStruct(x.shape, x.dtype) for x in leaves])
@@ -105,7 +201,55 @@ def _program(name, static, fn, tree, leaves, in_axes=None):
             return wrap(flat)
         if path is not None:
             _save(path, exported)
-    return wrap(exported.call)
+    if path is None:
+        return wrap(exported.call)
+    devices = jax.local_devices() if in_axes is not None else [_device_of(call_leaves)]
+    executable = folder / f"{name}-{_executable_key(key, devices, in_axes)}.jaxexe"
+    compiled = _load_executable(executable, devices) if executable.exists() else None
+    if compiled is None:
+        program = wrap(exported.call)
+        fresh = _fresh_options()
+        try:
+            hits = _cache_hits[0]
+            compiled = program.lower(*call_leaves).compile(compiler_options=fresh)
+            if fresh is not None and _cache_hits[0] == hits:  # a fresh compile: its executable serialises whole
+                _save_executable(executable, compiled)
+        except Exception:  # noqa: BLE001 -- not compilable ahead of the call: jit/pmap as calls come
+            return program
+    return _Program(compiled, lambda: wrap(exported.call))
+
+
+def _fresh_options():
+    """Compiler options that change JAX's compilation-cache key and nothing else (the vector width
+    XLA_FLAGS set before XLA started, set again), None where gi-oracle did not set XLA up (JAX had
+    started: the environment may not say what XLA read) or no width was named. An executable that
+    came out of JAX's cache serialises without its functions (jaxlib 0.10: NOT_FOUND "Function
+    ... not found" when the reloaded copy runs), so the one kept here is compiled afresh, once."""
+    import re
+
+    from .runtime import VECTOR_FLAG, configured_flags
+
+    widths = re.findall(rf"{VECTOR_FLAG}=(\d+)", configured_flags() or "")
+    return {"xla_cpu_prefer_vector_width": int(widths[-1])} if widths else None  # XLA takes the last
+
+
+def _count_cache_hit(event, **kwargs):
+    if event == "/jax/compilation_cache/cache_hits":
+        _cache_hits[0] += 1
+
+
+_cache_hits = [0]
+jax.monitoring.register_event_listener(_count_cache_hit)
+
+
+def _device_of(leaves):
+    """The one device a jitted call on `leaves` runs on: that of its committed arrays, else the default."""
+    for x in leaves:
+        if isinstance(x, jax.Array) and getattr(x, "committed", False):
+            devices = x.sharding.device_set
+            if len(devices) == 1:
+                return next(iter(devices))
+    return jax.local_devices()[0]
 
 
 def describe(f) -> str:
@@ -116,7 +260,8 @@ def describe(f) -> str:
 
 
 def persistent_jit(name, fn, static=()):
-    """fn(*args), compiled once per argument shape, its lowered form kept across processes.
+    """fn(*args), compiled once per argument shape (and device), its lowered and compiled forms kept
+    across processes.
 
     `static` is what `fn` closes over that changes the program (its options); its repr must be the
     same in every process (no object addresses: see `describe`). Arguments are pytrees of arrays."""
@@ -124,8 +269,8 @@ def persistent_jit(name, fn, static=()):
     def call(*args):
         leaves, tree = jax.tree_util.tree_flatten(args)
         key = (name, static, tree, tuple((tuple(x.shape), str(x.dtype)) for x in leaves),
-               bool(jax.config.jax_enable_x64))
-        return _cached(key, lambda: _program(name, static, fn, tree, leaves))(*leaves)
+               bool(jax.config.jax_enable_x64), _device_of(leaves).id)  # an executable runs on one device
+        return _cached(key, lambda: _program(name, static, fn, tree, leaves, call_leaves=leaves))(*leaves)
 
     return call
 
@@ -146,7 +291,8 @@ def persistent_pmap(name, fn, static=(), mapped=(1,)):
         in_axes = [0 if m else None for a, m in zip(args, split) for _ in jax.tree_util.tree_leaves(a)]
         key = (name, static, tree, tuple((tuple(x.shape), str(x.dtype)) for x in leaves),
                bool(jax.config.jax_enable_x64), tuple(in_axes), jax.local_device_count())
-        return _cached(key, lambda: _program(name, static, fn, tree, leaves, in_axes))(*jax.tree_util.tree_leaves(args))
+        flat = jax.tree_util.tree_leaves(args)
+        return _cached(key, lambda: _program(name, static, fn, tree, leaves, in_axes, flat))(*flat)
 
     return call
 

@@ -24,7 +24,8 @@ DEVICE_FLAG = "--xla_force_host_platform_device_count"
 VECTOR_FLAG = "--xla_cpu_prefer_vector_width"
 VECTOR_WIDTH = 512
 
-_state = {"configured_by": None}  # who set the flags up: "gi-oracle", or None (JAX had started, or the user did)
+_state = {"configured_by": None, "xla_flags": None}  # who set the flags up ("gi-oracle", or None: JAX had
+# started, or the user did) and the XLA_FLAGS XLA then read (programs.py keys compiled code by them)
 
 
 def cores() -> int:
@@ -74,6 +75,7 @@ def configure(environ=os.environ) -> bool:
     if backend_started():
         return False
     environ["XLA_FLAGS"] = xla_flags(environ.get("XLA_FLAGS", ""))
+    _state["xla_flags"] = environ["XLA_FLAGS"]
     if "JAX_COMPILATION_CACHE_DIR" not in environ:
         folder = str(cache_root(environ) / "jax")
         if "jax" in sys.modules:  # imported before us: its config has read the environment already
@@ -85,6 +87,12 @@ def configure(environ=os.environ) -> bool:
             environ["JAX_COMPILATION_CACHE_DIR"] = folder
     _state["configured_by"] = "gi-oracle"
     return True
+
+
+def configured_flags():
+    """The XLA_FLAGS XLA started with where gi-oracle set them up (before JAX's backend), else None:
+    then the environment may no longer say what XLA read."""
+    return _state["xla_flags"] if _state["configured_by"] else None
 
 
 def describe() -> str:

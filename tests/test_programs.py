@@ -120,3 +120,103 @@ def test_replicated_arguments_are_mapped_like_whole_ones(cache_dir):
     for a, b in zip(whole, mapped):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert len(list(cache_dir.glob("poly-*.jaxexport"))) == 1
+
+
+_PROCESS = r"""
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from gi_oracle.reference import programs  # sets XLA up (one device per core, the vector width) before JAX starts
+import jax
+import jax.numpy as jnp
+
+folder, mode, offset = Path(sys.argv[1]), sys.argv[2], float(sys.argv[3])
+programs.program_folder = lambda: folder
+if mode == "warm":  # the executable file alone: nothing may be traced, exported or lowered
+    def refuse(*args, **kwargs):
+        raise AssertionError("traced or lowered again")
+    jax.jit = jax.pmap = jax.export.export = refuse
+if mode == "lowered":  # today's path without an executable: the exported program under jit/pmap
+    programs._fresh_options = lambda: None
+
+
+def poly(x, params):
+    a, b = params
+    return jnp.sin(x) * a + b * x * x + offset, jnp.sum(x)  # offset: a program JAX's cache has not seen
+
+
+n = jax.local_device_count()
+x = jnp.linspace(-2.0, 2.0, 48 * n, dtype=jnp.float32).reshape(n, 48)
+params = (jnp.float32(0.75), jnp.float32(3.0))
+one = programs.persistent_jit("poly", poly)(x[0], params)
+mapped = programs.persistent_pmap("poly", poly, mapped=(0,))(x, params)
+print(n, "".join(np.asarray(a).tobytes().hex() for a in (*one, *mapped)))
+"""
+
+
+def test_a_compiled_executable_is_kept_and_runs_the_same_numbers(tmp_path):
+    """A process that finds a program's compiled executable (one device, and mapped over two)
+    runs it without tracing or lowering anything, and its numbers are those of the process that
+    compiled it and of the exported program lowered as before, bit for bit."""
+    import os
+    import random
+    import subprocess
+    import sys
+
+    script = tmp_path / "process.py"
+    script.write_text(_PROCESS)
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_COMPILATION_CACHE_DIR")}
+    env["GI_ORACLE_CACHE"] = str(tmp_path / "cache")
+    env["GI_ORACLE_DEVICES"] = "2"
+    env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
+    offset = repr(random.random())
+
+    def run(mode):
+        done = subprocess.run([sys.executable, str(script), str(tmp_path / "programs"), mode, offset], env=env,
+                              capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr[-3000:]
+        return done.stdout.split()
+
+    cold = run("cold")
+    assert cold[0] == "2"
+    kept = sorted(p.name.split("-")[0] for p in (tmp_path / "programs").glob("*.jaxexe"))
+    assert kept == ["poly", "poly"]  # one device's and the mapped program's
+    assert run("warm") == cold
+    for path in (tmp_path / "programs").glob("*.jaxexe"):
+        path.unlink()
+    assert run("lowered") == cold
+
+
+def test_a_damaged_executable_is_compiled_again(tmp_path):
+    """An unreadable executable file is no error: the program runs from JAX's compilation cache (whose
+    executables do not serialise whole again: the file is not rewritten then), and is compiled again
+    and its file rewritten where that cache lacks it too."""
+    import os
+    import random
+    import shutil
+    import subprocess
+    import sys
+
+    script = tmp_path / "process.py"
+    script.write_text(_PROCESS)
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_COMPILATION_CACHE_DIR")}
+    env["GI_ORACLE_CACHE"] = str(tmp_path / "cache")
+    env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
+    offset = repr(random.random())
+    args = [sys.executable, str(script), str(tmp_path / "programs"), "cold", offset]
+    first = subprocess.run(args, env=env, capture_output=True, text=True, timeout=300)
+    assert first.returncode == 0, first.stderr[-3000:]
+    files = sorted((tmp_path / "programs").glob("*.jaxexe"))
+    assert len(files) == 2
+    for path in files:
+        path.write_bytes(b"not an executable")
+    again = subprocess.run(args, env=env, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert again.stdout == first.stdout
+    shutil.rmtree(tmp_path / "cache" / "jax")
+    again = subprocess.run(args, env=env, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert again.stdout == first.stdout
+    assert all(path.stat().st_size > len(b"not an executable") for path in files)
