@@ -1,17 +1,17 @@
 """Rendering an image by a method: the dispatcher the command line and grading call.
 
 Each method renders pixels in tiles of fixed size (reference.film), so an image compiles once per
-scene shape, whatever its resolution. Precision is per call (`film.precision_scope`).
+scene shape, whatever its resolution. Precision is per call (`film.precision_scope`). Radiosity and
+Amanatides' cones are imported when asked for: a path-traced render's process does not load them
+(radiosity's package with its solvers, meshing and threads: 0.05–0.1 s of the command's start).
 """
 
 import numpy as np
 
-from .cone import render_cones
 from .distribution import render_distribution
 from .estimator import SamplingError
 from .film import RenderResult, dtype_of, precision_scope
 from .path import render_path
-from .radiosity_view import render_radiosity
 from .scene import astype
 from .whitted import Features, render_whitted
 
@@ -38,12 +38,16 @@ def render(loaded, method="whitted", *, spp=None, seed=0, width=None, height=Non
         dtype = dtype_of(precision)
         scene = astype(loaded.scene, dtype)
         if method == "whitted" and sampler == "cone":
+            from .cone import render_cones
+
             return render_cones(scene, width=width, height=height, max_depth=loaded.max_depth,
                                 features=features, progress=progress)
         if method == "whitted":
             return render_whitted(scene, width=width, height=height, max_depth=loaded.max_depth,
                                   features=features, progress=progress)
         if method == "radiosity":
+            from .radiosity_view import render_radiosity
+
             rgb = render_radiosity(loaded, width=width, height=height, dtype=dtype, progress=progress, **options)
             return RenderResult(np.asarray(rgb, np.float32), None, method, 1)
         if method == "distribution":
