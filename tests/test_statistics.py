@@ -395,3 +395,23 @@ def test_albedo_counts_lost_samples_as_zero_and_takes_a_third_number():
     assert abs(est.albedo - 0.8) < 4 * est.standard_error
     with pytest.raises(T.StatisticsInputError, match="must return"):
         T.directional_albedo(_lambert(0.8), WO, sample=_malley)
+
+
+def test_the_tails_without_scipy_stats_are_scipy_stats_own_bit_for_bit():
+    """normal_sf, normal_isf and student_t_sf (scipy.special, so that grading does not load
+    scipy.stats) give what scipy.stats.norm.sf, norm.isf and t.sf give, bit for bit, infinities,
+    NaN and the far tails included."""
+    from scipy import stats
+
+    rng = np.random.default_rng(7)
+    z = np.concatenate([rng.normal(0, 3, 2000), rng.uniform(-40, 40, 500),
+                        [0.0, -0.0, 1e-300, 8.0, 38.0, 40.0, -40.0, np.inf, -np.inf, np.nan]])
+    np.testing.assert_array_equal(T.normal_sf(z), stats.norm.sf(z))
+    np.testing.assert_array_equal(T.normal_sf(np.abs(z)), stats.norm.sf(np.abs(z)))
+    q = np.concatenate([rng.uniform(0, 1, 2000), 10.0 ** -rng.uniform(0, 300, 500), [0.0, 1.0, 0.5, np.nan]])
+    np.testing.assert_array_equal(T.normal_isf(q), stats.norm.isf(q))
+    dof = rng.integers(1, 300, z.size).astype(np.float64)
+    np.testing.assert_array_equal(T.student_t_sf(z, dof), stats.t.sf(z, dof))
+    np.testing.assert_array_equal(T.student_t_sf(z, 1.0), stats.t.sf(z, 1.0))
+    assert float(T.normal_sf(1.959963984540054)) == pytest.approx(0.025, rel=1e-12)
+    assert float(T.student_t_sf(12.706204736174703, 1)) == pytest.approx(0.025, rel=1e-12)

@@ -40,7 +40,9 @@ per-sample variance s² itself. Neither is a standard deviation.
   deviations).
 
 Inputs are NumPy arrays (H, W, 3) (or any matching shapes); nothing here knows about files or scenes.
-A walk-through with two Mitsuba 3 renders is docs/renderer_authors.md.
+A walk-through with two Mitsuba 3 renders is docs/renderer_authors.md. The normal and Student tails
+are `statistics.normal_sf` / `normal_isf` / `student_t_sf` (scipy.special, what scipy.stats computes,
+bit for bit), so that a grade does not import scipy.stats (0.3–0.7 s).
 """
 
 from __future__ import annotations
@@ -49,9 +51,9 @@ import warnings
 from typing import NamedTuple
 
 import numpy as np
-from scipy import ndimage, stats
+from scipy import ndimage
 
-from .statistics import StatisticsInputError, sidak_alpha
+from .statistics import StatisticsInputError, normal_isf, normal_sf, sidak_alpha, student_t_sf
 
 
 class PixelZTest(NamedTuple):
@@ -84,7 +86,7 @@ def pixel_z_test(image, reference, variance, reference_variance=None, *, alpha=0
         var = var + np.asarray(reference_variance, np.float64)
     std = np.maximum(np.sqrt(np.maximum(var, 0.0)), min_std)
     z = (x - mu) / std
-    p = 2.0 * stats.norm.sf(np.abs(z))
+    p = 2.0 * normal_sf(np.abs(z))
     selected = np.ones(x.shape, bool) if mask is None else np.broadcast_to(np.asarray(mask, bool), x.shape)
     n = int(selected.sum())
     if n == 0:
@@ -154,7 +156,7 @@ def block_bias_test(image, reference, *, block=16, tolerance=0.0, weight=None, a
     excess = np.abs(mean) - delta
     with np.errstate(divide="ignore", invalid="ignore"):
         t = np.where(se > 0, excess / se, np.where(excess > 0, np.inf, -np.inf))
-    p = stats.t.sf(t, n_safe - 1)
+    p = student_t_sf(t, n_safe - 1)
     count = int(tested.sum())
     if count == 0:
         raise StatisticsInputError(f"no block has {min_pixels} pixels to test: use a smaller block than {block}")
@@ -210,7 +212,7 @@ def pooled_bias_test(image, reference, variance, reference_variance=None, *, alp
         z = np.where(total_var > 0, total / np.sqrt(total_var), np.where(total == 0, 0.0, np.inf))
         rel = total / np.where(keep, mu, 0.0).sum(axis=axes)
     z, rel = np.atleast_1d(z), np.atleast_1d(rel)
-    p = 2.0 * stats.norm.sf(np.abs(z))
+    p = 2.0 * normal_sf(np.abs(z))
     a_c = float(sidak_alpha(alpha, z.size))
     passed = bool(np.all(p > a_c))
     worst = int(np.argmax(np.abs(z)))
@@ -310,7 +312,7 @@ def _pooled_critical(alpha, power, channels):
     """z_{1−α_c/2} + z_power: the pooled Z a bias must reach to be caught with probability `power`,
     α_c the level compare_renders holds each channel's pooled test to."""
     a_c = float(sidak_alpha(float(sidak_alpha(alpha, 3)), channels))
-    return float(stats.norm.isf(a_c / 2) + stats.norm.isf(1.0 - power))
+    return float(normal_isf(a_c / 2) + normal_isf(1.0 - power))
 
 
 def _pooled_sums(reference, var_image, var_reference, local_variance):

@@ -22,14 +22,37 @@ fails with probability α in all.
 
 Host-side NumPy/SciPy: the functions under test may be JAX, NumPy or a student's code; they are
 called on NumPy arrays and their results read back with `np.asarray`. A walk-through on Mitsuba 3
-is docs/renderer_authors.md.
+is docs/renderer_authors.md. scipy.stats is imported by the tests that need it (0.3–0.7 s): the
+normal and Student tails an image test takes (`normal_sf`, `normal_isf`, `student_t_sf`) are
+scipy.special's functions, the very ones scipy.stats evaluates, so a grade does not load it.
 """
 
 import math
 from typing import Callable, NamedTuple
 
 import numpy as np
-from scipy import stats
+
+
+def normal_sf(z):
+    """P(Z > z) = Φ(−z) for a standard normal Z (scipy.special.ndtr, as scipy.stats.norm.sf computes it)."""
+    from scipy import special
+
+    return special.ndtr(-np.asarray(z, np.float64))
+
+
+def normal_isf(q):
+    """z with P(Z > z) = q for a standard normal Z, −Φ⁻¹(q) (scipy.special.ndtri, as scipy.stats.norm.isf)."""
+    from scipy import special
+
+    return -special.ndtri(np.asarray(q, np.float64))
+
+
+def student_t_sf(t, dof):
+    """P(T > t) for Student's T with `dof` degrees of freedom, F(−t) by symmetry (scipy.special.stdtr,
+    as scipy.stats.t.sf computes it)."""
+    from scipy import special
+
+    return special.stdtr(np.asarray(dof, np.float64), -np.asarray(t, np.float64))
 
 
 def sidak_alpha(alpha, runs):
@@ -479,6 +502,8 @@ def chi2_test(sample: Callable, pdf: Callable, chart, *, n_samples=1_000_000, re
     statistic, dof = pool_and_chi2(obs, np.maximum(exp, 0.0), min_expected)
     if dof < 1:
         return result(False, statistic, dof, 0.0, "fewer than two cells after pooling: refine the chart")
+    from scipy import stats
+
     p_value = float(stats.chi2.sf(statistic, dof))
     passed = p_value >= alpha_run
     lost_text = (f"; outside the chart or lost {observed_outside} vs {expected_outside:.1f} expected "
@@ -526,6 +551,8 @@ def chi2_samples_needed(pdf, sampled_pdf, chart, *, resolution=(32, 64), alpha=0
 
     def caught(n):
         dof = max(int(np.count_nonzero(n * p >= min_expected)), 2) - 1
+        from scipy import stats
+
         return stats.ncx2.sf(stats.chi2.isf(alpha_run, dof), dof, n * w2) >= power
 
     hi = 16
@@ -580,6 +607,8 @@ def t_test(estimates, expected, *, alpha=0.01, runs=1) -> TTestResult:
                            1.0 if close else 0.0, alpha_run,
                            f"zero-variance estimate {mean!r} vs {float(expected)!r}")
     t = (mean - expected) / se
+    from scipy import stats
+
     p_value = float(2.0 * stats.t.sf(abs(t), n - 1))
     passed = p_value >= alpha_run
     message = (f"x̄ = {mean:.6g} ± {se:.3g} vs μ = {float(expected):.6g}: t = {t:.3f}, "
@@ -681,6 +710,8 @@ def energy_conservation_test(f: Callable, wos=None, *, n_samples=100_000, seed=0
         wos = np.stack([np.sqrt(1.0 - cos_o ** 2), np.zeros_like(cos_o), cos_o], axis=-1)
     wos = np.atleast_2d(np.asarray(wos, np.float64))
     alpha_run = float(sidak_alpha(alpha, runs * len(wos)))
+    from scipy import stats
+
     z_crit = stats.norm.isf(alpha_run)
     est = [directional_albedo(f, wo, n_samples=n_samples, seed=seed + i, sample=sample,
                               transmission=transmission, sample_dim=sample_dim) for i, wo in enumerate(wos)]
