@@ -251,3 +251,31 @@ def test_noise_in_place_of_a_picture_earns_no_unbiased_points(truth, reference, 
     flipped = grade_array(mc(truth, 16, seed=34)[:, ::-1], reference, variants)  # the work, mirrored
     assert {c.name: c.score for c in flipped.checks}["unbiased"] > points["unbiased"]
 
+
+
+def test_delta_e2000_is_colour_sciences():
+    """metrics.mean_delta_e2000 (written out in NumPy so that a grade does not import colour-science,
+    which loads matplotlib) gives colour-science's CIEDE2000 of the clipped linear sRGB images; and
+    Sharma, Wu and Dalal's (2005) published test pairs."""
+    colour = pytest.importorskip("colour")
+    from gi_oracle.benchmarks import metrics
+
+    rng = np.random.default_rng(3)
+    x = rng.uniform(-0.2, 1.3, (37, 29, 3)).astype(np.float32)
+    ref = np.clip(x + rng.normal(0, 0.05, x.shape), -0.1, 1.2).astype(np.float32)
+    ref[0, :4] = x[0, :4]  # equal pixels: ΔE = 0
+    ref[1, :4] = 0.0  # black: a' = b' = 0, the hue's special cases
+    space = colour.RGB_COLOURSPACES["sRGB"]
+    to_xyz = np.asarray(space.matrix_RGB_to_XYZ)
+    np.testing.assert_array_equal(to_xyz, metrics.SRGB_TO_XYZ)
+    lab = [colour.XYZ_to_Lab(np.clip(a, 0, 1) @ to_xyz.T, space.whitepoint) for a in (x, ref)]
+    np.testing.assert_allclose(metrics.lab_of_linear_srgb(x), lab[0], rtol=1e-13, atol=1e-12)
+    theirs = colour.delta_E(lab[0], lab[1], method="CIE 2000")
+    np.testing.assert_allclose(metrics.delta_e2000(lab[0], lab[1]), theirs, rtol=1e-13, atol=1e-12)
+    assert metrics.mean_delta_e2000(x, ref) == pytest.approx(float(np.mean(theirs)), rel=1e-13)
+    # Sharma, Wu and Dalal (2005), table 1: pairs 1, 7, 17 and 25
+    pairs = np.array([[[50.0, 2.6772, -79.7751], [50.0, 0.0, -82.7485]], [[50.0, 0.0, 0.0], [50.0, -1.0, 2.0]],
+                      [[50.0, 2.5, 0.0], [73.0, 25.0, -18.0]], [[60.2574, -34.0099, 36.2677],
+                                                              [60.4626, -34.1751, 39.4387]]])
+    np.testing.assert_allclose(metrics.delta_e2000(pairs[:, 0], pairs[:, 1]), [2.0425, 2.3669, 27.1492, 1.2644],
+                               atol=5e-5)
