@@ -13,10 +13,13 @@ the code up: for the path tracer that was 0.5–0.7 s of a 4 s command. `persist
 A warm process loads the executable and calls it: nothing is traced, lowered or looked up (0.6 s
 of a 3.3 s `render`, with the LAPACK set-up, which pulls in scipy.linalg, that lowering an
 exported call does on CPU). Without the executable file (another machine, a first run) the
-exported program is deserialised and compiled through the compilation cache, and its executable
-written; without that either, the function is exported first. A call whose arguments lie on other
-devices than the executable's (a program per device, `whitted`, radiosity's kernels) runs the
-exported program under `jax.jit` as before.
+exported program is deserialised and compiled, and its executable written; without that either,
+the function is exported first. That compilation is XLA's own, not a copy from JAX's cache (a CPU
+executable from the cache re-serialises without its functions: `_fresh_options`), so the first
+run after an upgrade compiles once more even where JAX's cache has the program. A one-device
+program has an executable per device its arguments lie on (radiosity's kernels run one per
+device); a call whose arguments do not fit the executable's shardings runs the exported program
+under `jax.jit` as before.
 
 Cold or warm, cached on disk or not, the program that runs is the exported one (`Exported.call`
 under `jax.jit` or `jax.pmap`, or the executable XLA compiled from exactly that), so the numbers
