@@ -15,8 +15,8 @@ of a 3.3 s `render`, with the LAPACK set-up, which pulls in scipy.linalg, that l
 exported call does on CPU). Without the executable file (another machine, a first run) the
 exported program is deserialised and compiled, and its executable written; without that either,
 the function is exported first. That compilation is XLA's own, not a copy from JAX's cache (a CPU
-executable from the cache re-serialises without its functions: `_fresh_options`), so the first
-run after an upgrade compiles once more even where JAX's cache has the program. A one-device
+executable from the cache re-serialises without its functions: `_fresh_options`), so a program
+whose executable file is new compiles once more even where JAX's cache has it. A one-device
 program has an executable per device its arguments lie on (radiosity's kernels run one per
 device); a call whose arguments do not fit the executable's shardings runs the exported program
 under `jax.jit` as before.
@@ -211,7 +211,7 @@ def _program(name, static, fn, tree, leaves, in_axes=None, call_leaves=()):
     compiled = _load_executable(executable, devices) if executable.exists() else None
     if compiled is None:
         program = wrap(exported.call)
-        fresh = _fresh_options()
+        fresh = _fresh_options(executable.stem)
         try:
             hits = _cache_hits[0]
             compiled = program.lower(*call_leaves).compile(compiler_options=fresh)
@@ -222,18 +222,19 @@ def _program(name, static, fn, tree, leaves, in_axes=None, call_leaves=()):
     return _Program(compiled, lambda: wrap(exported.call))
 
 
-def _fresh_options():
-    """Compiler options that change JAX's compilation-cache key and nothing else (the vector width
-    XLA_FLAGS set before XLA started, set again), None where gi-oracle did not set XLA up (JAX had
-    started: the environment may not say what XLA read) or no width was named. An executable that
-    came out of JAX's cache serialises without its functions (jaxlib 0.10: NOT_FOUND "Function
-    ... not found" when the reloaded copy runs), so the one kept here is compiled afresh, once."""
-    import re
+def _fresh_options(tag):
+    """Compiler options under which XLA compiles the executable that is kept, not JAX's cache: a CPU
+    executable that came out of JAX's cache serialises without its functions (jaxlib 0.10: NOT_FOUND
+    "Function ... not found" when the reloaded copy runs). An option the CPU compiler never reads
+    (the GPU autotuner's cache folder), set to `tag` (the executable's key), gives the compilation
+    a key of its own in JAX's cache, so a new executable is compiled afresh, once. None where the
+    backend is not the CPU or gi-oracle did not set XLA up (JAX had started before it: the
+    environment may not say what XLA read, which the executable's key takes)."""
+    from .runtime import configured_flags
 
-    from .runtime import VECTOR_FLAG, configured_flags
-
-    widths = re.findall(rf"{VECTOR_FLAG}=(\d+)", configured_flags() or "")
-    return {"xla_cpu_prefer_vector_width": int(widths[-1])} if widths else None  # XLA takes the last
+    if jax.default_backend() != "cpu" or configured_flags() is None:
+        return None
+    return {"xla_gpu_per_fusion_autotune_cache_dir": f"unused-on-cpu/gi-oracle/{tag}"}
 
 
 def _count_cache_hit(event, **kwargs):

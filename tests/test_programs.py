@@ -133,13 +133,14 @@ import jax
 import jax.numpy as jnp
 
 folder, mode, offset = Path(sys.argv[1]), sys.argv[2], float(sys.argv[3])
+name = sys.argv[4] if len(sys.argv) > 4 else "poly"
 programs.program_folder = lambda: folder
 if mode == "warm":  # the executable file alone: nothing may be traced, exported or lowered
     def refuse(*args, **kwargs):
         raise AssertionError("traced or lowered again")
     jax.jit = jax.pmap = jax.export.export = refuse
 if mode == "lowered":  # today's path without an executable: the exported program under jit/pmap
-    programs._fresh_options = lambda: None
+    programs._fresh_options = lambda tag: None
 
 
 def poly(x, params):
@@ -150,8 +151,8 @@ def poly(x, params):
 n = jax.local_device_count()
 x = jnp.linspace(-2.0, 2.0, 48 * n, dtype=jnp.float32).reshape(n, 48)
 params = (jnp.float32(0.75), jnp.float32(3.0))
-one = programs.persistent_jit("poly", poly)(x[0], params)
-mapped = programs.persistent_pmap("poly", poly, mapped=(0,))(x, params)
+one = programs.persistent_jit(name, poly)(x[0], params)
+mapped = programs.persistent_pmap(name, poly, mapped=(0,))(x, params)
 print(n, "".join(np.asarray(a).tobytes().hex() for a in (*one, *mapped)))
 """
 
@@ -187,6 +188,13 @@ def test_a_compiled_executable_is_kept_and_runs_the_same_numbers(tmp_path):
     for path in (tmp_path / "programs").glob("*.jaxexe"):
         path.unlink()
     assert run("lowered") == cold
+    # another key for the same computation (a changed source file, an upgrade) while JAX's cache
+    # holds it: the executable is compiled afresh and kept, and runs the same numbers
+    done = subprocess.run([sys.executable, str(script), str(tmp_path / "programs"), "cold", offset, "renamed"],
+                          env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stdout.split() == cold
+    assert len(list((tmp_path / "programs").glob("renamed-*.jaxexe"))) == 2
 
 
 def test_a_damaged_executable_is_compiled_again(tmp_path):
