@@ -725,10 +725,10 @@ def _placed_scene(scene, k):
     for entry in _PLACED_SCENES:
         devices, tree_, leaves_, copies, placed = entry
         if devices == k and tree_ == tree and all(a is b for a, b in zip(leaves, leaves_)) and all(
-                np.array_equal(leaves[i], c, equal_nan=True) for i, c in copies):
+                leaves[i].tobytes() == c for i, c in copies):
             return placed
     placed = programs.replicate(scene) if k > 1 else jax.device_put(scene)
-    copies = [(i, np.array(x)) for i, x in enumerate(leaves) if isinstance(x, np.ndarray) and x.flags.writeable]
+    copies = [(i, x.tobytes()) for i, x in enumerate(leaves) if isinstance(x, np.ndarray) and x.flags.writeable]
     _PLACED_SCENES.insert(0, (k, tree, leaves, copies, placed))
     del _PLACED_SCENES[_PLACED_KEEP:]
     return placed

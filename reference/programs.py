@@ -289,14 +289,21 @@ def persistent_pmap(name, fn, static=(), mapped=(1,)):
 
     def call(*args):
         split = [mapped is None or i in mapped for i in range(len(args))]
-        one = [jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), a) if m else a
-               for a, m in zip(args, split)]
-        leaves, tree = jax.tree_util.tree_flatten(tuple(one))
-        in_axes = [0 if m else None for a, m in zip(args, split) for _ in jax.tree_util.tree_leaves(a)]
-        key = (name, static, tree, tuple((tuple(x.shape), str(x.dtype)) for x in leaves),
-               bool(jax.config.jax_enable_x64), tuple(in_axes), jax.local_device_count())
-        flat = jax.tree_util.tree_leaves(args)
-        return _cached(key, lambda: _program(name, static, fn, tree, leaves, in_axes, flat))(*flat)
+        parts = [jax.tree_util.tree_leaves(a) for a in args]
+        flat = [x for part in parts for x in part]
+        in_axes = tuple(0 if m else None for part, m in zip(parts, split) for _ in part)
+        tree = jax.tree_util.tree_structure(tuple(args))  # what the per-device leaves below unflatten to
+        # the key from shapes and dtypes alone: the per-device stand-ins are made only for a new program
+        # (50 ShapeDtypeStructs a call were a fifth of a small closest_hit call's own time)
+        key = (name, static, tree, tuple((x.shape[1:] if axis == 0 else x.shape, x.dtype) for x, axis in
+                                         zip(flat, in_axes)),
+               bool(jax.config.jax_enable_x64), in_axes, jax.local_device_count())
+
+        def make():
+            leaves = [jax.ShapeDtypeStruct(x.shape[1:], x.dtype) if axis == 0 else x for x, axis in zip(flat, in_axes)]
+            return _program(name, static, fn, tree, leaves, list(in_axes), flat)
+
+        return _cached(key, make)(*flat)
 
     return call
 
