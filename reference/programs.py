@@ -131,8 +131,9 @@ def _executable_key(key, devices, in_axes):
 
     first = devices[0]
     parts = [key, repr(in_axes), configured_flags() or os.environ.get("XLA_FLAGS", ""), jaxlib.__version__,
-             repr([d.id for d in devices]), first.device_kind, first.client.platform_version, _cpu_identity()]
-    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:40]
+             repr([d.id for d in devices]), repr([d.id for d in jax.devices()]), jax.process_count(),
+             first.device_kind, first.client.platform_version, _cpu_identity()]
+    return hashlib.sha256("\n".join(map(str, parts)).encode()).hexdigest()[:40]
 
 
 def _load_executable(path, devices):
@@ -204,7 +205,9 @@ def _program(name, static, fn, tree, leaves, in_axes=None, call_leaves=()):
             return wrap(flat)
         if path is not None:
             _save(path, exported)
-    if path is None:
+    if path is None or jax.process_count() > 1:
+        # several processes (jax.distributed): pmap maps over every process's devices, a program that
+        # this process's devices alone do not name; such programs are lowered as they come
         return wrap(exported.call)
     devices = jax.local_devices() if in_axes is not None else [_device_of(call_leaves)]
     executable = folder / f"{name}-{_executable_key(key, devices, in_axes)}.jaxexe"
