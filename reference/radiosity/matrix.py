@@ -142,7 +142,8 @@ def _cull_tile(occ_lo, occ_hi, occ_plane, margin, center_a, radius_a, center_b, 
 
 
 def patch_spheres(mesh: PatchMesh, pad=0.0):
-    """Centre and radius of a ball holding each patch (its whole sphere for a sphere's patch)."""
+    """Centre and radius of a ball holding each patch (its whole sphere for a sphere's patch); `mesh`
+    may be anything with a PatchMesh's centroid, corners and sphere fields (two_level's clusters)."""
     center = mesh.centroid.copy()
     radius = np.linalg.norm(mesh.corners - center[:, None], axis=2).max(axis=1)
     on_sphere = mesh.sphere_radius > 0

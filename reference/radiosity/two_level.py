@@ -154,7 +154,7 @@ def links(system, scene, groups: Clusters, *, order=2, rays=1, source_rays=16, s
     cast = 0
     if has_occluders:
         eps = float(np.asarray(scene.epsilon))
-        (cf, rf), (cc, rc) = patch_spheres(mesh, 2 * eps), _spheres(groups, 2 * eps)
+        (cf, rf), (cc, rc) = patch_spheres(mesh, 2 * eps), patch_spheres(groups, 2 * eps)
         occ_lo, occ_hi = occluder_bounds(shadow)
         emits = np.zeros(c, bool)
         np.logical_or.at(emits, groups.owner, system.sources)
@@ -177,15 +177,6 @@ def links(system, scene, groups: Clusters, *, order=2, rays=1, source_rays=16, s
     part = (system.exposed > 0) & (system.exposed < 1)
     M[part] /= system.exposed[part, None].astype(np.float32)
     return Links(M, cast)
-
-
-def _spheres(groups: Clusters, pad):
-    center = groups.centroid.copy()
-    radius = np.linalg.norm(groups.corners - center[:, None], axis=2).max(axis=1)
-    on_sphere = groups.sphere_radius > 0
-    center[on_sphere] = groups.sphere_center[on_sphere]
-    radius[on_sphere] = groups.sphere_radius[on_sphere]
-    return center, radius + pad
 
 
 def restriction(groups: Clusters, weight):
