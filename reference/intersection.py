@@ -329,10 +329,11 @@ def _brute_force_tile(tris: TriangleConstants, boxes, frame: RayFrame, inv_d, ti
     return best
 
 
-def _morton(p, lo, hi, bits):
-    """Morton code (3·bits bits, uint32) of points p (N, 3) quantised in the box [lo, hi]."""
-    q = jnp.clip((p - lo) / jnp.where(hi > lo, hi - lo, 1.0) * (2 ** bits), 0, 2 ** bits - 1).astype(jnp.uint32)
-    code = jnp.zeros(p.shape[:-1], jnp.uint32)
+def _morton(p, lo, hi, bits, xp=jnp):
+    """Morton code (3·bits bits, uint32) of points p (N, 3) quantised in the box [lo, hi]; `xp` the
+    array module (NumPy for the host's sort of a call's rays)."""
+    q = xp.clip((p - lo) / xp.where(hi > lo, hi - lo, 1.0) * (2 ** bits), 0, 2 ** bits - 1).astype(xp.uint32)
+    code = xp.zeros(p.shape[:-1], xp.uint32)
     for bit in range(bits):
         for axis in range(3):
             code = code | (((q[..., axis] >> bit) & 1) << (3 * bit + axis))
@@ -370,6 +371,16 @@ class _Walkers(NamedTuple):
     t_max: jax.Array  # (R,) the ray's own end (a shadow ray is done once it is hit before it)
 
 
+def _gathered_lanes(mask, width):
+    """The first `width` lanes where `mask` (R,) holds, side by side: (lane, used, at), (width,) each;
+    lane R marks an empty slot (used False), `at` is lane clamped to a valid index for gathers."""
+    n = mask.shape[0]
+    rank = jnp.cumsum(mask.astype(jnp.int32)) - 1
+    lane = jnp.full(width, n, jnp.int32).at[jnp.where(mask, rank, width)].set(jnp.arange(n, dtype=jnp.int32),
+                                                                             mode="drop")
+    return lane, lane < n, jnp.minimum(lane, n - 1)
+
+
 def _lanes(x, at):
     """Lanes `at` of a per-lane array (R,) or (3, R)."""
     return None if x is None else x[..., at]
@@ -384,12 +395,7 @@ def _bvh_walk(tris, bvh, rays: _Walkers, state, t_min, any_hit, queue, until):
 
     def test_leaves(leaf, best):
         """The leaves of the first `queue` rays holding one, tested as (LEAF_SIZE × queue) dense work."""
-        holding = leaf >= 0
-        rank = jnp.cumsum(holding.astype(jnp.int32)) - 1
-        lane = jnp.full(queue, n_rays, jnp.int32).at[jnp.where(holding, rank, queue)].set(
-            jnp.arange(n_rays, dtype=jnp.int32), mode="drop")  # the lane in each queue slot (n_rays: none)
-        used = lane < n_rays
-        at = jnp.minimum(lane, n_rays - 1)
+        lane, used, at = _gathered_lanes(leaf >= 0, queue)
         node = jnp.where(used, leaf[at], 0)
         ok = used & (slots < bvh.count[node])
         k = jnp.where(ok, bvh.first[node] + slots, 0)  # (LEAF_SIZE, queue)
@@ -469,11 +475,7 @@ def _bvh_tile(tris: TriangleConstants, bvh, frame: RayFrame, d, time, t_min, bes
         node, leaf, best = _bvh_walk(tris, bvh, rays, state, t_min, any_hit, queue, narrow)
         # the rays still going, gathered into the narrower width (lane `width`: an empty slot)
         going = ((node < n_nodes) & ~(any_hit & (best[0] < rays.t_max))) | (leaf >= 0)
-        rank = jnp.cumsum(going.astype(jnp.int32)) - 1
-        lane = jnp.full(narrow, width, jnp.int32).at[jnp.where(going, rank, narrow)].set(
-            jnp.arange(width, dtype=jnp.int32), mode="drop")
-        used = lane < width
-        at = jnp.minimum(lane, width - 1)
+        lane, used, at = _gathered_lanes(going, narrow)
         sub_rays = jax.tree_util.tree_map(lambda x: _lanes(x, at), rays)
         sub_state = (jnp.where(used, node[at], n_nodes), jnp.where(used, leaf[at], -1), (best[0][at], best[1][at]))
         _, _, sub_best = walk(level + 1, sub_rays, sub_state)
@@ -683,14 +685,9 @@ def _coherent_order_host(o, d):
     (what decides a tile of RAY_TILE rays out of tens of thousands; the order within a tile does not
     matter, its rays step together). Every ray's hit depends on that ray alone, so an order changes
     the time of a call, never its hits."""
-    octant = ((d[:, 0] < 0).astype(np.uint16) << 2) | ((d[:, 1] < 0).astype(np.uint16) << 1) | (d[:, 2] < 0)
-    lo, hi = o.min(axis=0), o.max(axis=0)
-    q = np.clip((o - lo) / np.where(hi > lo, hi - lo, 1.0) * 16, 0, 15).astype(np.uint16)
-    code = np.zeros(len(o), np.uint16)
-    for bit in range(4):
-        for axis in range(3):
-            code |= ((q[:, axis] >> bit) & 1) << (3 * bit + axis)
-    return np.argsort(code | (octant.astype(np.uint16) << 12), kind="stable")
+    octant = ((d[:, 0] < 0).astype(np.uint32) << 2) | ((d[:, 1] < 0).astype(np.uint32) << 1) | (d[:, 2] < 0)
+    code = _morton(o, o.min(axis=0), o.max(axis=0), 4, xp=np) | (octant << 12)
+    return np.argsort(code.astype(np.uint16), kind="stable")  # 16 bits: NumPy's radix sort
 
 
 def _hits_on_accelerator(scene, o, d, t_min, t_max, time, any_hit):
@@ -710,6 +707,19 @@ def _hits_on_accelerator(scene, o, d, t_min, t_max, time, any_hit):
     return Hit(*(x.reshape(batch + x.shape[1:]) for x in out))
 
 
+_SNAPSHOT_BYTES = 65536  # below, an array is kept and compared as bytes (fast for many small ones); above, as an array (no copy per call)
+
+
+def _snapshot(x):
+    return x.tobytes() if x.nbytes <= _SNAPSHOT_BYTES else x.copy()
+
+
+def _unchanged(x, snapshot):
+    if isinstance(snapshot, bytes):
+        return x.tobytes() == snapshot
+    return x.shape == snapshot.shape and np.array_equal(x, snapshot, equal_nan=x.dtype.kind in "fc")
+
+
 _PLACED_SCENES = []  # (devices, tree, leaves, host copies of writeable leaves, placed tree), newest first
 _PLACED_KEEP = 4
 
@@ -725,10 +735,10 @@ def _placed_scene(scene, k):
     for entry in _PLACED_SCENES:
         devices, tree_, leaves_, copies, placed = entry
         if devices == k and tree_ == tree and all(a is b for a, b in zip(leaves, leaves_)) and all(
-                leaves[i].tobytes() == c for i, c in copies):
+                _unchanged(leaves[i], c) for i, c in copies):
             return placed
     placed = programs.replicate(scene) if k > 1 else jax.device_put(scene)
-    copies = [(i, x.tobytes()) for i, x in enumerate(leaves) if isinstance(x, np.ndarray) and x.flags.writeable]
+    copies = [(i, _snapshot(x)) for i, x in enumerate(leaves) if isinstance(x, np.ndarray) and x.flags.writeable]
     _PLACED_SCENES.insert(0, (k, tree, leaves, copies, placed))
     del _PLACED_SCENES[_PLACED_KEEP:]
     return placed

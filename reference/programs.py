@@ -275,7 +275,7 @@ def persistent_jit(name, fn, static=()):
 
     def call(*args):
         leaves, tree = jax.tree_util.tree_flatten(args)
-        key = (name, static, tree, tuple((tuple(x.shape), str(x.dtype)) for x in leaves),
+        key = (name, static, tree, tuple((x.shape, x.dtype) for x in leaves),
                bool(jax.config.jax_enable_x64), _device_of(leaves).id)  # an executable runs on one device
         return _cached(key, lambda: _program(name, static, fn, tree, leaves, call_leaves=leaves))(*leaves)
 
