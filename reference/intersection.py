@@ -329,15 +329,19 @@ def _brute_force_tile(tris: TriangleConstants, boxes, frame: RayFrame, inv_d, ti
     return best
 
 
+def _spread_bits(x):
+    """The low 10 bits of x (uint32) moved to every third bit: b_i to bit 3i (four shift-and-mask
+    steps, the "part1by2" of Morton coding, where a loop over the bits took ten)."""
+    for shift, mask in ((16, 0x030000FF), (8, 0x0300F00F), (4, 0x030C30C3), (2, 0x09249249)):
+        x = (x | (x << shift)) & mask
+    return x
+
+
 def _morton(p, lo, hi, bits, xp=jnp):
-    """Morton code (3·bits bits, uint32) of points p (N, 3) quantised in the box [lo, hi]; `xp` the
-    array module (NumPy for the host's sort of a call's rays)."""
+    """Morton code (3·bits bits, bits ≤ 10, uint32) of points p (N, 3) quantised in the box [lo, hi];
+    `xp` the array module (NumPy for the host's sort of a call's rays)."""
     q = xp.clip((p - lo) / xp.where(hi > lo, hi - lo, 1.0) * (2 ** bits), 0, 2 ** bits - 1).astype(xp.uint32)
-    code = xp.zeros(p.shape[:-1], xp.uint32)
-    for bit in range(bits):
-        for axis in range(3):
-            code = code | (((q[..., axis] >> bit) & 1) << (3 * bit + axis))
-    return code
+    return _spread_bits(q[..., 0]) | (_spread_bits(q[..., 1]) << 1) | (_spread_bits(q[..., 2]) << 2)
 
 
 def _chunk_boxes(tris: TriangleConstants):
@@ -635,8 +639,8 @@ def _hits(scene, o, d, t_min, t_max, time, any_hit):
             np.broadcast_to(np.asarray(t_max, dtype), batch).reshape(n),
             None if time is None else np.broadcast_to(np.asarray(time, dtype), batch).reshape(n)]
     t_min = np.asarray(t_min, dtype)
-    # a mesh's rays are put in a coherent order here, where NumPy sorts a 16-bit key by radix in
-    # 1 ms; XLA's comparison sort of the device took 14 ms of CPU per 32,768 rays
+    # a mesh's rays are put in a coherent order here: NumPy's key and radix sort of 65,536 rays take
+    # 3.3 ms, where XLA's comparison sort on the devices took 14 ms of CPU per 32,768
     order = None
     if SORT_RAYS and n > RAY_TILE and scene.tri_v0.shape[0] > BRUTE_FORCE_MAX_TRIANGLES:
         order = _coherent_order_host(rays[0], rays[1])
@@ -686,7 +690,8 @@ def _coherent_order_host(o, d):
     matter, its rays step together). Every ray's hit depends on that ray alone, so an order changes
     the time of a call, never its hits."""
     octant = ((d[:, 0] < 0).astype(np.uint32) << 2) | ((d[:, 1] < 0).astype(np.uint32) << 1) | (d[:, 2] < 0)
-    code = _morton(o, o.min(axis=0), o.max(axis=0), 4, xp=np) | (octant << 12)
+    by_axis = np.ascontiguousarray(o.T)  # NumPy's min over the long axis of an (N, 3) array is 40× slower
+    code = _morton(o, by_axis.min(axis=1), by_axis.max(axis=1), 4, xp=np) | (octant << 12)
     return np.argsort(code.astype(np.uint16), kind="stable")  # 16 bits: NumPy's radix sort
 
 
