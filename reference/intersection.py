@@ -213,7 +213,9 @@ def triangle_constants(v0, v1, v2, velocity) -> TriangleConstants:
     triangles that share an edge see the same endpoints, so they evaluate it on the same operands."""
     vertices = jnp.stack([v0, v1, v2], axis=1)
     swap = jnp.stack([_lex_greater(vertices[:, a], vertices[:, b]) for a, b in zip(_EDGES_FROM, _EDGES_TO)], axis=1)
-    area2 = jnp.sum(jnp.cross(v1 - v0, v2 - v0) ** 2, axis=-1)
+    normal = jnp.cross(v1 - v0, v2 - v0)
+    # three terms written out: XLA made jnp.sum over the axis of 3 a YNNPACK reduction, 11 ms of a call on 200k triangles
+    area2 = normal[:, 0] ** 2 + normal[:, 1] ** 2 + normal[:, 2] ** 2
     dtype = v0.dtype
     return TriangleConstants(jnp.concatenate([vertices.reshape(-1, 9), velocity.astype(dtype), swap.astype(dtype),
                                               (area2 > 0).astype(dtype)[:, None]], axis=1))
@@ -534,9 +536,31 @@ def _padded(tris: TriangleConstants, chunk) -> TriangleConstants:
         if extra else tris
 
 
-def _batched(scene: Scene, o, d, t_min, t_max, time, any_hit, sort_rays=SORT_RAYS):
+class SceneConstants(NamedTuple):
+    """What the tests need of the triangles alone (`scene_constants`): made in the program under a
+    caller's trace (XLA hoists it out of their loops), once per placed scene for a call from Python."""
+
+    tris: TriangleConstants
+    perm: jax.Array  # brute force: (T,) the Morton order of the triangles in `tris`; a BVH: None
+    boxes: tuple  # brute force: (lo, hi) of each chunk of `tris` (_chunk_boxes); a BVH: None
+
+
+def scene_constants(scene: Scene) -> SceneConstants:
+    """The triangles' TriangleConstants; for a small scene (brute force), in Morton order of their
+    centroids, padded to whole chunks, with each chunk's box."""
+    tris = triangle_constants(scene.tri_v0, scene.tri_v1, scene.tri_v2, scene.tri_velocity)
+    if scene.tri_v0.shape[0] > BRUTE_FORCE_MAX_TRIANGLES:
+        return SceneConstants(tris, None, None)
+    centroid = jnp.mean(tris.rows[:, :9].reshape(-1, 3, 3), axis=1)
+    perm = jnp.argsort(_morton(centroid, jnp.min(centroid, 0), jnp.max(centroid, 0), 10)).astype(jnp.int32)
+    tris = _padded(jax.tree_util.tree_map(lambda x: x[perm], tris), TRIANGLE_CHUNK)
+    return SceneConstants(tris, perm, _chunk_boxes(tris))
+
+
+def _batched(scene: Scene, o, d, t_min, t_max, time, any_hit, sort_rays=SORT_RAYS, constants=None):
     """Every ray of o, d (..., 3) in tiles of RAY_TILE (padded, then cut back to the leading shape);
-    `sort_rays` False: the caller has put them in a coherent order already (`_coherent_order_host`)."""
+    `sort_rays` False: the caller has put them in a coherent order already (`_coherent_order_host`);
+    `constants`: the scene's `scene_constants`, made here when None."""
     batch = o.shape[:-1]
     n = math.prod(batch)
     dtype = o.dtype
@@ -558,17 +582,11 @@ def _batched(scene: Scene, o, d, t_min, t_max, time, any_hit, sort_rays=SORT_RAY
     xs = (o_t, d_t, tm_t)
     if time is not None:
         xs += (tiles(jnp.broadcast_to(jnp.asarray(time, dtype), batch), 0),)
-    tris = triangle_constants(scene.tri_v0, scene.tri_v1, scene.tri_v2, scene.tri_velocity)
-    boxes = None
+    tris, perm, boxes = scene_constants(scene) if constants is None else constants
     sort = sort_rays and n_tiles > 1 and n_tri > BRUTE_FORCE_MAX_TRIANGLES
     if sort:  # neighbouring rays in one tile visit the same nodes
         order = _coherent_order(xs[0].reshape(-1, 3), xs[1].reshape(-1, 3))
         xs = tuple(x.reshape((n_tiles * tile,) + x.shape[2:])[order].reshape(x.shape) for x in xs)
-    if n_tri <= BRUTE_FORCE_MAX_TRIANGLES:
-        centroid = jnp.mean(tris.rows[:, :9].reshape(-1, 3, 3), axis=1)
-        perm = jnp.argsort(_morton(centroid, jnp.min(centroid, 0), jnp.max(centroid, 0), 10)).astype(jnp.int32)
-        tris = _padded(jax.tree_util.tree_map(lambda x: x[perm], tris), TRIANGLE_CHUNK)
-        boxes = _chunk_boxes(tris)
     out = jax.lax.map(lambda x: _closest_tile(scene, tris, boxes, any_hit, t_min, *x,
                                               *(() if time is not None else (None,))), xs)
     out = jax.tree_util.tree_map(lambda x: x.reshape((n_tiles * tile,) + x.shape[2:]), out)
@@ -615,6 +633,11 @@ def _flat_hits(scene, o, d, t_min, t_max, time, any_hit, sort_rays=SORT_RAYS):
     return tuple(_batched(scene, o, d, t_min, t_max, time, any_hit, sort_rays))  # a tuple: exported programs keep it
 
 
+def _flat_hits_with(scene, constants, o, d, t_min, t_max, time, any_hit):
+    """_flat_hits of rays in a coherent order already, with the scene's constants made before the call."""
+    return tuple(_batched(scene, o, d, t_min, t_max, time, any_hit, False, constants))
+
+
 def _hits(scene, o, d, t_min, t_max, time, any_hit):
     """`_batched` inside a caller's trace; called from Python, the rays (whole tiles of them) go to
     the local CPU devices in equal shares, one program mapped over the devices, compiled once and its
@@ -645,11 +668,11 @@ def _hits(scene, o, d, t_min, t_max, time, any_hit):
     if SORT_RAYS and n > RAY_TILE and scene.tri_v0.shape[0] > BRUTE_FORCE_MAX_TRIANGLES:
         order = _coherent_order_host(rays[0], rays[1])
         rays = [None if x is None else x[order] for x in rays]
-    flat = functools.partial(_flat_hits, any_hit=any_hit, sort_rays=False)
+    flat = functools.partial(_flat_hits_with, any_hit=any_hit)
     k = max(1, min(jax.local_device_count(), n // RAY_TILE))
     if k == 1:
         run = programs.persistent_jit("closest_hit", flat, (any_hit,))
-        out = jax.device_get(run(_placed_scene(scene, 1), *rays[:2], t_min, *rays[2:]))
+        out = jax.device_get(run(*_placed_scene(scene, 1), *rays[:2], t_min, *rays[2:]))
     else:
         share = -(-n // (k * RAY_TILE)) * RAY_TILE  # whole tiles on every device
         pad = k * share - n
@@ -664,8 +687,8 @@ def _hits(scene, o, d, t_min, t_max, time, any_hit):
             return x.reshape((blocks, k, RAY_TILE) + x.shape[1:]).swapaxes(0, 1).reshape((k, share) + x.shape[1:])
 
         rays = [None if x is None else dealt(x, fill) for x, fill in zip(rays, fills)]
-        run = programs.persistent_pmap("closest_hit", flat, (any_hit,), mapped=(0, 1, 2, 4, 5))
-        out = jax.device_get(run(_placed_scene(scene, k), *rays[:2], t_min, *rays[2:]))
+        run = programs.persistent_pmap("closest_hit", flat, (any_hit,), mapped=(0, 1, 2, 3, 5, 6))
+        out = jax.device_get(run(*_placed_scene(scene, k), *rays[:2], t_min, *rays[2:]))
         out = [x.reshape((k, blocks, RAY_TILE) + x.shape[2:]).swapaxes(0, 1).reshape((k * share,) + x.shape[2:])[:n]
                for x in out]
     if order is not None:  # back to the caller's order
@@ -725,26 +748,40 @@ def _unchanged(x, snapshot):
     return x.shape == snapshot.shape and np.array_equal(x, snapshot, equal_nan=x.dtype.kind in "fc")
 
 
-_PLACED_SCENES = []  # (devices, tree, leaves, host copies of writeable leaves, placed tree), newest first
+_PLACED_SCENES = []  # (key, tree, leaves, host copies of writeable leaves, (placed tree, constants)), newest first
 _PLACED_KEEP = 4
 
 
+def _flat_constants(scene):
+    """scene_constants as a flat tuple (what an exported program returns)."""
+    c = scene_constants(scene)
+    return (c.tris.rows,) if c.perm is None else (c.tris.rows, c.perm, *c.boxes)
+
+
 def _placed_scene(scene, k):
-    """The scene on the k local devices (k = 1: on the default device; else a leading axis of one
-    copy per device, persistent_pmap's mapped form), placed once and reused while its arrays are
-    unchanged: the same objects, and a writeable NumPy array equal to the copy taken when it was
-    placed (an array changed in place is placed again, never traced stale)."""
+    """(scene, its scene_constants) on the k local devices (k = 1: on the default device; else a
+    leading axis of one copy per device, persistent_pmap's mapped form), placed once and reused
+    while its arrays are unchanged: the same objects, and a writeable NumPy array equal to the copy
+    taken when it was placed (an array changed in place is placed again, never traced stale; the
+    loader's arrays are read-only, so nothing of theirs is compared). The constants are made once
+    here, by one compiled program, where each call made them again (a 200k-triangle mesh: 6 ms of
+    every call's device time)."""
     from . import programs
 
     leaves, tree = jax.tree_util.tree_flatten(scene)
+    key = (k, bool(jax.config.jax_enable_x64))
     for entry in _PLACED_SCENES:
-        devices, tree_, leaves_, copies, placed = entry
-        if devices == k and tree_ == tree and all(a is b for a, b in zip(leaves, leaves_)) and all(
+        key_, tree_, leaves_, copies, placed = entry
+        if key_ == key and tree_ == tree and all(a is b for a, b in zip(leaves, leaves_)) and all(
                 _unchanged(leaves[i], c) for i, c in copies):
             return placed
-    placed = programs.replicate(scene) if k > 1 else jax.device_put(scene)
+    one = jax.device_put(scene)
+    flat = programs.persistent_jit("scene_constants", _flat_constants)(one)
+    rows = TriangleConstants(flat[0])
+    constants = SceneConstants(rows, None, None) if len(flat) == 1 else SceneConstants(rows, flat[1], tuple(flat[2:]))
+    placed = (programs.replicate(scene), programs.replicate(constants)) if k > 1 else (one, constants)
     copies = [(i, _snapshot(x)) for i, x in enumerate(leaves) if isinstance(x, np.ndarray) and x.flags.writeable]
-    _PLACED_SCENES.insert(0, (k, tree, leaves, copies, placed))
+    _PLACED_SCENES.insert(0, (key, tree, leaves, copies, placed))
     del _PLACED_SCENES[_PLACED_KEEP:]
     return placed
 

@@ -16,6 +16,7 @@ from importlib import resources
 from pathlib import Path
 from typing import NamedTuple
 
+import jax
 import numpy as np
 
 from gi_oracle.reference import bvh as bvh_builder
@@ -255,8 +256,6 @@ def _field(path_parts):
 
 def validate(data, where="scene"):
     """Raise SceneError with the most specific schema violation, naming its field."""
-    import jsonschema
-
     if not isinstance(data, dict):
         raise SceneError(f"{where}: a scene file is a JSON object, not {type(data).__name__}")
     if data.get("format") != FORMAT:
@@ -264,6 +263,11 @@ def validate(data, where="scene"):
     if data.get("version") != VERSION:
         raise SceneError(f"{where}: version: this gi-oracle reads version {VERSION}, found {data.get('version')!r}")
     check_json_values(data, where)
+    passed = _schema_verdict(data)
+    if passed is not None and passed.exists():
+        return
+    import jsonschema
+
     validator = jsonschema.Draft202012Validator(schema())
     try:
         error = jsonschema.exceptions.best_match(validator.iter_errors(data))
@@ -273,6 +277,36 @@ def validate(data, where="scene"):
         raise SceneError(f"{where}: max_depth: must be an integer ≥ 1, or −1 for no limit, not {data['max_depth']!r}")
     if error is not None:
         raise SceneError(f"{where}: {_field(error.absolute_path)}: {error.message}")
+    if passed is not None:
+        try:
+            passed.parent.mkdir(parents=True, exist_ok=True)
+            passed.touch()
+        except OSError:  # a cache that cannot be written: the next run validates again
+            pass
+
+
+def _schema_verdict(data):
+    """The file in the user's cache that says a scene of exactly this content passed the schema
+    (None: no cache to use). The schema check is jsonschema's: importing it and walking a scene
+    took 0.2 s of every `render` and `grade`, for a file that passed before. The name is a hash of
+    the scene's JSON, the schema and this file's own source, so that a changed scene, schema or
+    check is checked afresh; a scene that failed is never recorded."""
+    import hashlib
+
+    from gi_oracle.reference.runtime import cache_root
+
+    try:
+        h = hashlib.sha256(json.dumps(data, sort_keys=True, ensure_ascii=True).encode())
+    except (TypeError, ValueError, RecursionError):
+        return None
+    h.update(json.dumps(schema(), sort_keys=True).encode())
+    h.update(_loader_source())
+    return cache_root() / "validated" / h.hexdigest()[:40]
+
+
+@functools.lru_cache(maxsize=1)
+def _loader_source() -> bytes:
+    return Path(__file__).read_bytes()
 
 
 class _Builder:
@@ -516,6 +550,7 @@ def _assemble(b, data, path, width, height, names, materials, tris, tri_mat, tri
         camera=camera, background=background, ambient=ambient,
         epsilon=np.float64(EPSILON_SCALE * diagonal),
     )
+    scene = _read_only(scene)
     polys = [Polygon(v, m, s) for v, m, s in polygons]
     sph = [(s[0], s[1], s[2]) for s in spheres]
     name = data.get("name") or (path.stem if path else "scene")
@@ -523,6 +558,20 @@ def _assemble(b, data, path, width, height, names, materials, tris, tri_mat, tri
     max_depth = -1 if max_depth == -1 else min(max_depth, MAX_DEPTH_LIMIT)
     return LoadedScene(scene, width, height, max_depth, polys, sph, names,
                        name, data.get("description", ""), path, data)
+
+
+def _read_only(scene: Scene) -> Scene:
+    """The scene with every NumPy array read-only, as JAX's arrays are: a change is a new scene
+    (`_replace`), never a write into one that the oracle has placed on its devices. A read-only
+    array need not be compared with its placed copy at every call (intersection._placed_scene:
+    a 200k-triangle scene's arrays took 11 ms of each closest_hit call to compare)."""
+
+    def freeze(x):
+        if isinstance(x, np.ndarray):
+            x.flags.writeable = False
+        return x
+
+    return jax.tree_util.tree_map(freeze, scene)
 
 
 def _emitters(tris, tri_mat, materials):

@@ -263,3 +263,45 @@ def test_image_size_options_have_the_schema_bounds(command, option, value, tmp_p
 def test_an_image_size_override_outside_the_schema_is_a_scene_error():
     with pytest.raises(SceneError, match="camera.width"):
         scene_from_dict(minimal(), Path("big.json"), width=20000, height=10)
+
+
+def test_a_scene_that_passed_the_schema_is_not_checked_again_and_a_changed_one_is(tmp_path, monkeypatch):
+    from gi_oracle.scenes import loader
+
+    monkeypatch.setenv("GI_ORACLE_CACHE", str(tmp_path / "cache"))
+    calls = []
+    import jsonschema
+
+    real = jsonschema.Draft202012Validator
+    monkeypatch.setattr(jsonschema, "Draft202012Validator", lambda *a, **k: calls.append(1) or real(*a, **k))
+    scene_from_dict(minimal(), Path("a.json"))
+    assert len(calls) == 1 and len(list((tmp_path / "cache" / "validated").iterdir())) == 1
+    scene_from_dict(minimal(), Path("b.json"))  # the same content: its verdict is kept
+    assert len(calls) == 1
+    scene_from_dict(minimal(ambient=[0.1, 0.1, 0.1]), Path("c.json"))  # another content: checked
+    assert len(calls) == 2
+    bad = minimal()
+    bad["shapes"][0]["radius"] = -1
+    for _ in range(2):  # a failure is never recorded: every load of it fails, naming the field
+        with pytest.raises(SceneError, match="shapes\\[0\\]"):
+            scene_from_dict(bad, Path("bad.json"))
+    assert len(calls) == 4 and len(list((tmp_path / "cache" / "validated").iterdir())) == 2
+    # a verdict is keyed by the checks too: a changed schema is checked afresh
+    monkeypatch.setattr(loader, "schema", lambda: {**real_schema(), "description": "changed"})
+    scene_from_dict(minimal(), Path("a.json"))
+    assert len(calls) == 5
+
+
+def real_schema():
+    from gi_oracle.scenes import loader
+
+    return json.loads(loader.resources.files(loader.__package__).joinpath("schema.json").read_text())
+
+
+def test_a_loaded_scenes_arrays_are_read_only():
+    # what the oracle places on its devices is never changed under it (intersection._placed_scene)
+    scene = load_scene("cornell_box").scene
+    leaves = [x for x in __import__("jax").tree_util.tree_leaves(scene) if isinstance(x, np.ndarray)]
+    assert len(leaves) > 30 and not any(x.flags.writeable for x in leaves)
+    with pytest.raises(ValueError):
+        scene.tri_v0[0, 0] = 1.0
