@@ -64,3 +64,22 @@ def test_a_scene_changed_in_place_is_traced_as_it_is_now():
         v += shift  # every triangle 50 units further along the view
     after = np.asarray(I.closest_hit(scene, o, d).t)
     assert np.allclose(after, before + 50.0, rtol=1e-5)
+
+
+@pytest.mark.parametrize("name", ["box", "mesh"])
+def test_a_loaded_scene_is_placed_once_with_its_constants_and_nothing_compared(scenes, name):
+    # the loader's arrays are read-only: a call reuses the placed scene and the triangles' constants
+    # made for it, comparing no array (a 200k-triangle scene's were 11-16 ms of every call)
+    scene = scenes[name].scene
+    placed = I._placed_scene(scene, 1)
+    assert I._placed_scene(scene, 1) is placed
+    entry = next(e for e in I._PLACED_SCENES if e[-1] is placed)
+    assert entry[3] == []  # no host copies kept, so none compared
+    flat = jax.jit(I._flat_constants)(jax.device_put(scene))
+    constants = placed[1]
+    assert np.array_equal(np.asarray(constants.tris.rows), np.asarray(flat[0]))
+    assert (constants.perm is None) == (name == "mesh")
+    if name == "box":  # Morton order, padded to whole chunks, with each chunk's box
+        assert sorted(np.asarray(constants.perm).tolist()) == list(range(scene.tri_v0.shape[0]))
+        assert constants.tris.rows.shape[0] % I.TRIANGLE_CHUNK == 0
+        assert np.array_equal(np.asarray(constants.boxes[0]), np.asarray(flat[2]))
