@@ -285,12 +285,25 @@ def validate(data, where="scene"):
             pass
 
 
-def _schema_verdict(data):
-    """The file in the user's cache that says a scene of exactly this content passed the schema
-    (None: no cache to use). The schema check is jsonschema's: importing it and walking a scene
-    took 0.2 s of every `render` and `grade`, for a file that passed before. The name is a hash of
-    the scene's JSON, the schema and this file's own source, so that a changed scene, schema or
-    check is checked afresh; a scene that failed is never recorded."""
+def keep_schema_verdict(scene, cache) -> Path:
+    """Check a scene file against the schema and record in `cache` (a $GI_ORACLE_CACHE folder) that
+    it passed, so that a process using that cache does not check it again: an autograder kit bakes
+    its scene's verdict beside its references, and grading then writes nothing to the kit's cache."""
+    path = resolve_scene_path(scene)
+    data = parse_json(path)
+    validate(data, str(path))
+    verdict = _schema_verdict(data, Path(cache))
+    verdict.parent.mkdir(parents=True, exist_ok=True)
+    verdict.touch()
+    return verdict
+
+
+def _schema_verdict(data, root=None):
+    """The file in the cache (`root`, else the user's) that says a scene of exactly this content
+    passed the schema (None: no cache to use). The schema check is jsonschema's: importing it and
+    walking a scene took 0.2 s of every `render` and `grade`, for a file that passed before. The
+    name is a hash of the scene's JSON, the schema and this file's own source, so that a changed
+    scene, schema or check is checked afresh; a scene that failed is never recorded."""
     import hashlib
 
     from gi_oracle.reference.runtime import cache_root
@@ -301,7 +314,7 @@ def _schema_verdict(data):
         return None
     h.update(json.dumps(schema(), sort_keys=True).encode())
     h.update(_loader_source())
-    return cache_root() / "validated" / h.hexdigest()[:40]
+    return (cache_root() if root is None else root) / "validated" / h.hexdigest()[:40]
 
 
 @functools.lru_cache(maxsize=1)

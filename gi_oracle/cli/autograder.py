@@ -159,7 +159,7 @@ def _stem(name):
 def _image_kit(args, kit):
     from gi_oracle.benchmarks import grading
     from gi_oracle.scenes import load_scene
-    from gi_oracle.scenes.loader import finite_max_depth
+    from gi_oracle.scenes.loader import finite_max_depth, keep_schema_verdict
 
     from .grade import IMAGE_EXTENSIONS
     from .render import check_image_size
@@ -178,6 +178,7 @@ def _image_kit(args, kit):
     if args.no_metrics:
         grade_args.append("--no-metrics")
     baked = _bake(scene, args.method, grade_args, kit / "cache" / "references", args)
+    keep_schema_verdict(scene, kit / "cache")  # grading then neither checks the scene again nor writes to the cache
     return {"image": stem, "extensions": list(IMAGE_EXTENSIONS), "scene": scene.relative_to(kit).as_posix(),
             "method": args.method, "width": loaded.width, "height": loaded.height, "grade_args": grade_args,
             "baked": baked}
