@@ -305,3 +305,23 @@ def test_a_loaded_scenes_arrays_are_read_only():
     assert len(leaves) > 30 and not any(x.flags.writeable for x in leaves)
     with pytest.raises(ValueError):
         scene.tri_v0[0, 0] = 1.0
+
+
+def test_a_kits_baked_verdict_is_the_one_a_load_under_its_cache_finds(tmp_path, monkeypatch):
+    from gi_oracle.scenes import loader
+
+    scene = tmp_path / "scene.json"
+    scene.write_text(json.dumps(minimal()))
+    verdict = loader.keep_schema_verdict(scene, tmp_path / "kit-cache")
+    assert verdict.parent == tmp_path / "kit-cache" / "validated" and verdict.is_file()
+    monkeypatch.setenv("GI_ORACLE_CACHE", str(tmp_path / "kit-cache"))
+    import jsonschema
+
+    monkeypatch.setattr(jsonschema, "Draft202012Validator", lambda *a, **k: pytest.fail("checked again"))
+    load_scene(scene)
+    assert sorted((tmp_path / "kit-cache").rglob("*")) == [verdict.parent, verdict]
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(minimal(format="pbrt")))
+    with pytest.raises(SceneError, match="format"):  # a failing scene is refused, nothing kept
+        loader.keep_schema_verdict(bad, tmp_path / "other-cache")
+    assert not (tmp_path / "other-cache").exists()
