@@ -191,6 +191,7 @@ def intersect_triangle(o, d, v0, v1, v2, t_min=0.0):
 SORT_RAYS = True  # BVH scenes: rays regrouped by origin and direction before tiling (callers' order is kept; on the host for a call from Python)
 RAY_TILE = 512  # rays per tile on a CPU: a tile's working set (a few dozen arrays of RAY_TILE floats) stays in L2 (measured against 128, 256 and 1024: bench intersect, path)
 ACCELERATOR_RAY_TILE = 65536  # on a GPU, tiles run one after another too: each must fill the device
+SPREAD_MIN_TILES = 5  # a call from Python of fewer whole tiles runs on one device: a program mapped over the devices costs ~1 ms more to call (Cornell box, 2 devices against 1: 1024 rays 1.8 against 0.6 ms, 2048 rays 1.9 against 0.7 ms)
 _EDGES_FROM = (2, 0, 1)  # edge functions U, V, W run over the edges v2→v1, v0→v2, v1→v0
 _EDGES_TO = (1, 2, 0)
 
@@ -642,7 +643,8 @@ def _hits(scene, o, d, t_min, t_max, time, any_hit):
     """`_batched` inside a caller's trace; called from Python, the rays (whole tiles of them) go to
     the local CPU devices in equal shares, one program mapped over the devices, compiled once and its
     lowered form kept across processes (`programs`): a user's call runs as the benchmark's does, on
-    every core. Each ray's hit depends on that ray alone, so the hits are the same bit for bit on
+    every core (a call of fewer than SPREAD_MIN_TILES tiles on one device, which is faster to call;
+    its hits are then returned as the program made them, not copied to the host and back). Each ray's hit depends on that ray alone, so the hits are the same bit for bit on
     any number of devices (tests/test_speed_devices.py).
 
     On a CPU the call's own work is host work: the rays are cut into shares with NumPy and the scene
@@ -669,10 +671,14 @@ def _hits(scene, o, d, t_min, t_max, time, any_hit):
         order = _coherent_order_host(rays[0], rays[1])
         rays = [None if x is None else x[order] for x in rays]
     flat = functools.partial(_flat_hits_with, any_hit=any_hit)
-    k = max(1, min(jax.local_device_count(), n // RAY_TILE))
+    tiles = n // RAY_TILE
+    k = 1 if tiles < SPREAD_MIN_TILES else min(jax.local_device_count(), tiles)
     if k == 1:
         run = programs.persistent_jit("closest_hit", flat, (any_hit,))
-        out = jax.device_get(run(*_placed_scene(scene, 1), *rays[:2], t_min, *rays[2:]))
+        out = run(*_placed_scene(scene, 1), *rays[:2], t_min, *rays[2:])
+        if order is None and len(batch) == 1:  # the program's own arrays, as they are: no trip to the host and back
+            return Hit(*out)
+        out = jax.device_get(out)
     else:
         share = -(-n // (k * RAY_TILE)) * RAY_TILE  # whole tiles on every device
         pad = k * share - n

@@ -88,3 +88,33 @@ print(sorted({k[1] for k in mapped}))
 def test_a_call_from_python_spreads_over_the_devices_with_the_same_hits(tmp_path):
     out = run(SPREAD, XLA_FLAGS=f"{runtime.DEVICE_FLAG}=3", GI_ORACLE_CACHE=str(tmp_path))
     assert out[0] == "[(False,), (True,)]"  # closest and any hit ran as programs mapped over the 3 devices
+
+
+SMALL = """
+import jax, jax.numpy as jnp, numpy as np
+from gi_oracle.reference import intersection as I, programs
+from gi_oracle.scenes import load_scene
+assert jax.local_device_count() == 2
+scene = load_scene("cornell_box").scene
+rng = np.random.default_rng(2)
+for n in (I.RAY_TILE * (I.SPREAD_MIN_TILES - 1), I.RAY_TILE * I.SPREAD_MIN_TILES):
+    o = np.tile(np.asarray(scene.camera.position, np.float32), (n, 1))
+    d = rng.normal(size=(n, 3)).astype(np.float32)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    call, traced = I.closest_hit(scene, o, d), jax.jit(I.closest_hit)(scene, o, d)
+    assert all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(call, traced))
+    assert isinstance(call.t, jax.Array) and call.t.shape == (n,)
+    # persistent_pmap's keys end with (in_axes, device count), persistent_jit's with the device id
+    mapped = sorted(k[-1] for k in programs._programs if k[0] == "closest_hit" and isinstance(k[-2], tuple))
+    print(n, mapped)
+"""
+
+
+def test_a_small_call_runs_on_one_device_and_a_larger_one_is_spread(tmp_path):
+    # a program mapped over the devices costs ~1 ms more to call than one device's: below
+    # SPREAD_MIN_TILES tiles the call is not spread, from there on it is, the hits the same either way
+    from gi_oracle.reference import intersection as I
+
+    out = run(SMALL, XLA_FLAGS=f"{runtime.DEVICE_FLAG}=2", GI_ORACLE_CACHE=str(tmp_path))
+    assert out[0] == f"{I.RAY_TILE * (I.SPREAD_MIN_TILES - 1)} []"
+    assert out[1] == f"{I.RAY_TILE * I.SPREAD_MIN_TILES} [2]"
