@@ -13,7 +13,8 @@ go through the BVH, each tile's rays stepping together down skip pointers, the r
 queued and their leaves tested a queue at a time (the queued rays gathered side by side), and the
 last rays still walking gathered into narrower tiles, so that neither the leaf tests nor the long
 tail of a tile's walk run over idle lanes. Everything that depends on the triangles only (edge
-orders, boxes) is computed once per call, not per ray.
+orders, boxes: `scene_constants`) is computed once per call, not per ray, and for a call from
+Python once per placed scene.
 
 The BVH walk as measured (200k-triangle torus in the Cornell room, 32768 rays, one device, A/B
 against the walk that tested every lane's leaf at once, CPU seconds, a loaded 2-core machine): the
@@ -467,7 +468,7 @@ def _bvh_tile(tris: TriangleConstants, bvh, frame: RayFrame, d, time, t_min, bes
     (WALK_WIDTHS), the steps and leaf tests of the tail costing a fraction of the whole tile's.
     Each ray's walk depends on that ray alone, not on the others of its tile."""
     n_nodes = bvh.count.shape[0]
-    octant = ((d[0] < 0).astype(jnp.int32) * 4 + (d[1] < 0).astype(jnp.int32) * 2 + (d[2] < 0).astype(jnp.int32))
+    octant = _octant(d[0], d[1], d[2]).astype(jnp.int32)
     inv_d = 1.0 / jnp.where(d == 0, jnp.finfo(d.dtype).tiny, d)
     rays = _Walkers(frame, inv_d, octant * n_nodes, time, best_t)
     n_rays = frame.sz.shape[0]
@@ -598,12 +599,15 @@ def _batched(scene: Scene, o, d, t_min, t_max, time, any_hit, sort_rays=SORT_RAY
     return jax.tree_util.tree_map(lambda x: x[:n].reshape(batch + x.shape[1:]), out)
 
 
+def _octant(dx, dy, dz):
+    """The octant 0..7 of directions with these components, (dx < 0)·4 + (dy < 0)·2 + (dz < 0) (uint32)."""
+    return ((dx < 0).astype(np.uint32) << 2) | ((dy < 0).astype(np.uint32) << 1) | (dz < 0).astype(np.uint32)
+
+
 def _coherent_order(o, d):
     """A permutation that puts rays of similar origin and direction side by side: by direction octant,
     then the Morton code of the origin, then that of the direction (a stable sort)."""
-    octant = ((d[:, 0] < 0).astype(jnp.uint32) << 2) | ((d[:, 1] < 0).astype(jnp.uint32) << 1) | \
-        (d[:, 2] < 0).astype(jnp.uint32)
-    origin = _morton(o, jnp.min(o, 0), jnp.max(o, 0), 9) | (octant << 27)
+    origin = _morton(o, jnp.min(o, 0), jnp.max(o, 0), 9) | (_octant(d[:, 0], d[:, 1], d[:, 2]) << 27)
     direction = _morton(d, -1.0, 1.0, 10)
     _, _, order = jax.lax.sort((origin, direction, jnp.arange(o.shape[0], dtype=jnp.int32)), num_keys=2)
     return order
@@ -644,8 +648,9 @@ def _hits(scene, o, d, t_min, t_max, time, any_hit):
     the local CPU devices in equal shares, one program mapped over the devices, compiled once and its
     lowered form kept across processes (`programs`): a user's call runs as the benchmark's does, on
     every core (a call of fewer than SPREAD_MIN_TILES tiles on one device, which is faster to call;
-    its hits are then returned as the program made them, not copied to the host and back). Each ray's hit depends on that ray alone, so the hits are the same bit for bit on
-    any number of devices (tests/test_speed_devices.py).
+    its hits are then returned as the program made them, not copied to the host and back). Each
+    ray's hit depends on that ray alone, so the hits are the same bit for bit on any number of
+    devices (tests/test_speed_devices.py).
 
     On a CPU the call's own work is host work: the rays are cut into shares with NumPy and the scene
     is placed on the devices once (`_placed_scene`), not at every call; eager JAX operations and the
@@ -658,11 +663,8 @@ def _hits(scene, o, d, t_min, t_max, time, any_hit):
 
     o = np.asarray(o)
     dtype = np.dtype(jax.dtypes.canonicalize_dtype(o.dtype))
-    batch = o.shape[:-1]
-    n = math.prod(batch)
-    rays = [o.reshape(n, 3).astype(dtype, copy=False), np.asarray(d, dtype).reshape(n, 3),
-            np.broadcast_to(np.asarray(t_max, dtype), batch).reshape(n),
-            None if time is None else np.broadcast_to(np.asarray(time, dtype), batch).reshape(n)]
+    batch, rays = _flat_rays(np, o, d, t_max, time, dtype)
+    n = len(rays[0])
     t_min = np.asarray(t_min, dtype)
     # a mesh's rays are put in a coherent order here: NumPy's key and radix sort of 65,536 rays take
     # 3.3 ms, where XLA's comparison sort on the devices took 14 ms of CPU per 32,768
@@ -676,8 +678,8 @@ def _hits(scene, o, d, t_min, t_max, time, any_hit):
     if k == 1:
         run = programs.persistent_jit("closest_hit", flat, (any_hit,))
         out = run(*_placed_scene(scene, 1), *rays[:2], t_min, *rays[2:])
-        if order is None and len(batch) == 1:  # the program's own arrays, as they are: no trip to the host and back
-            return Hit(*out)
+        if order is None:  # the program's own arrays, as they are: no trip to the host and back
+            return Hit(*(x.reshape(batch + x.shape[1:]) for x in out))
         out = jax.device_get(out)
     else:
         share = -(-n // (k * RAY_TILE)) * RAY_TILE  # whole tiles on every device
@@ -702,6 +704,16 @@ def _hits(scene, o, d, t_min, t_max, time, any_hit):
     return Hit(*(jnp.asarray(x.reshape(batch + x.shape[1:])) for x in out))
 
 
+def _flat_rays(xp, o, d, t_max, time, dtype):
+    """(batch shape, [o (n, 3), d (n, 3), t_max (n,), time (n,) or None]) of a call's rays in `dtype`,
+    `xp` the array module (NumPy for the host's own work, jax.numpy on an accelerator)."""
+    batch = o.shape[:-1]
+    n = math.prod(batch)
+    return batch, [xp.asarray(o, dtype).reshape(n, 3), xp.asarray(d, dtype).reshape(n, 3),
+                   xp.broadcast_to(xp.asarray(t_max, dtype), batch).reshape(n),
+                   None if time is None else xp.broadcast_to(xp.asarray(time, dtype), batch).reshape(n)]
+
+
 def _unsorted(xs, order):
     """Arrays xs in the order before `order` was applied."""
     result = []
@@ -718,9 +730,8 @@ def _coherent_order_host(o, d):
     (what decides a tile of RAY_TILE rays out of tens of thousands; the order within a tile does not
     matter, its rays step together). Every ray's hit depends on that ray alone, so an order changes
     the time of a call, never its hits."""
-    octant = ((d[:, 0] < 0).astype(np.uint32) << 2) | ((d[:, 1] < 0).astype(np.uint32) << 1) | (d[:, 2] < 0)
     by_axis = np.ascontiguousarray(o.T)  # NumPy's min over the long axis of an (N, 3) array is 40× slower
-    code = _morton(o, by_axis.min(axis=1), by_axis.max(axis=1), 4, xp=np) | (octant << 12)
+    code = _morton(o, by_axis.min(axis=1), by_axis.max(axis=1), 4, xp=np) | (_octant(d[:, 0], d[:, 1], d[:, 2]) << 12)
     return np.argsort(code.astype(np.uint16), kind="stable")  # 16 bits: NumPy's radix sort
 
 
@@ -730,11 +741,7 @@ def _hits_on_accelerator(scene, o, d, t_min, t_max, time, any_hit):
 
     o = jnp.asarray(o)
     dtype = o.dtype
-    batch = o.shape[:-1]
-    n = math.prod(batch)
-    rays = [o.reshape(n, 3), jnp.asarray(d, dtype).reshape(n, 3),
-            jnp.broadcast_to(jnp.asarray(t_max, dtype), batch).reshape(n),
-            None if time is None else jnp.broadcast_to(jnp.asarray(time, dtype), batch).reshape(n)]
+    batch, rays = _flat_rays(jnp, o, d, t_max, time, dtype)
     run = programs.persistent_jit("closest_hit", functools.partial(_flat_hits, any_hit=any_hit),
                                  (any_hit, "sorted on the device"))
     out = run(scene, *rays[:2], jnp.asarray(t_min, dtype), *rays[2:])

@@ -287,15 +287,10 @@ def test_a_scene_that_passed_the_schema_is_not_checked_again_and_a_changed_one_i
             scene_from_dict(bad, Path("bad.json"))
     assert len(calls) == 4 and len(list((tmp_path / "cache" / "validated").iterdir())) == 2
     # a verdict is keyed by the checks too: a changed schema is checked afresh
-    monkeypatch.setattr(loader, "schema", lambda: {**real_schema(), "description": "changed"})
+    read_schema = loader.schema.__wrapped__  # the file itself, past the cache
+    monkeypatch.setattr(loader, "schema", lambda: {**read_schema(), "description": "changed"})
     scene_from_dict(minimal(), Path("a.json"))
     assert len(calls) == 5
-
-
-def real_schema():
-    from gi_oracle.scenes import loader
-
-    return json.loads(loader.resources.files(loader.__package__).joinpath("schema.json").read_text())
 
 
 def test_a_loaded_scenes_arrays_are_read_only():

@@ -337,11 +337,18 @@ def _sphere_bounds(shadow):
     return (c - r[:, None])[r > 0], (c + r[:, None])[r > 0]
 
 
+def _real_triangles(shadow):
+    """(T', 3, 3) vertices of the triangles of nonzero area of a shadow-ray scene (padding and
+    degenerate ones left out), in the scene's order: the occluders of occluder_bounds and
+    occluder_planes, chosen once for both so that box k and plane k are the same triangle's."""
+    v = np.stack([np.asarray(shadow.tri_v0), np.asarray(shadow.tri_v1), np.asarray(shadow.tri_v2)], axis=1)
+    return v[np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1) > 0]
+
+
 def occluder_bounds(shadow):
     """Bounds (K, 3), (K, 3) of the triangles and spheres of a shadow-ray scene."""
-    v = np.stack([np.asarray(shadow.tri_v0), np.asarray(shadow.tri_v1), np.asarray(shadow.tri_v2)], axis=1)
-    real = np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1) > 0
-    lo, hi = [v[real].min(axis=1)], [v[real].max(axis=1)]
+    v = _real_triangles(shadow)
+    lo, hi = [v.min(axis=1)], [v.max(axis=1)]
     s_lo, s_hi = _sphere_bounds(shadow)
     lo.append(s_lo)
     hi.append(s_hi)
@@ -352,12 +359,10 @@ def occluder_planes(shadow):
     """Planes (K, 4), n·x = c as (n, c), of the occluders of `occluder_bounds` in its order: a
     triangle's own, a sphere's all zero (a plane that separates nothing). A segment whose points all
     lie on one side of a triangle's plane cannot meet it."""
-    v = np.stack([np.asarray(shadow.tri_v0), np.asarray(shadow.tri_v1), np.asarray(shadow.tri_v2)],
-                 axis=1).astype(np.float64)
+    v = _real_triangles(shadow).astype(np.float64)
     cross = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
-    length = np.linalg.norm(cross, axis=1)
-    real = length > 0
-    n = cross[real] / length[real, None]
-    planes = np.concatenate([n, np.sum(n * v[real, 0], axis=1, keepdims=True)], axis=1)
+    length = np.linalg.norm(cross, axis=1)[:, None]
+    n = cross / np.where(length > 0, length, np.inf)  # (an area of 0 only in float64: a plane of 0, separating nothing)
+    planes = np.concatenate([n, np.sum(n * v[:, 0], axis=1, keepdims=True)], axis=1)
     spheres = np.zeros((len(_sphere_bounds(shadow)[0]), 4))
     return np.concatenate([planes, spheres])
