@@ -79,3 +79,80 @@ def test_ray_tracing_commands_dispatch_inline_and_radiosity_does_not():
     assert inline_dispatch(parse(["bench", "intersect"]))
     assert not inline_dispatch(parse(["bench", "radiosity"]))
     assert not inline_dispatch(parse(["scenes"]))
+
+
+ENDING = """
+import atexit, sys, threading, time
+from pathlib import Path
+from gi_oracle.cli import end_now
+out = Path(sys.argv[1])
+atexit.register(lambda: (out / "atexit").write_text("ran"))
+if sys.argv[2] == "thread":
+    def late():
+        time.sleep(0.5)
+        (out / "thread").write_text("done")
+    threading.Thread(target=late).start()
+print("no newline at the end", end="")
+sys.stderr.write("to stderr")
+end_now(int(sys.argv[3]))
+print("never printed")
+"""
+
+
+@pytest.mark.parametrize("thread", ["none", "thread"])
+@pytest.mark.parametrize("code", [0, 3])
+def test_the_command_ends_with_its_code_its_output_and_its_exit_handlers(tmp_path, thread, code):
+    """end_now: the exit code, every byte written to a pipe, the atexit handlers; and a thread that is
+    still working is waited for (the ordinary exit), not cut off."""
+    done = subprocess.run([sys.executable, "-c", ENDING, str(tmp_path), thread, str(code)], capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == code
+    assert done.stdout == "no newline at the end"
+    assert done.stderr == "to stderr"
+    assert (tmp_path / "atexit").read_text() == "ran"
+    assert (tmp_path / "thread").exists() == (thread == "thread")
+    if thread == "thread":
+        assert (tmp_path / "thread").read_text() == "done"
+
+
+def test_a_watched_process_or_a_working_thread_gets_the_ordinary_exit():
+    """Under a profiler or tracer (what they write after the program is theirs), or with a thread still
+    working, end_now raises SystemExit (the interpreter's own exit) instead of ending the process."""
+    import threading
+
+    from gi_oracle.cli import end_now
+
+    previous = sys.getprofile()
+    sys.setprofile(lambda *args: None)
+    try:
+        with pytest.raises(SystemExit) as ended:
+            end_now(4)
+    finally:
+        sys.setprofile(previous)
+    assert ended.value.code == 4
+    release = threading.Event()
+    worker = threading.Thread(target=release.wait)
+    worker.start()
+    try:
+        with pytest.raises(SystemExit) as ended:
+            end_now(0)
+    finally:
+        release.set()
+        worker.join()
+    assert ended.value.code == 0
+
+
+def test_the_command_line_prints_what_main_prints_and_exits_with_its_code(tmp_path, capsys):
+    """`python -m gi_oracle` (main with no argv, ended by end_now) against main(argv) in this process:
+    the same listing on a pipe, and an error's code and message."""
+    from gi_oracle.cli import main
+
+    assert main(["scenes"]) == 0
+    listing = capsys.readouterr().out
+    done = subprocess.run([sys.executable, "-m", "gi_oracle", "scenes"], capture_output=True, text=True, timeout=120)
+    assert (done.returncode, done.stdout) == (0, listing)
+    missing = tmp_path / "missing.json"
+    done = subprocess.run([sys.executable, "-m", "gi_oracle", "render", str(missing), "-o", str(tmp_path / "x.exr")],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2
+    assert str(missing) in done.stderr and "Traceback" not in done.stderr

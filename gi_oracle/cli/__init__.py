@@ -26,6 +26,10 @@ once JAX has started):
 - the one-device benchmarks (`bench intersect|rays|score`) run on one core, the process pinned
   before JAX starts: XLA's threads, and every peer engine's, then share that core, and rays per
   CPU-second compare one core with one core (Embree runs on one thread).
+
+The command ends by `end_now`: once the work is done and written, the atexit handlers run and the
+process exits without the interpreter's teardown of every module (a fifth of a second once JAX is
+imported). `main(argv)` called with a list returns its code instead, for callers in Python.
 """
 
 import argparse
@@ -146,6 +150,15 @@ def start_processes(args, argv):
 
 
 def main(argv=None) -> int:
+    """Run one command: `argv` (a list) returns its exit code; None reads this process's command line
+    (the `gi-oracle` command, `python -m gi_oracle`) and ends the process with the code (`end_now`)."""
+    code = _command(argv)
+    if argv is None:
+        end_now(code)
+    return code
+
+
+def _command(argv) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
@@ -176,6 +189,35 @@ def main(argv=None) -> int:
         print(f"gi-oracle {args.command}: internal error: {type(e).__name__}: {e} "
               "(set GI_ORACLE_DEBUG=1 for the traceback)", file=sys.stderr)
         return _finish(2)
+
+
+def end_now(code):
+    """Exit with `code` now that the work is done: the atexit handlers run (JAX's shutdown of a
+    distributed run, temporary folders, logging), the standard streams are flushed, and os._exit
+    skips the interpreter's teardown, which tears down every module one by one: 0.16 s after
+    `import jax`, 0.2-0.26 s after a render (measured: the time from a script's last line to the
+    end of its process, 0.03 s for `import numpy`). A thread that is not a daemon still running
+    (work not done) gets the ordinary exit, which waits for it; so does a process under a tracer or
+    profiler (coverage, cProfile: what they write after the program ends is theirs) and an
+    interpreter without atexit._run_exitfuncs."""
+    import atexit
+    import threading
+
+    code = int(code or 0)
+    main_thread = threading.main_thread()
+    working = [t for t in threading.enumerate() if t is not main_thread and t.is_alive() and not t.daemon]
+    run_exit_functions = getattr(atexit, "_run_exitfuncs", None)
+    watched = sys.gettrace() is not None or sys.getprofile() is not None
+    if working or watched or run_exit_functions is None:
+        sys.exit(code)
+    run_exit_functions()
+    for stream in (sys.stdout, sys.stderr, sys.__stdout__, sys.__stderr__):
+        try:
+            if stream is not None:
+                stream.flush()
+        except (OSError, ValueError):  # a closed pipe or stream: nothing more can reach it
+            pass
+    os._exit(code)
 
 
 def _finish(code):
