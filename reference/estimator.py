@@ -30,9 +30,10 @@ Pixel samplers (anti-aliasing), over the unit square of the pixel (contract §3)
   flagged pixels only. Like every adaptive sampler it is consistent, not unbiased: which pixels get
   more samples depends on the first pass.
 
-Devices: a tile of lanes × devices pixels is split into one share of LANES pixels per local
-device; the devices trace their shares at once, by one program mapped over them (`jax.pmap` of
-the exported single-device program, reference.programs.persistent_pmap: compiled once for all the
+Devices: a tile of lanes × devices pixels is dealt into one share of LANES pixels per local
+device (pixel i of the tile to device i mod devices, so that the shares cost alike); the devices
+trace their shares at once, by one program mapped over them (`jax.pmap` of the exported
+single-device program, reference.programs.persistent_pmap: compiled once for all the
 devices, where a program per device compiled once per device). Nothing is communicated.
 
 Processes (hosts, `jax.distributed`): the pixels are cut into blocks of LANES, block b estimated
@@ -353,18 +354,33 @@ def estimate(integrator, scene, pixels, *, seed, first, count, width, height, pa
     scene = jax.device_put(scene) if n_dev == 1 else replicate(scene)  # one copy on each device, placed once
 
     def tile(idx):
-        chunks = np.asarray(pixels)[np.asarray(idx)].reshape(n_dev, per_device)
+        chunks = deal(np.asarray(pixels)[np.asarray(idx)], n_dev)
         share = chunks[0] if n_dev == 1 else chunks  # one device's pixels, or every device's at once
         total = None
         for start, size in calls:
             mean, m2 = fn(scene, share, seed, jnp.int32(first + start), jnp.int32(size), jnp.int32(start), *common)
-            mean, m2 = (np.asarray(a, np.float64).reshape(-1, 3) for a in (mean, m2))
+            mean, m2 = (undeal(np.asarray(a, np.float64).reshape(-1, 3), n_dev) for a in (mean, m2))
             part = Estimate(mean, m2, np.full(len(mean), size, np.int64))
             total = part if total is None else combine(total, part)
         return total.mean, total.m2
 
     mean, m2 = run_tiles(tile, n_px, per_device * n_dev, progress, desc=desc, across_processes=False)
     return Estimate(np.asarray(mean, np.float64), np.asarray(m2, np.float64), np.full(n_px, count, np.int64))
+
+
+def deal(tile, n_dev):
+    """A tile's pixels (n_dev·L,) as n_dev shares (n_dev, L), pixel i to share i mod n_dev: neighbouring
+    pixels cost alike, so every device gets its part of each region of the tile and none waits for
+    another (contiguous shares of a 128² Cornell box at 64 spp: 5.9 % of the devices' loop steps
+    spent waiting for the other device, dealt shares: 0.3 %)."""
+    return np.ascontiguousarray(np.asarray(tile).reshape(-1, n_dev).T)
+
+
+def undeal(values, n_dev):
+    """Per-pixel rows of the shares one after another, (n_dev·L, ...), back in the tile's order."""
+    values = np.asarray(values)
+    shares = values.reshape((n_dev, -1) + values.shape[1:])
+    return shares.swapaxes(0, 1).reshape(values.shape)
 
 
 def _estimate_shared(integrator, scene, pixels, *, lanes, progress, **options):

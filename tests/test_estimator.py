@@ -69,6 +69,19 @@ def test_a_pixel_does_not_depend_on_its_tile_or_lane():
     assert np.mean(c.mean != a.mean) > 0.5
 
 
+def test_a_tile_is_dealt_to_the_devices_pixel_by_pixel_and_gathered_back():
+    """Pixel i of a tile goes to device i mod n (neighbouring pixels cost alike, so the devices finish
+    together), and each device's results come back to their pixels."""
+    tile = np.arange(100, 100 + 3 * 8)
+    shares = estimator.deal(tile, 3)
+    assert shares.shape == (3, 8) and shares.flags.c_contiguous
+    for d in range(3):
+        assert np.array_equal(shares[d], tile[d::3])
+    values = np.stack([shares, -shares, 2 * shares], axis=-1).reshape(-1, 3)  # device after device
+    assert np.array_equal(estimator.undeal(values, 3), np.stack([tile, -tile, 2 * tile], axis=-1))
+    assert np.array_equal(estimator.deal(tile, 1), tile[None])
+
+
 def test_pooled_statistics_equal_one_pass():
     """combine() of two passes' Welford statistics equals the statistics of all samples at once."""
     rng = np.random.default_rng(1)
