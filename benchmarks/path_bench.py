@@ -2,7 +2,7 @@
 
     gi-oracle bench render [--cases path:cornell_box,distribution:cornell_box,whitted:whitted_1980]
                            [--size 128] [--spp 64] [--repeat 1] [--mitsuba auto|off]
-                           [--json R.json] [--plot R.png]
+                           [--baseline PYTHON] [--json R.json] [--plot R.png]
 
 A benchmark, not a test. Two kinds of figures:
 
@@ -17,6 +17,10 @@ A benchmark, not a test. Two kinds of figures:
   smooth dielectric) and area emitters as OBJ meshes, `path` integrator without a depth limit, box
   filter, independent sampler. The images' agreement: the median relative difference of 8×8-pixel
   blocks, and the ratio of the image means. `--repeat` interleaves the warm runs of both.
+- `--baseline PYTHON`: the same warm command run by another installation's interpreter (a venv of
+  an earlier commit, say), with a cache of its own, interleaved with ours: its time over ours, by
+  the medians of the warm runs (a speed-up above 1). A machine whose speed drifts between runs
+  moves both alike.
 
 The machine's load (os.getloadavg) is reported with the figures: a shared machine's numbers are
 only comparable within one run.
@@ -146,18 +150,28 @@ def timed(command, **kwargs):
 CPU = {}  # command label → CPU seconds of its last run (a shared machine's wall times need them beside)
 
 
-def ours(scene, size, spp, out, cache, devices=None):
-    """Wall time of `gi-oracle render SCENE --method path` in a process of its own."""
+def ours(scene, size, spp, out, cache, devices=None, python=None, label="ours"):
+    """Wall time of `gi-oracle render SCENE --method path` in a process of its own (by `python`, this
+    interpreter unless given)."""
     env = {k: v for k, v in os.environ.items() if k not in ("JAX_COMPILATION_CACHE_DIR", "XLA_FLAGS")}
     env["GI_ORACLE_CACHE"] = str(cache)
-    command = [sys.executable, "-m", "gi_oracle"] + (["--devices", str(devices)] if devices else []) + [
+    command = [python or sys.executable, "-m", "gi_oracle"] + (["--devices", str(devices)] if devices else []) + [
         "render", scene, "--method", "path", "--spp", str(spp), "--width", str(size), "--height", str(size),
         "--no-progress", "-o", str(out)]
     wall, cpu, done = timed(command, env=env)
     if done.returncode != 0:
         raise RuntimeError(f"{' '.join(command)}: {done.stderr.strip()[-500:]}")
-    CPU.setdefault(f"ours_{devices or 'all'}", []).append(round(cpu, 2))
+    CPU.setdefault(f"{label}_{devices or 'all'}", []).append(round(cpu, 2))
     return wall
+
+
+def can_run_gi_oracle(python):
+    """Whether `python` runs and imports an installed gi_oracle."""
+    try:
+        done = subprocess.run([python, "-c", "import gi_oracle"], capture_output=True, timeout=120)
+    except (OSError, subprocess.SubprocessError):
+        return False
+    return done.returncode == 0
 
 
 def mitsuba_python():
@@ -211,8 +225,9 @@ def agreement(a, b, block=8):
             "mean_ratio": round(float(a.mean() / b.mean()), 4) if b.mean() > 0 else None}
 
 
-def head_to_head(scene, size, spp, repeat, use_mitsuba):
-    """Whole-process times of ours (cold, warm, warm on one device) and Mitsuba's, interleaved."""
+def head_to_head(scene, size, spp, repeat, use_mitsuba, baseline=None):
+    """Whole-process times of ours (cold, warm, warm on one device), Mitsuba's and the `baseline`
+    interpreter's (warm), interleaved."""
     from gi_oracle.images import read_image
 
     python = mitsuba_python() if use_mitsuba else None
@@ -222,9 +237,14 @@ def head_to_head(scene, size, spp, repeat, use_mitsuba):
         folder = Path(tmp)
         out = folder / "ours.exr"
         row["ours_cold_s"] = round(ours(scene, size, spp, out, folder / "cache"), 2)
-        warm, one, theirs = [], [], []
+        warm, one, theirs, base = [], [], [], []
+        if baseline:  # its first run fills its own cache
+            ours(scene, size, spp, folder / "baseline.exr", folder / "baseline-cache", python=baseline, label="baseline")
         for _ in range(repeat):
             warm.append(round(ours(scene, size, spp, out, folder / "cache"), 2))
+            if baseline:
+                base.append(round(ours(scene, size, spp, folder / "baseline.exr", folder / "baseline-cache",
+                                       python=baseline, label="baseline"), 2))
             if description is not None:
                 wall, image = mitsuba(python, description, folder)
                 theirs.append(round(wall, 2))
@@ -240,6 +260,9 @@ def head_to_head(scene, size, spp, repeat, use_mitsuba):
             row["agreement"] = agreement(mine[..., :3], image)
         else:
             row["mitsuba_s"] = None
+        if base:
+            row.update(baseline=baseline, baseline_warm_s=base,
+                       speed_vs_baseline=round(float(np.median(base)) / float(np.median(warm)), 3))
     row["cpu_s"] = dict(CPU)  # ours_all: cold first, then warm; ours_1: one device; mitsuba
     CPU.clear()
     row["load_after"] = round(load(), 2)
@@ -281,6 +304,9 @@ def main(argv=None):
     parser.add_argument("--spp", type=int, default=64)
     parser.add_argument("--repeat", type=int, default=1, help="warm whole-process runs of each (interleaved)")
     parser.add_argument("--mitsuba", choices=("auto", "off"), default="auto")
+    parser.add_argument("--baseline", default=None, metavar="PYTHON",
+                        help="another installation's python (an earlier commit's venv): its warm `gi-oracle render` "
+                             "interleaved with ours, and its time over ours")
     parser.add_argument("--no-whole", action="store_true", help="only the in-process figures")
     parser.add_argument("--json", default=None, help="write the results here")
     parser.add_argument("--plot", default=None, help="write a bar chart here (PNG)")
@@ -288,6 +314,8 @@ def main(argv=None):
                         help="instead: the first case as N local processes of one jax.distributed run, "
                              "time and efficiency for each N (benchmarks.scaling), e.g. 1 2 4")
     args = parser.parse_args(argv)
+    if args.baseline and not can_run_gi_oracle(args.baseline):
+        parser.error(f"--baseline {args.baseline}: not a python that can import gi_oracle")
     cases = parse_cases(args.cases)
     if args.processes:
         return _scaling(cases[0], args)
@@ -305,7 +333,7 @@ def main(argv=None):
               flush=True)
     if not args.no_whole:
         for scene in sorted({s for m, s in cases if m == "path"}):
-            h = head_to_head(scene, args.size, args.spp, max(1, args.repeat), args.mitsuba == "auto")
+            h = head_to_head(scene, args.size, args.spp, max(1, args.repeat), args.mitsuba == "auto", args.baseline)
             results["whole_process"].append(h)
             print(f"\npath on {scene}, whole process ({h['cores']} cores, load {h['load_before']} → {h['load_after']}):")
             print(f"  gi-oracle render, fresh cache   {h['ours_cold_s']:7.2f} s")
@@ -319,6 +347,9 @@ def main(argv=None):
                       f"mean ratio {h['agreement']['mean_ratio']}")
             else:
                 print("  Mitsuba 3: not installed (pip install mitsuba) or not applicable")
+            if "baseline_warm_s" in h:
+                print(f"  baseline, warm cache            {min(h['baseline_warm_s']):7.2f} s   speed ratio (median "
+                      f"baseline / median ours): {h['speed_vs_baseline']} ({h['baseline']})")
             print(f"  CPU seconds: {h['cpu_s']}")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1))
