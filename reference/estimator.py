@@ -63,7 +63,7 @@ import numpy as np
 
 from . import processes
 from .film import finite_image, run_tiles
-from .programs import describe, persistent_jit, persistent_pmap, replicate
+from .programs import deal, describe, persistent_jit, persistent_pmap, replicate, undeal
 
 from .camera import primary_rays
 from .sampling import dimension_key, grid_offset, jittered_offset, pixel_key, square_to_concentric_disk, uniform_2d
@@ -354,7 +354,7 @@ def estimate(integrator, scene, pixels, *, seed, first, count, width, height, pa
     scene = jax.device_put(scene) if n_dev == 1 else replicate(scene)  # one copy on each device, placed once
 
     def tile(idx):
-        chunks = deal(np.asarray(pixels)[np.asarray(idx)], n_dev)
+        chunks = deal(np.asarray(pixels)[np.asarray(idx)], n_dev)  # pixel i to device i mod n_dev
         share = chunks[0] if n_dev == 1 else chunks  # one device's pixels, or every device's at once
         total = None
         for start, size in calls:
@@ -366,21 +366,6 @@ def estimate(integrator, scene, pixels, *, seed, first, count, width, height, pa
 
     mean, m2 = run_tiles(tile, n_px, per_device * n_dev, progress, desc=desc, across_processes=False)
     return Estimate(np.asarray(mean, np.float64), np.asarray(m2, np.float64), np.full(n_px, count, np.int64))
-
-
-def deal(tile, n_dev):
-    """A tile's pixels (n_dev·L,) as n_dev shares (n_dev, L), pixel i to share i mod n_dev: neighbouring
-    pixels cost alike, so every device gets its part of each region of the tile and none waits for
-    another (contiguous shares of a 128² Cornell box at 64 spp: 5.9 % of the devices' loop steps
-    spent waiting for the other device, dealt shares: 0.3 %)."""
-    return np.ascontiguousarray(np.asarray(tile).reshape(-1, n_dev).T)
-
-
-def undeal(values, n_dev):
-    """Per-pixel rows of the shares one after another, (n_dev·L, ...), back in the tile's order."""
-    values = np.asarray(values)
-    shares = values.reshape((n_dev, -1) + values.shape[1:])
-    return shares.swapaxes(0, 1).reshape(values.shape)
 
 
 def _estimate_shared(integrator, scene, pixels, *, lanes, progress, **options):

@@ -686,19 +686,17 @@ def _hits(scene, o, d, t_min, t_max, time, any_hit):
         pad = k * share - n
         # padding rays point along +z and end at once (t_max 0), as _batched's own
         fills = (0.0, np.array([0.0, 0.0, 1.0], dtype), 0.0, 0.0)
-        # tile b of the call goes to device b mod k: neighbouring rays cost alike (one part of an image sees
-        # the mesh, another the walls), so contiguous shares left one device waiting for the other
-        blocks = share // RAY_TILE
+        # tile b of the call goes to device b mod k (programs.deal): neighbouring rays cost alike (one part
+        # of an image sees the mesh, another the walls), so contiguous shares left one device waiting
 
         def dealt(x, fill):
             x = np.concatenate([x, np.broadcast_to(np.asarray(fill, dtype), (pad,) + x.shape[1:])])
-            return x.reshape((blocks, k, RAY_TILE) + x.shape[1:]).swapaxes(0, 1).reshape((k, share) + x.shape[1:])
+            return programs.deal(x, k, RAY_TILE)
 
         rays = [None if x is None else dealt(x, fill) for x, fill in zip(rays, fills)]
         run = programs.persistent_pmap("closest_hit", flat, (any_hit,), mapped=(0, 1, 2, 3, 5, 6))
         out = jax.device_get(run(*_placed_scene(scene, k), *rays[:2], t_min, *rays[2:]))
-        out = [x.reshape((k, blocks, RAY_TILE) + x.shape[2:]).swapaxes(0, 1).reshape((k * share,) + x.shape[2:])[:n]
-               for x in out]
+        out = [programs.undeal(x.reshape((k * share,) + x.shape[2:]), k, RAY_TILE)[:n] for x in out]
     if order is not None:  # back to the caller's order
         out = _unsorted(out, order)
     return Hit(*(jnp.asarray(x.reshape(batch + x.shape[1:])) for x in out))

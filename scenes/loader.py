@@ -279,8 +279,7 @@ def validate(data, where="scene"):
         raise SceneError(f"{where}: {_field(error.absolute_path)}: {error.message}")
     if passed is not None:
         try:
-            passed.parent.mkdir(parents=True, exist_ok=True)
-            passed.touch()
+            _record_verdict(passed)
         except OSError:  # a cache that cannot be written: the next run validates again
             pass
 
@@ -293,9 +292,13 @@ def keep_schema_verdict(scene, cache) -> Path:
     data = parse_json(path)
     validate(data, str(path))
     verdict = _schema_verdict(data, Path(cache))
+    _record_verdict(verdict)
+    return verdict
+
+
+def _record_verdict(verdict: Path):
     verdict.parent.mkdir(parents=True, exist_ok=True)
     verdict.touch()
-    return verdict
 
 
 def _schema_verdict(data, root=None):
