@@ -17,6 +17,9 @@ A benchmark, not a test. Two kinds of figures:
   smooth dielectric) and area emitters as OBJ meshes, `path` integrator without a depth limit, box
   filter, independent sampler. The images' agreement: the median relative difference of 8×8-pixel
   blocks, and the ratio of the image means. `--repeat` interleaves the warm runs of both.
+  Where a warm run's time goes, ours and Mitsuba's side by side (medians over the warm runs): the
+  stages each process timed itself ($GI_ORACLE_TIMINGS, gi_oracle.timings; the Mitsuba script's
+  own clock) and "interpreter start and exit", the wall time less them.
 - `--baseline PYTHON`: the same warm command run by another installation's interpreter (a venv of
   an earlier commit, say), with a cache of its own, interleaved with ours: its time over ours, by
   the medians of the warm runs (a speed-up above 1). A machine whose speed drifts between runs
@@ -42,10 +45,13 @@ import numpy as np
 DEFAULT_CASES = "path:cornell_box,distribution:cornell_box,whitted:whitted_1980"
 
 MITSUBA = textwrap.dedent("""
+    import time
+    start = time.perf_counter()
     import json, sys
     import numpy as np
     import mitsuba as mi
     mi.set_variant("scalar_rgb")
+    marks = [("import", time.perf_counter())]
     d = json.load(open(sys.argv[1]))
     def bsdf(m):
         if m["dielectric"]:
@@ -81,7 +87,15 @@ MITSUBA = textwrap.dedent("""
     for k, l in enumerate(d["lights"]):
         scene[f"light{k}"] = {"type": "point", "position": l["position"],
                               "intensity": {"type": "rgb", "value": l["intensity"]}}
-    np.save(sys.argv[2] + ".npy", np.array(mi.render(mi.load_dict(scene))))
+    loaded = mi.load_dict(scene)
+    marks.append(("scene", time.perf_counter()))
+    image = mi.render(loaded)
+    marks.append(("render", time.perf_counter()))
+    np.save(sys.argv[2] + ".npy", np.array(image))
+    marks.append(("write", time.perf_counter()))
+    ends = [start] + [t for _, t in marks]
+    json.dump({"stages": [[name, ends[k + 1] - ends[k]] for k, (name, _) in enumerate(marks)],
+               "total_s": ends[-1] - start}, open(sys.argv[2] + ".timings.json", "w"))
 """)
 
 
@@ -150,11 +164,34 @@ def timed(command, **kwargs):
 CPU = {}  # command label → CPU seconds of its last run (a shared machine's wall times need them beside)
 
 
+STAGES = {}  # command label → the stages of each of its runs, with "interpreter start and exit"
+
+
+def _stages(label, wall, path):
+    """Record the stages a process wrote to `path` (gi_oracle.timings' form), and the rest of its wall time."""
+    try:
+        report = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return
+    stages = dict(report["stages"])
+    stages["interpreter start and exit"] = max(wall - report["total_s"], 0.0)
+    STAGES.setdefault(label, []).append(stages)
+
+
+def median_stages(runs):
+    """{stage: median seconds} over runs (a stage missing from a run counts as 0 there), in the first run's order."""
+    names = list(dict.fromkeys(["interpreter start and exit"] + [n for run in runs for n in run]))
+    return {n: round(float(np.median([run.get(n, 0.0) for run in runs])), 3) for n in names}
+
+
 def ours(scene, size, spp, out, cache, devices=None, python=None, label="ours"):
     """Wall time of `gi-oracle render SCENE --method path` in a process of its own (by `python`, this
-    interpreter unless given)."""
+    interpreter unless given), its stages kept in STAGES."""
     env = {k: v for k, v in os.environ.items() if k not in ("JAX_COMPILATION_CACHE_DIR", "XLA_FLAGS")}
     env["GI_ORACLE_CACHE"] = str(cache)
+    timings_file = Path(out).with_suffix(".timings.json")
+    timings_file.unlink(missing_ok=True)
+    env["GI_ORACLE_TIMINGS"] = str(timings_file)
     command = [python or sys.executable, "-m", "gi_oracle"] + (["--devices", str(devices)] if devices else []) + [
         "render", scene, "--method", "path", "--spp", str(spp), "--width", str(size), "--height", str(size),
         "--no-progress", "-o", str(out)]
@@ -162,6 +199,7 @@ def ours(scene, size, spp, out, cache, devices=None, python=None, label="ours"):
     if done.returncode != 0:
         raise RuntimeError(f"{' '.join(command)}: {done.stderr.strip()[-500:]}")
     CPU.setdefault(f"{label}_{devices or 'all'}", []).append(round(cpu, 2))
+    _stages(f"{label}_{devices or 'all'}", wall, timings_file)
     return wall
 
 
@@ -211,6 +249,7 @@ def mitsuba(python, description, folder):
     CPU.setdefault("mitsuba", []).append(round(cpu, 2))
     if done.returncode != 0:
         raise RuntimeError(f"mitsuba: {done.stderr.strip()[-500:]}")
+    _stages("mitsuba", wall, folder / "mitsuba.timings.json")
     return wall, np.load(folder / "mitsuba.npy").astype(np.float64)
 
 
@@ -265,6 +304,10 @@ def head_to_head(scene, size, spp, repeat, use_mitsuba, baseline=None):
                        speed_vs_baseline=round(float(np.median(base)) / float(np.median(warm)), 3))
     row["cpu_s"] = dict(CPU)  # ours_all: cold first, then warm; ours_1: one device; mitsuba
     CPU.clear()
+    warm_stages = STAGES.get("ours_all", [])[1:]  # the warm runs (the first filled the cache)
+    row["ours_warm_stages_s"] = median_stages(warm_stages) if warm_stages else None
+    row["mitsuba_stages_s"] = median_stages(STAGES["mitsuba"]) if STAGES.get("mitsuba") else None
+    STAGES.clear()
     row["load_after"] = round(load(), 2)
     return row
 
@@ -347,6 +390,10 @@ def main(argv=None):
                       f"mean ratio {h['agreement']['mean_ratio']}")
             else:
                 print("  Mitsuba 3: not installed (pip install mitsuba) or not applicable")
+            for who, key in (("ours, warm", "ours_warm_stages_s"), ("Mitsuba 3", "mitsuba_stages_s")):
+                if h.get(key):
+                    shown = ", ".join(f"{name} {seconds:.2f}" for name, seconds in h[key].items())
+                    print(f"  where a warm run's time goes, {who} (s, medians): {shown}")
             if "baseline_warm_s" in h:
                 print(f"  baseline, warm cache            {min(h['baseline_warm_s']):7.2f} s   speed ratio (median "
                       f"baseline / median ours): {h['speed_vs_baseline']} ({h['baseline']})")

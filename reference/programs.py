@@ -188,7 +188,14 @@ def _program(name, static, fn, tree, leaves, in_axes=None, call_leaves=()):
     """The program of fn over flat leaves (shapes of one device's arguments): jax.jit of the exported
     form, or with `in_axes` (one entry per leaf) jax.pmap of it over the local devices, first called
     with `call_leaves`. Its exported form and its compiled executable are read from the program
-    folder, or made now and written there."""
+    folder, or made now and written there (timed as the stage "programs" of gi_oracle.timings)."""
+    from gi_oracle import timings
+
+    with timings.within("programs"):
+        return _made_program(name, static, fn, tree, leaves, in_axes, call_leaves)
+
+
+def _made_program(name, static, fn, tree, leaves, in_axes, call_leaves):
     from jax import export
 
     def flat(*xs):

@@ -16,6 +16,13 @@ def test_a_baseline_installation_is_raced_warm_and_its_time_over_ours_reported()
     assert row["speed_vs_baseline"] > 0
     assert len(row["cpu_s"]["baseline_all"]) == 2  # the run that fills its cache, then the warm one
     assert row["baseline"] == sys.executable and row["mitsuba_s"] is None
+    # where the one warm run's time went: the stages it timed, and the rest of its wall time
+    stages = row["ours_warm_stages_s"]
+    assert list(stages) == ["interpreter start and exit", "command line", "JAX and the runtime", "modules", "scene",
+                            "programs", "render", "write"]
+    assert all(s >= 0 for s in stages.values())
+    assert sum(stages.values()) == pytest.approx(row["ours_warm_s"][0], abs=0.02)
+    assert row["mitsuba_stages_s"] is None
 
 
 def test_a_baseline_that_cannot_run_gi_oracle_is_a_usage_error(tmp_path, capsys):

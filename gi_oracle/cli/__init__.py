@@ -32,12 +32,14 @@ process exits without the interpreter's teardown of every module (a fifth of a s
 imported). `main(argv)` called with a list returns its code instead, for callers in Python.
 """
 
-import argparse
-import importlib
-import os
-import sys
+from gi_oracle import timings  # first: the command's stages are timed from here ($GI_ORACLE_TIMINGS)
 
-from .errors import UsageError, exit_code
+import argparse  # noqa: E402
+import importlib  # noqa: E402
+import os  # noqa: E402
+import sys  # noqa: E402
+
+from .errors import UsageError, exit_code  # noqa: E402
 
 COMMANDS = {
     "render": "render a scene to an image (EXR, PNG, PFM, PPM)",
@@ -152,7 +154,9 @@ def start_processes(args, argv):
 def main(argv=None) -> int:
     """Run one command: `argv` (a list) returns its exit code; None reads this process's command line
     (the `gi-oracle` command, `python -m gi_oracle`) and ends the process with the code (`end_now`)."""
+    timings.begin()
     code = _command(argv)
+    timings.write()
     if argv is None:
         end_now(code)
     return code
@@ -161,6 +165,7 @@ def main(argv=None) -> int:
 def _command(argv) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    timings.mark("command line")
     try:
         supervised = start_processes(args, argv)
         if supervised is not None:
@@ -170,6 +175,7 @@ def _command(argv) -> int:
             one_core()
         if inline_dispatch(args):
             inline_cpu_dispatch()
+        timings.mark("JAX and the runtime")
         code = args._run(args)
         return _finish(int(code or 0))
     except KeyboardInterrupt:

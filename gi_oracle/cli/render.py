@@ -59,13 +59,16 @@ def run(args):
         raise UsageError(f"--seed must be 0 or more, not {args.seed}")
     check_image_size(args)
 
+    from gi_oracle import timings
     from gi_oracle.images import write_image
     from gi_oracle.reference.render import render
     from gi_oracle.scenes import load_scene
     from gi_oracle.scenes.loader import finite_max_depth
 
+    timings.mark("modules")
     budget = memory_budget(args.memory_budget)
     loaded = load_scene(args.scene, width=args.width, height=args.height, memory_budget=budget)
+    timings.mark("scene")
     if args.method == "whitted":
         finite_max_depth(loaded, "whitted")
     options = {}
@@ -77,11 +80,13 @@ def run(args):
     warn_if_slow(loaded, args.method, args.spp)
     result = render(loaded, args.method, spp=args.spp, seed=args.seed, precision=args.precision,
                     sampler=args.sampler, progress=not args.no_progress, **options)
+    timings.mark("render")
     if not distributed.writes():  # another process of a distributed run: process 0 writes
         return 0
     require_finite(result, args.scene)
     metadata = {"spp": result.spp, "method": args.method, "seed": args.seed} if out.suffix.lower() == ".exr" else None
     write_image(out, result.rgb, variance=result.variance, metadata=metadata)
+    timings.mark("write")
     h, w, _ = result.rgb.shape
     print(f"wrote {out} ({w}×{h}, {args.method}, {result.spp} spp)")
     return 0
