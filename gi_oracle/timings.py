@@ -3,7 +3,8 @@
     GI_ORACLE_TIMINGS=t.json gi-oracle render cornell_box --method path -o out.exr
 
 writes {"stages": [[name, seconds], ...], "total_s": ...} once the command is done: the stages in the
-order they ran, from the import of `gi_oracle.cli` to the last one's end. A render's are
+order they ran, from the import of `gi_oracle.timings` (the first of the oracle's modules that
+`gi_oracle.cli` imports) to the last one's end. A render's are
 
 - "command line": the arguments parsed (the subcommands' modules imported);
 - "JAX and the runtime": the process set up (XLA's flags, the compilation cache), JAX imported;
@@ -17,11 +18,11 @@ order they ran, from the import of `gi_oracle.cli` to the last one's end. A rend
 What the process spends before `gi_oracle.cli` is imported (the interpreter's start) and after the
 file is written (the exit) is the caller's wall time less `total_s`: `gi-oracle bench render` reports
 it as "interpreter start and exit" beside the stages of Mitsuba 3's own whole command. Without the
-variable nothing is recorded and nothing written.
+variable nothing is recorded and nothing written. A run of several processes (jax.distributed)
+writes one report, process 0's.
 """
 
 import contextlib
-import json
 import os
 import sys
 import time
@@ -32,20 +33,30 @@ _clock = time.perf_counter
 _start = _clock()
 _marks = []  # (stage, its end)
 _inner = []  # (name, start, end): work timed inside a stage, reported apart from it
+_reporting = True  # False: another process of this command writes the report (not_reported)
 
 
 def begin():
     """A command begins: its stages are its own (a second command in one process, `main(argv)`
     called again, starts the clock afresh; the first counts from this module's import)."""
-    global _start
+    global _start, _reporting
     if _marks or _inner:
         _start = _clock()
     _marks.clear()
     _inner.clear()
+    _reporting = True  # each command decides (not_reported) whether it reports
+
+
+def not_reported():
+    """This process's stages are not the command's, and it writes nothing: a distributed run's
+    supervisor (its child runs the command) and its processes other than 0 (process 0 reports, as
+    it writes the image). One file, written by the process that did the work."""
+    global _reporting
+    _reporting = False
 
 
 def enabled(environ=os.environ) -> bool:
-    return bool(environ.get(ENV, "").strip())
+    return _reporting and bool(environ.get(ENV, "").strip())
 
 
 def mark(stage):
@@ -93,6 +104,8 @@ def write(environ=os.environ):
     is said on stderr, and the command's own result stands)."""
     if not enabled(environ):
         return
+    import json  # only when asked for: every command imports this module at its start
+
     path = environ[ENV].strip()
     found = stages()
     report = {"stages": [[name, round(seconds, 4)] for name, seconds in found],

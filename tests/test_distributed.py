@@ -29,16 +29,16 @@ def free_port():
         return s.getsockname()[1]
 
 
-def gi_oracle(args, **kw):
-    env = dict(os.environ, GI_ORACLE_DEVICES="1")
+def gi_oracle(args, env=None, **kw):
+    env = env or dict(os.environ, GI_ORACLE_DEVICES="1")
     return subprocess.Popen([sys.executable, "-m", "gi_oracle", "--devices", "1", *args], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
 
 
-def processes(args, n=2, port=None, extra=()):
+def processes(args, n=2, port=None, extra=(), env=None):
     port = port or free_port()
     return [gi_oracle([*args(i), "--coordinator", f"127.0.0.1:{port}", "--num-processes", str(n),
-                       "--process-id", str(i), "--heartbeat-timeout", "5", "--init-timeout", "120", *extra])
+                       "--process-id", str(i), "--heartbeat-timeout", "5", "--init-timeout", "120", *extra], env)
             for i in range(n)]
 
 
@@ -76,6 +76,19 @@ def test_path_render_over_two_processes_is_the_one_process_image_bit_for_bit(tmp
     a, b = read_image(one), read_image(names[0])
     assert np.array_equal(a.rgb, b.rgb)
     assert np.array_equal(a.variance, b.variance)
+
+
+def test_a_run_of_two_processes_writes_one_timings_report_process_0s(tmp_path):
+    # each process has a supervisor and a child, all four told the same file: the supervisors' own
+    # one-stage reports overwrote the child's once it ended (gi_oracle.timings.not_reported)
+    report = tmp_path / "t.json"
+    render = ["render", "cornell_box", "--method", "whitted", "--width", "16", "--height", "16", "--no-progress"]
+    procs = processes(lambda i: [*render, "-o", str(tmp_path / f"{i}.exr")], env=dict(
+        os.environ, GI_ORACLE_DEVICES="1", GI_ORACLE_TIMINGS=str(report)))
+    for code, _, stderr in finished(procs):
+        assert code == 0, stderr
+    names = [name for name, _ in json.loads(report.read_text())["stages"]]
+    assert names == ["command line", "JAX and the runtime", "modules", "scene", "programs", "render", "write"]
 
 
 @pytest.mark.slow

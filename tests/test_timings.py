@@ -22,6 +22,7 @@ def test_inner_work_is_a_stage_of_its_own_taken_off_the_stage_it_ran_in():
 
 def test_nothing_is_recorded_or_written_without_the_variable(tmp_path, monkeypatch):
     monkeypatch.delenv(timings.ENV, raising=False)
+    monkeypatch.chdir(tmp_path)  # where a file of a default name would go
     timings.begin()
     timings.mark("command line")
     with timings.within("programs"):

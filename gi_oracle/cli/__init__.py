@@ -32,14 +32,14 @@ process exits without the interpreter's teardown of every module (a fifth of a s
 imported). `main(argv)` called with a list returns its code instead, for callers in Python.
 """
 
-from gi_oracle import timings  # first: the command's stages are timed from here ($GI_ORACLE_TIMINGS)
+import argparse
+import importlib
+import os
+import sys
 
-import argparse  # noqa: E402
-import importlib  # noqa: E402
-import os  # noqa: E402
-import sys  # noqa: E402
+from gi_oracle import timings  # the command's stages are timed from its import ($GI_ORACLE_TIMINGS)
 
-from .errors import UsageError, exit_code  # noqa: E402
+from .errors import UsageError, exit_code
 
 COMMANDS = {
     "render": "render a scene to an image (EXR, PNG, PFM, PPM)",

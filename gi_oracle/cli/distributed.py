@@ -152,7 +152,10 @@ def start(args, argv):
     if not requested(args):
         return None
     check(args)
+    from gi_oracle import timings
+
     if CHILD not in os.environ:
+        timings.not_reported()  # the child runs the command and reports its stages
         label = f"process {args.process_id} of {args.num_processes}" if args.process_id is not None else "process"
         return supervise(sys.argv[1:] if argv is None else list(argv), args.command, label)
     out, err = (int(fd) for fd in os.environ.pop(CHILD).split(","))  # not for this child's own children
@@ -165,6 +168,7 @@ def start(args, argv):
                          heartbeat_timeout=args.heartbeat_timeout, initialization_timeout=args.init_timeout)
     if processes.index() != 0:
         args.no_progress = True
+        timings.not_reported()  # process 0 reports the command's stages
         if args.command == "bench":  # process 0 reports the figures
             sys.stdout = open(os.devnull, "w")
     return None

@@ -10,6 +10,8 @@ written.
 
 import sys
 
+from gi_oracle import timings
+
 from . import distributed
 from .errors import UsageError, output_path
 
@@ -59,7 +61,6 @@ def run(args):
         raise UsageError(f"--seed must be 0 or more, not {args.seed}")
     check_image_size(args)
 
-    from gi_oracle import timings
     from gi_oracle.images import write_image
     from gi_oracle.reference.render import render
     from gi_oracle.scenes import load_scene
