@@ -198,8 +198,9 @@ def ours(scene, size, spp, out, cache, devices=None, python=None, label="ours"):
     wall, cpu, done = timed(command, env=env)
     if done.returncode != 0:
         raise RuntimeError(f"{' '.join(command)}: {done.stderr.strip()[-500:]}")
-    CPU.setdefault(f"{label}_{devices or 'all'}", []).append(round(cpu, 2))
-    _stages(f"{label}_{devices or 'all'}", wall, timings_file)
+    run = f"{label}_{devices or 'all'}"
+    CPU.setdefault(run, []).append(round(cpu, 2))
+    _stages(run, wall, timings_file)
     return wall
 
 
