@@ -119,7 +119,7 @@ FAULTS = [
 def test_misbehaving_program_fails_its_function_and_the_check_goes_on(mode, message):
     command = f"{sys.executable} {PROGRAM} {mode}"
     with student.open_program(command, functions=["reflect", "fresnel_dielectric"], time_limit=1.0,
-                              startup_s=1.0) as impl:
+                              startup_s=1.0, cwd=STUDENTS) as impl:
         result = check.check_implementation(impl, ["reflect", "fresnel_dielectric"], max_examples=8, seed=0,
                                             max_process_failures=2)
     reflect = result.functions["reflect"]
@@ -130,7 +130,7 @@ def test_misbehaving_program_fails_its_function_and_the_check_goes_on(mode, mess
 
 
 def test_probing_finds_what_a_program_defines():
-    with student.open_program(f"{sys.executable} {PROGRAM} correct") as impl:
+    with student.open_program(f"{sys.executable} {PROGRAM} correct", cwd=STUDENTS) as impl:
         assert list(impl) == ["reflect", "fresnel_dielectric"]
         assert impl.probe_failures == {}
         assert "unknown function refract" in impl.absent_reasons["refract"]
@@ -229,10 +229,12 @@ def test_cli_module_that_does_not_import_exits_1(tmp_path):
 
 
 @pytest.mark.parametrize("how", ["module", "exec"])
-def test_intersect_mesh_through_the_sandbox(tmp_path, how):
+def test_intersect_mesh_through_the_sandbox(tmp_path, how, monkeypatch):
     """intersect_mesh crosses the worker and the JSON-lines protocol: (V, 3) vertices, (F, 3) faces,
     (t, face, u, v) back; the correct mesh path passes and the one leaking at vertices fails."""
     from gi_oracle.cli import main
+
+    monkeypatch.chdir(STUDENTS)  # an --exec program's submission is the current folder: the students'
 
     codes = {}
     for kind in ("correct", "leaky"):

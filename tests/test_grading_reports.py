@@ -7,6 +7,7 @@ import csv
 import io
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -142,7 +143,7 @@ def test_nothing_in_a_report_grades_well_oracle(tmp_path):
     from gi_oracle.benchmarks.grading import reference_from_file, reference_provider
     from gi_oracle.scenes import load_scene, scene_from_dict
 
-    whitted = reference_from_file("tests/references/whitted_1980.exr")
+    whitted = reference_from_file(Path(__file__).parent / "references" / "whitted_1980.exr")
     rng = np.random.default_rng(51)
     _report_images_fail(whitted, rng.random(whitted.rgb.shape).astype(np.float32), tmp_path / "whitted")
     raw = load_scene("cornell_box").raw

@@ -46,6 +46,17 @@ def test_a_backend_already_started_is_left_as_it_is():
     assert "JAX started before gi-oracle" in out[2]
 
 
+def test_the_test_process_traces_under_the_flags_its_subprocesses_get():
+    """Tests compare images traced here (one device) with images of subprocesses (two or more): both
+    run under the oracle's XLA settings, the device count aside, so that on an AVX-512 CPU the vector
+    width does not differ between them (it did when JAX started here before the oracle was imported)."""
+    here = runtime.configured_flags()
+    assert here is not None and f"{runtime.VECTOR_FLAG}=" in here
+    there = run("from gi_oracle.reference import runtime\nprint(runtime.configured_flags())",
+                XLA_FLAGS=f"{runtime.DEVICE_FLAG}=1")
+    assert there[0] == here
+
+
 def test_xla_flags_add_only_what_is_missing():
     vector = f"{runtime.VECTOR_FLAG}={runtime.VECTOR_WIDTH}"
     assert runtime.xla_flags("") == f"{runtime.DEVICE_FLAG}={runtime.cores()} {vector}"
