@@ -48,6 +48,9 @@ VOCABULARY = {
     "wrong_material": "The error sits on one material: check its albedo (or emission) and how it is read.",
     "too_noisy": "The image is too noisy: use more samples per pixel.",
     "blank_image": "The image is (nearly) all one value: nothing of the scene was rendered.",
+    "not_shaded": "The image is flat colours, one per region, without shading: not a render of the scene's light.",
+    "low_resolution": "The image was rendered smaller than the scene's resolution and scaled up: it lacks the "
+                      "detail of its pixels.",
     "biased": "The image differs from the reference by more than noise, in a way none of the other "
               "diagnoses explains.",
 }

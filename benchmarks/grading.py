@@ -22,6 +22,12 @@ The judgement, in the order a teacher would look:
    without shadows / reflection / refraction) explains most of the error.
 5. noise: the submission's noise in units of the oracle's per-sample variance (its
    "equivalent spp", `validators.image_tests.noise_ratio`) must reach `min_spp`.
+6. what the blocks cannot see (`detail`): the image must hold the reference's detail at the pixel
+   scale (a render of 1/k of the width and height scaled up fails the resolution check as
+   `low_resolution`, and the checks of the picture earn 1/k² of their points: the share of the
+   scene's pixels rendered), and it must be shaded: flat colours, one per region, where the
+   reference's radiance varies within the regions (`not_shaded`) earn 0 in every check, and no
+   defect of a render is looked for in them.
 
 Score: the checks carry 10 + 10 + 50 + 15 + 15 points (`POINTS`); a failed check earns partial
 points (the unbiased check 40 × the share of good blocks, counting only blocks whose standard
@@ -29,8 +35,8 @@ error is at most twice their tolerance), a failed grade at most 95. Points mean
 work: an image with a non-finite pixel, or a blank one (nearly all one value, `blank_image`),
 earns 0 in every check; when the unbiased check fails, the no_systematic_defect and noise checks
 earn their points times the share of good blocks (a wrong picture has no noise to speak of).
-The vocabulary adds `not_gamma_encoded` (linear values in a PNG/PPM) and `blank_image` to
-contract §7's list.
+The vocabulary adds `not_gamma_encoded` (linear values in a PNG/PPM), `blank_image` and
+`low_resolution` to contract §7's list.
 """
 
 from __future__ import annotations
@@ -45,6 +51,7 @@ from gi_oracle.images import Image, ImageError, read_image, srgb_encode
 from gi_oracle.validators.image_tests import (block_bias_test, block_sums, high_pass, noise_ratio,
                                               pixel_z_test)
 
+from .detail import DETAIL_BAND, DETAIL_MIN_GAIN, detail_test, flat_test
 from .diagnosis import VOCABULARY, Fit, found_words, search_defects, undo_tone_curve
 from .metrics import flip, mean_delta_e2000, one_value_share, relmse, rmse, ssim
 from .references import (BLANK_SHARE, DEFAULT_SPP, VARIANT_SPP_SHARE, VARIANTS, GradingError, Reference,
@@ -145,6 +152,11 @@ class GradeResult:
         if diagnosis == "wrong_resolution" and {"width", "height", "expected_width", "expected_height"} <= set(m):
             return (f" It is {m['width']}×{m['height']} pixels; the scene asks for "
                     f"{m['expected_width']}×{m['expected_height']}.")
+        if diagnosis == "low_resolution" and "low_resolution_factor" in m:
+            return f" Its detail is that of an image about {m['low_resolution_factor']:.1f} times smaller, scaled up."
+        if diagnosis == "not_shaded" and "flat_colour_coverage" in m:
+            return (f" Flat colours cover {100 * m['flat_colour_coverage']:.0f} % of it, where the reference's "
+                    f"radiance varies by {100 * m['flat_reference_shading']:.0f} %.")
         if diagnosis == "unreadable" and self.checks:  # why: the reader's own words, in the first check
             return f" {self.checks[0].output}"
         return ""
@@ -216,6 +228,15 @@ def compare(submission, reference: Reference, *, variants: Mapping | Callable | 
     # The comparison domain: what the file can hold. An 8/16-bit sRGB file holds clip(L, 0, 1).
     ref_c = np.clip(ref, 0.0, 1.0) if display else ref
     weight = _bias_weight(x, ref, ref_c, bad, display)
+    quantum = _half_code_value(ref, bits, display) if display and bits < 32 else None
+
+    # Shading: flat colours, one per region, are no render (and no defect of one is looked for).
+    flat = None if failed_image or blank else flat_test(x, ref_c, reference.variance, quantum=quantum)
+    if flat is not None:
+        metrics.update(flat_colour_coverage=flat.coverage, flat_reference_shading=flat.shading)
+    not_shaded = flat is not None and flat.flat
+    if not_shaded:
+        diagnoses.append("not_shaded")
 
     # 3. Bias: the noise-aware block test.
     unbiased_check, share, gross = _unbiased_check(x, ref_c, weight, display, bits, opts, (h, w), s2)
@@ -223,8 +244,14 @@ def compare(submission, reference: Reference, *, variants: Mapping | Callable | 
     metrics["gross_error_blocks"] = gross
 
     # 4. Systematic defects: the vocabulary's hypotheses.
-    defect_check, found, final_x, final_ref, details = _defect_check(x, ref_c, variants, display, bits, opts,
-                                                                     weight, unbiased_check.passed, s2)
+    if not_shaded:
+        unbiased_check = dataclasses.replace(unbiased_check, passed=False, score=0, output=_flat_words(flat))
+        defect_check, found, final_x, final_ref, details = (
+            Check("no_systematic_defect", False, 0, POINTS["no_systematic_defect"],
+                  "Not looked for: flat colours are not a render with a defect (not_shaded)."), [], x, ref_c, {})
+    else:
+        defect_check, found, final_x, final_ref, details = _defect_check(x, ref_c, variants, display, bits, opts,
+                                                                         weight, unbiased_check.passed, s2)
     diagnoses.extend(found)
     metrics.update(_defect_metrics(details))
     checks += [unbiased_check, defect_check]
@@ -242,15 +269,30 @@ def compare(submission, reference: Reference, *, variants: Mapping | Callable | 
         checks.append(_deterministic_noise_check(sigma, allowed))
     else:
         checks.append(_noise_check(eq_spp, opts, noise_metrics, sigma))
-    if not checks[-1].passed:
+
+    # 6. Detail at the pixel scale: the scene's resolution rendered, not a smaller image scaled up.
+    detail = None
+    if not (failed_image or blank or not_shaded):
+        detail = detail_test(nx, nr, reference.variance, alpha=opts.alpha, quantum=quantum, as_handed_in=x)
+        metrics.update(detail_gain=detail.gain if detail.testable else None,
+                       detail_gain_se=detail.se if detail.testable else None,
+                       replicated_share=detail.replicated_share)
+    if detail is not None and detail.low:
+        metrics["low_resolution_factor"] = detail.factor
+        diagnoses.append("low_resolution")
+        checks = _low_resolution(checks, detail, (w, h), opts.alpha)
+    elif not_shaded:  # the residual is the missing shading, not noise
+        checks[-1] = dataclasses.replace(checks[-1], passed=False, score=0, output=(
+            "Not judged: the image is flat colours (not_shaded), so what differs is the missing shading, not noise."))
+    elif not checks[-1].passed:
         diagnoses.append("too_noisy")
 
     # Metrics (not judged).
     more, error_map = _reported_metrics(x, ref_c, display, opts)
     metrics.update(more)
 
-    checks = _points_for_work(checks, failed_image=failed_image or blank, share=share)
-    passed = all(c.passed for c in checks) and not blank
+    checks = _points_for_work(checks, failed_image=failed_image or blank or not_shaded, share=share)
+    passed = all(c.passed for c in checks) and not blank and not not_shaded
     score = sum(c.score for c in checks)
     if not passed:
         score = min(score, 95.0)
@@ -267,6 +309,55 @@ def compare(submission, reference: Reference, *, variants: Mapping | Callable | 
         metrics["score_if_fixed"] = score_if_fixed
     return GradeResult(passed, float(score), metrics, diagnoses, checks, submission=x, reference=ref_c,
                        error_map=error_map, label=label, score_if_fixed=score_if_fixed, fixed=fixed)
+
+
+def _flat_words(flat):
+    return (f"The image is flat colours: {flat.colours} colour{'s' if flat.colours != 1 else ''}, each over a region "
+            f"of its own, cover {100 * flat.coverage:.0f} % of its pixels, where the reference's radiance varies by "
+            f"{100 * flat.shading:.0f} % (rms) within each region: its shading is missing, so this is not a render "
+            f"of the scene's light (not_shaded), and it earns no points.")
+
+
+def _low_resolution_words(detail, size, alpha):
+    w, h = size
+    k = detail.factor
+    if detail.low == "replicated":
+        how = (f"{100 * detail.replicated_share:.0f} % of the pixels either side of the reference's edges are equal "
+               f"to their neighbour (runs of {k:.0f}): the pixels of an image about {w / k:.0f}×{h / k:.0f} scaled up")
+    else:
+        how = (f"it keeps {100 * max(detail.gain, 0):.0f} % of the reference's detail at {DETAIL_BAND[0]:g}–"
+               f"{DETAIL_BAND[1]:g} cycles per pixel (at least {100 * DETAIL_MIN_GAIN:.0f} % needed, one-sided "
+               f"test at α = {alpha:g}), and its detail ends where that of an image about "
+               f"{k:.1f} times smaller ({w / k:.0f}×{h / k:.0f}) would")
+    return (f"The image is {w}×{h} pixels but not of that resolution: {how} (low_resolution). Render at "
+            f"{w}×{h}, not at a smaller size scaled up.")
+
+
+def _low_resolution(checks, detail, size, alpha):
+    """A render of about 1/k of the scene's width and height, scaled up: the resolution check
+    fails, a systematic defect is named, and the checks of the picture earn 1/k² of their points
+    (the share of the scene's pixels that were rendered); its noise cannot be told apart from
+    the missing detail, so it is not judged."""
+    words = _low_resolution_words(detail, size, alpha)
+    work = 1.0 / max(detail.factor, 1.0) ** 2
+    out = []
+    for c in checks:
+        if c.name == "resolution":
+            c = dataclasses.replace(c, passed=False, score=0, output=words)
+        elif c.name == "no_systematic_defect":
+            explained = "the image is a smaller render scaled up (low_resolution)"
+            c = dataclasses.replace(c, passed=False, score=0, output=(
+                f"{c.output[:-1]}; {explained}." if not c.passed else f"A systematic defect explains the error: "
+                f"{explained}."))
+        elif c.name in ("unbiased", "noise"):
+            if c.name == "noise":
+                c = dataclasses.replace(c, passed=True, output=(
+                    "Not judged: the image lacks the fine detail (low_resolution), so its noise cannot be told "
+                    "apart from the detail it misses."), score=c.max_score)
+            c = dataclasses.replace(c, score=round(c.score * work, 2), output=c.output + (
+                f" Points times {work:.2g}: only about 1/{detail.factor ** 2:.3g} of the scene's pixels were rendered."))
+        out.append(c)
+    return out
 
 
 def _as_image(submission):
