@@ -120,6 +120,34 @@ def synthetic_image(shift=(0.0, 0.0), features=("shadows", "reflection", "refrac
     return (acc / aa ** 2).astype(np.float32)
 
 
+def synthetic_image_filtered(weight, radius, n=8):
+    """The true image through another renderer's pixel filter: `weight(offset)` (separable, in
+    pixels, zero beyond `radius`) over n × n sub-pixel samples per pixel."""
+    offs = (np.arange(-radius * n, radius * n) + 0.5) / n
+    w = np.array([weight(o) for o in offs])
+    acc, total = np.zeros((H, W, 3)), 0.0
+    y, x = np.mgrid[0:H, 0:W].astype(np.float64)
+    for oy, wy in zip(offs, w):
+        for ox, wx in zip(offs, w):
+            if wy * wx:
+                acc += wy * wx * _scene(x + 0.5 + ox, y + 0.5 + oy, ("shadows", "reflection", "refraction"))
+                total += wy * wx
+    return (acc / total).astype(np.float32)
+
+
+def synthetic_material_ids():
+    """What each pixel centre of the synthetic scene sees, as the oracle's material-index buffer."""
+    y, x = np.mgrid[0:H, 0:W] + 0.5
+    ids = np.zeros((H, W), int)
+    ids[x < W * 0.2], ids[x > W * 0.8] = 1, 2
+    ids[y > H * 0.62] = 3
+    ids[(np.abs(x - W / 2) < 12) & (y < 4)] = 4
+    ids[(x - 34) ** 2 + (y - 42) ** 2 < 121] = 5
+    ids[(x - 70) ** 2 + (y - 44) ** 2 < 100] = 6
+    ids[(x - 50) ** 2 + (y - 22) ** 2 < 64] = 7
+    return ids
+
+
 def _scene(x, y, features):
     img = np.zeros(x.shape + (3,))
     wall = 0.35 + 0.25 * (1 - y / H)
