@@ -348,3 +348,153 @@ def test_autograder_usage_errors(argv, words, capsys, tmp_path, monkeypatch):
     assert main(["autograder", *argv]) == 2
     assert words in capsys.readouterr().err
     assert not any(tmp_path.iterdir())
+
+
+# --- A submission that is a deep tree (issue 31 item 10) -------------------------------------------
+
+DEEP = 1100  # folders, one inside the other: deeper than Python's recursion limit
+
+
+def _deep_zip(path, files):
+    """A submission zip: `files` ({name: bytes}) at its top, beside DEEP nested folders."""
+    with zipfile.ZipFile(path, "w") as z:
+        for name, data in files.items():
+            z.writestr(name, data)
+        z.writestr("nested/" + "d/" * DEEP + "notes.txt", b"deep")
+    return path
+
+
+def _unzip_into(zip_path, folder):
+    """As the platform does (with unzip): the submission's zip unpacked into its submission folder,
+    one folder at a time (zipfile's extract makes folders by os.makedirs, which recurses)."""
+    _remove_tree(folder)
+    folder.mkdir(parents=True)
+    with zipfile.ZipFile(zip_path) as z:
+        for info in z.infolist():
+            *parts, name = info.filename.split("/")
+            where = folder
+            for part in parts:
+                where = where / part
+                if not where.is_dir():
+                    where.mkdir()
+            if name:
+                (where / name).write_bytes(z.read(info))
+
+
+def _remove_tree(top):
+    """shutil.rmtree without recursion (Python 3.11's recurses per folder): bottom up."""
+    if not top.exists():
+        return
+    stack, folders = [top], []
+    while stack:
+        folder = stack.pop()
+        folders.append(folder)
+        for entry in os.scandir(folder):
+            if entry.is_dir(follow_symlinks=False):
+                stack.append(Path(entry.path))
+            else:
+                os.unlink(entry.path)
+    for folder in reversed(folders):
+        os.rmdir(folder)
+
+
+def _run_kit(script, root_var, root, timeout=600):
+    proc = subprocess.run(["bash", str(script)], env=_env(**{root_var: str(root)}), capture_output=True, text=True,
+                          timeout=timeout)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads((root / "results" / "results.json").read_text())
+
+
+@pytest.mark.slow
+def test_gradescope_image_kit_grades_a_render_beside_a_deep_tree(gradescope_image_kit, tmp_path):
+    """A correct render.exr beside 1,100 nested folders: 0 and 'internal error (RecursionError)'
+    before; now the walk is iterative and bounded (16 folders deep), and the render gets 100."""
+    root, _, _ = gradescope_image_kit
+    ref = _baked_reference(root / "source" / "cache" / "references")
+    zip_path = _deep_zip(tmp_path / "submission.zip", {"render.exr": _image_bytes(ref, ".exr", tmp_path)})
+    try:
+        _unzip_into(zip_path, root / "submission")
+        result = _run_kit(root / "source" / "run_autograder", "AUTOGRADER_ROOT", root)
+        assert result["score"] == result["max_score"] == 100, result["output"]
+        assert "RecursionError" not in json.dumps(result)
+        _unzip_into(_deep_zip(tmp_path / "none.zip", {}), root / "submission")  # nothing to grade: its reason
+        missing = _run_kit(root / "source" / "run_autograder", "AUTOGRADER_ROOT", root)
+        assert missing["score"] == 0 and "render.exr" in missing["output"]
+        assert "nested more than 16 deep were not searched" in missing["output"]
+    finally:
+        _remove_tree(root / "submission")
+
+
+@pytest.mark.slow
+def test_gradescope_code_kit_checks_a_module_beside_a_deep_tree(tmp_path):
+    zip_path = tmp_path / "code.zip"
+    assert main(["autograder", "gradescope", "--check", "--functions", "reflect", "-o", str(zip_path)]) == 0
+    root = tmp_path / "root"
+    with zipfile.ZipFile(zip_path) as z:
+        z.extractall(root / "source")
+    submission = _deep_zip(tmp_path / "submission.zip", {"raytracer.py": (STUDENTS / "correct.py").read_bytes()})
+    try:
+        _unzip_into(submission, root / "submission")
+        result = _run_kit(root / "source" / "run_autograder", "AUTOGRADER_ROOT", root)
+        assert result["score"] == result["max_score"] == 100, result["output"]
+        assert "RecursionError" not in json.dumps(result)
+    finally:
+        _remove_tree(root / "submission")
+
+
+@pytest.mark.slow
+def test_prairielearn_image_question_grades_a_render_beside_a_deep_tree(tmp_path):
+    """gradable: false before (a free retry); now graded."""
+    question = tmp_path / "q"
+    assert main(["autograder", "prairielearn", *SCENE, "-o", str(question)]) == 0
+    root = tmp_path / "grade"
+    shutil.copytree(question / "tests", root / "tests")
+    ref = _baked_reference(root / "tests" / "cache" / "references")
+    zip_path = _deep_zip(tmp_path / "submission.zip", {"render.exr": _image_bytes(ref, ".exr", tmp_path)})
+    try:
+        _unzip_into(zip_path, root / "student")
+        result = _run_kit(root / "tests" / "run_grader", "GRADE_ROOT", root)
+        assert result["gradable"] is True and result["score"] == 1, result["message"]
+    finally:
+        _remove_tree(root / "student")
+
+
+def test_the_kits_walk_is_bounded_as_the_class_folders_walk():
+    """kit_grader.py runs on the standard library alone (it is copied into each kit), so it walks
+    a submission itself: with --class's bounds."""
+    from gi_oracle.cli import classroom
+    from gi_oracle.kits import kit_grader
+
+    assert (kit_grader.MAX_DEPTH, kit_grader.MAX_ENTRIES) == (classroom.MAX_DEPTH, classroom.MAX_FILES)
+
+
+def test_kit_walk_stops_at_its_bounds(tmp_path, monkeypatch):
+    """Breadth first, so the top-level file is found before the bounds stop the walk; links are
+    listed, never followed; each bound reached is a note."""
+    from gi_oracle.kits import kit_grader
+
+    sub = tmp_path / "s"
+    deep = sub / "a"
+    deep.mkdir(parents=True)
+    for _ in range(DEEP):  # one level at a time: mkdir(parents=True) recurses
+        deep = deep / "d"
+        deep.mkdir()
+    (sub / "render.exr").write_bytes(b"x")
+    for i in range(30):
+        (sub / f"f{i:02d}.txt").write_bytes(b"y" * 10)
+    os.symlink("/etc", sub / "z-link")
+    try:
+        entries, notes = kit_grader.walk(sub)
+        assert max(e.depth for e in entries) == kit_grader.MAX_DEPTH
+        assert notes == [f"folders nested more than {kit_grader.MAX_DEPTH} deep were not searched"]
+        assert {e.path.name: e.kind for e in entries if e.depth == 0}["z-link"] == "link"
+        assert not any(str(e.path).startswith(str(sub / "z-link") + os.sep) for e in entries)
+        monkeypatch.setattr(kit_grader, "MAX_ENTRIES", 40)  # the 33 at the top, then 7 of the deep tree
+        entries, notes = kit_grader.walk(sub)
+        assert len(entries) == 40 and notes == ["it holds more than 40 entries: the rest were not looked at"]
+        assert kit_grader.find_file(sub, "render", (".exr",)) == (sub / "render.exr", None)
+        monkeypatch.setattr(kit_grader, "MAX_BYTES", 25)  # f00.txt, f01.txt, then no more
+        path, reason = kit_grader.find_file(sub, "render", (".exr",))
+        assert path is None and "f00.txt, f01.txt" in reason and "more than 25 bytes" in reason
+    finally:
+        _remove_tree(sub)

@@ -12,10 +12,12 @@ refusal, a crash, a time-out, no results written), the student gets a score and 
 act on: a missing file names the file expected, a wrong size says so, a time-out says how long.
 """
 
+import collections
 import json
 import os
 import shutil
 import signal
+import stat
 import subprocess
 import sys
 import tempfile
@@ -23,6 +25,10 @@ import time
 from pathlib import Path
 
 MESSAGE_LIMIT = 4000  # characters of gi-oracle's words kept in a result: a student's file can make them long
+# The walk of a submission, bounded as `--class` bounds a student's folder (gi_oracle/cli/classroom.py):
+MAX_DEPTH = 16  # folders inside the submission: a hand-in needs two or three
+MAX_ENTRIES = 10_000  # entries looked at
+MAX_BYTES = 4 << 30  # bytes of the regular files looked at (a 4K float EXR is 0.1 GB)
 
 
 def main(argv):
@@ -79,33 +85,96 @@ def find_file(submission, stem=None, extensions=(), name=None):
     """(path, None) for the submission's file, or (None, the reason a student can act on).
 
     Image kits: a file `stem.EXT` with EXT among `extensions` (the first in that order when several);
-    code kits: the file `name`, or the one Python module handed in."""
-    if not submission.is_dir():
+    code kits: the file `name`, or the one Python module handed in. The submission is walked by
+    `walk`: without recursion, never through a link, within MAX_DEPTH, MAX_ENTRIES and MAX_BYTES."""
+    if not submission.is_dir() or submission.is_symlink():
         return None, "nothing was handed in (the submission folder is missing)"
-    files = sorted((p for p in submission.rglob("*") if not _hidden(p, submission)),
-                   key=lambda p: (len(p.relative_to(submission).parts), str(p)))
+    entries, notes = walk(submission)
+    files = sorted(entries, key=lambda e: (e.depth, str(e.path)))
     if stem is not None:
         order = {ext: k for k, ext in enumerate(extensions)}
-        found = [p for p in files if p.stem.lower() == stem.lower() and p.suffix.lower() in order]
-        found.sort(key=lambda p: (order[p.suffix.lower()], len(p.parts)))
+        found = [e for e in files if e.path.stem.lower() == stem.lower() and e.path.suffix.lower() in order]
+        found.sort(key=lambda e: (order[e.path.suffix.lower()], e.depth))
         wanted = f"{stem}{extensions[0]} (or {stem} with another image extension: {', '.join(extensions[1:6])} …)"
     else:
-        found = [p for p in files if (p.name == name if name else p.suffix == ".py")]
+        found = [e for e in files if (e.path.name == name if name else e.path.suffix == ".py")]
         wanted = name or "one Python module (a .py file)"
-        if not name and len({p.name for p in found}) > 1:
-            names = ", ".join(sorted({p.name for p in found})[:8])
+        if not name and len({e.path.name for e in found}) > 1:
+            names = ", ".join(sorted({e.path.name for e in found})[:8])
             return None, f"hand in one Python module, not several ({names}): the kit cannot tell which to check"
     if not found:
-        seen = ", ".join(str(p.relative_to(submission)) for p in files if p.is_file())[:300] or "no files"
-        return None, f"no file {wanted} in your submission (it holds: {seen}); hand it in under that name"
-    path = found[0]
-    if path.is_symlink() or not path.is_file():
-        return None, f"{path.name} is not a regular file (a link or a folder): hand in the file itself"
-    return path, None
+        seen = ", ".join(str(e.path.relative_to(submission)) for e in files if e.kind == "file")[:300] or "no files"
+        return None, (f"no file {wanted} in your submission (it holds: {seen}); hand it in under that name"
+                      + "".join(f"; {note}" for note in notes))
+    entry = found[0]
+    if entry.kind != "file":
+        return None, f"{entry.path.name} is not a regular file (a link or a folder): hand in the file itself"
+    return entry.path, None
 
 
-def _hidden(path, root):
-    return any(part.startswith(".") or part == "__MACOSX" for part in path.relative_to(root).parts)
+class Entry:
+    """One entry of a submission: its path, how deep it lies (0 at the top) and its kind
+    ('file', 'folder', 'link' or 'other'), read without following a link."""
+
+    def __init__(self, path, depth, kind):
+        self.path, self.depth, self.kind = path, depth, kind
+
+
+def walk(submission):
+    """([Entry], [note]) of a submission folder, breadth first (the top level before what lies
+    deeper, so a file beside a deep tree is found), iteratively, never following a link; hidden
+    entries and __MACOSX are left out. The walk stops at MAX_ENTRIES entries or MAX_BYTES of
+    regular files and does not go more than MAX_DEPTH folders deep: each bound reached is a note."""
+    entries, notes, size, seen = [], [], 0, 0
+    queue = collections.deque([(submission, 0)])
+    deep = False
+    while queue:
+        folder, depth = queue.popleft()
+        try:
+            with os.scandir(folder) as it:
+                listing = sorted(it, key=lambda e: e.name)
+        except OSError as e:
+            notes.append(f"{_relative(folder, submission)} could not be listed ({e.strerror})")
+            continue
+        for item in listing:
+            if item.name.startswith(".") or item.name == "__MACOSX":
+                continue
+            seen += 1
+            if seen > MAX_ENTRIES:
+                notes.append(f"it holds more than {MAX_ENTRIES} entries: the rest were not looked at")
+                return entries, notes
+            try:
+                mode = item.stat(follow_symlinks=False).st_mode
+                length = item.stat(follow_symlinks=False).st_size
+            except OSError:
+                continue
+            path = Path(item.path)
+            if stat.S_ISDIR(mode):
+                entries.append(Entry(path, depth, "folder"))
+                if depth + 1 > MAX_DEPTH:
+                    deep = True
+                else:
+                    queue.append((path, depth + 1))
+            elif stat.S_ISREG(mode):
+                size += length
+                if size > MAX_BYTES:
+                    notes.append(f"its files hold more than {_bytes(MAX_BYTES)}: the rest were not looked at")
+                    return entries, notes
+                entries.append(Entry(path, depth, "file"))
+            else:
+                entries.append(Entry(path, depth, "link" if stat.S_ISLNK(mode) else "other"))
+    if deep:
+        notes.append(f"folders nested more than {MAX_DEPTH} deep were not searched")
+    return entries, notes
+
+
+def _bytes(n):
+    return f"{n / (1 << 30):g} GiB" if n >= 1 << 30 else f"{n} bytes"
+
+
+def _relative(path, root):
+    text = str(Path(path).relative_to(root)) if Path(path) != Path(root) else "the submission folder"
+    return text if len(text) <= 120 else text[:60] + "…" + text[-60:]
 
 
 # --- Grading -----------------------------------------------------------------------------------
@@ -131,9 +200,9 @@ def grade(config, kit, submission):
             # the kit and the results are not beside it
             folder = tmp / "submission"
             folder.mkdir()
-            for sibling in path.parent.glob("*.py"):
-                if sibling.is_file() and not sibling.is_symlink():
-                    shutil.copyfile(sibling, folder / sibling.name)
+            for sibling in walk(submission)[0]:
+                if sibling.kind == "file" and sibling.path.parent == path.parent and sibling.path.suffix == ".py":
+                    shutil.copyfile(sibling.path, folder / sibling.path.name)
             args = ["check", str(folder / path.name), *config["check_args"]]
         report = tmp / "results.json"
         env = dict(os.environ, GI_ORACLE_CACHE=str(kit / "cache"),
