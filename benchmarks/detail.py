@@ -167,7 +167,7 @@ def _replication(x, ref, v, quantum):
     sd = np.zeros(ref.shape) if v is None else np.sqrt(v)
     q = np.zeros(ref.shape) if quantum is None else np.broadcast_to(np.asarray(quantum, np.float64), ref.shape)
     tiny = 1e-3 * max(float(np.abs(ref).mean()), 1e-12)
-    equal_total, edges_total, runs = 0, 0, []
+    equal_total, edges_total, pairs = 0, 0, []
     for axis in (0, 1):
         a = np.moveaxis(x, axis, 0)
         r, s, qq = (np.moveaxis(b, axis, 0) for b in (ref, sd, q))
@@ -177,12 +177,15 @@ def _replication(x, ref, v, quantum):
         same = np.all(a[1:] == a[:-1], axis=-1)
         equal_total += int((same & edge).sum())
         edges_total += int(edge.sum())
+        pairs.append((same, edge))
+    share = equal_total / edges_total if edges_total else 0.0
+    runs = []
+    for same, edge in pairs if share >= REPLICATED_SHARE else ():
         # the run of equal pixels that ends at each edge: count back along the axis
         run = np.ones(same.shape, np.int64)
         for i in range(1, same.shape[0]):
             run[i] = np.where(same[i - 1], run[i - 1] + 1, 1)
         runs.append(run[edge & ~same])
-    share = equal_total / edges_total if edges_total else 0.0
     lengths = np.concatenate(runs) if runs else np.zeros(0)
     return float(share), float(np.median(lengths)) if lengths.size else 1.0, edges_total
 
@@ -192,6 +195,8 @@ def flat_test(x, ref, variance=None, *, quantum=None) -> Flat:
     None; quantum: half the file's code value in linear radiance, per pixel, or None."""
     x, ref = np.asarray(x, np.float64), np.asarray(ref, np.float64)
     n = x.shape[0] * x.shape[1]
+    if np.mean(np.all(x[:, 1:] == x[:, :-1], axis=-1)) < FLAT_COVERAGE / 2:  # most pixels differ from the next
+        return Flat(0, 0.0, 0.0, False)
     colours = np.ascontiguousarray(np.asarray(x, np.float32).reshape(n, 3)).view(np.dtype((np.void, 12)))[:, 0]
     _, which, counts = np.unique(colours, return_inverse=True, return_counts=True)
     which = which.reshape(-1)

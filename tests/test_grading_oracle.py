@@ -71,3 +71,35 @@ def test_cornell_box_by_whitted_is_refused_and_by_path_graded():
                                     "cornell_box")
     lit = render(small, method="path", spp=4, progress=False)
     grading.require_information(grading.Reference(np.asarray(lit.rgb), None, 4, "path", "cornell_box"), "cornell_box")
+
+
+def test_the_oracles_render_scaled_up_is_low_resolution(oracle):
+    """Issue 31 item 8 on the oracle's own image (deterministic, point-sampled): half and a quarter
+    of its size, scaled up by bilinear or nearest-neighbour resampling."""
+    from PIL import Image as PILImage
+
+    ref, variants = oracle
+    h, w = ref.rgb.shape[:2]
+
+    def down_up(k, how):
+        return np.stack([np.asarray(PILImage.fromarray(np.ascontiguousarray(ref.rgb[..., c], np.float32), "F")
+                                    .resize((w // k, h // k), how).resize((w, h), how)) for c in range(3)], -1)
+
+    for k in (2, 4):
+        for how in (PILImage.BILINEAR, PILImage.BOX):
+            result = grading.compare(down_up(k, how), ref, variants=variants,
+                                     options=grading.GradeOptions(metrics=False))
+            assert not result.passed and "low_resolution" in result.diagnoses, (k, how, result.diagnoses)
+            assert result.score <= {2: 30, 4: 16}[k], (k, how, result.score)
+
+
+def test_flat_colours_of_the_oracles_materials_score_0(oracle):
+    """Issue 31 item 9: one colour per material (its mean in the oracle's image), by the oracle's
+    material-index buffer."""
+    ref, variants = oracle
+    ids = np.asarray(variants("material_ids"))[..., 0].astype(int)
+    flat = np.zeros_like(ref.rgb)
+    for m in np.unique(ids):
+        flat[ids == m] = ref.rgb[ids == m].mean(axis=0)
+    result = grading.compare(flat, ref, variants=variants, options=grading.GradeOptions(metrics=False))
+    assert result.score == 0 and result.diagnoses == ["not_shaded"] and result.score_if_fixed is None
