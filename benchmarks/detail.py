@@ -15,10 +15,12 @@ DCT-II (its even extension has no seam at the border). In the fine band B of rad
 v̄ the reference's own noise per coefficient (the mean of its weighted variance of the pixel mean):
 Monte Carlo noise in either image is independent of the other, so it leaves the numerator's
 expectation alone, and the denominator is the reference's signal. g ≈ 1 for a render of the
-reference's sampling, 0.25–0.6 for other renderers' reconstruction filters (a Gaussian of σ = 0.5
-px, Mitsuba's default, against the oracle's point-sampled Whitted image is 0.27–0.30; a tent of
-radius 1, 0.36), and ≤ 0.07 for a render 2× down- and up-sampled by a smooth resampler (box,
-bilinear, bicubic, Lanczos; 4×: ≈ 0). The test is one-sided, H₀: g ≥ DETAIL_MIN_GAIN, at the
+reference's sampling (a box filter), 0.18–0.8 for other renderers' reconstruction filters (a
+Gaussian of σ = 0.5 px against the oracle's point-sampled Whitted images of `shadows` and
+`whitted_1980`: 0.26–0.28, σ = 0.6: 0.18–0.20, a tent of radius 1: 0.34–0.35; Mitsuba 3's own
+render of the Cornell box with its default Gaussian filter: 0.51, tent 0.68, Lanczos 0.82), and
+≤ 0.08 for a render 2× down- and up-sampled by a smooth resampler (box then bilinear, bilinear,
+bicubic, Lanczos; 4×: ≤ 0.01). The test is one-sided, H₀: g ≥ DETAIL_MIN_GAIN, at the
 grade's α, with the standard error of g from the residuals X_k − g R_k (a sandwich estimate: it
 holds whatever the submission's noise). It is judged only where the coarse band (0 < |f| < 0.05)
 has the reference's content (gain within COARSE_GAIN): there the picture is right and a missing
@@ -49,7 +51,7 @@ from scipy import fft, ndimage, stats
 __all__ = ["Detail", "Flat", "detail_test", "flat_test", "DETAIL_BAND", "DETAIL_MIN_GAIN"]
 
 DETAIL_BAND = (0.35, 0.45)  # cycles per pixel, radial: the finest band short of the noisy corners
-DETAIL_MIN_GAIN = 0.12  # least gain there: 2× the smooth resamplers' (≤ 0.07), half of σ = 0.5's (≥ 0.27)
+DETAIL_MIN_GAIN = 0.12  # least gain there: above 2× down-up's (≤ 0.08), below σ = 0.6's (≥ 0.18)
 COARSE_BAND = (0.0, 0.05)  # exclusive of the mean
 COARSE_GAIN = (0.7, 1.4)  # the picture is right at this scale
 PROFILE_STEP = 0.025  # bands of the gain profile that f½ is read from
