@@ -59,29 +59,16 @@ import tempfile
 import time
 from dataclasses import asdict, dataclass
 
+from . import confine
 from .cgroups import Cgroups
 
-# LAUNCH: join the cgroups given, set the rlimits given, then become the program (os.execv). It runs
-# before any student code, and no Python code runs in a forked child of the (JAX-threaded) grader, as
-# a preexec_fn would (fork in a multithreaded process may deadlock the child).
-_LAUNCH = (
-    "import json, os, resource, sys\n"
-    "config = json.loads(sys.argv[1])\n"
-    "for procs in config['cgroups']:\n"
-    "    with open(procs, 'w') as f:\n"
-    "        f.write(str(os.getpid()))\n"
-    "for name, (soft, hard) in config['rlimits'].items():\n"
-    "    try:\n"
-    "        resource.setrlimit(getattr(resource, name), (soft, hard))\n"
-    "    except (ValueError, OSError):\n"
-    "        pass\n"
-    "if config['user']:\n"
-    "    os.umask(0o077)\n"
-    "    os.setgroups([])\n"
-    "    os.setgid(config['user'][1])\n"
-    "    os.setuid(config['user'][0])\n"
-    "os.execv(sys.argv[2], sys.argv[2:])\n"
-)
+# LAUNCH (validators/confine.py): join the cgroups given, set the rlimits given, for an unprivileged user
+# Landlock, the uid and seccomp, then become the program (os.execv). It runs before any student code, and
+# no Python code runs in a forked child of the (JAX-threaded) grader, as a preexec_fn would (fork in a
+# multithreaded process may deadlock the child).
+with open(os.path.join(os.path.dirname(os.path.abspath(__file__)), "confine.py"), encoding="utf-8") as _f:
+    _LAUNCH = _f.read()
+del _f
 
 SANDBOX_UID = 1000
 WORKER_FOLDER = "/run/gi-oracle"  # where a file of the grader's given to the sandbox (the worker) is seen
@@ -108,6 +95,28 @@ MODES = ("auto", "bubblewrap", "unprivileged-user", "unconfined")
 
 class SandboxError(ValueError):
     """A sandbox was required (GI_ORACLE_SANDBOX=bubblewrap) and none can be made here."""
+
+
+class SandboxSetupError(SandboxError):
+    """The grader's own setup is at fault (the sandbox cannot give the student's code NumPy or the worker)."""
+
+
+# What bubblewrap's namespaces keep, and what the unprivileged-user mode keeps where the kernel or the layout
+# lets it (describe()["promises"]); GI_ORACLE_SANDBOX_REQUIRE=network,files,... (or "all") refuses the rest.
+PROMISES = ("network", "files", "packages", "other_students", "leftovers")
+GRADER_PACKAGES = ("gi_oracle", "jax", "jaxlib", "dask", "distributed", "hypothesis", "scipy")
+
+
+def required_promises():
+    """The promises GI_ORACLE_SANDBOX_REQUIRE names (SandboxError for a name that is none)."""
+    given = [p.strip().replace("-", "_") for p in os.environ.get("GI_ORACLE_SANDBOX_REQUIRE", "").split(",")]
+    given = [p for p in given if p]
+    if "all" in given:
+        return PROMISES
+    unknown = [p for p in given if p not in PROMISES]
+    if unknown:
+        raise SandboxError(f"GI_ORACLE_SANDBOX_REQUIRE names {unknown[0]!r}: choose all or {', '.join(PROMISES)}")
+    return tuple(p for p in PROMISES if p in given)
 
 
 # -- choosing the tool -----------------------------------------------------------------------------------
@@ -425,12 +434,20 @@ class Sandbox:
                     raise SandboxError(f"no unprivileged user can run the student's code: {why}")
                 self.why += f"; {why}"
         self.inside = seen_at if seen_at and self.confined else self.folder  # where the program sees the folder
+        self.required = required_promises()
+        self.kernel = kernel_confinement() if self.user else None
         self._home = tempfile.mkdtemp(prefix="gi-oracle-sandbox-")
         try:
             self._prepare(exposed or {})
         except BaseException:
             self.close()
             raise
+        broken = [p for p in self.required if not self.promises()[p]["held"]]
+        if broken:
+            self.close()
+            raise SandboxError(f"GI_ORACLE_SANDBOX_REQUIRE asks for {', '.join(broken)}, which the "
+                               f"{self.confinement} sandbox cannot keep here: "
+                               + "; ".join(f"{p}: {self.promises()[p]['how']}" for p in broken))
         self.cgroups = Cgroups(limits, overhead=2 if self.bwrap else 0)
         if self.bwrap is None:
             _become_subreaper()
@@ -459,6 +476,12 @@ class Sandbox:
         if self.user:  # the copies are the user's alone: no other student's user reads them
             for top in (self.submission, os.path.join(self._home, "run")):
                 _own(top, self.user)
+        # outside bubblewrap the worker runs with -S (no site-packages) and finds NumPy alone here
+        self.numpy_path = os.path.join(self._home, "numpy")
+        os.mkdir(self.numpy_path)
+        for folder in (student_numpy() if self.user else _numpy_folders()):
+            os.symlink(folder, os.path.join(self.numpy_path, os.path.basename(folder)))
+        os.chmod(self.numpy_path, 0o755)
 
     def _hidden(self, i, packages):
         """An empty folder to show over the package folder `packages`, with the mount points NumPy needs."""
@@ -468,6 +491,57 @@ class Sandbox:
             if os.path.dirname(numpy_folder) == packages:
                 os.makedirs(os.path.join(empty, os.path.basename(numpy_folder)), exist_ok=True)
         return empty
+
+    def python(self):
+        """The worker's interpreter and its flags: outside bubblewrap, -S, with NumPy alone on its path."""
+        if self.confined:
+            return [interpreter(), "-I"]
+        return [student_python() if self.user else os.path.realpath(interpreter()), "-I", "-S"]
+
+    def _landlock_rules(self, home):
+        """What the unprivileged user may read (what bubblewrap shows) and write (its own HOME)."""
+        python = student_python()
+        read = ["/usr", *[os.path.realpath("/" + t) for t in ("bin", "sbin", "lib", "lib32", "lib64", "libx32")
+                          if os.path.isdir("/" + t) and not os.path.islink("/" + t)],
+                *["/etc/" + name for name in (*ETC_FILES, "passwd", "group")],
+                python, _python_stdlib(python), *student_numpy(), self.submission, os.path.join(self._home, "run"),
+                self.numpy_path, "/dev/zero", "/dev/urandom", "/dev/random"]
+        if not _under(os.path.realpath(python), ["/usr"]):  # a Python of its own: its programs and libraries
+            root = os.path.dirname(os.path.dirname(os.path.realpath(python)))
+            read += [os.path.join(root, "lib")]
+        hidden = [p for p in grader_packages() + _package_folders(["/"]) if p not in student_numpy()]
+        return {"read": read, "hidden": hidden, "write": [home, "/dev/null"]}
+
+    def promises(self):
+        """promise → {"held": bool, "how": ...}: what this sandbox keeps of bubblewrap's promises, and by what."""
+        if self.confined:
+            return {p: {"held": True, "how": "bubblewrap's namespaces"} for p in PROMISES}
+        if not self.user:
+            return {p: {"held": False, "how": "unconfined: " + self.why} for p in PROMISES}
+        kernel = self.kernel
+        landlock = kernel["landlock"]
+        out = {"network": {"held": kernel["seccomp"], "how": "a seccomp filter: AF_UNIX sockets only, no io_uring"
+                           if kernel["seccomp"] else f"no seccomp filter: {kernel['why'].get('network')}"}}
+        if landlock:
+            how = f"Landlock (ABI {landlock})"
+            out["files"] = {"held": True, "how": how + ": reads where bubblewrap shows, writes to its own HOME"}
+            out["packages"] = {"held": True, "how": how + ": the standard library and NumPy only"}
+            out["other_students"] = {"held": True, "how": how + ": no copy but its own, no original, no /proc"}
+            out["leftovers"] = {"held": True, "how": how + ": it writes nowhere but its own HOME"}
+            return out
+        why = kernel["why"].get("files") or "no Landlock"
+        out["files"] = {"held": False, "how": f"permissions only ({why}): every file all users may read is readable"}
+        readable = [p for p in grader_packages() if _readable_by_others(p)]
+        out["packages"] = {"held": not readable, "how": f"permissions: {readable[0]} is readable by every user" if readable
+                           else "permissions: the grader's packages are closed to other users"}
+        originals = [p for p in (self.folder, os.environ.get("GI_ORACLE_CLASS_FOLDER", "")) if p and
+                     _readable_by_others(p)]
+        out["other_students"] = {"held": not originals, "how": f"permissions: {originals[0]} is readable by every "
+                                 "user, and /proc shows every process" if originals else
+                                 "permissions: each copy is its uid's alone, the originals are closed to other users"}
+        out["leftovers"] = {"held": True, "how": "swept: what the uid left in every folder it may write "
+                            f"({', '.join(writable_places())}) is removed"}
+        return out
 
     @property
     def confined(self):
@@ -497,6 +571,8 @@ class Sandbox:
                "limits": asdict(self.limits)}
         if self.user:
             out["uid"] = self.user[0]
+        out["promises"] = self.promises()
+        out["held"] = [p for p in PROMISES if out["promises"][p]["held"]]
         if self.skipped:
             out["not_copied"] = self.skipped[:SKIPPED_NAMES]
         return out
@@ -522,7 +598,8 @@ class Sandbox:
     def environment(self, home):
         return {"PATH": "/usr/local/bin:/usr/bin:/bin", "HOME": home, "TMPDIR": home,
                 "LANG": "C.UTF-8", "LC_ALL": "C.UTF-8", "PYTHONDONTWRITEBYTECODE": "1", "PYTHONUNBUFFERED": "1",
-                "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+                "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+                **({} if self.confined else {"GI_ORACLE_NUMPY_PATH": self.numpy_path})}
 
     def popen(self, argv, **kwargs):
         """subprocess.Popen of `argv` in the sandbox (stdin/stdout/stderr and bufsize from kwargs)."""
@@ -547,6 +624,11 @@ class Sandbox:
             env = self.environment(home)
             outside["rlimits"] = self._rlimits()
             outside["user"] = self.user
+            if self.user:
+                if self.kernel["landlock"]:
+                    outside["landlock"] = self._landlock_rules(home)
+                outside["seccomp"] = self.kernel["seccomp"]
+                outside["required"] = [p for p in self.required if p in ("network", "files")]
             full = [*launch, json.dumps(outside), *argv]
             cwd = self.submission
         proc = subprocess.Popen(full, env=env, cwd=cwd, start_new_session=True, close_fds=True, **kwargs)
@@ -605,7 +687,7 @@ class Sandbox:
             self.cgroups.remove()
         if self.user:
             _kill_user(self.user[0])
-            _remove_owned(self.user[0])
+            _remove_owned(self.user[0], WORLD_WRITABLE if self.kernel and self.kernel["landlock"] else writable_places())
             _release_uid(self.user[0])
             self.user = None
         shutil.rmtree(self._home, ignore_errors=True)
@@ -667,6 +749,116 @@ def _claim_uid():
     return None
 
 
+@functools.cache
+def kernel_confinement():
+    """{"landlock": ABI or 0, "seccomp": bool, "why": {...}}: what LAUNCH can install here, tried once in a
+    child (a seccomp policy such as a container's may refuse seccomp() or the landlock_* calls)."""
+    config = {"landlock": {"read": ["/usr"], "hidden": [], "write": []}, "seccomp": True, "probe": True}
+    try:
+        run = subprocess.run([os.path.realpath(interpreter()), "-I", "-S", "-c", _LAUNCH, json.dumps(config), "true"],
+                             stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=30)
+        said = json.loads(run.stdout)
+    except (OSError, ValueError, subprocess.TimeoutExpired) as exc:
+        return {"landlock": 0, "seccomp": False, "why": {"files": str(exc), "network": str(exc)}}
+    abi = next((int(h[len("landlock"):]) for h in said["held"] if h.startswith("landlock")), 0)
+    return {"landlock": abi, "seccomp": "seccomp" in said["held"], "why": said["why"]}
+
+
+def student_python():
+    """The interpreter an unprivileged user runs the worker with (`-I -S`: its standard library alone, then
+    NumPy): GI_ORACLE_STUDENT_PYTHON, else the grader's own where every user may run it, else a
+    /usr/bin/pythonX.Y of the same version (a pyenv under /root is closed to other users)."""
+    given = os.environ.get("GI_ORACLE_STUDENT_PYTHON", "").strip()
+    if given:
+        return given
+    own = os.path.realpath(interpreter())
+    version = f"{sys.version_info[0]}.{sys.version_info[1]}"
+    if _readable_by_others(own):
+        return own
+    for folder in ("/usr/bin", "/usr/local/bin"):
+        candidate = os.path.realpath(os.path.join(folder, "python" + version))
+        stdlib = os.path.join(os.path.dirname(os.path.dirname(candidate)), "lib", "python" + version)
+        if os.path.isfile(candidate) and _readable_by_others(candidate) and _readable_by_others(stdlib):
+            return candidate
+    return own
+
+
+def _python_stdlib(python):
+    if os.path.realpath(python) == os.path.realpath(interpreter()):
+        return os.path.realpath(sysconfig.get_paths()["stdlib"])
+    version = f"{sys.version_info[0]}.{sys.version_info[1]}"
+    return os.path.join(os.path.dirname(os.path.dirname(os.path.realpath(python))), "lib", "python" + version)
+
+
+def student_numpy():
+    """Real paths of the NumPy the student's code imports: GI_ORACLE_STUDENT_NUMPY (a folder holding numpy, e.g.
+    a kit's `pip install --target` readable by every user, where the grader's own packages are not), else the
+    grader's."""
+    given = os.environ.get("GI_ORACLE_STUDENT_NUMPY", "").strip()
+    if not given:
+        return _numpy_folders()
+    folder = os.path.realpath(os.path.join(given, "numpy"))
+    return [folder] + ([folder + ".libs"] if os.path.isdir(folder + ".libs") else [])
+
+
+def grader_packages():
+    """Real folders of the grader's own packages (site-packages and the packages that answer for a student)."""
+    import importlib.util
+
+    found = set(_package_folders(["/"]))
+    for name in GRADER_PACKAGES + tuple(f"gi_oracle.{p}" for p in ("reference", "validators", "benchmarks", "scenes")):
+        try:
+            spec = importlib.util.find_spec(name)
+        except (ImportError, ValueError):
+            continue
+        for where in (spec.submodule_search_locations or []) if spec else []:
+            found.add(os.path.realpath(where))
+    return sorted(found)
+
+
+def _writable_walk():
+    """Folders a user of no group of theirs may create files in, below folders it may pass through."""
+    found, stack = [], ["/"]
+    while stack:
+        folder = stack.pop()
+        try:
+            entries = list(os.scandir(folder))
+        except OSError:
+            continue
+        for entry in entries:
+            try:
+                if entry.path in ("/proc", "/sys") or not entry.is_dir(follow_symlinks=False):
+                    continue
+                mode = entry.stat(follow_symlinks=False).st_mode
+            except OSError:
+                continue
+            if mode & stat.S_IXOTH:
+                if mode & stat.S_IWOTH:
+                    found.append(entry.path)
+                stack.append(entry.path)
+    return found
+
+
+@functools.cache
+def writable_places():
+    """Every folder an unprivileged user may leave a file in (/tmp, /run/lock, /var/tmp, /dev/shm, ...): one walk
+    of the filesystem per boot, kept in the claims folder (root's alone); swept after each sandbox."""
+    try:
+        with open("/proc/sys/kernel/random/boot_id", encoding="ascii") as f:
+            boot = f.read().strip()
+    except OSError:
+        boot = "unknown"
+    kept = os.path.join(_claims(), "writable-" + boot + ".json")
+    try:
+        with open(kept, encoding="utf-8") as f:
+            return tuple(json.load(f))
+    except (OSError, ValueError):
+        pass
+    found = sorted(set(_writable_walk()) | {p for p in WORLD_WRITABLE if os.path.isdir(p)})
+    _write(kept, json.dumps(found))
+    return tuple(found)
+
+
 def _release_uid(uid):
     shutil.rmtree(os.path.join(_claims(), str(uid)), ignore_errors=True)
 
@@ -693,11 +885,12 @@ def _unprivileged_user(python):
     if not sys.platform.startswith("linux") or os.geteuid() != 0:
         return None, "the grader is not root, so it cannot run the code as another user"
     if python:
-        needed = [os.path.realpath(interpreter()), sysconfig.get_paths()["stdlib"], *_numpy_folders()[:1]]
+        needed = [student_python(), _python_stdlib(student_python()), *student_numpy()[:1]]
         private = [p for p in needed if not _readable_by_others(p)]
         if private:
             return None, (f"{private[0]} cannot be read by an unprivileged user (a folder on its path is "
-                          "private): install Python where other users can read it")
+                          "private): install Python where other users can read it, or name a Python and a "
+                          "NumPy they can read (GI_ORACLE_STUDENT_PYTHON, GI_ORACLE_STUDENT_NUMPY)")
     uid = _claim_uid()
     if uid is None:
         return None, f"every uid of {UID_RANGE.start}-{UID_RANGE.stop - 1} is in use"
@@ -745,9 +938,9 @@ def _kill_user(uid, timeout=5.0):
         time.sleep(0.01)
 
 
-def _remove_owned(uid):
+def _remove_owned(uid, places=WORLD_WRITABLE):
     """Remove what the user left in the folders every user may write."""
-    for top in WORLD_WRITABLE:
+    for top in places:
         try:
             names = os.listdir(top)
         except OSError:

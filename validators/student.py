@@ -197,10 +197,24 @@ class StudentProcess:
                                      "(does importing it run a long computation?)")
         except _EndOfOutput:
             _, why = self._death_message()
+            refused = self.last_status == sandboxes.confine.REFUSED or (self._proc and self._proc.returncode
+                                                                          == sandboxes.confine.REFUSED)
+            if refused or any("can't open file" in line and "student_worker" in line for line in self._stderr_lines()):
+                self.kill()
+                raise sandboxes.SandboxSetupError(
+                    f"the {self.sandbox.confinement} sandbox could not start the worker ({why}): the grader's "
+                    "setup, not the student's module; see the README's sandbox paragraph") from None
             raise StudentImportError(f"{self.label} could not be started: it {why}")
         except (ValueError, RecursionError, _Garbage):  # the module may write on the protocol's descriptor
             self.kill()
             raise StudentImportError(f"{self.label}: the worker wrote no handshake")
+        if not message["ready"] and message.get("setup_error"):
+            self.kill()
+            raise sandboxes.SandboxSetupError(
+                f"the {self.sandbox.confinement} sandbox gives the student's code no NumPy "
+                f"({printable(str(message['setup_error']))}): the grader's setup, not the student's module. Fix: "
+                "install NumPy where the sandbox's Python finds it (bubblewrap shows the grader's NumPy; an "
+                "unprivileged user needs one it can read: GI_ORACLE_STUDENT_NUMPY)")
         if not message["ready"]:
             self.kill()
             raise StudentImportError(f"{self.label} could not be imported: {printable(str(message.get('error')))}")
@@ -495,7 +509,7 @@ def open_module(path, *, time_limit=DEFAULT_TIME_LIMIT_S, memory_mb=DEFAULT_MEMO
     worker = os.path.join(sandboxes.WORKER_FOLDER, "student_worker.py")
     box = _sandbox(os.path.dirname(path), memory_mb, sandbox, limits, exposed={worker: WORKER}, seen_at="/submission",
                    python=True)
-    argv = [sandboxes.interpreter(), "-I", "-B", box.path(worker),  # -B: no __pycache__ beside the student's file
+    argv = [*box.python(), "-B", box.path(worker),  # -B: no __pycache__ beside the student's file
             os.path.join(box.program_folder(), os.path.basename(path))]
     label = printable(os.path.basename(path), 120)  # a student may name a file with escape codes
     process = StudentProcess(argv, label=label, sandbox=box, time_limit=time_limit, startup_s=startup_s,

@@ -9,6 +9,7 @@ of the contract's functions it defines, then answers the JSON-lines protocol on 
 call per line:
 
     → {"ready": true, "functions": ["reflect", ...]}         (or {"ready": false, "error": "..."})
+      ({"ready": false, "setup_error": "..."}: the sandbox gave no NumPy, the grader's fault)
     ← {"id": 1, "fn": "reflect", "args": [[0, 0, -1], [0, 0, 1]]}
     → {"id": 1, "result": [0, 0, 1]}                          (null for None)
     → {"id": 2, "error": "ZeroDivisionError: float division by zero (student.py, line 12)"}
@@ -113,9 +114,14 @@ def main(argv):
         protocol_out.flush()
 
     student_file = os.path.abspath(argv[1])
+    if os.environ.get("GI_ORACLE_NUMPY_PATH"):  # outside bubblewrap (-S): NumPy alone, from the sandbox
+        sys.path.insert(0, os.environ["GI_ORACLE_NUMPY_PATH"])
     try:
         import numpy as np
-
+    except BaseException as exc:  # the grader's setup, not the student's module: said apart
+        send({"ready": False, "setup_error": f"{type(exc).__name__}: {exc}"})
+        return 0
+    try:
         sys.path.insert(0, os.path.dirname(student_file))  # the module may import its own helpers
         spec = importlib.util.spec_from_file_location("gi_oracle_student", student_file)
         if spec is None or spec.loader is None:
