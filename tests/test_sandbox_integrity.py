@@ -256,8 +256,9 @@ def test_without_bubblewrap_root_runs_the_code_as_an_unprivileged_user_that_cann
     shared = tempfile.mkdtemp(prefix="gi-oracle-test-")  # a folder every user may pass through
     try:
         os.chmod(shared, 0o755)
-        secret, public = os.path.join(shared, "grades.csv"), os.path.join(shared, "public.txt")
-        for name, mode in ((secret, 0o600), (public, 0o644)):
+        # public: a file the sandbox shows every user (Landlock, where the kernel has it, closes the rest)
+        secret, public = os.path.join(shared, "grades.csv"), "/usr/bin/env"
+        for name, mode in ((secret, 0o600),):
             with open(name, "w") as f:
                 f.write("x")
             os.chmod(name, mode)

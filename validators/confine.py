@@ -17,7 +17,7 @@ becomes PROGRAM (os.execv). No Python code of the grader runs in a forked child 
 
 Where a step cannot be taken (a kernel without Landlock, a seccomp policy that refuses seccomp()),
 LAUNCH goes on without it, unless CONFIG's `required` names the promise: then it says why on stderr
-and exits with REFUSED. GI_ORACLE_CONFINED in the program's environment says what held.
+and exits with REFUSED (a probe, CONFIG's `probe`, prints what held and runs nothing).
 It imports the standard library only: it runs before the uid can read anything else.
 """
 
@@ -193,7 +193,6 @@ def main(argv):
         print("; ".join(f"{name}: {why[name]}" for name in refused), file=sys.stderr)
         sys.stderr.flush()
         os._exit(REFUSED)
-    os.environ["GI_ORACLE_CONFINED"] = ",".join(held)
     if config.get("probe"):  # say what held, and run nothing
         print(json.dumps({"held": held, "why": why}))
         sys.stdout.flush()

@@ -72,6 +72,7 @@ del _f
 
 SANDBOX_UID = 1000
 WORKER_FOLDER = "/run/gi-oracle"  # where a file of the grader's given to the sandbox (the worker) is seen
+NUMPY_FOLDER = WORKER_FOLDER + "/numpy"  # where the worker finds NumPy alone (links to the folders shown)
 ETC_FILES = ("ld.so.cache", "ld.so.conf", "ld.so.conf.d", "alternatives", "localtime", "nsswitch.conf",
              "mime.types")
 
@@ -280,6 +281,7 @@ def _mount_arguments(box):
              "--tmpfs", "/dev/shm", "--remount-ro", "/dev"]
     for seen, host in box._exposed.items():
         args += ["--ro-bind", host, seen]
+    args += ["--ro-bind", box.numpy_path, NUMPY_FOLDER]
     return args + ["--remount-ro", box.inside]
 
 
@@ -442,12 +444,13 @@ class Sandbox:
         except BaseException:
             self.close()
             raise
-        broken = [p for p in self.required if not self.promises()[p]["held"]]
+        promises = self.promises()
+        broken = [p for p in self.required if not promises[p]["held"]]
         if broken:
+            message = (f"GI_ORACLE_SANDBOX_REQUIRE asks for {', '.join(broken)}, which the {self.confinement} "
+                       "sandbox cannot keep here: " + "; ".join(f"{p}: {promises[p]['how']}" for p in broken))
             self.close()
-            raise SandboxError(f"GI_ORACLE_SANDBOX_REQUIRE asks for {', '.join(broken)}, which the "
-                               f"{self.confinement} sandbox cannot keep here: "
-                               + "; ".join(f"{p}: {self.promises()[p]['how']}" for p in broken))
+            raise SandboxError(message)
         self.cgroups = Cgroups(limits, overhead=2 if self.bwrap else 0)
         if self.bwrap is None:
             _become_subreaper()
@@ -476,7 +479,7 @@ class Sandbox:
         if self.user:  # the copies are the user's alone: no other student's user reads them
             for top in (self.submission, os.path.join(self._home, "run")):
                 _own(top, self.user)
-        # outside bubblewrap the worker runs with -S (no site-packages) and finds NumPy alone here
+        # the worker runs with -S (no site-packages) and finds NumPy alone here
         self.numpy_path = os.path.join(self._home, "numpy")
         os.mkdir(self.numpy_path)
         for folder in (student_numpy() if self.user else _numpy_folders()):
@@ -493,10 +496,14 @@ class Sandbox:
         return empty
 
     def python(self):
-        """The worker's interpreter and its flags: outside bubblewrap, -S, with NumPy alone on its path."""
+        """The worker's interpreter and its flags (-I -S: no site-packages at all)."""
         if self.confined:
-            return [interpreter(), "-I"]
+            return [interpreter(), "-I", "-S"]
         return [student_python() if self.user else os.path.realpath(interpreter()), "-I", "-S"]
+
+    def worker_numpy(self):
+        """The folder, as the worker sees it, that holds NumPy alone (links to the real folders shown)."""
+        return NUMPY_FOLDER if self.confined else self.numpy_path
 
     def _landlock_rules(self, home):
         """What the unprivileged user may read (what bubblewrap shows) and write (its own HOME)."""
@@ -598,8 +605,7 @@ class Sandbox:
     def environment(self, home):
         return {"PATH": "/usr/local/bin:/usr/bin:/bin", "HOME": home, "TMPDIR": home,
                 "LANG": "C.UTF-8", "LC_ALL": "C.UTF-8", "PYTHONDONTWRITEBYTECODE": "1", "PYTHONUNBUFFERED": "1",
-                "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
-                **({} if self.confined else {"GI_ORACLE_NUMPY_PATH": self.numpy_path})}
+                "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
     def popen(self, argv, **kwargs):
         """subprocess.Popen of `argv` in the sandbox (stdin/stdout/stderr and bufsize from kwargs)."""

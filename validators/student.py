@@ -509,7 +509,7 @@ def open_module(path, *, time_limit=DEFAULT_TIME_LIMIT_S, memory_mb=DEFAULT_MEMO
     worker = os.path.join(sandboxes.WORKER_FOLDER, "student_worker.py")
     box = _sandbox(os.path.dirname(path), memory_mb, sandbox, limits, exposed={worker: WORKER}, seen_at="/submission",
                    python=True)
-    argv = [*box.python(), "-B", box.path(worker),  # -B: no __pycache__ beside the student's file
+    argv = [*box.python(), "-B", box.path(worker), "--numpy", box.worker_numpy(),  # -B: no __pycache__
             os.path.join(box.program_folder(), os.path.basename(path))]
     label = printable(os.path.basename(path), 120)  # a student may name a file with escape codes
     process = StudentProcess(argv, label=label, sandbox=box, time_limit=time_limit, startup_s=startup_s,

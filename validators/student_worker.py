@@ -1,10 +1,11 @@
 """The worker process that runs a student's Python module for `gi-oracle check` (the student functions (docs/pytest_plugin.md)).
 
-    python -I -B student_worker.py STUDENT.py
+    python -I -S -B student_worker.py --numpy FOLDER STUDENT.py
 
 It runs in the student's sandbox (validators/sandbox.py), which shows this file alone of gi-oracle
 (at /run/gi-oracle/student_worker.py): it must import nothing but the standard library and numpy.
--B: no bytecode is written beside the student's file. It imports the module by path, says which
+-S: no site-packages (FOLDER, made by the sandbox, holds NumPy alone); -B: no bytecode is written
+beside the student's file. It imports the module by path, says which
 of the contract's functions it defines, then answers the JSON-lines protocol on stdin/stdout, one
 call per line:
 
@@ -97,8 +98,11 @@ def describe_exception(exc, student_file):
 
 
 def main(argv):
+    numpy_path = None
+    if len(argv) == 4 and argv[1] == "--numpy":  # -S: NumPy alone, from the folder the sandbox shows
+        numpy_path, argv = argv[2], argv[:1] + argv[3:]
     if len(argv) != 2:
-        print("usage: python -I -B student_worker.py STUDENT.py", file=sys.stderr)
+        print("usage: python -I -S -B student_worker.py [--numpy FOLDER] STUDENT.py", file=sys.stderr)
         return 2
     # keep the protocol on private descriptors; the student's prints go to stderr, its reads see EOF
     protocol_out = os.fdopen(os.dup(1), "w", buffering=1, encoding="utf-8")
@@ -114,8 +118,8 @@ def main(argv):
         protocol_out.flush()
 
     student_file = os.path.abspath(argv[1])
-    if os.environ.get("GI_ORACLE_NUMPY_PATH"):  # outside bubblewrap (-S): NumPy alone, from the sandbox
-        sys.path.insert(0, os.environ["GI_ORACLE_NUMPY_PATH"])
+    if numpy_path:
+        sys.path.insert(0, numpy_path)
     try:
         import numpy as np
     except BaseException as exc:  # the grader's setup, not the student's module: said apart

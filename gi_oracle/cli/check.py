@@ -205,7 +205,9 @@ def _sandbox_here():
     """What would have confined the code, for the report of a submission that never started."""
     from gi_oracle.validators import sandbox as sandboxes
 
-    tool, why = sandboxes.bubblewrap()
+    mode = os.environ.get("GI_ORACLE_SANDBOX", "").strip()
+    tool, why = (None, f"asked for (mode {mode!r})") if mode in ("unprivileged-user", "unconfined") \
+        else sandboxes.bubblewrap()
     if tool:
         return {"confined": True, "confinement": "bubblewrap", "tool": "bubblewrap", "why_unconfined": None}
     if os.environ.get("GI_ORACLE_SANDBOX") != "unconfined" and hasattr(os, "geteuid") and os.geteuid() == 0:
@@ -330,6 +332,11 @@ def _check_student(args, submission, report, staging):
     if why is not None:
         row["error"] = why
         return row
+    if submission.folder is not None:  # checked from a copy in the 0700 staging folder: no process's command
+        from gi_oracle.validators.sandbox import Limits, copy_submission  # line names a student's original
+
+        copy_submission(str(submission.folder), staging, Limits.submission_mb, Limits.submission_files)
+        module = os.path.join(staging, os.path.relpath(str(module), str(submission.folder)))
     command = [sys.executable, "-m", "gi_oracle", "check", str(module), "--json", report + ".json",
                "--gradescope", report + ".gradescope.json", "--max-examples", str(args.max_examples),
                "--seed", str(args.seed), "--precision", args.precision, "--timeout", str(args.timeout),
@@ -341,8 +348,10 @@ def _check_student(args, submission, report, staging):
         command.append("--strict")
     wall = args.time_limit + args.startup_timeout + 120 if args.time_limit else None
     try:
+        # the class folder, for the sandbox to say whether another student's uid could read it (confinement)
+        env = {**os.environ, "GI_ORACLE_CLASS_FOLDER": os.path.abspath(args.class_folder) if args.class_folder else ""}
         run = subprocess.run(command, stdin=subprocess.DEVNULL, capture_output=True, text=True, errors="replace",
-                             timeout=wall, cwd=os.path.dirname(report))
+                             timeout=wall, cwd=os.path.dirname(report), env=env)
     except subprocess.TimeoutExpired:
         row["error"] = f"the check did not end within {wall:g} s"
         return row

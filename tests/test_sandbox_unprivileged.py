@@ -1,0 +1,171 @@
+"""Issue 31 items 1, 3, 4, 5: the unprivileged-user sandbox (a grader running as root where bubblewrap cannot
+start: Gradescope, PrairieLearn) keeps bubblewrap's promises by Landlock and seccomp where the kernel lets it,
+and says which it cannot keep (describe()["promises"]); GI_ORACLE_SANDBOX_REQUIRE refuses those.
+Issue 36: a sandbox that gives the student's code no NumPy is the grader's error (exit 2), not the student's.
+
+Each attack is run as a hostile student module would (tests/attacks/hostile.py, run by
+tests/attacks/run_attacks.py); a Docker container with its default seccomp profile (no user namespaces,
+perhaps no Landlock) is played by tests/attacks/docker_like.py."""
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+
+import pytest
+
+from gi_oracle.validators import sandbox, student
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ATTACKS = os.path.join(HERE, "attacks")
+sys.path.insert(0, ATTACKS)
+import run_attacks  # noqa: E402
+
+as_root = pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() != 0 or not sys.platform.startswith("linux"),
+                             reason="only a grader running as root on Linux runs code as another user")
+CORRECT = os.path.join(HERE, "students", "correct.py")
+
+
+def docker_like(*command, no_landlock=False, env=None, timeout=300):
+    flags = ["--no-landlock"] if no_landlock else []
+    return subprocess.run([sys.executable, os.path.join(ATTACKS, "docker_like.py"), *flags, "--", *command],
+                          capture_output=True, text=True, timeout=timeout, env={**os.environ, **(env or {})})
+
+
+def kept_as_said(rows):
+    """Every breach is of a promise the report says is not held."""
+    return [name for name, r in rows.items() if r["breached"] and r["reported_held"] is not False]
+
+
+@as_root
+def test_every_attack_of_round_three_is_held_or_reported_in_the_unprivileged_user_mode():
+    rows, described = run_attacks.run("unprivileged-user")
+    assert described["confinement"] == "unprivileged-user"
+    assert kept_as_said(rows) == []
+    # item 3: no TCP to 127.0.0.1, no other socket, no io_uring or x32 way round the filter
+    for name in ("tcp_localhost", "other_sockets", "io_uring", "x32_socket"):
+        assert not rows[name]["breached"] and rows[name]["reported_held"] is True
+    assert not rows["leave_files"]["breached"]  # item 5: Landlock refuses, or the sweep removes
+    if sandbox.kernel_confinement()["landlock"]:  # this kernel: Landlock closes the rest (items 1 and 4)
+        assert [name for name, r in rows.items() if r["breached"]] == []
+        assert described["held"] == list(sandbox.PROMISES)
+
+
+@as_root
+@pytest.mark.slow
+def test_a_docker_container_without_user_namespaces_falls_back_and_says_what_holds(tmp_path):
+    for no_landlock in (False, True):
+        out = tmp_path / f"table-{no_landlock}.json"
+        run = docker_like(sys.executable, os.path.join(ATTACKS, "run_attacks.py"), "--modes", "auto",
+                          "--json", str(out), no_landlock=no_landlock)
+        assert run.returncode == 0, run.stdout + run.stderr
+        table = json.loads(out.read_text())["auto"]
+        assert table["sandbox"]["confinement"] == "unprivileged-user"  # bubblewrap could not start: the fallback
+        assert kept_as_said(table["rows"]) == []
+        assert table["sandbox"]["promises"]["network"]["held"] is True  # seccomp() is allowed in Docker
+        assert table["sandbox"]["promises"]["leftovers"]["held"] is True
+        assert not table["rows"]["leave_files"]["breached"] and not table["rows"]["tcp_localhost"]["breached"]
+        assert table["sandbox"]["promises"]["files"]["held"] is (not no_landlock)
+
+
+@as_root
+def test_a_required_promise_the_sandbox_cannot_keep_refuses_the_check_with_exit_2(tmp_path):
+    (tmp_path / "alice").mkdir()
+    module = tmp_path / "alice" / "student.py"
+    module.write_text(open(CORRECT).read())
+    env = {"GI_ORACLE_SANDBOX": "unprivileged-user", "GI_ORACLE_SANDBOX_REQUIRE": "network,files"}
+    run = docker_like(sys.executable, "-m", "gi_oracle", "check", str(module), "--functions", "reflect",
+                      "--max-examples", "3", no_landlock=True, env=env)
+    assert run.returncode == 2, run.stdout + run.stderr
+    assert "GI_ORACLE_SANDBOX_REQUIRE asks for files, which the unprivileged-user sandbox" in run.stderr
+    assert "Landlock" in run.stderr
+    assert len(run.stderr.strip().splitlines()) == 1  # one line, no traceback
+    env["GI_ORACLE_SANDBOX_REQUIRE"] = "nonsense"
+    run = docker_like(sys.executable, "-m", "gi_oracle", "check", str(module), "--max-examples", "3", env=env)
+    assert run.returncode == 2 and "choose all or network" in run.stderr
+
+
+@as_root
+@pytest.mark.slow
+def test_a_module_that_reexports_the_graders_oracle_scores_nothing(tmp_path):
+    """Item 1: 20 lines that import gi_oracle.validators.oracle from where the grader installed it."""
+    (tmp_path / "alice").mkdir()
+    module = tmp_path / "alice" / "student.py"
+    module.write_text(f"import sys\nsys.path.extend({sandbox.grader_packages()!r})\n"
+                      "from gi_oracle.validators.oracle import oracle_implementation\n"
+                      "globals().update(oracle_implementation())\n")
+    report = tmp_path / "r.json"
+    run = subprocess.run([sys.executable, "-m", "gi_oracle", "check", str(module), "--functions",
+                          "reflect,fresnel_dielectric", "--max-examples", "5", "--json", str(report)],
+                         capture_output=True, text=True, timeout=300, cwd=str(tmp_path),
+                         env={**os.environ, "GI_ORACLE_SANDBOX": "unprivileged-user"})
+    assert run.returncode == 1, run.stdout + run.stderr
+    result = json.loads(report.read_text())
+    assert result["summary"]["score"] == 0 and result["sandbox"]["confinement"] == "unprivileged-user"
+    assert "ModuleNotFoundError" in json.dumps(result) or "PermissionError" in json.dumps(result)
+
+
+@as_root
+def test_a_class_runner_names_no_students_original_on_a_command_line(tmp_path, monkeypatch):
+    """Item 4: `check --class` ran `gi-oracle check …/cls/bob/bob.py`, which /proc/*/cmdline shows every user."""
+    from gi_oracle.cli import check as check_cli
+    from gi_oracle.cli import classroom
+
+    cls = tmp_path / "cls"
+    (cls / "bob").mkdir(parents=True)
+    (cls / "bob" / "bob.py").write_text("def reflect(d, n):\n    return d\n")
+    seen = []
+    monkeypatch.setattr(subprocess, "run", lambda command, **kw: (seen.append((command, kw.get("env"))),
+                                                                 subprocess.CompletedProcess(command, 2, "", ""))[1])
+    (submission,), _ = classroom.students(str(cls), (".py",), exclude=[], kind="Python module")
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    check_cli.add_arguments(parser)
+    args = parser.parse_args(["--class", str(cls)])
+    staging = tempfile.mkdtemp(prefix="gi-oracle-class-")
+    check_cli._check_student(args, submission, str(tmp_path / "out" / "bob"), os.path.join(staging, "bob"))
+    ((command, env),) = seen
+    assert not any(str(cls) in part for part in command)
+    assert env["GI_ORACLE_CLASS_FOLDER"] == str(cls)
+
+
+# -- issue 36: the grader's own setup errors are the grader's -----------------------------------------------
+
+@as_root
+def test_an_unprivileged_user_given_no_numpy_is_the_graders_error_with_exit_2(tmp_path):
+    import pathlib
+    import shutil
+
+    shared = pathlib.Path(tempfile.mkdtemp(prefix="gi-oracle-test-"))  # every user passes through it
+    try:
+        os.chmod(shared, 0o755)
+        _no_numpy(shared)
+    finally:
+        shutil.rmtree(shared)
+
+
+def _no_numpy(tmp_path):
+    (tmp_path / "alice").mkdir()
+    module = tmp_path / "alice" / "student.py"
+    module.write_text(open(CORRECT).read())
+    (tmp_path / "broken" / "numpy").mkdir(parents=True)  # a kit's NumPy for students, broken by its install
+    (tmp_path / "broken" / "numpy" / "__init__.py").write_text("raise ImportError('a NumPy built for another Python')\n")
+    for folder in ("broken", "broken/numpy"):
+        os.chmod(tmp_path / folder, 0o755)
+    os.chmod(tmp_path / "broken" / "numpy" / "__init__.py", 0o644)
+    env = {**os.environ, "GI_ORACLE_SANDBOX": "unprivileged-user", "GI_ORACLE_STUDENT_NUMPY": str(tmp_path / "broken")}
+    run = subprocess.run([sys.executable, "-m", "gi_oracle", "check", str(module), "--functions", "reflect",
+                          "--max-examples", "3", "--json", str(tmp_path / "r.json")], capture_output=True, text=True,
+                         timeout=300, env=env, cwd=str(tmp_path))
+    assert run.returncode == 2, run.stdout + run.stderr
+    assert "no NumPy" in run.stderr and "not the student's module" in run.stderr and "another Python" in run.stderr
+    assert not (tmp_path / "r.json").exists()  # no report that blames the student
+
+
+@pytest.mark.skipif(sandbox.bubblewrap()[0] is None, reason="bubblewrap cannot make namespaces here")
+def test_a_bubblewrap_sandbox_that_shows_no_numpy_is_the_graders_error(monkeypatch):
+    monkeypatch.setattr(sandbox, "_numpy_folders", lambda: [])
+    with pytest.raises(sandbox.SandboxSetupError, match="no NumPy"):
+        student.open_module(CORRECT, sandbox="bubblewrap")
