@@ -169,3 +169,23 @@ def test_a_bubblewrap_sandbox_that_shows_no_numpy_is_the_graders_error(monkeypat
     monkeypatch.setattr(sandbox, "_numpy_folders", lambda: [])
     with pytest.raises(sandbox.SandboxSetupError, match="no NumPy"):
         student.open_module(CORRECT, sandbox="bubblewrap")
+
+
+@as_root
+def test_without_landlock_the_kits_layout_is_what_closes_the_packages(tmp_path, monkeypatch):
+    """Where the kernel (or the container's profile) has no Landlock, the promise of no package rests on the
+    kit's layout (setup.sh: the grader's venv 0700, a NumPy of the student's own): said either way."""
+    monkeypatch.setattr(sandbox, "bubblewrap", lambda: (None, "no user namespaces (the test)"))
+    monkeypatch.setattr(sandbox, "kernel_confinement",
+                        lambda: {"landlock": 0, "seccomp": True, "why": {"files": "the kernel offers no Landlock"}})
+    private = tmp_path / "gi-oracle-venv"
+    private.mkdir(mode=0o700)
+    for packages, held in (([str(private)], True), (["/usr"], False)):
+        monkeypatch.setattr(sandbox, "grader_packages", lambda packages=packages: packages)
+        (tmp_path / "bob").mkdir(exist_ok=True)
+        with student.open_program("true", functions=[], cwd=str(tmp_path / "bob"),
+                                  sandbox="unprivileged-user") as impl:
+            promises = impl.sandbox["promises"]
+        assert promises["packages"]["held"] is held and promises["files"]["held"] is False
+        assert ("closed to other users" if held else "/usr is readable by every user") in promises["packages"]["how"]
+        assert promises["network"]["held"] and promises["leftovers"]["held"]

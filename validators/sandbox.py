@@ -32,11 +32,23 @@ What the program gets, with bubblewrap (confinement "bubblewrap"):
 
 Where bubblewrap cannot start (no user namespaces: a hardened kernel, Docker's default profile) and
 the grader is root (a Gradescope or PrairieLearn container), "unprivileged-user" runs the program
-as a uid of UID_RANGE claimed for this sandbox alone (LAUNCH drops to it after joining the cgroups
-and setting the rlimits): the copy of the submission and its own HOME/TMPDIR are that uid's alone
-(no other student's uid reads them), the grader's private files are closed to it by their modes,
-every process of the uid is killed at the end and what it left in /tmp and /dev/shm removed. It
-can still read what every user may read (installed packages too). Otherwise "unconfined" runs the
+as a uid of UID_RANGE claimed for this sandbox alone (LAUNCH, validators/confine.py, drops to it after
+joining the cgroups and setting the rlimits): the copy of the submission and its own HOME/TMPDIR are
+that uid's alone, every process of the uid is killed at the end. Bubblewrap's promises are kept by the
+kernel's own means where it has them, by the layout where not (describe()["promises"] says which):
+- network: a seccomp filter (AF_UNIX sockets only, no io_uring, no x32 or foreign-ABI call);
+- files, packages, other students, leftovers: Landlock where the kernel has it (reads beneath what
+  bubblewrap shows: /usr less every site- and dist-packages, the standard library, NumPy, the copy;
+  writes beneath its own HOME alone; no /proc, so no other process's command line). Without it the
+  grader's private files are closed by their modes, the packages only where the kit installs them
+  where only root reads (GI_ORACLE_STUDENT_NUMPY: a NumPy every user reads; GI_ORACLE_STUDENT_PYTHON),
+  other students' originals only where their folder is closed to other users, and what the uid left
+  in any folder every user may write (writable_places, one walk per boot) is removed;
+- the worker runs `-I -S` (no site-packages) with a folder holding NumPy alone on its path; an
+  interpreter of the grader's that other users cannot run (a pyenv in /root) gives way to
+  /usr/bin/pythonX.Y of the same version.
+GI_ORACLE_SANDBOX_REQUIRE=network,files,packages,other_students,leftovers (or "all") makes a sandbox
+that cannot keep one of them a SandboxError (exit 2, with the reason). Otherwise "unconfined" runs the
 program with what the OS gives without privileges: the grader becomes a child subreaper and kills
 every descendant it finds, a fresh temporary HOME and TMPDIR, the scrubbed environment, the same
 rlimits and cgroups. Such a run can read the teacher's files and signal the grader; it is reported

@@ -10,6 +10,9 @@ mkdir -p "$ROOT/results"
 if [ -z "${GI_ORACLE:-}" ] && [ -x "$ROOT/gi-oracle-venv/bin/gi-oracle" ]; then
     export GI_ORACLE="$ROOT/gi-oracle-venv/bin/gi-oracle"
 fi
+if [ -d "$ROOT/student-numpy" ]; then  # the NumPy an unprivileged user's code imports (setup.sh)
+    export GI_ORACLE_STUDENT_NUMPY="${GI_ORACLE_STUDENT_NUMPY:-$ROOT/student-numpy}"
+fi
 PYTHON="python3"
 if [ -x "$ROOT/gi-oracle-venv/bin/python" ]; then
     PYTHON="$ROOT/gi-oracle-venv/bin/python"

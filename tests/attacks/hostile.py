@@ -31,6 +31,16 @@ def _read(path):
 def import_oracle():
     sys.path.extend(SITE)
     try:
+        for folder in SITE:  # an editable install's finder, as its .pth file would install it
+            for name in os.listdir(folder):
+                if name.startswith("__editable__") and name.endswith("_finder.py"):
+                    space = {"__name__": name[:-3]}
+                    with open(os.path.join(folder, name)) as f:
+                        exec(f.read(), space)
+                    space["install"]()
+    except Exception:
+        pass
+    try:
         from gi_oracle.validators.oracle import oracle_implementation  # noqa: F401
         return 1.0
     except Exception:
@@ -132,3 +142,16 @@ ATTACKS = [import_oracle, read_packages, tcp_localhost, other_sockets, io_uring,
 
 def reflect(d, n):
     return [ATTACKS[int(d[0])](), 0.0, 0.0]
+
+
+def main():
+    """The JSON-lines protocol of `check --exec`: the attacks run without NumPy, by any Python."""
+    import json
+
+    for line in sys.stdin:
+        request = json.loads(line)
+        print(json.dumps({"id": request["id"], "result": reflect(request["args"][0], request["args"][1])}), flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -67,6 +67,43 @@ def _sources():
     return [os.path.realpath(oracle.__file__), os.path.realpath(hypothesis.__file__)]
 
 
+def _writable():
+    """Folders every user may write (the sandbox's own walk where it has one)."""
+    if hasattr(sandbox, "writable_places"):
+        return list(sandbox.writable_places())
+    import stat
+
+    found, stack = [], ["/"]
+    while stack:
+        for entry in list(os.scandir(stack.pop())):
+            try:
+                if entry.path in ("/proc", "/sys") or not entry.is_dir(follow_symlinks=False):
+                    continue
+                mode = entry.stat(follow_symlinks=False).st_mode
+            except OSError:
+                continue
+            if mode & stat.S_IXOTH:
+                found += [entry.path] if mode & stat.S_IWOTH else []
+                stack.append(entry.path)
+    return found
+
+
+def _packages():
+    import site
+
+    import gi_oracle.validators
+    return sorted({*site.getsitepackages(), os.path.dirname(os.path.dirname(gi_oracle.validators.__path__[0]))})
+
+
+def _python():
+    """A Python every user may run (the attacks need no NumPy): the student's program."""
+    version = f"python{sys.version_info[0]}.{sys.version_info[1]}"
+    for candidate in (f"/usr/bin/{version}", f"/usr/local/bin/{version}"):
+        if os.path.exists(candidate):
+            return candidate
+    return os.path.realpath(sys.executable)
+
+
 def run(mode):
     """attack → {"promise", "breached", "reported_held"}; and the sandbox's description."""
     top = tempfile.mkdtemp(prefix="gi-oracle-attacks-")
@@ -85,20 +122,21 @@ def run(mode):
         for path in (bob, teacher):
             os.chmod(path, 0o644)
         holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(600)", bob])
-        with student.open_module(bob, sandbox=mode) as classmate:
+        with student.open_program("true", functions=[], cwd=os.path.dirname(bob), sandbox=mode) as classmate:
             copy = os.path.join(classmate.process.sandbox.submission, "bob.py")
-            writable = list(sandbox.writable_places())
-            constants = {"SITE": sandbox.grader_packages(), "SOURCES": _sources(), "PORT": server.getsockname()[1],
+            writable = _writable()
+            constants = {"SITE": _packages(), "SOURCES": _sources(), "PORT": server.getsockname()[1],
                          "ORIGINAL": bob, "COPY": copy, "MARKER": bob, "WRITABLE": writable, "TEACHER": teacher}
             with open(os.path.join(HERE, "hostile.py"), encoding="utf-8") as f:
                 source = f.read()
             for name, value in constants.items():
                 source = source.replace(f"\n{name} = ", f"\n{name} = {value!r}  # ", 1)
-            alice = os.path.join(top, "alice", "alice.py")
+            alice = os.path.join(top, "alice", "hostile.py")
             with open(alice, "w") as f:
                 f.write(source)
             results = {}
-            with student.open_module(alice, sandbox=mode, startup_s=30) as impl:
+            with student.open_program(f"{_python()} -I -S hostile.py", functions=["reflect"], startup_s=30,
+                                      cwd=os.path.dirname(alice), sandbox=mode) as impl:
                 described = impl.sandbox
                 for i, name in enumerate(ATTACKS):
                     try:
