@@ -523,6 +523,7 @@ class Sandbox:
         read = ["/usr", *[os.path.realpath("/" + t) for t in ("bin", "sbin", "lib", "lib32", "lib64", "libx32")
                           if os.path.isdir("/" + t) and not os.path.islink("/" + t)],
                 *["/etc/" + name for name in (*ETC_FILES, "passwd", "group")],
+                *glob.glob("/etc/java*"),  # a JVM's configuration, as bubblewrap shows it
                 python, _python_stdlib(python), *student_numpy(), self.submission, os.path.join(self._home, "run"),
                 self.numpy_path, "/dev/zero", "/dev/urandom", "/dev/random"]
         if not _under(os.path.realpath(python), ["/usr"]):  # a Python of its own: its programs and libraries
