@@ -942,12 +942,21 @@ def _processes_of(uid):
     return found
 
 
+def _zombie(pid):
+    try:
+        with open(f"/proc/{pid}/stat", encoding="utf-8", errors="replace") as f:
+            text = f.read()
+        return text[text.rfind(")") + 2:].startswith("Z")
+    except OSError:
+        return True  # gone
+
+
 def _kill_user(uid, timeout=5.0):
     """SIGKILL every process of `uid` until none is left (it may fork while we kill: each round finds the new)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        pids = [p for p in _processes_of(uid) if p != os.getpid()]
-        if not pids:
+        pids = [p for p in _processes_of(uid) if p != os.getpid() and not _zombie(p)]
+        if not pids:  # a zombie is dead already (our own child, the worker, until it is waited for)
             return
         for pid in pids:
             try:
