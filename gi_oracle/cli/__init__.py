@@ -50,6 +50,7 @@ COMMANDS = {
     "grade": "score a student's image against the oracle and say what is wrong",
     "bench": "benchmarks: intersect, rays, score, render, radiosity",
     "autograder": "write a Gradescope autograder zip or a PrairieLearn question that grades with this gi-oracle",
+    "cluster": "a Dask cluster for grade|check --class --scheduler: make its TLS certificates (cluster certs DIR)",
 }
 
 

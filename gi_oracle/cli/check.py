@@ -79,8 +79,11 @@ def add_arguments(parser):
     parser.add_argument("--out", metavar="DIR", help="with --class: where the reports go (default FOLDER-checks)")
     parser.add_argument("--jobs", type=int, default=None, metavar="N",
                         help="with --class: students checked at once (default: cores)")
-    parser.add_argument("--scheduler", metavar="tcp://HOST:PORT", default=None,
-                        help="with --class: check the students on this Dask scheduler's workers (gi_oracle.cli.cluster)")
+    parser.add_argument("--scheduler", metavar="tls://HOST:PORT", default=None,
+                        help="with --class: check the students on this Dask scheduler's workers (gi_oracle.cli.cluster; "
+                             "tcp:// is accepted, with a warning that the class is not closed)")
+    parser.add_argument("--certs", metavar="DIR", default=None,
+                        help="with a tls:// --scheduler: the certificates `gi-oracle cluster certs DIR` wrote")
     parser.add_argument("--module", metavar="NAME",
                         help="with --class: the file to check in each student's folder (default: its one module "
                              "that defines functions of the contract)")
@@ -112,7 +115,7 @@ def run(args):
             raise UsageError("--class checks a folder of students: give no STUDENT.py, --exec, --json or "
                              "--gradescope with it (the reports go to --out DIR)")
         return _check_class(args)
-    for flag in ("out", "jobs", "module", "scheduler"):
+    for flag in ("out", "jobs", "module", "scheduler", "certs"):
         if getattr(args, flag) is not None:
             raise UsageError(f"--{flag} goes with --class FOLDER")
     if (args.student is None) == (args.exec_command is None):
@@ -274,12 +277,20 @@ def _check_class(args):
     out = os.path.abspath(args.out) if args.out else folder.rstrip("/") + "-checks"
     if args.jobs is not None and args.jobs < 1:
         raise UsageError(f"--jobs must be at least 1, not {args.jobs}")
+    cluster = None
+    if args.scheduler is not None or args.certs is not None:
+        from .cluster import cluster_for
+
+        if args.scheduler is None:
+            raise UsageError("--certs goes with --scheduler tls://HOST:PORT")
+        cluster = cluster_for(args.scheduler, args.certs)
     submissions, skipped = classroom.students(folder, (".py",), exclude=[out], kind="Python module")
     if not submissions:
         raise UsageError(f"{args.class_folder}: no student sub-folders or .py files")
     os.makedirs(out, exist_ok=True)
     os.chmod(out, 0o700)  # a student run as an unprivileged user reads no other student's report
     staging = tempfile.mkdtemp(prefix="gi-oracle-class-")
+    lost = 0
     try:
         def one(submission):
             try:
@@ -288,11 +299,11 @@ def _check_class(args):
             except (OSError, ValueError) as exc:  # an unreadable folder: this student's row says so
                 return _row(submission.student, f"could not be checked: {type(exc).__name__}: {exc}")
 
-        if args.scheduler:  # a Dask cluster: one task per student, the same limits (gi_oracle.cli.cluster)
+        if cluster is not None:  # a Dask cluster: one task per student, the same limits (gi_oracle.cli.cluster)
             from .cluster import check_class
 
-            rows = check_class(args.scheduler, submissions, functools.partial(_check_student, args), out,
-                               failed_row=_row)
+            rows, lost = check_class(cluster, submissions, functools.partial(_check_student, args), out,
+                                     not_graded_row=lambda student, why: _row(student, why, passed="", score=""))
         else:
             jobs = max(1, min(args.jobs or os.cpu_count() or 1, len(submissions)))
             with ThreadPoolExecutor(max_workers=jobs) as pool:
@@ -310,11 +321,17 @@ def _check_class(args):
             writer.writerow({k: safe_cell(v) if isinstance(v, str) else v for k, v in row.items()})
     passed = sum(1 for r in rows if r["passed"] is True)
     print(f"{passed} of {len(submissions)} students passed; summary in {summary}, reports in {out}")
+    if lost:
+        from .cluster import GraderError
+
+        raise GraderError(f"the cluster could not check {lost} of {len(submissions)} students (their rows say "
+                          "'not graded', with no score): not their failure; run the class again")
     return 0 if passed == len(submissions) else 1
 
 
-def _check_student(args, submission, report, staging):
-    """One student's row, from a `gi-oracle check` process of its own."""
+def _check_student(args, submission, report, staging, sandbox=None):
+    """One student's row, from a `gi-oracle check` process of its own (in the sandbox mode `sandbox`,
+    where given: GI_ORACLE_SANDBOX of the client of a cluster; else this process's own)."""
     import subprocess
 
     row = _row(submission.student, submission.problem)
@@ -342,7 +359,7 @@ def _check_student(args, submission, report, staging):
     wall = args.time_limit + args.startup_timeout + 120 if args.time_limit else None
     try:
         run = subprocess.run(command, stdin=subprocess.DEVNULL, capture_output=True, text=True, errors="replace",
-                             timeout=wall, cwd=os.path.dirname(report))
+                             timeout=wall, cwd=os.path.dirname(report), env=_grader_environment(sandbox))
     except subprocess.TimeoutExpired:
         row["error"] = f"the check did not end within {wall:g} s"
         return row
@@ -359,6 +376,15 @@ def _check_student(args, submission, report, staging):
                error="; ".join(result.get("errors", [])),
                confinement=(result.get("sandbox") or {}).get("confinement", ""))
     return row
+
+
+def _grader_environment(sandbox=None):
+    """The environment of a student's `gi-oracle check` process: this one's without Dask's settings (on
+    a worker they may name the scheduler and the certificates; the check needs neither)."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("DASK_")}
+    if sandbox:
+        env["GI_ORACLE_SANDBOX"] = sandbox
+    return env
 
 
 def _write(path, data):

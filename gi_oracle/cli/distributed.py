@@ -59,19 +59,29 @@ def requested(args, environ=os.environ) -> bool:
             or getattr(args, "process_id", None) is not None or cluster_environment(environ))
 
 
+def alone(args) -> bool:
+    """A run of one process (--num-processes 1): nothing to wait for, so it runs here at once, with no
+    coordinator (given or not) and no jax.distributed."""
+    return args.num_processes == 1
+
+
 def check(args):
     from .errors import UsageError
 
-    given = [args.coordinator, args.num_processes, args.process_id]
-    if any(v is not None for v in given) and any(v is None for v in given):
-        raise UsageError("give --coordinator, --num-processes and --process-id together "
-                         "(or none of them under SLURM or Open MPI)")
     if args.num_processes is not None and args.num_processes < 1:
         raise UsageError(f"--num-processes must be a positive integer, not {args.num_processes}")
-    if args.process_id is not None and not 0 <= args.process_id < args.num_processes:
+    if args.process_id is not None and args.num_processes is not None and not 0 <= args.process_id < args.num_processes:
         raise UsageError(f"--process-id must be from 0 to {args.num_processes - 1}, not {args.process_id}")
-    if args.coordinator is not None and not re.fullmatch(r"\[?[\w.:-]+\]?:\d+", args.coordinator):
-        raise UsageError(f"--coordinator must be HOST:PORT, not {args.coordinator!r}")
+    if args.coordinator is not None:
+        found = re.fullmatch(r"(\[[0-9A-Fa-f:.]+\]|[\w.:-]+):(\d+)", args.coordinator)
+        if not found:
+            raise UsageError(f"--coordinator must be HOST:PORT, not {args.coordinator!r}")
+        if not 1 <= int(found.group(2)) <= 65535:
+            raise UsageError(f"--coordinator {args.coordinator}: the port must be from 1 to 65535, not {found.group(2)}")
+    given = [args.coordinator, args.num_processes, args.process_id]
+    if any(v is not None for v in given) and any(v is None for v in given) and not alone(args):
+        raise UsageError("give --coordinator, --num-processes and --process-id together "
+                         "(or none of them under SLURM or Open MPI; --num-processes 1 needs neither of the others)")
     if not (args.heartbeat_timeout >= 1 and args.init_timeout >= 1):
         raise UsageError("--heartbeat-timeout and --init-timeout must be at least 1 second")
 
@@ -152,6 +162,8 @@ def start(args, argv):
     if not requested(args):
         return None
     check(args)
+    if alone(args):
+        return None  # one process: the command runs here, as without the flags
     from gi_oracle import timings
 
     if CHILD not in os.environ:

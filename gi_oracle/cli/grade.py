@@ -65,8 +65,11 @@ def add_arguments(parser):
                         help="with --class: address space of each worker, GiB (default %(default)g; 0: none)")
     parser.add_argument("--cache", metavar="DIR", help="reference cache (default $GI_ORACLE_CACHE or ~/.cache/gi-oracle)")
     parser.add_argument("--no-metrics", action="store_true", help="skip SSIM, FLIP and ΔE2000 (faster)")
-    parser.add_argument("--scheduler", metavar="tcp://HOST:PORT", default=None,
-                        help="with --class: grade the students on this Dask scheduler's workers (gi_oracle.cli.cluster)")
+    parser.add_argument("--scheduler", metavar="tls://HOST:PORT", default=None,
+                        help="with --class: grade the students on this Dask scheduler's workers (gi_oracle.cli.cluster; "
+                             "tcp:// is accepted, with a warning that the class is not closed)")
+    parser.add_argument("--certs", metavar="DIR", default=None,
+                        help="with a tls:// --scheduler: the certificates `gi-oracle cluster certs DIR` wrote")
 
 
 def run(args):
@@ -76,7 +79,7 @@ def run(args):
     if args.spp is not None and args.spp < 1:
         raise UsageError("--spp must be at least 1")
     if args.class_folder is None:
-        for flag in ("out", "csv", "jobs", "scheduler"):
+        for flag in ("out", "csv", "jobs", "scheduler", "certs"):
             if getattr(args, flag) is not None:
                 raise UsageError(f"--{flag} goes with --class")
         return _grade_single(args, options, grading, reports)
@@ -85,7 +88,14 @@ def run(args):
     if args.json or args.gradescope or args.report:
         raise UsageError("with --class, the reports go to --out DIR (one per student); "
                          "--json/--gradescope/--report are for one --image")
-    return _grade_class(args, options, grading, reports)
+    cluster = None
+    if args.scheduler is not None or args.certs is not None:  # checked before the reference is rendered
+        from .cluster import cluster_for
+
+        if args.scheduler is None:
+            raise UsageError("--certs goes with --scheduler tls://HOST:PORT")
+        cluster = cluster_for(args.scheduler, args.certs)
+    return _grade_class(args, options, grading, reports, cluster)
 
 
 def _reference(args, grading):
@@ -187,7 +197,7 @@ def _protected(args):
     return files
 
 
-def _grade_class(args, options, grading, reports):
+def _grade_class(args, options, grading, reports, cluster=None):
     import dataclasses
     import tempfile
 
@@ -214,12 +224,13 @@ def _grade_class(args, options, grading, reports):
                   dataclasses.asdict(options), str(out), s.stem) for s in students]
         jobs = max(1, min(args.jobs or os.cpu_count() or 1, len(tasks)))
         bar = progress(total=len(tasks), desc="grading", unit="student")
-        if args.scheduler:  # a Dask cluster: one task per student, the same limits (gi_oracle.cli.cluster)
+        lost = 0
+        if cluster is not None:  # a Dask cluster: one task per student, the same limits (gi_oracle.cli.cluster)
             from .cluster import grade_class
 
-            rows = grade_class(args.scheduler, tasks, grade_in_workers=grade_in_workers, failed_row=_failed_row,
-                               time_limit=args.time_limit, memory_limit=int(args.memory_limit * 2 ** 30),
-                               on_row=lambda row: bar.update())
+            rows, lost = grade_class(cluster, tasks, grade_one=grade_in_subprocess, not_graded_row=_not_graded_row,
+                                     time_limit=args.time_limit, memory_limit=int(args.memory_limit * 2 ** 30),
+                                     on_row=lambda row: bar.update())
         else:
             rows = grade_in_workers(tasks, jobs=jobs, time_limit=args.time_limit,
                                     memory_limit=int(args.memory_limit * 2 ** 30), on_row=lambda row: bar.update())
@@ -232,6 +243,11 @@ def _grade_class(args, options, grading, reports):
         print(f"skipped {s.name}: {s.reason}")
     print(f"{passed} of {len(rows)} students passed; summary in {summary}, reports in {out}"
           + (f"; {len(skipped)} entries skipped (named in the summary)" if skipped else ""))
+    if lost:
+        from .cluster import GraderError
+
+        raise GraderError(f"the cluster could not grade {lost} of {len(rows)} students (their rows say 'not graded', "
+                          "with no score): not their failure; run the class again")
     return 0 if passed == len(rows) else 1
 
 
@@ -278,9 +294,7 @@ def grade_in_workers(tasks, *, jobs, time_limit=TIME_LIMIT_S, memory_limit=0, wo
                 if i in hung:
                     reason = f"grading took longer than {time_limit:g} s: stopped"
                 elif width == 1:
-                    reason = ("the grading worker died while grading this submission (a crash, an abort, or the "
-                              f"{memory_limit / 2 ** 30:g} GiB memory limit)" if memory_limit else
-                              "the grading worker died while grading this submission (a crash or an abort)")
+                    reason = _died(memory_limit)
                 else:
                     alone.append(i)  # perhaps the one at fault: retried by itself
                     continue
@@ -401,6 +415,67 @@ def _failed_row(student, path, reason):
     from gi_oracle.benchmarks import reports
 
     return reports.csv_row(student, path or "", None, reason)
+
+
+def _not_graded_row(student, path, reason):
+    """A row that is no verdict on the student (the grader could not finish): no pass, no score."""
+    return dict(_failed_row(student, path, reason), passed="", score="")
+
+
+def _died(memory_limit):
+    """Why a student's grading worker died."""
+    if memory_limit:
+        return ("the grading worker died while grading this submission (a crash, an abort, or the "
+                f"{memory_limit / 2 ** 30:g} GiB memory limit)")
+    return "the grading worker died while grading this submission (a crash or an abort)"
+
+
+def grade_in_subprocess(task, *, time_limit=TIME_LIMIT_S, memory_limit=0, kill_after=None):
+    """One student (a `grade_student` task) graded as grade_in_workers grades one student alone, the
+    same row for the same task, but in a child started by `subprocess`, not multiprocessing: a daemon
+    process (a Dask nanny's worker) may start no multiprocessing child ("daemonic processes are not
+    allowed to have children"). The child sets the same limits (`_init_worker`, `_supervised`); the
+    parent kills it at `kill_after` seconds (default 1.5 × the limit + 10 s) and words a death."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
+
+    kill_after = 1.5 * time_limit + 10.0 if kill_after is None else kill_after
+    student, path = task[0], task[1]
+    env = {k: v for k, v in os.environ.items() if not k.startswith("DASK_")}  # the child needs no cluster
+    with tempfile.TemporaryDirectory(prefix="gi-oracle-running-") as tmp:
+        answer = os.path.join(tmp, "row.json")
+        request = json.dumps({"task": list(task), "time_limit": time_limit, "memory_limit": memory_limit,
+                              "markers": tmp, "answer": answer})
+        try:
+            subprocess.run([sys.executable, "-c", "from gi_oracle.cli.grade import _grade_child; _grade_child()"],
+                           input=request, text=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                           env=env, timeout=kill_after, start_new_session=True)
+        except subprocess.TimeoutExpired:
+            return _failed_row(student, path, f"grading took longer than {time_limit:g} s: stopped")
+        try:
+            with open(answer, encoding="utf-8") as f:
+                return json.load(f)
+        except (OSError, ValueError):
+            return _failed_row(student, path, _died(memory_limit))
+
+
+def _grade_child():
+    """The child of grade_in_subprocess: the request on stdin, the row written to its answer file."""
+    import json
+    import sys
+
+    request = json.load(sys.stdin)
+    _init_worker(request["memory_limit"])
+    try:
+        row = _supervised(grade_student, request["task"], 0, request["time_limit"], request["markers"])
+    except (Exception, StudentTimeout) as e:  # raised past the worker's own handlers, as grade_in_workers words it
+        task = request["task"]
+        row = _failed_row(task[0], task[1], f"internal error: {type(e).__name__}: {e}")
+    with open(request["answer"] + ".tmp", "w", encoding="utf-8") as f:
+        json.dump(row, f)
+    os.replace(request["answer"] + ".tmp", request["answer"])
 
 
 def grade_student(task):
