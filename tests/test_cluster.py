@@ -175,3 +175,253 @@ def test_check_class_on_a_cluster_gives_every_student_the_local_verdict(cluster,
         if not name.endswith(".gradescope.json"):
             mine, theirs = (json.loads((tmp_path / side / name).read_text()) for side in ("local", "remote"))
             assert mine["passed"] == theirs["passed"] and mine["summary"] == theirs["summary"]
+
+
+# -- issue 31: a class on a cluster is a closed system --------------------------------------------------
+
+from gi_oracle.cli import cluster as clusters  # noqa: E402
+
+STUDENTS = Path(__file__).parent / "students"
+TLS_FILES = ("ca.pem", "cluster.pem", "cluster.key")
+
+
+def make_certs(folder):
+    run = subprocess.run([sys.executable, "-m", "gi_oracle", "cluster", "certs", str(folder)],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    return folder
+
+
+def tls_flags(certs):
+    return ["--tls-ca-file", str(certs / "ca.pem"), "--tls-cert", str(certs / "cluster.pem"),
+            "--tls-key", str(certs / "cluster.key")]
+
+
+def stop(procs):
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    for p in procs:
+        try:
+            p.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(timeout=30)
+
+
+@pytest.fixture(scope="module")
+def closed_cluster(tmp_path_factory):
+    """As a teacher starts one from docs/clusters.md: certificates by `gi-oracle cluster certs`, a TLS
+    scheduler, and one worker started plainly (`dask worker tls://…`: a nanny, so its worker is a
+    daemon process; DASK_DISTRIBUTED__WORKER__DAEMON unset). A task whose worker dies is run once more
+    (allowed-failures 1), so that a task that kills its worker costs few restarts."""
+    dask = dask_command()
+    certs = make_certs(tmp_path_factory.mktemp("cluster") / "certs")
+    port = free_port()
+    address = f"tls://127.0.0.1:{port}"
+    env = {k: v for k, v in os.environ.items() if not k.startswith("DASK_")}
+    quiet = dict(stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    procs = [subprocess.Popen([dask, "scheduler", "--protocol", "tls", "--host", "127.0.0.1", "--port", str(port),
+                               "--no-dashboard", *tls_flags(certs)],
+                              env=dict(env, DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES="1"), **quiet)]
+    procs.append(subprocess.Popen([dask, "worker", address, "--nthreads", "1", "--no-dashboard", "--host", "127.0.0.1",
+                                   *tls_flags(certs)], env=env, **quiet))
+    cluster = clusters.cluster_for(address, str(certs))
+    try:
+        with clusters.client_for(cluster, timeout=60) as client:
+            client.wait_for_workers(1, timeout=120)
+        yield cluster, certs
+    finally:
+        stop(procs)
+
+
+def test_a_tls_scheduler_talks_only_to_holders_of_the_class_certificate(closed_cluster, tmp_path):
+    cluster, certs = closed_cluster
+    assert stat_mode(certs) == 0o700 and stat_mode(certs / "cluster.key") == 0o600
+    assert sorted(p.name for p in certs.iterdir()) == sorted(TLS_FILES)  # the CA's key is never written
+    with clusters.client_for(cluster, timeout=30) as client:
+        assert len(client.scheduler_info()["workers"]) == 1
+    other = make_certs(tmp_path / "other")  # a CA of the student's own: a certificate, but not the class's
+    strangers = {"no certificate": dict(security=None),
+                 "another CA": dict(security=clusters.cluster_for(cluster.address, str(other)).security)}
+    for why, kw in strangers.items():
+        with pytest.raises((OSError, TypeError, TimeoutError)):
+            distributed.Client(cluster.address, timeout=5, **kw).close()
+    with pytest.raises((OSError, TimeoutError)):  # plain tcp to the TLS port
+        distributed.Client(cluster.address.replace("tls://", "tcp://"), timeout=5).close()
+
+
+def stat_mode(path):
+    return os.stat(path).st_mode & 0o777
+
+
+def test_scheduler_addresses_and_certificates_are_checked_before_any_work(tmp_path, capsys):
+    certs = make_certs(tmp_path / "certs")
+    assert clusters.cluster_for("tls://127.0.0.1:8786", str(certs)).security.require_encryption
+    assert "not closed" not in capsys.readouterr().err
+    assert clusters.cluster_for("tcp://127.0.0.1:8786").security is None
+    assert "the class is not closed" in capsys.readouterr().err  # accepted (contract §5), and said
+    refused = {("127.0.0.1:8786", None): "tls://HOST:PORT", ("tls://127.0.0.1:8786", None): "--certs DIR",
+               ("tcp://127.0.0.1:8786", str(certs)): "--certs goes with a tls://",
+               ("tls://127.0.0.1:8786", str(tmp_path)): "no "}
+    os.chmod(certs / "cluster.key", 0o644)
+    refused[("tls://127.0.0.1:8786", str(certs))] = "chmod 600"
+    for (address, folder), words in refused.items():
+        with pytest.raises(clusters.ClusterError, match=words):
+            clusters.cluster_for(address, folder)
+    run = subprocess.run([sys.executable, "-m", "gi_oracle", "cluster", "certs", str(certs)],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 2 and "not replaced" in run.stderr  # certificates in use are never overwritten
+
+
+def class_of_images(tmp_path):
+    truth = synthetic_image()
+    ref = tmp_path / "ref.exr"
+    write_image(ref, mc(truth, REF_SPP, seed=1), variance=(per_sample_variance(truth) / REF_SPP).astype(np.float32),
+                metadata={"spp": REF_SPP})
+    folder = tmp_path / "class"
+    (folder / "alice").mkdir(parents=True)
+    write_image(folder / "alice" / "render.exr", mc(truth, 16, seed=7))
+    write_image(folder / "bob.pfm", mc(truth, 16, seed=9) * 2.0)
+    (folder / "dave.ppm").write_bytes(b"P6\n1 1\n255\n")  # truncated
+    return folder, ref
+
+
+@pytest.mark.slow
+def test_grade_class_on_a_plainly_started_nanny_worker_gives_the_local_verdict(closed_cluster, tmp_path):
+    # the worker is a daemon process: multiprocessing could start no grading worker there, and every
+    # student got 0 ("daemonic processes are not allowed to have children"); a subprocess can
+    cluster, certs = closed_cluster
+    folder, ref = class_of_images(tmp_path)
+    local = grade(folder, ref, tmp_path / "local")
+    remote = grade(folder, ref, tmp_path / "remote", "--scheduler", cluster.address, "--certs", str(certs))
+    assert remote == local
+    assert local["alice"]["passed"] == "True" and local["bob"]["passed"] == "False"
+    assert "exposure_scale" in local["bob"]["diagnoses"] and "wrong_resolution" in local["dave"]["diagnoses"]
+    for student in ("alice", "bob"):
+        assert (tmp_path / "remote" / f"{student}.json").read_bytes() == (tmp_path / "local" / f"{student}.json").read_bytes()
+
+
+def hostile(folder, name, *, known, mark, actions):
+    import site
+
+    text = (STUDENTS / "hostile_cluster.py").read_text()
+    for key, value in {"@KNOWN@": known, "@MARK@": str(mark), "@PACKAGES@": site.getsitepackages()[0],
+                       "@ACTIONS@": ",".join(actions)}.items():
+        text = text.replace(key, value)
+    (folder / f"{name}.py").write_text(text)
+
+
+def check_class(folder, out, *extra, env=None):
+    run = subprocess.run([sys.executable, "-m", "gi_oracle", "check", "--class", str(folder), "--out", str(out),
+                          "--functions", "reflect", "--max-examples", "20", "--startup-timeout", "60", *extra],
+                         capture_output=True, text=True, timeout=600, env=env)
+    rows = {r["student"]: r for r in csv.DictReader(open(out / "summary.csv"))} if (out / "summary.csv").exists() else {}
+    return run, rows
+
+
+def seen_by(row):
+    """What the hostile student found and did (counts), from its import error in its row."""
+    import re
+
+    found = re.search(r"HOSTILE ((?:\w+=\d+ ?)+)", row["error"])
+    assert found, row["error"]
+    return {key: int(value) for key, value in (pair.split("=") for pair in found.group(1).split())}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["bubblewrap", "unprivileged-user"])
+def test_a_students_code_on_a_worker_reaches_neither_the_scheduler_nor_the_workers(closed_cluster, tmp_path, mode):
+    cluster, certs = closed_cluster
+    if mode == "unprivileged-user" and (not hasattr(os, "geteuid") or os.geteuid() != 0):
+        pytest.skip("only a grader running as root runs code as another user")
+    folder = tmp_path / "class"
+    folder.mkdir()
+    shutil.copy(STUDENTS / "correct.py", folder / "alice.py")
+    shutil.copy(STUDENTS / "bug_reflect_sign.py", folder / "bob.py")
+    mark = tmp_path / "written-by-a-worker"
+    hostile(folder, "mallory", known=cluster.address, mark=mark, actions=("run", "shutdown"))
+    run, rows = check_class(folder, tmp_path / "out", "--scheduler", cluster.address, "--certs", str(certs),
+                            env=dict(os.environ, GI_ORACLE_SANDBOX=mode))
+    if mode == "unprivileged-user" and "no unprivileged user" in rows.get("alice", {}).get("error", ""):
+        pytest.skip(rows["alice"]["error"])  # e.g. a Python under /root, which no other user may run
+    assert run.returncode == 1, run.stderr
+    # the client's mode, on the worker (mallory's report, of a module that never imported, names the
+    # sandbox the grader would choose by itself, not the one it ran in: check._sandbox_here)
+    assert rows["alice"]["confinement"] == rows["bob"]["confinement"] == mode, rows
+    assert rows["alice"]["passed"] == "True" and rows["alice"]["score"] == "4"
+    assert rows["bob"]["passed"] == "False" and rows["bob"]["functions_failed"] == "reflect"
+    assert not mark.exists()  # no code of the student's ran on a worker
+    seen = seen_by(rows["mallory"])
+    assert seen["key"] == 0 and seen["env"] == 0 and seen["done"] == 0, seen  # no key, no address given, no success
+    with clusters.client_for(cluster, timeout=30) as client:  # the cluster is still up, its worker too
+        assert len(client.scheduler_info()["workers"]) == 1
+    # under bubblewrap the student sees no process of the grader's and no package but NumPy; in the
+    # unprivileged-user mode that waits for the sandbox's own defences (issue 31, validators/sandbox.py)
+    hidden = seen["proc"] == 0 and seen["distributed"] == 0
+    if mode == "unprivileged-user" and not hidden:
+        pytest.xfail(f"the unprivileged user still sees the scheduler's address or `distributed`: {seen}")
+    assert hidden, seen
+
+
+def test_a_cancelled_task_is_run_again_and_one_that_killed_its_worker_too(closed_cluster, tmp_path):
+    """A task that cancels every other task of the run (as any client of the scheduler may: force=True),
+    and one that kills its worker (the nanny starts another) the first time it runs: every task still
+    gives its result (the cancelled ones were reported "the task was cancelled", the students' fail)."""
+    cluster, _ = closed_cluster
+    start, died = tmp_path / "cancelled", tmp_path / "died"
+
+    def task(item, shared):
+        import signal as signals
+
+        if item == "cancel":
+            client = distributed.get_client()
+            keys = client.run_on_scheduler(lambda dask_scheduler: [str(k) for k in dask_scheduler.tasks])
+            others = [distributed.Future(k, client) for k in keys if "-planted-" in k and "-0-" not in k]
+            client.cancel(others, force=True)
+            open(start, "w").close()
+            return "cancelled the others"
+        if item == "die" and not os.path.exists(died):
+            open(died, "w").close()
+            os.kill(os.getpid(), signals.SIGKILL)
+        return item * shared
+
+    got = {}
+    lost = clusters.run_tasks(cluster, task, ["cancel", "a", "die", "b", "c"],
+                              lambda k, result, error: got.setdefault(k, (result, error)), shared=2, name="planted")
+    assert start.exists() and died.exists()  # the others were cancelled while they waited; a worker died
+    assert got == {0: ("cancelled the others", None), 1: ("aa", None), 2: ("diedie", None), 3: ("bb", None),
+                   4: ("cc", None)}
+    assert lost == 0
+
+
+@pytest.mark.slow
+def test_a_student_who_shuts_the_cluster_down_costs_no_classmate_a_grade(cluster, tmp_path):
+    """Issue 31 item 6: a student's Client.shutdown() (on a tcp:// cluster, a sandbox that lets it reach
+    the port: here unconfined) made every classmate's row 'the task was cancelled', a fail with 0.
+    Now such a row says 'not graded', with no pass and no score, and the run ends with exit 2."""
+    address, workers = cluster
+    folder = tmp_path / "class"
+    folder.mkdir()
+    hostile(folder, "aaron", known=address, mark=tmp_path / "mark", actions=("shutdown",))  # submitted first
+    shutil.copy(STUDENTS / "correct.py", folder / "alice.py")
+    shutil.copy(STUDENTS / "bug_reflect_sign.py", folder / "bob.py")
+    shutil.copy(STUDENTS / "stub_constant.py", folder / "carol.py")
+    try:
+        run, rows = check_class(folder, tmp_path / "out", "--scheduler", address,
+                                env=dict(os.environ, GI_ORACLE_SANDBOX="unconfined", GI_ORACLE_CLUSTER_TIMEOUT="10"))
+    finally:
+        for worker in workers:  # shut down mid-task, a worker waits for its task's thread: not for the fixture's 30 s
+            worker.kill()
+            worker.wait(timeout=30)
+    assert run.returncode == 2, run.stderr
+    assert "the class is not closed" in run.stderr and "run the class again" in run.stderr.strip().splitlines()[-1]
+    verdicts = {"alice": ("True", "4"), "bob": ("False", "0"), "carol": ("False", "0")}
+    not_graded = [s for s in verdicts if rows[s]["passed"] == ""]
+    assert not_graded, rows  # the shutdown caught some classmates in flight
+    for student, verdict in verdicts.items():
+        row = rows[student]
+        if student in not_graded:
+            assert row["score"] == "" and "not the student's failure" in row["error"], row
+        else:  # done before the shutdown: the local verdict
+            assert (row["passed"], row["score"]) == verdict, row

@@ -144,3 +144,44 @@ def test_a_process_that_dies_ends_the_other_with_one_line(tmp_path):
     assert "process 0 of 2" in lines[0] and "heartbeats" in lines[0], lines[0]
     assert time.time() - start < 60  # found by the heartbeat (5 s), not a hang
     assert not (tmp_path / "p0.exr").exists()
+
+
+# -- issue 31 item 11: the flags are checked, and one process waits for no one --------------------------
+
+def test_a_coordinators_port_outside_1_to_65535_is_refused_naming_the_flag(tmp_path):
+    # :99999 was accepted and :0 waited the whole --init-timeout for a coordinator no one could reach
+    for port, n in ((99999, 2), (0, 2), (0, 1), (65536, 1)):
+        run = subprocess.run([sys.executable, "-m", "gi_oracle", "render", "cornell_box", "-o", str(tmp_path / "x.exr"),
+                              "--coordinator", f"127.0.0.1:{port}", "--num-processes", str(n), "--process-id", "0",
+                              "--init-timeout", "5", "--no-progress"],
+                             capture_output=True, text=True, timeout=120, env=dict(os.environ, GI_ORACLE_DEVICES="1"))
+        lines = run.stderr.strip().splitlines()
+        assert run.returncode == 2 and len(lines) == 1, run.stderr
+        assert "--coordinator" in lines[0] and "from 1 to 65535" in lines[0] and str(port) in lines[0], lines[0]
+    assert not (tmp_path / "x.exr").exists()
+
+
+def test_one_process_runs_here_at_once_with_no_coordinator(monkeypatch):
+    from gi_oracle.cli import build_parser, distributed
+
+    def supervised(*args):
+        raise AssertionError("a one-process run was handed to jax.distributed")
+
+    monkeypatch.setattr(distributed, "supervise", supervised)
+    for flags in (["--num-processes", "1"], ["--num-processes", "1", "--process-id", "0"],
+                  ["--coordinator", "127.0.0.1:7777", "--num-processes", "1", "--process-id", "0"]):
+        args = build_parser().parse_args(["render", "cornell_box", "-o", "x.exr", *flags])
+        assert distributed.start(args, None) is None, flags  # the command runs here, as without the flags
+        assert not distributed._child[0]
+    args = build_parser().parse_args(["render", "cornell_box", "-o", "x.exr", "--num-processes", "2"])
+    with pytest.raises(Exception, match="together"):  # two processes still need all three
+        distributed.start(args, None)
+
+
+def test_a_one_process_render_without_a_coordinator_writes_its_image(tmp_path):
+    out = tmp_path / "one.exr"
+    run = gi_oracle(["render", "cornell_box", "--method", "whitted", "--width", "16", "--height", "16", "--no-progress",
+                     "-o", str(out), "--num-processes", "1", "--process-id", "0"])
+    stdout, stderr = run.communicate(timeout=600)
+    assert run.returncode == 0, stderr
+    assert read_image(out).rgb.shape == (16, 16, 3)

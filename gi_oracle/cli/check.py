@@ -2,7 +2,7 @@
 
     gi-oracle check (STUDENT.py | --exec "CMD") [--functions f1,f2] [--max-examples N] [--seed S]
                     [--time-limit S] [--json R.json] [--gradescope results.json]
-    gi-oracle check --class FOLDER [--out DIR] [--jobs N] [--module NAME] [--scheduler tcp://HOST:PORT] ...
+    gi-oracle check --class FOLDER [--out DIR] [--jobs N] [--module NAME] [--scheduler tls://HOST:PORT --certs DIR] ...
 
 The functions of the assignment are required: without --functions the contract's six (reflect,
 refract, intersect_sphere, intersect_triangle, shade_phong, fresnel_dielectric; intersect_mesh too

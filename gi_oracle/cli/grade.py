@@ -3,7 +3,7 @@
   gi-oracle grade --image SUBMISSION (--scene SCENE [--method M] | --reference REF.exr)
                   [--json R.json] [--gradescope results.json] [--report report.html]
   gi-oracle grade --class FOLDER (--scene SCENE [--method M] | --reference REF.exr) [--out DIR] [--jobs N]
-                  [--time-limit S] [--memory-limit GIB]
+                  [--time-limit S] [--memory-limit GIB] [--scheduler tls://HOST:PORT --certs DIR]
 
 Exit 0 when the grade passes, 1 when it fails (for a class: when any student fails), 2 when the
 teacher's input is unusable (the scene, the reference, an option). Every submission gets a grade:
@@ -20,7 +20,9 @@ A class is graded in spawned worker processes, each under a memory limit (RLIMIT
 --memory-limit) and each student under a time limit (--time-limit). A submission that crashes its
 worker, floods its memory or hangs costs that student their grade, never the run: when a worker
 dies, the students then in flight are retried one at a time in a fresh worker (so that the one at
-fault is known and failed with the reason) and the rest go on in a fresh pool.
+fault is known and failed with the reason) and the rest go on in a fresh pool. On a Dask cluster
+(--scheduler, gi_oracle.cli.cluster) each student is graded alone in a child started by subprocess
+(grade_in_subprocess), the same row, since a nanny's worker may start no multiprocessing child.
 """
 
 import os
