@@ -255,12 +255,10 @@ def stat_mode(path):
     return os.stat(path).st_mode & 0o777
 
 
-def test_scheduler_addresses_and_certificates_are_checked_before_any_work(tmp_path, capsys):
+def test_scheduler_addresses_and_certificates_are_checked_before_any_work(tmp_path):
     certs = make_certs(tmp_path / "certs")
     assert clusters.cluster_for("tls://127.0.0.1:8786", str(certs)).security.require_encryption
-    assert "not closed" not in capsys.readouterr().err
-    assert clusters.cluster_for("tcp://127.0.0.1:8786").security is None
-    assert "the class is not closed" in capsys.readouterr().err  # accepted (contract §5), and said
+    assert clusters.cluster_for("tcp://127.0.0.1:8786").security is None  # accepted (contract §5), said once connected
     refused = {("127.0.0.1:8786", None): "tls://HOST:PORT", ("tls://127.0.0.1:8786", None): "--certs DIR",
                ("tcp://127.0.0.1:8786", str(certs)): "--certs goes with a tls://",
                ("tls://127.0.0.1:8786", str(tmp_path)): "no "}
@@ -374,12 +372,15 @@ def test_a_cancelled_task_is_run_again_and_one_that_killed_its_worker_too(closed
     def task(item, shared):
         import signal as signals
 
+        if item == "cancel" and os.path.exists(start):  # run again: its result was on a worker that died
+            return "cancelled the others"
         if item == "cancel":
-            client = distributed.get_client()
+            client, mine = distributed.get_client(), distributed.get_worker().get_current_task()
             keys = client.run_on_scheduler(lambda dask_scheduler: [str(k) for k in dask_scheduler.tasks])
-            others = [distributed.Future(k, client) for k in keys if "-planted-" in k and "-0-" not in k]
-            client.cancel(others, force=True)
-            open(start, "w").close()
+            others = [k for k in keys if k.startswith("planted-") and k != mine]
+            client.cancel([distributed.Future(k, client) for k in others], force=True)
+            with open(start, "w") as f:
+                f.write(str(len(others)))
             return "cancelled the others"
         if item == "die" and not os.path.exists(died):
             open(died, "w").close()
@@ -389,7 +390,7 @@ def test_a_cancelled_task_is_run_again_and_one_that_killed_its_worker_too(closed
     got = {}
     lost = clusters.run_tasks(cluster, task, ["cancel", "a", "die", "b", "c"],
                               lambda k, result, error: got.setdefault(k, (result, error)), shared=2, name="planted")
-    assert start.exists() and died.exists()  # the others were cancelled while they waited; a worker died
+    assert start.read_text() == "4" and died.exists()  # the 4 others were cancelled while they waited; a worker died
     assert got == {0: ("cancelled the others", None), 1: ("aa", None), 2: ("diedie", None), 3: ("bb", None),
                    4: ("cc", None)}
     assert lost == 0

@@ -76,14 +76,13 @@ NOT_CLOSED = ("warning: --scheduler {address}: the class is not closed: a tcp://
 def cluster_for(address, certs=None) -> Cluster:
     """The cluster of `--scheduler ADDRESS [--certs DIR]`, checked before any work starts: tls:// needs
     the certificates of `gi-oracle cluster certs`, with a key only its owner reads; tcp:// is
-    accepted with a warning on stderr that the class is not closed."""
+    accepted (client_for then warns, once connected, that the class is not closed)."""
     scheme = address.split("://", 1)[0] if "://" in address else ""
     if scheme not in SCHEMES or not address.split("://", 1)[1]:
         raise ClusterError(f"--scheduler must be tls://HOST:PORT (or tcp://HOST:PORT), not {address!r}")
     if scheme == "tcp":
         if certs is not None:
             raise ClusterError(f"--certs goes with a tls:// scheduler, not {address}")
-        print(NOT_CLOSED.format(address=address), file=sys.stderr, flush=True)
         return Cluster(address)
     if certs is None:
         raise ClusterError(f"--scheduler {address}: give --certs DIR, the folder `gi-oracle cluster certs DIR` wrote")
@@ -105,7 +104,8 @@ def cluster_for(address, certs=None) -> Cluster:
 
 def client_for(cluster, timeout=None):
     """A dask.distributed Client of the cluster (a Cluster, or a tcp:// address), connecting for
-    $GI_ORACLE_CLUSTER_TIMEOUT seconds at most, default 30."""
+    $GI_ORACLE_CLUSTER_TIMEOUT seconds at most, default 30; connected to a cluster without
+    credentials, a warning on stderr that the class is not closed."""
     if isinstance(cluster, str):
         cluster = Cluster(cluster)
     if timeout is None:
@@ -118,9 +118,12 @@ def client_for(cluster, timeout=None):
 
     logging.getLogger("distributed.client").setLevel(logging.CRITICAL)  # its reconnection log: the run says it in one line
     try:
-        return Client(cluster.address, timeout=timeout, security=cluster.security)
+        client = Client(cluster.address, timeout=timeout, security=cluster.security)
     except (OSError, TimeoutError) as e:
         raise ClusterError(f"--scheduler {cluster.address}: cannot connect ({type(e).__name__}: {e})") from None
+    if cluster.security is None:
+        print(NOT_CLOSED.format(address=cluster.address), file=sys.stderr, flush=True)
+    return client
 
 
 def run_tasks(cluster, function, items, on_result, *, shared=None, name="gi-oracle"):
