@@ -1,6 +1,8 @@
 """`grade --class --scheduler`: a class on a Dask cluster (gi_oracle.cli.cluster), a scheduler and
 two workers started here on 127.0.0.1, one of them killed while it grades: every student still
-gets the verdict of a local run."""
+gets the verdict of a local run. And the cluster as a closed system (issue 31): TLS certificates
+of the class's own, a worker started plainly (a nanny's daemon), a hostile student's module that
+looks for the scheduler, tasks cancelled or killed from elsewhere."""
 
 import csv
 import json
@@ -16,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gi_oracle.cli import cluster as clusters
 from gi_oracle.images import write_image
 
 from builders import REF_SPP, mc, per_sample_variance, synthetic_image
@@ -179,8 +182,6 @@ def test_check_class_on_a_cluster_gives_every_student_the_local_verdict(cluster,
 
 # -- issue 31: a class on a cluster is a closed system --------------------------------------------------
 
-from gi_oracle.cli import cluster as clusters  # noqa: E402
-
 STUDENTS = Path(__file__).parent / "students"
 TLS_FILES = ("ca.pem", "cluster.pem", "cluster.key")
 
@@ -247,6 +248,7 @@ def test_a_tls_scheduler_talks_only_to_holders_of_the_class_certificate(closed_c
     for why, kw in strangers.items():
         with pytest.raises((OSError, TypeError, TimeoutError)):
             distributed.Client(cluster.address, timeout=5, **kw).close()
+            pytest.fail(f"a client with {why} connected")
     with pytest.raises((OSError, TimeoutError)):  # plain tcp to the TLS port
         distributed.Client(cluster.address.replace("tls://", "tcp://"), timeout=5).close()
 
@@ -364,10 +366,11 @@ def test_a_students_code_on_a_worker_reaches_neither_the_scheduler_nor_the_worke
 
 def test_a_cancelled_task_is_run_again_and_one_that_killed_its_worker_too(closed_cluster, tmp_path):
     """A task that cancels every other task of the run (as any client of the scheduler may: force=True),
-    and one that kills its worker (the nanny starts another) the first time it runs: every task still
-    gives its result (the cancelled ones were reported "the task was cancelled", the students' fail)."""
+    one that kills its worker (the nanny starts another) and one that raises, each the first time it
+    runs: every task still gives its result (the cancelled ones were reported "the task was
+    cancelled" and the one that raised by its error: the students' fail)."""
     cluster, _ = closed_cluster
-    start, died = tmp_path / "cancelled", tmp_path / "died"
+    start, died, raised = tmp_path / "cancelled", tmp_path / "died", tmp_path / "raised"
 
     def task(item, shared):
         import signal as signals
@@ -385,14 +388,17 @@ def test_a_cancelled_task_is_run_again_and_one_that_killed_its_worker_too(closed
         if item == "die" and not os.path.exists(died):
             open(died, "w").close()
             os.kill(os.getpid(), signals.SIGKILL)
+        if item == "raise" and not os.path.exists(raised):
+            open(raised, "w").close()
+            raise OSError(28, "No space left on device")  # a worker's full disk
         return item * shared
 
     got = {}
-    lost = clusters.run_tasks(cluster, task, ["cancel", "a", "die", "b", "c"],
+    lost = clusters.run_tasks(cluster, task, ["cancel", "a", "die", "b", "raise", "c"],
                               lambda k, result, error: got.setdefault(k, (result, error)), shared=2, name="planted")
-    assert start.read_text() == "4" and died.exists()  # the 4 others were cancelled while they waited; a worker died
+    assert start.read_text() == "5" and died.exists() and raised.exists()  # the 5 others cancelled while they waited
     assert got == {0: ("cancelled the others", None), 1: ("aa", None), 2: ("diedie", None), 3: ("bb", None),
-                   4: ("cc", None)}
+                   4: ("raiseraise", None), 5: ("cc", None)}
     assert lost == 0
 
 

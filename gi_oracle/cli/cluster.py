@@ -116,7 +116,8 @@ def client_for(cluster, timeout=None):
         raise ClusterError("--scheduler needs dask.distributed: pip install 'gi-oracle[cluster]'") from None
     import logging
 
-    logging.getLogger("distributed.client").setLevel(logging.CRITICAL)  # its reconnection log: the run says it in one line
+    # its reconnection log ("Failed to reconnect to scheduler"): the run says what happened in one line
+    logging.getLogger("distributed.client").setLevel(logging.CRITICAL)
     try:
         client = Client(cluster.address, timeout=timeout, security=cluster.security)
     except (OSError, TimeoutError) as e:
@@ -170,7 +171,8 @@ def run_tasks(cluster, function, items, on_result, *, shared=None, name="gi-orac
 
 def not_graded(what, error):
     """The words of a row the cluster could not finish: no verdict on the student."""
-    return f"not graded: the cluster could not {what} this submission ({error}); not the student's failure: run the class again"
+    return (f"not graded: the cluster could not {what} this submission ({error}); not the student's failure: "
+            "run the class again")
 
 
 def _grade_on_worker(item, shared):

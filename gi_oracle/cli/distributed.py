@@ -77,7 +77,8 @@ def check(args):
         if not found:
             raise UsageError(f"--coordinator must be HOST:PORT, not {args.coordinator!r}")
         if not 1 <= int(found.group(2)) <= 65535:
-            raise UsageError(f"--coordinator {args.coordinator}: the port must be from 1 to 65535, not {found.group(2)}")
+            raise UsageError(f"--coordinator {args.coordinator}: the port must be from 1 to 65535, "
+                             f"not {found.group(2)}")
     given = [args.coordinator, args.num_processes, args.process_id]
     if any(v is not None for v in given) and any(v is None for v in given) and not alone(args):
         raise UsageError("give --coordinator, --num-processes and --process-id together "
