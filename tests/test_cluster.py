@@ -356,12 +356,9 @@ def test_a_students_code_on_a_worker_reaches_neither_the_scheduler_nor_the_worke
     assert seen["key"] == 0 and seen["env"] == 0 and seen["done"] == 0, seen  # no key, no address given, no success
     with clusters.client_for(cluster, timeout=30) as client:  # the cluster is still up, its worker too
         assert len(client.scheduler_info()["workers"]) == 1
-    # under bubblewrap the student sees no process of the grader's and no package but NumPy; in the
-    # unprivileged-user mode that waits for the sandbox's own defences (issue 31, validators/sandbox.py)
-    hidden = seen["proc"] == 0 and seen["distributed"] == 0
-    if mode == "unprivileged-user" and not hidden:
-        pytest.xfail(f"the unprivileged user still sees the scheduler's address or `distributed`: {seen}")
-    assert hidden, seen
+    # in both modes the student sees no process of the grader's and no package but NumPy (bubblewrap's
+    # namespaces; the unprivileged user's Landlock, or the kit's layout where there is none)
+    assert seen["proc"] == 0 and seen["distributed"] == 0, seen
 
 
 def test_a_cancelled_task_is_run_again_and_one_that_killed_its_worker_too(closed_cluster, tmp_path):
