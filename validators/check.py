@@ -1,7 +1,9 @@
 """Property-check an implementation of the student functions (docs/pytest_plugin.md) and report what is wrong (`gi-oracle check`).
 
-For each function the implementation defines, every law of validators/properties.py runs over
-hypothesis examples (`find`, seeded from --seed: the same seed gives the same examples). The first
+For each function the implementation defines, every law of validators/properties.py runs first
+over its cover (validators/cover.py: fixed examples, one or more for each clause of the contract,
+the same on every seed), then over hypothesis examples (`find`, seeded from --seed: the same seed
+gives the same examples). The first
 violation is shrunk to a small counterexample; the report gives it with the implementation's answer,
 the oracle's answer to the same call (validators/oracle.py) and the law in words, and how many of a
 fixed-seed batch of examples violate the law ("k of N examples violate").
@@ -27,6 +29,9 @@ JSON report (`--json`):
                                "properties": [{"name", "statement", "tier", "required", "status",
                                                "passed", "examples", "exercised", "undecidable",
                                                "violations", "rate_examples", "rate_note", "message", "skipped",
+                                               "cover_examples", "cover_violations",
+                                               "clauses": {clause: {"examples", "exercised", "undecidable",
+                                                                    "violations"}},
                                                "counterexample": {arg: value},
                                                "calls": [{"call", "args", "got", "error", "expected"}]}]}}}
 "passed": null for a function that is not defined and was not asked for. A law's "status" is
@@ -87,6 +92,22 @@ class PropertyResult:
     rate_examples: int = None  # max_examples, unless `rate_note` says why fewer ran
     precision: str = "float64"
     rate_note: str = None  # why rate_examples < max_examples (a time limit, crashes), None when all ran
+    cover: dict = field(default_factory=dict)  # clause → {"examples", "exercised", "undecidable", "violations"}
+
+    @property
+    def cover_examples(self):
+        return sum(c["examples"] for c in self.cover.values())
+
+    @property
+    def cover_violations(self):
+        return sum(c["violations"] for c in self.cover.values())
+
+    def cover_text(self):
+        """'3 of 140 cover examples violate (in just outside u = 0 (edge V0–V2), front: 2; ...)'."""
+        if not self.cover_violations:
+            return None
+        where = "; ".join(f"{escape(k)}: {c['violations']}" for k, c in self.cover.items() if c["violations"])
+        return f"{self.cover_violations} of {self.cover_examples} cover examples violate (in {where})"
 
     @property
     def status(self):
@@ -107,7 +128,8 @@ class PropertyResult:
                 "status": self.status, "passed": self.passed, "examples": self.examples,
                 "exercised": self.exercised, "undecidable": self.undecidable, "violations": self.violations,
                 "rate_examples": self.rate_examples, "rate_note": self.rate_note, "message": self.message,
-                "skipped": self.skipped,
+                "skipped": self.skipped, "cover_examples": self.cover_examples,
+                "cover_violations": self.cover_violations, "clauses": self.cover,
                 "counterexample": self.counterexample,
                 "calls": [{"call": c.call, "args": c.args, "got": c.got, "error": c.error, "expected": c.expected}
                           for c in self.calls]}
@@ -298,11 +320,36 @@ def _stop():
     raise _Stop
 
 
+def run_cover(prop, subject, max_process_failures=MAX_PROCESS_FAILURES, stop=False):
+    """Run the law's cover (validators/cover.py), the same on every seed: (clauses, first), clauses
+    mapping each clause to its counts, first the first violation (example, (message, calls)) or None.
+    stop: return at the first violation."""
+    clauses, first = {}, None
+    for clause, example in prop.cover_examples():
+        if subject.process_failures >= max_process_failures:
+            break
+        example = {k: rounded(v, subject.precision) for k, v in example.items()}
+        outcome, failure = _evaluate(prop, subject, example)
+        counts = clauses.setdefault(clause, {"examples": 0, "exercised": 0, "undecidable": 0, "violations": 0})
+        counts["examples"] += 1
+        if outcome == "violated":
+            counts["violations"] += 1
+            first = first or (example, failure)
+            if stop:
+                break
+        elif outcome is None:
+            counts["exercised"] += 1
+        elif outcome is UNDECIDABLE:
+            counts["undecidable"] += 1
+    return clauses, first
+
+
 def run_property(prop, subject, *, max_examples=100, seed=0, max_process_failures=MAX_PROCESS_FAILURES,
                  shrink_seconds=SHRINK_SECONDS, strict=False, rate=True, rate_seconds=RATE_SECONDS):
-    """Search `prop`'s examples for a violation; shrink the first one found; count how many examples
-    exercised the law, how many the precision could not decide, and (where it failed) how many of a
-    fixed-seed batch violate it. Returns a PropertyResult."""
+    """Search `prop`'s random examples for a violation; shrink the first one found; count how many
+    examples exercised the law, how many the precision could not decide, and (where it failed) how
+    many of a fixed-seed batch violate it (rate False: no batch). Returns a PropertyResult.
+    run_law runs the law's cover first."""
     from hypothesis import Phase, find
     from hypothesis.errors import HypothesisException, NoSuchExample
 
@@ -337,9 +384,7 @@ def run_property(prop, subject, *, max_examples=100, seed=0, max_process_failure
     examples = prop.examples or max_examples
     warnings.filterwarnings("ignore", message="Generating overly large repr")  # a mesh's arrays
     rng = random.Random(f"gi-oracle/{seed}/{prop.function}/{prop.name}")
-    result = PropertyResult(prop.function, prop.name, prop.statement, passed=True, tier=prop.tier,
-                            required=strict or prop.tier == REQUIRED, needed=prop.min_exercised(max_examples),
-                            precision=subject.precision)
+    result = _new_result(prop, subject, max_examples, strict)
     try:
         find(prop.strategy, violated, settings=_settings(examples, [Phase.generate, Phase.shrink]), random=rng)
     except NoSuchExample:
@@ -360,12 +405,7 @@ def run_property(prop, subject, *, max_examples=100, seed=0, max_process_failure
             result.passed = result.exercised >= result.needed
         return result
 
-    example, (message, calls) = found[-1]  # the last violation found is the smallest
-    result.passed = False
-    result.message = message
-    result.counterexample = {k: _json_value(v) for k, v in example.items() if k not in ("vertices", "faces")}
-    result.example_text = format_example(example)
-    result.calls = [_call_report(c) for c in calls]
+    _failed(result, *found[-1])  # the last violation found is the smallest
     # the rate over `examples` examples: those the search drew up to its first violation, then a
     # fixed-seed batch for the rest
     before = min(tally["before"], examples - 1)
@@ -381,9 +421,45 @@ def run_property(prop, subject, *, max_examples=100, seed=0, max_process_failure
     return result
 
 
+def run_law(prop, subject, *, max_examples=100, seed=0, max_process_failures=MAX_PROCESS_FAILURES,
+            shrink_seconds=SHRINK_SECONDS, strict=False, rate=True, rate_seconds=RATE_SECONDS):
+    """`prop` on its cover (validators/cover.py: the same examples on every seed), then on its random
+    examples (run_property, seeded by `seed`). A violation in the cover fails the law whatever the
+    random examples do; the result counts the cover's examples per clause. rate False: stop at the
+    first violation (a cover violation ends the law before its random examples)."""
+    clauses, in_cover = run_cover(prop, subject, max_process_failures, stop=not rate)
+    if in_cover is not None and (not rate or subject.process_failures >= max_process_failures):
+        result = _failed(_new_result(prop, subject, max_examples, strict), *in_cover)
+    else:
+        result = run_property(prop, subject, max_examples=max_examples, seed=seed, strict=strict, rate=rate,
+                              max_process_failures=max_process_failures, shrink_seconds=shrink_seconds,
+                              rate_seconds=rate_seconds)
+        if in_cover is not None and result.message is None:
+            _failed(result, *in_cover)  # the random examples all held: the cover's violation is the counterexample
+    result.cover = clauses
+    return result
+
+
+def _new_result(prop, subject, max_examples, strict):
+    return PropertyResult(prop.function, prop.name, prop.statement, passed=True, tier=prop.tier,
+                          required=strict or prop.tier == REQUIRED, needed=prop.min_exercised(max_examples),
+                          precision=subject.precision)
+
+
+def _failed(result, example, failure):
+    """result failed by `example`, with the law's message and the calls the law made."""
+    message, calls = failure
+    result.passed = False
+    result.message = message
+    result.counterexample = {k: _json_value(v) for k, v in example.items() if k not in ("vertices", "faces")}
+    result.example_text = format_example(example)
+    result.calls = [_call_report(c) for c in calls]
+    return result
+
+
 def check_implementation(impl, functions=None, *, max_examples=100, seed=0, require=None, source=None,
                          on_function=None, max_process_failures=MAX_PROCESS_FAILURES, strict=False,
-                         precision="float64", shrink_seconds=SHRINK_SECONDS, rate_seconds=RATE_SECONDS):
+                         precision="float64", shrink_seconds=SHRINK_SECONDS, rate_seconds=RATE_SECONDS, rate=True):
     """Check every law of every function `impl` defines (or of `functions`).
 
     impl: a module, an object or a mapping of the callables listed in docs/pytest_plugin.md
@@ -393,6 +469,7 @@ def check_implementation(impl, functions=None, *, max_examples=100, seed=0, requ
     precision: "float64", or "float32" (inputs rounded to float32, float32's tolerances).
     shrink_seconds: how long each counterexample may be shrunk.
     rate_seconds: how long a failed law's rate batch may run (None: until max_examples have run).
+    rate: False stops each law at its first violation (no rate batch, no search after the cover).
     A dict is checked on the functions it gives (or those asked for); a module, an object or a
     submission (StudentImplementation) on the course's six (those it lacks reported as not
     defined) and intersect_mesh where it has it.
@@ -433,9 +510,10 @@ def check_implementation(impl, functions=None, *, max_examples=100, seed=0, requ
                                                         skipped="not run: the function crashed or hung "
                                                                 f"{subject.process_failures} times"))
                     continue
-                fr.properties.append(run_property(prop, subject, max_examples=max_examples, seed=seed,
+                fr.properties.append(run_law(prop, subject, max_examples=max_examples, seed=seed,
                                                   max_process_failures=max_process_failures, strict=strict,
-                                                  shrink_seconds=shrink_seconds, rate_seconds=rate_seconds))
+                                                  shrink_seconds=shrink_seconds, rate_seconds=rate_seconds,
+                                                  rate=rate))
             fr.passed = all(p.passed for p in fr.counted)
         result.functions[name] = fr
         if on_function is not None:
@@ -473,11 +551,23 @@ def failed_to_start(source, message, functions=None, *, seed=0, max_examples=100
 # -- reports ----------------------------------------------------------------------------------------------
 
 def _counts(p):
-    """'exercised by 37 of 100 examples, 4 undecidable in float32' for a law's line."""
+    """'exercised by 37 of 100 examples, 4 undecidable in float32; cover: 140 examples, 12 clauses' for a law's line."""
     text = f"exercised by {p.exercised} of {p.examples} examples"
     if p.undecidable:
         text += f", {p.undecidable} undecidable in {p.precision}"
+    if p.cover:
+        text += f"; cover: {p.cover_examples} examples in {len(p.cover)} clauses"
     return text
+
+
+def format_clauses(p):
+    """'clauses: interior, front 4 (4 exercised), …': the cover's examples per clause of the contract."""
+    parts = []
+    for clause, c in p.cover.items():
+        judged = [f"{c['exercised']} exercised"] + ([f"{c['undecidable']} undecidable"] if c["undecidable"] else []) \
+            + ([f"{c['violations']} violate"] if c["violations"] else [])
+        parts.append(f"{escape(clause)} {c['examples']} ({', '.join(judged)})")
+    return "clauses: " + "; ".join(parts)
 
 
 def format_function(fr, only_failures=False):
@@ -506,6 +596,8 @@ def format_function(fr, only_failures=False):
         if p.passed:
             if not only_failures:
                 lines.append(f"    pass  {p.name}: {p.statement} ({_counts(p)})")
+                if p.cover:
+                    lines.append(f"          {format_clauses(p)}")
             continue
         if p.status == "not tested":
             lines.append(f"    {'NOT TESTED' if p.required else 'advice: not tested'}  {p.name}: {p.statement}")
@@ -520,6 +612,8 @@ def format_function(fr, only_failures=False):
             continue
         if p.rate_text():
             lines.append(f"          {p.rate_text()}")
+        if p.cover_text():
+            lines.append(f"          {p.cover_text()}")
         if p.example_text:
             lines.append(f"          counterexample: {p.example_text}")
         for c in p.calls[:3]:

@@ -305,7 +305,8 @@ class Property:
     """One law an implementation must obey: `check(subject, **example)` over `strategy`'s examples.
 
     tier: "required" or "robustness"; examples: a fixed number (a closed form has one), None for
-    --max-examples."""
+    --max-examples; cover: a function giving the law's fixed `(clause, example)` list
+    (validators/cover.py), run before the random examples on every seed."""
 
     function: str
     name: str
@@ -314,6 +315,10 @@ class Property:
     check: Callable = field(repr=False)
     examples: int = None
     tier: str = REQUIRED
+    cover: Callable = field(default=None, repr=False)
+
+    def cover_examples(self):
+        return tuple(self.cover()) if self.cover is not None else ()
 
     def min_exercised(self, max_examples):
         """How many examples must exercise the law before it counts as tested."""
@@ -325,9 +330,9 @@ class Property:
 PROPERTIES = []
 
 
-def law(function, name, statement, strategy, examples=None, tier=REQUIRED):
+def law(function, name, statement, strategy, examples=None, tier=REQUIRED, cover=None):
     def register(check):
-        PROPERTIES.append(Property(function, name, statement, strategy, check, examples, tier))
+        PROPERTIES.append(Property(function, name, statement, strategy, check, examples, tier, cover))
         return check
 
     return register

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import cover as C
 from . import strategies as S
 from .harness import (NOT_EXERCISED, PRECISIONS, ROBUSTNESS, UNDECIDABLE, Violation, as_distance, as_hit, fmt,
                       law, require)
@@ -59,7 +60,7 @@ def _sphere_tolerance(s, o, d, c, r):
     return None if tol is None else tol * scale
 
 
-@law("intersect_sphere", "the hit lies on the sphere", "|P0 + t·O − C| = r with t > 0", S.ray_sphere_args())
+@law("intersect_sphere", "the hit lies on the sphere", "|P0 + t·O − C| = r with t > 0", S.ray_sphere_args(), cover=C.sphere_rays)
 def sphere_hit_on_surface(s, o, d, c, r):
     t = as_distance(s.intersect_sphere(o, d, c, r), "intersect_sphere")
     if t is None:
@@ -72,7 +73,7 @@ def sphere_hit_on_surface(s, o, d, c, r):
 
 @law("intersect_sphere", "the smallest positive root",
      "t = the smaller positive root of |P0 + t·O − C|² = r²: no nearer point of the sphere on the ray",
-     S.ray_sphere_args())
+     S.ray_sphere_args(), cover=C.sphere_rays)
 def sphere_smallest_root(s, o, d, c, r):
     state, expected, scale = sphere_roots(o, d, c, r, s.tol)
     if state is None:
@@ -89,7 +90,7 @@ def sphere_smallest_root(s, o, d, c, r):
 
 
 @law("intersect_sphere", "None exactly when there is no positive root",
-     "None iff the ray misses the sphere or the sphere lies behind it (both roots ≤ 0)", S.ray_sphere_args())
+     "None iff the ray misses the sphere or the sphere lies behind it (both roots ≤ 0)", S.ray_sphere_args(), cover=C.sphere_rays)
 def sphere_none_iff_miss(s, o, d, c, r):
     state, expected, _ = sphere_roots(o, d, c, r, s.tol)
     t = as_distance(s.intersect_sphere(o, d, c, r), "intersect_sphere")
@@ -106,7 +107,7 @@ def sphere_none_iff_miss(s, o, d, c, r):
 
 @law("intersect_sphere", "rays from inside",
      "a ray starting inside the sphere leaves it at the larger root t = O·Δ + √((O·Δ)² − |Δ|² + r²) > 0",
-     S.ray_inside_sphere_args())
+     S.ray_inside_sphere_args(), cover=C.sphere_inside)
 def sphere_from_inside(s, o, d, c, r):
     state, expected, scale = sphere_roots(o, d, c, r, s.tol)
     if state != "hit":
@@ -122,7 +123,7 @@ def sphere_from_inside(s, o, d, c, r):
 
 @law("intersect_sphere", "spawned rays do not re-hit their own surface",
      "from P ± ε·N (ε = 1e-4 × scene size): a ray leaving outwards misses, one going in hits the far side",
-     S.sphere_spawn_args())
+     S.sphere_spawn_args(), cover=C.sphere_spawns)
 def sphere_spawned_ray(s, o, d, c, r, w, side):
     t = as_distance(s.intersect_sphere(o, d, c, r), "intersect_sphere")
     if t is None:
@@ -253,7 +254,7 @@ def _judgeable(s, case):
 
 
 @law("intersect_triangle", "a hit lies on the triangle",
-     "t > 0, u ≥ 0, v ≥ 0, u + v ≤ 1", S.ray_triangle_args())
+     "t > 0, u ≥ 0, v ≥ 0, u + v ≤ 1", S.ray_triangle_args(), cover=C.triangle_rays)
 def triangle_hit_inside(s, o, d, v0, v1, v2):
     hit = as_hit(s.intersect_triangle(o, d, v0, v1, v2), "intersect_triangle")
     if hit is None:
@@ -265,7 +266,7 @@ def triangle_hit_inside(s, o, d, v0, v1, v2):
 
 
 @law("intersect_triangle", "barycentrics give the hit point",
-     "P0 + t·O lies in the triangle's plane and equals (1 − u − v)·V0 + u·V1 + v·V2", S.ray_triangle_args())
+     "P0 + t·O lies in the triangle's plane and equals (1 − u − v)·V0 + u·V1 + v·V2", S.ray_triangle_args(), cover=C.triangle_rays)
 def triangle_barycentrics(s, o, d, v0, v1, v2):
     hit = as_hit(s.intersect_triangle(o, d, v0, v1, v2), "intersect_triangle")
     case = triangle_case(o, d, v0, v1, v2, s.tol)
@@ -278,7 +279,7 @@ def triangle_barycentrics(s, o, d, v0, v1, v2):
 
 @law("intersect_triangle", "None exactly when the ray misses",
      "None iff the ray's plane point is outside the triangle or behind the origin (t ≤ 0), "
-     "or the ray runs parallel to the plane", S.ray_triangle_args())
+     "or the ray runs parallel to the plane", S.ray_triangle_args(), cover=C.triangle_rays)
 def triangle_none_iff_miss(s, o, d, v0, v1, v2):
     case = triangle_case(o, d, v0, v1, v2, s.tol)
     hit = as_hit(s.intersect_triangle(o, d, v0, v1, v2), "intersect_triangle")
@@ -297,7 +298,7 @@ def triangle_none_iff_miss(s, o, d, v0, v1, v2):
 
 
 @law("intersect_triangle", "back faces are hit too",
-     "a ray reaching the back side (O·N > 0) at an interior point hits: no culling", S.back_face_args())
+     "a ray reaching the back side (O·N > 0) at an interior point hits: no culling", S.back_face_args(), cover=C.triangle_back_faces)
 def triangle_back_face(s, o, d, v0, v1, v2):
     case = triangle_case(o, d, v0, v1, v2, s.tol)
     hit = as_hit(s.intersect_triangle(o, d, v0, v1, v2), "intersect_triangle")
@@ -313,7 +314,7 @@ def triangle_back_face(s, o, d, v0, v1, v2):
 @law("intersect_triangle", "edges and vertices belong to the triangle",
      "a ray through a vertex or an edge point hits it (u ≥ 0, v ≥ 0, u + v ≤ 1, equality included), on "
      "axis-aligned rays and power-of-two triangles where Möller–Trumbore's arithmetic is exact",
-     S.exact_edge_args())
+     S.exact_edge_args(), cover=C.exact_edges)
 def triangle_closed(s, o, d, v0, v1, v2, where):
     case = triangle_case(o, d, v0, v1, v2, s.tol)
     hit = as_hit(s.intersect_triangle(o, d, v0, v1, v2), "intersect_triangle")
@@ -342,7 +343,8 @@ def mesh_scale(mesh, o):
 
 @law("intersect_triangle", "no leaks through a closed mesh",
      "a ray from inside a closed mesh hits one of its triangles where it leaves, through shared edges "
-     "and vertices too (watertight)", S.mesh_ray_args(), tier=ROBUSTNESS)
+     "and vertices too (watertight)", S.mesh_ray_args(), tier=ROBUSTNESS,
+     cover=C.triangle_mesh_inside)
 def triangle_watertight(s, mesh, o, d):
     hits = []
     for k, (v0, v1, v2) in enumerate(mesh.triangles()):
@@ -369,7 +371,7 @@ def triangle_watertight(s, mesh, o, d):
 
 @law("intersect_triangle", "degenerate triangles are never hit",
      "a triangle of zero area (collinear or coincident vertices) gives None, without NaN or an error",
-     S.degenerate_triangle_args())
+     S.degenerate_triangle_args(), cover=C.degenerate_triangles)
 def triangle_degenerate(s, o, d, v0, v1, v2):
     hit = as_hit(s.intersect_triangle(o, d, v0, v1, v2), "intersect_triangle")
     require(hit is None, f"returned (t, u, v) = {fmt(hit)} for a triangle of zero area "
@@ -378,7 +380,7 @@ def triangle_degenerate(s, o, d, v0, v1, v2):
 
 @law("intersect_triangle", "spawned rays do not re-hit their own surface",
      "a ray spawned at the hit point P ± ε·N (ε = 1e-4 × scene size), reflected or transmitted, misses "
-     "the triangle", S.triangle_spawn_args())
+     "the triangle", S.triangle_spawn_args(), cover=C.triangle_spawns)
 def triangle_spawned_ray(s, o, d, v0, v1, v2, w, side):
     hit = as_hit(s.intersect_triangle(o, d, v0, v1, v2), "intersect_triangle")
     if hit is None:

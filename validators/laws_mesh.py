@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import cover as C
 from . import strategies as S
 from .harness import UNDECIDABLE, Violation, as_mesh_hit, fmt, law, require
 from .laws_intersection import check_in_triangle, mesh_scale, t_tolerance, triangle_case
@@ -157,7 +158,7 @@ def _judge_hit(s, hit, mesh, o, d, crossings):
 
 @law("intersect_mesh", "no leaks through a closed mesh",
      "a ray from inside a closed mesh leaves through some face, through its shared edges and vertices too "
-     "(watertight)", S.mesh_inside_args())
+     "(watertight)", S.mesh_inside_args(), cover=C.mesh_inside)
 def mesh_watertight(s, o, d, vertices, faces, mesh):
     crossings = faces_crossed(mesh, o, d, s.tol)
     hit = _answer(s, o, d, vertices, faces)
@@ -172,7 +173,7 @@ def mesh_watertight(s, o, d, vertices, faces, mesh):
 
 @law("intersect_mesh", "the closest hit",
      "(t, face, u, v) is the nearest face the ray crosses, with P0 + t·O = (1 − u − v)·V0 + u·V1 + v·V2 of "
-     "that face; None exactly when the ray crosses no face", S.mesh_ray_from_anywhere_args())
+     "that face; None exactly when the ray crosses no face", S.mesh_ray_from_anywhere_args(), cover=C.mesh_anywhere)
 def mesh_closest_hit(s, o, d, vertices, faces, mesh):
     crossings = faces_crossed(mesh, o, d, s.tol)
     hit = _answer(s, o, d, vertices, faces)

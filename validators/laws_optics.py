@@ -14,6 +14,7 @@ import math
 import numpy as np
 from hypothesis import strategies as st
 
+from . import cover as C
 from . import strategies as S
 from .harness import NOT_EXERCISED, UNDECIDABLE, Violation, as_scalar, as_vector, fmt, law, require
 
@@ -24,13 +25,13 @@ def _cross_norm(a, b):
 
 # reflect ----------------------------------------------------------------------------------------------
 
-@law("reflect", "unit length", "|R| = |O| = 1: mirror reflection keeps the length", S.reflect_args())
+@law("reflect", "unit length", "|R| = |O| = 1: mirror reflection keeps the length", S.reflect_args(), cover=C.reflect_rays)
 def reflect_unit_length(s, d, n):
     r = as_vector(s.reflect(d, n), "reflect")
     require(abs(S.norm(r) - 1.0) <= s.tol.unit, f"|R| = {fmt(S.norm(r))} for R = {fmt(r)}, expected 1")
 
 
-@law("reflect", "angle of incidence = angle of reflection", "R·N = −O·N", S.reflect_args())
+@law("reflect", "angle of incidence = angle of reflection", "R·N = −O·N", S.reflect_args(), cover=C.reflect_rays)
 def reflect_equal_angles(s, d, n):
     r = as_vector(s.reflect(d, n), "reflect")
     require(abs(np.dot(r, n) + np.dot(d, n)) <= s.tol.unit,
@@ -38,7 +39,7 @@ def reflect_equal_angles(s, d, n):
 
 
 @law("reflect", "coplanar with O and N",
-     "R lies in the plane of O and N and keeps O's tangential part: R − O is along N", S.reflect_args())
+     "R lies in the plane of O and N and keeps O's tangential part: R − O is along N", S.reflect_args(), cover=C.reflect_rays)
 def reflect_coplanar(s, d, n):
     r = as_vector(s.reflect(d, n), "reflect")
     triple = float(np.dot(d, np.cross(n, r)))
@@ -48,7 +49,7 @@ def reflect_coplanar(s, d, n):
                                "the tangential part of O must be kept")
 
 
-@law("reflect", "involution", "reflecting twice gives O back: reflect(reflect(O, N), N) = O", S.reflect_args())
+@law("reflect", "involution", "reflecting twice gives O back: reflect(reflect(O, N), N) = O", S.reflect_args(), cover=C.reflect_rays)
 def reflect_involution(s, d, n):
     r = as_vector(s.reflect(d, n), "reflect")
     back = as_vector(s.reflect(r, n), "reflect (second time)")
@@ -79,7 +80,7 @@ def _cos_t(d, n, n1, n2):
 
 @law("refract", "None exactly under total internal reflection",
      "refract returns None iff n1·sin θi > n2 (past the critical angle asin(n2/n1)), a direction otherwise",
-     S.refract_args())
+     S.refract_args(), cover=C.refract_rays)
 def refract_none_iff_tir(s, d, n, n1, n2):
     state = tir_state(d, n, n1, n2, s.tol.decide)
     t = s.refract(d, n, n1, n2)
@@ -114,7 +115,7 @@ def _direction_tolerance(s, d, n, n1, n2):
 
 
 @law("refract", "unit length, on the far side", "|T| = 1 and T·N < 0: the ray crosses the surface",
-     S.refract_args())
+     S.refract_args(), cover=C.refract_rays)
 def refract_unit_far_side(s, d, n, n1, n2):
     t = _transmitted(s, d, n, n1, n2)
     if not isinstance(t, np.ndarray):
@@ -127,7 +128,7 @@ def refract_unit_far_side(s, d, n, n1, n2):
                                  "it came from instead of crossing")
 
 
-@law("refract", "Snell's law", "n1·sin θi = n2·sin θt", S.refract_args())
+@law("refract", "Snell's law", "n1·sin θi = n2·sin θt", S.refract_args(), cover=C.refract_rays)
 def refract_snell(s, d, n, n1, n2):
     t = _transmitted(s, d, n, n1, n2)
     if not isinstance(t, np.ndarray):
@@ -141,7 +142,7 @@ def refract_snell(s, d, n, n1, n2):
 
 
 @law("refract", "coplanar with O and N",
-     "T lies in the plane of incidence, its tangential part along O's", S.refract_args())
+     "T lies in the plane of incidence, its tangential part along O's", S.refract_args(), cover=C.refract_rays)
 def refract_coplanar(s, d, n, n1, n2):
     t = _transmitted(s, d, n, n1, n2)
     if not isinstance(t, np.ndarray):
@@ -158,7 +159,7 @@ def refract_coplanar(s, d, n, n1, n2):
 
 
 @law("refract", "reversibility",
-     "the reversed ray comes back: refract(−T, −N, n2, n1) = −O", S.refract_args())
+     "the reversed ray comes back: refract(−T, −N, n2, n1) = −O", S.refract_args(), cover=C.refract_rays)
 def refract_reversible(s, d, n, n1, n2):
     t = _transmitted(s, d, n, n1, n2)
     if not isinstance(t, np.ndarray):
@@ -196,20 +197,20 @@ def _fresnel(s, cos_i, n1, n2, what="fresnel_dielectric"):
     return as_scalar(s.fresnel_dielectric(cos_i, n1, n2), what)
 
 
-@law("fresnel_dielectric", "a reflectance", "0 ≤ R ≤ 1", S.fresnel_args())
+@law("fresnel_dielectric", "a reflectance", "0 ≤ R ≤ 1", S.fresnel_args(), cover=C.fresnel_cases)
 def fresnel_bounded(s, cos_i, n1, n2):
     r = _fresnel(s, cos_i, n1, n2)
     require(-s.tol.unit <= r <= 1 + s.tol.unit, f"R = {fmt(r)} is not in [0, 1]")
 
 
-@law("fresnel_dielectric", "normal incidence", "R(cos θi = 1) = ((n1 − n2)/(n1 + n2))²", S.fresnel_normal_args())
+@law("fresnel_dielectric", "normal incidence", "R(cos θi = 1) = ((n1 − n2)/(n1 + n2))²", S.fresnel_normal_args(), cover=C.fresnel_normal)
 def fresnel_normal(s, cos_i, n1, n2):
     r = _fresnel(s, cos_i, n1, n2)
     expected = ((n1 - n2) / (n1 + n2)) ** 2
     require(abs(r - expected) <= s.tol.unit, f"R = {fmt(r)}, expected ((n1 − n2)/(n1 + n2))² = {fmt(expected)}")
 
 
-@law("fresnel_dielectric", "the reversed path", "R(cos θi, n1, n2) = R(cos θt, n2, n1)", S.fresnel_args())
+@law("fresnel_dielectric", "the reversed path", "R(cos θi, n1, n2) = R(cos θt, n2, n1)", S.fresnel_args(), cover=C.fresnel_cases)
 def fresnel_reversed(s, cos_i, n1, n2):
     k = 1.0 - (n1 / n2) ** 2 * (1.0 - cos_i ** 2)
     if k < 1e-6:
@@ -225,7 +226,7 @@ def fresnel_reversed(s, cos_i, n1, n2):
                                   f"{fmt(back)}: the reversed path must reflect the same")
 
 
-@law("fresnel_dielectric", "total internal reflection", "R = 1 when n1·sin θi > n2", S.fresnel_args())
+@law("fresnel_dielectric", "total internal reflection", "R = 1 when n1·sin θi > n2", S.fresnel_args(), cover=C.fresnel_cases)
 def fresnel_tir(s, cos_i, n1, n2):
     sin_i = math.sqrt(max(0.0, 1.0 - cos_i * cos_i))
     if n1 * sin_i <= n2 * (1 - s.tol.decide):
@@ -252,7 +253,7 @@ def fresnel_45(s, cos_i, n1, n2):
 
 @law("fresnel_dielectric", "the Fresnel equations",
      "R = (Rs + Rp)/2, Rs = ((n1 cos i − n2 cos t)/(n1 cos i + n2 cos t))², "
-     "Rp = ((n1 cos t − n2 cos i)/(n1 cos t + n2 cos i))², R = 1 past the critical angle", S.fresnel_args())
+     "Rp = ((n1 cos t − n2 cos i)/(n1 cos t + n2 cos i))², R = 1 past the critical angle", S.fresnel_args(), cover=C.fresnel_cases)
 def fresnel_equations(s, cos_i, n1, n2):
     k = 1.0 - (n1 / n2) ** 2 * (1.0 - cos_i * cos_i)
     if abs(k) <= s.tol.decide:

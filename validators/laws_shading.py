@@ -7,6 +7,7 @@ nothing, its specular term included (Phong 1975, Blinn 1977's halfway vector).
 
 import numpy as np
 
+from . import cover as C
 from . import strategies as S
 from .harness import UNDECIDABLE, as_vector, fmt, law, require
 
@@ -28,7 +29,7 @@ def close(got, expected, rtol, atol=1e-9):
 
 @law("shade_phong", "the lecture's local model",
      "ka·Ia + I·(kd·max(0, N·L) + ks·max(0, N·H)^ns), H = normalize(L + V), nothing from a light with N·L ≤ 0",
-     S.phong_args())
+     S.phong_args(), cover=C.phong_cases)
 def phong_model(s, n, l, v, ka, kd, ks, ns, ambient, light):
     if abs(float(np.dot(n, l))) < s.tol.decide:
         return UNDECIDABLE  # the light in the tangent plane: on the step where the specular term switches on
@@ -43,7 +44,7 @@ def phong_model(s, n, l, v, ka, kd, ks, ns, ambient, light):
 
 @law("shade_phong", "a light behind the surface adds nothing",
      "N·L < 0 ⇒ the colour is the ambient term ka·Ia alone (the max(0, ·) of both terms)",
-     S.phong_args(light_side="behind"))
+     S.phong_args(light_side="behind"), cover=C.phong_behind)
 def phong_light_behind(s, n, l, v, ka, kd, ks, ns, ambient, light):
     if float(np.dot(n, l)) > -s.tol.decide:
         return UNDECIDABLE  # rounded into the tangent plane (float32): the light may count
