@@ -237,3 +237,52 @@ def test_a_float32_mesh_path_passes_in_float32():
     as64 = check.check_implementation({"intersect_mesh": intersect_mesh}, max_examples=60, seed=0,
                                       shrink_seconds=1.0)
     assert not as64.passed
+
+
+# -- every wrong function fails on every seed (issue 31) ---------------------------------------------------
+
+TRIANGLE_BUGS = [("bug_triangle_no_u_test.py", "just outside u = 0 (edge V0–V2)"),
+                 ("bug_triangle_no_uv_sum_test.py", "just outside u + v = 1 (edge V1–V2)")]
+
+
+@pytest.mark.parametrize("name, clause", TRIANGLE_BUGS, ids=[b[0][13:-3] for b in TRIANGLE_BUGS])
+def test_a_triangle_test_missing_one_edge_fails_at_every_seed(name, clause):
+    """The cover crosses each edge from outside, so a missing edge test fails whatever the seed."""
+    module = load(name)
+    for seed in range(10):
+        result = check.check_implementation(module, ["intersect_triangle"], max_examples=20, seed=seed,
+                                            shrink_seconds=0.0, rate=False)
+        triangle = result.functions["intersect_triangle"]
+        assert not triangle.passed and triangle.score == 0, seed
+        inside = law_result(result, "intersect_triangle", "a hit lies on the triangle")
+        assert inside.status == "failed" and "outside the triangle" in inside.message, seed
+        missed = law_result(result, "intersect_triangle", "None exactly when the ray misses")
+        assert missed.status == "failed" and "passes outside it" in missed.message, seed
+        assert any(k.startswith(clause) for k, c in missed.cover.items() if c["violations"]), (seed, missed.cover)
+
+
+def test_the_report_counts_the_examples_of_each_clause():
+    result = check.check_implementation(load("correct.py"), ["intersect_triangle"], max_examples=10, seed=0)
+    law = result.to_json()["functions"]["intersect_triangle"]["properties"][2]
+    assert law["name"] == "None exactly when the ray misses" and law["status"] == "passed"
+    clauses = law["clauses"]
+    for edge in ("u = 0 (edge V0–V2)", "v = 0 (edge V0–V1)", "u + v = 1 (edge V1–V2)"):
+        for where in ("just inside", "just outside"):
+            for face in ("front", "back"):
+                counts = clauses[f"{where} {edge}, {face}"]
+                assert counts["examples"] == 4 * 3 and counts["exercised"] == 12 and counts["violations"] == 0
+    for vertex in ("V0", "V1", "V2"):
+        assert clauses[f"near vertex {vertex}, outside, back"]["exercised"] == 6
+    assert clauses["triangle behind the ray (t < 0), front"]["examples"] == 9
+    assert law["cover_examples"] == sum(c["examples"] for c in clauses.values()) == 298
+    assert law["cover_violations"] == 0 and law["examples"] == 10  # the random examples, counted apart
+    report = check.format_report(result)
+    assert "cover: 298 examples in 42 clauses" in report
+    assert "just outside u = 0 (edge V0–V2), front 12 (12 exercised)" in report
+
+    as32 = check.check_implementation(load("correct.py"), ["intersect_triangle"], max_examples=10, seed=0,
+                                      precision="float32")
+    near = law_result(as32, "intersect_triangle", "None exactly when the ray misses").cover
+    near_edge = near["just outside u = 0 (edge V0–V2), front"]
+    assert as32.passed and near_edge["undecidable"] >= 1 and near_edge["violations"] == 0  # 1e-6 from the edge
+    assert "undecidable" in check.format_report(as32)

@@ -3,14 +3,19 @@ module (tests/mutation.py: comparisons, signs, dropped terms and clauses, change
 computes another function fails the check at seeds 0–9, killed by the cover (validators/cover.py) and
 not by luck; the equivalent ones are listed below with the reason, and still pass (the list is not
 stale). The mutants run in this process, through the harness (no sandbox), on EXAMPLES random examples
-per law after the cover."""
+per law after the cover. And the laws stay right for correct code: the correct modules, the oracle and
+the correct programs pass at every seed, in float64 and float32."""
 
+import contextlib
+import importlib.util
 import os
+import sys
 import time
 
+import numpy as np
 import pytest
 
-from gi_oracle.validators import check
+from gi_oracle.validators import check, student
 from gi_oracle.validators import properties as P
 
 import mutation  # tests/mutation.py
@@ -144,3 +149,73 @@ def test_the_mutants_are_single_operator_changes():
                      "intersect_sphere (line 28): -b - sq → -b + sq", "reflect (line 9): 2.0 → 0.0",
                      "refract (line 16): k < 0.0 → k > 0.0", "shade_phong (line 62): n_dot_l <= 0.0 → n_dot_l < 0.0"):
         assert expected in names, expected
+
+
+# -- correct code passes at every seed ----------------------------------------------------------------------
+
+def _load(name):
+    spec = importlib.util.spec_from_file_location(f"mutants_{name[:-3]}", os.path.join(STUDENTS, name))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _computing_in_float32(functions):
+    """The functions computing in float32, as a float32 renderer does."""
+    def wrap(fn):
+        def call(*args):
+            args = [a.astype(np.float32) if isinstance(a, np.ndarray) and a.dtype.kind == "f" else
+                    a if isinstance(a, np.ndarray) else np.float32(a) for a in args]
+            with np.errstate(all="ignore"):
+                return fn(*args)
+        return call
+    return {name: wrap(fn) for name, fn in functions.items()}
+
+
+def _correct(kind):
+    if kind == "correct.py":
+        return contextlib.nullcontext(_load("correct.py"))
+    if kind == "mesh_correct.py":
+        return contextlib.nullcontext(_load("mesh_correct.py"))
+    if kind == "correct.py in float32":
+        module = _load("correct.py")
+        return contextlib.nullcontext(_computing_in_float32(
+            {name: getattr(module, name) for name in ("refract", "intersect_sphere", "intersect_triangle")}))
+    if kind == "mesh_correct.py in float32":
+        module = _load("mesh_correct.py")
+        module.EDGE_EPS = 1e-6  # float32's rounding needs a wider margin than float64's 1e-9
+        return contextlib.nullcontext(_computing_in_float32({"intersect_mesh": module.intersect_mesh}))
+    if kind == "the oracle":
+        return contextlib.nullcontext(P.oracle_implementation())
+    return student.open_program(f"{sys.executable} {os.path.join(STUDENTS, 'exec_program.py')} correct", cwd=STUDENTS)
+
+
+CORRECT = [("correct.py", "float64", True), ("correct.py", "float32", True), ("mesh_correct.py", "float64", True),
+           ("mesh_correct.py", "float32", True), ("correct.py in float32", "float32", False),
+           ("mesh_correct.py in float32", "float32", False), ("the oracle", "float64", True),
+           ("exec_program.py correct", "float64", True)]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind, precision, strict", CORRECT, ids=[f"{k}, {p}" for k, p, _ in CORRECT])
+def test_correct_code_passes_at_every_seed(kind, precision, strict):
+    """The check at seed 0 (each law on its cover, then EXAMPLES random examples), then EXAMPLES/2 random
+    examples of each law at seeds 1–9, judged as run_law judges them: no violation, and exercised by enough
+    examples, the cover's counted (the cover is the same on every seed: it ran at seed 0)."""
+    with _correct(kind) as impl:
+        result = check.check_implementation(impl, max_examples=EXAMPLES, seed=0, precision=precision, strict=strict)
+        assert result.passed, check.format_report(result, only_failures=True)
+        failed = []
+        for name, fn in P.implementation_functions(impl).items():
+            subject = P.Subject({name: fn}, precision=precision)
+            laws = {p.name: p for p in P.properties_of(name, strict=strict)}
+            for at_0 in result.functions[name].properties:
+                if at_0.name not in laws:
+                    continue  # robustness advice, unless strict
+                assert at_0.cover_violations == 0
+                for seed in SEEDS[1:]:
+                    law = check.run_property(laws[at_0.name], subject, max_examples=EXAMPLES // 2, seed=seed,
+                                             strict=strict)
+                    if law.message is not None or law.exercised + at_0.cover_exercised < law.needed:
+                        failed.append((name, prop.name, seed, law.message, law.example_text))
+    assert not failed, failed

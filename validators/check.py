@@ -9,8 +9,8 @@ the oracle's answer to the same call (validators/oracle.py) and the law in words
 fixed-seed batch of examples violate the law ("k of N examples violate").
 
 Score by function: a function earns its points (one per required law) only when every required
-law holds and each was exercised by enough examples (a sphere law that saw no hit is "not tested",
-never "passed"). Robustness laws (watertightness through exact shared edges and vertices) are
+law holds and each was exercised by enough examples, the cover's counted (a sphere law that saw no
+hit is "not tested", never "passed"). Robustness laws (watertightness through exact shared edges and vertices) are
 advice unless `strict=True`. With `precision="float32"` the inputs are rounded to float32 and the
 tolerances are float32's, widened by each case's conditioning; cases that float32 cannot decide are
 counted apart ("undecidable in float32"), never as failures.
@@ -29,7 +29,7 @@ JSON report (`--json`):
                                "properties": [{"name", "statement", "tier", "required", "status",
                                                "passed", "examples", "exercised", "undecidable",
                                                "violations", "rate_examples", "rate_note", "message", "skipped",
-                                               "cover_examples", "cover_violations",
+                                               "cover_examples", "cover_exercised", "cover_violations",
                                                "clauses": {clause: {"examples", "exercised", "undecidable",
                                                                     "violations"}},
                                                "counterexample": {arg: value},
@@ -99,6 +99,10 @@ class PropertyResult:
         return sum(c["examples"] for c in self.cover.values())
 
     @property
+    def cover_exercised(self):
+        return sum(c["exercised"] for c in self.cover.values())
+
+    @property
     def cover_violations(self):
         return sum(c["violations"] for c in self.cover.values())
 
@@ -129,7 +133,8 @@ class PropertyResult:
                 "exercised": self.exercised, "undecidable": self.undecidable, "violations": self.violations,
                 "rate_examples": self.rate_examples, "rate_note": self.rate_note, "message": self.message,
                 "skipped": self.skipped, "cover_examples": self.cover_examples,
-                "cover_violations": self.cover_violations, "clauses": self.cover,
+                "cover_exercised": self.cover_exercised, "cover_violations": self.cover_violations,
+                "clauses": self.cover,
                 "counterexample": self.counterexample,
                 "calls": [{"call": c.call, "args": c.args, "got": c.got, "error": c.error, "expected": c.expected}
                           for c in self.calls]}
@@ -437,6 +442,9 @@ def run_law(prop, subject, *, max_examples=100, seed=0, max_process_failures=MAX
         if in_cover is not None and result.message is None:
             _failed(result, *in_cover)  # the random examples all held: the cover's violation is the counterexample
     result.cover = clauses
+    if result.message is None and result.skipped is None:
+        # tested is decided by what exercised the law, the cover's examples included: not by luck either
+        result.passed = result.exercised + result.cover_exercised >= result.needed
     return result
 
 

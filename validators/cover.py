@@ -52,30 +52,30 @@ def _ray_to(tri, u, v, side, tilt, distance):
 def triangle_rays():
     """intersect_triangle's cover: (clause, {o, d, v0, v1, v2})."""
     cases = []
-    for name, tri in TRIANGLES:
+    for index, (name, tri) in enumerate(TRIANGLES):
         size = max(S.norm(tri[1] - tri[0]), S.norm(tri[2] - tri[0]), S.norm(tri[2] - tri[1]))
         for side, face in ((1.0, "front"), (-1.0, "back")):
-            for k, tilt in enumerate(TILTS):
-                ray = lambda u, v, dist=2.0 * size: _ray_to(tri, u, v, side, tilt * (k + 1) / 2, dist)
-                cases.append((f"interior, {face}", ray(0.2, 0.3)))
-                for edge, at in EDGES:
-                    for s in (0.3, 0.6):
-                        for x in OFFSETS:
-                            cases.append((f"just inside {edge}, {face}", ray(*at(s, x))))
-                            cases.append((f"just outside {edge}, {face}", ray(*at(s, -x))))
-                    cases.append((f"well outside {edge}, {face}", ray(*at(0.4, -0.3))))
-                for vertex, (u, v) in (("V0", (0.0, 0.0)), ("V1", (1.0, 0.0)), ("V2", (0.0, 1.0))):
-                    inward = (1.0 / 3 - u, 1.0 / 3 - v)
+            tilt = TILTS[(index + (side < 0)) % 2]  # one oblique direction a side, alternating
+            ray = lambda u, v, dist=2.0 * size, tilt=tilt: _ray_to(tri, u, v, side, tilt, dist)
+            cases.append((f"interior, {face}", ray(0.2, 0.3)))
+            for edge, at in EDGES:
+                for s in (0.3, 0.6):
                     for x in OFFSETS:
-                        cases.append((f"near vertex {vertex}, inside, {face}",
-                                      ray(u + x * inward[0], v + x * inward[1])))
-                        cases.append((f"near vertex {vertex}, outside, {face}",
-                                      ray(u - x * inward[0], v - x * inward[1])))
-                for t in (1e-6 * size, 1e-3 * size, 0.25 * size):
-                    cases.append((f"t near 0, {face}", ray(0.25, 0.35, t)))
-                for t in (-1e-3 * size, -0.5 * size, -20.0 * size):
-                    cases.append((f"triangle behind the ray (t < 0), {face}", ray(0.25, 0.35, t)))
-                cases.append((f"far hit, {face}", ray(0.4, 0.1, 200.0 * size)))
+                        cases.append((f"just inside {edge}, {face}", ray(*at(s, x))))
+                        cases.append((f"just outside {edge}, {face}", ray(*at(s, -x))))
+                cases.append((f"well outside {edge}, {face}", ray(*at(0.4, -0.3))))
+            for vertex, (u, v) in (("V0", (0.0, 0.0)), ("V1", (1.0, 0.0)), ("V2", (0.0, 1.0))):
+                inward = (1.0 / 3 - u, 1.0 / 3 - v)
+                for x in OFFSETS:
+                    cases.append((f"near vertex {vertex}, inside, {face}",
+                                  ray(u + x * inward[0], v + x * inward[1])))
+                    cases.append((f"near vertex {vertex}, outside, {face}",
+                                  ray(u - x * inward[0], v - x * inward[1])))
+            for t in (1e-6 * size, 1e-3 * size, 0.25 * size):
+                cases.append((f"t near 0, {face}", ray(0.25, 0.35, t)))
+            for t in (-1e-3 * size, -0.5 * size, -20.0 * size):
+                cases.append((f"triangle behind the ray (t < 0), {face}", ray(0.25, 0.35, t)))
+            cases.append((f"far hit, {face}", ray(0.4, 0.1, 200.0 * size)))
             n = normalized(S.triangle_normal(*tri))
             for angle in (1e-2, 1e-4):  # grazing: the ray nearly in the plane
                 t_dir = normalized(tri[1] - tri[0])
