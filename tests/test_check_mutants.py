@@ -75,7 +75,8 @@ EQUIVALENT = {
             "`ok` is implied: where det = 0, inv = 0 makes t = 0, and `t > 0` refuses the face",
         "intersect_mesh (line 22): u >= -EDGE_EPS → u > -EDGE_EPS": _MEASURE_ZERO + " (u = −1e-9)",
         "intersect_mesh (line 22): v >= -EDGE_EPS → v > -EDGE_EPS": _MEASURE_ZERO + " (v = −1e-9)",
-        "intersect_mesh (line 22): u + v <= 1 + EDGE_EPS → u + v < 1 + EDGE_EPS": _MEASURE_ZERO + " (u + v = 1 + 1e-9)",
+        "intersect_mesh (line 22): u + v <= 1 + EDGE_EPS → u + v < 1 + EDGE_EPS":
+            _MEASURE_ZERO + " (u + v = 1 + 1e-9)",
     },
 }
 
@@ -147,7 +148,8 @@ def test_the_mutants_are_single_operator_changes():
     for expected in ("intersect_triangle (line 47): u < -EDGE_EPS or u > 1.0 + EDGE_EPS → u > 1.0 + EDGE_EPS",
                      "intersect_triangle (line 51): v < -EDGE_EPS or u + v > 1.0 + EDGE_EPS → v < -EDGE_EPS",
                      "intersect_sphere (line 28): -b - sq → -b + sq", "reflect (line 9): 2.0 → 0.0",
-                     "refract (line 16): k < 0.0 → k > 0.0", "shade_phong (line 62): n_dot_l <= 0.0 → n_dot_l < 0.0"):
+                     "refract (line 16): k < 0.0 → k > 0.0",
+                     "shade_phong (line 62): n_dot_l <= 0.0 → n_dot_l < 0.0"):
         assert expected in names, expected
 
 

@@ -318,7 +318,8 @@ def mesh_inside():
             out.append(("towards a face", _mesh_example(mesh, o, 0.2 * v0 + 0.3 * v1 + 0.5 * v2 - o)))
     meshes = {m.name: m for m in S.CLOSED_MESHES}
     for name, scale, offset, o, d in ROUNDED_EDGE_RAYS:
-        out.append(("through an edge, rounded outside both faces", _mesh_example(meshes[name].moved(scale, offset), o, d)))
+        mesh = meshes[name].moved(scale, offset)
+        out.append(("through an edge, rounded outside both faces", _mesh_example(mesh, o, d)))
     return tuple(out)
 
 

@@ -60,15 +60,18 @@ def _sphere_tolerance(s, o, d, c, r):
     return None if tol is None else tol * scale
 
 
-@law("intersect_sphere", "the hit lies on the sphere", "|P0 + t·O − C| = r with t > 0", S.ray_sphere_args(), cover=C.sphere_rays)
+@law("intersect_sphere", "the hit lies on the sphere", "|P0 + t·O − C| = r with t > 0", S.ray_sphere_args(),
+     cover=C.sphere_rays)
 def sphere_hit_on_surface(s, o, d, c, r):
     t = as_distance(s.intersect_sphere(o, d, c, r), "intersect_sphere")
     if t is None:
         return NOT_EXERCISED
     _, _, scale = sphere_roots(o, d, c, r, s.tol)
     p = o + t * d
-    require(abs(S.norm(p - c) - r) <= s.tol.geom * (scale + t) + 8 * s.tol.eps * (scale + t),
-            f"t = {fmt(t)} gives P = {fmt(p)} at distance {fmt(S.norm(p - c))} from the centre, not r = {fmt(r)}")
+    tol = s.tol.geom * (scale + t) + 8 * s.tol.eps * (scale + t)
+    require(abs(S.norm(p - c) - r) <= tol,
+            f"t = {fmt(t)} gives P = {fmt(p)} at distance {fmt(S.norm(p - c))} from the centre, not r = {fmt(r)} "
+            f"(tolerance {fmt(tol)}: geom × (|C − P0| + r + t))")
 
 
 @law("intersect_sphere", "the smallest positive root",
@@ -86,11 +89,13 @@ def sphere_smallest_root(s, o, d, c, r):
         return UNDECIDABLE
     require(abs(t - expected) <= tol,
             f"t = {fmt(t)}, but the ray meets the sphere first at t = {fmt(expected)}"
-            + (" (t is the farther root)" if t > expected else ""))
+            + (" (t is the farther root)" if t > expected else "")
+            + f" (tolerance {fmt(tol)}: geom × scale, widened by scale/√disc near tangency)")
 
 
 @law("intersect_sphere", "None exactly when there is no positive root",
-     "None iff the ray misses the sphere or the sphere lies behind it (both roots ≤ 0)", S.ray_sphere_args(), cover=C.sphere_rays)
+     "None iff the ray misses the sphere or the sphere lies behind it (both roots ≤ 0)", S.ray_sphere_args(),
+     cover=C.sphere_rays)
 def sphere_none_iff_miss(s, o, d, c, r):
     state, expected, _ = sphere_roots(o, d, c, r, s.tol)
     t = as_distance(s.intersect_sphere(o, d, c, r), "intersect_sphere")
@@ -118,7 +123,8 @@ def sphere_from_inside(s, o, d, c, r):
     tol = _sphere_tolerance(s, o, d, c, r)
     if tol is None:
         return UNDECIDABLE
-    require(abs(t - expected) <= tol, f"t = {fmt(t)}, but the ray from inside leaves the sphere at t = {fmt(expected)}")
+    require(abs(t - expected) <= tol, f"t = {fmt(t)}, but the ray from inside leaves the sphere at t = {fmt(expected)} "
+                                      f"(tolerance {fmt(tol)})")
 
 
 @law("intersect_sphere", "spawned rays do not re-hit their own surface",
@@ -228,7 +234,8 @@ def check_in_triangle(hit, case, tol=FLOAT64, what="intersect_triangle"):
         return  # zero area or a ray in the plane: barycentrics are not defined
     margin = tol.geom + tol.bary_factor * case.bary_err
     require(u >= -margin and v >= -margin and u + v <= 1 + margin,
-            f"{what} returned (u, v) = ({fmt(u)}, {fmt(v)}): outside the triangle (u ≥ 0, v ≥ 0, u + v ≤ 1)")
+            f"{what} returned (u, v) = ({fmt(u)}, {fmt(v)}): outside the triangle (u ≥ 0, v ≥ 0, u + v ≤ 1, "
+            f"each to {fmt(margin)}: geom + the barycentrics' rounding bound)")
 
 
 def check_hit_point(hit, o, d, v0, v1, v2, case, tol=FLOAT64, what="intersect_triangle"):
@@ -239,13 +246,15 @@ def check_hit_point(hit, o, d, v0, v1, v2, case, tol=FLOAT64, what="intersect_tr
     longest = max(S.norm(v1 - v0), S.norm(v2 - v0), S.norm(v2 - v1))
     margin = tol.geom * (case.scale + abs(t)) + tol.bary_factor * case.bary_err * longest
     height = float(np.dot(p - v0, normal))
-    require(abs(height) <= margin, f"{what}: the hit P0 + t·O = {fmt(p)} is {fmt(height)} off the triangle's plane")
+    require(abs(height) <= margin, f"{what}: the hit P0 + t·O = {fmt(p)} is {fmt(height)} off the triangle's plane "
+                                   f"(tolerance {fmt(margin)})")
     q = (1 - u - v) * v0 + u * v1 + v * v2
     off = S.norm(p - q)
     swapped = S.norm(p - ((1 - u - v) * v0 + v * v1 + u * v2)) <= margin < off / 10
     require(off <= margin,
             f"{what}: the barycentrics give (1−u−v)·V0 + u·V1 + v·V2 = {fmt(q)}, but the hit P0 + t·O = {fmt(p)}"
-            + (" (u and v are swapped: u weighs V1, v weighs V2)" if swapped else ""))
+            + (" (u and v are swapped: u weighs V1, v weighs V2)" if swapped else "")
+            + f" (tolerance {fmt(margin)}: geom × (scale + t) + the barycentrics' rounding × the longest edge)")
 
 
 def _judgeable(s, case):
@@ -266,7 +275,8 @@ def triangle_hit_inside(s, o, d, v0, v1, v2):
 
 
 @law("intersect_triangle", "barycentrics give the hit point",
-     "P0 + t·O lies in the triangle's plane and equals (1 − u − v)·V0 + u·V1 + v·V2", S.ray_triangle_args(), cover=C.triangle_rays)
+     "P0 + t·O lies in the triangle's plane and equals (1 − u − v)·V0 + u·V1 + v·V2", S.ray_triangle_args(),
+     cover=C.triangle_rays)
 def triangle_barycentrics(s, o, d, v0, v1, v2):
     hit = as_hit(s.intersect_triangle(o, d, v0, v1, v2), "intersect_triangle")
     case = triangle_case(o, d, v0, v1, v2, s.tol)
@@ -298,7 +308,8 @@ def triangle_none_iff_miss(s, o, d, v0, v1, v2):
 
 
 @law("intersect_triangle", "back faces are hit too",
-     "a ray reaching the back side (O·N > 0) at an interior point hits: no culling", S.back_face_args(), cover=C.triangle_back_faces)
+     "a ray reaching the back side (O·N > 0) at an interior point hits: no culling", S.back_face_args(),
+     cover=C.triangle_back_faces)
 def triangle_back_face(s, o, d, v0, v1, v2):
     case = triangle_case(o, d, v0, v1, v2, s.tol)
     hit = as_hit(s.intersect_triangle(o, d, v0, v1, v2), "intersect_triangle")

@@ -25,35 +25,42 @@ def _cross_norm(a, b):
 
 # reflect ----------------------------------------------------------------------------------------------
 
-@law("reflect", "unit length", "|R| = |O| = 1: mirror reflection keeps the length", S.reflect_args(), cover=C.reflect_rays)
+@law("reflect", "unit length", "|R| = |O| = 1: mirror reflection keeps the length", S.reflect_args(),
+     cover=C.reflect_rays)
 def reflect_unit_length(s, d, n):
     r = as_vector(s.reflect(d, n), "reflect")
-    require(abs(S.norm(r) - 1.0) <= s.tol.unit, f"|R| = {fmt(S.norm(r))} for R = {fmt(r)}, expected 1")
+    require(abs(S.norm(r) - 1.0) <= s.tol.unit,
+            f"|R| = {fmt(S.norm(r))} for R = {fmt(r)}, expected 1 (tolerance {fmt(s.tol.unit)})")
 
 
 @law("reflect", "angle of incidence = angle of reflection", "R·N = −O·N", S.reflect_args(), cover=C.reflect_rays)
 def reflect_equal_angles(s, d, n):
     r = as_vector(s.reflect(d, n), "reflect")
     require(abs(np.dot(r, n) + np.dot(d, n)) <= s.tol.unit,
-            f"R·N = {fmt(np.dot(r, n))}, but −O·N = {fmt(-np.dot(d, n))}: the angles differ")
+            f"R·N = {fmt(np.dot(r, n))}, but −O·N = {fmt(-np.dot(d, n))}: the angles differ "
+            f"(tolerance {fmt(s.tol.unit)})")
 
 
 @law("reflect", "coplanar with O and N",
-     "R lies in the plane of O and N and keeps O's tangential part: R − O is along N", S.reflect_args(), cover=C.reflect_rays)
+     "R lies in the plane of O and N and keeps O's tangential part: R − O is along N", S.reflect_args(),
+     cover=C.reflect_rays)
 def reflect_coplanar(s, d, n):
     r = as_vector(s.reflect(d, n), "reflect")
     triple = float(np.dot(d, np.cross(n, r)))
-    require(abs(triple) <= s.tol.unit, f"O·(N × R) = {fmt(triple)}: R = {fmt(r)} leaves the plane of O and N")
+    require(abs(triple) <= s.tol.unit, f"O·(N × R) = {fmt(triple)}: R = {fmt(r)} leaves the plane of O and N "
+                                       f"(tolerance {fmt(s.tol.unit)})")
     off = _cross_norm(r - d, n)
     require(off <= s.tol.unit, f"R − O = {fmt(r - d)} is not along N (|(R − O) × N| = {fmt(off)}): "
-                               "the tangential part of O must be kept")
+                               f"the tangential part of O must be kept (tolerance {fmt(s.tol.unit)})")
 
 
-@law("reflect", "involution", "reflecting twice gives O back: reflect(reflect(O, N), N) = O", S.reflect_args(), cover=C.reflect_rays)
+@law("reflect", "involution", "reflecting twice gives O back: reflect(reflect(O, N), N) = O", S.reflect_args(),
+     cover=C.reflect_rays)
 def reflect_involution(s, d, n):
     r = as_vector(s.reflect(d, n), "reflect")
     back = as_vector(s.reflect(r, n), "reflect (second time)")
-    require(S.norm(back - d) <= s.tol.unit, f"reflect(reflect(O, N), N) = {fmt(back)}, expected O = {fmt(d)}")
+    require(S.norm(back - d) <= s.tol.unit, f"reflect(reflect(O, N), N) = {fmt(back)}, expected O = {fmt(d)} "
+                                          f"(tolerance {fmt(s.tol.unit)})")
 
 
 # refract -----------------------------------------------------------------------------------------------
@@ -123,7 +130,8 @@ def refract_unit_far_side(s, d, n, n1, n2):
     tol = _direction_tolerance(s, d, n, n1, n2)
     if tol is None:
         return UNDECIDABLE
-    require(abs(S.norm(t) - 1.0) <= tol, f"|T| = {fmt(S.norm(t))} for T = {fmt(t)}, expected 1")
+    require(abs(S.norm(t) - 1.0) <= tol, f"|T| = {fmt(S.norm(t))} for T = {fmt(t)}, expected 1 "
+                                           f"(tolerance {fmt(tol)}, unit widened by 1/cos θt)")
     require(np.dot(t, n) <= tol, f"T·N = {fmt(np.dot(t, n))} > 0: T = {fmt(t)} turns back to the side "
                                  "it came from instead of crossing")
 
@@ -138,7 +146,8 @@ def refract_snell(s, d, n, n1, n2):
     sin_i = _cross_norm(d, n)
     sin_t = _cross_norm(t, n) / S.norm(t)
     require(abs(n1 * sin_i - n2 * sin_t) <= s.tol.unit * max(n1, n2),
-            f"n1·sin θi = {fmt(n1 * sin_i)} but n2·sin θt = {fmt(n2 * sin_t)} for T = {fmt(t)}")
+            f"n1·sin θi = {fmt(n1 * sin_i)} but n2·sin θt = {fmt(n2 * sin_t)} for T = {fmt(t)} "
+            f"(tolerance {fmt(s.tol.unit * max(n1, n2))} = unit × max(n1, n2))")
 
 
 @law("refract", "coplanar with O and N",
@@ -151,7 +160,8 @@ def refract_coplanar(s, d, n, n1, n2):
     if tol is None:
         return UNDECIDABLE
     triple = float(np.dot(d, np.cross(n, t)))
-    require(abs(triple) <= tol, f"O·(N × T) = {fmt(triple)}: T = {fmt(t)} leaves the plane of O and N")
+    require(abs(triple) <= tol, f"O·(N × T) = {fmt(triple)}: T = {fmt(t)} leaves the plane of O and N "
+                                 f"(tolerance {fmt(tol)}, unit widened by 1/cos θt)")
     tangent_d = d - np.dot(d, n) * n
     tangent_t = t - np.dot(t, n) * n
     require(np.dot(tangent_d, tangent_t) >= -tol,
@@ -175,7 +185,9 @@ def refract_reversible(s, d, n, n1, n2):
     if tol is None:
         return UNDECIDABLE
     require(S.norm(back + d) <= tol,
-            f"refract(−T, −N, n2, n1) = {fmt(back)}, expected −O = {fmt(-d)} (T = {fmt(t)})")
+            f"refract(−T, −N, n2, n1) = {fmt(back)}, expected −O = {fmt(-d)} (T = {fmt(t)}; "
+            f"tolerance {fmt(tol)}, "
+            "unit/cos θt widened by 1/(cos θt cos θi))")
 
 
 # fresnel_dielectric ----------------------------------------------------------------------------------------
@@ -200,17 +212,20 @@ def _fresnel(s, cos_i, n1, n2, what="fresnel_dielectric"):
 @law("fresnel_dielectric", "a reflectance", "0 ≤ R ≤ 1", S.fresnel_args(), cover=C.fresnel_cases)
 def fresnel_bounded(s, cos_i, n1, n2):
     r = _fresnel(s, cos_i, n1, n2)
-    require(-s.tol.unit <= r <= 1 + s.tol.unit, f"R = {fmt(r)} is not in [0, 1]")
+    require(-s.tol.unit <= r <= 1 + s.tol.unit, f"R = {fmt(r)} is not in [0, 1] (tolerance {fmt(s.tol.unit)})")
 
 
-@law("fresnel_dielectric", "normal incidence", "R(cos θi = 1) = ((n1 − n2)/(n1 + n2))²", S.fresnel_normal_args(), cover=C.fresnel_normal)
+@law("fresnel_dielectric", "normal incidence", "R(cos θi = 1) = ((n1 − n2)/(n1 + n2))²", S.fresnel_normal_args(),
+     cover=C.fresnel_normal)
 def fresnel_normal(s, cos_i, n1, n2):
     r = _fresnel(s, cos_i, n1, n2)
     expected = ((n1 - n2) / (n1 + n2)) ** 2
-    require(abs(r - expected) <= s.tol.unit, f"R = {fmt(r)}, expected ((n1 − n2)/(n1 + n2))² = {fmt(expected)}")
+    require(abs(r - expected) <= s.tol.unit, f"R = {fmt(r)}, expected ((n1 − n2)/(n1 + n2))² = {fmt(expected)} "
+                                              f"(tolerance {fmt(s.tol.unit)})")
 
 
-@law("fresnel_dielectric", "the reversed path", "R(cos θi, n1, n2) = R(cos θt, n2, n1)", S.fresnel_args(), cover=C.fresnel_cases)
+@law("fresnel_dielectric", "the reversed path", "R(cos θi, n1, n2) = R(cos θt, n2, n1)", S.fresnel_args(),
+     cover=C.fresnel_cases)
 def fresnel_reversed(s, cos_i, n1, n2):
     k = 1.0 - (n1 / n2) ** 2 * (1.0 - cos_i ** 2)
     if k < 1e-6:
@@ -223,10 +238,12 @@ def fresnel_reversed(s, cos_i, n1, n2):
     if tol is None:
         return UNDECIDABLE
     require(abs(r - back) <= tol, f"R(cos θi, n1, n2) = {fmt(r)} but R(cos θt = {fmt(cos_t)}, n2, n1) = "
-                                  f"{fmt(back)}: the reversed path must reflect the same")
+                                  f"{fmt(back)}: the reversed path must reflect the same (tolerance {fmt(tol)}, "
+                                  "unit widened by 1/min(cos θi, cos θt))")
 
 
-@law("fresnel_dielectric", "total internal reflection", "R = 1 when n1·sin θi > n2", S.fresnel_args(), cover=C.fresnel_cases)
+@law("fresnel_dielectric", "total internal reflection", "R = 1 when n1·sin θi > n2", S.fresnel_args(),
+     cover=C.fresnel_cases)
 def fresnel_tir(s, cos_i, n1, n2):
     sin_i = math.sqrt(max(0.0, 1.0 - cos_i * cos_i))
     if n1 * sin_i <= n2 * (1 - s.tol.decide):
@@ -235,7 +252,7 @@ def fresnel_tir(s, cos_i, n1, n2):
         return UNDECIDABLE
     r = _fresnel(s, cos_i, n1, n2)
     require(abs(r - 1.0) <= s.tol.unit, f"R = {fmt(r)}, but n1·sin θi = {fmt(n1 * sin_i)} > n2 = {fmt(n2)}: "
-                                        "total internal reflection, expected R = 1")
+                                        f"total internal reflection, expected R = 1 (tolerance {fmt(s.tol.unit)})")
 
 
 FRESNEL_45 = {"cos_i": math.cos(math.pi / 4), "n1": 1.0, "n2": 1.5}
@@ -253,7 +270,8 @@ def fresnel_45(s, cos_i, n1, n2):
 
 @law("fresnel_dielectric", "the Fresnel equations",
      "R = (Rs + Rp)/2, Rs = ((n1 cos i − n2 cos t)/(n1 cos i + n2 cos t))², "
-     "Rp = ((n1 cos t − n2 cos i)/(n1 cos t + n2 cos i))², R = 1 past the critical angle", S.fresnel_args(), cover=C.fresnel_cases)
+     "Rp = ((n1 cos t − n2 cos i)/(n1 cos t + n2 cos i))², R = 1 past the critical angle", S.fresnel_args(),
+     cover=C.fresnel_cases)
 def fresnel_equations(s, cos_i, n1, n2):
     k = 1.0 - (n1 / n2) ** 2 * (1.0 - cos_i * cos_i)
     if abs(k) <= s.tol.decide:
@@ -267,4 +285,5 @@ def fresnel_equations(s, cos_i, n1, n2):
     require(abs(r - expected) <= tol,
             f"R = {fmt(r)}, the Fresnel equations give (Rs + Rp)/2 = ({fmt(rs)} + {fmt(rp)})/2 = {fmt(expected)}"
             + (" (that is Rs alone)" if k > 0 and abs(r - rs) <= tol else "")
-            + (" (that is Rp alone)" if k > 0 and abs(r - rp) <= tol else ""))
+            + (" (that is Rp alone)" if k > 0 and abs(r - rp) <= tol else "")
+            + f" (tolerance {fmt(tol)}, unit widened by 1/√|1 − (n1/n2)² sin² θi|)")

@@ -39,7 +39,8 @@ def phong_model(s, n, l, v, ka, kd, ks, ns, ambient, light):
     rtol = s.tol.conditioned(s.tol.unit, ns, limit=1.0)
     require(close(got, expected, rtol, atol=max(1e-9, s.tol.eps * float(np.max(light)) * 8)),
             f"returned {fmt(got)}, the model gives {fmt(expected)} "
-            f"(N·L = {fmt(np.dot(n, l))}, N·H = {fmt(np.dot(n, S.normalized(l + v)))})")
+            f"(N·L = {fmt(np.dot(n, l))}, N·H = {fmt(np.dot(n, S.normalized(l + v)))}; relative tolerance "
+            f"{fmt(rtol)}: unit widened by ns)")
 
 
 @law("shade_phong", "a light behind the surface adds nothing",
@@ -51,4 +52,5 @@ def phong_light_behind(s, n, l, v, ka, kd, ks, ns, ambient, light):
     got = as_vector(s.shade_phong(n, l, v, ka, kd, ks, ns, ambient, light), "shade_phong")
     expected = ka * ambient
     require(close(got, expected, s.tol.unit), f"returned {fmt(got)}, but the light is behind the surface "
-                                              f"(N·L = {fmt(np.dot(n, l))}): expected ka·Ia = {fmt(expected)}")
+                                              f"(N·L = {fmt(np.dot(n, l))}): expected ka·Ia = {fmt(expected)} "
+                                              f"(relative tolerance {fmt(s.tol.unit)})")
