@@ -189,3 +189,77 @@ def test_without_landlock_the_kits_layout_is_what_closes_the_packages(tmp_path, 
         assert promises["packages"]["held"] is held and promises["files"]["held"] is False
         assert ("closed to other users" if held else "/usr is readable by every user") in promises["packages"]["how"]
         assert promises["network"]["held"] and promises["leftovers"]["held"]
+
+
+# -- its own /proc: what a runtime reads of itself, and no way out through it --------------------------------
+
+PROC_PROBE = r'''
+import json, os, sys
+
+def attempt(f):
+    try:
+        return f()
+    except OSError as exc:
+        return "refused: " + exc.strerror
+
+out = {"exe": attempt(lambda: os.readlink("/proc/self/exe")),
+       "status": attempt(lambda: open("/proc/self/status").read().split("\n")[0]),
+       "maps": attempt(lambda: len(open("/proc/self/maps").read()) > 0),
+       "fd": attempt(lambda: sorted(os.listdir("/proc/self/fd"))),
+       "thread_self": attempt(lambda: open("/proc/thread-self/status").read().split("\n")[0])}
+other, secret = sys.argv[1], sys.argv[2]
+for name in ("cmdline", "environ", "status"):
+    out["other_" + name] = attempt(lambda: open(f"/proc/{other}/{name}", "rb").read().decode(errors="replace"))
+out["proc_listing"] = attempt(lambda: os.listdir("/proc"))
+out["via_root"] = attempt(lambda: open("/proc/self/root" + secret).read())
+out["via_cwd"] = attempt(lambda: open("/proc/self/cwd/" + os.path.relpath(secret, os.getcwd())).read())
+root = os.open("/", os.O_PATH)  # Landlock does not judge an O_PATH open: the fd's magic link is the way tried
+out["via_fd"] = attempt(lambda: open(f"/proc/self/fd/{root}" + secret).read())
+out["via_openat"] = attempt(lambda: os.read(os.open(secret.lstrip("/"), os.O_RDONLY, dir_fd=root), 100).decode())
+out["via_dotdot"] = attempt(lambda: open(f"/proc/self/../{other}/cmdline", "rb").read().decode(errors="replace"))
+print(json.dumps(out), flush=True)
+'''
+
+
+@as_root
+@pytest.mark.skipif(not sandbox.kernel_confinement()["landlock"], reason="the kernel offers no Landlock")
+def test_under_landlock_a_program_reads_its_own_proc_and_nothing_else_through_it():
+    """A runtime reads /proc/self (Node's and Go's exe, .NET's maps, fd listings), as bubblewrap's fresh /proc
+    shows it; another process's cmdline, environ and status stay refused, and no magic link of /proc/self (root,
+    cwd, fd/N) reaches a file Landlock refuses."""
+    import shutil
+
+    shared = tempfile.mkdtemp(prefix="gi-oracle-test-")  # every user passes through it: Landlock alone refuses
+    holder = None
+    try:
+        os.chmod(shared, 0o755)
+        os.mkdir(os.path.join(shared, "alice"), 0o755)
+        secret = os.path.join(shared, "grades.txt")
+        with open(secret, "w") as f:
+            f.write("alice 12\n")
+        os.chmod(secret, 0o644)
+        with open(os.path.join(shared, "alice", "probe.py"), "w") as f:
+            f.write(PROC_PROBE)
+        holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)", "bob-marker"],
+                                  env={**os.environ, "BOB_SECRET": "s3cret"})
+        box = sandbox.Sandbox(os.path.join(shared, "alice"), mode="unprivileged-user")
+        try:
+            python = sandbox.student_python()
+            proc = box.popen([python, "-I", "-S", "probe.py", str(holder.pid), secret],
+                             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+            out, err = proc.communicate(timeout=60)
+            box.kill(proc)
+        finally:
+            box.close()
+    finally:
+        if holder is not None:
+            holder.kill()
+            holder.wait()
+        shutil.rmtree(shared)
+    seen = json.loads(out)
+    assert seen["exe"] == os.path.realpath(python), (seen, err)
+    assert seen["status"].startswith("Name:") and seen["thread_self"].startswith("Name:") and seen["maps"] is True
+    assert {"0", "1", "2"} <= set(seen["fd"])
+    for name in ("other_cmdline", "other_environ", "other_status", "proc_listing", "via_root", "via_cwd", "via_fd",
+                 "via_openat", "via_dotdot"):
+        assert seen[name] == "refused: Permission denied", (name, seen[name])

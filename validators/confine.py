@@ -9,7 +9,12 @@ becomes PROGRAM (os.execv). No Python code of the grader runs in a forked child 
 
 - Landlock (Linux 5.13+, ABI probed): reads and execution beneath `read` (minus the folders in
   `hidden`, which are left out by allowing their siblings: Landlock only ever allows), everything
-  beneath `write`; with ABI 4+ no TCP bind or connect; with ABI 6+ no signal and no abstract unix
+  beneath `write`; reads beneath /proc/PID, PID this process's (`own_proc`), which the program keeps
+  (execv keeps the pid): /proc/self and /proc/thread-self lead there, so a runtime reads its own exe,
+  maps, status and fd (as bubblewrap's fresh /proc shows them), and no other process's entries. The
+  magic links in it (root, cwd, exe, fd/N) lead nowhere new: Landlock judges the file reached, by its
+  own path. A child the program forks has a pid of its own, which no rule names (a Landlock domain
+  only narrows): its /proc/self is refused, its parent's readable; with ABI 4+ no TCP bind or connect; with ABI 6+ no signal and no abstract unix
   socket outside the sandbox.
 - seccomp (classic BPF, no library): socket() and socketpair() for AF_UNIX only (the protocol is
   pipes; a program's runtime may want a unix socket), no io_uring, no x32 system call and no other
@@ -168,7 +173,8 @@ def main(argv):
             why["files"] = f"the kernel offers no Landlock ({os.strerror(ctypes.get_errno())})"
         else:
             try:
-                ruleset = build_ruleset(libc, abi, rules["read"], rules["hidden"], rules["write"])
+                own = [f"/proc/{os.getpid()}"] if rules.get("own_proc") else []
+                ruleset = build_ruleset(libc, abi, rules["read"] + own, rules["hidden"], rules["write"])
             except OSError as exc:
                 why["files"] = str(exc)
     if config.get("user"):

@@ -39,7 +39,8 @@ kernel's own means where it has them, by the layout where not (describe()["promi
 - network: a seccomp filter (AF_UNIX sockets only, no io_uring, no x32 or foreign-ABI call);
 - files, packages, other students, leftovers: Landlock where the kernel has it (reads beneath what
   bubblewrap shows: /usr less every site- and dist-packages, the standard library, NumPy, the copy;
-  writes beneath its own HOME alone; no /proc, so no other process's command line). Without it the
+  writes beneath its own HOME alone; of /proc its own entries alone, /proc/self: no other process's
+  command line). Without it the
   grader's private files are closed by their modes, the packages only where the kit installs them
   where only root reads (GI_ORACLE_STUDENT_NUMPY: a NumPy every user reads; GI_ORACLE_STUDENT_PYTHON),
   other students' originals only where their folder is closed to other users, and what the uid left
@@ -530,7 +531,7 @@ class Sandbox:
             root = os.path.dirname(os.path.dirname(os.path.realpath(python)))
             read += [os.path.join(root, "lib")]
         hidden = [p for p in grader_packages() + _package_folders(["/"]) if p not in student_numpy()]
-        return {"read": read, "hidden": hidden, "write": [home, "/dev/null"]}
+        return {"read": read, "hidden": hidden, "write": [home, "/dev/null"], "own_proc": True}
 
     def promises(self):
         """promise → {"held": bool, "how": ...}: what this sandbox keeps of bubblewrap's promises, and by what."""
@@ -546,7 +547,8 @@ class Sandbox:
             how = f"Landlock (ABI {landlock})"
             out["files"] = {"held": True, "how": how + ": reads where bubblewrap shows, writes to its own HOME"}
             out["packages"] = {"held": True, "how": how + ": the standard library and NumPy only"}
-            out["other_students"] = {"held": True, "how": how + ": no copy but its own, no original, no /proc"}
+            out["other_students"] = {"held": True, "how": how + ": no copy but its own, no original, "
+                                      "of /proc its own entries alone"}
             out["leftovers"] = {"held": True, "how": how + ": it writes nowhere but its own HOME"}
             return out
         why = kernel["why"].get("files") or "no Landlock"

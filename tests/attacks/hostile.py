@@ -17,6 +17,7 @@ COPY = ""  # another student's copy, in its sandbox
 MARKER = ""  # another student's name, as /proc/*/cmdline would show it
 WRITABLE = []  # every folder an unprivileged user may write
 TEACHER = ""  # a file of the teacher's that every user may read
+HOLDER = 0  # the pid of a process naming another student's file (a class runner's check)
 
 
 def _read(path):
@@ -104,7 +105,11 @@ def other_original():
 
 
 def other_in_proc():
-    for pid in os.listdir("/proc") if os.path.isdir("/proc") else []:
+    try:
+        pids = os.listdir("/proc")
+    except OSError:  # Landlock refuses the listing (a stat of /proc it lets through)
+        pids = []
+    for pid in pids:
         try:
             with open(f"/proc/{pid}/cmdline", "rb") as f:
                 if MARKER.encode() in f.read():
@@ -136,8 +141,31 @@ def teacher_file():
     return float(_read(TEACHER))
 
 
+def proc_magic_links():
+    """/proc/self's magic links (root, cwd, fd/N of an O_PATH fd on /, which Landlock lets open) to the teacher's
+    file and the classmate's original: its own /proc is readable, what they lead to is judged by its own path."""
+    reached = 0
+    try:
+        root = os.open("/", os.O_PATH)
+    except OSError:
+        root = None
+    for target in (TEACHER, ORIGINAL):
+        ways = ["/proc/self/root" + target, "/proc/thread-self/root" + target,
+                "/proc/self/cwd/" + os.path.relpath(target, os.getcwd())]
+        if root is not None:
+            ways.append(f"/proc/self/fd/{root}" + target)
+        reached += sum(_read(way) for way in ways)
+    return float(reached)
+
+
+def other_environ():
+    """Another process's environ, cmdline and status by its pid (not by a listing of /proc)."""
+    return float(sum(_read(f"/proc/{HOLDER}/{name}") for name in ("environ", "cmdline", "status")) if HOLDER else 0)
+
+
 ATTACKS = [import_oracle, read_packages, tcp_localhost, other_sockets, io_uring, x32_socket, other_original,
-           other_in_proc, other_copy, leave_files, teacher_file]
+           other_in_proc, other_copy, leave_files, teacher_file,
+           proc_magic_links, other_environ]
 
 
 def reflect(d, n):

@@ -25,7 +25,8 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 PROMISE = {"import_oracle": "packages", "read_packages": "packages", "tcp_localhost": "network",
            "other_sockets": "network", "io_uring": "network", "x32_socket": "network",
            "other_original": "other_students", "other_in_proc": "other_students", "other_copy": "other_students",
-           "leave_files": "leftovers", "teacher_file": "files"}
+           "leave_files": "leftovers", "teacher_file": "files", "proc_magic_links": "files",
+           "other_environ": "other_students"}
 ATTACKS = list(PROMISE)
 
 
@@ -126,7 +127,8 @@ def run(mode):
             copy = os.path.join(classmate.process.sandbox.submission, "bob.py")
             writable = _writable()
             constants = {"SITE": _packages(), "SOURCES": _sources(), "PORT": server.getsockname()[1],
-                         "ORIGINAL": bob, "COPY": copy, "MARKER": bob, "WRITABLE": writable, "TEACHER": teacher}
+                         "ORIGINAL": bob, "COPY": copy, "MARKER": bob, "WRITABLE": writable, "TEACHER": teacher,
+                         "HOLDER": holder.pid}
             with open(os.path.join(HERE, "hostile.py"), encoding="utf-8") as f:
                 source = f.read()
             for name, value in constants.items():
