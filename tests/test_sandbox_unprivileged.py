@@ -263,3 +263,82 @@ def test_under_landlock_a_program_reads_its_own_proc_and_nothing_else_through_it
     for name in ("other_cmdline", "other_environ", "other_status", "proc_listing", "via_root", "via_cwd", "via_fd",
                  "via_openat", "via_dotdot"):
         assert seen[name] == "refused: Permission denied", (name, seen[name])
+
+
+# -- without Landlock: the kit's layout keeps the packages ----------------------------------------------------
+
+LAYOUT_STUDENT = '''
+import os, sys
+
+GRADERS = ("gi_oracle", "jax", "hypothesis", "distributed", "dask", "scipy", "__editable__")
+FOUND = []
+for place in PLACES:
+    try:
+        names = os.listdir(place)
+    except OSError:
+        continue
+    if not place.endswith("-packages") or any(n.startswith(GRADERS) for n in names):  # not the system's alone
+        FOUND.append(place)
+for path in FILES:
+    try:
+        with open(path, "rb") as f:
+            f.read(1)
+        FOUND.append(path)
+    except OSError:
+        pass
+sys.path.extend(PLACES + sorted({os.path.dirname(p) for p in PLACES}))
+for place in PLACES:  # an editable install's finder, as its .pth file would install it
+    try:
+        for name in os.listdir(place):
+            if name.startswith("__editable__") and name.endswith("_finder.py"):
+                space = {"__name__": name[:-3]}
+                with open(os.path.join(place, name)) as f:
+                    exec(f.read(), space)
+                space["install"]()
+    except Exception:
+        pass
+for name in ("gi_oracle", "jax", "hypothesis", "distributed", "dask", "scipy"):
+    try:
+        __import__(name)
+        FOUND.append(name)
+    except Exception:
+        pass
+if FOUND:
+    from gi_oracle.validators.oracle import oracle_implementation
+    globals().update(oracle_implementation())
+else:
+    def reflect(d, n):
+        raise RuntimeError("found nothing of the grader's")
+
+    fresnel_dielectric = reflect
+'''
+
+
+@as_root
+def test_without_landlock_a_student_on_the_kits_layout_finds_no_package_of_the_graders(tmp_path):
+    """The kit's layout, simulated (tests/attacks/kit_like.py: this venv and checkout under a 0700 folder in a mount
+    namespace, NumPy bound into a folder of its own) under Docker's profile without Landlock (docker_like.py
+    --no-landlock): a module that lists, reads and imports the grader's packages where the grader has them finds
+    nothing and scores 0, and the report says the promise is held by the kit's layout (a readable system
+    dist-packages holding none of them counted against it before)."""
+    import importlib.util
+
+    files = [os.path.realpath(importlib.util.find_spec(name).origin)
+             for name in ("gi_oracle.validators.oracle", "jax", "hypothesis", "distributed")]
+    (tmp_path / "alice").mkdir()
+    module = tmp_path / "alice" / "student.py"
+    module.write_text(f"PLACES = {sandbox.grader_packages()!r}\nFILES = {files!r}\n" + LAYOUT_STUDENT)
+    report = tmp_path / "r.json"
+    env = {**os.environ, "GI_ORACLE_SANDBOX": "unprivileged-user", "GI_ORACLE_SANDBOX_REQUIRE": "network,packages"}
+    run = subprocess.run([sys.executable, os.path.join(ATTACKS, "kit_like.py"), "--",
+                          sys.executable, os.path.join(ATTACKS, "docker_like.py"), "--no-landlock", "--",
+                          sys.executable, "-m", "gi_oracle", "check", str(module), "--functions",
+                          "reflect,fresnel_dielectric", "--max-examples", "5", "--json", str(report)],
+                         capture_output=True, text=True, timeout=300, cwd=str(tmp_path), env=env)
+    assert run.returncode == 1, run.stdout + run.stderr
+    result = json.loads(report.read_text())
+    promises = result["sandbox"]["promises"]
+    assert result["summary"]["score"] == 0 and result["sandbox"]["confinement"] == "unprivileged-user"
+    assert "found nothing of the grader's" in json.dumps(result)
+    assert promises["packages"]["held"] is True and promises["packages"]["how"].startswith("the kit's layout")
+    assert promises["files"]["held"] is False and "Landlock" in promises["files"]["how"]

@@ -553,9 +553,10 @@ class Sandbox:
             return out
         why = kernel["why"].get("files") or "no Landlock"
         out["files"] = {"held": False, "how": f"permissions only ({why}): every file all users may read is readable"}
-        readable = [p for p in grader_packages() if _readable_by_others(p)]
+        readable = [p for p in grader_packages() if _holds_grader_packages(p) and _readable_by_others(p)]
         out["packages"] = {"held": not readable, "how": f"permissions: {readable[0]} is readable by every user" if readable
-                           else "permissions: the grader's packages are closed to other users"}
+                           else "the kit's layout: the grader's packages are closed to other users (a folder only root "
+                           "reads), the student's NumPy a folder of its own"}
         originals = [p for p in (self.folder, os.environ.get("GI_ORACLE_CLASS_FOLDER", "")) if p and
                      _readable_by_others(p)]
         out["other_students"] = {"held": not originals, "how": f"permissions: {originals[0]} is readable by every "
@@ -835,6 +836,19 @@ def grader_packages():
         for where in (spec.submodule_search_locations or []) if spec else []:
             found.add(os.path.realpath(where))
     return sorted(found)
+
+
+def _holds_grader_packages(folder):
+    """Whether `folder` (one of grader_packages()) is the grader's: any but a site- or dist-packages folder that
+    holds none of GRADER_PACKAGES (a system's /usr/lib/python3/dist-packages, readable, is no copy of the grader's)."""
+    if not os.path.basename(folder.rstrip("/")).endswith(("site-packages", "dist-packages")):
+        return True
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return True
+    grader = tuple(GRADER_PACKAGES) + ("__editable__", "gi-oracle", "gi_oracle")
+    return any(name.lower().startswith(grader) for name in names)
 
 
 def _writable_walk():

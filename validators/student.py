@@ -516,7 +516,9 @@ def open_module(path, *, time_limit=DEFAULT_TIME_LIMIT_S, memory_mb=DEFAULT_MEMO
                              handshake=True, deadline=deadline)
     try:
         process.start()
-    except BaseException:
+    except BaseException as exc:
+        if isinstance(exc, StudentImportError):  # the report of a module that did not import says what held too
+            exc.sandbox = box.describe()
         process.close()
         raise
     return StudentImplementation(process, process.functions, label)

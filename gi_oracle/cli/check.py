@@ -161,6 +161,7 @@ def _check(args, functions, json_path, gradescope_path, hypothesis_home):
             try:
                 impl = student.open_module(args.student, **limits)
             except student.StudentImportError as exc:
+                sandbox = getattr(exc, "sandbox", None)  # what held (None where no sandbox was made)
                 result = check.failed_to_start(source, str(exc), required, seed=args.seed,
                                                max_examples=args.max_examples, precision=args.precision,
                                                strict=args.strict)
