@@ -342,3 +342,53 @@ def test_without_landlock_a_student_on_the_kits_layout_finds_no_package_of_the_g
     assert "found nothing of the grader's" in json.dumps(result)
     assert promises["packages"]["held"] is True and promises["packages"]["how"].startswith("the kit's layout")
     assert promises["files"]["held"] is False and "Landlock" in promises["files"]["how"]
+
+
+# -- the leftovers sweep without Landlock: folders made after the walk ----------------------------------------
+
+@as_root
+def test_without_landlock_a_file_left_in_a_shared_folder_made_after_the_walk_is_swept(monkeypatch):
+    """A folder every user may write, made after the per-boot walk (writable_places), is swept too: what the
+    uid left in it does not outlive the sandbox (before: only the walk's folders were looked in)."""
+    import shutil
+
+    monkeypatch.setattr(sandbox, "bubblewrap", lambda: (None, "no user namespaces (the test)"))
+    monkeypatch.setattr(sandbox, "kernel_confinement",
+                        lambda: {"landlock": 0, "seccomp": True, "why": {"files": "the kernel offers no Landlock"}})
+    sandbox.writable_places()  # the walk (or its record) comes first
+    shared = tempfile.mkdtemp(prefix="gi-oracle-test-shared-")  # then a /tmp/x of mode 0777, and one inside it
+    inner = os.path.join(shared, "inner")
+    own = tempfile.mkdtemp(prefix="gi-oracle-test-")
+    try:
+        os.mkdir(inner)
+        for folder in (shared, inner):
+            os.chmod(folder, 0o777)
+        assert shared not in sandbox.writable_places()
+        os.chmod(own, 0o755)
+        box = sandbox.Sandbox(own, mode="unprivileged-user")
+        try:
+            proc = box.popen(["/bin/sh", "-c", f"echo alice > {shared}/left; echo alice > {inner}/left; "
+                              f"chmod 644 {shared}/left {inner}/left"], stdin=subprocess.DEVNULL)
+            proc.wait(timeout=60)
+            assert os.path.exists(os.path.join(shared, "left")) and os.path.exists(os.path.join(inner, "left"))
+            box.kill(proc)
+        finally:
+            box.close()
+        assert sorted(os.listdir(shared)) == ["inner"] and os.listdir(inner) == []
+    finally:
+        shutil.rmtree(shared)
+        shutil.rmtree(own)
+
+
+def test_the_walk_of_writable_folders_is_made_again_when_its_record_is_old(tmp_path, monkeypatch):
+    """One walk (about 5 s) for every grader of a boot, but not for ever: a record older than WALK_MAX_AGE_S is
+    walked again, so that a folder made since is in it (the process's own copy ages alike)."""
+    walks = []
+    monkeypatch.setattr(sandbox, "_claims", lambda: str(tmp_path))
+    monkeypatch.setattr(sandbox, "_writable_walk", lambda: walks.append(1) or [f"/walk-{len(walks)}"])
+    first = sandbox.writable_places()
+    assert "/walk-1" in first and sandbox.writable_places() == first and len(walks) == 1  # kept, not walked again
+    (record,) = tmp_path.glob("writable-*.json")
+    later = record.stat().st_mtime + sandbox.WALK_MAX_AGE_S + 1  # the record, and this process's copy, aged
+    monkeypatch.setattr(sandbox.time, "time", lambda: later)
+    assert "/walk-2" in sandbox.writable_places() and len(walks) == 2

@@ -874,24 +874,37 @@ def _writable_walk():
     return found
 
 
-@functools.cache
+WALK_MAX_AGE_S = 600  # a walk older than this is made again (a folder every user may write, made since, is found)
+_walked = {}  # its record's path → (when it was read, the folders), for this process
+
+
 def writable_places():
     """Every folder an unprivileged user may leave a file in (/tmp, /run/lock, /var/tmp, /dev/shm, ...): one walk
-    of the filesystem per boot, kept in the claims folder (root's alone); swept after each sandbox."""
+    of the filesystem (about 5 s) kept in the claims folder (root's alone) for every grader of this boot, made
+    again when older than WALK_MAX_AGE_S; swept after each sandbox (_remove_owned also goes down every folder
+    every user may write that it finds in them, so that one made since the walk is swept too)."""
     try:
         with open("/proc/sys/kernel/random/boot_id", encoding="ascii") as f:
             boot = f.read().strip()
     except OSError:
         boot = "unknown"
     kept = os.path.join(_claims(), "writable-" + boot + ".json")
+    now = time.time()
+    seen = _walked.get(kept)
+    if seen and now - seen[0] < WALK_MAX_AGE_S:
+        return seen[1]
     try:
-        with open(kept, encoding="utf-8") as f:
-            return tuple(json.load(f))
+        if now - os.stat(kept).st_mtime < WALK_MAX_AGE_S:
+            with open(kept, encoding="utf-8") as f:
+                found = tuple(json.load(f))
+            _walked[kept] = (os.stat(kept).st_mtime, found)
+            return found
     except (OSError, ValueError):
         pass
-    found = sorted(set(_writable_walk()) | {p for p in WORLD_WRITABLE if os.path.isdir(p)})
+    found = tuple(sorted(set(_writable_walk()) | {p for p in WORLD_WRITABLE if os.path.isdir(p)}))
     _write(kept, json.dumps(found))
-    return tuple(found)
+    _walked[kept] = (now, found)
+    return found
 
 
 def _release_uid(uid):
@@ -982,9 +995,18 @@ def _kill_user(uid, timeout=5.0):
         time.sleep(0.01)
 
 
+SWEEP_DEPTH, SWEEP_FOLDERS = 8, 10000  # how far the sweep goes down folders every user may write
+
+
 def _remove_owned(uid, places=WORLD_WRITABLE):
-    """Remove what the user left in the folders every user may write."""
-    for top in places:
+    """Remove what the user left in the folders every user may write, and in every folder every user may write
+    found in them (not the user's: a /tmp/shared of mode 0777 made after the walk), SWEEP_DEPTH deep at most."""
+    queue, looked = [(top, 0) for top in places], set()
+    while queue and len(looked) < SWEEP_FOLDERS:
+        top, depth = queue.pop()
+        if top in looked:
+            continue
+        looked.add(top)
         try:
             names = os.listdir(top)
         except OSError:
@@ -992,9 +1014,13 @@ def _remove_owned(uid, places=WORLD_WRITABLE):
         for name in names:
             path = os.path.join(top, name)
             try:
-                if os.lstat(path).st_uid != uid:
+                st = os.lstat(path)
+                if st.st_uid != uid:
+                    if stat.S_ISDIR(st.st_mode) and st.st_mode & stat.S_IWOTH and st.st_mode & stat.S_IXOTH \
+                            and depth < SWEEP_DEPTH:
+                        queue.append((path, depth + 1))
                     continue
-                if os.path.isdir(path) and not os.path.islink(path):
+                if stat.S_ISDIR(st.st_mode):
                     shutil.rmtree(path, ignore_errors=True)
                 else:
                     os.unlink(path)
