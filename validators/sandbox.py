@@ -39,7 +39,8 @@ kernel's own means where it has them, by the layout where not (describe()["promi
 - network: a seccomp filter (AF_UNIX sockets only, no io_uring, no x32 or foreign-ABI call);
 - files, packages, other students, leftovers: Landlock where the kernel has it (reads beneath what
   bubblewrap shows: /usr less every site- and dist-packages, the standard library, NumPy, the copy;
-  writes beneath its own HOME alone; no /proc, so no other process's command line). Without it the
+  writes beneath its own HOME alone; of /proc its own entries alone, /proc/self: no other process's
+  command line). Without it the
   grader's private files are closed by their modes, the packages only where the kit installs them
   where only root reads (GI_ORACLE_STUDENT_NUMPY: a NumPy every user reads; GI_ORACLE_STUDENT_PYTHON),
   other students' originals only where their folder is closed to other users, and what the uid left
@@ -530,7 +531,7 @@ class Sandbox:
             root = os.path.dirname(os.path.dirname(os.path.realpath(python)))
             read += [os.path.join(root, "lib")]
         hidden = [p for p in grader_packages() + _package_folders(["/"]) if p not in student_numpy()]
-        return {"read": read, "hidden": hidden, "write": [home, "/dev/null"]}
+        return {"read": read, "hidden": hidden, "write": [home, "/dev/null"], "own_proc": True}
 
     def promises(self):
         """promise → {"held": bool, "how": ...}: what this sandbox keeps of bubblewrap's promises, and by what."""
@@ -546,14 +547,16 @@ class Sandbox:
             how = f"Landlock (ABI {landlock})"
             out["files"] = {"held": True, "how": how + ": reads where bubblewrap shows, writes to its own HOME"}
             out["packages"] = {"held": True, "how": how + ": the standard library and NumPy only"}
-            out["other_students"] = {"held": True, "how": how + ": no copy but its own, no original, no /proc"}
+            out["other_students"] = {"held": True, "how": how + ": no copy but its own, no original, "
+                                      "of /proc its own entries alone"}
             out["leftovers"] = {"held": True, "how": how + ": it writes nowhere but its own HOME"}
             return out
         why = kernel["why"].get("files") or "no Landlock"
         out["files"] = {"held": False, "how": f"permissions only ({why}): every file all users may read is readable"}
-        readable = [p for p in grader_packages() if _readable_by_others(p)]
+        readable = [p for p in grader_packages() if _holds_grader_packages(p) and _readable_by_others(p)]
         out["packages"] = {"held": not readable, "how": f"permissions: {readable[0]} is readable by every user" if readable
-                           else "permissions: the grader's packages are closed to other users"}
+                           else "the kit's layout: the grader's packages are closed to other users (a folder only root "
+                           "reads), the student's NumPy a folder of its own"}
         originals = [p for p in (self.folder, os.environ.get("GI_ORACLE_CLASS_FOLDER", "")) if p and
                      _readable_by_others(p)]
         out["other_students"] = {"held": not originals, "how": f"permissions: {originals[0]} is readable by every "
@@ -835,6 +838,19 @@ def grader_packages():
     return sorted(found)
 
 
+def _holds_grader_packages(folder):
+    """Whether `folder` (one of grader_packages()) is the grader's: any but a site- or dist-packages folder that
+    holds none of GRADER_PACKAGES (a system's /usr/lib/python3/dist-packages, readable, is no copy of the grader's)."""
+    if not os.path.basename(folder.rstrip("/")).endswith(("site-packages", "dist-packages")):
+        return True
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return True
+    grader = tuple(GRADER_PACKAGES) + ("__editable__", "gi-oracle", "gi_oracle")
+    return any(name.lower().startswith(grader) for name in names)
+
+
 def _writable_walk():
     """Folders a user of no group of theirs may create files in, below folders it may pass through."""
     found, stack = [], ["/"]
@@ -858,24 +874,37 @@ def _writable_walk():
     return found
 
 
-@functools.cache
+WALK_MAX_AGE_S = 600  # a walk older than this is made again (a folder every user may write, made since, is found)
+_walked = {}  # its record's path → (when it was read, the folders), for this process
+
+
 def writable_places():
     """Every folder an unprivileged user may leave a file in (/tmp, /run/lock, /var/tmp, /dev/shm, ...): one walk
-    of the filesystem per boot, kept in the claims folder (root's alone); swept after each sandbox."""
+    of the filesystem (about 5 s) kept in the claims folder (root's alone) for every grader of this boot, made
+    again when older than WALK_MAX_AGE_S; swept after each sandbox (_remove_owned also goes down every folder
+    every user may write that it finds in them, so that one made since the walk is swept too)."""
     try:
         with open("/proc/sys/kernel/random/boot_id", encoding="ascii") as f:
             boot = f.read().strip()
     except OSError:
         boot = "unknown"
     kept = os.path.join(_claims(), "writable-" + boot + ".json")
+    now = time.time()
+    seen = _walked.get(kept)
+    if seen and now - seen[0] < WALK_MAX_AGE_S:
+        return seen[1]
     try:
-        with open(kept, encoding="utf-8") as f:
-            return tuple(json.load(f))
+        if now - os.stat(kept).st_mtime < WALK_MAX_AGE_S:
+            with open(kept, encoding="utf-8") as f:
+                found = tuple(json.load(f))
+            _walked[kept] = (os.stat(kept).st_mtime, found)
+            return found
     except (OSError, ValueError):
         pass
-    found = sorted(set(_writable_walk()) | {p for p in WORLD_WRITABLE if os.path.isdir(p)})
+    found = tuple(sorted(set(_writable_walk()) | {p for p in WORLD_WRITABLE if os.path.isdir(p)}))
     _write(kept, json.dumps(found))
-    return tuple(found)
+    _walked[kept] = (now, found)
+    return found
 
 
 def _release_uid(uid):
@@ -966,9 +995,18 @@ def _kill_user(uid, timeout=5.0):
         time.sleep(0.01)
 
 
+SWEEP_DEPTH, SWEEP_FOLDERS = 8, 10000  # how far the sweep goes down folders every user may write
+
+
 def _remove_owned(uid, places=WORLD_WRITABLE):
-    """Remove what the user left in the folders every user may write."""
-    for top in places:
+    """Remove what the user left in the folders every user may write, and in every folder every user may write
+    found in them (not the user's: a /tmp/shared of mode 0777 made after the walk), SWEEP_DEPTH deep at most."""
+    queue, looked = [(top, 0) for top in places], set()
+    while queue and len(looked) < SWEEP_FOLDERS:
+        top, depth = queue.pop()
+        if top in looked:
+            continue
+        looked.add(top)
         try:
             names = os.listdir(top)
         except OSError:
@@ -976,9 +1014,13 @@ def _remove_owned(uid, places=WORLD_WRITABLE):
         for name in names:
             path = os.path.join(top, name)
             try:
-                if os.lstat(path).st_uid != uid:
+                st = os.lstat(path)
+                if st.st_uid != uid:
+                    if stat.S_ISDIR(st.st_mode) and st.st_mode & stat.S_IWOTH and st.st_mode & stat.S_IXOTH \
+                            and depth < SWEEP_DEPTH:
+                        queue.append((path, depth + 1))
                     continue
-                if os.path.isdir(path) and not os.path.islink(path):
+                if stat.S_ISDIR(st.st_mode):
                     shutil.rmtree(path, ignore_errors=True)
                 else:
                     os.unlink(path)
