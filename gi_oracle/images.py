@@ -21,15 +21,19 @@ Formats:
   its suffix and a header that makes sense): never PostScript, EPS or PDF, whose plugins run
   Ghostscript on the file, nor any other plugin Pillow would pick by itself.
 The format is found from the file's first bytes, so a misnamed file still reads (and a PostScript
-file named render.png is refused as one).
+file named render.png is refused as one). Pixels are decoded by maintained decoders once the header
+has been checked here: PNG by Pillow, EXR by OpenEXR. PFM and PPM/PGM are a header and an array,
+read by NumPy (Pillow rescales a maxval other than 255 and keeps 8 bits of 16-bit colour); Radiance
+RGBE is decoded here, as neither Pillow nor OpenEXR reads it.
 
 Files are untrusted (students hand them in): only a regular file is opened (a FIFO, a device, a
 folder is refused without blocking), its header is read and checked before any pixel is decoded
 (the size against `expected_size`, the scene's, and against MAX_PIXELS; the file's size against
 what an image of that size can need; an EXR's parts and channels against 32 bytes a pixel), zlib
-streams are inflated no further than the image needs, and pixels are decoded a block of rows at a
-time, so that reading any file costs at most a few float32 copies of the image it claims to be
-(1.2 GB for a 4096² EXR with variance, the worst case at the cap).
+streams are inflated no further than the image needs (Pillow's decoder stops at the last scanline),
+and pixels are converted a block of rows at a time, so that reading any file costs at most a few
+float32 copies of the image it claims to be (1.2 GB for a 4096² EXR with variance, the worst case
+at the cap).
 """
 
 from __future__ import annotations
@@ -535,9 +539,9 @@ def _exr_header(head, path) -> ImageHeader:
 
 
 def _exr_parts(head, path):
-    """([{attribute: (type, bytes)}] of each part's header, the version flags, and the offset just
-    past the headers: name\\0 type\\0 size value ..., an empty name ending a header; a multi-part
-    file's list ends with an empty header (OpenEXR file layout §2))."""
+    """([{attribute: (type, bytes, offset of the bytes)}] of each part's header, the version flags,
+    and the offset just past the headers: name\\0 type\\0 size value ..., an empty name ending a
+    header; a multi-part file's list ends with an empty header (OpenEXR file layout §2))."""
     def fail(why):
         return ImageError(f"{path}: not a readable OpenEXR file ({why})")
 
@@ -563,7 +567,7 @@ def _exr_parts(head, path):
             n = struct.unpack_from("<i", head, i)[0]
             if n < 0 or i + 4 + n > len(head):
                 raise fail(f"attribute {name!r} truncated")
-            attrs[name] = (kind, head[i + 4:i + 4 + n])
+            attrs[name] = (kind, head[i + 4:i + 4 + n], i + 4)
             i += 4 + n
         if not attrs:
             break
@@ -620,10 +624,10 @@ def _read_exr(content, path):
     try:
         pixels, sampling, header = _exr_pixels(content, path)
     except ImageError:
-        found = _exr_tiled_base_level(content, path)  # None: not a file the fallback reads
-        if found is None:
+        one_level = _exr_as_one_level(content, path)  # None: not a file the fallback reads
+        if one_level is None:
             raise
-        pixels, sampling, header = found
+        pixels, sampling, header = _exr_pixels(one_level, path)
     display = header.get("displayWindow")
     data = header.get("dataWindow")
     names = tuple(pixels)
@@ -698,97 +702,28 @@ def _exr_pixels(content, path):
     raise ImageError(f"{path}: the EXR file is truncated or damaged: its header reads, but no pixels do")
 
 
-_EXR_DTYPES = {0: "<u4", 1: "<f2", 2: "<f4"}
+_EXR_TILED = 0x200  # version flag of a single-part tiled file
+_EXR_ONE_LEVEL = 0
 
 
-def _exr_tiled_base_level(content, path):
-    """The base level of a single-part tiled EXR whose chunk table OpenEXR's generic reader refuses
-    (a mipmapped file whose smaller levels were never written, as OpenEXR's own Python writer makes
-    them): its level-0 tiles decoded here (OpenEXR file layout: a table of 64-bit chunk offsets,
-    level 0 first; each tile x, y, level x, y, size, then per scanline each channel's values;
-    NO, RLE, ZIPS and ZIP compression). None for any other file."""
+def _exr_as_one_level(content, path):
+    """A single-part mipmapped or ripmapped EXR whose smaller levels were never written (as OpenEXR's
+    own Python writer makes them), whose chunk table OpenEXR's reader then refuses: the same bytes
+    with the tile description's level mode set to ONE_LEVEL, so that OpenEXR reads the base level,
+    the first entries of the table (OpenEXR file layout: tiledesc = x size, y size, then one byte
+    level mode + 16 × rounding mode). None for any other file."""
     try:
-        parts, flags, table = _exr_parts(content, path)
+        parts, flags, _ = _exr_parts(content, path)
     except ImageError:
         return None
-    if flags & _EXR_MULTIPART or len(parts) != 1 or "tiles" not in parts[0] or not flags & 0x200:
+    if flags & _EXR_MULTIPART or len(parts) != 1 or not flags & _EXR_TILED:
         return None
-    attrs = parts[0]
-    x0, y0, x1, y1 = struct.unpack("<4i", attrs["dataWindow"][1])
-    w, h = x1 - x0 + 1, y1 - y0 + 1
-    tw, th = struct.unpack_from("<II", attrs["tiles"][1])
-    compression = attrs.get("compression", ("", b"\0"))[1][0]
-    if compression not in (0, 1, 2, 3) or tw < 1 or th < 1:
-        raise ImageError(f"{path}: a tiled EXR that OpenEXR cannot read, in a compression gi-oracle does not "
-                         f"decode itself ({compression}): write it as scanlines, or with ZIP compression")
-    channels = _exr_channels(attrs["channels"][1])
-    nx, ny = -(-w // tw), -(-h // th)
-    if table + 8 * nx * ny > len(content):
-        raise ImageError(f"{path}: the EXR file is truncated (its tile table ends early)")
-    pixels = {name: np.zeros((h, w), _EXR_DTYPES[kind]) for name, kind in channels}
-    for off in struct.unpack_from(f"<{nx * ny}Q", content, table):
-        if not 0 < off <= len(content) - 20:
-            raise ImageError(f"{path}: the EXR file is truncated (a tile of the base level is missing)")
-        cx, cy, lx, ly, size = struct.unpack_from("<5i", content, off)
-        if (lx, ly) != (0, 0) or not (0 <= cx < nx and 0 <= cy < ny) or not 0 <= size <= len(content) - off - 20:
-            raise ImageError(f"{path}: the EXR file is damaged (tile {cx}, {cy} of level {lx}, {ly} at {off})")
-        bw, bh = min(tw, w - cx * tw), min(th, h - cy * th)
-        widths = [np.dtype(_EXR_DTYPES[kind]).itemsize for _, kind in channels]
-        raw = _exr_decompress(content[off + 20:off + 20 + size], compression, bh * bw * sum(widths), path)
-        pos = 0
-        for y in range(cy * th, cy * th + bh):
-            for (name, kind), width in zip(channels, widths):
-                pixels[name][y, cx * tw:cx * tw + bw] = np.frombuffer(raw, _EXR_DTYPES[kind], bw, pos)
-                pos += bw * width
-    header = {"dataWindow": (np.array([x0, y0]), np.array([x1, y1]))}
-    dx0, dy0, dx1, dy1 = struct.unpack("<4i", attrs["displayWindow"][1])
-    header["displayWindow"] = (np.array([dx0, dy0]), np.array([dx1, dy1]))
-    return ({n: a.astype(np.float32) if a.dtype.kind == "f" else a for n, a in pixels.items()},
-            {n: (1, 1) for n, _ in channels}, header)
-
-
-def _exr_channels(chlist):
-    """[(name, pixel type)] of a chlist attribute, in the file's (alphabetical) order."""
-    out, i = [], 0
-    while i < len(chlist) and chlist[i] != 0:
-        end = chlist.index(b"\0", i)
-        kind, _, xs, ys = struct.unpack_from("<iB3xii", chlist, end + 1)
-        if kind not in _EXR_DTYPES or (xs, ys) != (1, 1):
-            raise ImageError("subsampled or unknown EXR channels")
-        out.append((chlist[i:end].decode("latin-1"), kind))
-        i = end + 17
-    return out
-
-
-def _exr_decompress(data, compression, need, path):
-    """A chunk's pixel bytes: stored as they are when compressing did not help (len == need), else
-    RLE or zlib (no more than `need` bytes inflated), then OpenEXR's predictor and byte interleave undone."""
-    if compression == 0 or len(data) == need:
-        raw = data
-    elif compression == 1:  # signed run counts: −n copies n bytes, n repeats the next byte n + 1 times
-        out, i = bytearray(), 0
-        while i < len(data) and len(out) < need:
-            n = struct.unpack_from("b", data, i)[0]
-            if n < 0:
-                out += data[i + 1:i + 1 - n]
-                i += 1 - n
-            else:
-                out += data[i + 1:i + 2] * (n + 1)
-                i += 2
-        raw = bytes(out)
-    else:
-        raw = zlib.decompressobj().decompress(data, need)
-    if len(raw) != need:
-        raise ImageError(f"{path}: the EXR file is truncated or damaged (a tile holds {len(raw)} bytes, {need} expected)")
-    if compression == 0 or len(data) == need:
-        return raw
-    t = np.frombuffer(raw, np.uint8).astype(np.int64)
-    t[1:] -= 128
-    t = (np.cumsum(t) & 255).astype(np.uint8)  # the predictor: each byte a difference from the last
-    half = (need + 1) // 2
-    out = np.empty(need, np.uint8)
-    out[0::2], out[1::2] = t[:half], t[half:]
-    return out.tobytes()
+    kind, value, at = parts[0].get("tiles", ("", b"", 0))
+    if kind != "tiledesc" or len(value) != 9 or value[8] & 0x0F == _EXR_ONE_LEVEL:
+        return None
+    relabelled = bytearray(content)
+    relabelled[at + 8] = value[8] & 0xF0 | _EXR_ONE_LEVEL
+    return bytes(relabelled)
 
 
 def _place_in_display_window(a, data, display):
@@ -936,47 +871,12 @@ def _png_chunks(data, path):
         i += 12 + length
 
 
-def _png_unfilter(raw, h, stride, bpp):
-    """Undo PNG's per-scanline filters (None, Sub, Up, Average, Paeth), PNG spec §9."""
-    rows = np.frombuffer(raw, np.uint8)[:h * (stride + 1)]
-    if rows.size < h * (stride + 1):
-        raise ImageError("PNG image data too short")
-    rows = rows.reshape(h, stride + 1)
-    out = np.zeros((h, stride), np.uint8)
-    prev = np.zeros(stride, np.uint8)
-    for j in range(h):
-        kind, line = rows[j, 0], rows[j, 1:]
-        if kind == 0:
-            cur = line.copy()
-        elif kind == 1:  # Sub: x + a, a running sum per byte lane
-            cur = np.cumsum(line.reshape(-1, bpp).astype(np.int64), axis=0).astype(np.uint8).reshape(-1)
-        elif kind == 2:  # Up
-            cur = line + prev
-        elif kind in (3, 4):
-            cur = bytearray(line.tobytes())
-            up = prev.tobytes()
-            for k in range(stride):
-                a = cur[k - bpp] if k >= bpp else 0
-                b = up[k]
-                if kind == 3:
-                    cur[k] = (cur[k] + ((a + b) >> 1)) & 255
-                else:
-                    c = up[k - bpp] if k >= bpp else 0
-                    p = a + b - c
-                    pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
-                    cur[k] = (cur[k] + (a if pa <= pb and pa <= pc else b if pb <= pc else c)) & 255
-            cur = np.frombuffer(bytes(cur), np.uint8)
-        else:
-            raise ImageError(f"PNG scanline {j} has unknown filter type {kind}")
-        out[j] = cur
-        prev = out[j]
-    return out
-
-
 _PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-# Adam7's seven passes (PNG spec §8.2): first column and row, column and row steps
-_ADAM7 = ((0, 0, 8, 8), (4, 0, 8, 8), (0, 4, 4, 8), (2, 0, 4, 4), (0, 2, 2, 4), (1, 0, 2, 2), (0, 1, 1, 2))
 _PNG_CHANNELS = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}  # by colour type: grey, RGB, palette, grey+alpha, RGBA
+# Pillow's PNG modes keep 16-bit grey whole (I;16) but only the top byte of 16-bit colour: its
+# decoder is asked for the bytes instead, grey+alpha's four as one RGBA pixel, colour's high and
+# low bytes in two passes (the ;16B and ;16L unpackers).
+_PNG16_RAWMODES = {0: (None,), 2: ("RGB;16B", "RGB;16L"), 4: ("RGBA",), 6: ("RGBA;16B", "RGBA;16L")}
 
 
 def _png_header(head, path) -> ImageHeader:
@@ -996,19 +896,35 @@ def _png_raw_bytes(w, h, c, depth):
     return h * (1 + (w * c * depth + 7) // 8)
 
 
-def _inflate(compressed, need, path):
-    """zlib-decompress at most `need` bytes (a bounded decompressobj: a zlib bomb stops there)."""
-    raw = zlib.decompressobj().decompress(compressed, need)
-    if len(raw) < need:
-        raise ImageError(f"{path}: PNG image data too short")
-    return raw
+def _pillow_png(data, rawmode=None):
+    """The pixels of a PNG as Pillow's decoder leaves them (unfiltered, de-interlaced), with
+    `rawmode` in place of the one its mode implies. Pillow inflates a scanline at a time and stops
+    at the image's last: a zlib bomb is never inflated beyond it."""
+    from PIL import Image as PILImage
+
+    im = PILImage.open(io.BytesIO(data), formats=["PNG"])  # from memory: no file left open once loaded
+    if rawmode is not None:
+        im.tile = [tile._replace(args=rawmode) for tile in im.tile]
+    im.load()
+    return im
+
+
+def _png_code_values_16(data, colour_type):
+    """(H, W, C) uint16 sample values of a 16-bit PNG, exactly as stored."""
+    planes = [np.asarray(_pillow_png(data, rawmode)) for rawmode in _PNG16_RAWMODES[colour_type]]
+    if colour_type == 0:
+        return planes[0][..., None].astype(np.uint16)
+    if colour_type == 4:  # Y high, Y low, A high, A low
+        return np.ascontiguousarray(planes[0]).view(">u2").astype(np.uint16)
+    high, low = planes
+    return high.astype(np.uint16) << 8 | low
 
 
 def _read_png(data, path):
     chunks = list(_png_chunks(data, path))
     if not chunks or chunks[0][0] != b"IHDR":
         raise ImageError(f"{path}: PNG without an IHDR chunk")
-    w, h, depth, colour_type, _, _, interlace = struct.unpack(">IIBBBBB", chunks[0][1][:13])
+    _, _, depth, colour_type, _, _, _ = struct.unpack(">IIBBBBB", chunks[0][1][:13])
     kinds = {k for k, _ in chunks}
     encoding = "srgb"
     gamma = [struct.unpack(">I", b[:4])[0] / 100000.0 for k, b in chunks if k == b"gAMA" and len(b) >= 4]
@@ -1017,33 +933,15 @@ def _read_png(data, path):
     if depth == 16 and colour_type in (0, 2, 4, 6):
         if b"IDAT" not in kinds:
             raise ImageError(f"{path}: PNG without image data")
-        c = _PNG_CHANNELS[colour_type]
-        passes = _ADAM7 if interlace else ((0, 0, 1, 1),)
-        sizes = [(-(-(w - x0) // dx), -(-(h - y0) // dy)) for x0, y0, dx, dy in passes]
-        need = sum(ph * (1 + pw * c * 2) for pw, ph in sizes if pw > 0 and ph > 0)
-        raw = _inflate(b"".join(b for k, b in chunks if k == b"IDAT"), need, path)
-        code, start = np.empty((h, w, c), ">u2"), 0
-        for (x0, y0, dx, dy), (pw, ph) in zip(passes, sizes):
-            if pw <= 0 or ph <= 0:
-                continue  # a pass with no pixels has no scanlines (PNG spec §8.2)
-            stride = pw * c * 2
-            try:
-                rows = _png_unfilter(raw[start:start + ph * (1 + stride)], ph, stride, c * 2)
-            except ImageError as e:
-                raise ImageError(f"{path}: {e}") from None
-            code[y0::dy, x0::dx] = rows.view(">u2").reshape(ph, pw, c)
-            start += ph * (1 + stride)
-        top, bits = 65535, 16
+        code = _png_code_values_16(data, colour_type)
+        c, top, bits = code.shape[2], 65535, 16
     else:
-        from PIL import Image as PILImage
-
-        with PILImage.open(io.BytesIO(data), formats=["PNG"]) as im:
-            im.load()
-            has_alpha = "A" in im.getbands() or "transparency" in im.info
-            grey = im.mode in ("1", "L", "LA", "I", "I;16")
-            mode = ("LA" if has_alpha else "L") if grey else ("RGBA" if has_alpha else "RGB")
-            code = np.asarray(im.convert(mode))
-            code = code[..., None] if code.ndim == 2 else code
+        im = _pillow_png(data)
+        has_alpha = "A" in im.getbands() or "transparency" in im.info
+        grey = im.mode in ("1", "L", "LA", "I", "I;16")
+        mode = ("LA" if has_alpha else "L") if grey else ("RGBA" if has_alpha else "RGB")
+        code = np.asarray(im.convert(mode))
+        code = code[..., None] if code.ndim == 2 else code
         c, top, bits = code.shape[2], 255, 8
     colour = _code_values_to_float(code[..., :3] if c >= 3 else code[..., :1], top, encoding)
     colour = colour if c >= 3 else _grey_to_rgb(colour[..., 0])
