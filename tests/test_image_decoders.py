@@ -113,10 +113,10 @@ def test_png_gamma_one_without_srgb_is_linear(tmp_path):
 
 # --- EXR --------------------------------------------------------------------------------------
 
-def _exr(path, channels, tiles=None):
+def _exr(path, channels, tiles=None, compression="ZIP_COMPRESSION"):
     import OpenEXR
 
-    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    header = {"compression": getattr(OpenEXR, compression), "type": OpenEXR.scanlineimage}
     if tiles is not None:
         description = OpenEXR.TileDescription()
         description.xSize, description.ySize = 16, 8
@@ -127,17 +127,21 @@ def _exr(path, channels, tiles=None):
     return path
 
 
+@pytest.mark.parametrize("compression", ["ZIP_COMPRESSION", "PIZ_COMPRESSION"])
 @pytest.mark.parametrize("tiles", [None, "ONE_LEVEL", "MIPMAP_LEVELS", "RIPMAP_LEVELS"])
 @pytest.mark.parametrize("dtype", [np.float16, np.float32])
-def test_exr_reads_the_values_written(tmp_path, tiles, dtype):
+def test_exr_reads_the_values_written(tmp_path, tiles, dtype, compression):
+    """Mip- and ripmapped files as OpenEXR's Python writer makes them (the base level only): read
+    in any compression."""
     rgb = (np.random.default_rng(5).random((37, 70, 3)) * 4).astype(dtype)
     variance = (rgb.astype(np.float32) ** 2 / 16).astype(dtype)
     channels = {c: np.ascontiguousarray(rgb[..., k]) for k, c in enumerate("RGB")}
     channels |= {f"variance.{c}": np.ascontiguousarray(variance[..., k]) for k, c in enumerate("RGB")}
-    image = read_image(_exr(tmp_path / "a.exr", channels, tiles), expected_size=(70, 37))
+    image = read_image(_exr(tmp_path / "a.exr", channels, tiles, compression), expected_size=(70, 37))
     np.testing.assert_array_equal(image.rgb, rgb.astype(np.float32))
     np.testing.assert_array_equal(image.variance, variance.astype(np.float32))
     assert image.rgb.dtype == np.float32 and image.format == "exr"
+    assert (image.dtype, image.bits) == (("float16", 16) if dtype == np.float16 else ("float32", 32))
 
 
 # --- PFM --------------------------------------------------------------------------------------
