@@ -3,8 +3,9 @@
 Each hypothesis is tried against the reference: does flipping, swapping R and B, decoding sRGB,
 rescaling or shifting the submission, rendering the oracle without shadows / reflection /
 refraction or with paths cut after k bounces, rescaling one material (per channel, from the
-oracle's material-index buffer) or undoing a fitted monotone tone curve, explain most of its error? Errors are measured after a Gaussian blur of σ = 1 px (so
-noise weighs little): E(a, b) = mean((a − b)² / (b² + ε)). A hypothesis T is accepted when it
+oracle's material-index buffer) or undoing a fitted monotone tone curve, explain most of its
+error? Errors are measured after a Gaussian blur of σ = 1 px (so noise weighs little):
+E(a, b) = mean((a − b)² / (b² + ε)). A hypothesis T is accepted when it
 removes more than half of the error above the noise floor E_noise:
 E(x) − E(T x) > ½ (E(x) − E_noise), with E(x) > 2 E_noise. Accepted hypotheses are applied one
 after the other (greedy, at most three). The oracle's variants cost a render each, so they are
@@ -12,9 +13,16 @@ looked at only when no cheap hypothesis explains nearly all of the error. A fitt
 (binned isotonic regression of μ̂ on x per channel) fits anything a gamma curve or a factor fits,
 so it is named only when every other hypothesis leaves 5 % of the excess error E(x) − E_noise
 unexplained, and the curve at most 25 % of it and less than half of what the best of them leaves.
+
+The hypotheses are data: `HYPOTHESES`, one `Hypothesis` each (its name, what it excludes, how it
+proposes a fitted `Candidate`, its words). A new defect is one entry there and its sentence in
+VOCABULARY.
 """
 
 from __future__ import annotations
+
+import dataclasses
+from typing import Callable, NamedTuple
 
 import numpy as np
 from scipy import ndimage
@@ -22,9 +30,9 @@ from scipy import ndimage
 from gi_oracle.images import srgb_decode, srgb_encode
 from gi_oracle.validators.image_tests import high_pass
 
-from .references import VARIANTS
+from .references import BOUNCE_CUTS
 
-__all__ = ["VOCABULARY", "search_defects", "found_words", "Fit"]
+__all__ = ["VOCABULARY", "HYPOTHESES", "Hypothesis", "Candidate", "search_defects", "found_words", "Fit"]
 
 VOCABULARY = {
     "wrong_resolution": "The image does not have the scene's width and height.",
@@ -54,9 +62,6 @@ VOCABULARY = {
     "biased": "The image differs from the reference by more than noise, in a way none of the other "
               "diagnoses explains.",
 }
-_VARIANT_DIAGNOSIS = {"no_shadows": "missing_shadows", "no_reflection": "missing_reflection",
-                      "no_refraction": "missing_refraction",
-                      **{v: "missing_indirect" for v in VARIANTS if v.startswith("bounces_")}}
 TONE_PREFERENCE = 2.0  # a fitted tone curve must leave half the excess error of any simpler explanation ...
 TONE_LEFT = 0.05  # ... which must leave this share of the excess unexplained; and the curve at most
 TONE_LEAVES = 0.25  # this share
@@ -195,13 +200,226 @@ def _material_candidates(cur_x, cur_ref, cur_x_s, cur_ref_s, ids, names, fit):
     return out
 
 
+class Candidate(NamedTuple):
+    """A fitted variant of the comparison: the submission x and the reference ref as a hypothesis
+    changes them, both after the blur E is measured on (x_s, ref_s), their error E, and what was
+    fitted (`info`: a factor, a shift, a curve ...)."""
+
+    diagnosis: str
+    error: float
+    x: np.ndarray
+    ref: np.ndarray
+    x_s: np.ndarray
+    ref_s: np.ndarray
+    info: dict | None = None
+
+
+@dataclasses.dataclass
+class Step:
+    """One step of the greedy search: the submission and reference with the defects accepted so far
+    undone (blurred: x_s, ref_s), their error e0 and noise floor, and the candidates proposed so far.
+    `variant(name)`: the oracle's render without a feature, or None; `ids`: the oracle's material
+    index per pixel (−1: background), or None, and `names` the materials' names."""
+
+    x: np.ndarray
+    ref: np.ndarray
+    x_s: np.ndarray
+    ref_s: np.ndarray
+    e0: float
+    floor: float
+    display: str | bool
+    opts: object
+    fit: Fit
+    variant: Callable
+    ids: np.ndarray | None
+    names: object
+    candidates: list = dataclasses.field(default_factory=list)
+
+    def candidate(self, x=None, ref=None, info=None):
+        """The candidate of replacing x and/or ref (None: kept as they are), named by `_proposals`."""
+        nx = self.x if x is None else x
+        nr = self.ref if ref is None else ref
+        nx_s = self.x_s if x is None else _smooth(nx)
+        nr_s = self.ref_s if ref is None else _smooth(nr)
+        return Candidate("", self.fit.error(nx_s, nr_s), nx, nr, nx_s, nr_s, info)
+
+
+# When a hypothesis is tried in a step: "cheap" ones always; "render" ones (the oracle's variants,
+# a render each) only when no cheap one explains nearly all of the error; "curve" last, against all.
+STAGES = ("cheap", "render", "curve")
+RENDER_UNLESS_EXPLAINED = 0.9  # share of the excess error a cheap hypothesis explains to spare the renders
+
+
+@dataclasses.dataclass(frozen=True)
+class Hypothesis:
+    """A defect of the vocabulary as data. `propose(step)` yields its fitted candidates; it is not
+    tried again once accepted, nor once one of `excludes` was. `stage`: when it is tried (STAGES).
+    `accept(step, candidate)`, where given, judges its best candidate instead of the global rule;
+    `words(info)`, where given, says what was found (else the vocabulary's sentence)."""
+
+    diagnosis: str
+    propose: Callable
+    excludes: tuple = ()
+    stage: str = "cheap"
+    accept: Callable | None = None
+    words: Callable | None = None
+
+
+def _reversed(axis):
+    """x reversed along an axis: rows (upside down), columns (mirrored) or channels (B, G, R)."""
+    index = (slice(None),) * axis + (slice(None, None, -1),)
+    return lambda step: [step.candidate(step.x[index])]
+
+
+def _propose_gamma(step):
+    # Encoded values in [0, 1] were clipped for display: compare with the clipped reference.
+    clipped = step.display or float(step.x.max()) <= 1.0 + 1e-4
+    ref_for = np.clip(step.ref, 0.0, 1.0) if clipped and not step.display else None
+    dec = srgb_decode(step.x) if clipped else _srgb_decode_extended(step.x)
+    yield step.candidate(dec, ref_for, info={"curve": "sRGB"})
+    yield step.candidate(np.maximum(step.x, 0) ** 2.2, ref_for, info={"curve": "gamma 2.2"})
+
+
+def _propose_not_gamma(step):
+    if step.display == "srgb":  # (a PNG marked linear, gAMA 1.0, holds linear values by right)
+        yield step.candidate(srgb_encode(step.x))
+
+
+def _propose_exposure(step):
+    k = _exposure_factor(step.x_s, step.ref_s, step.fit.mask, step.display)
+    if k > 0 and abs(np.log(k)) > np.log1p(step.opts.min_scale):
+        scaled = step.x / k
+        yield step.candidate(np.clip(scaled, 0, 1) if step.display else scaled, info={"factor": k})
+
+
+def _propose_shift(step):
+    """The best integer shift within opts.max_shift, refined by half pixels around it and around
+    no shift; E is that of the blurred image shifted (the blur commutes with the shift)."""
+    fit, x_s, ref_s, reach = step.fit, step.x_s, step.ref_s, step.opts.max_shift
+    best = None
+    for dy in range(-reach, reach + 1):
+        for dx in range(-reach, reach + 1):
+            if dy or dx:
+                e = fit.error(_shifted(x_s, dy, dx), ref_s)
+                best = min(best or (e, dy, dx), (e, dy, dx))
+    _, by, bx = best
+    for cy, cx in {(by, bx), (0, 0)}:
+        for hy in (-0.5, 0.0, 0.5):
+            for hx in (-0.5, 0.0, 0.5):
+                dy, dx = cy + hy, cx + hx
+                if (hy or hx) and (dy or dx):
+                    e = fit.error(_shifted(x_s, dy, dx), ref_s)
+                    best = min(best, (e, dy, dx))
+    e, dy, dx = best
+    yield Candidate("", e, _shifted(step.x, dy, dx), step.ref, _shifted(x_s, dy, dx), ref_s,
+                    {"shift_pixels": [-float(dx), -float(dy)]})
+
+
+def _reference_without(*variants, info=None):
+    """The oracle's render without a feature (each of `variants`) as the reference."""
+    def propose(step):
+        for v in variants:
+            img = step.variant(v)
+            if img is not None:
+                yield step.candidate(ref=img, info=info(v) if info else None)
+    return propose
+
+
+def _propose_material(step):
+    if step.ids is not None:
+        for fixed, info in _material_candidates(step.x, step.ref, step.x_s, step.ref_s, step.ids, step.names,
+                                                step.fit):
+            yield step.candidate(fixed, info=info)
+
+
+def _accept_material(step, c):
+    """Judged where it is, on the material's own pixels (the image's error elsewhere, noise the
+    floor underrates included, is not its to explain)."""
+    local = Fit(step.ref.shape, margin=0)
+    local.mask = (step.ids == c.info["index"])[..., None] & step.fit.mask
+    e_own, e_fixed = local.error(step.x_s, step.ref_s), local.error(c.x_s, c.ref_s)
+    floor_own = local.noise_floor(step.x, step.ref, step.ref_s)
+    return c.error < step.e0 and e_own > step.opts.excess * floor_own and \
+        e_own - e_fixed > step.opts.explained * (e_own - floor_own)
+
+
+def _propose_tone_curve(step):
+    """A fitted tone curve fits what a gamma curve, a factor or a variant fits, and explains anything
+    a little: proposed only for an error above the tolerance, (rel_tolerance)² in E, when the others
+    leave a share of the excess error unexplained and the curve explains most of what they leave."""
+    if not step.e0 > step.opts.rel_tolerance ** 2 or not _same_order(step.x_s, step.ref_s, step.fit.mask):
+        return
+    knots = tone_curve(step.x_s, step.ref_s, step.fit.mask)
+    if knots is None:
+        return
+    e0, floor = step.e0, step.floor
+    e_other = min(c.error for c in step.candidates)
+    toned = apply_tone_curve(step.ref, knots)
+    e_tone = step.fit.error(step.x_s, _smooth(toned))
+    if (e_other - floor > TONE_LEFT * (e0 - floor) and e_tone - floor < TONE_LEAVES * (e0 - floor)
+            and TONE_PREFERENCE * (e_tone - floor) < e_other - floor):
+        yield step.candidate(ref=toned, info={"knots": knots})
+
+
+def _indirect_words(info):
+    k = info["bounces"]
+    s = "" if k == 1 else "s"
+    return (f"the image matches the oracle's render with paths stopped after {k} bounce{s}"
+            f"{' (direct light only)' if k == 0 else ''}: your paths stop after {k} bounce{s} (missing_indirect)")
+
+
+def _material_words(info):
+    worst = int(np.argmax(np.abs(np.log(info["ratio"]))))
+    return (f"{info['material']} is {info['ratio'][worst]:.2f} of the reference in {'RGB'[worst]} "
+            f"(R, G, B: {', '.join(f'{r:.2f}' for r in info['ratio'])}) while the rest matches (wrong_material)")
+
+
+def _shift_words(info):
+    sx, sy = info["shift_pixels"]
+    return f"the image is shifted by {sx:+g} px horizontally and {sy:+g} px vertically (misaligned)"
+
+
+_MISSING = ("missing_shadows", "missing_reflection", "missing_refraction", "missing_indirect")
+
+# The vocabulary's hypotheses, in the order they are tried: of equal errors, the first wins.
+HYPOTHESES = (
+    Hypothesis("vertical_flip", _reversed(0)),
+    Hypothesis("horizontal_flip", _reversed(1)),
+    Hypothesis("channel_order_bgr", _reversed(2)),
+    Hypothesis("gamma_encoded", _propose_gamma, excludes=("not_gamma_encoded",),
+               words=lambda info: f"the values are {info.get('curve', 'sRGB')}-encoded instead of linear "
+                                  "(gamma_encoded)"),
+    Hypothesis("not_gamma_encoded", _propose_not_gamma, excludes=("gamma_encoded",)),
+    Hypothesis("exposure_scale", _propose_exposure,
+               words=lambda info: f"the image is {info['factor']:.3g} times the reference's brightness "
+                                  "(exposure_scale)"),
+    Hypothesis("misaligned", _propose_shift, words=_shift_words),
+    Hypothesis("missing_shadows", _reference_without("no_shadows"), excludes=_MISSING, stage="render"),
+    Hypothesis("missing_reflection", _reference_without("no_reflection"), excludes=_MISSING, stage="render"),
+    Hypothesis("missing_refraction", _reference_without("no_refraction"), excludes=_MISSING, stage="render"),
+    Hypothesis("missing_indirect", _reference_without(*(f"bounces_{k}" for k in BOUNCE_CUTS),
+                                                      info=lambda v: {"bounces": int(v.split("_")[1])}),
+               excludes=_MISSING, stage="render", words=_indirect_words),
+    Hypothesis("wrong_material", _propose_material, stage="render", accept=_accept_material, words=_material_words),
+    Hypothesis("tone_mapped", _propose_tone_curve, excludes=("gamma_encoded", "not_gamma_encoded", "exposure_scale"),
+               stage="curve",
+               words=lambda info: "the image is a monotone non-linear curve of the reference's radiance, neither a "
+                                  "gamma curve nor a global factor: write linear radiance, not a display-referred "
+                                  "picture (tone_mapped)"),
+)
+_BY_NAME = {h.diagnosis: h for h in HYPOTHESES}
+
+
+def _proposals(h, step):
+    """h's candidates, named for it."""
+    return [c._replace(diagnosis=h.diagnosis) for c in h.propose(step)]
+
+
 def search_defects(x, ref, variants, display, opts, fit, biased=False):
     """Greedy search over the vocabulary's hypotheses. Returns (accepted diagnoses, final image,
     final reference, details). `biased`: the block test found a bias, so a cause is looked for
     even when E(x) is below twice the noise floor (a small defect under much noise)."""
     accepted, details = [], {}
-    cur_x, cur_ref = x, ref
-    cur_x_s, cur_ref_s = _smooth(cur_x), _smooth(cur_ref)
     variant_cache = {}
 
     def raw_variant(name):
@@ -227,6 +445,7 @@ def search_defects(x, ref, variants, display, opts, fit, biased=False):
             variant_cache[name] = img
         return variant_cache[name]
 
+    cur_x, cur_ref, cur_x_s, cur_ref_s = x, ref, _smooth(x), _smooth(ref)
     for _ in range(3):
         e0 = fit.error(cur_x_s, cur_ref_s)
         floor = fit.noise_floor(cur_x, cur_ref, cur_ref_s)
@@ -234,122 +453,28 @@ def search_defects(x, ref, variants, display, opts, fit, biased=False):
         details.setdefault("noise_floor", floor)
         if e0 <= (1.0 if biased else opts.excess) * floor or e0 < 1e-10:
             break
-        candidates = []  # (error, diagnosis, new_x, new_ref, info)
-
-        def consider(name, new_x=None, new_ref=None, info=None):
-            nx = cur_x if new_x is None else new_x
-            nr = cur_ref if new_ref is None else new_ref
-            nx_s = cur_x_s if new_x is None else _smooth(nx)
-            nr_s = cur_ref_s if new_ref is None else _smooth(nr)
-            candidates.append((fit.error(nx_s, nr_s), name, nx, nr, nx_s, nr_s, info))
-
-        if "vertical_flip" not in accepted:
-            consider("vertical_flip", cur_x[::-1])
-        if "horizontal_flip" not in accepted:
-            consider("horizontal_flip", cur_x[:, ::-1])
-        if "channel_order_bgr" not in accepted:
-            consider("channel_order_bgr", cur_x[..., ::-1])
-        if "gamma_encoded" not in accepted and "not_gamma_encoded" not in accepted:
-            # Encoded values in [0, 1] were clipped for display: compare with the clipped reference.
-            clipped = display or float(cur_x.max()) <= 1.0 + 1e-4
-            ref_for = np.clip(cur_ref, 0.0, 1.0) if clipped and not display else None
-            dec = srgb_decode(cur_x) if clipped else _srgb_decode_extended(cur_x)
-            consider("gamma_encoded", dec, ref_for, info={"curve": "sRGB"})
-            consider("gamma_encoded", np.maximum(cur_x, 0) ** 2.2, ref_for, info={"curve": "gamma 2.2"})
-            if display == "srgb":  # (a PNG marked linear, gAMA 1.0, holds linear values by right)
-                consider("not_gamma_encoded", srgb_encode(cur_x))
-        if "exposure_scale" not in accepted:
-            k = _exposure_factor(cur_x_s, cur_ref_s, fit.mask, display)
-            if k > 0 and abs(np.log(k)) > np.log1p(opts.min_scale):
-                scaled = cur_x / k
-                consider("exposure_scale", np.clip(scaled, 0, 1) if display else scaled, info={"factor": k})
-        if "misaligned" not in accepted:
-            best = None
-            for dy in range(-opts.max_shift, opts.max_shift + 1):
-                for dx in range(-opts.max_shift, opts.max_shift + 1):
-                    if dy or dx:
-                        e = fit.error(_shifted(cur_x_s, dy, dx), cur_ref_s)
-                        best = min(best or (e, dy, dx), (e, dy, dx))
-            e_int, by, bx = best
-            # Half-pixel refinement around the best integer shift and around no shift.
-            for cy, cx in {(by, bx), (0, 0)}:
-                for hy in (-0.5, 0.0, 0.5):
-                    for hx in (-0.5, 0.0, 0.5):
-                        dy, dx = cy + hy, cx + hx
-                        if (hy or hx) and (dy or dx):
-                            e = fit.error(_shifted(cur_x_s, dy, dx), cur_ref_s)
-                            best = min(best, (e, dy, dx))
-            e, dy, dx = best
-            moved_s = _shifted(cur_x_s, dy, dx)
-            candidates.append((e, "misaligned", _shifted(cur_x, dy, dx), cur_ref, moved_s, cur_ref_s,
-                               {"shift_pixels": [-float(dx), -float(dy)]}))
-        # The oracle's variants cost a render each (then cached): only looked at when no cheap
-        # hypothesis explains nearly all of the error.
-        e_cheap = min(c[0] for c in candidates)
-        if not (e0 - e_cheap > 0.9 * (e0 - floor)):
-            for v in _VARIANT_DIAGNOSIS:
-                diagnosis = _VARIANT_DIAGNOSIS[v]
-                if any(d in accepted for d in _VARIANT_DIAGNOSIS.values()):
-                    break
-                img = variant_image(v)
-                if img is not None:
-                    info = {"bounces": int(v.split("_")[1])} if v.startswith("bounces_") else None
-                    consider(diagnosis, new_ref=img, info=info)
-            if ids is not None and "wrong_material" not in accepted:
-                for fixed, info in _material_candidates(cur_x, cur_ref, cur_x_s, cur_ref_s, ids, names, fit):
-                    consider("wrong_material", fixed, info=info)
-        # A fitted tone curve competes with all of them, at a handicap (it fits what they fit). It
-        # explains anything a little: only an error above the tolerance, (rel_tolerance)² in E.
-        if e0 > opts.rel_tolerance ** 2 and not any(
-                d in accepted for d in ("tone_mapped", "gamma_encoded", "not_gamma_encoded", "exposure_scale")):
-            knots = tone_curve(cur_x_s, cur_ref_s, fit.mask) if _same_order(cur_x_s, cur_ref_s, fit.mask) else None
-            if knots is not None:
-                e_other = min(c[0] for c in candidates)
-                toned = apply_tone_curve(cur_ref, knots)
-                e_tone = fit.error(cur_x_s, _smooth(toned))
-                # not a gamma curve, a factor or a variant: those leave a share of the excess error
-                # unexplained, and the curve explains most of what they leave
-                if (e_other - floor > TONE_LEFT * (e0 - floor) and e_tone - floor < TONE_LEAVES * (e0 - floor)
-                        and TONE_PREFERENCE * (e_tone - floor) < e_other - floor):
-                    consider("tone_mapped", new_ref=toned, info={"knots": knots})
-
-        e_best, name, nx, nr, nx_s, nr_s, info = min(candidates, key=lambda c: c[0])
-        accept = e0 - e_best > opts.explained * (e0 - floor)
-        if name == "wrong_material":  # judged where it is, on the material's own pixels (the
-            # image's error elsewhere, noise the floor underrates included, is not its to explain)
-            local = Fit(ref.shape, margin=0)
-            local.mask = (ids == info["index"])[..., None] & fit.mask
-            e_own, e_fixed = local.error(cur_x_s, cur_ref_s), local.error(nx_s, nr_s)
-            floor_own = local.noise_floor(cur_x, cur_ref, cur_ref_s)
-            accept = e_best < e0 and e_own > opts.excess * floor_own and \
-                e_own - e_fixed > opts.explained * (e_own - floor_own)
-        if not accept:
-            details["best_rejected"] = {"diagnosis": name, "fit_error": e_best}
+        step = Step(cur_x, cur_ref, cur_x_s, cur_ref_s, e0, floor, display, opts, fit, variant_image, ids, names)
+        for stage in STAGES:
+            if stage == "render" and \
+                    e0 - min(c.error for c in step.candidates) > RENDER_UNLESS_EXPLAINED * (e0 - floor):
+                continue
+            for h in HYPOTHESES:
+                if h.stage == stage and h.diagnosis not in accepted and not set(h.excludes) & set(accepted):
+                    step.candidates += _proposals(h, step)  # (the tone curve reads those before it)
+        best = min(step.candidates, key=lambda c: c.error)
+        judge = _BY_NAME[best.diagnosis].accept
+        if not (judge(step, best) if judge else e0 - best.error > opts.explained * (e0 - floor)):
+            details["best_rejected"] = {"diagnosis": best.diagnosis, "fit_error": best.error}
             break
-        accepted.append(name)
-        details[name] = dict(info or {}, fit_error_before=e0, fit_error_after=e_best)
-        cur_x, cur_ref, cur_x_s, cur_ref_s = nx, nr, nx_s, nr_s
+        accepted.append(best.diagnosis)
+        details[best.diagnosis] = dict(best.info or {}, fit_error_before=e0, fit_error_after=best.error)
+        cur_x, cur_ref, cur_x_s, cur_ref_s = best.x, best.ref, best.x_s, best.ref_s
     return accepted, cur_x, cur_ref, details
 
 
 def found_words(name, info):
-    if name == "exposure_scale":
-        return f"the image is {info['factor']:.3g} times the reference's brightness (exposure_scale)"
-    if name == "misaligned":
-        sx, sy = info["shift_pixels"]
-        return f"the image is shifted by {sx:+g} px horizontally and {sy:+g} px vertically (misaligned)"
-    if name == "missing_indirect":
-        k = info["bounces"]
-        return ("the image matches the oracle's render with paths stopped after "
-                f"{k} bounce{'' if k == 1 else 's'}{' (direct light only)' if k == 0 else ''}: your paths stop "
-                f"after {k} bounce{'' if k == 1 else 's'} (missing_indirect)")
-    if name == "wrong_material":
-        worst = int(np.argmax(np.abs(np.log(info["ratio"]))))
-        return (f"{info['material']} is {info['ratio'][worst]:.2f} of the reference in {'RGB'[worst]} "
-                f"(R, G, B: {', '.join(f'{r:.2f}' for r in info['ratio'])}) while the rest matches (wrong_material)")
-    if name == "tone_mapped":
-        return ("the image is a monotone non-linear curve of the reference's radiance, neither a gamma curve nor "
-                "a global factor: write linear radiance, not a display-referred picture (tone_mapped)")
-    if name == "gamma_encoded":
-        return f"the values are {info.get('curve', 'sRGB')}-encoded instead of linear (gamma_encoded)"
+    """What was found, in a sentence ending with the diagnosis's name."""
+    h = _BY_NAME.get(name)
+    if h is not None and h.words is not None:
+        return h.words(info)
     return f"{VOCABULARY[name][0].lower()}{VOCABULARY[name][1:].split(':')[0].rstrip('.')} ({name})"

@@ -259,8 +259,12 @@ def compare(submission, reference: Reference, *, variants: Mapping | Callable | 
     # 5. Noise, in the oracle's per-sample variance, measured after undoing any defect found.
     moved = any(d in found for d in ("vertical_flip", "horizontal_flip", "misaligned"))
     nx, nr = (final_x, final_ref) if found else (x, ref_c)
-    eq_spp, noise_metrics = _equivalent_spp(x, ref, ref_c, nx, nr, reference, display, bits, opts,
-                                            mask=None if moved else ~bad.any(axis=-1), weight=weight)
+    eq_spp, noise_metrics = _equivalent_spp(nx, nr, reference, _countable_variance(s2, ref, display, bits, opts),
+                                            mask=None if moved else ~bad.any(axis=-1))
+    if eq_spp is not None and reference.variance is not None and weight.any():
+        # Mitsuba's per-pixel z-test, the submission's variance estimated as s²/spp_equivalent.
+        z = pixel_z_test(x, ref_c, s2 / eq_spp, reference.variance, alpha=opts.alpha, mask=weight[..., None])
+        noise_metrics["pixel_z_share"] = z.share
     metrics.update(noise_metrics)
     metrics["equivalent_spp"] = eq_spp
     sigma, allowed = _deterministic_noise(nx, nr, None if moved else weight, display, bits, ref)
@@ -517,30 +521,29 @@ def _defect_metrics(details):
     return metrics
 
 
-def _equivalent_spp(x, ref, ref_c, nx, nr, reference, display, bits, opts, mask, weight):
-    """The submission's noise as the oracle's samples per pixel (None for a deterministic
-    reference), and the noise metrics."""
-    s2, var_ref = reference.per_sample_variance, reference.variance
+def _countable_variance(s2, ref, display, bits, opts):
+    """The oracle's per-sample variance s² where it can be told in the file: 0 where rounding to
+    code values is not small against the noise at opts.min_spp (there s² says little)."""
+    if s2 is None or not display:
+        return s2
+    q = 2 * _half_code_value(ref, bits, display)
+    return np.where((s2 / opts.min_spp > 10 * q * q / 12) & (ref < 1.0), s2, 0.0)
+
+
+def _equivalent_spp(nx, nr, reference, s2, mask):
+    """The submission's noise as the oracle's samples per pixel, and the noise metrics: the ratio ρ
+    of nx's noise about nr (both with any defect undone) to the per-sample variance s2. (None, {})
+    for a deterministic reference, or where ρ cannot be measured."""
     if s2 is None or not reference.spp:
         return None, {}
-    metrics, eq_spp = {}, None
-    s2c = s2
-    if display:  # where rounding to code values is not small against the noise, s² says little
-        q = 2 * _half_code_value(ref, bits, display)
-        s2c = np.where((s2 / opts.min_spp > 10 * q * q / 12) & (ref < 1.0), s2, 0.0)
-    rho = noise_ratio(nx, nr, s2c, reference_variance=var_ref, mask=mask)
-    if np.isfinite(rho):
-        # The reference's own noise (1/spp of it) bounds what can be told: a smoother image is
-        # "at least" the reference's spp, a number, never infinity.
-        rho_sub = rho - 1.0 / reference.spp
-        eq_spp = float(1.0 / max(rho_sub, 1.0 / reference.spp))
-        metrics["noise_ratio"] = rho
-        metrics["equivalent_spp_at_least"] = bool(rho_sub <= 1.0 / reference.spp)
-    if var_ref is not None and eq_spp and np.isfinite(eq_spp) and weight.any():
-        # Mitsuba's per-pixel z-test, the submission's variance estimated as s²/spp_equivalent.
-        z = pixel_z_test(x, ref_c, s2 / eq_spp, var_ref, alpha=opts.alpha, mask=weight[..., None])
-        metrics["pixel_z_share"] = z.share
-    return eq_spp, metrics
+    rho = noise_ratio(nx, nr, s2, reference_variance=reference.variance, mask=mask)
+    if not np.isfinite(rho):
+        return None, {}
+    # The reference's own noise (1/spp of it) bounds what can be told: a smoother image is
+    # "at least" the reference's spp, a number, never infinity.
+    rho_sub = rho - 1.0 / reference.spp
+    eq_spp = float(1.0 / max(rho_sub, 1.0 / reference.spp))
+    return eq_spp, {"noise_ratio": rho, "equivalent_spp_at_least": bool(rho_sub <= 1.0 / reference.spp)}
 
 
 def _deterministic_noise(x, ref_c, weight, display, bits, ref):
