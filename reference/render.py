@@ -8,14 +8,14 @@ Amanatides' cones are imported when asked for: a path-traced render's process do
 
 import numpy as np
 
+from gi_oracle.methods import METHODS
+
 from .distribution import render_distribution
 from .estimator import SamplingError
 from .film import RenderResult, dtype_of, precision_scope
 from .path import render_path
 from .scene import astype
 from .whitted import Features, render_whitted
-
-METHODS = ("whitted", "distribution", "path", "radiosity")
 
 __all__ = ["METHODS", "RenderResult", "render"]
 

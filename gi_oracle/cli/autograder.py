@@ -38,10 +38,11 @@ import zipfile
 from importlib import resources
 from pathlib import Path
 
+from gi_oracle.methods import METHODS
+
 from .errors import CheckFailed, UsageError
 
 PLATFORMS = ("gradescope", "prairielearn")
-METHODS = ("whitted", "distribution", "path", "radiosity")
 CODE_FUNCTIONS = ("reflect", "refract", "intersect_sphere", "intersect_triangle", "shade_phong", "fresnel_dielectric")
 TIME_LIMIT_S = 600.0  # per submission: a baked image kit grades in seconds, a code check in tens of seconds
 KIT_FORMAT = "gi-oracle-kit"

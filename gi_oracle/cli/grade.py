@@ -30,6 +30,8 @@ import signal
 import time
 from pathlib import Path
 
+from gi_oracle.methods import METHODS
+
 from .errors import UsageError
 
 TIME_LIMIT_S = 300.0  # per student: a correct image of any bundled scene grades in seconds
@@ -47,7 +49,7 @@ def add_arguments(parser):
     against = parser.add_mutually_exclusive_group(required=True)
     against.add_argument("--scene", help="scene file or bundled scene name: the oracle renders the reference")
     against.add_argument("--reference", metavar="REF.exr", help="a reference image instead of a scene")
-    parser.add_argument("--method", default="whitted", choices=("whitted", "distribution", "path", "radiosity"),
+    parser.add_argument("--method", default="whitted", choices=METHODS,
                         help="rendering method of the reference (default whitted)")
     parser.add_argument("--spp", type=int, default=None,
                         help="samples per pixel of the oracle's reference (default 256 for Monte Carlo methods); "

@@ -11,11 +11,11 @@ written.
 import sys
 
 from gi_oracle import timings
+from gi_oracle.methods import METHODS
 
 from . import distributed
 from .errors import UsageError, output_path
 
-METHODS = ("whitted", "distribution", "path", "radiosity")
 FORMATS = (".exr", ".png", ".pfm", ".ppm", ".hdr")
 
 
