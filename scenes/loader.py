@@ -451,7 +451,7 @@ def scene_from_dict(data, path=None, width=None, height=None, memory_budget=None
     names, materials = _materials(b, data["materials"])
     index = {n: k for k, n in enumerate(names)}
 
-    tris, tri_mat, tri_vel, tri_shape = [], [], [], []
+    tris, tri_mat, tri_vel = [], [], []
     spheres, polygons = [], []
     folder = path.parent.resolve() if path else Path.cwd().resolve()
     for s_idx, shape in enumerate(data["shapes"]):
@@ -505,7 +505,6 @@ def scene_from_dict(data, path=None, width=None, height=None, memory_budget=None
             tris.append(v[list(face)])
             tri_mat.append(mat)
             tri_vel.append(vel)
-            tri_shape.append(s_idx)
 
     lights = []
     for l_idx, light in enumerate(data.get("lights", [])):
