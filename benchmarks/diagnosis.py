@@ -32,7 +32,8 @@ from gi_oracle.validators.image_tests import high_pass
 
 from .references import BOUNCE_CUTS
 
-__all__ = ["VOCABULARY", "HYPOTHESES", "Hypothesis", "Candidate", "search_defects", "found_words", "Fit"]
+__all__ = ["VOCABULARY", "HYPOTHESES", "Hypothesis", "Candidate", "search_defects", "undoable_defects",
+           "undo_defects", "found_words", "Fit"]
 
 VOCABULARY = {
     "wrong_resolution": "The image does not have the scene's width and height.",
@@ -255,7 +256,9 @@ class Hypothesis:
     """A defect of the vocabulary as data. `propose(step)` yields its fitted candidates; it is not
     tried again once accepted, nor once one of `excludes` was. `stage`: when it is tried (STAGES).
     `accept(step, candidate)`, where given, judges its best candidate instead of the global rule;
-    `words(info)`, where given, says what was found (else the vocabulary's sentence)."""
+    `words(info)`, where given, says what was found (else the vocabulary's sentence). `undo(x, info)`,
+    for a defect of the submission's own values, fixes the image score_if_fixed grades; None for
+    what the renderer failed to compute."""
 
     diagnosis: str
     propose: Callable
@@ -263,6 +266,12 @@ class Hypothesis:
     stage: str = "cheap"
     accept: Callable | None = None
     words: Callable | None = None
+    undo: Callable | None = None
+
+
+def _undone_by_the_search(x, info):
+    """The fitted candidate changed the image itself: the search's final image is fixed."""
+    return x
 
 
 def _reversed(axis):
@@ -383,17 +392,17 @@ _MISSING = ("missing_shadows", "missing_reflection", "missing_refraction", "miss
 
 # The vocabulary's hypotheses, in the order they are tried: of equal errors, the first wins.
 HYPOTHESES = (
-    Hypothesis("vertical_flip", _reversed(0)),
-    Hypothesis("horizontal_flip", _reversed(1)),
-    Hypothesis("channel_order_bgr", _reversed(2)),
-    Hypothesis("gamma_encoded", _propose_gamma, excludes=("not_gamma_encoded",),
+    Hypothesis("vertical_flip", _reversed(0), undo=_undone_by_the_search),
+    Hypothesis("horizontal_flip", _reversed(1), undo=_undone_by_the_search),
+    Hypothesis("channel_order_bgr", _reversed(2), undo=_undone_by_the_search),
+    Hypothesis("gamma_encoded", _propose_gamma, excludes=("not_gamma_encoded",), undo=_undone_by_the_search,
                words=lambda info: f"the values are {info.get('curve', 'sRGB')}-encoded instead of linear "
                                   "(gamma_encoded)"),
-    Hypothesis("not_gamma_encoded", _propose_not_gamma, excludes=("gamma_encoded",)),
-    Hypothesis("exposure_scale", _propose_exposure,
+    Hypothesis("not_gamma_encoded", _propose_not_gamma, excludes=("gamma_encoded",), undo=_undone_by_the_search),
+    Hypothesis("exposure_scale", _propose_exposure, undo=_undone_by_the_search,
                words=lambda info: f"the image is {info['factor']:.3g} times the reference's brightness "
                                   "(exposure_scale)"),
-    Hypothesis("misaligned", _propose_shift, words=_shift_words),
+    Hypothesis("misaligned", _propose_shift, undo=_undone_by_the_search, words=_shift_words),
     Hypothesis("missing_shadows", _reference_without("no_shadows"), excludes=_MISSING, stage="render"),
     Hypothesis("missing_reflection", _reference_without("no_reflection"), excludes=_MISSING, stage="render"),
     Hypothesis("missing_refraction", _reference_without("no_refraction"), excludes=_MISSING, stage="render"),
@@ -402,12 +411,16 @@ HYPOTHESES = (
                excludes=_MISSING, stage="render", words=_indirect_words),
     Hypothesis("wrong_material", _propose_material, stage="render", accept=_accept_material, words=_material_words),
     Hypothesis("tone_mapped", _propose_tone_curve, excludes=("gamma_encoded", "not_gamma_encoded", "exposure_scale"),
-               stage="curve",
+               stage="curve", undo=lambda x, info: undo_tone_curve(x, info["knots"]),  # fitted on μ̂'s side
                words=lambda info: "the image is a monotone non-linear curve of the reference's radiance, neither a "
                                   "gamma curve nor a global factor: write linear radiance, not a display-referred "
                                   "picture (tone_mapped)"),
 )
-_BY_NAME = {h.diagnosis: h for h in HYPOTHESES}
+
+
+def _hypothesis(name):
+    """The entry of HYPOTHESES named `name`, or None."""
+    return next((h for h in HYPOTHESES if h.diagnosis == name), None)
 
 
 def _proposals(h, step):
@@ -462,7 +475,7 @@ def search_defects(x, ref, variants, display, opts, fit, biased=False):
                 if h.stage == stage and h.diagnosis not in accepted and not set(h.excludes) & set(accepted):
                     step.candidates += _proposals(h, step)  # (the tone curve reads those before it)
         best = min(step.candidates, key=lambda c: c.error)
-        judge = _BY_NAME[best.diagnosis].accept
+        judge = _hypothesis(best.diagnosis).accept
         if not (judge(step, best) if judge else e0 - best.error > opts.explained * (e0 - floor)):
             details["best_rejected"] = {"diagnosis": best.diagnosis, "fit_error": best.error}
             break
@@ -472,9 +485,22 @@ def search_defects(x, ref, variants, display, opts, fit, biased=False):
     return accepted, cur_x, cur_ref, details
 
 
+def undoable_defects(found):
+    """The defects among `found` of the submission's own values, in their order."""
+    return tuple(d for d in found if getattr(_hypothesis(d), "undo", None) is not None)
+
+
+def undo_defects(found, x, details):
+    """x, the search's final image, with the undoable defects of `found` undone (`details`: what
+    search_defects fitted for each)."""
+    for d in undoable_defects(found):
+        x = _hypothesis(d).undo(x, details[d])
+    return x
+
+
 def found_words(name, info):
     """What was found, in a sentence ending with the diagnosis's name."""
-    h = _BY_NAME.get(name)
+    h = _hypothesis(name)
     if h is not None and h.words is not None:
         return h.words(info)
     return f"{VOCABULARY[name][0].lower()}{VOCABULARY[name][1:].split(':')[0].rstrip('.')} ({name})"

@@ -52,7 +52,7 @@ from gi_oracle.validators.image_tests import (block_bias_test, block_sums, high_
                                               pixel_z_test)
 
 from .detail import DETAIL_BAND, DETAIL_MIN_GAIN, detail_test, flat_test
-from .diagnosis import VOCABULARY, Fit, found_words, search_defects, undo_tone_curve
+from .diagnosis import VOCABULARY, Fit, found_words, search_defects, undo_defects, undoable_defects
 from .metrics import flip, mean_delta_e2000, one_value_share, relmse, rmse, ssim
 from .references import (BLANK_SHARE, DEFAULT_SPP, VARIANT_SPP_SHARE, VARIANTS, GradingError, Reference,
                          cache_dir, expected_size, reference_from_file, reference_provider, require_information,
@@ -177,12 +177,6 @@ def _json_number(v):
 # The comparison, in the order a teacher looks
 # ---------------------------------------------------------------------------------------------
 
-# Defects of the submission's own values that `search_defects` undoes (the others are the
-# oracle's variants, what the renderer failed to compute): `score_if_fixed` grades the image undone.
-UNDOABLE = ("vertical_flip", "horizontal_flip", "channel_order_bgr", "gamma_encoded", "not_gamma_encoded",
-            "exposure_scale", "misaligned", "tone_mapped")
-
-
 def compare(submission, reference: Reference, *, variants: Mapping | Callable | None = None,
             options: GradeOptions = GradeOptions(), label="", _fixing=False) -> GradeResult:
     """Judge `submission` (an `Image` or an (H, W, 3) linear array) against `reference`.
@@ -301,12 +295,10 @@ def compare(submission, reference: Reference, *, variants: Mapping | Callable | 
     if not passed:
         score = min(score, 95.0)
     diagnoses = list(dict.fromkeys(diagnoses))
-    fixed = tuple(d for d in found if d in UNDOABLE)
+    fixed = undoable_defects(found)  # defects of the submission's own values: score_if_fixed grades it undone
     score_if_fixed = None
     if fixed and not _fixing and not failed_image:
-        fixed_x = final_x
-        if "tone_mapped" in fixed:  # found on the reference's side (x ≈ f(μ̂)): undone on the image's
-            fixed_x = undo_tone_curve(final_x, details["tone_mapped"]["knots"])
+        fixed_x = undo_defects(fixed, final_x, details)
         again = compare(dataclasses.replace(submission, rgb=np.asarray(fixed_x, np.float32)), reference,
                         variants=variants, options=dataclasses.replace(opts, metrics=False), _fixing=True)
         score_if_fixed = max(float(again.score), float(score))
