@@ -1,8 +1,8 @@
 """The bundled scenes, written as Python that produces their JSON files.
 
-`python -m gi_oracle.scenes.bundled [--data ../shared/data/cornell_box.md]` rewrites every
+`python -m gi_oracle.scenes.bundled [--data scenes/data/cornell_box.md]` rewrites every
 `<name>.json` beside this file. The Cornell box is built from the Cornell Program of Computer
-Graphics' published data (geometry and measured spectra, transcribed in shared/data/cornell_box.md);
+Graphics' published data (geometry and measured spectra, transcribed in scenes/data/cornell_box.md);
 the tests regenerate it from that file and compare it with the shipped JSON.
 """
 
@@ -282,7 +282,7 @@ def dumps(scene):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--data", default=str(HERE.parent.parent / "shared" / "data" / "cornell_box.md"))
+    parser.add_argument("--data", default=str(HERE / "data" / "cornell_box.md"))
     args = parser.parse_args(argv)
     for name, scene in all_scenes(Path(args.data).read_text()).items():
         (HERE / f"{name}.json").write_text(dumps(scene))

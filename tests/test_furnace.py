@@ -1,4 +1,4 @@
-"""Closed forms for the Monte Carlo renderers (shared/data/analytic.md).
+"""Closed forms for the Monte Carlo renderers (scenes/data/analytic.md).
 
 - Furnace: a camera inside a closed box whose every surface has Lambertian albedo ρ and emitted
   radiance Le sees L = Le/(1 − ρ) in every pixel (path).

@@ -46,7 +46,7 @@ def test_links_are_the_matrix_rows_summed_over_each_cluster(furnace):
 
 
 def test_two_level_meets_the_enclosure_law(furnace):
-    # ../shared/data/analytic.md: B = E/(1 − ρ) everywhere in a closed enclosure, any mesh
+    # scenes/data/analytic.md: B = E/(1 − ρ) everywhere in a closed enclosure, any mesh
     loaded, system = furnace
     free = R.build_system(loaded, system.mesh, matrix=False)
     for solver in ("jacobi", "gauss-seidel"):

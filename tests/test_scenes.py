@@ -11,7 +11,8 @@ import pytest
 from gi_oracle.scenes import SceneError, bundled_scenes, load_scene, scene_from_dict
 from gi_oracle.scenes import bundled, spectra
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "cornell_box.md"
+# the Cornell box as Cornell University published it, transcribed: shipped with the package (scenes/data/)
+SHARED = Path(bundled.__file__).parent / "data" / "cornell_box.md"
 
 
 def minimal(**overrides):
@@ -36,7 +37,6 @@ def test_every_bundled_scene_loads_and_has_a_description():
         assert loaded.width > 0 and loaded.height > 0
 
 
-@pytest.mark.skipif(not SHARED.exists(), reason="needs ../shared/data/cornell_box.md")
 def test_cornell_box_json_is_the_published_data():
     md = SHARED.read_text()
     for name, scene in bundled.all_scenes(md).items():

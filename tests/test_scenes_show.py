@@ -18,7 +18,7 @@ def _show(capsys, *argv):
 def test_cornell_box_numbers_are_the_published_ones(capsys):
     view = json.loads(_show(capsys, "cornell_box", "--json"))
     cam = view["camera"]
-    # ../shared/data/cornell_box.md: direction (0, 0, 1), up (0, 1, 0), fov_y = 2·atan(0.0125/0.035)
+    # scenes/data/cornell_box.md: direction (0, 0, 1), up (0, 1, 0), fov_y = 2·atan(0.0125/0.035)
     assert cam["forward"] == [0.0, 0.0, 1.0] and cam["up"] == [0.0, 1.0, 0.0]
     assert cam["right"] == [-1.0, 0.0, 0.0]  # normalize(f × up): the contract's basis (x runs to −x here)
     assert cam["fov_y_deg"] == pytest.approx(math.degrees(2 * math.atan(0.0125 / 0.035)), abs=1e-9)
