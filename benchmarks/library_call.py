@@ -1,6 +1,7 @@
 """The oracle as a renderer author calls it: a plain Python process (no pinning, no flags) that
-imports `gi_oracle.reference.intersection` and calls `closest_hit` / `occluded` once per set of
-rays, beside Embree on one thread, on the same rays.
+calls `gi_oracle.runtime.configure()` (the README's one call), imports
+`gi_oracle.reference.intersection` and calls `closest_hit` / `occluded` once per set of rays,
+beside Embree on one thread, on the same rays.
 
     python -m gi_oracle.benchmarks.library_call [--meshes 200000] [--rays 65536] [--repeat 3]
                                                 [--kinds primary,diffuse,shadow] [--jax-first] [--devices N]
@@ -11,7 +12,7 @@ in the Cornell room (floor, ceiling, back wall, light). Each figure is the best 
 after a first one (which compiles: reported apart), by wall time (the process's CPU time beside
 it), the oracle's and Embree's calls interleaved; agreement is the fraction of rays whose hit (t
 within 1e-4 relative, or both missing; shadow rays: the same verdict) is Embree's. `--jax-first`
-imports JAX and runs a computation before the oracle is imported, as a user's script may: then
+imports JAX and runs a computation before that call, as a user's script may: then
 XLA's flags can no longer be set, and the header's configuration line says so. The machine's
 load average is printed with the figures: compare the ratios of one run on a quiet machine.
 """
@@ -67,10 +68,12 @@ def main(argv=None):
         import jax.numpy as jnp
 
         float(jnp.ones(2).sum())  # the backend starts here, with JAX's defaults
+    from gi_oracle import runtime
+
+    runtime.configure()  # the one call the README asks of a user (a no-op once JAX has started)
     import jax
     import jax.numpy as jnp
 
-    from gi_oracle.reference import runtime
     from gi_oracle.reference.intersection import closest_hit, occluded
 
     from . import engines as E

@@ -206,7 +206,7 @@ def main(argv=None):
         where = "this process on every core"
     print(f"load average {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f} on "
           f"{os.cpu_count()} cores ({where}); rays per {args.clock} second, best of {args.repeat} interleaved runs")
-    from gi_oracle.reference import runtime
+    from gi_oracle import runtime
 
     print(runtime.describe())  # the configuration the oracle runs with here
     header = f"{'scene':<16}{'triangles':>10} {'kind':<8} {'engine':<15}{'rays/s':>12}{'×embree':>9}{'agree %':>9}{'compile s':>10}"

@@ -10,7 +10,7 @@ order they ran, from the import of `gi_oracle.timings` (the first of the oracle'
 - "JAX and the runtime": the process set up (XLA's flags, the compilation cache), JAX imported;
 - "modules": the oracle's modules the command needs;
 - "scene": the scene read, checked and placed;
-- "programs": compiled programs loaded from the program folder, or compiled (`reference.programs`);
+- "programs": compiled programs loaded from the program folder, or compiled (`gi_oracle.runtime.programs`);
   timed inside the render and taken off it;
 - "render": the render itself;
 - "write": the image written.

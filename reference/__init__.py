@@ -1,5 +1,2 @@
-"""The oracle. Importing it sets up XLA for the oracle where that can still be done (runtime.py)."""
-
-from . import runtime
-
-runtime.configure()
+"""The oracle: what it computes, in pure JAX. Importing it changes nothing in the process; how it
+runs (devices, kept programs, XLA's flags) is `gi_oracle.runtime`, switched on by its `configure()`."""

@@ -33,8 +33,8 @@ Pixel samplers (anti-aliasing), over the unit square of the pixel (contract §3)
 Devices: a tile of lanes × devices pixels is dealt into one share of LANES pixels per local
 device (pixel i of the tile to device i mod devices, so that the shares cost alike); the devices
 trace their shares at once, by one program mapped over them (`jax.pmap` of the exported
-single-device program, reference.programs.persistent_pmap: compiled once for all the
-devices, where a program per device compiled once per device). Nothing is communicated.
+single-device program, reference.execution.pmap: compiled once for all the devices,
+where a program per device compiles once per device). Nothing is communicated.
 
 Processes (hosts, `jax.distributed`): the pixels are cut into blocks of LANES, block b estimated
 by process b mod P over its local devices, and the blocks' statistics gathered into every process
@@ -63,7 +63,7 @@ import numpy as np
 
 from . import processes
 from .film import finite_image, run_tiles
-from .programs import deal, describe, persistent_jit, persistent_pmap, replicate, undeal
+from .execution import deal, describe, jit, pmap, replicate, undeal
 
 from .camera import primary_rays
 from .sampling import dimension_key, grid_offset, jittered_offset, pixel_key, square_to_concentric_disk, uniform_2d
@@ -265,19 +265,19 @@ def pixel_estimates(integrator: Integrator, scene, pixels, seed, first, count, s
 @functools.lru_cache(maxsize=None)
 def device_estimator(integrator: Integrator):
     """`pixel_estimates` for a fixed integrator as one single-device program (compiled once per
-    shape, its lowered form kept across processes: reference.programs)."""
+    shape: reference.execution)."""
     static = (describe(integrator.begin), describe(integrator.advance), integrator.traits)
-    return persistent_jit("estimator", functools.partial(pixel_estimates, integrator), static)
+    return jit("estimator", functools.partial(pixel_estimates, integrator), static)
 
 
 @functools.lru_cache(maxsize=None)
 def mapped_estimator(integrator: Integrator):
     """The same single-device program run by every local device on its own share of the pixels
     (the second argument, one row per device; the scene, the first, replicated by
-    programs.replicate), mapped over them by jax.pmap: compiled once for all the devices, each of
+    execution.replicate), mapped over them by jax.pmap: compiled once for all the devices, each of
     which runs the single-device program (the same exported file)."""
     static = (describe(integrator.begin), describe(integrator.advance), integrator.traits)
-    return persistent_pmap("estimator", functools.partial(pixel_estimates, integrator), static, mapped=(0, 1))
+    return pmap("estimator", functools.partial(pixel_estimates, integrator), static, mapped=(0, 1))
 
 
 def pad_scene(scene, *, triangles=None, spheres=None, lights=None, emitters=None, materials=None):

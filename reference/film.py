@@ -7,7 +7,7 @@ Precision is per call, never a process-wide switch: `precision_scope("float64")`
 64-bit mode for the code inside it only (`jax.enable_x64`, thread-local), so a float64 render does
 not leave later float32 work in the same process running in float64.
 
-Several devices work at once: one program is mapped over them (reference.programs.persistent_pmap)
+Several devices work at once: one program is mapped over them (reference.execution.pmap)
 and called from the rendering thread. Several processes (`jax.distributed`) share the tiles: tile t
 on process t mod P, the tiles gathered into every process (reference.processes).
 """

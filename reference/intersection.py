@@ -659,7 +659,7 @@ def _hits(scene, o, d, t_min, t_max, time, any_hit):
         return _batched(scene, o, d, t_min, t_max, time, any_hit)
     if jax.default_backend() != "cpu":
         return _hits_on_accelerator(scene, o, d, t_min, t_max, time, any_hit)
-    from . import programs
+    from . import execution as programs
 
     o = np.asarray(o)
     dtype = np.dtype(jax.dtypes.canonicalize_dtype(o.dtype))
@@ -735,7 +735,7 @@ def _coherent_order_host(o, d):
 
 def _hits_on_accelerator(scene, o, d, t_min, t_max, time, any_hit):
     """One device (a GPU's tiles fill it): the rays stay where they are."""
-    from . import programs
+    from . import execution as programs
 
     o = jnp.asarray(o)
     dtype = o.dtype
@@ -777,7 +777,7 @@ def _placed_scene(scene, k):
     loader's arrays are read-only, so nothing of theirs is compared). The constants are made once
     here, by one compiled program, where each call made them again (a 200k-triangle mesh: 6 ms of
     every call's device time)."""
-    from . import programs
+    from . import execution as programs
 
     leaves, tree = jax.tree_util.tree_flatten(scene)
     key = (k, bool(jax.config.jax_enable_x64))

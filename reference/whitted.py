@@ -36,7 +36,7 @@ from .film import RenderResult, finite_image, run_tiles
 from .illumination import light_term
 from .intersection import closest_hit, occluded, surface_at
 from .optics import dot, normalize, reflect, refract
-from .programs import persistent_jit, persistent_pmap, replicate
+from .execution import jit, pmap, replicate
 from .scene import Scene
 
 
@@ -309,16 +309,16 @@ def _trace_pixels(scene, pixels, width, height, *, max_depth, features, capacity
 @functools.lru_cache(maxsize=None)
 def _program(max_depth, features, capacity):
     """The tile program for one depth, feature set and capacity: compiled once per scene shape and
-    tile, whatever the image size (width and height are arguments), kept across processes."""
-    return persistent_jit("whitted", functools.partial(_trace_pixels, max_depth=max_depth, features=features,
+    tile, whatever the image size (width and height are arguments)."""
+    return jit("whitted", functools.partial(_trace_pixels, max_depth=max_depth, features=features,
                                                        capacity=capacity), (max_depth, features, capacity))
 
 
 @functools.lru_cache(maxsize=None)
 def _mapped_program(max_depth, features, capacity):
     """The same tile program on every local device at once (one compilation for all of them); the
-    scene (programs.replicate) and the pixels with a leading axis of one entry per device."""
-    return persistent_pmap("whitted", functools.partial(_trace_pixels, max_depth=max_depth, features=features,
+    scene (execution.replicate) and the pixels with a leading axis of one entry per device."""
+    return pmap("whitted", functools.partial(_trace_pixels, max_depth=max_depth, features=features,
                                                         capacity=capacity), (max_depth, features, capacity), mapped=(0, 1))
 
 
@@ -336,9 +336,7 @@ def render_whitted(scene: Scene, *, width, height, max_depth, features: Features
 
     A tile of devices × tile_size pixels is split into one share per local device; on several
     devices the shares are traced at once by one program mapped over them (`jax.pmap` of the
-    single-device program: compiled once, not once per device; 640×480 whitted_1980 on 2 devices,
-    the command's first run 4.2-5.4 s against 5.6-5.7 s with a compilation per device, the same
-    image bit for bit). A pixel's value does not depend on the device or the tile that traced it. A share whose
+    single-device program: compiled once, not once per device). A pixel's value does not depend on the device or the tile that traced it. A share whose
     trees overflow the node capacity is traced again on its device with more (`grown_capacity`),
     and the larger capacity is kept for the rest of the image; past the node budget, a share is
     traced in halves (programs of another shape: the same values up to float rounding).

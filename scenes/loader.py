@@ -309,7 +309,7 @@ def _schema_verdict(data, root=None):
     scene, schema or check is checked afresh; a scene that failed is never recorded."""
     import hashlib
 
-    from gi_oracle.reference.runtime import cache_root
+    from gi_oracle.runtime import cache_root
 
     try:
         h = hashlib.sha256(json.dumps(data, sort_keys=True, ensure_ascii=True).encode())

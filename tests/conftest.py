@@ -25,7 +25,7 @@ if "--xla_force_host_platform_device_count" not in (_flags or ""):
     os.environ["XLA_FLAGS"] = f"{_flags or ''} --xla_force_host_platform_device_count=1".strip()
     import jax  # noqa: E402
 
-    from gi_oracle.reference import runtime  # noqa: E402
+    from gi_oracle import runtime  # noqa: E402
 
     runtime.configure()
     jax.devices()

@@ -22,6 +22,7 @@ SCENE, W, H, SPP, LANES = "cornell_spheres", 20, 16, 2, 128  # mirror, glass, ar
 RENDER = textwrap.dedent("""
     import json, sys
     import jax, numpy as np
+    from gi_oracle import runtime; runtime.configure()
     from gi_oracle.reference.render import render
     from gi_oracle.scenes import load_scene
     scene, w, h, spp, lanes, seed, out = json.loads(sys.argv[1])
@@ -127,6 +128,7 @@ def test_vertex_numbers_are_uniform_and_independent():
 PRECISION = textwrap.dedent("""
     import sys, warnings
     import jax, numpy as np
+    from gi_oracle import runtime; runtime.configure()
     from gi_oracle.reference.render import render
     from gi_oracle.scenes import load_scene
     warnings.simplefilter("error")  # JAX warns when it truncates float64 to float32

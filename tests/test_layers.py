@@ -2,11 +2,15 @@
 
 Read from the source with `ast`, imports inside functions counted: no import cycle; the library
 never imports the command line; the validators judge without the oracle, except through the one
-adapter module named for it.
+adapter module named for it; the oracle's maths imports no runtime, and importing it changes nothing
+in the process.
 """
 
 import ast
+import os
 import pathlib
+import subprocess
+import sys
 
 import pytest
 
@@ -113,3 +117,32 @@ def test_validators_judge_without_the_oracle(graph):
     users = {m: sorted(d for d in deps if d.startswith("gi_oracle.reference"))
              for m, deps in graph.items() if m.startswith("gi_oracle.validators") and m != ORACLE_ADAPTER}
     assert {m: d for m, d in users.items() if d} == {}
+
+
+
+def test_the_maths_imports_no_runtime(graph):
+    # how the oracle runs (devices, kept programs, XLA's flags) is a layer above what it computes
+    assert "gi_oracle.reference.execution" in graph["gi_oracle.runtime.programs"]
+    runtime = {m: sorted(d for d in deps if d == "gi_oracle.runtime" or d.startswith("gi_oracle.runtime."))
+               for m, deps in graph.items() if m.startswith("gi_oracle.reference")}
+    assert {m: d for m, d in runtime.items() if d} == {}
+
+
+IMPORT = """
+import os, jax
+from jax._src import monitoring
+before = dict(os.environ), dict(jax.config.values), len(monitoring.get_event_listeners())
+import gi_oracle.reference, gi_oracle.reference.render
+from gi_oracle.reference import distribution, estimator, intersection, path, radiosity, whitted
+after = dict(os.environ), dict(jax.config.values), len(monitoring.get_event_listeners())
+for name, was, now in zip(("os.environ", "jax.config", "monitoring listeners"), before, after):
+    changed = sorted(k for k in set(was) | set(now) if was.get(k) != now.get(k)) if isinstance(was, dict) else now - was
+    print(name, f"changed: {changed}" if changed else "unchanged")
+"""
+
+
+def test_importing_the_oracle_changes_neither_the_environment_nor_jax_config():
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("JAX_", "XLA_"))}
+    done = subprocess.run([sys.executable, "-c", IMPORT], env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.splitlines() == ["os.environ unchanged", "jax.config unchanged", "monitoring listeners unchanged"]

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gi_oracle.reference import programs
+from gi_oracle.runtime import programs
 
 
 def _poly(x, params):
@@ -128,7 +128,9 @@ from pathlib import Path
 
 import numpy as np
 
-from gi_oracle.reference import programs  # sets XLA up (one device per core, the vector width) before JAX starts
+from gi_oracle import runtime  # XLA set up (one device per core, the vector width) before JAX starts
+runtime.configure()
+from gi_oracle.runtime import programs
 import jax
 import jax.numpy as jnp
 

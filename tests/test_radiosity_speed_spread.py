@@ -21,6 +21,7 @@ if mode == "inline":
 sys.path.insert(0, tests)
 import numpy as np
 from builders import load, small_cornell
+from gi_oracle import runtime; runtime.configure()
 from gi_oracle.reference import radiosity as R
 from gi_oracle.reference.meshing import mesh_scene
 assert jax.local_device_count() == devices

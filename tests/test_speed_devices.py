@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from gi_oracle.reference import runtime
+from gi_oracle import runtime
 
 
 def run(code, **env):
@@ -21,7 +21,7 @@ def run(code, **env):
 
 
 def test_importing_the_oracle_gives_one_device_per_core_and_wide_vectors(tmp_path):
-    out = run("import os\nimport gi_oracle.reference.intersection\nimport jax\n"
+    out = run("import os\nimport gi_oracle.runtime; gi_oracle.runtime.configure()\nimport gi_oracle.reference.intersection\nimport jax\n"
               "print(os.environ['XLA_FLAGS']); print(jax.local_device_count()); print(jax.config.jax_compilation_cache_dir)",
               GI_ORACLE_CACHE=str(tmp_path))
     assert out[0] == f"{runtime.DEVICE_FLAG}={runtime.cores()} {runtime.VECTOR_FLAG}={runtime.VECTOR_WIDTH}"
@@ -31,7 +31,7 @@ def test_importing_the_oracle_gives_one_device_per_core_and_wide_vectors(tmp_pat
 
 def test_jax_imported_first_is_still_configured_but_the_users_flags_win(tmp_path):
     flags = f"{runtime.DEVICE_FLAG}=3 {runtime.VECTOR_FLAG}=256"
-    out = run("import jax\nimport os\nfrom gi_oracle.reference import intersection, runtime\n"
+    out = run("import jax\nimport os\nfrom gi_oracle import runtime; runtime.configure()\nfrom gi_oracle.reference import intersection\n"
               "print(os.environ['XLA_FLAGS']); print(jax.local_device_count()); print(runtime.describe())",
               XLA_FLAGS=flags, GI_ORACLE_CACHE=str(tmp_path))
     assert out[0] == flags and out[1] == "3"
@@ -40,7 +40,7 @@ def test_jax_imported_first_is_still_configured_but_the_users_flags_win(tmp_path
 
 def test_a_backend_already_started_is_left_as_it_is():
     out = run("import jax.numpy as jnp\nfloat(jnp.ones(2).sum())\nimport os, jax\n"
-              "from gi_oracle.reference import runtime\n"
+              "from gi_oracle import runtime; runtime.configure()\n"
               "print(os.environ.get('XLA_FLAGS')); print(jax.local_device_count()); print(runtime.describe())")
     assert out[0] == "None" and out[1] == "1"
     assert "JAX started before gi-oracle" in out[2]
@@ -52,7 +52,7 @@ def test_the_test_process_traces_under_the_flags_its_subprocesses_get():
     width does not differ between them (it did when JAX started here before the oracle was imported)."""
     here = runtime.configured_flags()
     assert here is not None and f"{runtime.VECTOR_FLAG}=" in here
-    there = run("from gi_oracle.reference import runtime\nprint(runtime.configured_flags())",
+    there = run("from gi_oracle import runtime; runtime.configure()\nprint(runtime.configured_flags())",
                 XLA_FLAGS=f"{runtime.DEVICE_FLAG}=1")
     assert there[0] == here
 
@@ -67,7 +67,9 @@ def test_xla_flags_add_only_what_is_missing():
 SPREAD = """
 import numpy as np
 import jax, jax.numpy as jnp
-from gi_oracle.reference import intersection as I, programs
+from gi_oracle import runtime; runtime.configure()
+from gi_oracle.reference import intersection as I
+from gi_oracle.runtime import programs
 from gi_oracle.benchmarks import throughput as T
 from gi_oracle.scenes import load_scene
 assert jax.local_device_count() == 3
@@ -103,7 +105,9 @@ def test_a_call_from_python_spreads_over_the_devices_with_the_same_hits(tmp_path
 
 SMALL = """
 import jax, jax.numpy as jnp, numpy as np
-from gi_oracle.reference import intersection as I, programs
+from gi_oracle import runtime; runtime.configure()
+from gi_oracle.reference import intersection as I
+from gi_oracle.runtime import programs
 from gi_oracle.scenes import load_scene
 assert jax.local_device_count() == 2
 scene = load_scene("cornell_box").scene

@@ -23,6 +23,7 @@ import json, sys
 import jax
 jax.config.update("jax_cpu_enable_async_dispatch", False)  # as the command line runs it
 import numpy as np
+from gi_oracle import runtime; runtime.configure()
 from gi_oracle.reference import whitted
 from gi_oracle.reference.render import render
 from gi_oracle.scenes import load_scene

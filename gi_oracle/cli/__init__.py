@@ -5,24 +5,13 @@ never a traceback (set GI_ORACLE_DEBUG=1 to see one). Each subcommand lives in i
 `gi_oracle.cli.<name>` with `add_arguments(parser)` and `run(args) -> int`; heavy imports (JAX,
 pyvista) happen inside `run`, so `gi-oracle --help` is instant.
 
-Before any command imports JAX, `configure_runtime` sets up the process (these settings do nothing
-once JAX has started):
-- one XLA host device per core (`--xla_force_host_platform_device_count` in XLA_FLAGS), since XLA
-  runs most of one program on one core and the Monte Carlo estimator shards pixels over the local
-  devices, bit-identically for any count; `--devices N` or $GI_ORACLE_DEVICES choose another
-  count; without them, an XLA_FLAGS that already names the flag is left as it is;
-- XLA's CPU code generator told to prefer 512-bit vectors (`--xla_cpu_prefer_vector_width=512`,
-  unless XLA_FLAGS names it): LLVM otherwise keeps to 256 bits on AVX-512 machines, and the path
-  tracer's program ran 15–20 % faster with it (one core: 98 against 120 ms per 65,536 samples;
-  ignored where the CPU has no wider vectors);
-- JAX's persistent compilation cache in $GI_ORACLE_CACHE/jax (default ~/.cache/gi-oracle/jax),
-  every program cached whatever its compile time or size, so a command compiles a program once per
-  user, not once per run; $JAX_COMPILATION_CACHE_DIR, when set, wins;
+Before any command imports JAX, `configure_runtime` sets up the process by the library's one call,
+`gi_oracle.runtime.configure()` (host devices, vector width, compilation cache, kept programs; see
+that module): `--devices N` or $GI_ORACLE_DEVICES choose the host devices; besides,
 - for the commands that render by ray tracing (render, tree, grade, bench intersect|rays|score|
   render; not `--method radiosity`), CPU computations run in the thread that calls them (JAX's
-  asynchronous CPU dispatch off): the devices' mapped program ran faster so (a path-traced Cornell
-  box in process, 2 devices: 0.93-1.13 s against 1.23-1.88 s); radiosity keeps asynchronous
-  dispatch (see INLINE_DISPATCH_COMMANDS);
+  asynchronous CPU dispatch off): the devices' mapped program runs faster so; radiosity keeps
+  asynchronous dispatch (see INLINE_DISPATCH_COMMANDS);
 - the one-device benchmarks (`bench intersect|rays|score`) run on one core, the process pinned
   before JAX starts: XLA's threads, and every peer engine's, then share that core, and rays per
   CPU-second compare one core with one core (Embree runs on one thread).
@@ -78,34 +67,25 @@ def build_parser():
     return parser
 
 
-# the flags themselves are the library's (reference/runtime.py), which sets them up at import too
-from gi_oracle.reference.runtime import DEVICE_FLAG, VECTOR_FLAG, VECTOR_WIDTH, cache_root, cores, xla_flags  # noqa: E402
+from gi_oracle import runtime  # noqa: E402
+from gi_oracle.runtime import DEVICE_FLAG, VECTOR_FLAG, VECTOR_WIDTH, cache_root, cores, xla_flags  # noqa: E402,F401
 
 
 def configure_runtime(devices=None, environ=os.environ):
-    """Host devices and the compilation cache for JAX, in `environ`, before JAX is imported."""
-    if devices is not None and devices < 1:
-        raise UsageError(f"--devices must be a positive integer, not {devices}")
-    if devices is None and environ.get("GI_ORACLE_DEVICES", "").strip():
-        text = environ["GI_ORACLE_DEVICES"].strip()
-        if not text.isdigit() or int(text) < 1:
-            raise UsageError(f"GI_ORACLE_DEVICES must be a positive integer, not {text!r}")
-        devices = int(text)
-    # devices asked for replace a count XLA_FLAGS may hold
-    environ["XLA_FLAGS"] = xla_flags(environ.get("XLA_FLAGS", ""), devices)
-    environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(cache_root(environ) / "jax"))
-    environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
-    environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
+    """The process set up for the oracle (`gi_oracle.runtime.configure`), in `environ`, before JAX is imported."""
+    try:
+        runtime.configure(devices, environ)
+    except runtime.ConfigurationError as e:
+        raise UsageError(str(e)) from None
 
 
 # benchmarks of one-device kernels: a second, idle host device's threads would spin and count in
-# the oracle's CPU time (measured: half the rays per CPU-second on 2 devices, the same wall time)
+# the oracle's CPU time
 ONE_DEVICE_BENCHMARKS = ("intersect", "rays", "score")
 
 
 # radiosity is left asynchronous: its kernels then run as one program mapped over the devices
-# (reference.radiosity.kernels.spread), compiled once rather than once per device (measured, 3658
-# patches: 8.9 s warm and 14.1 s cold against 10.0 s and 17.2 s inline)
+# (reference.radiosity.kernels.spread), compiled once rather than once per device
 INLINE_DISPATCH_COMMANDS = ("render", "tree", "grade", "bench")
 INLINE_DISPATCH_BENCHMARKS = ("intersect", "rays", "score", "render")
 

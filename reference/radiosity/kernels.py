@@ -16,7 +16,7 @@ import numpy as np
 
 from .. import processes
 from ..meshing import PatchMesh
-from ..programs import describe, persistent_jit, persistent_pmap
+from ..execution import describe, jit, pmap
 from .exact import _gauss_legendre_01
 
 FRONT_TOLERANCE = 1e-5  # a point must be this far (× the scene's size) in front of a plane to see it
@@ -25,8 +25,8 @@ FRONT_TOLERANCE = 1e-5  # a point must be this far (× the scene's size) in fron
 def _angle(y, x):
     """atan2(y, x) for y ≥ 0, in [0, π]: Cephes' atanf (a degree-9 odd polynomial on
     [0, tan π/8] after reducing by π/4 and π/2), one division for all the reductions. Within
-    2e-7 of the true angle relative, as XLA's atan2, and half its cost: the contour formula's
-    arctangents were 40 % of a tile of form factors. float64 takes XLA's atan2."""
+    2e-7 of the true angle relative, as XLA's atan2, at a fraction of its cost (the contour
+    formula's arctangents dominate a tile of form factors). float64 takes XLA's atan2."""
     if jnp.result_type(y) == jnp.float64:
         return jnp.arctan2(y, x)
     ax = jnp.abs(x)
@@ -170,7 +170,6 @@ def _unoccluded_tile(src: PatchArrays, dst: PatchArrays, front_tol):
     straddles = jnp.any(side >= 0, axis=-1) & jnp.any(side < 0, axis=-1)  # (I, J)
     # component arrays, made contiguous (the barriers keep XLA from reading them strided again), with
     # the targets j last: the formula's loop then runs over (Q, I, J) in full vectors along j
-    # (17.7 -> 10.0 ms a 256 x 256 tile on one core, against (I, J, Q) from interleaved xyz)
     points = jax.lax.optimization_barrier(jnp.transpose(src.points, (2, 1, 0)))  # (3, Q, I)
     normal = jax.lax.optimization_barrier(src.normal.T)  # (3, I)
     corners = jax.lax.optimization_barrier(jnp.transpose(dst.corners, (1, 2, 0)))  # (K, 3, J)
@@ -213,16 +212,13 @@ _PROGRAMS = {}
 
 
 def _program(fn, static, mapped):
-    """fn with its static options (sorted items) as a program, its lowered form kept across
-    processes (reference.programs): mapped over the local devices, every argument with a leading
-    device axis, or for one device. A warm run then neither traces nor lowers the kernels: at 3658
-    patches, tracing and lowering summed over the threads 0.36 s against 3.6 s, and the whole run
-    took 7.0-7.2 s against 7.3-8.9 s."""
+    """fn with its static options (sorted items) as a program (reference.execution): mapped over
+    the local devices, every argument with a leading device axis, or for one device."""
     key = (fn, static, mapped)
     if key not in _PROGRAMS:
         bound = partial(fn, **dict(static))
-        _PROGRAMS[key] = (persistent_pmap(describe(fn), bound, static, mapped=None) if mapped
-                          else persistent_jit(describe(fn), bound, static))
+        _PROGRAMS[key] = (pmap(describe(fn), bound, static, mapped=None) if mapped
+                          else jit(describe(fn), bound, static))
     return _PROGRAMS[key]
 
 

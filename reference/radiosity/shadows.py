@@ -18,7 +18,7 @@ import numpy as np
 from .. import bvh as bvh_builder
 from ..intersection import closest_hit, occluded, surface_at
 from ..meshing import PatchMesh
-from ..programs import persistent_jit
+from ..execution import jit
 from ..sampling import host_fold_in, host_prng_key
 from ..scene import BVH, astype
 from .kernels import PatchArrays, _bar, bucket, spread
@@ -226,7 +226,7 @@ def _back_face_hits_of(scene, o, d):
     return jnp.isfinite(hit.t) & (jnp.sum(d * sp.normal, axis=-1) > 0)
 
 
-_back_face_hits = persistent_jit("back_face_hits", _back_face_hits_of)  # a warm run neither traces nor lowers it
+_back_face_hits = jit("back_face_hits", _back_face_hits_of)
 
 
 def buried(scene, points, normals, dtype=jnp.float32, chunk=RAYS_PER_CALL):

@@ -41,7 +41,7 @@ def solution_path(key, folder=None, kind="solution") -> Path:
     the version and the oracle's sources."""
     from gi_oracle import __version__
 
-    from ..programs import source_fingerprint
+    from ..execution import source_fingerprint
 
     digest = hashlib.sha256(f"{kind}|{key}|{__version__}|{source_fingerprint()}".encode()).hexdigest()[:32]
     return Path(folder or solution_folder()) / f"{kind}-{digest}.npz"

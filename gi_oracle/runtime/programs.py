@@ -1,25 +1,24 @@
 """Device programs kept across processes, so that a second run neither traces, lowers nor compiles them.
 
-JAX's persistent compilation cache (which the command line turns on) keeps XLA's compiled code,
-but every process still traces the Python function and lowers it to StableHLO before it can look
-the code up: for the path tracer that was 0.5–0.7 s of a 4 s command. `persistent_jit` keeps, in a
-`programs` folder beside the compilation cache, two files per program:
+`gi_oracle.runtime.configure()` makes these the makers of the oracle's programs
+(`reference.execution`). JAX's persistent compilation cache keeps XLA's compiled code, but every
+process still traces the Python function and lowers it to StableHLO before it can look the code up.
+`persistent_jit` keeps, in a `programs` folder beside the compilation cache, two files per program:
 - the lowered program itself (`jax.export`, serialised, `.jaxexport`), keyed by everything the
   program depends on: the function's name and static options, the arguments' tree, shapes and
-  dtypes, the JAX version, the backend, 64-bit mode and a fingerprint of the oracle's source files;
+  dtypes, the JAX version, the backend, 64-bit mode and a fingerprint of the oracle's and the
+  runtime's source files;
 - the compiled executable of that program (`jax.experimental.serialize_executable`, `.jaxexe`),
   keyed by the same and by what the machine code depends on besides: XLA's flags, jaxlib's
   version, the devices it runs on (ids, kind, platform version) and the CPU's model and features.
-A warm process loads the executable and calls it: nothing is traced, lowered or looked up (0.6 s
-of a 3.3 s `render`, with the LAPACK set-up, which pulls in scipy.linalg, that lowering an
-exported call does on CPU). Without the executable file (another machine, a first run) the
-exported program is deserialised and compiled, and its executable written; without that either,
-the function is exported first. That compilation is XLA's own, not a copy from JAX's cache (a CPU
-executable from the cache re-serialises without its functions: `_fresh_options`), so a program
-whose executable file is new compiles once more even where JAX's cache has it. A one-device
-program has an executable per device its arguments lie on (radiosity's kernels run one per
-device); a call whose arguments do not fit the executable's shardings runs the exported program
-under `jax.jit` as before.
+A warm process loads the executable and calls it: nothing is traced, lowered or looked up. Without
+the executable file (another machine, a first run) the exported program is deserialised and
+compiled, and its executable written; without that either, the function is exported first. That
+compilation is XLA's own, not a copy from JAX's cache (a CPU executable from the cache
+re-serialises without its functions: `_fresh_options`), so a program whose executable file is new
+compiles once more even where JAX's cache has it. A one-device program has an executable per
+device its arguments lie on (radiosity's kernels run one per device); a call whose arguments do
+not fit the executable's shardings runs the exported program under `jax.jit` as before.
 
 Cold or warm, cached on disk or not, the program that runs is the exported one (`Exported.call`
 under `jax.jit` or `jax.pmap`, or the executable XLA compiled from exactly that), so the numbers
@@ -36,26 +35,18 @@ import threading
 from pathlib import Path
 
 import jax
-import numpy as np
+
+from gi_oracle.reference.execution import deal, describe, fingerprint, replicate, undeal  # noqa: F401
+from gi_oracle.reference.execution import source_fingerprint as oracle_fingerprint
 
 _lock = threading.Lock()
 _make_lock = threading.Lock()  # a program's jitted fallback, made on its first mismatched call
 _programs = {}  # key -> jitted callable over the flat leaves
 
 
-def fingerprint(root) -> str:
-    """A hash of the names and contents of the Python files under `root`."""
-    h = hashlib.sha256()
-    root = Path(root)
-    for path in sorted(root.rglob("*.py")):
-        h.update(str(path.relative_to(root)).encode())
-        h.update(path.read_bytes())
-    return h.hexdigest()
-
-
 @functools.lru_cache(maxsize=1)
 def source_fingerprint() -> str:
-    """The fingerprint of the oracle's sources (reference/): a program changes when they do."""
+    """The fingerprint of the runtime's sources (gi_oracle/runtime/): a kept program changes when they do."""
     return fingerprint(Path(__file__).resolve().parent)
 
 
@@ -67,7 +58,7 @@ def program_folder():
 
 def _key(name, static, tree, leaves):
     parts = [name, repr(static), str(tree), repr([(tuple(x.shape), str(x.dtype)) for x in leaves]),
-             jax.__version__, jax.default_backend(), str(bool(jax.config.jax_enable_x64)), source_fingerprint()]
+             jax.__version__, jax.default_backend(), str(bool(jax.config.jax_enable_x64)), oracle_fingerprint(), source_fingerprint()]
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:40]
 
 
@@ -128,7 +119,7 @@ def _executable_key(key, devices, in_axes):
     """`key` and what the compiled code depends on besides: XLA's flags, jaxlib, the devices, the CPU."""
     import jaxlib
 
-    from .runtime import configured_flags
+    from .flags import configured_flags
 
     first = devices[0]
     parts = [key, repr(in_axes), configured_flags() or os.environ.get("XLA_FLAGS", ""), jaxlib.__version__,
@@ -205,7 +196,7 @@ def _made_program(name, static, fn, tree, leaves, in_axes, call_leaves):
     folder = program_folder()
     key = _key(name, static, tree, leaves)
     path = folder / f"{name}-{key}.jaxexport" if folder else None
-    exported = _load(path) if path is not None and path.exists() else None  # 8 ms for the path tracer's
+    exported = _load(path) if path is not None and path.exists() else None
     if exported is None:
         try:
             exported = export.export(jax.jit(flat))(*[jax.ShapeDtypeStruct(x.shape, x.dtype) for x in leaves])
@@ -241,7 +232,7 @@ def _fresh_options(tag):
     a key of its own in JAX's cache, so a new executable is compiled afresh, once. None where the
     backend is not the CPU or gi-oracle did not set XLA up (JAX had started before it: the
     environment may not say what XLA read, which the executable's key takes)."""
-    from .runtime import configured_flags
+    from .flags import configured_flags
 
     if jax.default_backend() != "cpu" or configured_flags() is None:
         return None
@@ -254,7 +245,16 @@ def _count_cache_hit(event, **kwargs):
 
 
 _cache_hits = [0]
-jax.monitoring.register_event_listener(_count_cache_hit)
+_listening = []
+
+
+def listen():
+    """Count JAX's compilation-cache hits from now on (once per process): `_made_program` keeps an
+    executable only when XLA compiled it afresh."""
+    with _lock:
+        if not _listening:
+            jax.monitoring.register_event_listener(_count_cache_hit)
+            _listening.append(True)
 
 
 def _device_of(leaves):
@@ -265,13 +265,6 @@ def _device_of(leaves):
             if len(devices) == 1:
                 return next(iter(devices))
     return jax.local_devices()[0]
-
-
-def describe(f) -> str:
-    """A function's name (partial applications with their arguments) that every process spells alike."""
-    if isinstance(f, functools.partial):
-        return f"{describe(f.func)}{tuple(describe(a) if callable(a) else a for a in f.args)!r}{f.keywords!r}"
-    return f"{getattr(f, '__module__', '?')}.{getattr(f, '__qualname__', repr(f))}"
 
 
 def persistent_jit(name, fn, static=()):
@@ -305,7 +298,6 @@ def persistent_pmap(name, fn, static=(), mapped=(1,)):
         in_axes = tuple(0 if m else None for part, m in zip(parts, split) for _ in part)
         tree = jax.tree_util.tree_structure(tuple(args))  # what the per-device leaves below unflatten to
         # the key from shapes and dtypes alone: the per-device stand-ins are made only for a new program
-        # (50 ShapeDtypeStructs a call were a fifth of a small closest_hit call's own time)
         key = (name, static, tree, tuple((x.shape[1:] if axis == 0 else x.shape, x.dtype) for x, axis in
                                          zip(flat, in_axes)),
                bool(jax.config.jax_enable_x64), in_axes, jax.local_device_count())
@@ -317,34 +309,3 @@ def persistent_pmap(name, fn, static=(), mapped=(1,)):
         return _cached(key, make)(*flat)
 
     return call
-
-
-def deal(x, k, unit=1):
-    """Rows x (k·m·unit, ...) dealt to k devices, (k, m·unit, ...): block b of `unit` rows to device
-    b mod k. Neighbouring rows (pixels, rays) cost alike, so every device gets its part of each
-    region and none waits for another (contiguous shares of a 128² Cornell box at 64 spp, pixel by
-    pixel: 5.9 % of the devices' loop steps spent waiting, dealt: 0.3 %)."""
-    x = np.asarray(x)
-    blocks = x.shape[0] // (k * unit)
-    dealt = x.reshape((blocks, k, unit) + x.shape[1:]).swapaxes(0, 1)
-    return np.ascontiguousarray(dealt.reshape((k, blocks * unit) + x.shape[1:]))
-
-
-def undeal(rows, k, unit=1):
-    """Rows of `deal`'s shares one device's after another, (k·m·unit, ...), back in their order."""
-    rows = np.asarray(rows)
-    return rows.reshape((k, -1, unit) + rows.shape[1:]).swapaxes(0, 1).reshape(rows.shape)
-
-
-def replicate(tree):
-    """A copy of a pytree on every local device, in the form persistent_pmap's mapped arguments
-    take (a leading axis of one entry per device, one entry on each device): placed once, where an
-    argument given whole is copied to the devices again at every call (16 MB: 3.2 ms a call
-    against 0.18 ms, measured on 2 devices)."""
-    import numpy as np
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-    devices = jax.local_devices()
-    sharding = NamedSharding(Mesh(np.array(devices), ("devices",)), PartitionSpec("devices"))
-    return jax.tree_util.tree_map(
-        lambda x: jax.device_put(np.broadcast_to(np.asarray(x), (len(devices),) + np.shape(x)), sharding), tree)
