@@ -27,6 +27,8 @@ import os
 import sys
 
 from gi_oracle import timings  # the command's stages are timed from its import ($GI_ORACLE_TIMINGS)
+from gi_oracle import runtime
+from gi_oracle.runtime import DEVICE_FLAG, VECTOR_FLAG, VECTOR_WIDTH, cache_root, cores, xla_flags  # noqa: F401
 
 from .errors import UsageError, exit_code
 
@@ -65,10 +67,6 @@ def build_parser():
         module.add_arguments(p)
         p.set_defaults(_run=module.run)
     return parser
-
-
-from gi_oracle import runtime  # noqa: E402
-from gi_oracle.runtime import DEVICE_FLAG, VECTOR_FLAG, VECTOR_WIDTH, cache_root, cores, xla_flags  # noqa: E402,F401
 
 
 def configure_runtime(devices=None, environ=os.environ):
