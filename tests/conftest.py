@@ -13,8 +13,8 @@ os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(Path(tempfile.gettempdir(
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 
-# The tests that run in this process keep one XLA host device, as they were written for: importing
-# gi_oracle.reference would otherwise give the process one device per core (reference.runtime), and
+# The tests that run in this process keep one XLA host device, as they were written for: the
+# runtime's configure() would otherwise give the process one device per core (gi_oracle.runtime), and
 # tests that count a share's pixels assume one. Multi-device behaviour is tested in subprocesses with
 # the count they name. The oracle's runtime sets up XLA here, the count aside, as it does in every
 # process the tests start (the same vector width: on an AVX-512 CPU an image then does not depend on

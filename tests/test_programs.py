@@ -1,4 +1,4 @@
-"""Programs kept across processes, for one device or mapped over all (reference.programs)."""
+"""Programs kept across processes, for one device or mapped over all (gi_oracle.runtime.programs)."""
 
 from pathlib import Path
 

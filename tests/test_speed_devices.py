@@ -1,4 +1,4 @@
-"""The library's defaults are the fast ones: importing the oracle sets XLA up (one host device per
+"""The runtime's one call is the fast set-up: gi_oracle.runtime.configure() sets XLA up (one host device per
 core, 512-bit vectors, a compilation cache) where it still can and the user has not, and a call of
 closest_hit / occluded from Python spreads its rays over the devices with the same hits bit for bit."""
 
