@@ -28,14 +28,40 @@ once JAX has started):
   CPU-second compare one core with one core (Embree runs on one thread).
 
 The command ends by `end_now`: once the work is done and written, the atexit handlers run and the
-process exits without the interpreter's teardown of every module (a fifth of a second once JAX is
-imported). `main(argv)` called with a list returns its code instead, for callers in Python.
+process exits without the interpreter's teardown of every module, slow once JAX is imported:
+atexit runs its handlers last-registered first, and the one this module registers on import,
+before JAX or anything of ours registers one, is the last to run and ends the process.
+`main(argv)` called with a list returns its code instead, for callers in Python.
 """
 
 import argparse
+import atexit
 import importlib
 import os
 import sys
+import threading
+
+_ENDING = []  # the exit code end_now asked for; empty: the interpreter's ordinary exit
+
+
+def _end_after_exit_handlers():
+    """The last atexit handler, once every other one has run: flush the standard streams and end
+    the process with end_now's code (os._exit), skipping the teardown that follows the handlers.
+    Nothing when end_now did not ask for it, or under a tracer or profiler (what they write at the
+    end is theirs)."""
+    if not _ENDING or sys.gettrace() is not None or sys.getprofile() is not None:
+        return
+    for stream in (sys.stdout, sys.stderr, sys.__stdout__, sys.__stderr__):
+        try:
+            if stream is not None:
+                stream.flush()
+        except (OSError, ValueError):  # a closed pipe or stream: nothing more can reach it
+            pass
+    os._exit(_ENDING[0])
+
+
+# registered before any import that may register a handler of its own: atexit runs them last-in first-out
+atexit.register(_end_after_exit_handlers)
 
 from gi_oracle import timings  # the command's stages are timed from its import ($GI_ORACLE_TIMINGS)
 
@@ -200,31 +226,19 @@ def _command(argv) -> int:
 
 def end_now(code):
     """Exit with `code` now that the work is done: the atexit handlers run (JAX's shutdown of a
-    distributed run, temporary folders, logging), the standard streams are flushed, and os._exit
-    skips the interpreter's teardown, which tears down every module one by one: 0.16 s after
-    `import jax`, 0.2-0.26 s after a render (measured: the time from a script's last line to the
-    end of its process, 0.03 s for `import numpy`). A thread that is not a daemon still running
-    (work not done) gets the ordinary exit, which waits for it; so does a process under a tracer or
-    profiler (coverage, cProfile: what they write after the program ends is theirs) and an
-    interpreter without atexit._run_exitfuncs."""
-    import atexit
-    import threading
-
+    distributed run, temporary folders, logging), the standard streams are flushed, and the last
+    handler (`_end_after_exit_handlers`) ends the process before the interpreter's teardown, which
+    tears down every module one by one, slow once JAX is imported. A
+    thread that is not a daemon still running (work not done) gets the ordinary exit, which waits
+    for it; so does a process under a tracer or profiler (coverage, cProfile: what they write after
+    the program ends is theirs). Raises SystemExit in every case."""
     code = int(code or 0)
     main_thread = threading.main_thread()
     working = [t for t in threading.enumerate() if t is not main_thread and t.is_alive() and not t.daemon]
-    run_exit_functions = getattr(atexit, "_run_exitfuncs", None)
     watched = sys.gettrace() is not None or sys.getprofile() is not None
-    if working or watched or run_exit_functions is None:
-        sys.exit(code)
-    run_exit_functions()
-    for stream in (sys.stdout, sys.stderr, sys.__stdout__, sys.__stderr__):
-        try:
-            if stream is not None:
-                stream.flush()
-        except (OSError, ValueError):  # a closed pipe or stream: nothing more can reach it
-            pass
-    os._exit(code)
+    if not working and not watched:
+        _ENDING[:] = [code]
+    sys.exit(code)
 
 
 def _finish(code):
