@@ -268,7 +268,6 @@ def _row(student, error="", passed=False, score=0):
 
 def _check_class(args):
     import csv
-    from concurrent.futures import ThreadPoolExecutor
 
     from gi_oracle.benchmarks.reports import safe_cell
 
@@ -295,22 +294,21 @@ def _check_class(args):
     staging = tempfile.mkdtemp(prefix="gi-oracle-class-")
     lost = 0
     try:
-        def one(submission):
-            try:
-                return _check_student(args, submission, os.path.join(out, submission.stem),
-                                      os.path.join(staging, submission.stem))
-            except (OSError, ValueError) as exc:  # an unreadable folder: this student's row says so
-                return _row(submission.student, f"could not be checked: {type(exc).__name__}: {exc}")
-
         if cluster is not None:  # a Dask cluster: one task per student, the same limits (gi_oracle.cli.cluster)
             from .cluster import check_class
 
             rows, lost = check_class(cluster, submissions, functools.partial(_check_student, args), out,
                                      not_graded_row=lambda student, why: _row(student, why, passed="", score=""))
         else:
+            from gi_oracle import pool
+
+            prepared = [_prepared(args, s, os.path.join(out, s.stem), os.path.join(staging, s.stem))
+                        for s in submissions]
+            children = [child for _, _, child in prepared if child is not None]
             jobs = max(1, min(args.jobs or os.cpu_count() or 1, len(submissions)))
-            with ThreadPoolExecutor(max_workers=jobs) as pool:
-                rows = list(pool.map(one, submissions))
+            exits = iter(pool.run(children, jobs=jobs))
+            rows = [row if child is None else _checked(row, report, child, next(exits))
+                    for row, report, child in prepared]
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     rows += [{**_row(entry.name, f"skipped: {entry.reason}", passed="", score=""), "max_score": ""}
@@ -335,11 +333,27 @@ def _check_class(args):
 def _check_student(args, submission, report, staging, sandbox=None):
     """One student's row, from a `gi-oracle check` process of its own (in the sandbox mode `sandbox`,
     where given: GI_ORACLE_SANDBOX of the client of a cluster; else this process's own)."""
-    import subprocess
+    from gi_oracle import pool
+
+    row, report, child = _check_command(args, submission, report, staging, sandbox)  # a raise: the cluster's retry
+    return row if child is None else _checked(row, report, child, pool.run([child])[0])
+
+
+def _prepared(args, submission, report, staging, sandbox=None):
+    """(the student's row, their report's path, the gi_oracle.pool.Child that checks them; None
+    when there is nothing to run: the row then says why)."""
+    try:
+        return _check_command(args, submission, report, staging, sandbox)
+    except (OSError, ValueError) as exc:  # an unreadable folder: this student's row says so
+        return _row(submission.student, f"could not be checked: {type(exc).__name__}: {exc}"), report, None
+
+
+def _check_command(args, submission, report, staging, sandbox):
+    from gi_oracle.pool import Child
 
     row = _row(submission.student, submission.problem)
     if submission.problem:
-        return row
+        return row, report, None
     if submission.folder is not None:
         module, why = _module_of(submission, args.module)
     else:  # a file in the class folder: checked from a folder of its own, beside no other student
@@ -349,7 +363,7 @@ def _check_student(args, submission, report, staging, sandbox=None):
             shutil.copyfileobj(src, dst)
     if why is not None:
         row["error"] = why
-        return row
+        return row, report, None
     if submission.folder is not None:  # checked from a copy in the 0700 staging folder: no process's command
         from gi_oracle.validators.sandbox import Limits, copy_submission  # line names a student's original
 
@@ -365,21 +379,26 @@ def _check_student(args, submission, report, staging, sandbox=None):
     if args.strict:
         command.append("--strict")
     wall = args.time_limit + args.startup_timeout + 120 if args.time_limit else None
-    try:
-        # the class folder, for the sandbox to say whether another student's uid could read it (confinement)
-        env = {**_grader_environment(sandbox),
-               "GI_ORACLE_CLASS_FOLDER": os.path.abspath(args.class_folder) if args.class_folder else ""}
-        run = subprocess.run(command, stdin=subprocess.DEVNULL, capture_output=True, text=True, errors="replace",
-                             timeout=wall, cwd=os.path.dirname(report), env=env)
-    except subprocess.TimeoutExpired:
-        row["error"] = f"the check did not end within {wall:g} s"
+    # the class folder, for the sandbox to say whether another student's uid could read it (confinement)
+    env = {**_grader_environment(sandbox),
+           "GI_ORACLE_CLASS_FOLDER": os.path.abspath(args.class_folder) if args.class_folder else ""}
+    return row, report, Child(command, env=env, cwd=os.path.dirname(report), timeout=wall)
+
+
+def _checked(row, report, child, exit):
+    """The row of a student whose check process ended with `exit` (a gi_oracle.pool.Exit)."""
+    if exit.timed_out:
+        row["error"] = f"the check did not end within {child.timeout:g} s"
+        return row
+    if exit.lost:
+        row["error"] = f"could not be checked: {exit.stderr}"
         return row
     try:
         with open(report + ".json", encoding="utf-8") as f:
             result = json.load(f)
     except (OSError, ValueError):
-        said = [line for line in run.stderr.splitlines() if line.strip()]
-        row["error"] = said[-1] if said else f"the check ended with status {run.returncode} and no report"
+        said = [line for line in exit.stderr.splitlines() if line.strip()]
+        row["error"] = said[-1] if said else f"the check ended with status {exit.returncode} and no report"
         return row
     summary = result.get("summary", {})
     row.update(passed=bool(result.get("passed")), score=summary.get("score", 0), max_score=summary.get("max_score", ""),

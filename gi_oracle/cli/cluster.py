@@ -16,8 +16,8 @@ that the class is not closed: anyone who reaches its port may use it.
 
 Each student is one task. The task gets the student's file and the reference as bytes (the
 reference scattered once to every worker), writes them to a temporary folder of its worker and
-grades them there by the same function as a local run, in a child process started by `subprocess`
-(grade.grade_in_subprocess; not multiprocessing, which a nanny's daemon worker may not use), under
+grades them there by the same function as a local run, in a child process of gi_oracle.pool
+(grade.grade_in_subprocess; subprocess, not multiprocessing, which a nanny's daemon worker may not use), under
 the same time and memory limits: a submission that crashes, floods memory or hangs costs its own
 grade, never the Dask worker. The task returns the CSV row and the student's report files; the
 client writes them as results arrive.
@@ -177,7 +177,7 @@ def not_graded(what, error):
 
 def _grade_on_worker(item, shared):
     """On a Dask worker: one student's grade by the local run's own supervision of one student, in a
-    child process started by subprocess (grade.grade_in_subprocess: a nanny's worker is a daemon)."""
+    child process of gi_oracle.pool (grade.grade_in_subprocess: a nanny's worker is a daemon)."""
     reference, time_limit, memory_limit, grade_one = shared
     student, name, data, problem, method, label, options, original, stem = item
     with tempfile.TemporaryDirectory(prefix="gi-oracle-task-") as tmp:

@@ -16,18 +16,14 @@ of the student's own are graded (no symbolic link, no hard link, no folder that 
 every entry not graded is a row of the summary with its reason. The grades go to DIR (default
 FOLDER-grades next to FOLDER): summary.csv and STEM.json / STEM.html, STEM unique to the student.
 
-A class is graded in spawned worker processes, each under a memory limit (RLIMIT_AS,
---memory-limit) and each student under a time limit (--time-limit). A submission that crashes its
-worker, floods its memory or hangs costs that student their grade, never the run: when a worker
-dies, the students then in flight are retried one at a time in a fresh worker (so that the one at
-fault is known and failed with the reason) and the rest go on in a fresh pool. On a Dask cluster
-(--scheduler, gi_oracle.cli.cluster) each student is graded alone in a child started by subprocess
-(grade_in_subprocess), the same row, since a nanny's worker may start no multiprocessing child.
+A class is graded by gi_oracle.pool's workers, each under a memory limit (RLIMIT_AS,
+--memory-limit), one student at a time under a time limit (--time-limit). A submission that crashes its
+worker, floods its memory or hangs costs that student their grade, never the run or a classmate's.
+On a Dask cluster (--scheduler, gi_oracle.cli.cluster) each student is one task, graded on its
+worker the same way (grade_in_subprocess), the same row.
 """
 
 import os
-import signal
-import time
 from pathlib import Path
 
 from .errors import UsageError
@@ -262,155 +258,63 @@ def _skipped_row(skipped):
 
 # --- Workers that one submission cannot take down -------------------------------------------
 
-class StudentTimeout(BaseException):
-    """A student's time is up (a BaseException: no `except Exception` in the grading swallows it)."""
+# loaded in each worker before its student's time starts
+GRADING_MODULES = ("gi_oracle.benchmarks.grading", "gi_oracle.benchmarks.reports")
 
 
 def grade_in_workers(tasks, *, jobs, time_limit=TIME_LIMIT_S, memory_limit=0, worker=None, on_row=None,
                      kill_after=None):
-    """Grade every task (see `grade_student`) in spawned worker processes; one CSV row each, in any order.
+    """Grade every task (see `grade_student`) in `jobs` worker processes (gi_oracle.pool.call); one
+    CSV row each, in the tasks' order; on_row(row) as each ends.
 
-    Each worker runs under RLIMIT_AS = memory_limit bytes (0: none) and each student under
-    `time_limit` seconds: a timer in the worker first, then the parent kills a worker whose student
-    is still running at `kill_after` seconds (default 1.5 × the limit + 10 s: a hang in C code
-    that no signal reaches). When a
-    worker dies (a crash, an abort, a kill) the pool breaks: the students not started go on in a
-    fresh pool, and those then in flight are retried one at a time in a fresh single worker,
-    where the one at fault breaks it again and is failed with a reason. `worker` replaces `grade_student`
-    (a picklable function of one task: the tests plant crashes with it)."""
-    import tempfile
+    Each worker loads the grading modules, then runs under RLIMIT_AS = memory_limit bytes (0: none)
+    and grades one student at a time, each under `time_limit` seconds: then the worker is killed with
+    everything it started (a hang in C code, a blocked signal: nothing outlasts it) and a fresh one
+    takes its place. A student whose worker dies (a crash, an abort, a kill) is graded once more in a
+    fresh worker, and failed with the reason if it dies there too. `worker` replaces `grade_student`
+    (a picklable function of one task: the tests plant crashes with it). `kill_after` is accepted
+    from callers of the earlier two-stage supervisor (a timer, then a kill): the kill is now at
+    `time_limit`."""
+    from gi_oracle import pool
 
-    worker = worker or grade_student
-    kill_after = 1.5 * time_limit + 10.0 if kill_after is None else kill_after
-    rows, queue, alone, fruitless = {}, list(range(len(tasks))), [], 0
-    with tempfile.TemporaryDirectory(prefix="gi-oracle-running-") as markers:
-        while queue or alone:
-            if queue:
-                batch, width, queue = queue, jobs, []
-            else:  # the suspects, one at a time in one worker: a break then names its student
-                batch, width, alone = alone, 1, []
-            in_flight, hung = _run_pool(tasks, batch, width, worker, (time_limit, kill_after), memory_limit, markers,
-                                        rows, on_row)
-            for i in in_flight:
-                student, path = tasks[i][0], tasks[i][1]
-                if i in hung:
-                    reason = f"grading took longer than {time_limit:g} s: stopped"
-                elif width == 1:
-                    reason = _died(memory_limit)
-                else:
-                    alone.append(i)  # perhaps the one at fault: retried by itself
-                    continue
-                rows[i] = _failed_row(student, path, reason)
-                if on_row:
-                    on_row(rows[i])
-            rest = [i for i in batch if i not in rows and i not in in_flight]
-            if width == 1:
-                alone = rest + alone
-            else:
-                queue = rest
-            fruitless = fruitless + 1 if rest and not in_flight and len(rest) == len(batch) else 0
-            if fruitless >= 2:  # the pool breaks before any student starts: the workers cannot start
-                for i in queue + alone:
-                    rows[i] = _failed_row(tasks[i][0], tasks[i][1], "the grading workers could not start")
-                queue, alone = [], []
-    return [rows[i] for i in range(len(tasks))]
+    rows = [None] * len(tasks)
+
+    def ended(k, result):
+        rows[k] = _row_of(tasks[k], result, time_limit, memory_limit)
+        if on_row:
+            on_row(rows[k])
+
+    pool.call(worker or grade_student, tasks, jobs=jobs, timeout=time_limit, memory_limit=memory_limit,
+              preload=GRADING_MODULES, env=_worker_environment(), on_result=ended)
+    return rows
 
 
-def _run_pool(tasks, batch, width, worker, limits, memory_limit, markers, rows, on_row):
-    """Grade `batch` in one pool of `width` workers until done or broken. Returns (the students
-    in flight when it broke, those among them killed for their time)."""
-    import concurrent.futures as cf
-    import multiprocessing
-
-    for name in os.listdir(markers):
-        os.remove(os.path.join(markers, name))
-    ctx = multiprocessing.get_context("spawn")  # no fork of a process that may hold JAX
-    (time_limit, kill_after), hung = limits, set()
-    pool = cf.ProcessPoolExecutor(max_workers=width, mp_context=ctx, initializer=_init_worker,
-                                  initargs=(memory_limit,))
-    try:
-        futures = {pool.submit(_supervised, worker, tasks[i], i, time_limit, markers): i for i in batch}
-        pending = set(futures)
-        while pending:
-            done, pending = cf.wait(pending, timeout=0.5, return_when=cf.FIRST_COMPLETED)
-            for future in done:
-                try:
-                    row = future.result()
-                except cf.process.BrokenProcessPool:
-                    return _in_flight(markers), hung
-                except (Exception, StudentTimeout) as e:  # raised past the worker's own handlers
-                    task = tasks[futures[future]]
-                    row = _failed_row(task[0], task[1], f"internal error: {type(e).__name__}: {e}")
-                rows[futures[future]] = row
-                if on_row:
-                    on_row(row)
-            hung |= _kill_hung(markers, kill_after)
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
-    return set(), hung
+def grade_in_subprocess(task, *, time_limit=TIME_LIMIT_S, memory_limit=0, kill_after=None):
+    """One student (a `grade_student` task) graded by grade_in_workers alone, the same row: the
+    task of a Dask worker (gi_oracle.cli.cluster), whose child is started by `subprocess` (a nanny's
+    worker is a daemon, which may start no multiprocessing child)."""
+    return grade_in_workers([task], jobs=1, time_limit=time_limit, memory_limit=memory_limit)[0]
 
 
-def _in_flight(markers):
-    return {int(name) for name in os.listdir(markers) if name.isdigit()}
+def _worker_environment():
+    """A worker's environment: one BLAS thread (the workers are the parallelism, and each BLAS
+    thread would reserve address space of its own), and no Dask settings (it needs no cluster)."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("DASK_")}
+    env.update({name: "1" for name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")})
+    return env
 
 
-def _kill_hung(markers, limit):
-    """SIGKILL the workers whose student started more than `limit` seconds ago."""
-    killed = set()
-    for name in os.listdir(markers):
-        file = os.path.join(markers, name)
-        try:
-            started = os.path.getmtime(file)
-            pid = int(Path(file).read_text() or 0)
-        except (OSError, ValueError):
-            continue  # finished meanwhile, or not yet written
-        if pid and time.time() - started > limit:
-            try:
-                os.kill(pid, signal.SIGKILL)
-                killed.add(int(name))
-            except ProcessLookupError:
-                pass
-    return killed
-
-
-def _init_worker(memory_limit):
-    """In each worker: the address-space limit, so that a flood of memory is a MemoryError there.
-    One BLAS thread (set before NumPy loads): the workers are the parallelism, and each BLAS
-    thread would reserve address space of its own. The grading modules are loaded first."""
-    for name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[name] = "1"
-    import gi_oracle.benchmarks.grading  # noqa: F401  (loaded here: no student's time limit pays for it)
-    import gi_oracle.benchmarks.reports  # noqa: F401
-
-    if memory_limit:
-        import resource
-
-        resource.setrlimit(resource.RLIMIT_AS, (memory_limit, memory_limit))
-
-
-def _supervised(worker, task, index, time_limit, markers):
-    """One student in a worker: a marker names it while it runs (the parent's evidence when the
-    worker dies), a timer bounds it."""
-    marker = os.path.join(markers, str(index))
-    with open(marker + ".tmp", "w") as f:
-        f.write(str(os.getpid()))
-    os.replace(marker + ".tmp", marker)
-
-    def time_up(signum, frame):
-        raise StudentTimeout
-
-    previous = signal.signal(signal.SIGALRM, time_up)
-    signal.setitimer(signal.ITIMER_REAL, time_limit)
-    try:
-        return worker(task)
-    except StudentTimeout:
-        return _failed_row(task[0], task[1], f"grading took longer than {time_limit:g} s: stopped")
-    except MemoryError:
-        return _failed_row(task[0], task[1], "grading ran out of the worker's memory limit")
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, previous)
-        os.remove(marker)
+def _row_of(task, result, time_limit, memory_limit):
+    """A student's row from their worker's gi_oracle.pool.Result."""
+    student, path = task[0], task[1]
+    if not result.failure:
+        return result.value
+    reasons = {"time": f"grading took longer than {time_limit:g} s: stopped",
+               "memory": "grading ran out of the worker's memory limit",
+               "died": _died(memory_limit),
+               "lost": "the grading workers could not start",
+               "error": f"internal error: {result.detail}"}
+    return _failed_row(student, path, reasons[result.failure])
 
 
 def _failed_row(student, path, reason):
@@ -430,54 +334,6 @@ def _died(memory_limit):
         return ("the grading worker died while grading this submission (a crash, an abort, or the "
                 f"{memory_limit / 2 ** 30:g} GiB memory limit)")
     return "the grading worker died while grading this submission (a crash or an abort)"
-
-
-def grade_in_subprocess(task, *, time_limit=TIME_LIMIT_S, memory_limit=0, kill_after=None):
-    """One student (a `grade_student` task) graded as grade_in_workers grades one student alone, the
-    same row for the same task, but in a child started by `subprocess`, not multiprocessing: a daemon
-    process (a Dask nanny's worker) may start no multiprocessing child ("daemonic processes are not
-    allowed to have children"). The child sets the same limits (`_init_worker`, `_supervised`); the
-    parent kills it at `kill_after` seconds (default 1.5 × the limit + 10 s) and words a death."""
-    import json
-    import subprocess
-    import sys
-    import tempfile
-
-    kill_after = 1.5 * time_limit + 10.0 if kill_after is None else kill_after
-    student, path = task[0], task[1]
-    env = {k: v for k, v in os.environ.items() if not k.startswith("DASK_")}  # the child needs no cluster
-    with tempfile.TemporaryDirectory(prefix="gi-oracle-running-") as tmp:
-        answer = os.path.join(tmp, "row.json")
-        request = json.dumps({"task": list(task), "time_limit": time_limit, "memory_limit": memory_limit,
-                              "markers": tmp, "answer": answer})
-        try:
-            subprocess.run([sys.executable, "-c", "from gi_oracle.cli.grade import _grade_child; _grade_child()"],
-                           input=request, text=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                           env=env, timeout=kill_after, start_new_session=True)
-        except subprocess.TimeoutExpired:
-            return _failed_row(student, path, f"grading took longer than {time_limit:g} s: stopped")
-        try:
-            with open(answer, encoding="utf-8") as f:
-                return json.load(f)
-        except (OSError, ValueError):
-            return _failed_row(student, path, _died(memory_limit))
-
-
-def _grade_child():
-    """The child of grade_in_subprocess: the request on stdin, the row written to its answer file."""
-    import json
-    import sys
-
-    request = json.load(sys.stdin)
-    _init_worker(request["memory_limit"])
-    try:
-        row = _supervised(grade_student, request["task"], 0, request["time_limit"], request["markers"])
-    except (Exception, StudentTimeout) as e:  # raised past the worker's own handlers, as grade_in_workers words it
-        task = request["task"]
-        row = _failed_row(task[0], task[1], f"internal error: {type(e).__name__}: {e}")
-    with open(request["answer"] + ".tmp", "w", encoding="utf-8") as f:
-        json.dump(row, f)
-    os.replace(request["answer"] + ".tmp", request["answer"])
 
 
 def grade_student(task):
