@@ -1,10 +1,11 @@
 """The references a grade compares with: the oracle's renders, cached, or a reference image file.
 
 References are cached in $GI_ORACLE_CACHE/references (default ~/.cache/gi-oracle/references),
-keyed by the scene files' SHA-256, method, spp, seed, variant and the gi-oracle version. A
-reference that is nearly all one value (`metrics.one_value_share` ≥ 95 %, e.g. a Cornell box by
-Whitted's method, which shades by point lights only) carries no information: a blank image would
-match it, so grading against it is refused, naming the methods the scene needs.
+keyed by the scene files' SHA-256, method, spp, seed, variant, the gi-oracle version and the file
+format's version (gi_oracle.cache). A reference that is nearly all one value
+(`metrics.one_value_share` ≥ 95 %, e.g. a Cornell box by Whitted's method, which shades by point
+lights only) carries no information: a blank image would match it, so grading against it is
+refused, naming the methods the scene needs.
 """
 
 from __future__ import annotations
@@ -12,11 +13,11 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 
+from gi_oracle import cache as gi_cache
 from gi_oracle.images import read_image
 
 from .metrics import one_value_share
@@ -114,10 +115,12 @@ DEFAULT_SPP = {"whitted": 1, "radiosity": 1, "distribution": 256, "path": 256}
 VARIANT_SPP_SHARE = 4  # variants are rendered at a quarter of the reference's spp (only for diagnosis)
 
 
+REFERENCES = gi_cache.Cache("references", version=2)  # bumped when a reference file's arrays change
+
+
 def cache_dir():
     """$GI_ORACLE_CACHE, else ~/.cache/gi-oracle; references under references/."""
-    root = os.environ.get("GI_ORACLE_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "gi-oracle")
-    return Path(root) / "references"
+    return REFERENCES.folder()
 
 
 def scene_hash(path):
@@ -193,16 +196,18 @@ def reference_provider(scene, method="whitted", variant=None, *, spp=None, seed=
         raise ValueError(f"unknown variant {variant!r}")
     path = resolve_scene_path(scene)
     spp = int(spp or DEFAULT_SPP.get(method, 64))
-    key = hashlib.sha256(f"{scene_hash(path)}|{method}|{spp}|{seed}|{variant}|{__version__}".encode()).hexdigest()[:24]
     root = Path(cache) if cache else cache_dir()
-    file = root / f"{path.stem}-{method}-{spp}spp-{seed}-{variant or 'full'}-{key}.npz"
-    if file.is_file():
-        try:
-            with np.load(file, allow_pickle=False) as z:
-                var = z["variance"] if "variance" in z.files else None
-                return Reference(z["rgb"], var, int(z["spp"]), method, f"{path.stem} ({method}, {spp} spp)")
-        except (OSError, ValueError, KeyError):
-            pass  # a damaged cache entry is rendered again
+    file = REFERENCES.path(scene_hash(path), method, spp, seed, variant, __version__, folder=root, length=24,
+                           prefix=f"{path.stem}-{method}-{spp}spp-{seed}-{variant or 'full'}-", suffix=".npz")
+
+    def load(file):
+        with np.load(file, allow_pickle=False) as z:
+            var = z["variance"] if "variance" in z.files else None
+            return Reference(z["rgb"], var, int(z["spp"]), method, f"{path.stem} ({method}, {spp} spp)")
+
+    kept = gi_cache.read(file, load)  # a damaged entry is rendered again
+    if kept is not None:
+        return kept
     from gi_oracle.reference.render import render
 
     loaded = load_scene(path)
@@ -218,13 +223,10 @@ def reference_provider(scene, method="whitted", variant=None, *, spp=None, seed=
         rgb = np.asarray(result.rgb, np.float32)
         var = None if result.variance is None else np.asarray(result.variance, np.float32)
         spp_done = int(getattr(result, "spp", spp) or spp)
-    root.mkdir(parents=True, exist_ok=True)
-    tmp = file.with_suffix(f".{os.getpid()}.tmp.npz")
     arrays = {"rgb": rgb, "spp": np.int64(spp_done)}
     if var is not None:
         arrays["variance"] = var
-    np.savez_compressed(tmp, **arrays)
-    os.replace(tmp, file)
+    gi_cache.write(file, lambda f: np.savez_compressed(f, **arrays))  # a read-only cache: rendered again next time
     return Reference(rgb, var, spp_done, method, f"{path.stem} ({method}, {spp_done} spp)")
 
 

@@ -19,6 +19,7 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
+from gi_oracle import cache
 from gi_oracle.reference import bvh as bvh_builder
 from gi_oracle.reference.scene import (BVH, Camera, Emitters, Materials, PointLights, Scene)
 
@@ -297,8 +298,11 @@ def keep_schema_verdict(scene, cache) -> Path:
 
 
 def _record_verdict(verdict: Path):
-    verdict.parent.mkdir(parents=True, exist_ok=True)
-    verdict.touch()
+    if not cache.write(verdict, b""):
+        raise OSError(f"{verdict}: the schema's verdict could not be kept")
+
+
+VERDICTS = cache.Cache("validated", version=2)  # bumped when what a verdict file says changes
 
 
 def _schema_verdict(data, root=None):
@@ -307,17 +311,12 @@ def _schema_verdict(data, root=None):
     walking a scene took 0.2 s of every `render` and `grade`, for a file that passed before. The
     name is a hash of the scene's JSON, the schema and this file's own source, so that a changed
     scene, schema or check is checked afresh; a scene that failed is never recorded."""
-    import hashlib
-
-    from gi_oracle.reference.runtime import cache_root
-
     try:
-        h = hashlib.sha256(json.dumps(data, sort_keys=True, ensure_ascii=True).encode())
+        scene = json.dumps(data, sort_keys=True, ensure_ascii=True)
     except (TypeError, ValueError, RecursionError):
         return None
-    h.update(json.dumps(schema(), sort_keys=True).encode())
-    h.update(_loader_source())
-    return (cache_root() if root is None else root) / "validated" / h.hexdigest()[:40]
+    return VERDICTS.path(scene, json.dumps(schema(), sort_keys=True), _loader_source(),
+                         folder=VERDICTS.folder(root), length=40)
 
 
 @functools.lru_cache(maxsize=1)

@@ -6,8 +6,9 @@ A solution is kept in $GI_ORACLE_CACHE/radiosity (default ~/.cache/gi-oracle/rad
 .npz file: the patch mesh, the system's reflectances and emission (not its form-factor matrix,
 4 P² bytes that no view needs), the patch and vertex radiosity and how the solve went. Its name
 holds a digest of what the solution depends on: the caller's key (the scene's geometry, materials
-and lights and the solver's settings), the gi-oracle version and a fingerprint of the oracle's
-source files, so a change of the scene, an option or the code misses the cache and solves again.
+and lights and the solver's settings), the gi-oracle version, a fingerprint of the oracle's
+source files and the file format's version (gi_oracle.cache), so a change of the scene, an option,
+the code or the format misses the cache and solves again.
 A solution read back is the one that was written, bit for bit. Beside it the views of it that were
 rendered (`render --method radiosity` keeps its image, keyed by the solution's key, the camera, the
 image size and the shading), so that the next process asking for the same image (the grade's
@@ -15,12 +16,13 @@ reference is the render of the same scene) reads it instead of tracing it again.
 """
 
 import dataclasses
-import hashlib
+import functools
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from gi_oracle import cache
 
 from ..meshing import PatchMesh, Surfaces
 from .solution import RadiositySolution
@@ -28,12 +30,12 @@ from .solvers import SolveResult
 from .system import RadiositySystem
 
 _SYSTEM_ARRAYS = ("reflectance", "emission", "emitted", "light_irradiance", "sources", "exposed")
+SOLUTIONS = cache.Cache("radiosity", version=2)  # bumped when a solution's or a view's arrays change
 
 
 def solution_folder(environ=os.environ) -> Path:
     """$GI_ORACLE_CACHE/radiosity, else ~/.cache/gi-oracle/radiosity."""
-    root = environ.get("GI_ORACLE_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "gi-oracle")
-    return Path(root) / "radiosity"
+    return SOLUTIONS.folder(cache.root(environ))
 
 
 def solution_path(key, folder=None, kind="solution") -> Path:
@@ -41,22 +43,18 @@ def solution_path(key, folder=None, kind="solution") -> Path:
     the version and the oracle's sources."""
     from gi_oracle import __version__
 
-    from ..programs import source_fingerprint
+    return SOLUTIONS.path(kind, key, __version__, _sources(), folder=folder or solution_folder(), prefix=f"{kind}-",
+                          suffix=".npz")
 
-    digest = hashlib.sha256(f"{kind}|{key}|{__version__}|{source_fingerprint()}".encode()).hexdigest()[:32]
-    return Path(folder or solution_folder()) / f"{kind}-{digest}.npz"
+
+@functools.lru_cache(maxsize=1)
+def _sources() -> str:
+    """The fingerprint of the oracle's sources (reference/): a solution changes when they do."""
+    return cache.fingerprint(Path(__file__).resolve().parents[1])
 
 
 def _write(path, **arrays):
-    path = Path(path)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".npz")
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-        os.replace(tmp, path)  # atomic: a reader sees the whole file or none
-    except OSError:
-        pass  # a read-only cache: the next process computes it again
+    cache.write(path, lambda f: np.savez(f, **arrays))  # a read-only cache: the next process computes it again
 
 
 def save_view(path, image):
@@ -66,14 +64,12 @@ def save_view(path, image):
 
 def load_view(path):
     """The image kept in `path`, None when there is none or it cannot be read."""
-    path = Path(path)
-    if not path.is_file():
-        return None
-    try:
+
+    def load(path):
         with np.load(path, allow_pickle=False) as z:
             return z["image"]
-    except (OSError, ValueError, KeyError):
-        return None
+
+    return cache.read(path, load)
 
 
 def save_solution(path, solution: RadiositySolution):
@@ -96,10 +92,8 @@ def save_solution(path, solution: RadiositySolution):
 def load_solution(path, loaded):
     """The RadiositySolution kept in `path`, seen from the LoadedScene `loaded`; None when there is
     none or it cannot be read (then the caller solves again)."""
-    path = Path(path)
-    if not path.is_file():
-        return None
-    try:
+
+    def load(path):
         with np.load(path, allow_pickle=False) as z:
             surfaces = Surfaces(**{f.name: z[f"surfaces.{f.name}"] for f in dataclasses.fields(Surfaces)})
             fields = {f.name: z[f"mesh.{f.name}"] for f in dataclasses.fields(PatchMesh) if f.name != "surfaces"}
@@ -110,5 +104,5 @@ def load_solution(path, loaded):
             result = SolveResult(z["radiosity"], float(z["residual"]), int(z["iterations"]))
             return RadiositySolution(loaded, system, z["radiosity"], z["vertex_radiosity"], result, str(z["solver"]),
                                      float(z["seconds_solve"]), str(z["vertex_mode"]))
-    except (OSError, ValueError, KeyError, TypeError):  # damaged, or written by another layout
-        return None
+
+    return cache.read(path, load)  # damaged, or of another layout: None, and the caller solves again
