@@ -10,8 +10,6 @@ changes nothing in the process. `gi_oracle.runtime.configure()` installs the run
 """
 
 import functools
-import hashlib
-from pathlib import Path
 
 import jax
 import numpy as np
@@ -111,18 +109,3 @@ def replicate(tree):
     return jax.tree_util.tree_map(
         lambda x: jax.device_put(np.broadcast_to(np.asarray(x), (len(devices),) + np.shape(x)), sharding), tree)
 
-
-def fingerprint(root) -> str:
-    """A hash of the names and contents of the Python files under `root`."""
-    h = hashlib.sha256()
-    root = Path(root)
-    for path in sorted(root.rglob("*.py")):
-        h.update(str(path.relative_to(root)).encode())
-        h.update(path.read_bytes())
-    return h.hexdigest()
-
-
-@functools.lru_cache(maxsize=1)
-def source_fingerprint() -> str:
-    """The fingerprint of the oracle's sources (reference/): what it computes changes when they do."""
-    return fingerprint(Path(__file__).resolve().parent)

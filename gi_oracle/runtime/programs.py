@@ -36,12 +36,19 @@ from pathlib import Path
 
 import jax
 
-from gi_oracle.reference.execution import deal, describe, fingerprint, replicate, undeal  # noqa: F401
-from gi_oracle.reference.execution import source_fingerprint as oracle_fingerprint
+from gi_oracle import cache
+from gi_oracle.cache import fingerprint
+from gi_oracle.reference.execution import deal, describe, replicate, undeal  # noqa: F401
 
 _lock = threading.Lock()
 _make_lock = threading.Lock()  # a program's jitted fallback, made on its first mismatched call
 _programs = {}  # key -> jitted callable over the flat leaves
+
+
+@functools.lru_cache(maxsize=1)
+def oracle_fingerprint() -> str:
+    """The fingerprint of the oracle's sources (reference/): a kept program changes when they do."""
+    return fingerprint(Path(cache.__file__).resolve().parents[1] / "reference")
 
 
 @functools.lru_cache(maxsize=1)
