@@ -36,7 +36,6 @@ from pathlib import Path
 
 import jax
 
-from gi_oracle import cache
 from gi_oracle.cache import fingerprint
 from gi_oracle.reference.execution import deal, describe, replicate, undeal  # noqa: F401
 
@@ -48,7 +47,9 @@ _programs = {}  # key -> jitted callable over the flat leaves
 @functools.lru_cache(maxsize=1)
 def oracle_fingerprint() -> str:
     """The fingerprint of the oracle's sources (reference/): a kept program changes when they do."""
-    return fingerprint(Path(cache.__file__).resolve().parents[1] / "reference")
+    import gi_oracle.reference
+
+    return fingerprint(Path(gi_oracle.reference.__file__).resolve().parent)
 
 
 @functools.lru_cache(maxsize=1)
