@@ -1,5 +1,5 @@
 """The oracle as a renderer author calls it: a plain Python process (no pinning, no flags) that
-imports `gi_oracle.reference.intersection` and calls `closest_hit` / `occluded` once per set of
+calls `closest_hit` / `occluded` (as the runtime runs them: gi_oracle.runtime.rays) once per set of
 rays, beside Embree on one thread, on the same rays.
 
     python -m gi_oracle.benchmarks.library_call [--meshes 200000] [--rays 65536] [--repeat 3]
@@ -71,7 +71,7 @@ def main(argv=None):
     import jax.numpy as jnp
 
     from gi_oracle.reference import runtime
-    from gi_oracle.reference.intersection import closest_hit, occluded
+    from gi_oracle.runtime.rays import closest_hit, occluded
 
     from . import engines as E
     from . import rays as R

@@ -40,7 +40,8 @@ import numpy as np
 from .camera import pixel_coordinates, primary_rays
 from .cone_coverage import sphere_coverage, triangle_coverage
 from .film import RenderResult, finite_image, run_tiles
-from .intersection import Hit, closest_hit, intersect_sphere
+from .intersection import Hit, closest_hit
+from .sphere import intersect_sphere
 from .optics import normalize
 from .sampling import orthonormal_basis
 from .scene import Scene

@@ -579,8 +579,7 @@ def _assemble(b, data, path, width, height, names, materials, tris, tri_mat, tri
 def _read_only(scene: Scene) -> Scene:
     """The scene with every NumPy array read-only, as JAX's arrays are: a change is a new scene
     (`_replace`), never a write into one that the oracle has placed on its devices. A read-only
-    array need not be compared with its placed copy at every call (intersection._placed_scene:
-    a 200k-triangle scene's arrays took 11 ms of each closest_hit call to compare)."""
+    array need not be compared with its placed copy at every call (gi_oracle.runtime.rays._placed_scene)."""
 
     def freeze(x):
         if isinstance(x, np.ndarray):

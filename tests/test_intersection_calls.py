@@ -11,7 +11,7 @@ import pytest
 
 from gi_oracle.benchmarks import rays as R
 from gi_oracle.benchmarks import throughput as T
-from gi_oracle.reference import intersection as I
+from gi_oracle.runtime import rays as I
 from gi_oracle.reference.scene import astype
 from gi_oracle.scenes import load_scene
 

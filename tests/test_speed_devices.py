@@ -67,7 +67,8 @@ def test_xla_flags_add_only_what_is_missing():
 SPREAD = """
 import numpy as np
 import jax, jax.numpy as jnp
-from gi_oracle.reference import intersection as I, programs
+from gi_oracle.reference import programs
+from gi_oracle.runtime import rays as I
 from gi_oracle.benchmarks import throughput as T
 from gi_oracle.scenes import load_scene
 assert jax.local_device_count() == 3
@@ -103,7 +104,8 @@ def test_a_call_from_python_spreads_over_the_devices_with_the_same_hits(tmp_path
 
 SMALL = """
 import jax, jax.numpy as jnp, numpy as np
-from gi_oracle.reference import intersection as I, programs
+from gi_oracle.reference import programs
+from gi_oracle.runtime import rays as I
 from gi_oracle.scenes import load_scene
 assert jax.local_device_count() == 2
 scene = load_scene("cornell_box").scene
@@ -124,7 +126,7 @@ for n in (I.RAY_TILE * (I.SPREAD_MIN_TILES - 1), I.RAY_TILE * I.SPREAD_MIN_TILES
 def test_a_small_call_runs_on_one_device_and_a_larger_one_is_spread(tmp_path):
     # a program mapped over the devices costs ~1 ms more to call than one device's: below
     # SPREAD_MIN_TILES tiles the call is not spread, from there on it is, the hits the same either way
-    from gi_oracle.reference import intersection as I
+    from gi_oracle.runtime import rays as I
 
     out = run(SMALL, XLA_FLAGS=f"{runtime.DEVICE_FLAG}=2", GI_ORACLE_CACHE=str(tmp_path))
     assert out[0] == f"{I.RAY_TILE * (I.SPREAD_MIN_TILES - 1)} []"

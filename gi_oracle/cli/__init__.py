@@ -176,6 +176,9 @@ def _command(argv) -> int:
             one_core()
         if inline_dispatch(args):
             inline_cpu_dispatch()
+        from gi_oracle.runtime import rays
+
+        rays.install()  # closest_hit / occluded called from Python deal their rays over the devices
         timings.mark("JAX and the runtime")
         code = args._run(args)
         return _finish(int(code or 0))

@@ -1,0 +1,1 @@
+"""How the oracle runs in this process: devices, dealing rays, kept programs (rays.py)."""

@@ -1,0 +1,190 @@
+"""Rays traced from a Python call, spread over the local devices.
+
+closest_hit and occluded (reference/intersection.py) are pure: called from Python they run the
+traversal as one jitted program on one device. This module is how the command line runs them, and
+how a user's script does once it switches the runtime on (`install`): the call's own work is done
+on the host, where it is cheapest, and its tiles are dealt to every device.
+
+- The scene is placed on the devices once, with its `scene_constants`, and reused while its arrays
+  are the same (`_placed_scene`; an array changed in place is placed again).
+- A mesh's rays are put in a coherent order by a NumPy radix sort (`_coherent_order_host`).
+- The tiles go to the devices in turn, tile b to device b mod k (programs.deal), so that a costly
+  part of an image (the mesh) is shared by every device; a call of fewer than SPREAD_MIN_TILES
+  tiles runs on one device. On an accelerator the rays stay where they are, on one device.
+- The programs are compiled once and kept across processes (reference/programs.py).
+
+Each ray's hit depends on that ray alone, so the hits are the traversal's bit for bit, on any number
+of devices (tests/test_intersection_calls.py, tests/test_speed_devices.py).
+"""
+
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gi_oracle.reference import intersection, programs
+from gi_oracle.reference.bvh import BRUTE_FORCE_MAX_TRIANGLES
+from gi_oracle.reference.intersection import Hit
+from gi_oracle.reference.traversal import (RAY_TILE, SORT_RAYS, TRIANGLE_CHUNK, SceneConstants,  # noqa: F401
+                                           flat_constants, flat_hits, flat_hits_with, morton, octant)
+from gi_oracle.reference.triangle import TriangleConstants
+
+SPREAD_MIN_TILES = 5  # a call of fewer whole tiles runs on one device: a program mapped over the devices costs more to call
+
+_flat_constants = flat_constants  # the name tests/test_intersection_calls.py compares placed constants with
+
+
+def install():
+    """Have every call of intersection.closest_hit / occluded from Python run here (`hits`)."""
+    intersection.set_python_calls(hits)
+
+
+def closest_hit(scene, o, d, t_max=jnp.inf, time=None, t_min=0.0) -> Hit:
+    """intersection.closest_hit, a call from Python run by `hits` (under a trace: the traversal itself)."""
+    if _traced(scene, o, d, t_max, time, t_min):
+        return intersection.closest_hit(scene, o, d, t_max, time, t_min)
+    return hits(scene, o, d, t_min, t_max, time, any_hit=False)
+
+
+def occluded(scene, o, d, t_max, time=None, t_min=0.0):
+    """intersection.occluded, a call from Python run by `hits` (under a trace: the traversal itself)."""
+    if _traced(scene, o, d, t_max, time, t_min):
+        return intersection.occluded(scene, o, d, t_max, time, t_min)
+    hit = hits(scene, o, d, t_min, t_max, time, any_hit=True)
+    return hit.t < jnp.asarray(t_max, hit.t.dtype)
+
+
+def _traced(*trees):
+    return any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(trees))
+
+
+def hits(scene, o, d, t_min, t_max, time, any_hit) -> Hit:
+    """The traversal's Hit of rays o, d (..., 3) from a Python call: the rays (whole tiles of them) go
+    to the local CPU devices in equal shares, one program mapped over the devices, or to one device
+    for a small call (its hits then returned as the program made them, not copied to the host and
+    back)."""
+    if jax.default_backend() != "cpu":
+        return _hits_on_accelerator(scene, o, d, t_min, t_max, time, any_hit)
+    o = np.asarray(o)
+    dtype = np.dtype(jax.dtypes.canonicalize_dtype(o.dtype))
+    batch, rays = _flat_rays(np, o, d, t_max, time, dtype)
+    n = len(rays[0])
+    t_min = np.asarray(t_min, dtype)
+    # a mesh's rays are put in a coherent order on the host: a radix sort, cheaper than XLA's comparison sort
+    order = None
+    if SORT_RAYS and n > RAY_TILE and scene.tri_v0.shape[0] > BRUTE_FORCE_MAX_TRIANGLES:
+        order = _coherent_order_host(rays[0], rays[1])
+        rays = [None if x is None else x[order] for x in rays]
+    flat = functools.partial(flat_hits_with, any_hit=any_hit)
+    tiles = n // RAY_TILE
+    k = 1 if tiles < SPREAD_MIN_TILES else min(jax.local_device_count(), tiles)
+    if k == 1:
+        run = programs.persistent_jit("closest_hit", flat, (any_hit,))
+        out = run(*_placed_scene(scene, 1), *rays[:2], t_min, *rays[2:])
+        if order is None:  # the program's own arrays, as they are: no trip to the host and back
+            return Hit(*(x.reshape(batch + x.shape[1:]) for x in out))
+        out = jax.device_get(out)
+    else:
+        share = -(-n // (k * RAY_TILE)) * RAY_TILE  # whole tiles on every device
+        pad = k * share - n
+        # padding rays point along +z and end at once (t_max 0), as the traversal's own
+        fills = (0.0, np.array([0.0, 0.0, 1.0], dtype), 0.0, 0.0)
+
+        # tile b to device b mod k: neighbouring rays cost alike, so contiguous shares would leave devices waiting
+        def dealt(x, fill):
+            x = np.concatenate([x, np.broadcast_to(np.asarray(fill, dtype), (pad,) + x.shape[1:])])
+            return programs.deal(x, k, RAY_TILE)
+
+        rays = [None if x is None else dealt(x, fill) for x, fill in zip(rays, fills)]
+        run = programs.persistent_pmap("closest_hit", flat, (any_hit,), mapped=(0, 1, 2, 3, 5, 6))
+        out = jax.device_get(run(*_placed_scene(scene, k), *rays[:2], t_min, *rays[2:]))
+        out = [programs.undeal(x.reshape((k * share,) + x.shape[2:]), k, RAY_TILE)[:n] for x in out]
+    if order is not None:  # back to the caller's order
+        out = _unsorted(out, order)
+    return Hit(*(jnp.asarray(x.reshape(batch + x.shape[1:])) for x in out))
+
+
+def _flat_rays(xp, o, d, t_max, time, dtype):
+    """(batch shape, [o (n, 3), d (n, 3), t_max (n,), time (n,) or None]) of a call's rays in `dtype`,
+    `xp` the array module (NumPy for the host's own work, jax.numpy on an accelerator)."""
+    batch = o.shape[:-1]
+    n = math.prod(batch)
+    return batch, [xp.asarray(o, dtype).reshape(n, 3), xp.asarray(d, dtype).reshape(n, 3),
+                   xp.broadcast_to(xp.asarray(t_max, dtype), batch).reshape(n),
+                   None if time is None else xp.broadcast_to(xp.asarray(time, dtype), batch).reshape(n)]
+
+
+def _unsorted(xs, order):
+    """Arrays xs in the order before `order` was applied."""
+    result = []
+    for x in xs:
+        y = np.empty_like(x)
+        y[order] = x
+        result.append(y)
+    return result
+
+
+def _coherent_order_host(o, d):
+    """The permutation (NumPy) that puts rays of one direction octant and nearby origins side by side:
+    a stable radix sort of a 15-bit key, the octant and a 4-bit-per-axis Morton code of the origin
+    (what decides a tile of RAY_TILE rays out of tens of thousands; the order within a tile does not
+    matter, its rays step together). Every ray's hit depends on that ray alone, so an order changes
+    the time of a call, never its hits."""
+    by_axis = np.ascontiguousarray(o.T)  # NumPy's min along the long axis of an (N, 3) array is slow
+    code = morton(o, by_axis.min(axis=1), by_axis.max(axis=1), 4, xp=np) | (octant(d[:, 0], d[:, 1], d[:, 2]) << 12)
+    return np.argsort(code.astype(np.uint16), kind="stable")  # 16 bits: NumPy's radix sort
+
+
+def _hits_on_accelerator(scene, o, d, t_min, t_max, time, any_hit):
+    """One device (a GPU's tiles fill it): the rays stay where they are."""
+    o = jnp.asarray(o)
+    dtype = o.dtype
+    batch, rays = _flat_rays(jnp, o, d, t_max, time, dtype)
+    run = programs.persistent_jit("closest_hit", functools.partial(flat_hits, any_hit=any_hit),
+                                 (any_hit, "sorted on the device"))
+    out = run(scene, *rays[:2], jnp.asarray(t_min, dtype), *rays[2:])
+    return Hit(*(x.reshape(batch + x.shape[1:]) for x in out))
+
+
+_SNAPSHOT_BYTES = 65536  # below, an array is kept and compared as bytes (fast for many small ones); above, as an array (no copy per call)
+
+
+def _snapshot(x):
+    return x.tobytes() if x.nbytes <= _SNAPSHOT_BYTES else x.copy()
+
+
+def _unchanged(x, snapshot):
+    if isinstance(snapshot, bytes):
+        return x.tobytes() == snapshot
+    return x.shape == snapshot.shape and np.array_equal(x, snapshot, equal_nan=x.dtype.kind in "fc")
+
+
+_PLACED_SCENES = []  # (key, tree, leaves, host copies of writeable leaves, (placed tree, constants)), newest first
+_PLACED_KEEP = 4
+
+
+def _placed_scene(scene, k):
+    """(scene, its scene_constants) on the k local devices (k = 1: on the default device; else a
+    leading axis of one copy per device, persistent_pmap's mapped form), placed once and reused
+    while its arrays are unchanged: the same objects, and a writeable NumPy array equal to the copy
+    taken when it was placed (an array changed in place is placed again, never traced stale; the
+    loader's arrays are read-only, so nothing of theirs is compared). The constants are made once
+    here, by one compiled program, not at every call."""
+    leaves, tree = jax.tree_util.tree_flatten(scene)
+    key = (k, bool(jax.config.jax_enable_x64))
+    for entry in _PLACED_SCENES:
+        key_, tree_, leaves_, copies, placed = entry
+        if key_ == key and tree_ == tree and all(a is b for a, b in zip(leaves, leaves_)) and all(
+                _unchanged(leaves[i], c) for i, c in copies):
+            return placed
+    one = jax.device_put(scene)
+    flat = programs.persistent_jit("scene_constants", flat_constants)(one)
+    rows = TriangleConstants(flat[0])
+    constants = SceneConstants(rows, None, None) if len(flat) == 1 else SceneConstants(rows, flat[1], tuple(flat[2:]))
+    placed = (programs.replicate(scene), programs.replicate(constants)) if k > 1 else (one, constants)
+    copies = [(i, _snapshot(x)) for i, x in enumerate(leaves) if isinstance(x, np.ndarray) and x.flags.writeable]
+    _PLACED_SCENES.insert(0, (key, tree, leaves, copies, placed))
+    del _PLACED_SCENES[_PLACED_KEEP:]
+    return placed
