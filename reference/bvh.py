@@ -3,15 +3,14 @@
 Binned surface-area heuristic (Wald 2007; pbrt-v4 §7.3.2): at each node the triangles' centroids
 are dropped into SAH_BINS bins along each axis and the node is split at the bin boundary of least
 area(L)·n(L) + area(R)·n(R). The builder works a level at a time, every node of the level in the
-same few NumPy calls (sorts and segmented reductions): 1.4 s for 2·10⁵ triangles, 9.8 s for 10⁶ on
-one core (best of 2, a quiet 2-core machine). A node of at most LEAF_SIZE triangles is a leaf (the kernel tests
-a leaf in LEAF_SIZE slots, so a smaller leaf costs the same); a node whose centroids all fall in one bin is split
-at its median instead. Moving triangles are bounded over the whole shutter interval (linear
+same few NumPy calls (sorts and segmented reductions). A node of at most LEAF_SIZE triangles is a
+leaf (the kernel tests a leaf in LEAF_SIZE slots, so a smaller leaf costs the same); a node whose
+centroids all fall in one bin is split at its median instead. Moving triangles are bounded over the whole shutter interval (linear
 motion: the union of the boxes at its two ends).
 
 The tree is flattened depth first: an inner node's left child is the next node, its right child is
 the node `first`; a leaf has `count` > 0 triangles starting at `first` in the reordered triangle
-list. For the stackless walk (reference.intersection) each node also gets, for each of the eight
+list. For the stackless walk (reference.traversal) each node also gets, for each of the eight
 octants of ray direction, where a ray goes next when it enters the node (`hit`: the nearer child
 first, judged by the children's box centres along the octant's diagonal) and when it misses it
 or has done its leaf (`miss`: the next subtree in that order; N past the last node).
@@ -19,7 +18,7 @@ or has done its leaf (`miss`: the next subtree in that order; N past the last no
 
 import numpy as np
 
-LEAF_SIZE = 16  # most triangles per leaf: a leaf test is (16 × queue) dense work; measured against 4, 8 and 32 (bench intersect), and with the leaf queue against 8 and 12 (diffuse rays 0.70×, 0.75×)
+LEAF_SIZE = 16  # most triangles per leaf: a leaf test is (16 × queue) dense work, wide enough to fill the vector lanes
 SAH_BINS = 16  # bins per axis of the binned SAH (Wald 2007 finds 16–32 within a few per cent of the full sweep)
 BRUTE_FORCE_MAX_TRIANGLES = 256  # above this, triangles are traversed through the BVH (below, testing all is cheaper)
 OCTANT_SIGNS = np.array([[-1.0 if (s >> (2 - a)) & 1 else 1.0 for a in range(3)] for s in range(8)])  # octant s: bit 2 = x < 0
@@ -43,8 +42,8 @@ def _half_area(lo, hi):
 
 def _group_bounds(key, n_groups, lo, hi, fill):
     """Per group g < n_groups: the min of lo and the max of hi over the rows whose key is g ((n_groups, 3)
-    each; `fill`, −fill for a group without rows). A stable sort and reduceat: ufunc.at over (n, 3)
-    rows took 60 % of building a 10⁶-triangle tree."""
+    each; `fill`, −fill for a group without rows). A stable sort and reduceat, not ufunc.at (slow
+    over (n, 3) rows)."""
     order = np.argsort(key, kind="stable")
     ks = key[order]
     starts = np.flatnonzero(np.concatenate([[True], ks[1:] != ks[:-1]])) if len(ks) else np.zeros(0, np.int64)

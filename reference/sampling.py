@@ -286,8 +286,7 @@ def threefry2x32(k0, k1, x0, x1):
     Written out round by round in plain integer operations: the same numbers as
     `jax.random` (tests/test_sampling.py checks keys, fold_in and uniform against it), but one fused
     kernel where JAX's CPU lowering rolls the rounds into a while loop of five iterations, several
-    small kernels each, per call (a sample's key, a dimension's key and its two numbers for 1024
-    lanes: 37.7 µs against 4.3 µs, one core)."""
+    small kernels each, per call."""
     return _threefry_rounds(*(jnp.asarray(a, jnp.uint32) for a in (k0, k1, x0, x1)), jnp.uint32)
 
 
@@ -314,7 +313,7 @@ def _fold_in(words, data):
 def host_fold_in(key, data):
     """jax.random.fold_in(key, d) for each d of `data`, in NumPy on the host: (len(data), 2) uint32
     key data. `key` is raw key data (2,) uint32 (jax.random.PRNGKey's). No compiled program: a
-    program per count of keys cost 0.1 s of compilation each."""
+    count of keys would compile a program of its own."""
     words = np.asarray(key, np.uint32).reshape(2)
     data = np.asarray(data, np.uint32).reshape(-1)
     with np.errstate(over="ignore"):
@@ -336,7 +335,7 @@ def _key_words(key):
 
 def _wrap(words):
     # the barrier keeps the words computed once: XLA would otherwise copy the rounds into every
-    # kernel that reads the key (measured: a path tracer 2.3 times slower)
+    # kernel that reads the key
     return jax.random.wrap_key_data(jax.lax.optimization_barrier(words), impl=PRNG_IMPL)
 
 
