@@ -1,4 +1,4 @@
-"""Camera rays by the contract's pixel convention (§3), pinhole or thin lens.
+"""Camera rays by the pixel convention of docs/conventions.md, pinhole or thin lens.
 
 Pixel (i, j) — column i from the left, row j from the top — and a position (sx, sy) ∈ [0, 1)²
 inside it (0.5, 0.5 is the centre) map to the image-plane point

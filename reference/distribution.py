@@ -10,7 +10,7 @@ integral the model leaves implicit sampled at random:
   (motion blur; the same time along the whole tree);
 - area lights (soft shadows, penumbrae): at every node one point y of an emitter triangle, the
   triangle chosen with the scene's pmf (area × luminance), y uniform on it, acts as a point light of
-  intensity Le·A·max(0, n_y·(−L))/pmf with inverse-square falloff (contract §4) in the local model
+  intensity Le·A·max(0, n_y·(−L))/pmf with inverse-square falloff (docs/methods.md) in the local model
       local = Le (front side) + ka·Ia + Σ_lights visible · I_l/d²·(kd·max(0, N·L) + ks·max(0, N·H)^ns)
   beside the scene's point lights, shaded exactly as whitted shades them. Its mean over y is
   kd·Le·∫ cos θ_x cos θ_y / d² dA (no 1/π: the lecture's model, not radiance);
@@ -25,7 +25,7 @@ integral the model leaves implicit sampled at random:
 
 The tree follows whitted's recursion: children kr (reflected) and kt (transmitted), spawned only
 while the node's level < max_depth, no transmitted child under total internal reflection, every
-surface blocks shadow rays, ε offsets of contract §4, `Features` switch shadows, reflection and
+surface blocks shadow rays, ε offsets of docs/methods.md, `Features` switch shadows, reflection and
 refraction off. Rather than tracing both children, a sample follows one of them, chosen with
 probability P ∝ Σ_channels k of the spawnable ones, with weight k/P: an unbiased estimate of
 kr ⊙ value(reflected) + kt ⊙ value(transmitted), so a sample costs at most max_depth nodes and
@@ -33,7 +33,7 @@ the mean over samples converges to the supersampled whitted image of the same sc
 no area lights, pinhole, no motion). Emitting spheres are seen but do not shade (the scene's
 emitter list holds triangles).
 
-`max_depth` −1 (no limit, contract §2): the branch goes on while a child is spawned, and from level
+`max_depth` −1 (no limit, docs/scene_format.md): the branch goes on while a child is spawned, and from level
 RR_MIN_BOUNCES on plays the path tracer's Russian roulette on its weight (reference.path: at full
 weight above the threshold, the dim tail by chance, survival capped at 0.95 from level 64), so it
 ends with probability 1, unbiased; MAX_BOUNCES levels is the safety cap, reached with probability

@@ -1,7 +1,7 @@
 """The unbiased path tracer: the ground truth for diffuse interreflection (Kajiya 1986).
 
 Estimates the rendering equation L(x→ω_o) = Le + ∫ f(ω_i, ω_o) L(x←ω_i) |cos θ_i| dω_i in radiance
-units, RGB or spectral-converted alike, for the physical materials of contract §2:
+units, RGB or spectral-converted alike, for the physical materials of docs/scene_format.md:
 
 - Lambertian, f = albedo/π (two-sided: N faces the incoming ray, as in whitted);
 - mirror, a delta lobe of reflectance `mirror` in R = O − 2(O·N)N;
@@ -36,10 +36,10 @@ enclosures). η² undoes the (n1/n2)² radiance scaling, so a path inside glass 
 path ends with probability 1 (even in a closed scene of albedo 1) and is still alive at bounce k
 with probability ≤ 0.95^(k−64): MAX_BOUNCES = 1024, the while loop's safety cap, is reached with
 probability < 1e-21. There is no depth limit: path reads no `max_depth` (the lecture's, for whitted
-and distribution), so a scene's −1 (no limit, contract §2) and any finite value render alike, and
+and distribution), so a scene's −1 (no limit, docs/scene_format.md) and any finite value render alike, and
 memory is that of one vertex per lane whatever the depth.
 
-ε offsets as in contract §4: a ray leaves p + εN on the side it travels (p − εN when refracted);
+ε offsets as in docs/methods.md: a ray leaves p + εN on the side it travels (p − εN when refracted);
 shadow rays stop ε before the light.
 """
 

@@ -210,7 +210,7 @@ def sample_quad(u, v0, v1, v2, v3):
 # --- area lights ------------------------------------------------------------------------------
 
 class LightSample(NamedTuple):
-    """A point y on an area light seen from x, as the point light the contract makes of it."""
+    """A point y on an area light seen from x, as the point light docs/methods.md makes of it."""
     position: jax.Array   # y, (..., 3)
     direction: jax.Array  # L = (y − x)/|y − x|, unit, from the surface to the light, (..., 3)
     distance: jax.Array   # d = |y − x|, (...)
@@ -220,7 +220,7 @@ class LightSample(NamedTuple):
 def area_light_as_point_light(x, y, n_y, emission, area):
     """A sample y (normal n_y, front side only) on a light of radiance Le and area A, seen from x,
     as a point light of intensity I = Le·A·max(0, n_y·(−L)) with inverse-square falloff
-    (contract §4, `distribution`).
+    (docs/methods.md, `distribution`).
 
     With y uniform in area (pdf 1/A) the estimate I·max(0, n_x·L)/d² of the irradiance at x is
     unbiased: its mean is ∫ Le cos θ_x cos θ_y / d² dA_y (the area form of the rendering equation).
@@ -245,7 +245,7 @@ def sample_triangle_light(u, x, v0, v1, v2, emission):
 
 def grid_offsets(n, dtype=jnp.float32):
     """Centres of the n×n sub-pixel grid, ((i + ½)/n, (j + ½)/n), as an (n², 2) array of offsets in
-    [0,1)², row-major from the top-left; n = 1 is the pixel centre (contract §3)."""
+    [0,1)², row-major from the top-left; n = 1 is the pixel centre (docs/conventions.md)."""
     return grid_offset(jnp.arange(n * n), n, dtype)
 
 

@@ -1,8 +1,8 @@
-"""One pixel's Whitted ray tree (contract §5 `tree`), traced by the oracle and listed as nodes.
+"""One pixel's Whitted ray tree (docs/command_line.md `tree`), traced by the oracle and listed as nodes.
 
 `trace_pixel` traces the pixel's primary ray with `reference.whitted.trace_tree` (jit-compiled,
 one ray, every field recorded) and `pixel_tree` lists the nodes that were spawned, in the
-contract's JSON form:
+JSON form of docs/command_line.md:
 
     {"pixel": [i, j], "value": rgb,
      "nodes": [{"id", "parent", "kind", "level", "origin", "direction", "hit", "local", "weight",
@@ -89,7 +89,7 @@ def _vec(x):
 
 
 def pixel_tree(loaded, i, j, precision="float32", features=None) -> dict:
-    """Pixel (i, j)'s ray tree in the contract's JSON form (a dict of plain Python values)."""
+    """Pixel (i, j)'s ray tree in the JSON form of docs/command_line.md (a dict of plain Python values)."""
     t, n_dot_l, blocker, material = trace_pixel(loaded, i, j, precision, features)
     lights = loaded.scene.lights
     n_lights = int(lights.count)
