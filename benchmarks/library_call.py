@@ -4,6 +4,7 @@ rays, beside Embree on one thread, on the same rays.
 
     python -m gi_oracle.benchmarks.library_call [--meshes 200000] [--rays 65536] [--repeat 3]
                                                 [--kinds primary,diffuse,shadow] [--jax-first] [--devices N]
+                                                [--without-runtime]
                                                 [--json R.json]
 
 Scenes: the Cornell box and, for each of --meshes, a torus of about that many triangles standing
@@ -12,8 +13,10 @@ after a first one (which compiles: reported apart), by wall time (the process's 
 it), the oracle's and Embree's calls interleaved; agreement is the fraction of rays whose hit (t
 within 1e-4 relative, or both missing; shadow rays: the same verdict) is Embree's. `--jax-first`
 imports JAX and runs a computation before the oracle is imported, as a user's script may: then
-XLA's flags can no longer be set, and the header's configuration line says so. The machine's
-load average is printed with the figures: compare the ratios of one run on a quiet machine.
+XLA's flags can no longer be set, and the header's configuration line says so. `--without-runtime`
+calls reference.intersection's own closest_hit / occluded: the traversal jitted, on one device.
+The machine's load average is printed with the figures: compare the ratios of one run on a quiet
+machine.
 """
 
 import argparse
@@ -59,6 +62,8 @@ def main(argv=None):
     parser.add_argument("--jax-first", action="store_true", help="JAX imported and started before the oracle")
     parser.add_argument("--devices", type=int, default=None,
                         help="XLA host devices, set in XLA_FLAGS before JAX starts, as a user may (default: the oracle's)")
+    parser.add_argument("--without-runtime", action="store_true",
+                        help="reference.intersection's functions alone (jitted, one device), not gi_oracle.runtime.rays'")
     parser.add_argument("--json", default=None)
     args = parser.parse_args(argv)
     if args.devices:  # the user's own flag, which the oracle keeps
@@ -71,7 +76,10 @@ def main(argv=None):
     import jax.numpy as jnp
 
     from gi_oracle.reference import runtime
-    from gi_oracle.runtime.rays import closest_hit, occluded
+    if args.without_runtime:
+        from gi_oracle.reference.intersection import closest_hit, occluded
+    else:
+        from gi_oracle.runtime.rays import closest_hit, occluded
 
     from . import engines as E
     from . import rays as R
