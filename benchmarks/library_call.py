@@ -5,6 +5,7 @@ beside Embree on one thread, on the same rays.
 
     python -m gi_oracle.benchmarks.library_call [--meshes 200000] [--rays 65536] [--repeat 3]
                                                 [--kinds primary,diffuse,shadow] [--jax-first] [--devices N]
+                                                [--without-runtime]
                                                 [--json R.json]
 
 Scenes: the Cornell box and, for each of --meshes, a torus of about that many triangles standing
@@ -12,9 +13,11 @@ in the Cornell room (floor, ceiling, back wall, light). Each figure is the best 
 after a first one (which compiles: reported apart), by wall time (the process's CPU time beside
 it), the oracle's and Embree's calls interleaved; agreement is the fraction of rays whose hit (t
 within 1e-4 relative, or both missing; shadow rays: the same verdict) is Embree's. `--jax-first`
-imports JAX and runs a computation before that call, as a user's script may: then
-XLA's flags can no longer be set, and the header's configuration line says so. The machine's
-load average is printed with the figures: compare the ratios of one run on a quiet machine.
+imports JAX and runs a computation before the oracle is imported, as a user's script may: then
+XLA's flags can no longer be set, and the header's configuration line says so. `--without-runtime`
+leaves that call out: reference.intersection's closest_hit / occluded, the traversal jitted on one
+device. The machine's load average is printed with the figures: compare the ratios of one run on a
+quiet machine.
 """
 
 import argparse
@@ -60,6 +63,8 @@ def main(argv=None):
     parser.add_argument("--jax-first", action="store_true", help="JAX imported and started before the oracle")
     parser.add_argument("--devices", type=int, default=None,
                         help="XLA host devices, set in XLA_FLAGS before JAX starts, as a user may (default: the oracle's)")
+    parser.add_argument("--without-runtime", action="store_true",
+                        help="reference.intersection's functions alone (jitted, one device), not gi_oracle.runtime.rays'")
     parser.add_argument("--json", default=None)
     args = parser.parse_args(argv)
     if args.devices:  # the user's own flag, which the oracle keeps
@@ -70,7 +75,8 @@ def main(argv=None):
         float(jnp.ones(2).sum())  # the backend starts here, with JAX's defaults
     from gi_oracle import runtime
 
-    runtime.configure()  # the one call the README asks of a user (a no-op once JAX has started)
+    if not args.without_runtime:
+        runtime.configure()  # the one call the README asks of a user (a no-op once JAX has started)
     import jax
     import jax.numpy as jnp
 

@@ -72,7 +72,6 @@ def pmap(name, fn, static=(), mapped=(1,)):
     return _named("pmap", name, fn, static, mapped=mapped)
 
 
-persistent_jit, persistent_pmap = jit, pmap  # the names intersection.py's host dispatch calls them by
 
 
 def describe(f) -> str:

@@ -210,7 +210,7 @@ def sample_quad(u, v0, v1, v2, v3):
 # --- area lights ------------------------------------------------------------------------------
 
 class LightSample(NamedTuple):
-    """A point y on an area light seen from x, as the point light the contract makes of it."""
+    """A point y on an area light seen from x, as the point light docs/methods.md makes of it."""
     position: jax.Array   # y, (..., 3)
     direction: jax.Array  # L = (y − x)/|y − x|, unit, from the surface to the light, (..., 3)
     distance: jax.Array   # d = |y − x|, (...)
@@ -220,7 +220,7 @@ class LightSample(NamedTuple):
 def area_light_as_point_light(x, y, n_y, emission, area):
     """A sample y (normal n_y, front side only) on a light of radiance Le and area A, seen from x,
     as a point light of intensity I = Le·A·max(0, n_y·(−L)) with inverse-square falloff
-    (contract §4, `distribution`).
+    (docs/methods.md, `distribution`).
 
     With y uniform in area (pdf 1/A) the estimate I·max(0, n_x·L)/d² of the irradiance at x is
     unbiased: its mean is ∫ Le cos θ_x cos θ_y / d² dA_y (the area form of the rendering equation).
@@ -245,7 +245,7 @@ def sample_triangle_light(u, x, v0, v1, v2, emission):
 
 def grid_offsets(n, dtype=jnp.float32):
     """Centres of the n×n sub-pixel grid, ((i + ½)/n, (j + ½)/n), as an (n², 2) array of offsets in
-    [0,1)², row-major from the top-left; n = 1 is the pixel centre (contract §3)."""
+    [0,1)², row-major from the top-left; n = 1 is the pixel centre (docs/conventions.md)."""
     return grid_offset(jnp.arange(n * n), n, dtype)
 
 
@@ -286,8 +286,7 @@ def threefry2x32(k0, k1, x0, x1):
     Written out round by round in plain integer operations: the same numbers as
     `jax.random` (tests/test_sampling.py checks keys, fold_in and uniform against it), but one fused
     kernel where JAX's CPU lowering rolls the rounds into a while loop of five iterations, several
-    small kernels each, per call (a sample's key, a dimension's key and its two numbers for 1024
-    lanes: 37.7 µs against 4.3 µs, one core)."""
+    small kernels each, per call."""
     return _threefry_rounds(*(jnp.asarray(a, jnp.uint32) for a in (k0, k1, x0, x1)), jnp.uint32)
 
 
@@ -314,7 +313,7 @@ def _fold_in(words, data):
 def host_fold_in(key, data):
     """jax.random.fold_in(key, d) for each d of `data`, in NumPy on the host: (len(data), 2) uint32
     key data. `key` is raw key data (2,) uint32 (jax.random.PRNGKey's). No compiled program: a
-    program per count of keys cost 0.1 s of compilation each."""
+    count of keys would compile a program of its own."""
     words = np.asarray(key, np.uint32).reshape(2)
     data = np.asarray(data, np.uint32).reshape(-1)
     with np.errstate(over="ignore"):
@@ -336,7 +335,7 @@ def _key_words(key):
 
 def _wrap(words):
     # the barrier keeps the words computed once: XLA would otherwise copy the rounds into every
-    # kernel that reads the key (measured: a path tracer 2.3 times slower)
+    # kernel that reads the key
     return jax.random.wrap_key_data(jax.lax.optimization_barrier(words), impl=PRNG_IMPL)
 
 

@@ -11,7 +11,9 @@ configuration, where the user's own settings do not name it already:
   to 256 bits on AVX-512 machines (ignored elsewhere);
 - JAX's persistent compilation cache in $GI_ORACLE_CACHE/jax (default ~/.cache/gi-oracle/jax), every
   program kept whatever its compile time or size, so a program compiles once per user, not per run;
-- the oracle's programs kept across processes (`programs`: traced, lowered and compiled once).
+- the oracle's programs kept across processes (`programs`: traced, lowered and compiled once);
+- `closest_hit` and `occluded` called from Python dealing their rays over the devices, the scene
+  placed on them once (`rays`).
 XLA reads its flags when its CPU backend starts: once it has, nothing can be changed, and `describe`
 says so. A flag the user's own XLA_FLAGS names is never changed (a device count asked for aside),
 nor a compilation cache they chose. The figures are in docs/performance.md, "Runtime".
@@ -88,10 +90,11 @@ def configure(devices=None, environ=None) -> bool:
         _state["configured_by"] = "gi-oracle"
         from gi_oracle.reference import execution
 
-        from . import programs
+        from . import programs, rays
 
         programs.listen()
         execution.install(programs.persistent_jit, programs.persistent_pmap)
+        rays.install()  # closest_hit / occluded called from Python deal their rays over the devices
     return True
 
 
