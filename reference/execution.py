@@ -72,8 +72,6 @@ def pmap(name, fn, static=(), mapped=(1,)):
     return _named("pmap", name, fn, static, mapped=mapped)
 
 
-
-
 def describe(f) -> str:
     """A function's name (partial applications with their arguments) that every process spells alike."""
     if isinstance(f, functools.partial):
