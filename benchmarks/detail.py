@@ -1,5 +1,5 @@
 """What a submission's pixels hold beyond their block means: detail at the pixel scale
-(`low_resolution`) and shading (`not_shaded`), contract §7.
+(`low_resolution`) and shading (`not_shaded`), docs/grading_output.md §Points mean work.
 
 The block test sees means over blocks of several pixels, so an image rendered at a fraction of the
 scene's resolution and scaled up, or one flat colour per material, passes it. Two tests look

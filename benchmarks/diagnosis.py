@@ -1,4 +1,4 @@
-"""The diagnosis: which defect of the vocabulary explains a submission's error (contract §7).
+"""The diagnosis: which defect of the vocabulary explains a submission's error (docs/grading_output.md §Vocabulary).
 
 Each hypothesis is tried against the reference: does flipping, swapping R and B, decoding sRGB,
 rescaling or shifting the submission, rendering the oracle without shadows / reflection /

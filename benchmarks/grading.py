@@ -1,4 +1,4 @@
-"""Grading a student's rendered image against the oracle's reference (contract §5 `grade`, §7):
+"""Grading a student's rendered image against the oracle's reference (docs/command_line.md §grade, docs/grading_output.md):
 the comparison and its diagnosis.
 
 `compare(submission, reference, variants=...)` is the whole judgement; `grade(...)` adds reading
@@ -36,7 +36,7 @@ work: an image with a non-finite pixel, or a blank one (nearly all one value, `b
 earns 0 in every check; when the unbiased check fails, the no_systematic_defect and noise checks
 earn their points times the share of good blocks (a wrong picture has no noise to speak of).
 The vocabulary adds `not_gamma_encoded` (linear values in a PNG/PPM), `blank_image` and
-`low_resolution` to contract §7's list.
+`low_resolution` to the list of docs/grading_output.md §Vocabulary.
 """
 
 from __future__ import annotations
@@ -131,7 +131,7 @@ class GradeResult:
     fixed: tuple = ()  # those defects
 
     def to_json(self):
-        """The contract §7 object (with `score_if_fixed` where a defect can be undone)."""
+        """The object of docs/grading_output.md §JSON (with `score_if_fixed` where a defect can be undone)."""
         out = {"passed": bool(self.passed), "score": round(float(self.score), 2),
                "metrics": {k: _json_number(v) for k, v in self.metrics.items()},
                "diagnoses": list(self.diagnoses), "checks": [c.to_json() for c in self.checks]}

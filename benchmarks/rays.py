@@ -2,7 +2,7 @@
 
 Three kinds, from one scene's camera:
 
-- `primary`: the pixel centres of a square image (contract §3), coherent;
+- `primary`: the pixel centres of a square image (docs/conventions.md §Camera), coherent;
 - `diffuse`: from each primary hit, offset by ε·N, a cosine-distributed direction about the normal
   that faces the camera (one bounce of a path tracer: incoherent);
 - `shadow`: from each primary hit, offset by ε·N, towards a point on a light (a point light, else an

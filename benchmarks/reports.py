@@ -1,4 +1,4 @@
-"""Grading reports: the contract's JSON (§7), Gradescope's results.json, one HTML page per student,
+"""Grading reports: the JSON of docs/grading_output.md §JSON, Gradescope's results.json, one HTML page per student,
 and a CSV summary for a class.
 
 Gradescope's format (https://gradescope-autograders.readthedocs.io/en/latest/specs/): top-level

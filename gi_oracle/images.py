@@ -1,4 +1,4 @@
-"""Reading and writing the images renderers produce (contract §3).
+"""Reading and writing the images renderers produce (docs/conventions.md §Images).
 
 Everything inside gi-oracle is linear, scene-referred radiance, float32 (H, W, 3), row 0 at the
 top. `write_image` writes that to a file by its extension; `read_image` reads what any student

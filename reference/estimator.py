@@ -20,7 +20,7 @@ step for the longest path of the batch; a lane per pixel, for the unluckiest pix
 and sum of squared deviations then follow by Welford's update over the buffer, in sample order; a
 pass of more than SAMPLES_PER_CALL samples is several calls pooled on the host (`combine`).
 
-Pixel samplers (anti-aliasing), over the unit square of the pixel (contract §3):
+Pixel samplers (anti-aliasing), over the unit square of the pixel (docs/conventions.md §Camera):
 - `grid`: the centres of an n×n sub-grid, n² = spp (regular supersampling; 1 spp is the centre);
 - `jitter` (default): stratified, sample s uniform in stratum (s mod n, ⌊s/n⌋ mod n), n = ⌊√spp⌋;
 - `adaptive`: a jittered first pass of spp samples, then ADAPTIVE_EXTRA·spp more jittered samples

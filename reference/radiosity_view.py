@@ -201,7 +201,7 @@ _view_tile_jit = jax.jit(_view_tile, static_argnames=("width", "height", "shadin
 
 
 def camera_for(camera, width, height):
-    """The camera with tan(fov_x/2) = (W/H)·tan(fov_y/2) for an image of width × height (contract §3)."""
+    """The camera with tan(fov_x/2) = (W/H)·tan(fov_y/2) for an image of width × height (docs/conventions.md §Camera)."""
     tan_y = np.asarray(camera.tan_half_fov)[1]
     return camera._replace(tan_half_fov=np.array([width / height * tan_y, tan_y]))
 
@@ -215,7 +215,7 @@ def view_solution(solution, camera=None, width=None, height=None, shading="goura
     positions, or the pixel's neighbours, see different surfaces) of contrast above REFINE_CONTRAST
     at REFINE_GRID² jittered stratified positions: the
     edges of a bright emitter seen edge-on decide much of an image's mean. pixel_grid = 1 gives the
-    pixel centre (contract §3) and no refinement.
+    pixel centre (docs/conventions.md §Camera) and no refinement.
     """
     pixel_grid = int(pixel_grid)
     if pixel_grid < 1:

@@ -14,7 +14,7 @@ import numpy as np
 
 
 class Camera(NamedTuple):
-    """Pinhole or thin-lens camera (contract §3).
+    """Pinhole or thin-lens camera (docs/conventions.md §Camera).
 
     forward f = normalize(look_at − position), right = normalize(f × up), up = right × f;
     tan_half_fov = (tan(fov_x/2), tan(fov_y/2)) with tan(fov_x/2) = (W/H)·tan(fov_y/2).
@@ -31,7 +31,7 @@ class Camera(NamedTuple):
 
 
 class Materials(NamedTuple):
-    """Per-material coefficients, (M, ...) arrays, already resolved for each method (contract §2).
+    """Per-material coefficients, (M, ...) arrays, already resolved for each method (docs/scene_format.md §Materials).
 
     The lecture's coefficients (`ka` … `ior`) are what `whitted` and `distribution` read: a
     material given only an `albedo` has ka = kd = albedo. The physical ones are what `path` and

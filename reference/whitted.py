@@ -14,7 +14,7 @@ each hit
 H = normalize(L − O), L and d measured from the hit point p, I_l/d² for inverse-square lights, N
 facing the incoming ray; `visible` needs N·L > 0 and a shadow ray from p + εN, aimed at the light,
 that meets no surface closer than the light minus ε. A ray that hits an emitter's front takes its
-emission and spawns nothing (an emitter is seen, not shaded: contract §4); its back is shaded like
+emission and spawns nothing (an emitter is seen, not shaded: docs/methods.md §whitted); its back is shaded like
 any surface. The pixel is the post-order accumulation, run over the levels deepest first,
 
     value(k) = local(k) + weight(r) ⊙ value(r) + weight(t) ⊙ value(t)
@@ -144,7 +144,7 @@ def shade_node(scene: Scene, o, d, hit, active, features: Features):
     local = jnp.where(did_hit[..., None], local, scene.background)
     local = jnp.where(active[..., None], local, 0.0)
 
-    # children: reflection from p + εN, transmission from p − εN (contract §4)
+    # children: reflection from p + εN, transmission from p − εN (docs/conventions.md §Epsilon)
     shaded = did_hit & ~emitter
     kr = jnp.where(shaded[..., None], mats.kr[m], 0.0)
     kt = jnp.where(shaded[..., None], mats.kt[m], 0.0)

@@ -1,4 +1,4 @@
-"""Scene files: the JSON format of contract §2, its schema, the loader and the bundled scenes."""
+"""Scene files: the JSON format of docs/scene_format.md, its schema, the loader and the bundled scenes."""
 
 from .loader import (LoadedScene, Polygon, SceneError, bundled_scenes, load_scene, resolve_scene_path,
                      scene_from_dict, schema, validate)

@@ -1,4 +1,4 @@
-"""Scene files (contract §2) to the oracle's arrays.
+"""Scene files (docs/scene_format.md) to the oracle's arrays.
 
 `load_scene` reads a JSON file (or a bundled scene by name), checks it against the shipped JSON
 Schema and against what a schema cannot say (materials that exist, meshes inside the scene's
@@ -29,7 +29,7 @@ from .meshes import MeshError, load_mesh, read_regular_file
 FORMAT = "gi-oracle-scene"
 VERSION = 1
 QUAD_PLANARITY_TOLERANCE = 0.01  # distance of the 4th vertex from the plane, relative to the quad's size
-EPSILON_SCALE = 1e-4  # ε = 1e-4 × the diagonal of the scene's bounding box (contract §4)
+EPSILON_SCALE = 1e-4  # ε = 1e-4 × the diagonal of the scene's bounding box (docs/conventions.md §Epsilon)
 MAX_NESTING = 64  # arrays and objects inside each other; a scene needs about 5
 MAX_NUMBER = float(np.finfo(np.float32).max)  # the oracle renders in float32: a larger number is no number to it
 MAX_DEPTH_LIMIT = 2 ** 31 - 1  # a max_depth above this is no limit in practice: no tree that deep fits in memory
@@ -56,7 +56,7 @@ class LoadedScene(NamedTuple):
     scene: Scene  # NumPy arrays (float64); `reference.scene.astype` makes JAX arrays
     width: int
     height: int
-    max_depth: int  # ≥ 1, or −1 for no limit (contract §2)
+    max_depth: int  # ≥ 1, or −1 for no limit (docs/scene_format.md §max_depth)
     polygons: list
     spheres: list  # (center (3,), radius, material)
     material_names: list
@@ -410,7 +410,7 @@ def _materials(b, mats):
         albedo_given = "albedo" in m
         albedo = col("albedo")
         no_ka_kd = "ka" not in m and "kd" not in m
-        # contract §2: whitted/distribution read an albedo-only material as ka = kd = albedo
+        # docs/scene_format.md §Materials: whitted/distribution read an albedo-only material as ka = kd = albedo
         rows["ka"].append(albedo if no_ka_kd else col("ka"))
         rows["kd"].append(albedo if no_ka_kd else col("kd"))
         rows["ks"].append(col("ks"))
@@ -419,7 +419,7 @@ def _materials(b, mats):
         rows["kt"].append(col("kt"))
         rows["ior"].append(float(m.get("ior", 1.0)))
         rows["glossiness"].append(float(m.get("glossiness", 0.0)))
-        # contract §2: path/radiosity read kd as the albedo when there is none, kr without kt as a
+        # docs/scene_format.md §Materials: path/radiosity read kd as the albedo when there is none, kr without kt as a
         # mirror, kt with ior as a smooth dielectric
         rows["albedo"].append(albedo if albedo_given else col("kd"))
         rows["mirror"].append(col("kr") if ("kr" in m and "kt" not in m) else np.zeros(3))

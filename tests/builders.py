@@ -1,4 +1,4 @@
-"""Builders the tests share: scene dicts (contract §2) and synthetic images with known truth.
+"""Builders the tests share: scene dicts (docs/scene_format.md) and synthetic images with known truth.
 
 Test modules import from here, never from one another (a test module imported elsewhere runs its
 collection twice and ties unrelated files together).

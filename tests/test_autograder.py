@@ -1,4 +1,4 @@
-"""gi-oracle autograder: course kits run the way the platforms run them (issue 21, contract §5).
+"""gi-oracle autograder: course kits run the way the platforms run them (issue 21, docs/command_line.md §autograder).
 
 Each kit is tried as a teacher would before uploading it: its own script under AUTOGRADER_ROOT
 (Gradescope) or GRADE_ROOT (PrairieLearn), with this interpreter's gi-oracle on PATH (the wheel is

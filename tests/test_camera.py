@@ -1,4 +1,4 @@
-"""Camera rays by the pixel convention of contract §3."""
+"""Camera rays by the pixel convention of docs/conventions.md §Camera."""
 
 import jax
 import jax.numpy as jnp

@@ -1,5 +1,5 @@
 """gi-oracle check: planted bugs are caught, a correct submission passes, misbehaving programs fail
-their check while the rest goes on, and the command line keeps its exit codes (contract §5, §6)."""
+their check while the rest goes on, and the command line keeps its exit codes (docs/command_line.md §Exit codes, docs/student_functions.md §Isolation)."""
 
 import importlib.util
 import json

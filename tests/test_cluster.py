@@ -260,7 +260,7 @@ def stat_mode(path):
 def test_scheduler_addresses_and_certificates_are_checked_before_any_work(tmp_path):
     certs = make_certs(tmp_path / "certs")
     assert clusters.cluster_for("tls://127.0.0.1:8786", str(certs)).security.require_encryption
-    assert clusters.cluster_for("tcp://127.0.0.1:8786").security is None  # accepted (contract §5), said once connected
+    assert clusters.cluster_for("tcp://127.0.0.1:8786").security is None  # accepted (docs/command_line.md §cluster), said once connected
     refused = {("127.0.0.1:8786", None): "tls://HOST:PORT", ("tls://127.0.0.1:8786", None): "--certs DIR",
                ("tcp://127.0.0.1:8786", str(certs)): "--certs goes with a tls://",
                ("tls://127.0.0.1:8786", str(tmp_path)): "no "}

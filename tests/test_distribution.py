@@ -54,7 +54,7 @@ def f64_camera(loaded):
 
 
 def pinhole(cam, i, j, width, height, sub):
-    """Unit directions through positions sub ((k, 2), [0,1)²) of pixel (i, j) (contract §3)."""
+    """Unit directions through positions sub ((k, 2), [0,1)²) of pixel (i, j) (docs/conventions.md §Camera)."""
     x = (2 * (i + sub[:, 0]) / width - 1) * cam.tan_half_fov[0]
     y = (1 - 2 * (j + sub[:, 1]) / height) * cam.tan_half_fov[1]
     d = cam.forward + x[:, None] * cam.right + y[:, None] * cam.up

@@ -94,7 +94,7 @@ def lambert_form_factor(x, n, polygon):
 
 
 def pixel_rays(cam, i, j, width, height, sub):
-    """Pinhole ray directions through positions `sub` ((k, 2) in [0,1)²) of pixel (i, j), contract §3."""
+    """Pinhole ray directions through positions `sub` ((k, 2) in [0,1)²) of pixel (i, j), docs/conventions.md §Camera."""
     x = (2 * (i + sub[:, 0]) / width - 1) * cam.tan_half_fov[0]
     y = (1 - 2 * (j + sub[:, 1]) / height) * cam.tan_half_fov[1]
     d = cam.forward + x[:, None] * cam.right + y[:, None] * cam.up
@@ -239,7 +239,7 @@ def test_area_light_lights_from_its_front_side_only(floor_scene):
 # --- max_depth −1: paths end by Russian roulette alone --------------------------------------------
 
 def test_path_unlimited_depth_renders_the_closed_furnace():
-    """max_depth −1 (contract §2): path's closed furnace still shows Le/(1 − ρ) (path reads no depth)."""
+    """max_depth −1 (docs/scene_format.md §max_depth): path's closed furnace still shows Le/(1 − ρ) (path reads no depth)."""
     albedo, le = 0.8, 1.0
     loaded, s = load({**furnace_box(albedo, le), "max_depth": -1})
     assert loaded.max_depth == -1

@@ -179,7 +179,7 @@ def test_heat_map_runs_from_dark_to_bright():
 # --- The command ----------------------------------------------------------------------------
 
 def grade_cli(*argv):
-    """`gi-oracle grade ARGV` with the exit codes of contract §5."""
+    """`gi-oracle grade ARGV` with the exit codes of docs/command_line.md §Exit codes."""
     parser = argparse.ArgumentParser()
     cmd_grade.add_arguments(parser)
     try:

@@ -21,7 +21,7 @@ EPS = (b"%!PS-Adobe-3.0 EPSF-3.0\n%%BoundingBox: 0 0 8 6\n%%EndComments\n"
 
 
 def grade_cli(*argv):
-    """`gi-oracle grade ARGV` with contract §5's exit codes (an internal error is raised)."""
+    """`gi-oracle grade ARGV` with the exit codes of docs/command_line.md §Exit codes (an internal error is raised)."""
     parser = argparse.ArgumentParser()
     cmd_grade.add_arguments(parser)
     try:

@@ -121,7 +121,7 @@ def test_bvh_nodes_bound_their_triangles():
 
 
 def test_spawned_rays_do_not_rehit_their_surface():
-    """Rays leaving a hit point offset by ε·N never hit the surface they left (contract §4)."""
+    """Rays leaving a hit point offset by ε·N never hit the surface they left (docs/conventions.md §Epsilon)."""
     loaded = scene_from_dict({
         "format": "gi-oracle-scene", "version": 1,
         "camera": {"position": [0, 0, -5], "look_at": [0, 0, 0], "up": [0, 1, 0], "fov_y_deg": 40, "width": 4, "height": 4},

@@ -97,7 +97,7 @@ def test_same_seed_same_image_other_seed_other_image(box):
 
 def test_point_lights_by_next_event_estimation():
     """A Lambertian floor (albedo ρ) under two point lights, nothing else to see: the radiance is
-    ρ/π · (I₁ cos θ₁/d₁² + I₂ cos θ₂), the second light without falloff (contract §2)."""
+    ρ/π · (I₁ cos θ₁/d₁² + I₂ cos θ₂), the second light without falloff (docs/scene_format.md §Lights)."""
     rho = 0.5
     lights = [{"type": "point", "position": [0.3, 1.2, 0.4], "intensity": [2.0, 1.0, 0.5], "falloff": "inverse_square"},
               {"type": "point", "position": [-2.0, 3.0, 1.0], "intensity": 0.2, "falloff": "none"}]

@@ -1,4 +1,4 @@
-"""Small scenes for the radiosity tests (scene-file dicts, contract §2, read by the loader), and checks
+"""Small scenes for the radiosity tests (scene-file dicts, docs/scene_format.md, read by the loader), and checks
 that they are what the tests take them for: every surface facing the inside."""
 
 import numpy as np

@@ -1,4 +1,4 @@
-"""The scene format (contract §2): schema, loader errors, meshes, spectra, bundled scenes."""
+"""The scene format (docs/scene_format.md): schema, loader errors, meshes, spectra, bundled scenes."""
 
 import json
 import subprocess

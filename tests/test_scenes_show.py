@@ -60,7 +60,7 @@ def test_basis_follows_the_contract_for_a_tilted_camera(capsys):
     [light] = view["point_lights"]
     assert light["position"] == [float(x) for x in raw["lights"][0]["position"]]
     assert view["emitters"] == []
-    # ε = 1e-4 × the diagonal of the scene's bounding box (contract §4): positive, and what the loader made
+    # ε = 1e-4 × the diagonal of the scene's bounding box (docs/conventions.md §Epsilon): positive, and what the loader made
     from gi_oracle.scenes import load_scene
 
     assert view["epsilon"] == float(load_scene("whitted_1980").scene.epsilon) > 0

@@ -1,4 +1,4 @@
-"""gi-oracle tree: one pixel's ray tree, as JSON (contract §5), VTK and a PNG drawn with pyvista.
+"""gi-oracle tree: one pixel's ray tree, as JSON (docs/command_line.md §tree), VTK and a PNG drawn with pyvista.
 
 The tree's post-order sum value(node) = local + Σ_children weight ⊙ value(child) must equal its
 "value", and that must be the pixel `render` gives (the same float32, to 1e-6 relative), on

@@ -1,4 +1,4 @@
-"""Property-check an implementation of the student functions (docs/pytest_plugin.md) and report what is wrong (`gi-oracle check`).
+"""Property-check an implementation of the student functions (docs/student_functions.md) and report what is wrong (`gi-oracle check`).
 
 For each function the implementation defines, every law of validators/properties.py runs first
 over its cover (validators/cover.py: fixed examples, one or more for each clause of the contract,
@@ -470,7 +470,7 @@ def check_implementation(impl, functions=None, *, max_examples=100, seed=0, requ
                          precision="float64", shrink_seconds=SHRINK_SECONDS, rate_seconds=RATE_SECONDS, rate=True):
     """Check every law of every function `impl` defines (or of `functions`).
 
-    impl: a module, an object or a mapping of the callables listed in docs/pytest_plugin.md
+    impl: a module, an object or a mapping of the callables listed in docs/student_functions.md §Signatures
     (a StudentImplementation too).
     require: functions asked for but not defined fail (default: when `functions` is given).
     strict: the robustness laws count too (by default they are advice).

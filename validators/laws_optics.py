@@ -1,6 +1,6 @@
 """The laws of optics at a surface: mirror reflection, Snell's refraction, the Fresnel equations.
 
-Conventions (README: conventions): O (here d) is the ray's direction, towards the surface; N faces the
+Conventions (docs/conventions.md §Directions): O (here d) is the ray's direction, towards the surface; N faces the
 incoming ray (d·N < 0); n1 is the index d travels in. Sources: Whitted 1980 (reflection,
 transmission), Born & Wolf §1.5 (Fresnel), data/analytic.md (the closed forms).
 

@@ -1,7 +1,7 @@
-"""The lecture's local illumination model (README: Whitted), judged by its closed form in NumPy.
+"""The lecture's local illumination model (docs/methods.md §whitted), judged by its closed form in NumPy.
 
 local = ka·Ia + I·(kd·max(0, N·L) + ks·max(0, N·H)^ns), H = normalize(L + V), with L and V unit
-vectors from the surface to the light and to the viewer (the student functions (docs/pytest_plugin.md)); a light with N·L ≤ 0 adds
+vectors from the surface to the light and to the viewer (the student functions (docs/student_functions.md)); a light with N·L ≤ 0 adds
 nothing, its specular term included (Phong 1975, Blinn 1977's halfway vector).
 """
 

@@ -1,4 +1,4 @@
-"""The oracle as an implementation of the student functions (docs/pytest_plugin.md): the one module of validators/ that calls
+"""The oracle as an implementation of the student functions (docs/student_functions.md): the one module of validators/ that calls
 gi_oracle.reference (the laws judge by their own closed forms; reports show the oracle's answer
 beside the student's).
 
@@ -15,7 +15,7 @@ _ORACLE = None
 
 
 def oracle_implementation():
-    """name → callable for every function of the student functions (docs/pytest_plugin.md), intersect_mesh included."""
+    """name → callable for every function of the student functions (docs/student_functions.md), intersect_mesh included."""
     global _ORACLE
     if _ORACLE is None:
         _ORACLE = _build_oracle()

@@ -1,4 +1,4 @@
-"""The laws every implementation of the student functions (docs/pytest_plugin.md) must obey, written once in the words of the maths.
+"""The laws every implementation of the student functions (docs/student_functions.md) must obey, written once in the words of the maths.
 
 The harness (the implementation under test, its answers read as numbers, the registry) is
 validators/harness.py; the laws live one family per file: laws_optics.py (reflect, refract,

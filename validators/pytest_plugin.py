@@ -31,7 +31,7 @@ def gi_oracle_check(request):
     fails the test when a function fails or is not tested.
 
     `impl` is a module, an object with attributes or a dict of callables with the signatures of
-    docs/pytest_plugin.md (reflect, refract, intersect_sphere, intersect_triangle, shade_phong,
+    docs/student_functions.md (reflect, refract, intersect_sphere, intersect_triangle, shade_phong,
     fresnel_dielectric, intersect_mesh); whatever it defines is checked in this process.
     precision "float32" rounds the inputs to float32 and judges with float32's tolerances; strict
     makes the robustness laws (watertightness through exact edges and vertices) count.
@@ -59,7 +59,7 @@ def gi_oracle_check(request):
 
 @pytest.fixture
 def gi_oracle_oracle():
-    """The reference implementation (JAX, float64) as a dict of the student functions (docs/pytest_plugin.md) callables."""
+    """The reference implementation (JAX, float64) as a dict of the student functions (docs/student_functions.md) callables."""
     from .oracle import oracle_implementation
 
     return oracle_implementation()

@@ -1,4 +1,4 @@
-"""Hypothesis strategies for the geometry of the student functions (docs/pytest_plugin.md): directions, rays, spheres, triangles, meshes.
+"""Hypothesis strategies for the geometry of the student functions (docs/student_functions.md): directions, rays, spheres, triangles, meshes.
 
 Every strategy draws numpy float64 arrays of shape (3,) and Python floats, and the argument
 strategies (`reflect_args`, `refract_args`, ...) draw a dict of the contract's argument names, so a

@@ -1,4 +1,4 @@
-"""Running untrusted student code in a sandbox, with a time and a memory limit (the student functions (docs/pytest_plugin.md)).
+"""Running untrusted student code in a sandbox, with a time and a memory limit (the student functions (docs/student_functions.md)).
 
 Two kinds of submission speak the same JSON-lines protocol (see student_worker.py):
 
@@ -203,7 +203,7 @@ class StudentProcess:
                 self.kill()
                 raise sandboxes.SandboxSetupError(
                     f"the {self.sandbox.confinement} sandbox could not start the worker ({why}): the grader's "
-                    "setup, not the student's module; see the README's sandbox paragraph") from None
+                    "setup, not the student's module; see docs/teachers.md §The sandbox") from None
             raise StudentImportError(f"{self.label} could not be started: it {why}")
         except (ValueError, RecursionError, _Garbage):  # the module may write on the protocol's descriptor
             self.kill()

@@ -1,4 +1,4 @@
-"""The worker process that runs a student's Python module for `gi-oracle check` (the student functions (docs/pytest_plugin.md)).
+"""The worker process that runs a student's Python module for `gi-oracle check` (the student functions (docs/student_functions.md)).
 
     python -I -S -B student_worker.py --numpy FOLDER STUDENT.py
 
@@ -43,7 +43,7 @@ MAX_RESULT_NUMBERS = 64  # an answer is at most 4 numbers; anything far larger i
 
 
 def decode_args(fn, args, np):
-    """JSON arguments → numpy float64 vectors and Python floats, as the student functions (docs/pytest_plugin.md) passes them."""
+    """JSON arguments → numpy float64 vectors and Python floats, as the student functions (docs/student_functions.md) passes them."""
     signature = SIGNATURES[fn]
     if not isinstance(args, list) or len(args) != len(signature):
         raise ValueError(f"{fn} takes {len(signature)} arguments, the request has "

@@ -1,4 +1,4 @@
-"""The `gi-oracle` command: a thin layer over the library (contract §5).
+"""The `gi-oracle` command: a thin layer over the library (docs/command_line.md).
 
 Exit codes: 0 success, 1 a check failed, 2 unusable input. Every error is one message on stderr,
 never a traceback (set GI_ORACLE_DEBUG=1 to see one). Each subcommand lives in its own module

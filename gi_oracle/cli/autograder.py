@@ -1,4 +1,4 @@
-"""gi-oracle autograder: course-platform kits that grade with this exact gi-oracle (contract §5).
+"""gi-oracle autograder: course-platform kits that grade with this exact gi-oracle (docs/command_line.md §autograder).
 
   gi-oracle autograder gradescope (--scene SCENE --method M --image NAME [--width W --height H]
                                    [--spp N] [--seed S] [--min-spp X] [--no-metrics]
@@ -261,7 +261,7 @@ def _code_kit(args):
 
 # --- The wheel: this exact gi-oracle ---------------------------------------------------------
 
-# contract §1: the distribution's packages; each is walked on disk (its sub-packages and data files)
+# docs/layout.md §Folders: the distribution's packages; each is walked on disk (its sub-packages and data files)
 PACKAGES = ("gi_oracle", "gi_oracle.reference", "gi_oracle.validators", "gi_oracle.benchmarks", "gi_oracle.scenes")
 
 

@@ -1,4 +1,4 @@
-"""gi-oracle check: property-test a student's reflect, refract, intersect_sphere ... (contract §5, §6).
+"""gi-oracle check: property-test a student's reflect, refract, intersect_sphere ... (docs/command_line.md §check, docs/student_functions.md).
 
     gi-oracle check (STUDENT.py | --exec "CMD") [--functions f1,f2] [--max-examples N] [--seed S]
                     [--time-limit S] [--json R.json] [--gradescope results.json]
@@ -40,7 +40,7 @@ from .errors import UsageError, output_path
 
 FUNCTIONS = ("reflect", "refract", "intersect_sphere", "intersect_triangle", "shade_phong", "fresnel_dielectric",
              "intersect_mesh")
-ASSIGNMENT = FUNCTIONS[:6]  # contract §6: the course's six; intersect_mesh is checked where it is defined
+ASSIGNMENT = FUNCTIONS[:6]  # docs/student_functions.md §Signatures: the course's six; intersect_mesh is checked where it is defined
 TIME_LIMIT_S = 300.0
 
 

@@ -11,7 +11,7 @@ the class's own CA (mutual TLS, distributed.security.Security with require_encry
 key is the teacher's alone (0600, refused otherwise). A student's code, run on a worker by the
 sandbox as a process of the worker's, gets none of it (no address or credential in its
 environment or argv; the key unreadable to its uid), so it cannot run code on the workers or cancel
-a classmate's task. A tcp:// scheduler is still accepted (contract §5), with a warning on stderr
+a classmate's task. A tcp:// scheduler is still accepted (docs/command_line.md §cluster), with a warning on stderr
 that the class is not closed: anyone who reaches its port may use it.
 
 Each student is one task. The task gets the student's file and the reference as bytes (the

@@ -1,4 +1,4 @@
-"""How a command ends early, and the one place that maps exceptions to contract §5's exit codes.
+"""How a command ends early, and the one place that maps exceptions to the exit codes of docs/command_line.md §Exit codes.
 
 The library (images, scenes, reference, validators, benchmarks) raises exceptions of its own, all
 subclasses of ValueError, and knows nothing of exit codes; the command line turns them into one

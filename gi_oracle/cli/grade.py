@@ -1,4 +1,4 @@
-"""gi-oracle grade: score a student's image against the oracle and say what is wrong (contract §5, §7).
+"""gi-oracle grade: score a student's image against the oracle and say what is wrong (docs/command_line.md §grade, docs/grading_output.md).
 
   gi-oracle grade --image SUBMISSION (--scene SCENE [--method M] | --reference REF.exr)
                   [--json R.json] [--gradescope results.json] [--report report.html]
@@ -53,7 +53,7 @@ def add_arguments(parser):
     parser.add_argument("--seed", type=int, default=0, help="seed of the reference render (default 0)")
     parser.add_argument("--min-spp", type=float, default=2.0,  # = GradeOptions.min_spp
                         help="least equivalent samples per pixel before an image is too noisy (default %(default)g)")
-    parser.add_argument("--json", metavar="R.json", help="write the grade as JSON (contract §7)")
+    parser.add_argument("--json", metavar="R.json", help="write the grade as JSON (docs/grading_output.md §JSON)")
     parser.add_argument("--gradescope", metavar="results.json", help="write Gradescope's results.json")
     parser.add_argument("--report", metavar="report.html", help="write a self-contained HTML report")
     parser.add_argument("--out", metavar="DIR", help="with --class: where the reports go (default FOLDER-grades)")
@@ -146,7 +146,7 @@ def _grade_single(args, options, grading, reports):
 
 
 def ungraded_result(error, label=""):
-    """The grade of a submission that cannot be graded (contract §7: every submission gets a report):
+    """The grade of a submission that cannot be graded (docs/grading_output.md §JSON: every submission gets a report):
     0 in every check, the reason in the first. An ImageSizeError is `wrong_resolution` with both
     sizes (in the check's words and the metrics); any other ImageError (missing, not an image,
     refused by the header checks) is `unreadable`."""

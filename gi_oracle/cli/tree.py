@@ -1,6 +1,6 @@
 """gi-oracle tree SCENE --pixel I J [-o tree.png | --vtk tree.vtm | --json tree.json | --show]
 
-One pixel's Whitted ray tree (contract §5), or with --sampler cone its tree of cones: drawn off
+One pixel's Whitted ray tree (docs/command_line.md §tree), or with --sampler cone its tree of cones: drawn off
 screen to a PNG by default, or written as a
 VTK MultiBlock ParaView opens, or as JSON in the contract's form, or shown in a window. The
 outputs may be combined; with none given, the tree is drawn to tree.png.

@@ -1,4 +1,4 @@
-"""One pixel's Whitted ray tree (contract §5 `tree`) drawn in 3-D with pyvista.
+"""One pixel's Whitted ray tree (docs/command_line.md §tree) drawn in 3-D with pyvista.
 
 The tree is traced and listed by `gi_oracle.reference.tree` (`pixel_tree`: the contract's JSON form,
 nodes depth first; `accumulate`: the post-order sum that equals the rendered pixel); this module

@@ -153,13 +153,13 @@ def _as_polygon(p, name):
 
 
 def form_factor(polygon_from, polygon_to, rtol=1e-6) -> float:
-    """Unoccluded area-averaged form factor F from one planar polygon to another (contract §4).
+    """Unoccluded area-averaged form factor F from one planar polygon to another (docs/methods.md §radiosity).
 
     F = 1/A_from ∫_{A_from} F(x → polygon_to) dA, the inner form factor by Lambert's contour formula
     (exact), the outer integral adaptively to `rtol` relative (see the module docstring); Howell's
     closed forms are met to a few 1e-7 at any proportions (a plate 1000 times closer than it is
     wide takes seconds: its edges' boundary layer is that thin). Polygons are (k, 3) vertex arrays, planar and convex.
-    Each is one-sided, its front given by its counter-clockwise vertex order (contract §2); a
+    Each is one-sided, its front given by its counter-clockwise vertex order (docs/conventions.md §Fronts); a
     polygon whose front faces wholly away from the other is turned round, so the vertex order
     need not be chosen to make the two face each other (it decides only for a polygon that straddles
     the other's plane). Only the part of each polygon in front of the other's plane counts.

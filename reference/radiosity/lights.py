@@ -31,7 +31,7 @@ def point_lights_irradiance(points, normals, weights, scene, dtype=jnp.float32, 
         cos = np.maximum(np.sum(d * normals[:, None, :], axis=-1), 0.0)
         falloff = 1.0 / np.maximum(dist, 1e-30) ** 2 if bool(np.asarray(lights.inverse_square)[k]) else 1.0
         lit = cos > 0
-        if has_occluders:  # the shadow ray starts ε off the surface (contract §4)
+        if has_occluders:  # the shadow ray starts ε off the surface (docs/conventions.md §Epsilon)
             o = points + eps * normals[:, None, :]
             ray = pos - o
             length = np.linalg.norm(ray, axis=-1)

@@ -2,7 +2,7 @@
 
 V_ij is the fraction of unoccluded shadow rays between stratified, jittered points on the two
 patches. A ray goes from x_i + ε n_i to y_j + ε n_j and is blocked by a hit closer than its length
-minus ε (ε the scene's epsilon, contract §4), tested by the oracle's own `intersection.occluded`.
+minus ε (ε the scene's epsilon, docs/conventions.md §Epsilon), tested by the oracle's own `intersection.occluded`.
 Triangles that lie in a face of the scene's convex hull cannot block a segment between two points
 of the hull (the walls of a closed room), so they are left out of the shadow-ray scene
 (`occluder_scene`); a scene with nothing else (a closed box) needs no rays at all.

@@ -1,4 +1,4 @@
-"""Random scene files (contract §2) for cross-checking the oracle against the independent tracer.
+"""Random scene files (docs/scene_format.md) for cross-checking the oracle against the independent tracer.
 
 Every scene from `random_scene` has the same counts (materials, triangles, spheres, lights,
 emitter triangles, max_depth), so the oracle compiles once for all of them; what varies is

@@ -1,8 +1,8 @@
 """An independent Whitted ray tracer in plain NumPy float64, written from the contract alone.
 
 It shares no code with `reference/`: it reads the scene JSON itself, builds its own camera
-(contract §3), intersects with its own ray–sphere quadratic and Möller–Trumbore ray–triangle test,
-and recurses per ray in Python (contract §4, `whitted`):
+(docs/conventions.md §Camera), intersects with its own ray–sphere quadratic and Möller–Trumbore ray–triangle test,
+and recurses per ray in Python (docs/methods.md §whitted):
 
     value(node) = local + kr ⊙ value(reflected) + kt ⊙ value(transmitted)
     local = ka·Ia + Σ_visible lights I_l·(kd·max(0, N·L) + ks·max(0, N·H)^ns),  H = normalize(L − O)
@@ -106,7 +106,7 @@ class Scene:
         self.max_depth = int(data.get("max_depth", 5))
         self.events = collections.Counter()  # what the traced rays met: 'tir', 'blocked', 'emitter' ...
 
-        # camera, contract §3
+        # camera, docs/conventions.md §Camera
         self.eye = np.asarray(cam["position"], np.float64)
         f = np.asarray(cam["look_at"], np.float64) - self.eye if "look_at" in cam else np.asarray(cam["direction"], np.float64)
         self.forward = _unit(f)

@@ -1,4 +1,4 @@
-"""A correct student module: the six functions of contract §6 in plain numpy, as a student writes them."""
+"""A correct student module: the six functions of docs/student_functions.md in plain numpy, as a student writes them."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""A renderer's mesh path behind contract §6's JSON-lines protocol: `intersect_mesh` only.
+"""A renderer's mesh path behind the JSON-lines protocol of docs/student_functions.md §Protocol: `intersect_mesh` only.
 
     python exec_mesh.py correct|leaky
 """

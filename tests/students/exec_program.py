@@ -1,4 +1,4 @@
-"""A student program speaking contract §6's JSON-lines protocol, with a fault chosen on the command line.
+"""A student program speaking the JSON-lines protocol of docs/student_functions.md §Protocol, with a fault chosen on the command line.
 
     python exec_program.py MODE
 
