@@ -175,6 +175,9 @@ def start(args, argv):
     _child[0] = True
     sys.stdout = open(out, "w", buffering=1, closefd=False)
     sys.stderr = open(err, "w", buffering=1, closefd=False)
+    from gi_oracle.cli import _devices, configure_runtime
+
+    configure_runtime(_devices(args))  # before jax.distributed starts JAX, which then reads no more flags
     from gi_oracle.reference import processes
 
     processes.initialize(args.coordinator, args.num_processes, args.process_id,
