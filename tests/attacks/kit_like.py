@@ -9,9 +9,10 @@ mount namespace of the command's own (the machine's mounts are left as they are)
 interpreter are bound into a fresh 0755 folder (GI_ORACLE_STUDENT_NUMPY names it), then the top folder of
 the repository and of the venv (/work for /work/wt/x/.venv) is covered by a 0700 tmpfs holding, at their own
 paths, the repository and the venv alone: root finds every file where it was, another uid no path to them,
-nor to any other copy under that top folder. Where the top folder is one the system needs (/usr, /tmp, ...),
-the repository's parent is covered instead. Then COMMAND runs (it may be docker_like.py's), and its exit status
-is this script's.
+nor to any other copy under that top folder. Where the top folder is one the system needs (/usr, /tmp, ...: a
+clone in /tmp, its venv inside it), each tree itself is covered by a 0700 tmpfs holding its entries bound back,
+so that the rest of that folder stays as it was for every user. Then COMMAND runs (it may be docker_like.py's),
+and its exit status is this script's.
 """
 
 import ctypes
@@ -48,11 +49,23 @@ def installation():
 
 
 def cover(trees):
-    """The folder to cover with a 0700 tmpfs: the trees' common top folder, or the first tree's parent."""
+    """The folder to cover with a 0700 tmpfs: the trees' common top folder, or None where that is one the
+    system needs (then each tree is covered itself)."""
     tops = {t.strip("/").split("/")[0] for t in trees}
     if len(tops) == 1 and tops <= (tops - SYSTEM):
         return "/" + tops.pop()
-    return os.path.dirname(trees[0])
+    return None
+
+
+def _bind_back(source, target):
+    """source's entries bound at the same names in the folder target (a fresh tmpfs)."""
+    for name in sorted(os.listdir(source)):
+        here, there = os.path.join(source, name), os.path.join(target, name)
+        if os.path.isdir(here):
+            os.mkdir(there)
+        else:
+            open(there, "w").close()
+        _mount(here, there, None, MS_BIND | MS_REC)
 
 
 def main(argv):
@@ -73,10 +86,15 @@ def main(argv):
         os.mkdir(os.path.join(keep, str(i)))
         _mount(tree, os.path.join(keep, str(i)), None, MS_BIND | MS_REC)
     cwd = os.getcwd()
-    _mount("gi-oracle-kit", top, "tmpfs", 0, "mode=0700")
+    if top is not None:
+        _mount("gi-oracle-kit", top, "tmpfs", 0, "mode=0700")
     for i, tree in enumerate(trees):
-        os.makedirs(tree, exist_ok=True)
-        _mount(os.path.join(keep, str(i)), tree, None, MS_BIND | MS_REC)
+        if top is not None:
+            os.makedirs(tree, exist_ok=True)
+            _mount(os.path.join(keep, str(i)), tree, None, MS_BIND | MS_REC)
+        else:
+            _mount("gi-oracle-kit", tree, "tmpfs", 0, "mode=0700")
+            _bind_back(os.path.join(keep, str(i)), tree)
         _libc_call("umount2", os.path.join(keep, str(i)).encode(), MNT_DETACH)
     os.chdir(cwd if os.path.isdir(cwd) else trees[0])
     env = {**os.environ, "GI_ORACLE_STUDENT_NUMPY": student}
