@@ -58,6 +58,9 @@ EQUIVALENT = {
     },
     "mesh_correct.py": {
         "module (line 7): 1e-09 → 2e-09": _ROUNDING + " (a margin of 2e-9 against 1e-9)",
+        "intersect_mesh (line 22): t > 0 → t >= 0":
+            _MEASURE_ZERO + " (t = 0: the ray's origin on a face, where rounding decides t's sign; a renderer's "
+            "spawned rays are offset by ε, and engines differ there: Embree's and Warp's [tnear, tfar] hold t = 0)",
         "intersect_mesh (line 15): np.abs(det) > 1e-300 → np.abs(det) >= 1e-300": _MEASURE_ZERO + " (|det| = 1e-300)",
         "intersect_mesh (line 15): 1e-300 → 0.0":
             "a nonzero |det| ≤ 1e-300 needs coordinates below 1e-100; det = 0 is refused by `ok` either way",

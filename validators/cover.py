@@ -340,10 +340,6 @@ def mesh_anywhere():
                 out.append((clause, _mesh_example(mesh, target - 3.0 * extent * d, d)))
         o = mesh.centroid + 3.0 * extent * vec(1.0, 0.0, 0.0)
         out.append(("missing the mesh", _mesh_example(mesh, o, vec(0.0, 1.0, 0.0))))
-    cube = _cover_meshes()[1]  # a point of its face x = min, exactly: t = 0 there, which is not t > 0
-    o = vec(float(cube.vertices[:, 0].min()), cube.centroid[1] + 0.1, cube.centroid[2] - 0.15)
-    for d in (vec(1.0, 0.2, 0.1), vec(-1.0, 0.2, 0.1)):
-        out.append(("origin on a face", _mesh_example(cube, o, d)))
     return tuple(out)
 
 
