@@ -153,7 +153,7 @@ def start_processes(args, argv):
     (gi_oracle.cli.distributed)."""
     from . import distributed
 
-    return distributed.start(args, argv)
+    return distributed.start(args, argv, configure=lambda: configure_runtime(_devices(args)))
 
 
 def main(argv=None) -> int:

@@ -148,9 +148,10 @@ def _reason(log, code):
     return "the distributed runtime failed (GI_ORACLE_DEBUG=1 shows its log)"
 
 
-def start(args, argv):
+def start(args, argv, configure=None):
     """The command line's hook, before JAX starts: None to run the command here (no distributed
-    run, or this is the child), else the exit code of the supervised child."""
+    run, or this is the child), else the exit code of the supervised child. `configure()` sets the
+    runtime up in the child, before jax.distributed starts JAX (which then reads no more flags)."""
     if args.command == "bench":
         if getattr(args, "what", None) not in ("render", "radiosity"):
             return None
@@ -175,9 +176,8 @@ def start(args, argv):
     _child[0] = True
     sys.stdout = open(out, "w", buffering=1, closefd=False)
     sys.stderr = open(err, "w", buffering=1, closefd=False)
-    from gi_oracle.cli import _devices, configure_runtime
-
-    configure_runtime(_devices(args))  # before jax.distributed starts JAX, which then reads no more flags
+    if configure is not None:
+        configure()
     from gi_oracle.reference import processes
 
     processes.initialize(args.coordinator, args.num_processes, args.process_id,
