@@ -84,9 +84,8 @@ def _cache_from_every_process():
     """Let every process write JAX's persistent compilation cache, not process 0 alone (JAX's rule,
     against write contention on one key): a local program's key holds its device's id, which is
     process k's own (k·2048 on CPU), so without this every other process compiled its programs
-    again on every run (measured: 21 s for the path estimator in process 1 of 2, a cache hit in
-    process 0). The keys differ by process, so the writes do not contend. Private JAX API: where
-    it is missing, nothing changes."""
+    again on every run (docs/performance.md §Runtime). The keys differ by process, so the writes do
+    not contend. Private JAX API: where it is missing, nothing changes."""
     try:
         from jax._src import compiler, distributed
     except ImportError:
