@@ -195,7 +195,9 @@ def ours(scene, size, spp, out, cache, devices=None, python=None, label="ours"):
     command = [python or sys.executable, "-m", "gi_oracle"] + (["--devices", str(devices)] if devices else []) + [
         "render", scene, "--method", "path", "--spp", str(spp), "--width", str(size), "--height", str(size),
         "--no-progress", "-o", str(out)]
-    wall, cpu, done = timed(command, env=env)
+    # run from the bench's own folder: `python -m` puts the current folder first on sys.path, and a checkout
+    # there (the bench started in ours) would lend the baseline its modules
+    wall, cpu, done = timed(command, env=env, cwd=Path(out).parent)
     if done.returncode != 0:
         raise RuntimeError(f"{' '.join(command)}: {done.stderr.strip()[-500:]}")
     run = f"{label}_{devices or 'all'}"
