@@ -11,25 +11,13 @@ import numpy as np
 import pytest
 
 from builders import H, REF_SPP, W, mc, per_sample_variance, synthetic_image
+from builders import synthetic_material_ids as material_ids  # what each pixel centre sees
 from gi_oracle.benchmarks.grading import GradeOptions, Reference, compare
 from gi_oracle.images import read_image, srgb_encode, write_image
 
 FAST = GradeOptions(metrics=False)
 NAMES = np.array(["white (back_wall)", "red (left_wall)", "green (right_wall)", "floor", "light", "ball",
                   "mirror", "glass"])
-
-
-def material_ids():
-    """What each pixel centre of the synthetic scene sees, as the oracle's material-index buffer."""
-    y, x = np.mgrid[0:H, 0:W] + 0.5
-    ids = np.zeros((H, W), int)
-    ids[x < W * 0.2], ids[x > W * 0.8] = 1, 2
-    ids[y > H * 0.62] = 3
-    ids[(np.abs(x - W / 2) < 12) & (y < 4)] = 4
-    ids[(x - 34) ** 2 + (y - 42) ** 2 < 121] = 5
-    ids[(x - 70) ** 2 + (y - 44) ** 2 < 100] = 6
-    ids[(x - 50) ** 2 + (y - 22) ** 2 < 64] = 7
-    return ids
 
 
 def cut_after(truth, k):
