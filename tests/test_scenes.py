@@ -294,7 +294,7 @@ def test_a_scene_that_passed_the_schema_is_not_checked_again_and_a_changed_one_i
 
 
 def test_a_loaded_scenes_arrays_are_read_only():
-    # what the oracle places on its devices is never changed under it (intersection._placed_scene)
+    # what the oracle places on its devices is never changed under it (gi_oracle.runtime.rays._placed_scene)
     scene = load_scene("cornell_box").scene
     leaves = [x for x in __import__("jax").tree_util.tree_leaves(scene) if isinstance(x, np.ndarray)]
     assert len(leaves) > 30 and not any(x.flags.writeable for x in leaves)
