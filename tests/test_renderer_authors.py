@@ -122,7 +122,7 @@ def test_worked_example_runs_as_written(title, tmp_path):
     code = "\n\n".join(EXAMPLES[title])
     for module, pattern in ENGINES.items():
         if re.search(pattern, code, flags=re.M):
-            pytest.importorskip(module)  # an optional peer: `pip install gi-oracle[test]` brings it
+            pytest.importorskip(module)  # an optional peer: `pip install -e ".[test]"` brings it
     # run from a file, as a reader's script would: Warp compiles its kernels from their source
     script = tmp_path / "renderer_authors_example.py"
     script.write_text(f"# {DOC.name}: {title}\n" + code, encoding="utf-8")
