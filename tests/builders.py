@@ -191,6 +191,14 @@ def mc(mu, spp, seed, s2=None):
     return (mu + rng.standard_normal(mu.shape) * np.sqrt(s2 / spp)).astype(np.float32)
 
 
+def synthetic_reference(truth):
+    """The oracle's reference of the synthetic scene: `truth` at REF_SPP samples (seed 1), its variance."""
+    from gi_oracle.benchmarks.grading import Reference
+
+    return Reference(mc(truth, REF_SPP, seed=1), (per_sample_variance(truth) / REF_SPP).astype(np.float32),
+                     REF_SPP, "path", "synthetic")
+
+
 # --- Hostile image files --------------------------------------------------------------------------
 # Each is small on disk and claims (or is) something a grader must refuse before decoding.
 

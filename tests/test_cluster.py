@@ -59,14 +59,7 @@ def cluster():
             client.wait_for_workers(2, timeout=120)
         yield address, workers
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop(procs)
 
 
 def grade(folder, ref, out, *extra):

@@ -6,9 +6,10 @@ On the synthetic scene of tests/builders.py (see test_grading.py).
 import numpy as np
 import pytest
 
-from builders import REF_SPP, mc, per_sample_variance, synthetic_image
+from builders import mc, synthetic_image
+from builders import synthetic_reference
 from gi_oracle.benchmarks import diagnosis
-from gi_oracle.benchmarks.grading import GradeOptions, Reference, compare
+from gi_oracle.benchmarks.grading import GradeOptions, compare
 
 FAST = GradeOptions(metrics=False)
 
@@ -16,8 +17,7 @@ FAST = GradeOptions(metrics=False)
 @pytest.fixture(scope="module")
 def reference():
     truth = synthetic_image()
-    return Reference(mc(truth, REF_SPP, seed=1), (per_sample_variance(truth) / REF_SPP).astype(np.float32),
-                     REF_SPP, "path", "synthetic")
+    return synthetic_reference(truth)
 
 
 def test_every_hypothesis_is_a_word_of_the_vocabulary():

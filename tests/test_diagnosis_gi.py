@@ -10,9 +10,10 @@ import re
 import numpy as np
 import pytest
 
-from builders import H, REF_SPP, W, mc, per_sample_variance, synthetic_image
+from builders import H, REF_SPP, W, mc, synthetic_image
+from builders import synthetic_reference
 from builders import synthetic_material_ids as material_ids  # what each pixel centre sees
-from gi_oracle.benchmarks.grading import GradeOptions, Reference, compare
+from gi_oracle.benchmarks.grading import GradeOptions, compare
 from gi_oracle.images import read_image, srgb_encode, write_image
 
 FAST = GradeOptions(metrics=False)
@@ -35,8 +36,7 @@ def truth():
 
 @pytest.fixture(scope="module")
 def reference(truth):
-    return Reference(mc(truth, REF_SPP, seed=1), (per_sample_variance(truth) / REF_SPP).astype(np.float32),
-                     REF_SPP, "path", "synthetic")
+    return synthetic_reference(truth)
 
 
 @pytest.fixture(scope="module")

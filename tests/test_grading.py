@@ -9,7 +9,8 @@ Gaussian with a known per-sample variance s², so a render at n spp is μ + N(0,
 import numpy as np
 import pytest
 
-from builders import H, REF_SPP, W, mc, per_sample_variance, synthetic_image
+from builders import H, REF_SPP, W, mc, synthetic_image
+from builders import synthetic_reference
 from gi_oracle.benchmarks.grading import POINTS, GradeOptions, Reference, compare
 from gi_oracle.images import Image, read_image, srgb_encode, write_image
 
@@ -21,8 +22,7 @@ def truth():
 
 @pytest.fixture(scope="module")
 def reference(truth):
-    return Reference(mc(truth, REF_SPP, seed=1), (per_sample_variance(truth) / REF_SPP).astype(np.float32),
-                     REF_SPP, "path", "synthetic")
+    return synthetic_reference(truth)
 
 
 @pytest.fixture(scope="module")

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from PIL import Image as PILImage
 
-from builders import (H, REF_SPP, W, mc, per_sample_variance, synthetic_image, synthetic_image_filtered,
-                      synthetic_material_ids)
+from builders import (H, W, mc, synthetic_image, synthetic_image_filtered,
+                      synthetic_material_ids, synthetic_reference)
 from gi_oracle.benchmarks.detail import DETAIL_MIN_GAIN, detail_test
 from gi_oracle.benchmarks.grading import GradeOptions, Reference, compare
 from gi_oracle.images import read_image, write_image
@@ -32,8 +32,7 @@ def truth():
 
 @pytest.fixture(scope="module")
 def reference(truth):
-    return Reference(mc(truth, REF_SPP, seed=1), (per_sample_variance(truth) / REF_SPP).astype(np.float32),
-                     REF_SPP, "path", "synthetic")
+    return synthetic_reference(truth)
 
 
 def down_up(rgb, k, resampler):

@@ -12,12 +12,11 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 import numpy as np
 from PIL import Image as P
-from builders import H, REF_SPP, W, mc, per_sample_variance, synthetic_image, synthetic_material_ids
-from gi_oracle.benchmarks.grading import GradeOptions, Reference, compare
+from builders import H, W, mc, synthetic_image, synthetic_material_ids, synthetic_reference
+from gi_oracle.benchmarks.grading import GradeOptions, compare
 
 truth = synthetic_image()
-ref = Reference(mc(truth, REF_SPP, seed=1), (per_sample_variance(truth) / REF_SPP).astype(np.float32), REF_SPP,
-                "path", "synthetic")
+ref = synthetic_reference(truth)
 opts = GradeOptions(metrics=False)
 
 def resize(a, size, how):
