@@ -11,7 +11,6 @@ changes nothing in the process. `gi_oracle.runtime.configure()` installs the run
 
 import functools
 
-import jax
 import numpy as np
 
 
@@ -20,6 +19,8 @@ _plain = {}  # (name, static, mapped) -> the jitted or pmapped function: a name 
 
 def plain_jit(name, fn, static=()):
     """fn under `jax.jit`."""
+    import jax
+
     key = (name, static, "jit")
     if key not in _plain:
         _plain[key] = jax.jit(fn)
@@ -31,6 +32,8 @@ def plain_pmap(name, fn, static=(), mapped=(1,)):
     of them) split along their leading axis, the others given whole to every device."""
 
     def call(*args):
+        import jax
+
         in_axes = tuple(0 if mapped is None or i in mapped else None for i in range(len(args)))
         key = (name, static, in_axes)
         if key not in _plain:
@@ -40,12 +43,20 @@ def plain_pmap(name, fn, static=(), mapped=(1,)):
     return call
 
 
-_makers = {"jit": plain_jit, "pmap": plain_pmap}  # gi_oracle.runtime.configure() installs its own
+_makers = {"jit": plain_jit, "pmap": plain_pmap, "rays": None}  # gi_oracle.runtime.configure() installs its own
 
 
-def install(jit_maker, pmap_maker):
-    """Make the programs named from now on (and those named before, at their next call) by these."""
-    _makers.update(jit=jit_maker, pmap=pmap_maker)
+def install(jit_maker, pmap_maker, ray_calls=None):
+    """Make the programs named from now on (and those named before, at their next call) by these;
+    `ray_calls(scene, o, d, t_min, t_max, time, any_hit) -> Hit` runs every call of
+    intersection.closest_hit and occluded made from Python, outside a trace (None: the traversal,
+    jitted). It must give the traversal's hits bit for bit, as the runtime's dealing over devices does."""
+    _makers.update(jit=jit_maker, pmap=pmap_maker, rays=ray_calls)
+
+
+def ray_calls():
+    """What runs a call of closest_hit / occluded from Python (`install`), None for the traversal."""
+    return _makers["rays"]
 
 
 def _named(kind, name, fn, static, **options):
@@ -99,6 +110,7 @@ def replicate(tree):
     """A copy of a pytree on every local device, in the form `pmap`'s mapped arguments take (a
     leading axis of one entry per device): placed once, where an argument given whole is copied to
     the devices again at every call."""
+    import jax
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
     devices = jax.local_devices()

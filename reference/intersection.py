@@ -10,8 +10,8 @@ searched (tiles of rays, brute force or the BVH).
 
 These are pure functions of arrays, correct under any trace and on one device. Called from Python
 (outside a trace) they compile the traversal once per shape (jax.jit); a runtime may take such
-calls instead (`set_python_calls`): gi_oracle.runtime.rays deals them over the devices, with the
-same hits bit for bit.
+calls instead (reference/execution.py's `install`): gi_oracle.runtime.rays deals them over the
+devices, with the same hits bit for bit.
 """
 
 from typing import NamedTuple
@@ -19,7 +19,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import traversal
+from . import execution, traversal
 from .bvh import BRUTE_FORCE_MAX_TRIANGLES  # noqa: F401  (the public entry names it)
 from .scene import Scene
 from .sphere import intersect_sphere  # noqa: F401  (the public entry names it)
@@ -53,25 +53,15 @@ def occluded(scene: Scene, o, d, t_max, time=None, t_min=0.0):
     return hit.t < jnp.asarray(t_max, hit.t.dtype)
 
 
-_python_calls = None  # what runs a call from Python (set_python_calls); None: the traversal, jitted
-
-
-def set_python_calls(hits):
-    """Have `hits(scene, o, d, t_min, t_max, time, any_hit) -> Hit` run every call of closest_hit and
-    occluded made from Python, outside a trace (None: the traversal, jitted, again). It must give
-    the traversal's hits bit for bit; the runtime's dealing over devices does (gi_oracle.runtime.rays)."""
-    global _python_calls
-    _python_calls = hits
-
-
 _jitted = jax.jit(traversal.hits, static_argnums=(6,))
 
 
 def _hits(scene, o, d, t_min, t_max, time, any_hit) -> Hit:
     if any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves((scene, o, d, t_min, t_max, time))):
         return Hit(*traversal.hits(scene, o, d, t_min, t_max, time, any_hit))
-    if _python_calls is not None:
-        return _python_calls(scene, o, d, t_min, t_max, time, any_hit)
+    calls = execution.ray_calls()
+    if calls is not None:
+        return calls(scene, o, d, t_min, t_max, time, any_hit)
     return Hit(*_jitted(scene, o, d, t_min, t_max, time, any_hit))
 
 

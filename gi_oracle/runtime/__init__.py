@@ -88,14 +88,29 @@ def configure(devices=None, environ=None) -> bool:
     if ours:
         _state["xla_flags"] = environ["XLA_FLAGS"]
         _state["configured_by"] = "gi-oracle"
-        from gi_oracle.reference import execution
+        from gi_oracle.reference import execution  # imports no JAX: what it installs loads it when first used
 
-        from . import programs, rays
-
-        programs.listen()
-        execution.install(programs.persistent_jit, programs.persistent_pmap)
-        rays.install()  # closest_hit / occluded called from Python deal their rays over the devices
+        execution.install(_kept("persistent_jit"), _kept("persistent_pmap"), ray_calls=_dealt_hits)
     return True
+
+
+def _kept(maker):
+    """programs.persistent_jit or persistent_pmap, the module imported at the first program made: a
+    command that runs none (check, a cached grade) never imports JAX for the runtime."""
+
+    def make(*args, **options):
+        from . import programs
+
+        return getattr(programs, maker)(*args, **options)
+
+    return make
+
+
+def _dealt_hits(*args):
+    """closest_hit / occluded called from Python, their rays dealt over the devices (`rays.hits`)."""
+    from . import rays
+
+    return rays.hits(*args)
 
 
 def describe() -> str:

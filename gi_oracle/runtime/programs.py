@@ -102,6 +102,7 @@ def _cached(key, make):
     """The program of `key` in this process, made once (threads asking at once wait for the first)."""
     program = _programs.get(key)
     if program is None:
+        listen()  # before the first compilation: whether XLA compiled it afresh is told by the count
         with _lock:
             program = _programs.get(key)
             if program is None:

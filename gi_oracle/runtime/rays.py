@@ -2,7 +2,7 @@
 
 closest_hit and occluded (reference/intersection.py) are pure: called from Python they run the
 traversal as one jitted program on one device. This module is how the command line runs them, and
-how a user's script does once it switches the runtime on (`install`): the call's own work is done
+how a user's script does once it calls gi_oracle.runtime.configure(): the call's own work is done
 on the host, where it is cheapest, and its tiles are dealt to every device.
 
 - The scene is placed on the devices once, with its `scene_constants`, and reused while its arrays
@@ -37,9 +37,6 @@ SPREAD_MIN_TILES = 5  # a call of fewer whole tiles runs on one device: a progra
 _flat_constants = flat_constants  # the name tests/test_intersection_calls.py compares placed constants with
 
 
-def install():
-    """Have every call of intersection.closest_hit / occluded from Python run here (`hits`)."""
-    intersection.set_python_calls(hits)
 
 
 def closest_hit(scene, o, d, t_max=jnp.inf, time=None, t_min=0.0) -> Hit:
