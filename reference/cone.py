@@ -30,22 +30,21 @@ by level in node slots, as reference.whitted traces ray trees: memory follows th
 """
 
 import functools
-import math
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from .camera import pixel_coordinates, primary_rays
 from .cone_coverage import sphere_coverage, triangle_coverage
-from .film import RenderResult, finite_image, run_tiles
+from .film import RenderResult, finite_image
+from .execution import trees
 from .intersection import Hit, closest_hit
 from .sphere import intersect_sphere
 from .optics import normalize
 from .sampling import orthonormal_basis
 from .scene import Scene
-from .whitted import Features, require_finite_depth, shade_node, too_deep
+from .whitted import Features, require_finite_depth, shade_node
 
 K_SURFACES = 4  # surfaces blended per cone: the K that cover most of it
 SLIVER = 1e-6  # coverage below this is the closed forms' round-off, not a surface
@@ -435,17 +434,12 @@ def cone_image(scene: Scene, *, width, height, max_depth, features: Features = F
     require_finite_depth(max_depth)
     n = width * height
     tile = max(1, min(n, TILE_PIXELS))
-    capacity = [max(CAPACITY_PER_PIXEL * tile, 1024)]
 
-    def fn(px):
-        while True:
-            rgb, whole, overflow, needed = _cone_tile(scene, px, jnp.int32(width), jnp.int32(height),
-                                                      int(max_depth), features, capacity[0], int(k))
-            if not bool(overflow):
-                return np.asarray(rgb), np.asarray(whole)
-            if capacity[0] >= NODE_BUDGET:
-                raise too_deep("a tile's cone trees", NODE_BUDGET, max_depth)
-            capacity[0] = min(1 << math.ceil(math.log2(max(2 * capacity[0], int(needed)))), NODE_BUDGET)
+    def tile_call(px, capacity):
+        rgb, whole, overflow, needed = _cone_tile(scene, px, jnp.int32(width), jnp.int32(height), int(max_depth),
+                                                  features, capacity, int(k))
+        return (rgb, whole), overflow, needed
 
-    rgb, whole = run_tiles(fn, n, tile, progress, desc="cones")
+    rgb, whole = trees.trace_on_one_device(tile_call, n, tile, max(CAPACITY_PER_PIXEL * tile, 1024), NODE_BUDGET,
+                                           max_depth, progress, desc="cones")
     return finite_image(rgb, height, width), whole.reshape(height, width)

@@ -25,7 +25,8 @@ from .cone import K_SURFACES, NODE_BUDGET, pixel_cones, trace_cones
 from .film import dtype_of, precision_scope
 from .scene import astype
 from .tree import check_pixel
-from .whitted import Features, require_finite_depth, too_deep
+from .execution.trees import too_deep
+from .whitted import Features, require_finite_depth
 
 FIRST_CAPACITY = 64
 

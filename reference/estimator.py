@@ -30,16 +30,9 @@ Pixel samplers (anti-aliasing), over the unit square of the pixel (docs/conventi
   flagged pixels only. Like every adaptive sampler it is consistent, not unbiased: which pixels get
   more samples depends on the first pass.
 
-Devices: a tile of lanes × devices pixels is dealt into one share of LANES pixels per local
-device (pixel i of the tile to device i mod devices, so that the shares cost alike); the devices
-trace their shares at once, by one program mapped over them (`jax.pmap` of the exported
-single-device program, reference.execution.pmap: compiled once for all the devices,
-where a program per device compiles once per device). Nothing is communicated.
-
-Processes (hosts, `jax.distributed`): the pixels are cut into blocks of LANES, block b estimated
-by process b mod P over its local devices, and the blocks' statistics gathered into every process
-(reference.processes): the same one-device program on the same pixels, so the same image, bit for
-bit, on any number of processes (tests/test_distributed.py, 2 against 1).
+Devices and processes: every device estimates `lanes` pixels per call through the one
+single-device program, and the processes of a distributed run share the pixels in blocks
+(reference.execution.estimates).
 
 Bit for bit: XLA's CPU code generator contracts a multiply and an add into one fused multiply-add
 wherever the two end up in the same kernel, so the rounding of a value depends on how the program
@@ -53,7 +46,6 @@ number of devices (tests/test_estimator.py, 1 against 4 devices). A different `l
 same image up to float rounding, not bit for bit.
 """
 
-import functools
 import math
 from typing import Callable, NamedTuple
 
@@ -61,9 +53,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import processes
-from .film import finite_image, run_tiles
-from .execution import deal, describe, jit, pmap, replicate, undeal
+from .execution import describe, estimates
+from .film import finite_image
+from .pixel_statistics import Estimate, combine
 
 from .camera import primary_rays
 from .sampling import dimension_key, grid_offset, jittered_offset, pixel_key, square_to_concentric_disk, uniform_2d
@@ -262,24 +254,6 @@ def pixel_estimates(integrator: Integrator, scene, pixels, seed, first, count, s
     return jax.lax.fori_loop(0, count, welford, (zeros, zeros))
 
 
-@functools.lru_cache(maxsize=None)
-def device_estimator(integrator: Integrator):
-    """`pixel_estimates` for a fixed integrator as one single-device program (compiled once per
-    shape: reference.execution)."""
-    static = (describe(integrator.begin), describe(integrator.advance), integrator.traits)
-    return jit("estimator", functools.partial(pixel_estimates, integrator), static)
-
-
-@functools.lru_cache(maxsize=None)
-def mapped_estimator(integrator: Integrator):
-    """The same single-device program run by every local device on its own share of the pixels
-    (the second argument, one row per device; the scene, the first, replicated by
-    execution.replicate), mapped over them by jax.pmap: compiled once for all the devices, each of
-    which runs the single-device program (the same exported file)."""
-    static = (describe(integrator.begin), describe(integrator.advance), integrator.traits)
-    return pmap("estimator", functools.partial(pixel_estimates, integrator), static, mapped=(0, 1))
-
-
 def pad_scene(scene, *, triangles=None, spheres=None, lights=None, emitters=None, materials=None):
     """The same scene with its arrays padded to the given counts by elements that change nothing
     (a degenerate triangle, a sphere of radius −1, a light of intensity 0, an emitter of pmf 0 past
@@ -319,81 +293,18 @@ def pad_scene(scene, *, triangles=None, spheres=None, lights=None, emitters=None
     return s
 
 
-class Estimate(NamedTuple):
-    """Per-pixel sample statistics (flattened pixels, float64 on the host)."""
-
-    mean: np.ndarray  # (P, 3)
-    m2: np.ndarray  # (P, 3) Σ (x − mean)²
-    count: np.ndarray  # (P,) samples per pixel
-
-    def variance_of_mean(self):
-        """Sample variance / n: the variance of the pixel estimate (0 where n = 1)."""
-        n = self.count[:, None].astype(np.float64)
-        return np.where(n > 1, self.m2 / np.maximum(n * (n - 1), 1), 0.0)
-
-
 def estimate(integrator, scene, pixels, *, seed, first, count, width, height, params, grid=False,
-             lanes=LANES, progress=True, desc="render", local=False):
+             lanes=LANES, progress=True, desc="render", local=False) -> Estimate:
     """Estimates of the given pixels from samples first … first + count − 1 (one pass of the
-    sampler: strata 0 … count − 1), in tiles of lanes × devices pixels (the last one padded), at
-    most SAMPLES_PER_CALL samples per call (calls pooled by `combine`, in order); shared by the
-    processes of a distributed run unless `local`."""
-    pixels = np.asarray(pixels, np.int32)
-    n_px = len(pixels)
-    if n_px == 0:
-        return Estimate(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64))
-    if not local and processes.count() > 1:
-        return _estimate_shared(integrator, scene, pixels, seed=seed, first=first, count=count, width=width,
-                                height=height, params=params, grid=grid, lanes=lanes, progress=progress, desc=desc)
-    n_dev = jax.local_device_count()
-    per_device = int(lanes)  # the compiled shape: the same for every image, tiling and device count
-    fn = device_estimator(integrator) if n_dev == 1 else mapped_estimator(integrator)
-    calls = [(k, min(SAMPLES_PER_CALL, count - k)) for k in range(0, count, SAMPLES_PER_CALL)]
+    sampler: strata 0 … count − 1): `pixel_estimates` of at most SAMPLES_PER_CALL samples per call,
+    the calls pooled by `combine` in order; run over the local devices, `lanes` pixels per device and
+    call (the last tile padded), and shared by the processes of a distributed run unless `local`
+    (reference.execution.estimates)."""
+    calls = [(first + k, min(SAMPLES_PER_CALL, count - k), k) for k in range(0, count, SAMPLES_PER_CALL)]
     common = (jnp.int32(max(1, math.isqrt(count))), jnp.bool_(grid), jnp.int32(width), jnp.int32(height), params)
-    seed = jnp.uint32(seed)
-    scene = jax.device_put(scene) if n_dev == 1 else replicate(scene)  # one copy on each device, placed once
-
-    def tile(idx):
-        chunks = deal(np.asarray(pixels)[np.asarray(idx)], n_dev)  # pixel i to device i mod n_dev
-        share = chunks[0] if n_dev == 1 else chunks  # one device's pixels, or every device's at once
-        total = None
-        for start, size in calls:
-            mean, m2 = fn(scene, share, seed, jnp.int32(first + start), jnp.int32(size), jnp.int32(start), *common)
-            mean, m2 = (undeal(np.asarray(a, np.float64).reshape(-1, 3), n_dev) for a in (mean, m2))
-            part = Estimate(mean, m2, np.full(len(mean), size, np.int64))
-            total = part if total is None else combine(total, part)
-        return total.mean, total.m2
-
-    mean, m2 = run_tiles(tile, n_px, per_device * n_dev, progress, desc=desc, across_processes=False)
-    return Estimate(np.asarray(mean, np.float64), np.asarray(m2, np.float64), np.full(n_px, count, np.int64))
-
-
-def _estimate_shared(integrator, scene, pixels, *, lanes, progress, **options):
-    """`estimate` over the processes of a distributed run: blocks of `lanes` pixels, block b on
-    process b mod P, the blocks' statistics gathered into every process (reference.processes)."""
-    n_px, block = len(pixels), int(lanes)
-    n_blocks = -(-n_px // block)
-    mine = processes.share(n_blocks)
-    padded = np.concatenate([pixels, np.repeat(pixels[-1:], n_blocks * block - n_px)]).reshape(n_blocks, block)
-    if len(mine):
-        own = estimate(integrator, scene, padded[mine].reshape(-1), lanes=lanes, local=True,
-                       progress=progress and processes.is_root(), **options)
-        mean, m2 = own.mean.reshape(len(mine), block, 3), own.m2.reshape(len(mine), block, 3)
-    else:  # more processes than blocks
-        mean = m2 = np.zeros((0, block, 3))
-    mean, m2 = processes.gather_units(n_blocks, [mean, m2])
-    count = options["count"]
-    return Estimate(mean.reshape(-1, 3)[:n_px], m2.reshape(-1, 3)[:n_px], np.full(n_px, count, np.int64))
-
-
-def combine(a: Estimate, b: Estimate) -> Estimate:
-    """Pooled statistics of two sets of samples of the same pixels (Chan, Golub & LeVeque 1979)."""
-    n_a, n_b = a.count[:, None].astype(np.float64), b.count[:, None].astype(np.float64)
-    n = n_a + n_b
-    delta = b.mean - a.mean
-    mean = a.mean + delta * n_b / n
-    m2 = a.m2 + b.m2 + delta * delta * n_a * n_b / n
-    return Estimate(mean, m2, a.count + b.count)
+    static = (describe(integrator.begin), describe(integrator.advance), integrator.traits)
+    return estimates.estimate(pixel_estimates, integrator, static, scene, pixels, jnp.uint32(seed), calls, common,
+                              lanes=int(lanes), progress=progress, desc=desc, local=local)
 
 
 def boundary_pixels(est: Estimate, width, height):

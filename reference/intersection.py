@@ -10,7 +10,7 @@ searched (tiles of rays, brute force or the BVH).
 
 These are pure functions of arrays, correct under any trace and on one device. Called from Python
 (outside a trace) they compile the traversal once per shape (jax.jit); a runtime may take such
-calls instead (reference/execution.py's `install`): gi_oracle.runtime.rays deals them over the
+calls instead (reference.execution.install): gi_oracle.runtime.rays deals them over the
 devices, with the same hits bit for bit.
 """
 

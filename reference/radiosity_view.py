@@ -1,7 +1,7 @@
 """Views of a radiosity solution: images for any camera, and the coloured mesh for pyvista.
 
-The solution is view independent; an image is a view of it. Each pixel's primary ray (contract
-§3, `camera.primary_rays`, through the pixel centre) finds its closest hit on the scene's own
+The solution is view independent; an image is a view of it. Each pixel's primary ray
+(docs/conventions.md §Camera, `camera.primary_rays`, through the pixel centre) finds its closest hit on the scene's own
 geometry (`intersection.closest_hit`, the same surfaces every other method sees); the hit is
 located on its surface's patch grid (reference/meshing.py: inverse bilinear map on a quad,
 barycentrics on a triangle, latitude and longitude on a sphere) and shown as radiance L = B/π:
@@ -13,14 +13,10 @@ black (patches are one-sided: their back neither emits nor reflects). A pixel is
 3 × 3 grid of positions inside it, 8 × 8 on silhouettes with contrast (`pixel_grid`; 1 is the
 pixel centre).
 
-`render_radiosity` (what `render --method radiosity` calls) keeps the solutions it has computed,
-keyed by the scene's geometry, materials and lights and the solver's settings, so another camera
-or image size of the same scene does not solve again; and on disk (`radiosity/store.py`), so the
-next process (`grade --method radiosity` after `render`) reads the solution instead of solving.
+`render_radiosity` (what `render --method radiosity` calls) solves a scene once per settings and
+views it for any camera: the solutions are kept by reference.execution.kept.
 """
 
-import hashlib
-from collections import OrderedDict
 from typing import NamedTuple
 
 import jax
@@ -28,13 +24,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import radiosity
+from .execution import kept
 from .meshing import SPHERE, TRIANGLE, triangle_surfaces
 
 SHADINGS = ("gouraud", "flat")
 DEFAULT_PIXEL_GRID = 3  # 3 × 3 positions per pixel ...
 REFINE_GRID = 8  # ... and 8 × 8 jittered ones on silhouettes whose luminance varies by more than
 REFINE_CONTRAST = 0.25  # this share of the mean of the pixel's 3 × 3 neighbourhood
-CACHE_SIZE = 4  # solutions kept, and locators
 PIXELS_PER_TILE = 65536
 
 
@@ -230,7 +226,7 @@ def view_solution(solution, camera=None, width=None, height=None, shading="goura
     camera = camera_for(loaded.scene.camera if camera is None else camera, width, height)
     scene = astype(loaded.scene, dtype)
     camera = astype(camera, dtype)
-    loc = locator_for(loaded, solution.mesh, dtype)
+    loc = kept.locator(loaded, solution.mesh, jnp.dtype(dtype).name, lambda: make_locator(loaded, solution.mesh, dtype))
     lp = jnp.asarray(solution.radiance, dtype)
     lv = jnp.asarray(solution.vertex_radiance, dtype)
     args = (scene, loc, lp, lv, camera)
@@ -285,82 +281,13 @@ def _view_pixels(args, pixels, width, height, shading, grid, key, progress):
     return np.concatenate(means).astype(np.float64), np.concatenate(lows), np.concatenate(highs)
 
 
-# --- the solution cache, and what `render --method radiosity` calls -------------------------------
-
-_SOLUTIONS = OrderedDict()
-
-
-def scene_fingerprint(loaded):
-    """A digest of what the radiosity solution depends on: geometry, materials, point lights."""
-    h = hashlib.sha256()
-    for p in loaded.polygons:
-        h.update(np.ascontiguousarray(p.vertices, np.float64).tobytes())
-        h.update(np.int64(p.material).tobytes())
-    for c, r, m in loaded.spheres:
-        h.update(np.asarray(c, np.float64).tobytes() + np.float64(r).tobytes() + np.int64(m).tobytes())
-    mats = loaded.scene.materials
-    for a in (mats.albedo, mats.emission):
-        h.update(np.ascontiguousarray(a, np.float64).tobytes())
-    lights = loaded.scene.lights
-    for a in (lights.position, lights.intensity, lights.inverse_square, lights.count):
-        h.update(np.ascontiguousarray(a).tobytes())
-    h.update(np.float64(loaded.scene.epsilon).tobytes())
-    return h.hexdigest()
-
-
-def _solution_key(loaded, patch_size, solver, dtype, options):
-    return (scene_fingerprint(loaded), patch_size, solver, jnp.dtype(dtype).name, tuple(sorted(options.items())))
-
+# --- what `render --method radiosity` calls -------------------------------------------------------
 
 def solution_for(loaded, patch_size=None, solver="gauss-seidel", dtype=jnp.float32, progress=False, **options):
-    """The scene's RadiositySolution, solved once per scene and settings: kept in a small cache in
-    memory, and on disk for the next process (`radiosity.store`)."""
-    key = _solution_key(loaded, patch_size, solver, dtype, options)
-    if key in _SOLUTIONS:
-        _SOLUTIONS.move_to_end(key)
-        solution = _SOLUTIONS[key]
-        if solution.loaded is not loaded:  # same scene, maybe another camera: view through it
-            solution = _rebind(solution, loaded)
-        return solution
-    stored = radiosity.solution_path(repr(key))  # another process may have solved it: read it back
-    solution = radiosity.load_solution(stored, loaded)
-    if solution is None:
-        solution = radiosity.solve_scene(loaded, patch_size, solver, dtype=dtype, progress=progress, **options)
-        radiosity.save_solution(stored, solution)
-    _SOLUTIONS[key] = solution
-    while len(_SOLUTIONS) > CACHE_SIZE:
-        _SOLUTIONS.popitem(last=False)
-    return solution
-
-
-def _rebind(solution, loaded):
-    import copy
-
-    other = copy.copy(solution)
-    other.loaded = loaded
-    return other
-
-
-_LOCATORS = OrderedDict()
-
-
-def locator_for(loaded, mesh, dtype=jnp.float32) -> Locator:
-    """`make_locator(loaded, mesh, dtype)`, kept for the last few meshes: the view owns its locators,
-    keyed by the mesh and the scene's primitives (another camera of the same scene shares one)."""
-    scene = loaded.scene
-    h = hashlib.sha256()
-    for a in (scene.tri_v0, scene.tri_v1, scene.tri_v2, scene.sphere_center, scene.sphere_radius):
-        h.update(np.ascontiguousarray(a, np.float64).tobytes())
-    key = (id(mesh), h.hexdigest(), jnp.dtype(dtype).name)
-    hit = _LOCATORS.get(key)
-    if hit is not None and hit[0] is mesh:
-        _LOCATORS.move_to_end(key)
-        return hit[1]
-    loc = make_locator(loaded, mesh, dtype)
-    _LOCATORS[key] = (mesh, loc)
-    while len(_LOCATORS) > CACHE_SIZE:
-        _LOCATORS.popitem(last=False)
-    return loc
+    """The scene's RadiositySolution, solved once per scene and settings (reference.execution.kept)."""
+    return kept.solution(loaded, (patch_size, solver, jnp.dtype(dtype).name, options),
+                         lambda: radiosity.solve_scene(loaded, patch_size, solver, dtype=dtype, progress=progress,
+                                                       **options))
 
 
 def render_radiosity(loaded, *, width=None, height=None, patch_size=None, solver="gauss-seidel",
@@ -370,25 +297,17 @@ def render_radiosity(loaded, *, width=None, height=None, patch_size=None, solver
 
     The solution is computed once per scene and settings and kept; `options` go to
     `radiosity.solve_scene` (order, rays, source_rays, vertex_mode, tol, seed). The image is kept
-    on disk too, keyed by the solution's settings, the camera, the background, the size and the
-    shading: the next process asking for it (grading's reference after `render`) reads it back.
+    too, by the solution's settings, the camera, the background, the size and the shading.
     """
     width = int(width or loaded.width)
     height = int(height or loaded.height)
-    scene = loaded.scene
-    view = hashlib.sha256()
-    for a in (*scene.camera, scene.background):
-        view.update(np.ascontiguousarray(a, np.float64).tobytes())
-    key = repr((_solution_key(loaded, patch_size, solver, dtype, options), view.hexdigest(), width, height, shading,
-                int(pixel_grid)))
-    stored = radiosity.solution_path(key, kind="view")
-    image = radiosity.load_view(stored)
-    if image is not None:
-        return image
-    solution = solution_for(loaded, patch_size, solver, dtype, progress, **options)
-    image = view_solution(solution, None, width, height, shading, dtype, progress, pixel_grid)
-    radiosity.save_view(stored, image)
-    return image
+    settings = (patch_size, solver, jnp.dtype(dtype).name, options)
+
+    def view():
+        solution = solution_for(loaded, patch_size, solver, dtype, progress, **options)
+        return view_solution(solution, None, width, height, shading, dtype, progress, pixel_grid)
+
+    return kept.view(loaded, settings, (width, height, shading, int(pixel_grid)), view)
 
 
 # --- the coloured mesh (pyvista / ParaView) --------------------------------------------------------

@@ -2,8 +2,7 @@
 
 Each method renders pixels in tiles of fixed size (reference.film), so an image compiles once per
 scene shape, whatever its resolution. Precision is per call (`film.precision_scope`). Radiosity and
-Amanatides' cones are imported when asked for: a path-traced render's process does not load them
-(radiosity's package with its solvers, meshing and threads: 0.05–0.1 s of the command's start).
+Amanatides' cones are imported when asked for: a path-traced render's process does not load them.
 """
 
 import numpy as np

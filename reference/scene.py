@@ -110,8 +110,8 @@ class Scene(NamedTuple):
 def astype(scene: Scene, dtype) -> Scene:
     """The same scene with every floating-point array cast to `dtype` (float32 or float64).
 
-    Host (NumPy) arrays are cast on the host and the whole tree is placed in one transfer:
-    jnp.asarray array by array took 0.15 s for a scene's fifty arrays, device_put of the tree 2 ms."""
+    Host (NumPy) arrays are cast on the host and the whole tree is placed in one transfer (one
+    transfer, not one per array)."""
 
     def cast(x):
         if isinstance(x, jax.Array):

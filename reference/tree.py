@@ -33,7 +33,8 @@ from .camera import pixel_coordinates, primary_rays
 from .film import dtype_of, precision_scope
 from .intersection import closest_hit, surface_at
 from .scene import astype
-from .whitted import NODE_BUDGET, Features, grown_capacity, require_finite_depth, too_deep, trace_tree
+from .execution.trees import NODE_BUDGET, grown_capacity, too_deep
+from .whitted import Features, require_finite_depth, trace_tree
 
 FIRST_CAPACITY = 64  # node slots a pixel's tree starts with; doubled (at least) while it overflows
 

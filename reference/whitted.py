@@ -22,26 +22,19 @@ any surface. The pixel is the post-order accumulation, run over the levels deepe
 for k's reflected child r and transmitted child t.
 """
 
-import functools
-import math
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
-from jax.sharding import SingleDeviceSharding
 
 from .camera import pixel_coordinates, primary_rays
-from .film import RenderResult, finite_image, run_tiles
+from .film import RenderResult, finite_image
 from .illumination import light_term
 from .intersection import closest_hit, occluded, surface_at
 from .optics import dot, normalize, reflect, refract
-from .execution import jit, pmap, replicate
+from .execution import trees
+from .execution.trees import DepthError
 from .scene import Scene
-
-
-class DepthError(ValueError):
-    """Whitted's tree needs a finite max_depth (−1, no limit, is for path and distribution)."""
 
 
 class Features(NamedTuple):
@@ -163,7 +156,7 @@ def shade_node(scene: Scene, o, d, hit, active, features: Features):
     return record, children, Interface(front, surf.is_sphere, n1, n2)
 
 
-CHUNK = 1024  # rays shaded per step of a level (512–1024 ran fastest, against 256, 2048 and 8192)
+CHUNK = 1024  # rays shaded per step of a level: the fastest size (docs/performance.md §Runtime)
 _INT_MAX = 2 ** 31 - 1
 
 
@@ -267,38 +260,15 @@ def trace_tree(scene: Scene, origin, direction, max_depth: int, features: Featur
                    value=value, **extra)
 
 
-NODE_BUDGET = 1 << 25  # node slots traced at once in the whole process (~72 bytes each for an image)
-
-
-def grown_capacity(tree_needed, depth, max_depth, capacity, budget=NODE_BUDGET):
-    """The next capacity after an overflow: room for what was needed, extrapolated to max_depth
-    levels at the same rate, and at least twice the last (a power of two, so few sizes compile),
-    but no more than `budget` (a capacity above it means: trace fewer pixels at once)."""
-    per_level = tree_needed / max(int(depth), 1)
-    target = max(2 * capacity, int(tree_needed), int(per_level * min(int(max_depth), 1 << 20)))
-    target = min(target, 64 * max(int(tree_needed), capacity))
-    target = 1 << math.ceil(math.log2(target))
-    return target if target <= budget or capacity >= budget else budget
-
-
 def require_finite_depth(max_depth):
     if int(max_depth) < 1:
         raise DepthError(f"max_depth: {max_depth} (no limit) is for path and distribution; whitted traces "
                          f"a finite tree: give max_depth ≥ 1")
 
 
-def too_deep(what, budget, max_depth):
-    return DepthError(f"max_depth: {max_depth}: {what} has more than {budget} rays (the node budget "
-                      f"of one trace); lower max_depth")
-
-
-TILE_PIXELS = 1 << 15  # pixels a device traces per call: fixed per scene shape, so any image size compiles once
-CAPACITY_PER_PIXEL = 16  # node slots per pixel a tile starts with (glass needs ~11), grown when a tile needs more
-MIN_CAPACITY = 1 << 13  # ... and at least this many: a small image's deep tree compiles once
-
-
-def _trace_pixels(scene, pixels, width, height, *, max_depth, features, capacity):
-    """Values of the pixels' trees, with the overflow flag, the slots needed and the depth reached."""
+def trace_pixels(scene, pixels, width, height, *, max_depth, features, capacity):
+    """Values (len(pixels), 3) of the pixels' trees (pixels: flat indices into a width × height image),
+    with the overflow flag, the node slots needed and the depth reached (`trace_tree`)."""
     i, j = pixel_coordinates(pixels, width)
     dtype = scene.camera.position.dtype
     o, d = primary_rays(scene.camera, i, j, width.astype(dtype), height.astype(dtype))
@@ -306,83 +276,10 @@ def _trace_pixels(scene, pixels, width, height, *, max_depth, features, capacity
     return tree.value[: pixels.shape[0]], tree.overflow, tree.needed, tree.depth
 
 
-@functools.lru_cache(maxsize=None)
-def _program(max_depth, features, capacity):
-    """The tile program for one depth, feature set and capacity: compiled once per scene shape and
-    tile, whatever the image size (width and height are arguments)."""
-    return jit("whitted", functools.partial(_trace_pixels, max_depth=max_depth, features=features,
-                                                       capacity=capacity), (max_depth, features, capacity))
-
-
-@functools.lru_cache(maxsize=None)
-def _mapped_program(max_depth, features, capacity):
-    """The same tile program on every local device at once (one compilation for all of them); the
-    scene (execution.replicate) and the pixels with a leading axis of one entry per device."""
-    return pmap("whitted", functools.partial(_trace_pixels, max_depth=max_depth, features=features,
-                                                        capacity=capacity), (max_depth, features, capacity), mapped=(0, 1))
-
-
-def _whitted_tile(scene, pixels, width, height, max_depth, features, capacity):
-    return _program(int(max_depth), features, int(capacity))(scene, pixels, jnp.int32(width), jnp.int32(height))
-
-
-def tile_size(n_pixels, n_devices=1):
-    """Pixels per device and call."""
-    return max(1, min(-(-n_pixels // n_devices), TILE_PIXELS))
-
-
 def render_whitted(scene: Scene, *, width, height, max_depth, features: Features = Features(), progress=True):
-    """The Whitted image (one ray tree per pixel centre) as a RenderResult.
-
-    A tile of devices × tile_size pixels is split into one share per local device; on several
-    devices the shares are traced at once by one program mapped over them (`jax.pmap` of the
-    single-device program: compiled once, not once per device). A pixel's value does not depend on the device or the tile that traced it. A share whose
-    trees overflow the node capacity is traced again on its device with more (`grown_capacity`),
-    and the larger capacity is kept for the rest of the image; past the node budget, a share is
-    traced in halves (programs of another shape: the same values up to float rounding).
-    """
+    """The Whitted image (one ray tree per pixel centre) as a RenderResult; the pixels' trees are
+    traced in tiles over the local devices (reference.execution.trees), a pixel's value the same on
+    any device and in any tile."""
     require_finite_depth(max_depth)
-    n = width * height
-    devices = jax.local_devices()
-    tile = tile_size(n, len(devices))
-    # the mapped program's copies, placed once; a device's own copy only when a share is traced
-    # there alone (one device, or a share that overflowed)
-    replicated = replicate(scene) if len(devices) > 1 else None
-    on_device = functools.cache(lambda k: jax.device_put(scene, SingleDeviceSharding(devices[k])))
-    budget = max(NODE_BUDGET // len(devices), MIN_CAPACITY)
-    capacity = [min(1 << math.ceil(math.log2(max(CAPACITY_PER_PIXEL * tile, MIN_CAPACITY))), budget)]
-
-    def share(k, px):
-        """Pixel values of the share px on device k: traced again with more capacity while the
-        trees overflow, in halves when a tile's trees need more than the node budget."""
-        on_k = jax.device_put(px, SingleDeviceSharding(devices[k]))
-        while True:
-            cap = capacity[0]
-            rgb, overflow, needed, depth = _whitted_tile(on_device(k), on_k, width, height, max_depth, features, cap)
-            if not bool(overflow):
-                return np.asarray(rgb)
-            grown = grown_capacity(int(needed), int(depth), max_depth, cap, budget)
-            if grown > budget:
-                if len(px) == 1:
-                    raise too_deep(f"the ray tree of pixel {int(px[0]) % width}, {int(px[0]) // width}", budget,
-                                   max_depth)
-                half = -(-len(px) // 2)
-                second = np.concatenate([px[half:], np.repeat(px[-1:], 2 * half - len(px))])
-                return np.concatenate([share(k, px[:half]), share(k, second)[: len(px) - half]])
-            capacity[0] = max(capacity[0], grown)
-
-    def fn(px):
-        shares = np.asarray(px).reshape(len(devices), tile)
-        if len(devices) == 1:
-            return share(0, shares[0])
-        program = _mapped_program(int(max_depth), features, int(capacity[0]))
-        rgb, overflow, needed, depth = (np.asarray(a) for a in program(replicated, shares, jnp.int32(width),
-                                                                          jnp.int32(height)))
-        # a share that overflowed is traced again on its own device, with room for what it needed
-        for k in np.flatnonzero(overflow):
-            capacity[0] = max(capacity[0], min(grown_capacity(int(needed[k]), int(depth[k]), max_depth,
-                                                               capacity[0], budget), budget))
-        return np.concatenate([share(k, shares[k]) if overflow[k] else rgb[k] for k in range(len(devices))])
-
-    rgb = run_tiles(fn, n, tile * len(devices), progress, desc="whitted")
+    rgb = trees.trace_image("whitted", trace_pixels, scene, width, height, max_depth, features, progress)
     return RenderResult(finite_image(rgb, height, width), None, "whitted", 1)

@@ -135,18 +135,18 @@ def test_render_whitted_refuses_no_limit():
 
 @pytest.mark.slow
 def test_a_tile_over_the_node_budget_is_traced_in_halves(monkeypatch):
-    from gi_oracle.reference import whitted
+    from gi_oracle.reference.execution import trees
     from gi_oracle.reference.render import render
     from gi_oracle.scenes import scene_from_dict
 
     loaded = scene_from_dict(mirror_hall())
     whole = render(loaded, "whitted", progress=False).rgb
     # 48 pixels × 40 levels = 1920 rays: over a budget of 512, so traced as 4 shares of 12 pixels
-    monkeypatch.setattr(whitted, "NODE_BUDGET", 512)
-    monkeypatch.setattr(whitted, "MIN_CAPACITY", 64)
+    monkeypatch.setattr(trees, "NODE_BUDGET", 512)
+    monkeypatch.setattr(trees, "MIN_CAPACITY", 64)
     calls = []
-    tile = whitted._whitted_tile
-    monkeypatch.setattr(whitted, "_whitted_tile", lambda s, px, *a: calls.append(len(px)) or tile(s, px, *a))
+    tile = trees._tile
+    monkeypatch.setattr(trees, "_tile", lambda s, px, *a: calls.append(len(px)) or tile(s, px, *a))
     halves = render(loaded, "whitted", progress=False).rgb
     np.testing.assert_allclose(halves, whole, rtol=1e-5)  # programs of other shapes: float rounding only
     assert min(calls) == 12 and max(calls) == 48

@@ -1,4 +1,4 @@
-"""Several processes of one run (jax.distributed, reference.processes): two processes on localhost,
+"""Several processes of one run (jax.distributed, reference.execution.processes): two processes on localhost,
 one CPU device each, against one process; and a process that dies ends the other with one line."""
 
 import json
@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from gi_oracle.images import read_image
-from gi_oracle.reference.processes import cluster_environment, share
+from gi_oracle.reference.execution.processes import cluster_environment, share
 
 from builders import small_cornell
 

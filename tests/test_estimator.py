@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from gi_oracle.reference import estimator
+from gi_oracle.reference.execution.devices import deal, undeal
 from gi_oracle.reference.path import integrator, PathOptions
 from gi_oracle.reference.render import render
 from gi_oracle.reference.scene import astype
@@ -74,13 +75,13 @@ def test_a_tile_is_dealt_to_the_devices_pixel_by_pixel_and_gathered_back():
     """Pixel i of a tile goes to device i mod n (neighbouring pixels cost alike, so the devices finish
     together), and each device's results come back to their pixels."""
     tile = np.arange(100, 100 + 3 * 8)
-    shares = estimator.deal(tile, 3)
+    shares = deal(tile, 3)
     assert shares.shape == (3, 8) and shares.flags.c_contiguous
     for d in range(3):
         assert np.array_equal(shares[d], tile[d::3])
     values = np.stack([shares, -shares, 2 * shares], axis=-1).reshape(-1, 3)  # device after device
-    assert np.array_equal(estimator.undeal(values, 3), np.stack([tile, -tile, 2 * tile], axis=-1))
-    assert np.array_equal(estimator.deal(tile, 1), tile[None])
+    assert np.array_equal(undeal(values, 3), np.stack([tile, -tile, 2 * tile], axis=-1))
+    assert np.array_equal(deal(tile, 1), tile[None])
 
 
 def test_pooled_statistics_equal_one_pass():

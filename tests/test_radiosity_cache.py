@@ -9,6 +9,8 @@ import pytest
 
 from gi_oracle.reference import radiosity as R
 from gi_oracle.reference import radiosity_view as V
+from gi_oracle.reference.execution import kept
+from gi_oracle.runtime import solutions
 
 from builders import furnace_box, load
 
@@ -25,7 +27,7 @@ def solves(monkeypatch, tmp_path):
         return solve(*args, **kwargs)
 
     monkeypatch.setattr(R, "solve_scene", counted)
-    monkeypatch.setattr(V, "_SOLUTIONS", type(V._SOLUTIONS)())
+    monkeypatch.setattr(kept, "_SOLUTIONS", type(kept._SOLUTIONS)())
     return calls
 
 
@@ -45,7 +47,7 @@ def views(monkeypatch):
 
 def new_process():
     """What a new process starts with: nothing solved in memory."""
-    V._SOLUTIONS.clear()
+    kept._SOLUTIONS.clear()
 
 
 def test_the_next_process_reads_the_image_back_bit_for_bit(solves, views):
@@ -99,7 +101,7 @@ def test_grading_after_render_solves_once(solves, tmp_path):
 def test_a_damaged_file_solves_again(solves):
     loaded = load(furnace_box(albedo=0.4, emission=1.0))
     V.render_radiosity(loaded, patch_size=0.5, progress=False)
-    for path in R.solution_folder().glob("*.npz"):
+    for path in solutions.solution_folder().glob("*.npz"):
         path.write_bytes(b"not a solution")
     new_process()
     img = V.render_radiosity(loaded, patch_size=0.5, progress=False)

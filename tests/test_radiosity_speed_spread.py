@@ -1,4 +1,4 @@
-"""Radiosity's kernels spread over the local devices (`kernels.spread`): the form-factor matrix
+"""Radiosity's kernels spread over the local devices (`execution.spread`): the form-factor matrix
 is the same, bit for bit, on one host device or several, whether JAX dispatches CPU work
 asynchronously (one program mapped over the devices) or in the calling thread (a thread per
 device). Each configuration needs a fresh process: the device count and the dispatch are fixed

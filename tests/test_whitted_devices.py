@@ -1,4 +1,4 @@
-"""Whitted on several devices: one program mapped over them (reference.whitted.render_whitted),
+"""Whitted on several devices: one program mapped over them (reference.execution.trees.trace_image),
 the same image as one device, bit for bit, also where a share's trees overflow and that share is
 traced again on its own device with more room."""
 
@@ -10,7 +10,7 @@ import sys
 import numpy as np
 import pytest
 
-from gi_oracle.reference import whitted
+from gi_oracle.reference.execution import trees
 from gi_oracle.reference.render import render
 from gi_oracle.scenes import load_scene
 
@@ -24,13 +24,13 @@ import jax
 jax.config.update("jax_cpu_enable_async_dispatch", False)  # as the command line runs it
 import numpy as np
 from gi_oracle import runtime; runtime.configure()
-from gi_oracle.reference import whitted
+from gi_oracle.reference.execution import trees
 from gi_oracle.reference.render import render
 from gi_oracle.scenes import load_scene
 scene, w, h, tile, small, out = json.loads(sys.argv[1])
-whitted.TILE_PIXELS = tile
+trees.TILE_PIXELS = tile
 if small:  # room for one node per pixel: every share overflows and grows
-    whitted.CAPACITY_PER_PIXEL, whitted.MIN_CAPACITY = 1, 64
+    trees.CAPACITY_PER_PIXEL, trees.MIN_CAPACITY = 1, 64
 r = render(load_scene(scene, w, h), "whitted", progress=False)
 np.savez(out, rgb=r.rgb, devices=len(jax.local_devices()))
 """
@@ -49,7 +49,7 @@ def _on_two_devices(tmp_path, small):
 
 @pytest.mark.slow
 def test_two_devices_trace_the_image_of_one(tmp_path, monkeypatch):
-    monkeypatch.setattr(whitted, "TILE_PIXELS", TILE)
+    monkeypatch.setattr(trees, "TILE_PIXELS", TILE)
     one = render(load_scene(SCENE, W, H), "whitted", progress=False).rgb
     assert one.max() > 0
     np.testing.assert_array_equal(_on_two_devices(tmp_path, small=False), one)
@@ -59,9 +59,9 @@ def test_two_devices_trace_the_image_of_one(tmp_path, monkeypatch):
 def test_overflowing_shares_grow_on_their_own_device(tmp_path, monkeypatch):
     """Every share overflows its first capacity: traced again on its device with more room, the
     image is the one-device image traced at the same capacities."""
-    monkeypatch.setattr(whitted, "TILE_PIXELS", TILE)
-    monkeypatch.setattr(whitted, "CAPACITY_PER_PIXEL", 1)
-    monkeypatch.setattr(whitted, "MIN_CAPACITY", 64)
+    monkeypatch.setattr(trees, "TILE_PIXELS", TILE)
+    monkeypatch.setattr(trees, "CAPACITY_PER_PIXEL", 1)
+    monkeypatch.setattr(trees, "MIN_CAPACITY", 64)
     one = render(load_scene(SCENE, W, H), "whitted", progress=False).rgb
     two = _on_two_devices(tmp_path, small=True)
     # capacities are powers of two grown alike, but a share's own growth may differ from the

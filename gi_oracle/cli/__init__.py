@@ -109,7 +109,7 @@ ONE_DEVICE_BENCHMARKS = ("intersect", "rays", "score")
 
 
 # radiosity is left asynchronous: its kernels then run as one program mapped over the devices
-# (reference.radiosity.kernels.spread), compiled once rather than once per device
+# (reference.execution.spread), compiled once rather than once per device
 INLINE_DISPATCH_COMMANDS = ("render", "tree", "grade", "bench")
 INLINE_DISPATCH_BENCHMARKS = ("intersect", "rays", "score", "render")
 

@@ -5,7 +5,7 @@
 
 and with none of them under SLURM (SLURM_NTASKS > 1) or Open MPI (OMPI_COMM_WORLD_SIZE > 1), where
 jax.distributed.initialize() reads the ranks and the coordinator from the environment. Every
-process takes its share of the work over its local devices (reference.processes); process 0
+process takes its share of the work over its local devices (reference.execution.processes); process 0
 writes the outputs and says what it wrote, the others write nothing and exit 0.
 
 A lost process. JAX's client ends a process whose peers stop sending heartbeats
@@ -53,7 +53,7 @@ def parse_options(options):
 
 
 def requested(args, environ=os.environ) -> bool:
-    from gi_oracle.reference.processes import cluster_environment
+    from gi_oracle.reference.execution.processes import cluster_environment
 
     return (getattr(args, "coordinator", None) is not None or getattr(args, "num_processes", None) is not None
             or getattr(args, "process_id", None) is not None or cluster_environment(environ))
@@ -178,7 +178,7 @@ def start(args, argv, configure=None):
     sys.stderr = open(err, "w", buffering=1, closefd=False)
     if configure is not None:
         configure()
-    from gi_oracle.reference import processes
+    from gi_oracle.reference.execution import processes
 
     processes.initialize(args.coordinator, args.num_processes, args.process_id,
                          heartbeat_timeout=args.heartbeat_timeout, initialization_timeout=args.init_timeout)
@@ -216,6 +216,6 @@ def writes() -> bool:
     """Whether this process writes the outputs: process 0 of a distributed run, or the only one."""
     if not _child[0]:
         return True
-    from gi_oracle.reference import processes
+    from gi_oracle.reference.execution import processes
 
     return processes.is_root()

@@ -13,7 +13,8 @@ configuration, where the user's own settings do not name it already:
   program kept whatever its compile time or size, so a program compiles once per user, not per run;
 - the oracle's programs kept across processes (`programs`: traced, lowered and compiled once);
 - `closest_hit` and `occluded` called from Python dealing their rays over the devices, the scene
-  placed on them once (`rays`).
+  placed on them once (`rays`);
+- radiosity solutions and their views kept on disk for the next process (`solutions`).
 XLA reads its flags when its CPU backend starts: once it has, nothing can be changed, and `describe`
 says so. A flag the user's own XLA_FLAGS names is never changed (a device count asked for aside),
 nor a compilation cache they chose. The figures are in docs/performance.md, "Runtime".
@@ -90,7 +91,8 @@ def configure(devices=None, environ=None) -> bool:
         _state["configured_by"] = "gi-oracle"
         from gi_oracle.reference import execution  # imports no JAX: what it installs loads it when first used
 
-        execution.install(_kept("persistent_jit"), _kept("persistent_pmap"), ray_calls=_dealt_hits)
+        execution.install(_kept("persistent_jit"), _kept("persistent_pmap"), ray_calls=_dealt_hits,
+                          store=_KeptSolutions())
     return True
 
 
@@ -104,6 +106,15 @@ def _kept(maker):
         return getattr(programs, maker)(*args, **options)
 
     return make
+
+
+class _KeptSolutions:
+    """solutions.STORE (radiosity's solutions and views on disk), the module imported at first use."""
+
+    def __getattr__(self, name):
+        from . import solutions
+
+        return getattr(solutions.STORE, name)
 
 
 def _dealt_hits(*args):

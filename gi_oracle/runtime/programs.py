@@ -28,17 +28,18 @@ are loaded without checks that a stranger's file would need (a pickle of XLA's e
 """
 
 import functools
-import hashlib
 import os
-import tempfile
 import threading
 from pathlib import Path
 
 import jax
 
+from gi_oracle import cache
 from gi_oracle.cache import fingerprint
-from gi_oracle.reference.execution import deal, describe, replicate, undeal  # noqa: F401
+from gi_oracle.reference.execution import describe  # noqa: F401  (names as the runtime spells them)
+from gi_oracle.reference.execution.devices import deal, replicate, undeal  # noqa: F401
 
+PROGRAMS = cache.Cache("programs", version=1)  # bumped when what a kept program file holds changes
 _lock = threading.Lock()
 _make_lock = threading.Lock()  # a program's jitted fallback, made on its first mismatched call
 _programs = {}  # key -> jitted callable over the flat leaves
@@ -67,16 +68,14 @@ def program_folder():
 def _key(name, static, tree, leaves):
     parts = [name, repr(static), str(tree), repr([(tuple(x.shape), str(x.dtype)) for x in leaves]),
              jax.__version__, jax.default_backend(), str(bool(jax.config.jax_enable_x64)), oracle_fingerprint(), source_fingerprint()]
-    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:40]
+    return cache.digest(*parts, version=PROGRAMS.version, length=40)
 
 
 def _load(path):
+    """The exported program kept in `path`; None when missing, damaged or from another version."""
     from jax import export
 
-    try:
-        return export.deserialize(bytearray(path.read_bytes()))
-    except Exception:  # noqa: BLE001 -- unreadable, damaged (flatbuffers raises struct.error, IndexError ...)
-        return None  # or from another version: made again
+    return cache.read(path, lambda p: export.deserialize(bytearray(p.read_bytes())))
 
 
 def _save(path, exported):
@@ -88,14 +87,7 @@ def _save(path, exported):
 
 
 def _write(path, data):
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-")
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)  # atomic: a concurrent reader sees the whole file or none
-    except OSError:
-        pass  # a read-only cache costs only the next run's tracing
+    cache.write(path, data)  # a read-only cache costs only the next run's tracing
 
 
 def _cached(key, make):
@@ -134,21 +126,20 @@ def _executable_key(key, devices, in_axes):
     parts = [key, repr(in_axes), configured_flags() or os.environ.get("XLA_FLAGS", ""), jaxlib.__version__,
              repr([d.id for d in devices]), repr([d.id for d in jax.devices()]), jax.process_count(),
              first.device_kind, first.client.platform_version, _cpu_identity()]
-    return hashlib.sha256("\n".join(map(str, parts)).encode()).hexdigest()[:40]
+    return cache.digest(*parts, version=PROGRAMS.version, length=40)
 
 
 def _load_executable(path, devices):
     """The compiled program kept in `path`, loaded onto `devices`; None when missing or unusable."""
     import pickle
 
-    try:
-        from jax.experimental import serialize_executable
+    from jax.experimental import serialize_executable
 
-        serialized, in_tree, out_tree = pickle.loads(path.read_bytes())
-        return serialize_executable.deserialize_and_load(serialized, in_tree, out_tree,
-                                                         execution_devices=devices)
-    except Exception:  # noqa: BLE001 -- missing, damaged, from another jaxlib: compiled again
-        return None
+    def load(p):  # the user's own cache folder: serialize_executable's format is a pickle
+        serialized, in_tree, out_tree = pickle.loads(p.read_bytes())
+        return serialize_executable.deserialize_and_load(serialized, in_tree, out_tree, execution_devices=devices)
+
+    return cache.read(path, load)  # missing, damaged, from another jaxlib: compiled again
 
 
 def _save_executable(path, compiled):

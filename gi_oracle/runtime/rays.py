@@ -8,7 +8,7 @@ on the host, where it is cheapest, and its tiles are dealt to every device.
 - The scene is placed on the devices once, with its `scene_constants`, and reused while its arrays
   are the same (`_placed_scene`; an array changed in place is placed again).
 - A mesh's rays are put in a coherent order by a NumPy radix sort (`_coherent_order_host`).
-- The tiles go to the devices in turn, tile b to device b mod k (programs.deal), so that a costly
+- The tiles go to the devices in turn, tile b to device b mod k (execution.devices.deal), so that a costly
   part of an image (the mesh) is shared by every device; a call of fewer than SPREAD_MIN_TILES
   tiles runs on one device. On an accelerator the rays stay where they are, on one device.
 - The programs are compiled once and kept across processes (gi_oracle/runtime/programs.py).
@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gi_oracle.reference import intersection
+from gi_oracle.reference.execution import devices
 from gi_oracle.runtime import programs
 from gi_oracle.reference.bvh import BRUTE_FORCE_MAX_TRIANGLES
 from gi_oracle.reference.intersection import Hit
@@ -93,12 +94,12 @@ def hits(scene, o, d, t_min, t_max, time, any_hit) -> Hit:
         # tile b to device b mod k: neighbouring rays cost alike, so contiguous shares would leave devices waiting
         def dealt(x, fill):
             x = np.concatenate([x, np.broadcast_to(np.asarray(fill, dtype), (pad,) + x.shape[1:])])
-            return programs.deal(x, k, RAY_TILE)
+            return devices.deal(x, k, RAY_TILE)
 
         rays = [None if x is None else dealt(x, fill) for x, fill in zip(rays, fills)]
         run = programs.persistent_pmap("closest_hit", flat, (any_hit,), mapped=(0, 1, 2, 3, 5, 6))
         out = jax.device_get(run(*_placed_scene(scene, k), *rays[:2], t_min, *rays[2:]))
-        out = [programs.undeal(x.reshape((k * share,) + x.shape[2:]), k, RAY_TILE)[:n] for x in out]
+        out = [devices.undeal(x.reshape((k * share,) + x.shape[2:]), k, RAY_TILE)[:n] for x in out]
     if order is not None:  # back to the caller's order
         out = _unsorted(out, order)
     return Hit(*(jnp.asarray(x.reshape(batch + x.shape[1:])) for x in out))
@@ -181,7 +182,7 @@ def _placed_scene(scene, k):
     flat = programs.persistent_jit("scene_constants", flat_constants)(one)
     rows = TriangleConstants(flat[0])
     constants = SceneConstants(rows, None, None) if len(flat) == 1 else SceneConstants(rows, flat[1], tuple(flat[2:]))
-    placed = (programs.replicate(scene), programs.replicate(constants)) if k > 1 else (one, constants)
+    placed = (devices.replicate(scene), devices.replicate(constants)) if k > 1 else (one, constants)
     copies = [(i, _snapshot(x)) for i, x in enumerate(leaves) if isinstance(x, np.ndarray) and x.flags.writeable]
     _PLACED_SCENES.insert(0, (key, tree, leaves, copies, placed))
     del _PLACED_SCENES[_PLACED_KEEP:]

@@ -22,8 +22,8 @@ The package, one idea per file, in the order the method runs:
 - `two_level.py`: above the matrix's limit, patches gathering from clusters of patches;
 - `system.py`: a meshed scene's system B = E + ρ F B;
 - `vertices.py`: radiosity at the mesh's vertices for Gouraud display;
-- `solution.py`: mesh, system, solve and vertices in one call (`solve_scene`);
-- `store.py`: solutions kept on disk ($GI_ORACLE_CACHE/radiosity), so the next process reads one back.
+- `solution.py`: mesh, system, solve and vertices in one call (`solve_scene`); solutions are kept for
+  the next view by reference.execution.kept (and on disk by the runtime: gi_oracle/runtime/solutions.py).
 Images of a solution are `reference/radiosity_view.py`; the solution knows nothing of views.
 
 **At scale.** The matrix is computed in 256 × 256 tiles of pairs; a tile skips clipping except for
@@ -32,7 +32,7 @@ found in compiled tiles (each occluder's box, and its plane: a pair whose centre
 of a triangle's plane, farther than the patches' radii, cannot be blocked by it) and cast in
 batches of 32,768 shadow rays through `intersection.occluded` (one compiled program for any
 number of rays per pair). Each kernel's calls run on all local devices at once, a host device per
-core (`kernels.spread`), the numbers the same on any count. That keeps the exact per-pair numbers
+core (`execution.spread`), the numbers the same on any count. That keeps the exact per-pair numbers
 of the matrix up to MATRIX_MAX_PATCHES = 20,000 patches (1.6 GB of float32; 10⁴ patches take
 400 MB). Beyond, a dense float32 matrix would need 4 N² bytes (40 GB at 10⁵), and two solves go
 without it. Jacobi and Gauss–Seidel become two-level (`two_level.py`): hierarchical radiosity's
@@ -63,7 +63,6 @@ from .matrix import (MATRIX_SOURCE_RAY_BUDGET, FormFactors, blind_tiles, form_fa
 from .shooting import shoot_without_matrix
 from .two_level import Clusters, cluster_factor, clusters, solve_two_level
 from .solution import MATRIX_MAX_PATCHES, MatrixTooLarge, RadiositySolution, solve_scene
-from .store import load_solution, load_view, save_solution, save_view, solution_folder, solution_path
 from .solvers import (DEFAULT_TOLERANCE, SOLVERS, ShootingState, SolveResult, ambient_term, displayed,
                       gauss_seidel, jacobi, progressive_passes, progressive_refinement, residual, shoot_pass, solve,
                       unshot_fraction)

@@ -7,16 +7,14 @@ enclosure at any order (Σ_j F(x → j) = 1 at every point x).
 """
 
 import math
-from functools import partial
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import processes
 from ..meshing import PatchMesh
-from ..execution import describe, jit, pmap
+from ..execution.spread import spread
 from .exact import _gauss_legendre_01
 
 FRONT_TOLERANCE = 1e-5  # a point must be this far (× the scene's size) in front of a plane to see it
@@ -50,8 +48,7 @@ def _lambert(x, n, poly):
 
 def _contour(x, n, corners):
     """Lambert's contour formula on components: x and n three arrays each, corners K triples, all
-    broadcasting to one shape. Written edge by edge so that XLA fuses it into one loop (10× faster
-    on CPU than the vectorised cross products)."""
+    broadcasting to one shape. Written edge by edge so that XLA fuses it into one loop."""
     k_count = len(corners)
     ax = [corners[k][0] - x[0] for k in range(k_count)]
     ay = [corners[k][1] - x[1] for k in range(k_count)]
@@ -196,153 +193,6 @@ def _clipped_pairs(src: PatchArrays, dst: PatchArrays, i, j, front_tol):
 
 
 PAIRS_PER_CALL = 4096  # pairs per call of the clipped kernel
-IN_FLIGHT = 2  # calls queued on each device before the oldest result is read back
-
-
-def _async_dispatch():
-    """Whether JAX dispatches CPU computations asynchronously (its default), or runs them in the
-    calling thread (the command line's choice for the commands that render)."""
-    try:
-        return bool(jax.config.read("jax_cpu_enable_async_dispatch"))
-    except (AttributeError, KeyError):  # a JAX without the option dispatches asynchronously
-        return True
-
-
-_PROGRAMS = {}
-
-
-def _program(fn, static, mapped):
-    """fn with its static options (sorted items) as a program (reference.execution): mapped over
-    the local devices, every argument with a leading device axis, or for one device."""
-    key = (fn, static, mapped)
-    if key not in _PROGRAMS:
-        bound = partial(fn, **dict(static))
-        _PROGRAMS[key] = (pmap(describe(fn), bound, static, mapped=None) if mapped
-                          else jit(describe(fn), bound, static))
-    return _PROGRAMS[key]
-
-
-def spread(fn, shared, jobs, consume, depth=IN_FLIGHT, **static):
-    """fn(*shared, *args, **static) (a compiled function) for each job (args, tag) of `jobs`, on
-    all local devices at once, up to `depth` calls in flight per device; each result goes to
-    consume(tag, NumPy output) in order, in the calling thread. `shared`: a tuple of inputs every
-    job reads (host arrays).
-
-    XLA runs one program on about one core, so a host device per core (the command line's
-    default) runs them side by side: with asynchronous dispatch, as one program mapped over the
-    devices (`jax.pmap`: compiled once for all of them), the calls of n jobs at a time in flight;
-    with CPU work run in the calling thread, a thread per device calls the function compiled for
-    its device (a program mapped over devices would then run them one after another). The numbers
-    do not depend on the device count: every job is the same program on the same inputs.
-
-    In a distributed run (`jax.distributed`, reference.processes) job m runs on process m mod P
-    and every result is gathered into every process before `consume` sees them all, in order: the
-    processes then go on alike, with the numbers of one process."""
-    from collections import deque
-
-    if processes.count() > 1 and not isinstance(jobs, _local):
-        return _spread_over_processes(fn, shared, jobs, consume, depth, static)
-
-    n = jax.local_device_count()
-    pending = deque()
-
-    def collect():
-        tags, out = pending.popleft()
-        out = out.result() if hasattr(out, "result") else jax.tree_util.tree_map(np.asarray, out)
-        for k, tag in enumerate(tags):
-            consume(tag, jax.tree_util.tree_map(lambda a: a[k], out))
-
-    if _async_dispatch():
-        f = _program(fn, tuple(sorted(static.items())), mapped=True)
-        stacked = jax.tree_util.tree_map(lambda a: np.stack([np.asarray(a)] * n), tuple(shared))
-        batch = []
-
-        def launch():
-            args = [a for a, _ in batch] + [batch[-1][0]] * (n - len(batch))  # a device repeats the last job
-            stack = jax.tree_util.tree_map(lambda *x: np.stack(x), *args)
-            pending.append(([t for _, t in batch], f(*stacked, *stack)))
-            batch.clear()
-
-        for job in jobs:
-            batch.append(job)
-            if len(batch) == n:
-                launch()
-                if len(pending) > depth:
-                    collect()
-        if batch:
-            launch()
-        while pending:
-            collect()
-        return
-
-    from concurrent.futures import ThreadPoolExecutor
-
-    devices = jax.local_devices()
-    placed = [jax.device_put(tuple(shared), d) for d in devices]
-    call = _program(fn, tuple(sorted(static.items())), mapped=False)
-
-    def run(k, args):
-        out = call(*placed[k], *jax.device_put(args, devices[k]))
-        return jax.tree_util.tree_map(lambda a: np.asarray(a)[None], out)
-
-    pools = [ThreadPoolExecutor(1) for _ in devices]
-    try:
-        for m, (args, tag) in enumerate(jobs):
-            k = m % n
-            pending.append(([tag], pools[k].submit(run, k, args)))
-            if len(pending) > depth * n:
-                collect()
-        while pending:
-            collect()
-    finally:
-        for pool in pools:
-            pool.shutdown(wait=True, cancel_futures=True)
-
-
-def _spread_over_processes(fn, shared, jobs, consume, depth, static):
-    """`spread` with this process's share of the jobs, the results gathered (see `spread`)."""
-    me, n_proc = processes.index(), processes.count()
-    tags, mine = [], []
-    for m, (args, tag) in enumerate(jobs):
-        tags.append(tag)
-        if m % n_proc == me:
-            mine.append((args, m))
-    results = {}
-    spread(fn, shared, _local(mine), lambda m, out: results.__setitem__(m, out), depth, **static)
-    outs = [results[m] for _, m in mine]
-    tree = jax.tree_util.tree_structure(outs[0]) if outs else None
-    leaves = [np.stack(x) for x in zip(*(jax.tree_util.tree_leaves(o) for o in outs))]
-    every = processes.allgather_arrays(leaves, _gather_name(fn))
-    width = max(len(e) for e in every)
-    for m, tag in enumerate(tags):
-        p, k = m % n_proc, m // n_proc
-        got = [leaf[k] for leaf in every[p]]
-        if tree is not None:
-            consume(tag, jax.tree_util.tree_unflatten(tree, got))
-        else:  # this process ran no job: the result's structure is its leaves'
-            consume(tag, got[0] if width == 1 else tuple(got))
-
-
-_GATHERS = {}  # spreads of each kernel so far, for the names of their gathers
-
-
-def _gather_name(fn):
-    """A name for the gather of a spread outside the main thread, the same in every process: the
-    kernel and how many such spreads of it came before (one side thread at a time calls them, in
-    the same order in every process)."""
-    import threading
-
-    if threading.current_thread() is threading.main_thread():
-        return None  # the main thread's gathers are collectives, in program order
-    name = describe(fn)
-    _GATHERS[name] = _GATHERS.get(name, 0) + 1
-    return f"{name}#{_GATHERS[name]}"
-
-
-class _local(list):
-    """Jobs already shared out: `spread` runs them here (a list is not re-shared)."""
-
-
 def bucket(tree, minimum=4096):
     """Host copies of arrays (N, ...) padded with zeros to the next power of two ≥ N (at least
     `minimum`): the kernels that index them then compile once for the patches, the vertices and

@@ -9,15 +9,15 @@ occluder can come between (`may_be_occluded`) needs no ray.
 """
 
 import math
-from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..execution.spread import beside, spread
 from ..meshing import PatchMesh
-from .kernels import FRONT_TOLERANCE, _bar, _extent, patch_arrays, spread, unoccluded_form_factors
+from .kernels import FRONT_TOLERANCE, _bar, _extent, patch_arrays, unoccluded_form_factors
 from .shadows import occluder_bounds, occluder_planes, occluder_scene, visibility
 
 MATRIX_SOURCE_RAY_BUDGET = 8.0e6  # fewer rays per emitter pair where emitter pairs would need more
@@ -57,8 +57,7 @@ MAX_CULLING_BOXES = 256  # above this many occluders, every pair that sees the o
 def _may_be_occluded_tile(center_a, radius_a, center_b, radius_b, occ_lo, occ_hi, occ_plane, margin):
     """`may_be_occluded` for every pair of a tile (I, J), occluder boxes (K, 3) and planes (K, 4) a
     few at a time; K a multiple of OCCLUDER_BOXES_PER_STEP. Written axis by axis on (I, J) arrays,
-    so that XLA fuses each box's slab test into one loop over the pairs (4× faster than on
-    (I, J, K, 3))."""
+    so that XLA fuses each box's slab test into one loop over the pairs."""
     a = [center_a[:, None, c] for c in range(3)]
     d = [center_b[None, :, c] - a[c] for c in range(3)]
     parallel = [dc == 0 for dc in d]
@@ -199,14 +198,13 @@ def form_factors(mesh: PatchMesh, scene, *, order=2, rays=1, source_rays=16, sou
     arrays = patch_arrays(mesh, order, dtype, pad_to=tile)
     extent = _extent(mesh)
     shadow, has_occluders = occluder_scene(scene, dtype)
-    with ThreadPoolExecutor(1) as pool:
-        # the shadow-ray program (the largest, 1.4-1.7 s to compile) is made by a first call on one
-        # pair in another thread, while the unoccluded form factors are computed
-        warm = pool.submit(visibility, shadow, arrays, arrays, [0], [min(1, p - 1)], rays) if has_occluders else None
+    # the shadow-ray program (the largest to compile) is made by a first call on one pair beside
+    # the unoccluded form factors
+    warm = (visibility, shadow, arrays, arrays, [0], [min(1, p - 1)], rays) if has_occluders else (lambda: None,)
+    with beside(*warm) as warmed:
         F = unoccluded_form_factors(arrays, arrays, p, p, FRONT_TOLERANCE * extent, tile, progress,
                                     skip=blind_tiles(mesh, tile, FRONT_TOLERANCE * extent))
-        if warm is not None:
-            warm.result()
+        warmed.result()
     np.fill_diagonal(F, 0.0)  # a planar patch does not see itself
     if not has_occluders:
         return FormFactors(F, 0)

@@ -21,7 +21,8 @@ from ..meshing import PatchMesh
 from ..execution import jit
 from ..sampling import host_fold_in, host_prng_key
 from ..scene import BVH, astype
-from .kernels import PatchArrays, _bar, bucket, spread
+from ..execution.spread import spread
+from .kernels import PatchArrays, _bar, bucket
 
 RAYS_PER_CALL = 32768  # shadow rays per call of the compiled ray caster (one compilation for all)
 
@@ -124,7 +125,7 @@ def _ray_visibility(scene, a, b, eps, ia, ib, stratum, pair, side, key):
 def visibility(scene, a_arr, b_arr, ia, ib, rays, seed=0, progress=False, desc="visibility", bar=None):
     """V (len(ia),): the fraction of `rays` unoccluded shadow rays between patches a_arr[ia] and
     b_arr[ib] (module docstring), RAYS_PER_CALL rays at a time on every local device
-    (`kernels.spread`); `bar` (optional) counts the pairs."""
+    (`execution.spread`); `bar` (optional) counts the pairs."""
     ia = np.asarray(ia, np.int32)
     ib = np.asarray(ib, np.int32)
     n = len(ia)
@@ -182,7 +183,7 @@ def occluder_scene(scene, dtype=jnp.float32):
     pts = np.concatenate(pts)
     keep = real.copy()
     extent = float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0))) if len(pts) else 1.0
-    from scipy.spatial import ConvexHull, QhullError  # here: scipy.spatial costs every render 0.4 s at start
+    from scipy.spatial import ConvexHull, QhullError  # here: scipy.spatial is slow to import
 
     try:
         hull = ConvexHull(pts)

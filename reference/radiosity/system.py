@@ -6,12 +6,12 @@ its exposed share (`exposed_fraction`), so that B_i is the radiosity of the part
 """
 
 import time
-from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
 
+from ..execution.spread import beside
 from ..meshing import PatchMesh
 from .kernels import quadrature
 from .lights import point_lights_irradiance
@@ -57,12 +57,12 @@ def build_system(loaded, mesh: PatchMesh, *, order=2, rays=1, source_rays=16, se
     t0 = time.perf_counter()
     F, shadow_rays = None, 0
     exposed = np.ones(mesh.num_patches)
-    with ThreadPoolExecutor(1) as pool:
-        shares = pool.submit(exposed_fraction, mesh, scene, dtype=dtype) if occluder_scene(scene, dtype)[1] else None
+    occluded = occluder_scene(scene, dtype)[1]
+    with beside(exposed_fraction if occluded else (lambda *a, **k: None), mesh, scene, dtype=dtype) as shares:
         if matrix:
             F, shadow_rays = form_factors(mesh, scene, order=order, rays=rays, source_rays=source_rays,
                                           sources=sources, seed=seed, progress=progress, dtype=dtype)
-        if shares is not None:
+        if occluded:
             exposed = shares.result()
     part = (exposed > 0) & (exposed < 1)
     if F is not None:

@@ -10,8 +10,7 @@ Gathering: the shares' host arrays, serialised by NumPy (`np.savez`, no pickle) 
 length, go through one all-gather of bytes (`multihost_utils.process_allgather`): XLA's
 collectives, over gloo between CPU processes (`jax_cpu_collectives_implementation`, set by
 `initialize`), NCCL between GPUs, each after a barrier at the coordinator (gloo's own rendezvous
-gives up after 30 s). Measured on this 2-core machine, loaded by other work: 20 MB in 0.08 s by
-gloo against 9.3 s through the coordinator's key-value store (gRPC, compressed). The store serves
+gives up after 30 s), far faster than the coordinator's key-value store (gRPC). The store serves
 only the gathers of work that runs beside the main thread (radiosity's exposed fractions), whose
 order among the main thread's collectives is not the same in every process: they go by name.
 

@@ -1,6 +1,7 @@
 """Radiosity solutions kept on disk, so that a scene solved once is not solved again by the next
 process: `render --method radiosity` solves, and `grade --method radiosity` (whose reference is
-the same render) or another view of the scene reads the solution back.
+the same render) or another view of the scene reads the solution back. `configure()` installs
+`STORE` behind reference.execution's `store()`; without it a solution lives as long as its process.
 
 A solution is kept in $GI_ORACLE_CACHE/radiosity (default ~/.cache/gi-oracle/radiosity) as one
 .npz file: the patch mesh, the system's reflectances and emission (not its form-factor matrix,
@@ -23,11 +24,10 @@ from pathlib import Path
 import numpy as np
 
 from gi_oracle import cache
-
-from ..meshing import PatchMesh, Surfaces
-from .solution import RadiositySolution
-from .solvers import SolveResult
-from .system import RadiositySystem
+from gi_oracle.reference.meshing import PatchMesh, Surfaces
+from gi_oracle.reference.radiosity.solution import RadiositySolution
+from gi_oracle.reference.radiosity.solvers import SolveResult
+from gi_oracle.reference.radiosity.system import RadiositySystem
 
 _SYSTEM_ARRAYS = ("reflectance", "emission", "emitted", "light_irradiance", "sources", "exposed")
 SOLUTIONS = cache.Cache("radiosity", version=2)  # bumped when a solution's or a view's arrays change
@@ -50,7 +50,9 @@ def solution_path(key, folder=None, kind="solution") -> Path:
 @functools.lru_cache(maxsize=1)
 def _sources() -> str:
     """The fingerprint of the oracle's sources (reference/): a solution changes when they do."""
-    return cache.fingerprint(Path(__file__).resolve().parents[1])
+    import gi_oracle.reference
+
+    return cache.fingerprint(Path(gi_oracle.reference.__file__).resolve().parent)
 
 
 def _write(path, **arrays):
@@ -106,3 +108,22 @@ def load_solution(path, loaded):
                                      float(z["seconds_solve"]), str(z["vertex_mode"]))
 
     return cache.read(path, load)  # damaged, or of another layout: None, and the caller solves again
+
+
+class DiskStore:
+    """Solutions and views under solution_folder(), read at each call (the environment may change)."""
+
+    def solution(self, key, loaded):
+        return load_solution(solution_path(key), loaded)
+
+    def keep_solution(self, key, solution):
+        save_solution(solution_path(key), solution)
+
+    def view(self, key):
+        return load_view(solution_path(key, kind="view"))
+
+    def keep_view(self, key, image):
+        save_view(solution_path(key, kind="view"), image)
+
+
+STORE = DiskStore()

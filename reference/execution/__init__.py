@@ -1,4 +1,11 @@
-"""How the oracle's programs are made and fed: the maths names a program, this module compiles it.
+"""How the oracle runs: the maths names a program, this package compiles it and feeds it.
+
+This module is the seam: the maths calls `jit`, `pmap` and the hooks below, and
+`gi_oracle.runtime.configure()` installs what stands behind them. The package's other modules run
+the maths' programs over the work: `devices` (rows dealt to the local devices), `processes` (the
+hosts of one `jax.distributed` run), `tiles` (an image in tiles, shared by the processes), `trees`
+(the Whitted trees' node room), `estimates` (Monte Carlo pixels over devices and processes),
+`spread` (radiosity's kernel calls) and `kept` (solutions kept for the next view).
 
 A program is named by `jit(name, fn, static)` (one device) or `pmap(name, fn, static, mapped)`
 (one copy per local device, the `mapped` positional arguments with a leading axis of one entry per
@@ -6,12 +13,9 @@ device); `static` is what `fn` closes over that changes the program. By default 
 `jax.jit` and `jax.pmap` of `fn`, and JAX runs as the caller set it up: importing the oracle
 changes nothing in the process. `gi_oracle.runtime.configure()` installs the runtime's makers
 (gi_oracle/runtime/programs.py: the same computation, its compiled form kept across processes).
-`deal`, `undeal` and `replicate` share rows and a scene out to the devices.
 """
 
 import functools
-
-import numpy as np
 
 
 _plain = {}  # (name, static, mapped) -> the jitted or pmapped function: a name and its options are one program
@@ -43,20 +47,28 @@ def plain_pmap(name, fn, static=(), mapped=(1,)):
     return call
 
 
-_makers = {"jit": plain_jit, "pmap": plain_pmap, "rays": None}  # gi_oracle.runtime.configure() installs its own
+_makers = {"jit": plain_jit, "pmap": plain_pmap, "rays": None, "store": None}  # gi_oracle.runtime.configure() installs its own
 
 
-def install(jit_maker, pmap_maker, ray_calls=None):
+def install(jit_maker, pmap_maker, ray_calls=None, store=None):
     """Make the programs named from now on (and those named before, at their next call) by these;
     `ray_calls(scene, o, d, t_min, t_max, time, any_hit) -> Hit` runs every call of
     intersection.closest_hit and occluded made from Python, outside a trace (None: the traversal,
-    jitted). It must give the traversal's hits bit for bit, as the runtime's dealing over devices does."""
-    _makers.update(jit=jit_maker, pmap=pmap_maker, rays=ray_calls)
+    jitted). It must give the traversal's hits bit for bit, as the runtime's dealing over devices does.
+    `store` keeps radiosity solutions and views for the next process (its methods: `solution(key,
+    loaded)`, `keep_solution(key, solution)`, `view(key)`, `keep_view(key, image)`; None: nothing
+    leaves the process)."""
+    _makers.update(jit=jit_maker, pmap=pmap_maker, rays=ray_calls, store=store)
 
 
 def ray_calls():
     """What runs a call of closest_hit / occluded from Python (`install`), None for the traversal."""
     return _makers["rays"]
+
+
+def store():
+    """Where solutions are kept for the next process (`install`), None for nowhere."""
+    return _makers["store"]
 
 
 def _named(kind, name, fn, static, **options):
@@ -88,33 +100,3 @@ def describe(f) -> str:
     if isinstance(f, functools.partial):
         return f"{describe(f.func)}{tuple(describe(a) if callable(a) else a for a in f.args)!r}{f.keywords!r}"
     return f"{getattr(f, '__module__', '?')}.{getattr(f, '__qualname__', repr(f))}"
-
-
-def deal(x, k, unit=1):
-    """Rows x (k·m·unit, ...) dealt to k devices, (k, m·unit, ...): block b of `unit` rows to device
-    b mod k. Neighbouring rows (pixels, rays) cost alike, so every device gets its part of each
-    region and none waits for another."""
-    x = np.asarray(x)
-    blocks = x.shape[0] // (k * unit)
-    dealt = x.reshape((blocks, k, unit) + x.shape[1:]).swapaxes(0, 1)
-    return np.ascontiguousarray(dealt.reshape((k, blocks * unit) + x.shape[1:]))
-
-
-def undeal(rows, k, unit=1):
-    """Rows of `deal`'s shares one device's after another, (k·m·unit, ...), back in their order."""
-    rows = np.asarray(rows)
-    return rows.reshape((k, -1, unit) + rows.shape[1:]).swapaxes(0, 1).reshape(rows.shape)
-
-
-def replicate(tree):
-    """A copy of a pytree on every local device, in the form `pmap`'s mapped arguments take (a
-    leading axis of one entry per device): placed once, where an argument given whole is copied to
-    the devices again at every call."""
-    import jax
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-    devices = jax.local_devices()
-    sharding = NamedSharding(Mesh(np.array(devices), ("devices",)), PartitionSpec("devices"))
-    return jax.tree_util.tree_map(
-        lambda x: jax.device_put(np.broadcast_to(np.asarray(x), (len(devices),) + np.shape(x)), sharding), tree)
-
