@@ -46,7 +46,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from scipy import fft, ndimage, stats
+from scipy import fft, ndimage, special
 
 __all__ = ["Detail", "Flat", "detail_test", "flat_test", "DETAIL_BAND", "DETAIL_MIN_GAIN"]
 
@@ -116,7 +116,7 @@ def detail_test(x, ref, variance=None, *, alpha=0.01, quantum=None, as_handed_in
                                            exclude_mean=True)
         right = own_ok and COARSE_GAIN[0] <= own_coarse <= COARSE_GAIN[1]
     replicated = edges >= MIN_EDGES and share >= REPLICATED_SHARE and right
-    blurred = testable and z > stats.norm.ppf(1 - alpha)
+    blurred = testable and z > special.ndtri(1 - alpha)  # the normal's (1 − α) quantile, as scipy.stats.norm.ppf
     if replicated:
         low, factor = "replicated", float(runs if runs >= 1.5 else 1.0 / max(1.0 - share, 1e-6))
     elif blurred:

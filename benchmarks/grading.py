@@ -55,13 +55,13 @@ from .detail import DETAIL_BAND, DETAIL_MIN_GAIN, detail_test, flat_test
 from .diagnosis import VOCABULARY, Fit, found_words, search_defects, undo_defects, undoable_defects
 from .metrics import flip, mean_delta_e2000, one_value_share, relmse, rmse, ssim
 from .references import (BLANK_SHARE, DEFAULT_SPP, VARIANT_SPP_SHARE, VARIANTS, GradingError, Reference,
-                         cache_dir, expected_size, reference_from_file, reference_provider, require_information,
-                         scene_features, scene_hash, scene_lights, scene_variants)
+                         cache_dir, expected_size, reference_file, reference_from_file, reference_provider,
+                         require_information, scene_features, scene_hash, scene_lights, scene_variants)
 
 __all__ = ["compare", "grade", "GradeOptions", "GradeResult", "Check", "VOCABULARY", "POINTS",
            # re-exported for the callers that know grading as one module
            "Reference", "GradingError", "ImageError", "VARIANTS", "DEFAULT_SPP", "VARIANT_SPP_SHARE",
-           "read_image", "reference_provider", "reference_from_file", "scene_variants", "scene_features",
+           "read_image", "reference_file", "reference_provider", "reference_from_file", "scene_variants", "scene_features",
            "scene_hash", "scene_lights", "cache_dir", "expected_size", "require_information",
            "relmse", "rmse", "ssim", "flip", "mean_delta_e2000"]
 

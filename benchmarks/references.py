@@ -185,20 +185,29 @@ def material_names(scene):
     return np.array(out)
 
 
-def reference_provider(scene, method="whitted", variant=None, *, spp=None, seed=0, cache=None, progress=False):
-    """The oracle's image of `scene` by `method`, optionally a variant (one of VARIANTS: without a
-    feature, paths cut after k bounces, the material indices seen); rendered once, then read
-    from the cache (keyed by the scene files' hash, method, spp, seed and variant)."""
+def reference_file(scene, method="whitted", variant=None, *, spp=None, seed=0, cache=None) -> Path:
+    """The cache's file of `reference_provider`'s image (there once it has been rendered)."""
     from gi_oracle import __version__
-    from gi_oracle.scenes import load_scene, resolve_scene_path
+    from gi_oracle.scenes import resolve_scene_path
 
     if variant is not None and variant not in VARIANTS:
         raise ValueError(f"unknown variant {variant!r}")
     path = resolve_scene_path(scene)
     spp = int(spp or DEFAULT_SPP.get(method, 64))
     root = Path(cache) if cache else cache_dir()
-    file = REFERENCES.path(scene_hash(path), method, spp, seed, variant, __version__, folder=root, length=24,
+    return REFERENCES.path(scene_hash(path), method, spp, seed, variant, __version__, folder=root, length=24,
                            prefix=f"{path.stem}-{method}-{spp}spp-{seed}-{variant or 'full'}-", suffix=".npz")
+
+
+def reference_provider(scene, method="whitted", variant=None, *, spp=None, seed=0, cache=None, progress=False):
+    """The oracle's image of `scene` by `method`, optionally a variant (one of VARIANTS: without a
+    feature, paths cut after k bounces, the material indices seen); rendered once, then read
+    from the cache (keyed by the scene files' hash, method, spp, seed and variant)."""
+    from gi_oracle.scenes import load_scene, resolve_scene_path
+
+    file = reference_file(scene, method, variant, spp=spp, seed=seed, cache=cache)
+    path = resolve_scene_path(scene)
+    spp = int(spp or DEFAULT_SPP.get(method, 64))
 
     def load(file):
         with np.load(file, allow_pickle=False) as z:

@@ -3,13 +3,14 @@
 Built on the host by `gi_oracle.scenes.load_scene` from a scene file; every array has a fixed
 shape, so one compiled renderer serves every scene of the same sizes. Counts are padded to at
 least one entry with an element that nothing can hit (a degenerate triangle, a sphere of radius
-−1, a light of intensity 0), so that no reduction runs over an empty axis.
+−1, a light of intensity 0), so that no reduction runs over an empty axis. A loaded scene is NumPy arrays until a method places it
+(`astype`): these types import no JAX, so reading a scene (a cached grade) does not start it.
 """
+
+from __future__ import annotations
 
 from typing import NamedTuple
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 
@@ -110,8 +111,9 @@ class Scene(NamedTuple):
 def astype(scene: Scene, dtype) -> Scene:
     """The same scene with every floating-point array cast to `dtype` (float32 or float64).
 
-    Host (NumPy) arrays are cast on the host and the whole tree is placed in one transfer (one
-    transfer, not one per array)."""
+    Host (NumPy) arrays are cast on the host and the whole tree is placed in one transfer."""
+    import jax
+    import jax.numpy as jnp
 
     def cast(x):
         if isinstance(x, jax.Array):

@@ -16,7 +16,6 @@ from importlib import resources
 from pathlib import Path
 from typing import NamedTuple
 
-import jax
 import numpy as np
 
 from gi_oracle import cache
@@ -580,11 +579,15 @@ def _read_only(scene: Scene) -> Scene:
     array need not be compared with its placed copy at every call (gi_oracle.runtime.rays._placed_scene)."""
 
     def freeze(x):
+        if hasattr(x, "_fields"):  # the scene's NamedTuples
+            return type(x)(*map(freeze, x))
+        if isinstance(x, (tuple, list)):
+            return type(x)(map(freeze, x))
         if isinstance(x, np.ndarray):
             x.flags.writeable = False
         return x
 
-    return jax.tree_util.tree_map(freeze, scene)
+    return freeze(scene)
 
 
 def _emitters(tris, tri_mat, materials):

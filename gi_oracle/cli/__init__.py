@@ -109,8 +109,9 @@ ONE_DEVICE_BENCHMARKS = ("intersect", "rays", "score")
 
 
 # radiosity is left asynchronous: its kernels then run as one program mapped over the devices
-# (reference.execution.spread), compiled once rather than once per device
-INLINE_DISPATCH_COMMANDS = ("render", "tree", "grade", "bench")
+# (reference.execution.spread), compiled once rather than once per device; grade sets it when it
+# renders a reference (a grade whose reference is cached does not import JAX)
+INLINE_DISPATCH_COMMANDS = ("render", "tree", "bench")
 INLINE_DISPATCH_BENCHMARKS = ("intersect", "rays", "score", "render")
 
 

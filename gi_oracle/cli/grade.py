@@ -104,6 +104,11 @@ def _reference(args, grading):
         ref = grading.reference_from_file(args.reference, args.spp)
         grading.require_information(ref)
         return ref, None
+    if args.method != "radiosity" and not grading.reference_file(args.scene, args.method, spp=args.spp, seed=args.seed,
+                                                                 cache=args.cache).is_file():
+        from . import inline_cpu_dispatch
+
+        inline_cpu_dispatch()  # as `render` runs it: the reference is rendered now
     ref = grading.reference_provider(args.scene, args.method, None, spp=args.spp, seed=args.seed, cache=args.cache,
                                      progress=True)
     grading.require_information(ref, args.scene)

@@ -1,0 +1,95 @@
+"""How long a student waits for a grade: a Gradescope kit's `run_autograder` on one submission, and
+`gi-oracle grade` of one image, with the reference cached, as the platform runs them.
+
+    python -m gi_oracle.benchmarks.grade_timing [--scene cornell_box] [--method path] [--spp 64] [--runs 7]
+
+Builds the kit (`gi-oracle autograder gradescope`, which bakes the reference and its variants),
+unzips it as Gradescope does, puts the reference itself in as the student's render.exr, and times
+`bash source/run_autograder` under AUTOGRADER_ROOT, then `gi-oracle grade` of the same image
+against the kit's cache. Prints the wall times (median and range) and the modules a cached grade
+imports that it need not (`python -X importtime`: jax, pyvista, scipy.stats).
+"""
+
+import argparse
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+import zipfile
+from pathlib import Path
+
+HEAVY = ("jax", "pyvista", "scipy.stats", "matplotlib", "colour")
+
+
+def _gi_oracle():
+    here = Path(sys.executable).parent / "gi-oracle"
+    return [str(here)] if here.is_file() else [sys.executable, "-m", "gi_oracle"]
+
+
+def _timed(command, env, runs):
+    times = []
+    for _ in range(runs):
+        start = time.perf_counter()
+        done = subprocess.run(command, env=env, capture_output=True, text=True)
+        times.append(time.perf_counter() - start)
+        if done.returncode not in (0, 1):
+            raise SystemExit(f"{' '.join(command)}: exit {done.returncode}\n{done.stderr[-2000:]}")
+    return times
+
+
+def _imports(command, env):
+    done = subprocess.run([sys.executable, "-X", "importtime", "-m", "gi_oracle", *command], env=env,
+                          capture_output=True, text=True)
+    names = {line.rsplit("|", 1)[-1].strip() for line in done.stderr.splitlines() if line.startswith("import time:")}
+    return sorted(n for n in names if n in HEAVY)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--scene", default="cornell_box")
+    parser.add_argument("--method", default="path")
+    parser.add_argument("--spp", type=int, default=64, help="samples per pixel of the baked reference")
+    parser.add_argument("--runs", type=int, default=7)
+    args = parser.parse_args(argv)
+    with tempfile.TemporaryDirectory(prefix="grade-timing-") as tmp:
+        root = Path(tmp)
+        env = dict(os.environ, PATH=str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", ""))
+        env.pop("GI_ORACLE_CACHE", None)
+        kit = root / "autograder.zip"
+        subprocess.run([*_gi_oracle(), "autograder", "gradescope", "--scene", args.scene, "--method", args.method,
+                        "--spp", str(args.spp), "--image", "render", "-o", str(kit)], env=env, capture_output=True, text=True)
+        if not kit.is_file():
+            raise SystemExit("gi-oracle autograder could not build the kit")
+        with zipfile.ZipFile(kit) as z:
+            z.extractall(root / "source")
+        references = sorted((root / "source" / "cache" / "references").glob(f"*-{args.method}-*-full-*.npz"))
+        import numpy as np
+
+        from gi_oracle.images import write_image
+
+        with np.load(references[0]) as z:
+            rgb = z["rgb"]
+        (root / "submission").mkdir()
+        write_image(root / "submission" / "render.exr", rgb)
+        kit_env = dict(env, AUTOGRADER_ROOT=str(root))
+        kit_times = _timed(["bash", str(root / "source" / "run_autograder")], kit_env, args.runs)
+        result = json.loads((root / "results" / "results.json").read_text())
+        grade_env = dict(env, GI_ORACLE_CACHE=str(root / "source" / "cache"))
+        grade = ["grade", "--image", str(root / "submission" / "render.exr"), "--scene", args.scene,
+                 "--method", args.method, "--spp", str(args.spp)]
+        grade_times = _timed([*_gi_oracle(), *grade], grade_env, args.runs)
+        heavy = _imports(grade, grade_env)
+        shutil.rmtree(root / "results", ignore_errors=True)
+    print(f"{args.scene} by {args.method}, {args.spp} spp reference, {args.runs} runs each (score of the kit run: "
+          f"{result.get('score')}/{result.get('max_score')})")
+    for name, times in (("kit run_autograder", kit_times), ("gi-oracle grade", grade_times)):
+        print(f"  {name:20s} median {statistics.median(times):.2f} s  (min {min(times):.2f}, max {max(times):.2f})")
+    print(f"  a cached grade imports: {', '.join(heavy) if heavy else 'none of ' + ', '.join(HEAVY)}")
+
+
+if __name__ == "__main__":
+    main()
