@@ -4,7 +4,7 @@ relMSE = mean((x − μ̂)²/(μ̂² + 0.01)) (Rousselle et al. 2011); SSIM (Wan
 on the sRGB-encoded clipped images; FLIP (Andersson et al. 2020, flip-evaluator), HDR-FLIP for linear
 images; mean CIEDE2000 (Sharma, Wu and Dalal 2005) on the clipped display images, written out here in
 NumPy as colour-science writes it (tests/test_grading.py compares the two): importing colour-science
-loads matplotlib (0.8 s of a 6 s warm `grade` under load), for one formula.
+loads matplotlib, for one formula.
 """
 
 from __future__ import annotations

@@ -307,7 +307,7 @@ VERDICTS = cache.Cache("validated", version=2)  # bumped when what a verdict fil
 def _schema_verdict(data, root=None):
     """The file in the cache (`root`, else the user's) that says a scene of exactly this content
     passed the schema (None: no cache to use). The schema check is jsonschema's: importing it and
-    walking a scene took 0.2 s of every `render` and `grade`, for a file that passed before. The
+    walking a scene is slow, and was paid by every `render` and `grade` for a file that passed before. The
     name is a hash of the scene's JSON, the schema and this file's own source, so that a changed
     scene, schema or check is checked afresh; a scene that failed is never recorded."""
     try:

@@ -42,7 +42,7 @@ per-sample variance s² itself. Neither is a standard deviation.
 Inputs are NumPy arrays (H, W, 3) (or any matching shapes); nothing here knows about files or scenes.
 A walk-through with two Mitsuba 3 renders is docs/renderer_authors.md. The normal and Student tails
 are `statistics.normal_sf` / `normal_isf` / `student_t_sf` (scipy.special, what scipy.stats computes,
-bit for bit), so that a grade does not import scipy.stats (0.3–0.7 s).
+bit for bit), so that a grade does not import scipy.stats, slow to import.
 """
 
 from __future__ import annotations

@@ -22,7 +22,7 @@ fails with probability α in all.
 
 Host-side NumPy/SciPy: the functions under test may be JAX, NumPy or a student's code; they are
 called on NumPy arrays and their results read back with `np.asarray`. A walk-through on Mitsuba 3
-is docs/renderer_authors.md. scipy.stats is imported by the tests that need it (0.3–0.7 s): the
+is docs/renderer_authors.md. scipy.stats, slow to import, is imported by the tests that need it: the
 normal and Student tails an image test takes (`normal_sf`, `normal_isf`, `student_t_sf`) are
 scipy.special's functions, the very ones scipy.stats evaluates, so a grade does not load it.
 """

@@ -102,12 +102,9 @@ def memory_budget(gib):
     return int(gib * 2 ** 30)
 
 
-# CPU seconds per sample of the oracle, programs cached, from the difference of two sizes
-# (`/usr/bin/time -f %U gi-oracle render SCENE --width N --height N ...`, a 12-triangle box with a
-# point light): path at 16 spp, 128² 7.5 s and 256² 19.8 s (1.6e-5 a sample); whitted, 512² 2.9 s
-# and 1024² 4.0 s (1.4e-6 a pixel, rounded up). distribution is taken as path (not measured). What
-# each sphere, point light and BVH level adds to a sample, relative to it, is a rough figure (a
-# sphere and a light cost about one triangle test of a tile each).
+# CPU seconds per sample of the oracle, programs cached, for the estimate of a render's time (how
+# they were found: docs/performance.md §Runtime); what each sphere, point light and BVH level adds
+# to a sample, relative to it, is a rough figure (about one triangle test of a tile each).
 SECONDS_PER_SAMPLE = {"whitted": 2e-6, "distribution": 1.6e-5, "path": 1.6e-5}
 SPHERE_COST, LIGHT_COST, TRIANGLE_LEVEL_COST = 0.01, 0.01, 0.1
 SLOW_SECONDS = 60.0
