@@ -46,7 +46,7 @@ VOCABULARY = {
     "gamma_encoded": "The values are sRGB (gamma) encoded where linear radiance was due (or encoded twice).",
     "not_gamma_encoded": "Linear values were written to a PNG/PPM, which should hold sRGB-encoded values.",
     "exposure_scale": "The picture is right but uniformly too bright or too dark (a global factor).",
-    "misaligned": "The image is shifted: pixel centres are at (i + 0.5, j + 0.5).",
+    "misaligned": "The image is shifted against the reference's pixels (docs/conventions.md §Camera).",
     "missing_shadows": "Shadows are missing: cast a shadow ray to each light before adding its term.",
     "missing_reflection": "Mirror reflections are missing (kr · reflected ray).",
     "missing_refraction": "Refraction is missing (kt · transmitted ray by Snell's law).",
@@ -384,8 +384,15 @@ def _material_words(info):
 
 
 def _shift_words(info):
-    sx, sy = info["shift_pixels"]
-    return f"the image is shifted by {sx:+g} px horizontally and {sy:+g} px vertically (misaligned)"
+    """Which way and how far the image lies from the reference's pixels, and the likely cause."""
+    sx, sy = (float(v) + 0.0 for v in info["shift_pixels"])  # + 0.0: no "-0"
+    moves = [f"{abs(v):g} px {way}" for v, way in ((sx, "right" if sx > 0 else "left"), (sy, "down" if sy > 0 else "up"))
+             if v]
+    if all(v.is_integer() for v in (sx, sy)):
+        why = "whole pixels: its rows or columns start elsewhere than the reference's; check where the film's first pixel is"
+    else:
+        why = "a fraction of a pixel: pixel centres are at (i + 0.5, j + 0.5), not at whole coordinates"
+    return f"the image is shifted {' and '.join(moves)} against the reference's pixels ({why}) (misaligned)"
 
 
 _MISSING = ("missing_shadows", "missing_reflection", "missing_refraction", "missing_indirect")

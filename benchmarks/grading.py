@@ -66,6 +66,7 @@ __all__ = ["compare", "grade", "GradeOptions", "GradeResult", "Check", "VOCABULA
            "relmse", "rmse", "ssim", "flip", "mean_delta_e2000"]
 
 POINTS = {"resolution": 10, "finite": 10, "unbiased": 50, "no_systematic_defect": 15, "noise": 15}
+FAILED_CAP = 95.0  # a grade that fails scores at most this, whatever its checks earned
 
 # What no renderer of the scene writes. A pixel brighter than OUTLIER_FACTOR × the reference's
 # brightest is an outlier: a handful (MAX_OUTLIERS, or MAX_OUTLIER_SHARE of the pixels) are a
@@ -142,6 +143,10 @@ class GradeResult:
     def explain(self):
         """Diagnoses in words, one per line; then what fixing the undoable ones is worth."""
         lines = [f"{d}: {VOCABULARY.get(d, d)}{self._specifics(d)}" for d in self.diagnoses]
+        earned = sum(c.score for c in self.checks)
+        if not self.passed and earned > self.score + 0.005:
+            lines.append(f"capped: the checks earned {earned:.0f} points, but a failed grade scores at most "
+                         f"{FAILED_CAP:.0f}/100.")
         if self.score_if_fixed is not None:
             lines.append(f"score_if_fixed: fix {', '.join(self.fixed)} and you get {self.score_if_fixed:.0f}/100.")
         return lines
@@ -293,7 +298,7 @@ def compare(submission, reference: Reference, *, variants: Mapping | Callable | 
     passed = all(c.passed for c in checks) and not blank and not not_shaded
     score = sum(c.score for c in checks)
     if not passed:
-        score = min(score, 95.0)
+        score = min(score, FAILED_CAP)
     diagnoses = list(dict.fromkeys(diagnoses))
     fixed = undoable_defects(found)  # defects of the submission's own values: score_if_fixed grades it undone
     score_if_fixed = None

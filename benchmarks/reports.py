@@ -35,13 +35,19 @@ def write_json(result: GradeResult, path):
 # --- Gradescope -----------------------------------------------------------------------------
 
 def gradescope(result: GradeResult, *, visibility="visible", max_score=100.0):
-    """Gradescope's results.json as a dict; the tests are the grade's checks, scaled to max_score."""
+    """Gradescope's results.json as a dict; the tests are the grade's checks, scaled to max_score.
+    A test's status follows its points: "passed" with full points only (Gradescope shows a passed
+    test in green, which 0 of 15 points is not)."""
     scale = max_score / 100.0
     tests = [{"name": c.name.replace("_", " "), "score": round(c.score * scale, 2),
-              "max_score": round(c.max_score * scale, 2), "status": "passed" if c.passed else "failed",
+              "max_score": round(c.max_score * scale, 2), "status": "passed" if _full(c) else "failed",
               "output": c.output, "visibility": visibility} for c in result.checks]
     return {"score": round(result.score * scale, 2), "max_score": float(max_score),
             "output": summary_text(result), "visibility": visibility, "tests": tests}
+
+
+def _full(check):
+    return bool(check.passed) and check.score >= check.max_score
 
 
 def write_gradescope(result: GradeResult, path, **kwargs):
@@ -163,7 +169,7 @@ resolution (the reference in 16 levels); the comparison itself is in linear radi
 
 def _mark(check):
     """(symbol, class): ✓ only with full points, ◐ for partial points, ✗ for none."""
-    if check.passed and check.score >= check.max_score:
+    if _full(check):
         return "✓", "ok"
     return ("◐", "partial") if check.score > 0 else ("✗", "bad")
 

@@ -137,6 +137,17 @@ def test_exposure_factor_and_shift_are_measured(truth, reference, variants):
     assert abs(result.metrics["shift_pixels_x"]) == 1.0 and result.metrics["shift_pixels_y"] == 0.0
 
 
+def test_a_whole_pixel_shift_is_told_which_way_and_why(reference, variants):
+    """Issue 33: "−0 px horizontally, +1 px vertically" and a half-pixel hint for a whole-row shift."""
+    result = grade_array(mc(synthetic_image(shift=(0.0, 1.0)), 16, seed=15), reference, variants)
+    told = " ".join([c.output for c in result.checks] + result.explain())
+    assert "misaligned" in result.diagnoses and "shifted 1 px up against the reference's pixels" in told, told
+    assert "whole pixels" in told and "i + 0.5" not in told and "-0 px" not in told and "+0" not in told
+    half = grade_array(mc(synthetic_image(shift=(0.5, 0.5)), 16, seed=8), reference, variants)
+    told = " ".join([c.output for c in half.checks] + half.explain())
+    assert "misaligned" in half.diagnoses and "0.5 px left" in told and "(i + 0.5, j + 0.5)" in told, told
+
+
 def test_two_defects_at_once(truth, reference, variants):
     result = grade_array(mc(truth, 16, seed=16)[::-1, ..., ::-1], reference, variants)
     assert {"vertical_flip", "channel_order_bgr"} <= set(result.diagnoses)

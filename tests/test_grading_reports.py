@@ -357,3 +357,34 @@ def test_csv_cells_cannot_carry_escape_codes_or_formulas(tmp_path):
     assert cells[0]["student"].startswith("'=") and cells[0]["file"].startswith("\\x1b[2J")
     assert len(cells[0]["error"]) == reports.MAX_CELL and cells[1]["error"] == "'@SUM(A1)"
     assert cells[1]["student"] == "bob\\rmallory"
+
+
+def test_gradescope_passes_a_test_only_with_full_points(passed):
+    """Issue 33: Gradescope showed a test as passed with 0/15 or 3.11/15 points."""
+    import dataclasses
+
+    from gi_oracle.benchmarks.grading import Check
+
+    checks = [dataclasses.replace(c) for c in passed.checks]
+    checks[-1] = Check("noise", True, 3.11, 15, "partial")
+    checks[-2] = Check("no_systematic_defect", True, 0.0, 15, "none")
+    tests = {t["name"]: t for t in reports.gradescope(dataclasses.replace(passed, checks=checks))["tests"]}
+    assert tests["noise"]["status"] == "failed" and tests["noise"]["score"] == 3.11
+    assert tests["no systematic defect"]["status"] == "failed"
+    assert tests["unbiased"]["status"] == "passed" and tests["unbiased"]["score"] == tests["unbiased"]["max_score"]
+
+
+def test_a_capped_score_says_so(passed):
+    """Issue 33: a failed grade was capped at 95 without a word."""
+    import dataclasses
+
+    from gi_oracle.benchmarks.grading import FAILED_CAP, Check
+
+    checks = [dataclasses.replace(c) for c in passed.checks]
+    checks[-1] = Check("noise", False, 12.0, 15, "noisy")  # 97 points earned, but the grade fails
+    capped = dataclasses.replace(passed, checks=checks, passed=False, score=FAILED_CAP)
+    assert "capped: the checks earned 97 points, but a failed grade scores at most 95/100." in capped.explain()
+    assert not any(line.startswith("capped") for line in passed.explain())  # nothing capped, nothing said
+    checks[2] = Check("unbiased", False, 0.0, 50, "biased")  # 47 points earned: under the cap, nothing to say
+    under = dataclasses.replace(passed, checks=checks, passed=False, score=47.0)
+    assert not any(line.startswith("capped") for line in under.explain())
