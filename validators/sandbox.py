@@ -238,6 +238,65 @@ def _numpy_folders():
     return [folder] + ([folder + ".libs"] if os.path.isdir(folder + ".libs") else [])
 
 
+def student_packages(names, where=None):
+    """Real paths of the packages a teacher allows beside NumPy (import names, e.g. PIL, matplotlib) and
+    of what they require, read from their distributions' file lists: every top-level folder or module
+    they installed (PIL, pillow.libs), from the folder `where` (GI_ORACLE_STUDENT_NUMPY's, for an
+    unprivileged user) or else the grader's own. SandboxError for a name no distribution provides, and
+    for one of the grader's own packages (GRADER_PACKAGES, gi_oracle): those are never shown."""
+    import importlib.metadata as metadata
+    import re
+
+    search = {"path": [where]} if where else {}
+    provides = metadata.packages_distributions() if where is None else {}
+    if where is not None:
+        for dist in metadata.distributions(**search):
+            for top in (dist.read_text("top_level.txt") or "").split() or _tops(dist):
+                provides.setdefault(top, []).append(dist.metadata["Name"])
+    own = {p.lower() for p in GRADER_PACKAGES} | {"gi_oracle", "gi-oracle"}
+    found, seen, todo = set(), set(), []
+    for name in names:
+        if name.split(".")[0].lower() in own:
+            raise SandboxError(f"--allow-import {name}: the grader's own packages are never shown to a student's code")
+        dists = provides.get(name.split(".")[0])
+        if not dists:
+            raise SandboxError(f"--allow-import {name}: no installed package provides {name!r}"
+                               + (f" in {where}" if where else ""))
+        todo += dists
+    while todo:
+        dist_name = todo.pop()
+        key = re.sub(r"[-_.]+", "-", dist_name).lower()
+        if key in seen or key == "numpy":  # NumPy is shown already
+            continue
+        seen.add(key)
+        if key in own:
+            raise SandboxError(f"--allow-import: {dist_name}, which the packages asked for need, is one of the "
+                               "grader's own packages, never shown to a student's code")
+        try:
+            dist = next(iter(metadata.distributions(name=dist_name, **search)))
+        except StopIteration:
+            continue  # an optional requirement that is not installed
+        for top in _tops(dist):
+            path = os.path.realpath(os.path.join(str(dist.locate_file("")), top))
+            if os.path.exists(path):
+                found.add(path)
+        for requirement in dist.requires or []:
+            if "extra ==" in requirement.replace(" ", "").replace("extra==", "extra =="):
+                continue  # an extra's requirement: not needed to import the package
+            todo.append(re.match(r"\s*([A-Za-z0-9][A-Za-z0-9._-]*)", requirement).group(1))
+    return sorted(found)
+
+
+def _tops(dist):
+    """The top-level folders and modules a distribution installed (not its scripts elsewhere)."""
+    tops = set()
+    for file in dist.files or []:
+        first = str(file).split("/")[0]
+        if first and first not in ("..", "__pycache__") and not first.endswith((".dist-info", ".egg-info", ".pth")):
+            tops.add(first)
+    return sorted(tops)
+
+
 def _links_to(path, trees):
     """--symlink arguments that make `path` lead inside where it leads outside, for each link on the way
     that lies outside the trees shown (a venv's bin/python -> a pyenv's, a /home that is a link)."""
@@ -287,8 +346,8 @@ def _mount_arguments(box):
         args += _links_to(path, trees)
     for i, packages in enumerate(_package_folders(trees)):
         args += ["--ro-bind", box._hidden(i, packages), packages]
-    for numpy_folder in _numpy_folders():
-        args += ["--ro-bind", numpy_folder, numpy_folder]
+    for shown in _numpy_folders() + box.packages:
+        args += ["--ro-bind", shown, shown]
     # /dev: the usual devices only, read-only, its /dev/shm sized like /tmp
     args += ["--proc", "/proc", "--dev", "/dev", "--size", str(max(1, box.limits.tmp_mb) << 20),
              "--tmpfs", "/dev/shm", "--remount-ro", "/dev"]
@@ -424,10 +483,12 @@ class Sandbox:
     made for the sandbox; else unconfined), "bubblewrap" (SandboxError where it does not work),
     "unprivileged-user" or "unconfined"; "auto" takes the environment variable GI_ORACLE_SANDBOX
     where it is set. python: the programs are the grader's Python (the module worker), which an
-    unprivileged user must be able to read.
+    unprivileged user must be able to read. packages: import names the teacher allows beside NumPy
+    (`check --allow-import`), shown read-only with what they require (`student_packages`).
     """
 
-    def __init__(self, folder, limits=Limits(), *, exposed=None, mode="auto", seen_at=None, python=False):
+    def __init__(self, folder, limits=Limits(), *, exposed=None, mode="auto", seen_at=None, python=False,
+                 packages=()):
         if mode == "auto":
             mode = os.environ.get("GI_ORACLE_SANDBOX", "").strip() or "auto"
         if mode not in MODES:
@@ -451,8 +512,11 @@ class Sandbox:
         self.inside = seen_at if seen_at and self.confined else self.folder  # where the program sees the folder
         self.required = required_promises()
         self.kernel = kernel_confinement() if self.user else None
+        self.allowed, self.packages = tuple(packages), []
         self._home = tempfile.mkdtemp(prefix="gi-oracle-sandbox-")
         try:
+            if packages:
+                self.packages = self._allowed(packages)
             self._prepare(exposed or {})
         except BaseException:
             self.close()
@@ -468,6 +532,18 @@ class Sandbox:
         if self.bwrap is None:
             _become_subreaper()
         self._started = {}  # leader pid → its start time, for the orphan sweep
+
+    def _allowed(self, packages):
+        """student_packages for this sandbox: an unprivileged user's from GI_ORACLE_STUDENT_NUMPY's folder
+        where it is set, and readable by every user."""
+        where = os.environ.get("GI_ORACLE_STUDENT_NUMPY", "").strip() if self.user else ""
+        shown = student_packages(packages, where or None)
+        private = [p for p in shown if self.user and not _readable_by_others(p)]
+        if private:
+            raise SandboxError(f"--allow-import: {private[0]} cannot be read by the unprivileged user that runs the "
+                               "student's code: install the packages where every user may read them (the folder "
+                               "GI_ORACLE_STUDENT_NUMPY names)")
+        return shown
 
     def _prepare(self, exposed):
         os.chmod(self._home, 0o711)  # the unprivileged user passes through to its own folders, lists nothing
@@ -495,7 +571,7 @@ class Sandbox:
         # the worker runs with -S (no site-packages) and finds NumPy alone here
         self.numpy_path = os.path.join(self._home, "numpy")
         os.mkdir(self.numpy_path)
-        for folder in (student_numpy() if self.user else _numpy_folders()):
+        for folder in (student_numpy() if self.user else _numpy_folders()) + self.packages:
             os.symlink(folder, os.path.join(self.numpy_path, os.path.basename(folder)))
         os.chmod(self.numpy_path, 0o755)
 
@@ -503,9 +579,13 @@ class Sandbox:
         """An empty folder to show over the package folder `packages`, with the mount points NumPy needs."""
         empty = os.path.join(self._home, "hidden", str(i))
         os.makedirs(empty, exist_ok=True)
-        for numpy_folder in _numpy_folders():
-            if os.path.dirname(numpy_folder) == packages:
-                os.makedirs(os.path.join(empty, os.path.basename(numpy_folder)), exist_ok=True)
+        for shown in _numpy_folders() + self.packages:
+            if os.path.dirname(shown) == packages:
+                point = os.path.join(empty, os.path.basename(shown))
+                if os.path.isdir(shown):
+                    os.makedirs(point, exist_ok=True)
+                else:  # a module of one file (pylab.py): a file to bind it onto
+                    open(point, "a").close()
         return empty
 
     def python(self):
@@ -525,12 +605,13 @@ class Sandbox:
                           if os.path.isdir("/" + t) and not os.path.islink("/" + t)],
                 *["/etc/" + name for name in (*ETC_FILES, "passwd", "group")],
                 *glob.glob("/etc/java*"),  # a JVM's configuration, as bubblewrap shows it
-                python, _python_stdlib(python), *student_numpy(), self.submission, os.path.join(self._home, "run"),
+                python, _python_stdlib(python), *student_numpy(), *self.packages, self.submission,
+                os.path.join(self._home, "run"),
                 self.numpy_path, "/dev/zero", "/dev/urandom", "/dev/random"]
         if not _under(os.path.realpath(python), ["/usr"]):  # a Python of its own: its programs and libraries
             root = os.path.dirname(os.path.dirname(os.path.realpath(python)))
             read += [os.path.join(root, "lib")]
-        hidden = [p for p in grader_packages() + _package_folders(["/"]) if p not in student_numpy()]
+        hidden = [p for p in grader_packages() + _package_folders(["/"]) if p not in student_numpy() + self.packages]
         return {"read": read, "hidden": hidden, "write": [home, "/dev/null"], "own_proc": True}
 
     def promises(self):

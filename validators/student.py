@@ -180,6 +180,16 @@ class StudentProcess:
     def _stderr_lines(self):
         return [line.rstrip() for line in bytes(self._stderr).decode("utf-8", "replace").splitlines()]
 
+    def _missing_words(self, missing):
+        """What to do about a module the student's code imports and the sandbox does not offer."""
+        if not isinstance(missing, str) or not missing:
+            return ""
+        top = printable(missing.split(".")[0], 60)
+        allowed = list(getattr(self.sandbox, "allowed", ()))
+        offered = ", ".join(["Python's standard library", "NumPy", *map(printable, allowed)])
+        return (f"; the sandbox offers {offered} and the submission's own files only, not {top} (a teacher "
+                f"can allow it: gi-oracle check --allow-import {top})")
+
     def start(self):
         """Start the process (and, for the module worker, read its handshake)."""
         self._spawn()
@@ -217,7 +227,8 @@ class StudentProcess:
                 "unprivileged user needs one it can read: GI_ORACLE_STUDENT_NUMPY)")
         if not message["ready"]:
             self.kill()
-            raise StudentImportError(f"{self.label} could not be imported: {printable(str(message.get('error')))}")
+            raise StudentImportError(f"{self.label} could not be imported: {printable(str(message.get('error')))}"
+                                     + self._missing_words(message.get("missing")))
         offered = message.get("functions")
         offered = offered if isinstance(offered, list) else []
         self.functions = [f for f in offered if isinstance(f, str) and f in SIGNATURES]
@@ -467,10 +478,11 @@ class StudentImplementation(Mapping):
         self.close()
 
 
-def _sandbox(folder, memory_mb, sandbox, limits, exposed=None, seen_at=None, python=False):
+def _sandbox(folder, memory_mb, sandbox, limits, exposed=None, seen_at=None, python=False, packages=()):
     limits = limits or sandboxes.Limits(memory_mb=int(memory_mb or 0))
     try:
-        return sandboxes.Sandbox(folder, limits, exposed=exposed, mode=sandbox, seen_at=seen_at, python=python)
+        return sandboxes.Sandbox(folder, limits, exposed=exposed, mode=sandbox, seen_at=seen_at, python=python,
+                                 packages=packages)
     except OSError as exc:  # the folder could not be copied (unreadable)
         raise StudentImportError(f"the submission's folder could not be copied: {printable(str(exc))}") from None
 
@@ -497,18 +509,19 @@ def other_submissions(path):
 
 
 def open_module(path, *, time_limit=DEFAULT_TIME_LIMIT_S, memory_mb=DEFAULT_MEMORY_MB,
-                startup_s=DEFAULT_STARTUP_S, sandbox="auto", limits=None, deadline=None):
+                startup_s=DEFAULT_STARTUP_S, sandbox="auto", limits=None, deadline=None, packages=()):
     """A student's Python module, imported in the worker process. StudentImportError if it does not import.
 
     The worker runs in a Sandbox (mode `sandbox`: "auto", "bubblewrap" or "unconfined"; `limits`, a
     sandbox.Limits, default: its defaults with `memory_mb`) that shows the module's own folder,
     read-only at /submission, so that it may import its helpers and learns no path of the teacher's.
-    deadline: a Deadline for the whole check (every call after it fails at once).
+    deadline: a Deadline for the whole check (every call after it fails at once). packages: import
+    names the module may use beside the standard library and NumPy (`check --allow-import`).
     """
     path = os.path.abspath(path)  # not resolved: a module that links to a file outside its folder is not found
     worker = os.path.join(sandboxes.WORKER_FOLDER, "student_worker.py")
     box = _sandbox(os.path.dirname(path), memory_mb, sandbox, limits, exposed={worker: WORKER}, seen_at="/submission",
-                   python=True)
+                   python=True, packages=packages)
     argv = [*box.python(), "-B", box.path(worker), "--numpy", box.worker_numpy(),  # -B: no __pycache__
             os.path.join(box.program_folder(), os.path.basename(path))]
     label = printable(os.path.basename(path), 120)  # a student may name a file with escape codes

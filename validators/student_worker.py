@@ -9,7 +9,7 @@ beside the student's file. It imports the module by path, says which
 of the contract's functions it defines, then answers the JSON-lines protocol on stdin/stdout, one
 call per line:
 
-    → {"ready": true, "functions": ["reflect", ...]}         (or {"ready": false, "error": "..."})
+    → {"ready": true, "functions": ["reflect", ...]}         (or {"ready": false, "error": "...", "missing": M})
       ({"ready": false, "setup_error": "..."}: the sandbox gave no NumPy, the grader's fault)
     ← {"id": 1, "fn": "reflect", "args": [[0, 0, -1], [0, 0, 1]]}
     → {"id": 1, "result": [0, 0, 1]}                          (null for None)
@@ -134,7 +134,8 @@ def main(argv):
         sys.modules["gi_oracle_student"] = module
         spec.loader.exec_module(module)
     except BaseException as exc:  # SystemExit and KeyboardInterrupt in the module are its failure too
-        send({"ready": False, "error": describe_exception(exc, student_file)})
+        missing = exc.name if isinstance(exc, ModuleNotFoundError) and isinstance(exc.name, str) else None
+        send({"ready": False, "error": describe_exception(exc, student_file), "missing": missing})
         return 0
     functions = {name: getattr(module, name) for name in FUNCTIONS if callable(getattr(module, name, None))}
     send({"ready": True, "functions": list(functions)})

@@ -84,9 +84,24 @@ def add_arguments(parser):
                              "tcp:// is accepted, with a warning that the class is not closed)")
     parser.add_argument("--certs", metavar="DIR", default=None,
                         help="with a tls:// --scheduler: the certificates `gi-oracle cluster certs DIR` wrote")
+    parser.add_argument("--allow-import", metavar="PKG[,PKG]", default=None,
+                        help="packages the student's module may import beside the standard library and NumPy "
+                             "(e.g. PIL,matplotlib), shown read-only with what they require; never the grader's own")
     parser.add_argument("--module", metavar="NAME",
                         help="with --class: the file to check in each student's folder (default: its one module "
                              "that defines functions of the contract)")
+
+
+def _allowed(text):
+    """The import names of --allow-import (None: none)."""
+    if text is None:
+        return ()
+    names = [name.strip() for name in text.split(",") if name.strip()]
+    bad = [name for name in names if not all(part.isidentifier() for part in name.split("."))]
+    if bad or not names:
+        raise UsageError(f"--allow-import: {', '.join(map(repr, bad)) or '(none given)'} is no package name; "
+                         "give import names, e.g. PIL,matplotlib")
+    return tuple(dict.fromkeys(names))
 
 
 def _functions(text):
@@ -102,6 +117,14 @@ def _functions(text):
 
 def run(args):
     functions = _functions(args.functions)
+    packages = _allowed(args.allow_import)
+    if packages and args.exec_command is not None:
+        raise UsageError("--allow-import is for a Python module; a program run by --exec imports what its own "
+                         "interpreter has")
+    if packages:
+        from gi_oracle.validators.sandbox import student_packages
+
+        student_packages(packages)  # a name nothing provides, or the grader's own: exit 2 before any student runs
     if args.max_examples < 1:
         raise UsageError(f"--max-examples must be at least 1, not {args.max_examples}")
     if args.timeout <= 0 or args.startup_timeout < 0:
@@ -162,7 +185,7 @@ def _check(args, functions, json_path, gradescope_path, hypothesis_home):
                       "beside the module define functions of the contract, and the module can import them: "
                       "give each submission a folder of its own", file=sys.stderr, flush=True)
             try:
-                impl = student.open_module(args.student, **limits)
+                impl = student.open_module(args.student, packages=_allowed(args.allow_import), **limits)
             except student.StudentImportError as exc:
                 sandbox = getattr(exc, "sandbox", None)  # what held (None where no sandbox was made)
                 result = check.failed_to_start(source, str(exc), required, seed=args.seed,
@@ -378,6 +401,8 @@ def _check_command(args, submission, report, staging, sandbox):
         command += ["--functions", args.functions]
     if args.strict:
         command.append("--strict")
+    if args.allow_import:
+        command += ["--allow-import", args.allow_import]
     wall = args.time_limit + args.startup_timeout + 120 if args.time_limit else None
     # the class folder, for the sandbox to say whether another student's uid could read it (confinement)
     env = {**_grader_environment(sandbox),

@@ -1,0 +1,76 @@
+"""`check --allow-import`: packages a teacher offers a student's module beside the standard library
+and NumPy, in every sandbox mode, never the grader's own; without it, the message names the module
+and the flag (issue 33, item 7)."""
+
+import os
+
+import pytest
+
+from gi_oracle.cli import main
+from gi_oracle.validators import sandbox
+
+USES_PIL = """import numpy as np
+from PIL import Image  # a real tracer's module-level import
+
+
+def reflect(d, n):
+    return d - 2 * np.dot(d, n) * n
+"""
+
+READS_THE_GRADER = """import numpy as np
+from PIL import Image
+import gi_oracle  # the grader's own package: never shown, whatever is allowed
+
+
+def reflect(d, n):
+    return d - 2 * np.dot(d, n) * n
+"""
+
+MODES = ["auto"] + (["unprivileged-user"] if hasattr(os, "geteuid") and os.geteuid() == 0 else [])
+
+
+def _student(tmp_path, source):
+    folder = tmp_path / "student"
+    folder.mkdir()
+    (folder / "raytracer.py").write_text(source)
+    return folder / "raytracer.py"
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_an_allowed_package_imports_and_the_functions_are_checked(tmp_path, monkeypatch, capsys, mode):
+    monkeypatch.setenv("GI_ORACLE_SANDBOX", mode)
+    module = _student(tmp_path, USES_PIL)
+    assert main(["check", str(module), "--functions", "reflect", "--allow-import", "PIL"]) == 0
+    assert "PASS: 1 of 1 functions pass" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_without_it_the_message_names_the_module_and_the_flag(tmp_path, monkeypatch, capsys, mode):
+    monkeypatch.setenv("GI_ORACLE_SANDBOX", mode)
+    module = _student(tmp_path, USES_PIL)
+    assert main(["check", str(module), "--functions", "reflect"]) == 1
+    out = capsys.readouterr().out
+    assert "No module named 'PIL'" in out and "--allow-import PIL" in out, out
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_the_graders_own_packages_stay_hidden_beside_an_allowed_one(tmp_path, monkeypatch, capsys, mode):
+    monkeypatch.setenv("GI_ORACLE_SANDBOX", mode)
+    module = _student(tmp_path, READS_THE_GRADER)
+    assert main(["check", str(module), "--functions", "reflect", "--allow-import", "PIL"]) == 1
+    assert "No module named 'gi_oracle'" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("name", ["jax", "gi_oracle", "gi_oracle.reference", "scipy", "hypothesis"])
+def test_the_graders_own_packages_are_refused_with_exit_2(tmp_path, capsys, name):
+    module = _student(tmp_path, USES_PIL)
+    assert main(["check", str(module), "--functions", "reflect", "--allow-import", name]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "never shown" in err and "Traceback" not in err
+
+
+def test_what_an_allowed_package_requires_comes_with_it_and_numpy_once():
+    shown = [os.path.basename(p) for p in sandbox.student_packages(["PIL"])]
+    assert "PIL" in shown and "numpy" not in shown
+    with pytest.raises(sandbox.SandboxError, match="no installed package provides 'no_such_package'"):
+        sandbox.student_packages(["no_such_package"])
