@@ -125,7 +125,8 @@ class PropertyResult:
         if self.violations is None:
             return None
         text = f"{self.violations} of {self.rate_examples} examples violate"
-        return text + (f" ({self.rate_note})" if self.rate_note else "")
+        text += f" ({self.rate_note})" if self.rate_note else ""
+        return text + "; the examples lean to hard cases (edges, tangents, limits), so this is no failure rate"
 
     def to_json(self):
         return {"name": self.name, "statement": self.statement, "tier": self.tier, "required": self.required,
@@ -624,13 +625,26 @@ def format_function(fr, only_failures=False):
             lines.append(f"          {p.cover_text()}")
         if p.example_text:
             lines.append(f"          counterexample: {p.example_text}")
-        for c in p.calls[:3]:
+        calls = sorted(p.calls, key=lambda c: not _wrong(c))  # a wrong answer first: never hidden by right ones
+        shown = calls if len(calls) <= 4 else calls[:3]  # never "(… 1 more call)"
+        for c in shown:
             got = f"raised/failed: {c.error}" if c.error else f"returned {_plain(c.got)}"
             lines.append(f"          {c.call} {got}; the oracle gives {_plain(c.expected)}")
-        if len(p.calls) > 3:
-            lines.append(f"          (… {len(p.calls) - 3} more calls)")
+        if len(calls) > len(shown):
+            lines.append(f"          (… {len(calls) - len(shown)} more calls)")
         lines.append(f"          why: {p.message}")
     return lines
+
+
+def _wrong(call):
+    """Whether a recorded call's answer differs from the oracle's (an error, or another value)."""
+    if call.error:
+        return True
+    try:
+        return not np.allclose(np.asarray(call.got, np.float64), np.asarray(call.expected, np.float64),
+                               rtol=1e-6, atol=1e-9, equal_nan=True)
+    except (TypeError, ValueError):  # None against a value, or shapes that differ
+        return call.got != call.expected
 
 
 def _plain(x):

@@ -191,6 +191,16 @@ def escape(text, limit=REPORT_TEXT_LIMIT):
     return out
 
 
+def fmt_apart(a, b):
+    """Two numbers with the fewest significant digits (7 at least, 17 at most) that tell them apart."""
+    a, b = float(a), float(b)
+    for digits in range(7, 18):
+        sa, sb = f"{a:.{digits}g}", f"{b:.{digits}g}"
+        if sa != sb:
+            return sa, sb
+    return sa, sb
+
+
 def fmt(x):
     """A number or vector for a message: 7 significant digits; anything else escaped and capped."""
     if x is None:

@@ -15,6 +15,7 @@ import numpy as np
 from . import cover as C
 from . import strategies as S
 from .harness import (NOT_EXERCISED, PRECISIONS, ROBUSTNESS, UNDECIDABLE, Violation, as_distance, as_hit, fmt,
+                      fmt_apart,
                       law, require)
 
 FLOAT64 = PRECISIONS["float64"]
@@ -87,9 +88,13 @@ def sphere_smallest_root(s, o, d, c, r):
     tol = _sphere_tolerance(s, o, d, c, r)
     if tol is None:
         return UNDECIDABLE
-    require(abs(t - expected) <= tol,
-            f"t = {fmt(t)}, but the ray meets the sphere first at t = {fmt(expected)}"
-            + (" (t is the farther root)" if t > expected else "")
+    if abs(t - expected) <= tol:
+        return
+    got, first = fmt_apart(t, expected)
+    b = float(np.dot(d, c - o))  # the roots lie symmetric about b: the other root is 2b − expected
+    farther = abs(t - (2 * b - expected)) < abs(t - expected)
+    require(False, f"t = {got}, but the ray meets the sphere first at t = {first}"
+            + (" (t is the farther root)" if farther else "")
             + f" (tolerance {fmt(tol)}: geom × scale, widened by scale/√disc near tangency)")
 
 
@@ -332,7 +337,9 @@ def triangle_closed(s, o, d, v0, v1, v2, where):
     t = float(np.dot(v0 - o, np.cross(v1 - v0, v2 - v0)) / np.dot(d, np.cross(v1 - v0, v2 - v0)))
     require(hit is not None, f"returned None for the ray from P0 = {fmt(o)} along {fmt(d)} through {where} "
                              f"{fmt(o + t * d)} at t = {fmt(t)}: the triangle is closed, a point on its "
-                             "boundary is hit (u ≥ 0, not u > 0), else a mesh leaks through its shared edges")
+                             "boundary is hit (u ≥ 0, not u > 0, by arithmetic that keeps this exact edge point "
+                             "at 0: Möller–Trumbore's is exact here, a variant that normalises or divides first "
+                             "may not be), else a mesh leaks through its shared edges")
     check_in_triangle(hit, case, s.tol)
     check_hit_point(hit, o, d, v0, v1, v2, case, s.tol)
 
