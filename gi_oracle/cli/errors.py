@@ -45,6 +45,8 @@ INPUT_ERRORS = (
     ("gi_oracle.reference.estimator", "SamplingError"),
     ("gi_oracle.reference.tree", "PixelError"),
     ("gi_oracle.reference.whitted", "DepthError"),
+    ("gi_oracle.reference.execution.trees", "DepthError"),
+    ("gi_oracle.scenes.export", "ExportError"),
     ("gi_oracle.reference.radiosity.solution", "MatrixTooLarge"),
     ("gi_oracle.benchmarks.grading", "GradingError"),
     ("gi_oracle.benchmarks.rays", "RaySetError"),

@@ -1,7 +1,9 @@
-"""gi-oracle scenes: the bundled scenes, one line each; `scenes show SCENE`: what the oracle uses.
+"""gi-oracle scenes: the bundled scenes, one line each; `scenes show SCENE`: what the oracle uses;
+`scenes export SCENE --to FORMAT`: the scene as another renderer reads it (gi_oracle.scenes.export).
 
   gi-oracle scenes [--paths]
   gi-oracle scenes show SCENE [--json] [--width W --height H]
+  gi-oracle scenes export SCENE --to json|obj|mitsuba [-o DIR] [--width W --height H] [--spp N]
 
 `show` prints the values the loader hands the oracle, read from its own arrays (nothing is
 computed again here beyond degrees from tangents): the camera basis (forward, right, true up),
@@ -16,18 +18,33 @@ import math
 
 def add_arguments(p):
     p.add_argument("--paths", action="store_true", help="also print each scene file's path")
-    sub = p.add_subparsers(dest="action", metavar="show")
+    sub = p.add_subparsers(dest="action", metavar="show|export")
     show = sub.add_parser("show", help="the values the oracle uses for a scene (camera basis, linear-sRGB "
                                        "materials, emitters, lights)")
     show.add_argument("scene", help="a scene file, or the name of a bundled scene")
     show.add_argument("--json", action="store_true", help="print JSON instead of text")
     show.add_argument("--width", type=int, default=None, help="the image width asked for (default: the camera's)")
     show.add_argument("--height", type=int, default=None, help="the image height asked for (default: the camera's)")
+    _add_export(sub)
+
+
+def _add_export(sub):
+    from gi_oracle.scenes.export import FORMATS
+
+    export = sub.add_parser("export", help="the scene as another renderer reads it (docs/other_renderers.md)")
+    export.add_argument("scene", help="a scene file, or the name of a bundled scene")
+    export.add_argument("--to", required=True, choices=FORMATS, help="the format: " + ", ".join(FORMATS))
+    export.add_argument("-o", "--output", default=".", metavar="DIR", help="the folder to write (default: here)")
+    export.add_argument("--width", type=int, default=None, help="the image width (default: the camera's)")
+    export.add_argument("--height", type=int, default=None, help="the image height (default: the camera's)")
+    export.add_argument("--spp", type=int, default=256, help="samples per pixel a renderer's scene asks for (256)")
 
 
 def run(args):
     if getattr(args, "action", None) == "show":
         return _show(args)
+    if getattr(args, "action", None) == "export":
+        return _export(args)
     from gi_oracle.scenes import bundled_scenes, resolve_scene_path
 
     scenes = bundled_scenes()
@@ -36,6 +53,22 @@ def run(args):
         print(f"{name:<{width}}  {description}")
         if args.paths:
             print(f"{'':<{width}}  {resolve_scene_path(name)}")
+    return 0
+
+
+def _export(args):
+    from gi_oracle.scenes import load_scene
+    from gi_oracle.scenes.export import export
+
+    from .errors import UsageError
+    from .render import check_image_size
+
+    check_image_size(args)
+    if args.spp < 1:
+        raise UsageError(f"--spp must be at least 1, not {args.spp}")
+    loaded = load_scene(args.scene, width=args.width, height=args.height)
+    for path in export(loaded, args.to, args.output, spp=args.spp):
+        print(f"wrote {path}")
     return 0
 
 
@@ -102,7 +135,8 @@ def scene_view(loaded):
         "emitters": list(emitters.values()),
         "emitting_spheres": sphere_emitters,
         "point_lights": point_lights,
-        "shapes": {"triangles": len(loaded.polygons), "spheres": len(loaded.spheres)},
+        "shapes": {"polygons": len(loaded.polygons),
+                   "triangles": sum(len(p.vertices) - 2 for p in loaded.polygons), "spheres": len(loaded.spheres)},
     }
 
 
@@ -150,4 +184,6 @@ def _text(view):
         yield f"  position {_v(light['position'])}  intensity {_v(light['intensity'])}  falloff {light['falloff']}"
     if not view["point_lights"]:
         yield "  none"
-    yield f"shapes      {view['shapes']['triangles']} triangles, {view['shapes']['spheres']} spheres"
+    shapes = view["shapes"]
+    yield (f"shapes      {shapes['polygons']} polygons ({shapes['triangles']} triangles), {shapes['spheres']} spheres"
+           " (their vertices: scenes export --to json)")
