@@ -105,11 +105,12 @@ class Fit:
         return float(np.mean(e, axis=2, keepdims=True)[self.mask].mean())
 
 
-def _shifted(a_s, dy, dx):
-    """a_s moved by (dy, dx) pixels: integers by rolling, fractions by the Fourier shift theorem."""
+def _shifted(a_s, dy, dx, spectrum=None):
+    """a_s moved by (dy, dx) pixels: integers by rolling, fractions by the Fourier shift theorem
+    (`spectrum`: a_s's fft2 over its two first axes, where the caller shifts it often)."""
     if float(dy).is_integer() and float(dx).is_integer():
         return np.roll(a_s, (int(dy), int(dx)), axis=(0, 1))
-    f = np.fft.fft2(a_s, axes=(0, 1))
+    f = np.fft.fft2(a_s, axes=(0, 1)) if spectrum is None else spectrum
     f = ndimage.fourier_shift(f, (dy, dx, 0))
     return np.real(np.fft.ifft2(f, axes=(0, 1)))
 
@@ -312,15 +313,16 @@ def _propose_shift(step):
                 e = fit.error(_shifted(x_s, dy, dx), ref_s)
                 best = min(best or (e, dy, dx), (e, dy, dx))
     _, by, bx = best
+    spectrum = np.fft.fft2(x_s, axes=(0, 1))  # once for the half-pixel shifts below
     for cy, cx in {(by, bx), (0, 0)}:
         for hy in (-0.5, 0.0, 0.5):
             for hx in (-0.5, 0.0, 0.5):
                 dy, dx = cy + hy, cx + hx
                 if (hy or hx) and (dy or dx):
-                    e = fit.error(_shifted(x_s, dy, dx), ref_s)
+                    e = fit.error(_shifted(x_s, dy, dx, spectrum), ref_s)
                     best = min(best, (e, dy, dx))
     e, dy, dx = best
-    yield Candidate("", e, _shifted(step.x, dy, dx), step.ref, _shifted(x_s, dy, dx), ref_s,
+    yield Candidate("", e, _shifted(step.x, dy, dx), step.ref, _shifted(x_s, dy, dx, spectrum), ref_s,
                     {"shift_pixels": [-float(dx), -float(dy)]})
 
 

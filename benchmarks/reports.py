@@ -117,7 +117,7 @@ def _img_tag(png, alt, width):
             f'style="width:{width}px"><figcaption>{html.escape(alt)}</figcaption></figure>')
 
 
-def html_report(result: GradeResult, title="gi-oracle grade"):
+def html_report(result: GradeResult, title="gi-oracle grade", reload_s=None):
     """One self-contained HTML page: verdict, diagnoses in words, the submission, the reference
     (reduced: `reference_png`) and an error heat map (reduced too: with a flat image it would map
     the reference), each check in words, the metrics."""
@@ -144,7 +144,7 @@ def html_report(result: GradeResult, title="gi-oracle grade"):
                  f"<b>{result.score_if_fixed:.0f} / 100</b>.</p>")
     metrics = "".join(f"<tr><td>{esc(k)}</td><td>{_fmt(v)}</td></tr>" for k, v in result.metrics.items())
     return f"""<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8"><title>{esc(title)}</title>
+<html lang="en"><head><meta charset="utf-8">{_reload(reload_s)}<title>{esc(title)}</title>
 <style>
 body {{ font-family: system-ui, sans-serif; margin: 2em; max-width: 1600px; color: #222; }}
 .verdict {{ font-size: 1.4em; padding: .4em .8em; display: inline-block; border-radius: 6px; }}
@@ -184,8 +184,13 @@ def _fmt(v):
     return f"{float(v):.4g}"
 
 
-def write_html(result: GradeResult, path, title="gi-oracle grade"):
-    _write_text(path, html_report(result, title))
+def _reload(seconds):
+    """A page that reloads itself every `seconds` (grade --watch keeps it current), or none."""
+    return "" if seconds is None else f'<meta http-equiv="refresh" content="{float(seconds):g}">'
+
+
+def write_html(result: GradeResult, path, title="gi-oracle grade", reload_s=None):
+    _write_text(path, html_report(result, title, reload_s))
 
 
 # --- CSV (a class) --------------------------------------------------------------------------
@@ -225,6 +230,26 @@ def safe_cell(text, limit=MAX_CELL):
 
 
 def _write_text(path, text):
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with open(path, "w", encoding="utf-8") as f:
-        f.write(text)
+    """Write a report whole or not at all (a reader, or a page reloading itself, never sees half of one)."""
+    import tempfile
+
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.splitext(str(path))[1])
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.chmod(tmp, 0o644 & ~_umask())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def _umask():
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask

@@ -42,6 +42,9 @@ def add_arguments(parser):
     what.add_argument("--image", metavar="SUBMISSION", help="the student's image (EXR, PFM, PNG, PPM, HDR)")
     what.add_argument("--class", dest="class_folder", metavar="FOLDER",
                       help="grade every student in FOLDER (one sub-folder or image file each)")
+    what.add_argument("--watch", metavar="IMAGE",
+                      help="grade IMAGE again each time it is written, in one warm process, saying what changed "
+                           "(Ctrl-C ends it); --report keeps a page that reloads itself")
     against = parser.add_mutually_exclusive_group(required=True)
     against.add_argument("--scene", help="scene file or bundled scene name: the oracle renders the reference")
     against.add_argument("--reference", metavar="REF.exr", help="a reference image instead of a scene")
@@ -78,6 +81,11 @@ def run(args):
     options = grading.GradeOptions(min_spp=args.min_spp, metrics=not args.no_metrics)
     if args.spp is not None and args.spp < 1:
         raise UsageError("--spp must be at least 1")
+    if args.watch is not None:
+        for flag in ("out", "csv", "jobs", "scheduler", "certs"):
+            if getattr(args, flag) is not None:
+                raise UsageError(f"--{flag} goes with --class")
+        return watch(args, options, grading, reports)
     if args.class_folder is None:
         for flag in ("out", "csv", "jobs", "scheduler", "certs"):
             if getattr(args, flag) is not None:
@@ -148,6 +156,88 @@ def _grade_single(args, options, grading, reports):
     for check in result.checks:
         print(f"  {'ok  ' if check.passed else 'FAIL'} {check.name}: {check.output}")
     return 0 if result.passed else 1
+
+
+# --- Watching one image ---------------------------------------------------------------------
+
+WATCH_POLL_S = 0.1  # how often the image's size and time are read
+WATCH_SETTLE_S = 0.3  # ... and how long they must stay put before it is graded (a renderer still writing)
+REPORT_RELOAD_S = 2.0
+
+
+def _stamp(path):
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return st.st_mtime_ns, st.st_size, st.st_ino
+
+
+def watch(args, options, grading, reports):
+    """Grade args.watch each time it is written (once written, it is graded when its size and time
+    have not changed for WATCH_SETTLE_S), the reference read or rendered once; print each verdict and
+    what changed since the last one. Ends on Ctrl-C (exit 0) and leaves nothing running."""
+    import signal
+    import sys
+    import time
+
+    from gi_oracle.images import read_image
+
+    image = args.watch
+    ref, variants = _reference(args, grading)
+    size = (ref.rgb.shape[1], ref.rgb.shape[0])
+    print(f"gi-oracle grade --watch: {image} against {ref.label}; Ctrl-C to stop", flush=True)
+    last, previous, seen, changed_at = None, None, _stamp(image), time.monotonic()
+    pending = seen is not None  # an image already there is graded at once
+    stop = []  # Ctrl-C: the grade under way finishes and its reports are written whole, then the watch ends
+    before = signal.signal(signal.SIGINT, lambda *_: stop.append(True))
+    try:
+        while not stop:
+            now = _stamp(image)
+            if now != seen:
+                seen, changed_at, pending = now, time.monotonic(), now is not None
+            if pending and time.monotonic() - changed_at >= WATCH_SETTLE_S:
+                pending = False
+                start = time.perf_counter()
+                try:
+                    submission = read_image(image, expected_size=size)
+                    result = grading.compare(submission, ref, variants=variants, options=options, label=image)
+                except grading.ImageError as e:
+                    result = ungraded_result(e, label=image)
+                seconds = time.perf_counter() - start
+                print(_watch_line(result, last, seconds), flush=True)
+                for line in result.explain():
+                    print(f"  - {line}", flush=True)
+                if args.report:
+                    reports.write_html(result, args.report, title=f"gi-oracle grade --watch: {Path(image).name}",
+                                       reload_s=REPORT_RELOAD_S)
+                if args.json:
+                    reports.write_json(result, args.json)
+                if args.gradescope:
+                    reports.write_gradescope(result, args.gradescope)
+                last, previous = result, seen
+            time.sleep(WATCH_POLL_S)
+    finally:
+        signal.signal(signal.SIGINT, before)
+    print(f"gi-oracle grade --watch: stopped{'' if previous else ' before any grade'}", file=sys.stderr)
+    return 0
+
+
+def _watch_line(result, last, seconds):
+    """'PASSED 100/100 (0.61 s)' and, after the first, what changed: 'gamma_encoded is gone; now too_noisy'."""
+    line = f"{'PASSED' if result.passed else 'FAILED'} {result.score:.0f}/100 ({seconds:.2f} s)"
+    if result.diagnoses:
+        line += f": {', '.join(result.diagnoses)}"
+    if last is None:
+        return line
+    gone = [d for d in last.diagnoses if d not in result.diagnoses]
+    new = [d for d in result.diagnoses if d not in last.diagnoses]
+    change = [f"{', '.join(gone)} {'is' if len(gone) == 1 else 'are'} gone"] if gone else []
+    change += [f"now {', '.join(new)}"] if new else []
+    if not change:
+        change = ["the same verdict" if abs(result.score - last.score) < 0.5
+                  else f"score {last.score:.0f} → {result.score:.0f}"]
+    return f"{line} [{'; '.join(change)}]"
 
 
 def ungraded_result(error, label=""):

@@ -1,0 +1,71 @@
+"""`gi-oracle grade --watch IMAGE`: one warm process grades the image each time it is written, says
+what changed since the last grade, keeps a report page that reloads itself, and Ctrl-C ends it with
+nothing left running (issue 35)."""
+
+import json
+import os
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+
+from gi_oracle.cli import main
+from gi_oracle.images import read_image, write_image
+from gi_oracle.scenes.loader import resolve_scene_path
+
+VERDICT_TIMEOUT_S = 120
+
+
+def _lines(stream, into):
+    for line in stream:
+        into.put(line.rstrip("\n"))
+
+
+def _next_verdict(lines, seen):
+    deadline = time.monotonic() + VERDICT_TIMEOUT_S
+    while time.monotonic() < deadline:
+        try:
+            line = lines.get(timeout=1)
+        except queue.Empty:
+            continue
+        seen.append(line)
+        if line.startswith(("PASSED", "FAILED")):
+            return line
+    raise AssertionError(f"no verdict within {VERDICT_TIMEOUT_S} s: {seen}")
+
+
+def test_five_writes_give_five_verdicts_and_say_what_changed(tmp_path, monkeypatch):
+    monkeypatch.setenv("GI_ORACLE_CACHE", str(tmp_path / "cache"))
+    raw = json.loads(resolve_scene_path("shadows").read_text())
+    raw["camera"].update(width=40, height=30)
+    scene = tmp_path / "shadows.json"
+    scene.write_text(json.dumps(raw))
+    image, report = tmp_path / "render.exr", tmp_path / "report.html"
+    assert main(["render", str(scene), "-o", str(image), "--no-progress"]) == 0
+    good = read_image(image).rgb
+    env = dict(os.environ, GI_ORACLE_CACHE=str(tmp_path / "cache"))
+    proc = subprocess.Popen([sys.executable, "-m", "gi_oracle", "grade", "--watch", str(image), "--scene", str(scene),
+                             "--report", str(report)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env=env, start_new_session=True)
+    lines, seen = queue.Queue(), []
+    threading.Thread(target=_lines, args=(proc.stdout, lines), daemon=True).start()
+    try:
+        verdicts = [_next_verdict(lines, seen)]  # the image already there
+        for img in (good[::-1], good, good * 0.5, good):
+            time.sleep(0.05)
+            write_image(image, np.ascontiguousarray(img))
+            verdicts.append(_next_verdict(lines, seen))
+    finally:
+        os.killpg(proc.pid, signal.SIGINT)
+        code = proc.wait(timeout=60)
+    assert code == 0, seen
+    assert len(verdicts) == 5, seen
+    assert verdicts[0].startswith("PASSED 100/100") and "vertical_flip" in verdicts[1]
+    assert verdicts[2].startswith("PASSED") and "vertical_flip" in verdicts[2].split("[")[1] and "gone" in verdicts[2]
+    assert "exposure_scale" in verdicts[3] and "exposure_scale is gone" in verdicts[4]
+    assert '<meta http-equiv="refresh"' in report.read_text()
+    assert subprocess.run(["pgrep", "-s", str(proc.pid)], capture_output=True).stdout == b""  # nothing left running
