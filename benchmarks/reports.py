@@ -229,6 +229,11 @@ def safe_cell(text, limit=MAX_CELL):
     return "'" + text if text[:1] in ("=", "+", "-", "@") else text
 
 
+def write_bytes(path, data):
+    """A binary file written whole (a thumbnail of the class page)."""
+    _write_text(path, data)
+
+
 def _write_text(path, text):
     """Write a report whole or not at all (a reader, or a page reloading itself, never sees half of one)."""
     import tempfile
@@ -237,8 +242,8 @@ def _write_text(path, text):
     os.makedirs(folder, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.splitext(str(path))[1])
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
+        with os.fdopen(fd, "wb") as f:
+            f.write(text if isinstance(text, bytes) else text.encode("utf-8"))
         os.chmod(tmp, 0o644 & ~_umask())
         os.replace(tmp, path)
     except BaseException:

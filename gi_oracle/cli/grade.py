@@ -333,10 +333,15 @@ def _grade_class(args, options, grading, reports, cluster=None):
     rows.sort(key=lambda r: r["student"])
     summary = Path(args.csv) if args.csv else out / "summary.csv"
     reports.write_csv(rows + [_skipped_row(s) for s in skipped], summary)
+    from gi_oracle.benchmarks.class_page import write_class_page
+
+    page = write_class_page(rows, {s.student: s.stem for s in students}, str(out), reports.reference_png(ref.rgb),
+                            title=f"gi-oracle grade --class: {folder.name} against {ref.label}")
     passed = sum(bool(r["passed"]) for r in rows)
     for s in skipped:
         print(f"skipped {s.name}: {s.reason}")
-    print(f"{passed} of {len(rows)} students passed; summary in {summary}, reports in {out}"
+    print(f"{passed} of {len(rows)} students passed; summary in {summary}, the class at a glance in {page}, "
+          f"reports in {out}"
           + (f"; {len(skipped)} entries skipped (named in the summary)" if skipped else ""))
     if lost:
         from .cluster import GraderError
@@ -471,5 +476,9 @@ def grade_student(task):
 
 
 def _write_reports(reports, result, out, stem, student):
+    from gi_oracle.benchmarks.class_page import THUMB_SUFFIX
+
     reports.write_json(result, os.path.join(out, f"{stem}.json"))
     reports.write_html(result, os.path.join(out, f"{stem}.html"), title=f"gi-oracle grade: {student}")
+    if result.submission is not None:  # the class page's thumbnail, degraded as a report's reference is
+        reports.write_bytes(os.path.join(out, stem + THUMB_SUFFIX), reports.reference_png(result.submission))
