@@ -271,6 +271,7 @@ def compare(submission, reference: Reference, *, variants: Mapping | Callable | 
     if s2 is None or not reference.spp:  # deterministic: no noise expected
         checks.append(_deterministic_noise_check(sigma, allowed))
     else:
+        metrics["min_spp"] = opts.min_spp  # the least equivalent spp that passes (the report's noise chart)
         checks.append(_noise_check(eq_spp, opts, noise_metrics, sigma))
 
     # 6. Detail at the pixel scale: the scene's resolution rendered, not a smaller image scaled up.

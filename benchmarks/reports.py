@@ -158,7 +158,7 @@ tr.partial td:first-child {{ color: #b86e00; }} .fix {{ font-weight: 500; }}
 <h1>{esc(title)}</h1>
 <p class="verdict {verdict}">{verdict.upper()} — {result.score:.0f} / 100</p>
 <h2>What is wrong</h2>{diag}
-<h2>Images</h2>{figures}
+<h2>Images</h2>{figures}{noise_chart(result)}
 <h2>Checks</h2><table><tr><th></th><th>check</th><th>points</th><th>what it found</th></tr>{rows}</table>
 <h2>Metrics</h2><table>{metrics}</table>
 <p><small>Images are shown sRGB-encoded and clipped to [0, 1]; the reference and the error map at a quarter of the
@@ -182,6 +182,44 @@ def _fmt(v):
     if isinstance(v, (int, np.integer)):
         return str(int(v))
     return f"{float(v):.4g}"
+
+
+def noise_chart(result, width=420, height=220):
+    """For a Monte Carlo grade, an SVG of the oracle's noise against its samples per pixel,
+    σ(n) = σ_yours · √(n_yours / n) (the student's image has the oracle's noise at n_yours, its
+    equivalent spp), with the student's image on the curve and the least spp that passes marked.
+    Empty where the grade measured no equivalent spp (a deterministic method, an ungraded image)."""
+    m = result.metrics
+    n, sigma = m.get("equivalent_spp"), m.get("noise_sigma_relative")
+    least = m.get("min_spp")
+    if not all(isinstance(v, (int, float)) and np.isfinite(v) and v > 0 for v in (n, sigma, least)):
+        return ""  # a deterministic method (no min_spp), or no noise measured
+    lo, hi = 0.5, max(4096.0, 4 * n)
+    pad_l, pad_b, pad_t, pad_r = 56, 36, 12, 12
+    s_lo, s_hi = sigma * np.sqrt(n / hi), sigma * np.sqrt(n / lo)
+    x = lambda v: pad_l + (width - pad_l - pad_r) * (np.log(v) - np.log(lo)) / (np.log(hi) - np.log(lo))
+    y = lambda v: pad_t + (height - pad_t - pad_b) * (np.log(s_hi) - np.log(v)) / (np.log(s_hi) - np.log(s_lo))
+    curve = " ".join(f"{x(v):.1f},{y(sigma * np.sqrt(n / v)):.1f}" for v in np.geomspace(lo, hi, 48))
+    ticks = "".join(f"<line x1='{x(v):.1f}' y1='{height - pad_b}' x2='{x(v):.1f}' y2='{height - pad_b + 4}' "
+                    f"stroke='#444'/><text x='{x(v):.1f}' y='{height - pad_b + 16}' text-anchor='middle'>{v:g}</text>"
+                    for v in (1, 4, 16, 64, 256, 1024, 4096) if lo <= v <= hi)
+    need = (
+        f"<line id='least' x1='{x(least):.1f}' y1='{pad_t}' x2='{x(least):.1f}' y2='{height - pad_b}' "
+        f"stroke='#c33' stroke-dasharray='4 3'/><text x='{x(least) + 4:.1f}' y='{pad_t + 12}' fill='#c33'>"
+        f"{least:g} spp needed</text>")
+    at_least = " or more" if m.get("equivalent_spp_at_least") else ""
+    return (f"<h2>Noise</h2><p>Your image's noise is the oracle's at {n:.3g}{at_least} samples per pixel "
+            f"(σ = {100 * sigma:.3g} % of the mean radiance).</p>"
+            f"<svg id='noise' width='{width}' height='{height}' "
+            f"font-size='11' font-family='system-ui, sans-serif' data-spp='{n:.6g}' data-sigma='{sigma:.6g}'>"
+            f"<line x1='{pad_l}' y1='{height - pad_b}' x2='{width - pad_r}' y2='{height - pad_b}' stroke='#444'/>"
+            f"<line x1='{pad_l}' y1='{pad_t}' x2='{pad_l}' y2='{height - pad_b}' stroke='#444'/>{ticks}"
+            f"<text x='{(width + pad_l) / 2:.0f}' y='{height - 4}' text-anchor='middle'>samples per pixel of the "
+            f"oracle</text><text x='12' y='{(height - pad_b) / 2:.0f}' transform='rotate(-90 12 "
+            f"{(height - pad_b) / 2:.0f})' text-anchor='middle'>noise σ (log)</text>"
+            f"<polyline points='{curve}' fill='none' stroke='#4a7bd0' stroke-width='2'/>{need}"
+            f"<circle id='yours' cx='{x(n):.1f}' cy='{y(sigma):.1f}' r='5' fill='#e89b2a'/>"
+            f"<text x='{x(n) + 8:.1f}' y='{y(sigma) - 8:.1f}'>your image</text></svg>")
 
 
 def _reload(seconds):

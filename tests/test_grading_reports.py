@@ -388,3 +388,20 @@ def test_a_capped_score_says_so(passed):
     checks[2] = Check("unbiased", False, 0.0, 50, "biased")  # 47 points earned: under the cap, nothing to say
     under = dataclasses.replace(passed, checks=checks, passed=False, score=47.0)
     assert not any(line.startswith("capped") for line in under.explain())
+
+
+def test_a_monte_carlo_report_draws_the_noise_against_spp(truth, reference, passed):
+    """Issue 35: the student's equivalent spp on the oracle's noise curve, the least spp that passes marked."""
+    page = reports.html_report(passed)
+    svg = re.search(r"<svg id='noise'[^>]*data-spp='([^']+)' data-sigma='([^']+)'>(.*?)</svg>", page, flags=re.S)
+    assert svg, "no noise chart"
+    assert float(svg.group(1)) == pytest.approx(passed.metrics["equivalent_spp"], rel=1e-5)
+    assert float(svg.group(2)) == pytest.approx(passed.metrics["noise_sigma_relative"], rel=1e-5)
+    assert "id='yours'" in svg.group(3) and "id='least'" in svg.group(3) and "2 spp needed" in svg.group(3)
+    noisy = compare(mc(truth, 1, seed=9), reference, options=GradeOptions(min_spp=8))
+    assert "8 spp needed" in reports.html_report(noisy)
+
+
+def test_a_deterministic_grade_has_no_noise_chart(truth):
+    flat = Reference(truth, None, None, "whitted", "deterministic")
+    assert "<svg id='noise'" not in reports.html_report(compare(truth, flat))
