@@ -109,6 +109,24 @@ def test_cli_progressive_passes(furnace_file, tmp_path):
     assert [f.name for f in files] == ["pass_00.png", "pass_01.png", "pass_02.png", "pass_03.png"]
 
 
+def test_cli_progressive_passes_as_one_strip(furnace_file, tmp_path):
+    """Issue 35: the passes of a progressive solve as one picture, left to right, each the pass's own image."""
+    from PIL import Image
+
+    strip, prefix = tmp_path / "strip.png", tmp_path / "pass"
+    assert cli.main(["radiosity", str(furnace_file), "--patch-size", "0.5", "--passes-image", str(strip),
+                     "--passes-png", str(prefix), "--passes", "3", "--no-progress"]) == 0
+    pictures = [np.asarray(Image.open(f).convert("RGB")) for f in sorted(tmp_path.glob("pass_*.png"))]
+    whole = np.asarray(Image.open(strip).convert("RGB"))
+    h, w = pictures[0].shape[:2]
+    from gi_oracle.cli.radiosity import STRIP_GAP
+
+    assert whole.shape == (h, 4 * w + 3 * STRIP_GAP, 3)
+    for k, picture in enumerate(pictures):  # the same pictures, in order
+        np.testing.assert_array_equal(whole[:, k * (w + STRIP_GAP):k * (w + STRIP_GAP) + w], picture)
+    assert cli.main(["radiosity", str(furnace_file), "--passes-image", str(tmp_path / "strip.exr")]) == 2
+
+
 @pytest.mark.parametrize("args, message", [
     (["no_such_scene"], "no such file"),
     (["{furnace}", "--patch-size", "-1"], "--patch-size"),

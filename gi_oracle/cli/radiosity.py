@@ -1,5 +1,5 @@
 """gi-oracle radiosity SCENE [--patch-size S] [--solver jacobi|gauss-seidel|progressive] [-o solution.vtp]
-[--view OUT.exr] [--passes-png PREFIX]
+[--view OUT.exr] [--passes-png PREFIX] [--passes-image STRIP.png]
 
 Meshes the scene into patches, computes the form factors, solves B = E + ρ F B and says how it
 went (patches, time, iterations, residual). `-o` writes the patch mesh coloured by radiosity for
@@ -8,6 +8,8 @@ the same names per vertex. `--view` renders the solution from the scene's camera
 default). `--passes-png PREFIX` shows progressive refinement pass by pass, off-screen: PREFIX_00.png
 before any shot (the emitters, with the ambient term), then after each pass; pass k ends after
 n·(2^k − 1) shots, n the number of emitting patches, so pass 1 is the direct light.
+`--passes-image STRIP.png` puts the same pictures side by side in one image, left to right (the
+lecture's "slow pictures" of progressive refinement).
 
 Above 20,000 patches (radiosity.MATRIX_MAX_PATCHES) the N² matrix is not built: Jacobi and
 Gauss–Seidel solve the two-level system (each patch gathering from clusters of patches,
@@ -38,7 +40,10 @@ def add_arguments(p):
     p.add_argument("--height", type=int, default=None, help="override the camera's height")
     p.add_argument("--passes-png", default=None, metavar="PREFIX",
                    help="write progressive-refinement pass images PREFIX_00.png, PREFIX_01.png, ...")
-    p.add_argument("--passes", type=int, default=6, help="number of progressive passes for --passes-png (default 6)")
+    p.add_argument("--passes-image", default=None, metavar="STRIP.png",
+                   help="the pass images side by side in one picture, before any shot on the left")
+    p.add_argument("--passes", type=int, default=6,
+                   help="number of progressive passes for --passes-png / --passes-image (default 6)")
     p.add_argument("--tol", type=float, default=1e-6, help="convergence tolerance of the solver (default 1e-6)")
     p.add_argument("--max-shots", type=int, default=None,
                    help="progressive: stop after this many shots (default: when the unshot fraction is below --tol)")
@@ -67,6 +72,7 @@ def run(args):
     out = output_path(args.output, "-o", MESH_FORMATS)
     view = output_path(args.view, "--view", IMAGE_FORMATS)
     passes = output_path(args.passes_png, "--passes-png")
+    strip = output_path(args.passes_image, "--passes-image", (".png",))
 
     from gi_oracle.reference.meshing import mesh_scene
     from gi_oracle.reference.radiosity import MATRIX_MAX_PATCHES, solve_scene
@@ -80,8 +86,9 @@ def run(args):
         mesh = mesh_scene(loaded, args.patch_size)
     except ValueError as e:
         raise UsageError(f"{args.scene}: {e}") from None
-    if passes is not None and mesh.num_patches > MATRIX_MAX_PATCHES:
-        raise UsageError(f"{args.scene}: --passes-png needs the form-factor matrix, at most {MATRIX_MAX_PATCHES} "
+    if (passes is not None or strip is not None) and mesh.num_patches > MATRIX_MAX_PATCHES:
+        raise UsageError(f"{args.scene}: --passes-png and --passes-image need the form-factor matrix, at most "
+                         f"{MATRIX_MAX_PATCHES} "
                          f"patches (this mesh has {mesh.num_patches}); give a larger --patch-size")
     solution = solve_scene(loaded, solver=args.solver, tol=args.tol, seed=args.seed, progress=progress, mesh=mesh,
                            max_shots=args.max_shots)
@@ -106,7 +113,34 @@ def run(args):
     if passes is not None:
         files = write_passes(solution, passes, args.passes, progress)
         print(f"wrote {len(files)} progressive-refinement passes {files[0]} … {files[-1]}")
+    if strip is not None:
+        count = write_passes_strip(solution, strip, args.passes, progress)
+        print(f"wrote {strip} ({count} pictures: before any shot, then after each pass)")
     return 0
+
+
+STRIP_GAP = 4  # white pixels between two pictures of the strip
+
+
+def write_passes_strip(solution, path, passes, progress=False):
+    """The pass images of `write_passes` side by side in one PNG, left to right; returns how many."""
+    import tempfile
+
+    import numpy as np
+    from PIL import Image
+
+    with tempfile.TemporaryDirectory(prefix="gi-oracle-passes-") as tmp:
+        files = write_passes(solution, str(Path(tmp) / "pass"), passes, progress)
+        pictures = [np.asarray(Image.open(f).convert("RGB")) for f in files]
+    h = max(p.shape[0] for p in pictures)
+    gap = np.full((h, STRIP_GAP, 3), 255, np.uint8)
+    row = []
+    for k, picture in enumerate(pictures):
+        padded = np.full((h, picture.shape[1], 3), 255, np.uint8)
+        padded[:picture.shape[0]] = picture
+        row += [gap, padded] if k else [padded]
+    Image.fromarray(np.concatenate(row, axis=1)).save(path)
+    return len(pictures)
 
 
 def pass_shots(num_sources, num_patches, passes):
