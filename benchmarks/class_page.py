@@ -151,3 +151,58 @@ def write_class_page(rows, stems, folder, reference_png, title="gi-oracle grade 
     path = os.path.join(folder, "index.html")
     _write_text(path, class_page(rows, stems, folder, reference_png, title))
     return path
+
+
+def check_class_page(rows, reports, title="gi-oracle check --class"):
+    """The page of `check --class`: how many passed, then functions × students, each cell the laws that
+    held of the function's laws, a failed cell linking to the student's report (its counterexample).
+    rows: the summary's rows; reports: {student: (the report's file name in the page's folder, its JSON)}."""
+    esc = html.escape
+    functions = []
+    for _, report in reports.values():
+        for name in (report or {}).get("functions", {}):
+            if name not in functions:
+                functions.append(name)
+    passed = sum(1 for r in rows if r.get("passed") is True)
+    head = "".join(f"<th>{esc(f)}</th>" for f in functions)
+    body = []
+    for r in sorted(rows, key=lambda r: str(r["student"])):
+        file, report = reports.get(r["student"], (None, None))
+        cells = []
+        for name in functions:
+            fn = ((report or {}).get("functions") or {}).get(name)
+            if not fn or fn.get("passed") is None:
+                cells.append("<td class='absent' data-status='absent'>–</td>")
+                continue
+            laws = [p for p in fn.get("properties", []) if p.get("required", True)]
+            held = sum(1 for p in laws if p.get("passed"))
+            failed = [p["name"] for p in laws if p.get("status") == "failed"]
+            text = f"{held}/{len(laws)}"
+            if fn.get("passed"):
+                cells.append(f"<td class='ok' data-status='passed' data-held='{held}' data-laws='{len(laws)}'>{text}</td>")
+            else:
+                title_text = esc("failed: " + ", ".join(failed)) if failed else esc(fn.get("status", "failed"))
+                cells.append(f"<td class='bad' data-status='failed' data-held='{held}' data-laws='{len(laws)}' "
+                             f"title='{title_text}'><a href='{esc(file)}'>{text}</a></td>")
+        score = f"{r.get('score', '')}/{r.get('max_score', '')}" if r.get("max_score") not in ("", None) else "–"
+        body.append(f"<tr data-search='{esc(str(r['student']))}' data-student='{esc(str(r['student']))}'>"
+                    f"<td>{esc(str(r['student']))}</td><td>{esc(score)}</td>{''.join(cells)}"
+                    f"<td>{esc(str(r.get('error') or ''))}</td></tr>")
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>{esc(title)}</title>
+<meta http-equiv="Content-Security-Policy" content="default-src 'none'; style-src 'unsafe-inline'; script-src 'unsafe-inline'">
+<style>
+body {{ font-family: system-ui, sans-serif; margin: 2em; color: #222; }}
+table {{ border-collapse: collapse; }} td, th {{ border: 1px solid #ccc; padding: .3em .6em; text-align: center; }}
+th {{ cursor: pointer; background: #f3f3f3; }} .ok {{ background: #d8f3dc; }} .bad {{ background: #ffd6d6; }}
+.absent {{ color: #999; }}
+</style></head><body>
+<h1>{esc(title)}</h1>
+<p id="passed" data-passed="{passed}" data-students="{len(rows)}">{passed} of {len(rows)} students passed.
+Each cell: the laws that held of the function's laws; a red cell links to the report with its counterexample.</p>
+<p><input id="filter" placeholder="filter by name"></p>
+<table id="functions" class="sortable"><thead><tr><th>student</th><th>score</th>{head}<th>error</th></tr></thead>
+<tbody>{''.join(body)}</tbody></table>
+<script>{_SCRIPT}</script>
+</body></html>
+"""

@@ -110,3 +110,50 @@ def test_no_thumbnail_grades_well_when_handed_in(graded_class, tmp_path):
         (tmp_path / f"{k}.png").write_bytes(b"")
         Image.fromarray(code).save(tmp_path / f"{k}.png")
         assert main(["grade", "--image", str(tmp_path / f"{k}.png"), "--scene", str(scene)]) == 1
+
+
+class Cells(HTMLParser):
+    """The check page's rows: student → [(status, held, laws, link)] and every src/href."""
+
+    def __init__(self):
+        super().__init__()
+        self.rows, self.student, self.cell, self.sources = {}, None, None, []
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        if tag == "tr" and "data-student" in a:
+            self.student = a["data-student"]
+            self.rows[self.student] = []
+        if tag == "td" and "data-status" in a:
+            self.cell = [a["data-status"], a.get("data-held"), a.get("data-laws"), None]
+            self.rows[self.student].append(self.cell)
+        if tag == "a" and self.cell is not None:
+            self.cell[3] = a["href"]
+        for key in ("src", "href"):
+            if key in a:
+                self.sources.append(a[key])
+
+
+def test_the_check_class_page_shows_functions_by_students(tmp_path):
+    students = os.path.join(os.path.dirname(os.path.abspath(__file__)), "students")
+    folder = tmp_path / "class"
+    for name, module in (("ann", "correct.py"), ("ben", "bug_reflect_sign.py")):
+        (folder / name).mkdir(parents=True)
+        (folder / name / "raytracer.py").write_text(open(os.path.join(students, module)).read())
+    (folder / "cy").mkdir()  # no module
+    out = tmp_path / "out"
+    main(["check", "--class", str(folder), "--functions", "reflect,refract", "--max-examples", "20",
+          "--out", str(out)])
+    page = Cells()
+    page.feed((out / "index.html").read_text(encoding="utf-8"))
+    with open(out / "summary.csv", encoding="utf-8") as f:
+        rows = {r["student"]: r for r in csv.DictReader(f)}
+    assert set(page.rows) == set(rows) == {"ann", "ben", "cy"}
+    assert [c[0] for c in page.rows["ann"]] == ["passed", "passed"] and page.rows["ann"][0][1] == page.rows["ann"][0][2]
+    reflect = page.rows["ben"][0]
+    assert reflect[0] == "failed" and int(reflect[1]) < int(reflect[2]) and (out / reflect[3]).is_file()
+    report = json.loads((out / reflect[3]).read_text())
+    assert report["functions"]["reflect"]["passed"] is False  # the link leads to the failing report
+    assert [c[0] for c in page.rows["ben"]].count("failed") == len(rows["ben"]["functions_failed"].split(";"))
+    assert all(c[0] == "absent" for c in page.rows["cy"])
+    assert all(not s.startswith(("http:", "https:", "//")) for s in page.sources)

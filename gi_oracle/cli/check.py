@@ -343,8 +343,10 @@ def _check_class(args):
         writer.writeheader()
         for row in rows:
             writer.writerow({k: safe_cell(v) if isinstance(v, str) else v for k, v in row.items()})
+    page = _class_page(rows, submissions, out)
     passed = sum(1 for r in rows if r["passed"] is True)
-    print(f"{passed} of {len(submissions)} students passed; summary in {summary}, reports in {out}")
+    print(f"{passed} of {len(submissions)} students passed; summary in {summary}, the class at a glance in {page}, "
+          f"reports in {out}")
     if lost:
         from .cluster import GraderError
 
@@ -431,6 +433,23 @@ def _checked(row, report, child, exit):
                error="; ".join(result.get("errors", [])),
                confinement=(result.get("sandbox") or {}).get("confinement", ""))
     return row
+
+
+def _class_page(rows, submissions, out):
+    """out/index.html: functions × students (benchmarks.class_page.check_class_page); returns its path."""
+    from gi_oracle.benchmarks.class_page import check_class_page
+    from gi_oracle.benchmarks.reports import _write_text
+
+    reports = {}
+    for s in submissions:
+        try:
+            with open(os.path.join(out, s.stem + ".json"), encoding="utf-8") as f:
+                reports[s.student] = (s.stem + ".json", json.load(f))
+        except (OSError, ValueError):
+            reports[s.student] = (None, None)  # not checked: its row says why
+    path = os.path.join(out, "index.html")
+    _write_text(path, check_class_page(rows, reports, title=f"gi-oracle check --class: {os.path.basename(out)}"))
+    return path
 
 
 def _grader_environment(sandbox=None):
