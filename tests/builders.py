@@ -289,3 +289,49 @@ def planted_grader(task):
     from gi_oracle.cli.grade import grade_student
 
     return grade_student(task)
+
+
+# -- a long-running command's output, read line by line (grade --watch, check --watch) ----------------
+
+def output_lines(proc):
+    """A queue of proc's stdout lines, filled by a daemon thread (read with `next_line`)."""
+    import queue
+    import threading
+
+    lines = queue.Queue()
+
+    def read():
+        for line in proc.stdout:
+            lines.put(line.rstrip("\n"))
+
+    threading.Thread(target=read, daemon=True).start()
+    return lines
+
+
+def next_line(lines, seen, prefixes, timeout_s=180):
+    """The next line starting with one of `prefixes` (every line read goes to `seen`)."""
+    import queue
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            line = lines.get(timeout=1)
+        except queue.Empty:
+            continue
+        seen.append(line)
+        if line.startswith(prefixes):
+            return line
+    raise AssertionError(f"no line starting {prefixes} within {timeout_s} s: {seen[-20:]}")
+
+
+def student_module(name):
+    """A module of tests/students/ imported in this process (a stand-in for a student's submission)."""
+    import importlib.util
+    import os
+
+    path = os.path.join(os.path.dirname(os.path.abspath(__file__)), "students", name)
+    spec = importlib.util.spec_from_file_location(f"student_{name[:-3]}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

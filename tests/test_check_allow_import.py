@@ -36,29 +36,26 @@ def _student(tmp_path, source):
     return folder / "raytracer.py"
 
 
-@pytest.mark.parametrize("mode", MODES)
-def test_an_allowed_package_imports_and_the_functions_are_checked(tmp_path, monkeypatch, capsys, mode):
-    monkeypatch.setenv("GI_ORACLE_SANDBOX", mode)
-    module = _student(tmp_path, USES_PIL)
-    assert main(["check", str(module), "--functions", "reflect", "--allow-import", "PIL"]) == 0
-    assert "PASS: 1 of 1 functions pass" in capsys.readouterr().out
+CASES = {  # (module, --allow-import, exit code, what the report says)
+    "an allowed package imports and the functions are checked": (USES_PIL, ["--allow-import", "PIL"], 0,
+                                                                   "PASS: 1 of 1 functions pass"),
+    "without it, the message names the module and the flag": (USES_PIL, [], 1, "--allow-import PIL"),
+    "the grader's own packages stay hidden beside an allowed one": (READS_THE_GRADER, ["--allow-import", "PIL"], 1,
+                                                                    "No module named 'gi_oracle'"),
+}
 
 
+@pytest.mark.parametrize("case", list(CASES))
 @pytest.mark.parametrize("mode", MODES)
-def test_without_it_the_message_names_the_module_and_the_flag(tmp_path, monkeypatch, capsys, mode):
+def test_what_the_sandbox_offers_a_module(tmp_path, monkeypatch, capsys, mode, case):
+    source, flags, code, said = CASES[case]
     monkeypatch.setenv("GI_ORACLE_SANDBOX", mode)
-    module = _student(tmp_path, USES_PIL)
-    assert main(["check", str(module), "--functions", "reflect"]) == 1
+    module = _student(tmp_path, source)
+    assert main(["check", str(module), "--functions", "reflect", *flags]) == code
     out = capsys.readouterr().out
-    assert "No module named 'PIL'" in out and "--allow-import PIL" in out, out
-
-
-@pytest.mark.parametrize("mode", MODES)
-def test_the_graders_own_packages_stay_hidden_beside_an_allowed_one(tmp_path, monkeypatch, capsys, mode):
-    monkeypatch.setenv("GI_ORACLE_SANDBOX", mode)
-    module = _student(tmp_path, READS_THE_GRADER)
-    assert main(["check", str(module), "--functions", "reflect", "--allow-import", "PIL"]) == 1
-    assert "No module named 'gi_oracle'" in capsys.readouterr().out
+    assert said in out, out
+    if not flags:
+        assert "No module named 'PIL'" in out
 
 
 @pytest.mark.parametrize("name", ["jax", "gi_oracle", "gi_oracle.reference", "scipy", "hypothesis"])

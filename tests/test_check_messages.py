@@ -3,23 +3,12 @@ first root is shown with digits that differ and is never called the farther root
 call is shown, not hidden among right ones; a count of violating examples is not read as a rate;
 the closed-triangle hint names rounding beside strict bounds."""
 
-import importlib.util
-import os
-
 import numpy as np
 
+from builders import student_module as load
 from gi_oracle.validators import check
 from gi_oracle.validators.check import CallReport
 from gi_oracle.validators.harness import fmt_apart
-
-STUDENTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "students")
-
-
-def load(name):
-    spec = importlib.util.spec_from_file_location(f"messages_{name[:-3]}", os.path.join(STUDENTS, name))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def law(result, function, name):

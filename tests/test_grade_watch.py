@@ -4,38 +4,17 @@ nothing left running (issue 35)."""
 
 import json
 import os
-import queue
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
 
+from builders import next_line, output_lines
 from gi_oracle.cli import main
 from gi_oracle.images import read_image, write_image
 from gi_oracle.scenes.loader import resolve_scene_path
-
-VERDICT_TIMEOUT_S = 120
-
-
-def _lines(stream, into):
-    for line in stream:
-        into.put(line.rstrip("\n"))
-
-
-def _next_verdict(lines, seen):
-    deadline = time.monotonic() + VERDICT_TIMEOUT_S
-    while time.monotonic() < deadline:
-        try:
-            line = lines.get(timeout=1)
-        except queue.Empty:
-            continue
-        seen.append(line)
-        if line.startswith(("PASSED", "FAILED")):
-            return line
-    raise AssertionError(f"no verdict within {VERDICT_TIMEOUT_S} s: {seen}")
 
 
 def test_five_writes_give_five_verdicts_and_say_what_changed(tmp_path, monkeypatch):
@@ -51,14 +30,13 @@ def test_five_writes_give_five_verdicts_and_say_what_changed(tmp_path, monkeypat
     proc = subprocess.Popen([sys.executable, "-m", "gi_oracle", "grade", "--watch", str(image), "--scene", str(scene),
                              "--report", str(report)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env=env, start_new_session=True)
-    lines, seen = queue.Queue(), []
-    threading.Thread(target=_lines, args=(proc.stdout, lines), daemon=True).start()
+    lines, seen = output_lines(proc), []
     try:
-        verdicts = [_next_verdict(lines, seen)]  # the image already there
+        verdicts = [next_line(lines, seen, ("PASSED", "FAILED"))]  # the image already there
         for img in (good[::-1], good, good * 0.5, good):
             time.sleep(0.05)
             write_image(image, np.ascontiguousarray(img))
-            verdicts.append(_next_verdict(lines, seen))
+            verdicts.append(next_line(lines, seen, ("PASSED", "FAILED")))
     finally:
         os.killpg(proc.pid, signal.SIGINT)
         code = proc.wait(timeout=60)

@@ -84,6 +84,9 @@ def add_arguments(parser):
                              "tcp:// is accepted, with a warning that the class is not closed)")
     parser.add_argument("--certs", metavar="DIR", default=None,
                         help="with a tls:// --scheduler: the certificates `gi-oracle cluster certs DIR` wrote")
+    parser.add_argument("--watch", action="store_true",
+                        help="check STUDENT.py again each time it is written, in one warm process, saying which "
+                             "functions changed (Ctrl-C ends it)")
     parser.add_argument("--allow-import", metavar="PKG[,PKG]", default=None,
                         help="packages the student's module may import beside the standard library and NumPy "
                              "(e.g. PIL,matplotlib), shown read-only with what they require; never the grader's own")
@@ -154,9 +157,59 @@ def run(args):
     hypothesis_home = tempfile.mkdtemp(prefix="gi-oracle-hypothesis-")
     os.environ["HYPOTHESIS_STORAGE_DIRECTORY"] = hypothesis_home
     try:
+        if args.watch:
+            if args.student is None:
+                raise UsageError("--watch watches a student module STUDENT.py, not --exec")
+            return _watch(args, functions, json_path, gradescope_path, hypothesis_home)
         return _check(args, functions, json_path, gradescope_path, hypothesis_home)
     finally:
         shutil.rmtree(hypothesis_home, ignore_errors=True)
+
+
+def _watch(args, functions, json_path, gradescope_path, hypothesis_home):
+    """`check --watch`: the check again after each write of the module (gi_oracle.cli.watching), then one
+    line of what changed since the last: which functions pass now, which fail now."""
+    import time
+
+    from .watching import watch_file
+
+    report = os.path.join(hypothesis_home, "watch.json")
+    last = []
+    print(f"gi-oracle check --watch: {student_label(args.student)}; Ctrl-C to stop", flush=True)
+
+    def check_once(path):
+        start = time.perf_counter()
+        _check(args, functions, report, gradescope_path, hypothesis_home)
+        with open(report, encoding="utf-8") as f:
+            result = json.load(f)
+        if json_path:
+            shutil.copyfile(report, json_path)
+        status = {name: f.get("passed") for name, f in result.get("functions", {}).items() if f.get("passed") is not None}
+        print(_watch_line(status, last[-1] if last else None, time.perf_counter() - start), flush=True)
+        last[:] = [status]
+
+    checked = watch_file(args.student, check_once)
+    print(f"gi-oracle check --watch: stopped{'' if checked else ' before any check'}", file=sys.stderr)
+    return 0
+
+
+def student_label(path):
+    from gi_oracle.validators.student import printable
+
+    return printable(str(path))
+
+
+def _watch_line(status, last, seconds):
+    """'WATCH: 5 of 6 functions pass (2.1 s) [reflect passes now; refract fails now]'."""
+    passing = sum(1 for ok in status.values() if ok)
+    line = f"WATCH: {passing} of {len(status)} functions pass ({seconds:.1f} s)"
+    if last is None:
+        return line
+    now_pass = [f for f, ok in status.items() if ok and last.get(f) is False]
+    now_fail = [f for f, ok in status.items() if ok is False and last.get(f)]
+    change = ([f"{', '.join(now_pass)} {'passes' if len(now_pass) == 1 else 'pass'} now"] if now_pass else []) + \
+             ([f"{', '.join(now_fail)} {'fails' if len(now_fail) == 1 else 'fail'} now"] if now_fail else [])
+    return f"{line} [{'; '.join(change) or 'no function changed'}]"
 
 
 def _check(args, functions, json_path, gradescope_path, hypothesis_home):

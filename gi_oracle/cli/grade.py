@@ -160,66 +160,46 @@ def _grade_single(args, options, grading, reports):
 
 # --- Watching one image ---------------------------------------------------------------------
 
-WATCH_POLL_S = 0.1  # how often the image's size and time are read
-WATCH_SETTLE_S = 0.3  # ... and how long they must stay put before it is graded (a renderer still writing)
 REPORT_RELOAD_S = 2.0
 
 
-def _stamp(path):
-    try:
-        st = os.stat(path)
-    except OSError:
-        return None
-    return st.st_mtime_ns, st.st_size, st.st_ino
-
-
 def watch(args, options, grading, reports):
-    """Grade args.watch each time it is written (once written, it is graded when its size and time
-    have not changed for WATCH_SETTLE_S), the reference read or rendered once; print each verdict and
-    what changed since the last one. Ends on Ctrl-C (exit 0) and leaves nothing running."""
-    import signal
+    """Grade args.watch each time it is written (gi_oracle.cli.watching), the reference read or
+    rendered once; print each verdict and what changed since the last one. Ctrl-C ends it, exit 0."""
     import sys
     import time
 
     from gi_oracle.images import read_image
 
+    from .watching import watch_file
+
     image = args.watch
     ref, variants = _reference(args, grading)
     size = (ref.rgb.shape[1], ref.rgb.shape[0])
     print(f"gi-oracle grade --watch: {image} against {ref.label}; Ctrl-C to stop", flush=True)
-    last, previous, seen, changed_at = None, None, _stamp(image), time.monotonic()
-    pending = seen is not None  # an image already there is graded at once
-    stop = []  # Ctrl-C: the grade under way finishes and its reports are written whole, then the watch ends
-    before = signal.signal(signal.SIGINT, lambda *_: stop.append(True))
-    try:
-        while not stop:
-            now = _stamp(image)
-            if now != seen:
-                seen, changed_at, pending = now, time.monotonic(), now is not None
-            if pending and time.monotonic() - changed_at >= WATCH_SETTLE_S:
-                pending = False
-                start = time.perf_counter()
-                try:
-                    submission = read_image(image, expected_size=size)
-                    result = grading.compare(submission, ref, variants=variants, options=options, label=image)
-                except grading.ImageError as e:
-                    result = ungraded_result(e, label=image)
-                seconds = time.perf_counter() - start
-                print(_watch_line(result, last, seconds), flush=True)
-                for line in result.explain():
-                    print(f"  - {line}", flush=True)
-                if args.report:
-                    reports.write_html(result, args.report, title=f"gi-oracle grade --watch: {Path(image).name}",
-                                       reload_s=REPORT_RELOAD_S)
-                if args.json:
-                    reports.write_json(result, args.json)
-                if args.gradescope:
-                    reports.write_gradescope(result, args.gradescope)
-                last, previous = result, seen
-            time.sleep(WATCH_POLL_S)
-    finally:
-        signal.signal(signal.SIGINT, before)
-    print(f"gi-oracle grade --watch: stopped{'' if previous else ' before any grade'}", file=sys.stderr)
+    last = []
+
+    def grade(path):
+        start = time.perf_counter()
+        try:
+            submission = read_image(path, expected_size=size)
+            result = grading.compare(submission, ref, variants=variants, options=options, label=path)
+        except grading.ImageError as e:
+            result = ungraded_result(e, label=path)
+        print(_watch_line(result, last[-1] if last else None, time.perf_counter() - start), flush=True)
+        for line in result.explain():
+            print(f"  - {line}", flush=True)
+        if args.report:
+            reports.write_html(result, args.report, title=f"gi-oracle grade --watch: {Path(path).name}",
+                               reload_s=REPORT_RELOAD_S)
+        if args.json:
+            reports.write_json(result, args.json)
+        if args.gradescope:
+            reports.write_gradescope(result, args.gradescope)
+        last[:] = [result]
+
+    graded = watch_file(image, grade)
+    print(f"gi-oracle grade --watch: stopped{'' if graded else ' before any grade'}", file=sys.stderr)
     return 0
 
 
