@@ -70,3 +70,32 @@ def test_a_count_of_violations_is_not_read_as_a_rate():
     assert "so this is no failure rate" in closed.rate_text()
     assert "not u > 0" in closed.message and "normalises or divides first" in closed.message
     assert np.isfinite(closed.violations)
+
+
+def _sphere32(o, d, c, r):
+    """The ray-sphere quadratic computed in float32."""
+    o, d, c = (np.float32(x) for x in (o, d, c))
+    r = np.float32(r)
+    oc = o - c
+    a, b, q = np.dot(d, d), np.dot(oc, d), np.dot(oc, oc) - r * r
+    disc = b * b - a * q
+    if disc < 0:
+        return None
+    t = (-b - np.sqrt(disc)) / a
+    if t <= 0:
+        t = (-b + np.sqrt(disc)) / a
+    return None if t <= 0 else float(t)
+
+
+def test_a_float32_implementation_failing_float64_is_told_to_try_float32():
+    """Issue 33: no hint to try --precision float32 when float32 code fails float64's tolerances."""
+    f64 = check.check_implementation({"intersect_sphere": _sphere32}, ["intersect_sphere"], max_examples=60, seed=0)
+    assert not f64.passed and "hint: every number the failed calls returned is a float32 value" in \
+        check.format_report(f64)
+    f32 = check.check_implementation({"intersect_sphere": _sphere32}, ["intersect_sphere"], max_examples=60, seed=0,
+                                     precision="float32")
+    assert f32.passed and "hint:" not in check.format_report(f32)  # the hint was true: float32 passes
+    correct = load("correct.py")
+    wrong = check.check_implementation({"reflect": lambda d, n: correct.reflect(d, n) * 1.1}, ["reflect"],
+                                       max_examples=20, seed=0)
+    assert not wrong.passed and "--precision float32" not in check.format_report(wrong)  # float64 answers: no hint

@@ -685,7 +685,31 @@ def format_summary(result):
     lines.append(f"{'PASS' if result.passed else 'FAIL'}: {s['functions_passed']} of {s['functions_checked']} "
                  f"functions pass ({s['properties_passed']} of {s['properties_checked']} properties hold); "
                  f"score {s['score']} of {s['max_score']}")
+    if float32_answers(result):
+        lines.append("hint: every number the failed calls returned is a float32 value: if your code computes in "
+                     "float32, check it with --precision float32 (float32's tolerances)")
     return "\n".join(lines)
+
+
+def float32_answers(result):
+    """Whether a float64 check failed on calls whose every returned number is exactly a float32 value
+    (a float32 implementation judged by float64's tolerances), at least one of them not an integer."""
+    if result.precision != "float64":
+        return False
+    numbers = []
+    for fr in result.functions.values():
+        for p in fr.properties:
+            if p.required and not p.passed:
+                for c in p.calls:
+                    if c.error is None and c.got is not None:
+                        numbers += [float(v) for v in np.ravel(np.asarray(c.got, dtype=object)) if
+                                    isinstance(v, (int, float, np.floating))]
+    if not numbers:
+        return False
+    values = np.asarray(numbers, np.float64)
+    finite = values[np.isfinite(values)]
+    return bool(finite.size) and bool(np.all(finite.astype(np.float32).astype(np.float64) == finite)) and \
+        bool(np.any(finite != np.round(finite)))
 
 
 def format_report(result, only_failures=False):
