@@ -102,3 +102,16 @@ def test_bench_intersect_scores_every_engine_and_draws_the_plot(tmp_path, capsys
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     if not any(e == "embree" for _, _, e in rows):  # embreex not installed: a note says so
         assert any("embree" in n for n in data["notes"])
+
+
+def test_a_one_core_benchmark_called_in_process_gives_the_caller_its_cores_back(tmp_path):
+    """bench rays|score|intersect pin their process to one core; main() called from a test or a
+    script left it pinned, and a later Mitsuba run in that process's children deadlocked."""
+    import os
+
+    if not hasattr(os, "sched_getaffinity"):
+        pytest.skip("no CPU affinity on this platform")
+    before = os.sched_getaffinity(0)
+    assert cli_main(["bench", "rays", "--scene", "cornell_box", "--kind", "primary", "--rays", "16",
+                     "-o", str(tmp_path / "r.npz")]) == 0
+    assert os.sched_getaffinity(0) == before

@@ -10,18 +10,28 @@ import numpy as np
 import pytest
 
 from gi_oracle.cli import main
+from gi_oracle.images import write_image
 from gi_oracle.scenes import load_scene
 from gi_oracle.scenes.loader import resolve_scene_path
 
 W, H = 64, 48
 NO_FALLOFF = ["reflection", "refraction", "shadows", "whitted_1980"]  # point lights of falloff "none"
 
+# the image goes out through NumPy: Mitsuba 3.9.1's own EXR writer deadlocks in a process allowed one
+# core (`taskset 1`, OpenEXR's thread pool waits on itself), as a pinned test worker may be
 RENDER = """
 import sys
+import numpy as np
 import mitsuba as mi
 mi.set_variant("scalar_rgb")
-mi.Bitmap(mi.render(mi.load_file(sys.argv[1]))).write(sys.argv[2])
+np.save(sys.argv[2], np.array(mi.render(mi.load_file(sys.argv[1]))))
 """
+
+
+def _mitsuba(xml, out):
+    """Mitsuba's render of `xml` in a process of its own, saved as a NumPy array."""
+    return subprocess.run([sys.executable, "-c", RENDER, str(xml), str(out)], capture_output=True, text=True,
+                          timeout=600)
 
 
 def small(tmp_path, name):
@@ -40,9 +50,9 @@ def test_mitsubas_render_of_the_export_passes_the_grade_as_it_is(tmp_path, monke
     scene = small(tmp_path, name)
     assert main(["scenes", "export", str(scene), "--to", "mitsuba", "-o", str(tmp_path / "mi"), "--spp", "256"]) == 0
     xml = next((tmp_path / "mi").glob("*.xml"))
-    done = subprocess.run([sys.executable, "-c", RENDER, str(xml), str(tmp_path / "mitsuba.exr")],
-                          capture_output=True, text=True, timeout=600)
+    done = _mitsuba(xml, tmp_path / "mitsuba.npy")
     assert done.returncode == 0, done.stderr[-2000:]
+    write_image(tmp_path / "mitsuba.exr", np.load(tmp_path / "mitsuba.npy")[..., :3])
     capsys.readouterr()
     code = main(["grade", "--image", str(tmp_path / "mitsuba.exr"), "--scene", str(scene), "--method", "path",
                  "--spp", "64"])

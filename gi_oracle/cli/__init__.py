@@ -133,11 +133,14 @@ def inline_dispatch(args) -> bool:
 
 
 def one_core():
-    """Pin this process to the first core it may use (Linux; elsewhere nothing)."""
+    """Pin this process to the first core it may use (Linux; elsewhere nothing); returns the cores it
+    had, None where nothing was changed."""
     try:
-        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+        allowed = os.sched_getaffinity(0)
+        os.sched_setaffinity(0, {min(allowed)})
+        return allowed
     except (AttributeError, OSError):
-        pass
+        return None
 
 
 def _devices(args, environ=os.environ):
@@ -177,12 +180,17 @@ def _command(argv) -> int:
         if supervised is not None:
             return supervised
         configure_runtime(_devices(args))
+        pinned = None
         if args.command == "bench" and getattr(args, "what", None) in ONE_DEVICE_BENCHMARKS:
-            one_core()
+            pinned = one_core()
         if inline_dispatch(args):
             inline_cpu_dispatch()
         timings.mark("JAX and the runtime")
-        code = args._run(args)
+        try:
+            code = args._run(args)
+        finally:
+            if pinned is not None:  # main() called in a process of the caller's (a test, a script): give its cores back
+                os.sched_setaffinity(0, pinned)
         return _finish(int(code or 0))
     except KeyboardInterrupt:
         print("gi-oracle: interrupted", file=sys.stderr)
