@@ -142,7 +142,7 @@ class GradeResult:
 
     def explain(self):
         """Diagnoses in words, one per line; then what fixing the undoable ones is worth."""
-        lines = [f"{d}: {VOCABULARY.get(d, d)}{self._specifics(d)}" for d in self.diagnoses]
+        lines = [f"{d}: {self.sentence(d)}{self._specifics(d)}" for d in self.diagnoses]
         earned = sum(c.score for c in self.checks)
         if not self.passed and earned > self.score + 0.005:
             lines.append(f"capped: the checks earned {earned:.0f} points, but a failed grade scores at most "
@@ -164,7 +164,18 @@ class GradeResult:
                     f"radiance varies by {100 * m['flat_reference_shading']:.0f} %.")
         if diagnosis == "unreadable" and self.checks:  # why: the reader's own words, in the first check
             return f" {self.checks[0].output}"
+        if diagnosis == "exposure_scale" and "exposure_factor" in m:
+            return f" The factor is {m['exposure_factor']:.3g}."
         return ""
+
+    def sentence(self, diagnosis):
+        """The vocabulary's sentence, unless what it claims is false of this image: a global factor
+        that, undone, still leaves the image failing is not 'the picture is right'."""
+        if diagnosis == "exposure_scale" and self.score_if_fixed is not None and self.score_if_fixed < 100:
+            return ("A global brightness factor explains part of the error, but the picture itself differs too: "
+                    f"with the factor undone the image still scores {self.score_if_fixed:.0f}/100 (look at the "
+                    "camera's field of view and position, the lights' intensities, the materials).")
+        return VOCABULARY.get(diagnosis, diagnosis)
 
 
 def _json_number(v):

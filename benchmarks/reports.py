@@ -20,7 +20,7 @@ import numpy as np
 
 from gi_oracle.images import srgb_encode
 
-from .grading import VOCABULARY, GradeResult
+from .grading import GradeResult
 
 CSV_FIELDS = ("student", "file", "passed", "score", "diagnoses", "rmse", "relmse", "ssim", "flip",
               "mean_delta_e2000", "equivalent_spp", "error")
@@ -133,7 +133,7 @@ def html_report(result: GradeResult, title="gi-oracle grade", reload_s=None):
             _img_tag(png_bytes(heat_map(reduced(result.error_map))), "error (FLIP: black none, yellow large; reduced)",
                      width),
         ])
-    diag = "".join(f"<li><b>{esc(d)}</b>: {esc(VOCABULARY.get(d, d))}</li>" for d in result.diagnoses)
+    diag = "".join(f"<li><b>{esc(d)}</b>: {esc(result.sentence(d))}</li>" for d in result.diagnoses)
     diag = f"<ul>{diag}</ul>" if diag else "<p>None: nothing is wrong.</p>"
     rows = "".join(
         f"<tr class='{_mark(c)[1]}'><td>{_mark(c)[0]}</td><td>{esc(c.name)}</td>"

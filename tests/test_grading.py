@@ -290,3 +290,16 @@ def test_delta_e2000_is_colour_sciences():
                                                               [60.4626, -34.1751, 39.4387]]])
     np.testing.assert_allclose(metrics.delta_e2000(pairs[:, 0], pairs[:, 1]), [2.0425, 2.3669, 27.1492, 1.2644],
                                atol=5e-5)
+
+
+def test_a_factor_that_leaves_the_image_failing_is_not_called_a_right_picture(truth, reference, variants):
+    """Issue 33: a wrong field of view came out 'exposure_scale: the picture is right but uniformly too
+    bright', then 'fix exposure_scale and you get 25/100'."""
+    import dataclasses
+
+    dim = grade_array(mc(truth, 16, seed=14) * 0.6, reference, variants)
+    assert dim.diagnoses == ["exposure_scale"] and dim.score_if_fixed == 100
+    assert "The picture is right" in dim.explain()[0] and "The factor is 0.6" in dim.explain()[0]
+    still_failing = dataclasses.replace(dim, score_if_fixed=25.0)  # what a wrong camera's factor leaves
+    told = still_failing.explain()[0]
+    assert "The picture is right" not in told and "still scores 25/100" in told and "field of view" in told
