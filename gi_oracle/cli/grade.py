@@ -173,7 +173,11 @@ def watch(args, options, grading, reports):
 
     from .watching import watch_file
 
+    import dataclasses
+
     image = args.watch
+    if not (args.report or args.json or args.gradescope):  # the terminal shows no metric: none is computed
+        options = dataclasses.replace(options, metrics=False)  # (HDR-FLIP alone is ~0.4 s of a 256² grade)
     ref, variants = _reference(args, grading)
     size = (ref.rgb.shape[1], ref.rgb.shape[0])
     print(f"gi-oracle grade --watch: {image} against {ref.label}; Ctrl-C to stop", flush=True)
