@@ -274,25 +274,6 @@ def write_bytes(path, data):
 
 def _write_text(path, text):
     """Write a report whole or not at all (a reader, or a page reloading itself, never sees half of one)."""
-    import tempfile
+    from gi_oracle.cache import write_whole
 
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.splitext(str(path))[1])
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(text if isinstance(text, bytes) else text.encode("utf-8"))
-        os.chmod(tmp, 0o644 & ~_umask())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-
-
-def _umask():
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
+    write_whole(path, text if isinstance(text, bytes) else text.encode("utf-8"), mode=0o666)

@@ -76,14 +76,23 @@ def read(path, load):
 
 
 def write(path, content) -> bool:
-    """Write the entry `path` whole or not at all: `content` is its bytes, or a function that writes
-    them into the binary file it is given. False when the cache cannot be written (read-only, full)."""
-    path = Path(path)
+    """Write the entry `path` whole or not at all (`write_whole`). False when the cache cannot be
+    written (read-only, full): a cache that cannot be written costs only the next process's work."""
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=path.suffix)
+        write_whole(path, content)
+        return True
     except OSError:
         return False
+
+
+def write_whole(path, content, mode=None):
+    """Write `path` whole or not at all: `content` is its bytes, or a function that writes them into
+    the binary file it is given; a temporary file in the same folder, then `os.replace`, so a reader
+    sees the old file or the whole new one. `mode`: the file's permissions, masked by the umask
+    (None: the temporary file's own, the user's alone). OSError when it cannot be written."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=path.suffix)
     written = False
     try:
         with os.fdopen(fd, "wb") as f:
@@ -91,14 +100,15 @@ def write(path, content) -> bool:
                 content(f)
             else:
                 f.write(content)
+        if mode is not None:
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(tmp, mode & ~umask)
         os.replace(tmp, path)
         written = True
-    except OSError:
-        pass
     finally:
         if not written:  # no half-written file left behind, whatever stopped it
             try:
                 os.unlink(tmp)
             except OSError:
                 pass
-    return written

@@ -71,3 +71,17 @@ def test_what_an_allowed_package_requires_comes_with_it_and_numpy_once():
     assert "PIL" in shown and "numpy" not in shown
     with pytest.raises(sandbox.SandboxError, match="no installed package provides 'no_such_package'"):
         sandbox.student_packages(["no_such_package"])
+
+
+def test_a_package_that_is_the_graders_under_another_name_is_refused(tmp_path):
+    """Refused by where it lies, not only by its name: a link named `evil` to the oracle's own folder."""
+    import gi_oracle.reference
+
+    (tmp_path / "evil").symlink_to(os.path.dirname(os.path.realpath(gi_oracle.reference.__file__)))
+    info = tmp_path / "evil-1.0.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: evil\nVersion: 1.0\n")
+    (info / "RECORD").write_text("evil/__init__.py,,\nevil-1.0.dist-info/METADATA,,\n")
+    (info / "top_level.txt").write_text("evil\n")
+    with pytest.raises(sandbox.SandboxError, match="grader's own packages"):
+        sandbox.student_packages(["evil"], where=str(tmp_path))

@@ -284,6 +284,11 @@ def student_packages(names, where=None):
             if "extra ==" in requirement.replace(" ", "").replace("extra==", "extra =="):
                 continue  # an extra's requirement: not needed to import the package
             todo.append(re.match(r"\s*([A-Za-z0-9][A-Za-z0-9._-]*)", requirement).group(1))
+    own_folders = [f for f in grader_packages() if not os.path.basename(f).endswith(("site-packages", "dist-packages"))]
+    for path in sorted(found):  # by where it lies, not only by its name: a link, a copy under another name
+        if any(_under(path, [f]) or _under(f, [path]) for f in own_folders):
+            raise SandboxError(f"--allow-import: {path} holds or lies in the grader's own packages, never shown "
+                               "to a student's code")
     return sorted(found)
 
 

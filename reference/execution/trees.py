@@ -124,10 +124,11 @@ def trace_image(name, trace, scene, width, height, max_depth, features, progress
     return run_tiles(fn, n, tile * len(devices), progress, desc=name)
 
 
-def trace_on_one_device(tile_call, n, tile, capacity, budget, max_depth, progress=True, desc="cones"):
+def trace_on_one_device(tile_call, n, tile, capacity, budget, max_depth, progress=True, desc="cones",
+                        what="a tile's cone trees"):
     """tile_call(pixels, capacity) -> (outputs, overflow, needed) over the image in tiles of `tile`
     pixels on the first device, the capacity doubled (at least to what was needed) while a tile
-    overflows, up to `budget`; the outputs (NumPy) of every tile, concatenated."""
+    overflows, up to `budget` (past it: too_deep(`what`)); the outputs (NumPy) of every tile, concatenated."""
     room = [capacity]
 
     def fn(px):
@@ -136,7 +137,7 @@ def trace_on_one_device(tile_call, n, tile, capacity, budget, max_depth, progres
             if not bool(overflow):
                 return tuple(np.asarray(x) for x in outputs)
             if room[0] >= budget:
-                raise too_deep("a tile's cone trees", budget, max_depth)
+                raise too_deep(what, budget, max_depth)
             room[0] = min(1 << math.ceil(math.log2(max(2 * room[0], int(needed)))), budget)
 
     return run_tiles(fn, n, tile, progress, desc=desc)
