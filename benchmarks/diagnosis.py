@@ -30,10 +30,11 @@ from scipy import ndimage
 from gi_oracle.images import srgb_decode, srgb_encode
 from gi_oracle.validators.image_tests import high_pass
 
+from . import tone
 from .references import BOUNCE_CUTS
 
 __all__ = ["VOCABULARY", "HYPOTHESES", "Hypothesis", "Candidate", "search_defects", "undoable_defects",
-           "undo_defects", "found_words", "Fit"]
+           "undo_defects", "found_words", "ends_with_a_fit", "Fit"]
 
 VOCABULARY = {
     "wrong_resolution": "The image does not have the scene's width and height.",
@@ -55,6 +56,8 @@ VOCABULARY = {
     "missing_indirect": "Indirect light is missing: your paths stop too early (after k bounces); let them go on "
                         "(Russian roulette ends them without bias).",
     "wrong_material": "The error sits on one material: check its albedo (or emission) and how it is read.",
+    "wrong_camera": "The picture is the scene seen through another camera (field of view): check how the camera is read.",
+    "wrong_light": "One light's intensity is off by a factor while the others match: check its units and how it is read.",
     "too_noisy": "The image is too noisy: use more samples per pixel.",
     "blank_image": "The image is (nearly) all one value: nothing of the scene was rendered.",
     "not_shaded": "The image is flat colours, one per region, without shading: not a render of the scene's light.",
@@ -66,9 +69,11 @@ VOCABULARY = {
 TONE_PREFERENCE = 2.0  # a fitted tone curve must leave half the excess error of any simpler explanation ...
 TONE_LEFT = 0.05  # ... which must leave this share of the excess unexplained; and the curve at most
 TONE_LEAVES = 0.25  # this share
+TONE_SIMPLER = 1.5  # a simpler operator is named when its excess error is within this factor of the best's
 TONE_RANK = 0.9  # and the image must keep the reference's order of pixels (a flipped image is no curve of it)
 MATERIAL_SHARE = 0.005  # least share of the pixels a material must cover to be judged alone
-MATERIAL_REST = 0.03  # the other materials' ratio must stay within this of 1 (the error is confined)
+MATERIAL_REST = 0.03  # the other materials' ratio must stay within this of 1 (the error is confined) ...
+MATERIAL_BLEED = 0.25  # ... or within this share of the material's own error (the light it reflects onto them)
 
 
 def _srgb_decode_extended(v):
@@ -177,7 +182,8 @@ def undo_tone_curve(x, knots):
 def _material_candidates(cur_x, cur_ref, cur_x_s, cur_ref_s, ids, names, fit):
     """For each material covering enough of the image, (x with that material's pixels divided by
     its per-channel ratio Σx/Σμ̂, info) when the other materials match (ratio within MATERIAL_REST
-    of 1): the error is confined to it. Pixels within 1 px of another material are left out of the
+    of 1, or within MATERIAL_BLEED of the material's own error, the indirect light it changes): the
+    error is confined to it. Pixels within 1 px of another material are left out of the
     ratios (edges mix materials)."""
     out = []
     inner = fit.mask[..., 0]
@@ -191,14 +197,18 @@ def _material_candidates(cur_x, cur_ref, cur_x_s, cur_ref_s, ids, names, fit):
             continue
         num, den = cur_x_s[core].sum(axis=0), cur_ref_s[core].sum(axis=0)
         rest_ratio = cur_x_s[rest].sum(axis=0) / np.maximum(cur_ref_s[rest].sum(axis=0), 1e-12)
-        if not np.all(np.abs(rest_ratio - 1) <= MATERIAL_REST) or not np.all(den > 0):
+        if not np.all(den > 0):
             continue
         ratio = num / den
+        # The rest matches, but for the light a changed material throws on it (colour bleeding).
+        if not np.all(np.abs(rest_ratio - 1) <= np.maximum(MATERIAL_REST, MATERIAL_BLEED * np.abs(ratio - 1))):
+            continue
         if not np.all(ratio > 0) or np.all(np.abs(ratio - 1) <= MATERIAL_REST):
             continue
         fixed = np.where(own[..., None], cur_x / ratio, cur_x)
         name = str(names[m]) if names is not None and m < len(names) else f"material {m}"
-        out.append((fixed, {"material": name, "index": int(m), "ratio": [float(r) for r in ratio]}))
+        out.append((fixed, {"material": name, "index": int(m), "ratio": [float(r) for r in ratio],
+                            "rest_ratio": [float(r) for r in rest_ratio]}))
     return out
 
 
@@ -220,7 +230,8 @@ class Candidate(NamedTuple):
 class Step:
     """One step of the greedy search: the submission and reference with the defects accepted so far
     undone (blurred: x_s, ref_s), their error e0 and noise floor, and the candidates proposed so far.
-    `variant(name)`: the oracle's render without a feature, or None; `ids`: the oracle's material
+    `variant(name)`: the oracle's render without a feature, or None (`variant_names(name)`: a variant
+    that is no image, such as `light_names`); `ids`: the oracle's material
     index per pixel (−1: background), or None, and `names` the materials' names."""
 
     x: np.ndarray
@@ -233,8 +244,10 @@ class Step:
     opts: object
     fit: Fit
     variant: Callable
+    variant_names: Callable
     ids: np.ndarray | None
     names: object
+    camera_fov: float | None = None  # the scene camera's vertical field of view in degrees, where known
     candidates: list = dataclasses.field(default_factory=list)
 
     def candidate(self, x=None, ref=None, info=None):
@@ -268,6 +281,7 @@ class Hypothesis:
     accept: Callable | None = None
     words: Callable | None = None
     undo: Callable | None = None
+    ends_search: bool = False  # a fitted operator: what it leaves is its own misfit, not another defect
 
 
 def _undone_by_the_search(x, info):
@@ -288,6 +302,9 @@ def _propose_gamma(step):
     dec = srgb_decode(step.x) if clipped else _srgb_decode_extended(step.x)
     yield step.candidate(dec, ref_for, info={"curve": "sRGB"})
     yield step.candidate(np.maximum(step.x, 0) ** 2.2, ref_for, info={"curve": "gamma 2.2"})
+    if step.display == "srgb":  # a file encoded by a pure power 2.2 where the sRGB curve was due
+        yield step.candidate(srgb_encode(np.clip(step.x, 0, 1)) ** 2.2,
+                             info={"curve": "gamma 2.2", "instead_of": "the sRGB curve"})
 
 
 def _propose_not_gamma(step):
@@ -326,6 +343,105 @@ def _propose_shift(step):
                     {"shift_pixels": [-float(dx), -float(dy)]})
 
 
+LIGHT_OFF = 0.1  # a light's fitted factor off 1 by more than this is named ...
+LIGHT_REST = 0.05  # ... when every other light's is within this of 1
+
+
+def _propose_light(step):
+    """One light's intensity off by a factor: the submission fitted, by weighted least squares on
+    the blurred images, as the oracle's image with no light (ambient, background) plus each light's
+    own contribution times a factor c_k (the image is linear in each light's intensity)."""
+    names = step.variant_names("light_names")
+    if names is None or len(names) < 2:
+        return
+    # (as rendered, not clipped: the sum is linear; a file's clipped pixels are left out of the fit)
+    none = step.variant_names("no_lights")
+    alone = [step.variant_names(f"only_light_{k}") for k in range(len(names))]
+    if none is None or any(a is None or a.shape != step.ref.shape for a in alone) or none.shape != step.ref.shape:
+        return
+    none, alone = np.asarray(none, np.float64), [np.asarray(a, np.float64) for a in alone]
+    parts = [_smooth(a - none) for a in alone]
+    base = _smooth(none)
+    m = np.broadcast_to(step.fit.mask, step.x_s.shape)
+    if step.display:
+        m = m & (step.x_s < 0.98)
+    eps = (0.1 * max(float(np.mean(step.ref_s)), 1e-6)) ** 2
+    w = np.sqrt(1.0 / (step.ref_s ** 2 + eps))[m]
+    design = np.stack([p[m] * w for p in parts], axis=1)
+    c, *_ = np.linalg.lstsq(design, (step.x_s - base)[m] * w, rcond=None)
+    off = np.abs(c - 1)
+    k = int(np.argmax(off))
+    if not off[k] > LIGHT_OFF or np.any(np.delete(off, k) > LIGHT_REST) or not c[k] >= 0:
+        return
+    lit = none + sum((c[k] if j == k else 1.0) * (a - none) for j, a in enumerate(alone))
+    if step.display:
+        lit = np.clip(lit, 0.0, 1.0)
+    yield step.candidate(ref=lit, info={"light": str(names[k]), "index": k, "factor": float(c[k]),
+                                        "factors": [float(v) for v in c]})
+
+
+def _light_words(info):
+    f = info["factor"]
+    hint = " (1/(4π) = 0.080: a point light's power taken for its intensity)" if abs(f - 1 / (4 * np.pi)) < 0.01 else \
+        (" (4π = 12.6: an intensity taken for a power)" if abs(f - 4 * np.pi) < 0.5 else "")
+    return (f"{info['light']} is {f:.3g} times its intensity{hint} while the other lights match: check how that "
+            "light's intensity is read and its units (wrong_light)")
+
+
+CAMERA_ZOOM = (0.75, 1.35)  # the range of tan(fov/2) ratios wrong_camera searches
+CAMERA_STEPS = 41
+
+
+def _zoomed(a, zoom):
+    """a as a camera of `zoom` times its tan(fov/2) would have seen the reference's view: the pixel
+    at p (centre c) is a's pixel at c + (p − c)/zoom, bilinear; (the image, the pixels it covers)."""
+    h, w = a.shape[:2]
+    rows, cols = np.mgrid[0:h, 0:w].astype(np.float64)
+    cy, cx = (h - 1) / 2, (w - 1) / 2
+    r, c = cy + (rows - cy) / zoom, cx + (cols - cx) / zoom
+    inside = (r >= 0) & (r <= h - 1) & (c >= 0) & (c <= w - 1)
+    out = np.stack([ndimage.map_coordinates(a[..., k], [r, c], order=1, mode="nearest") for k in range(a.shape[2])],
+                   axis=-1)
+    return out, inside
+
+
+def _propose_camera(step):
+    """The field of view: the submission seen through a zoom about the image centre (a pinhole
+    camera of another field of view sees the same rays, spread otherwise over the film), the
+    zoom searched on a log grid and refined; E over the pixels both images cover."""
+    fit, lo, hi = step.fit, *CAMERA_ZOOM
+
+    def error(zoom):
+        moved, inside = _zoomed(step.x_s, zoom)
+        local = Fit(step.ref.shape, margin=0)
+        local.mask = fit.mask & inside[..., None]
+        return local.error(moved, step.ref_s), local
+
+    grid = np.geomspace(lo, hi, CAMERA_STEPS)
+    grid = grid[np.abs(np.log(grid)) > np.log1p(step.opts.min_scale)]
+    errors = [error(z)[0] for z in grid]
+    k = int(np.argmin(errors))
+    fine = np.geomspace(grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)], 21)
+    zoom = min(fine, key=lambda z: error(z)[0])
+    e, local = error(zoom)
+    x, inside = _zoomed(step.x, zoom)
+    x = np.where(inside[..., None], x, step.ref)  # (outside the view they share: not compared)
+    yield Candidate("", e, x, step.ref, _smooth(x), step.ref_s, {"zoom": float(zoom), "fov_y_deg": step.camera_fov})
+
+
+def _camera_words(info):
+    zoom = info["zoom"]
+    wider = "wider" if zoom > 1 else "narrower"
+    fov = info.get("fov_y_deg")
+    if fov:
+        theirs = np.degrees(2 * np.arctan(zoom * np.tan(np.radians(fov) / 2)))
+        which = f"about {theirs:.1f}° where the scene's camera has {fov:.1f}° (vertical)"
+    else:
+        which = f"tan(fov/2) {zoom:.3g} times the scene's"
+    return (f"the image is the scene seen with a {wider} field of view, {which}: check how your camera reads the "
+            f"field of view (vertical or horizontal, degrees or radians, focal length and film size) (wrong_camera)")
+
+
 def _reference_without(*variants, info=None):
     """The oracle's render without a feature (each of `variants`) as the reference."""
     def propose(step):
@@ -355,21 +471,51 @@ def _accept_material(step, c):
 
 
 def _propose_tone_curve(step):
-    """A fitted tone curve fits what a gamma curve, a factor or a variant fits, and explains anything
-    a little: proposed only for an error above the tolerance, (rel_tolerance)² in E, when the others
-    leave a share of the excess error unexplained and the curve explains most of what they leave."""
+    """A tone operator fits what a gamma curve, a factor or a variant fits, and explains anything a
+    little: proposed only for an error above the tolerance, (rel_tolerance)² in E, in an image that
+    keeps the reference's order of pixels, when it explains most of the excess error and leaves at
+    most half of what the best other hypothesis leaves. Of the fitted operators (benchmarks/tone.py)
+    and the free monotone curve per channel, the one of least error; the free curve, which fits
+    anything, only where the others leave a share of the excess error unexplained."""
     if not step.e0 > step.opts.rel_tolerance ** 2 or not _same_order(step.x_s, step.ref_s, step.fit.mask):
-        return
-    knots = tone_curve(step.x_s, step.ref_s, step.fit.mask)
-    if knots is None:
         return
     e0, floor = step.e0, step.floor
     e_other = min(c.error for c in step.candidates)
-    toned = apply_tone_curve(step.ref, knots)
-    e_tone = step.fit.error(step.x_s, _smooth(toned))
-    if (e_other - floor > TONE_LEFT * (e0 - floor) and e_tone - floor < TONE_LEAVES * (e0 - floor)
-            and TONE_PREFERENCE * (e_tone - floor) < e_other - floor):
-        yield step.candidate(ref=toned, info={"knots": knots})
+    if not (e_other - floor > TONE_LEFT * (e0 - floor) or e_other > step.opts.excess * floor):
+        return  # (the others explain all but noise)
+    options = []  # the fitted operators, from the simplest; of those that fit about as well, the simplest
+    for family, params in tone.fit_operators(step.x_s, step.ref_s, step.fit.mask, step.display).items():
+        if family == "exposure" and abs(params[0]) <= np.log1p(step.opts.min_scale):
+            continue  # a gamma curve alone, which gamma_encoded names
+        toned = tone.apply_operator(step.ref, family, params, step.display)
+        options.append(step.candidate(ref=toned, info={"family": family, "params": params, "display": step.display,
+                                                       "operator": tone.operator_words(family, params)}))
+    if options:
+        least = min(c.error for c in options) - floor
+        options = [next(c for c in options if c.error - floor <= TONE_SIMPLER * max(least, 0.0) + 1e-12)]
+    knots = tone_curve(step.x_s, step.ref_s, step.fit.mask) if e_other - floor > TONE_LEFT * (e0 - floor) else None
+    if knots is not None:  # (named where it leaves less than half of what the operators leave)
+        free = step.candidate(ref=apply_tone_curve(step.ref, knots), info={"knots": knots})
+        if not options or TONE_PREFERENCE * (free.error - floor) < options[0].error - floor:
+            options = [free]
+    if not options:
+        return
+    best = min(options, key=lambda c: c.error)
+    if best.error - floor < TONE_LEAVES * (e0 - floor) and TONE_PREFERENCE * (best.error - floor) < e_other - floor:
+        yield best
+
+
+def _undo_tone(x, info):
+    """x through the fitted operator's inverse (what score_if_fixed grades)."""
+    if "knots" in info:
+        return undo_tone_curve(x, info["knots"])
+    return tone.undo_operator(x, info["family"], info["params"], info["display"])
+
+
+def _tone_words(info):
+    what = info.get("operator", "a monotone non-linear curve of the reference's radiance per channel, neither a "
+                               "gamma curve nor a global factor")
+    return f"the image is {what}: write linear radiance, not a display-referred picture (tone_mapped)"
 
 
 def _indirect_words(info):
@@ -382,7 +528,16 @@ def _indirect_words(info):
 def _material_words(info):
     worst = int(np.argmax(np.abs(np.log(info["ratio"]))))
     return (f"{info['material']} is {info['ratio'][worst]:.2f} of the reference in {'RGB'[worst]} "
-            f"(R, G, B: {', '.join(f'{r:.2f}' for r in info['ratio'])}) while the rest matches (wrong_material)")
+            f"(R, G, B: {', '.join(f'{r:.2f}' for r in info['ratio'])}) while the rest matches"
+            f"{_bleed_words(info)} (wrong_material)")
+
+
+def _bleed_words(info):
+    rest = np.asarray(info.get("rest_ratio", [1.0, 1.0, 1.0]))
+    if np.all(np.abs(rest - 1) <= MATERIAL_REST):
+        return ""
+    return (f", but for the light it reflects onto the rest (R, G, B: {', '.join(f'{r:.2f}' for r in rest)} of the "
+            "reference there)")
 
 
 def _shift_words(info):
@@ -405,8 +560,8 @@ HYPOTHESES = (
     Hypothesis("horizontal_flip", _reversed(1), undo=_undone_by_the_search),
     Hypothesis("channel_order_bgr", _reversed(2), undo=_undone_by_the_search),
     Hypothesis("gamma_encoded", _propose_gamma, excludes=("not_gamma_encoded",), undo=_undone_by_the_search,
-               words=lambda info: f"the values are {info.get('curve', 'sRGB')}-encoded instead of linear "
-                                  "(gamma_encoded)"),
+               words=lambda info: f"the values are {info.get('curve', 'sRGB')}-encoded instead of "
+                                  f"{info.get('instead_of', 'linear')} (gamma_encoded)"),
     Hypothesis("not_gamma_encoded", _propose_not_gamma, excludes=("gamma_encoded",), undo=_undone_by_the_search),
     Hypothesis("exposure_scale", _propose_exposure, undo=_undone_by_the_search,
                words=lambda info: f"the image is {info['factor']:.3g} times the reference's brightness "
@@ -418,12 +573,13 @@ HYPOTHESES = (
     Hypothesis("missing_indirect", _reference_without(*(f"bounces_{k}" for k in BOUNCE_CUTS),
                                                       info=lambda v: {"bounces": int(v.split("_")[1])}),
                excludes=_MISSING, stage="render", words=_indirect_words),
-    Hypothesis("wrong_material", _propose_material, stage="render", accept=_accept_material, words=_material_words),
+    Hypothesis("wrong_camera", _propose_camera, stage="render", words=_camera_words,
+               ends_search=True),  # (what differs after the zoom is its resampling)
+    Hypothesis("wrong_light", _propose_light, excludes=("exposure_scale",), stage="render", words=_light_words),
+    Hypothesis("wrong_material", _propose_material, stage="render", accept=_accept_material, words=_material_words,
+               ends_search=True),  # (what differs elsewhere is the light the material reflects)
     Hypothesis("tone_mapped", _propose_tone_curve, excludes=("gamma_encoded", "not_gamma_encoded", "exposure_scale"),
-               stage="curve", undo=lambda x, info: undo_tone_curve(x, info["knots"]),  # fitted on μ̂'s side
-               words=lambda info: "the image is a monotone non-linear curve of the reference's radiance, neither a "
-                                  "gamma curve nor a global factor: write linear radiance, not a display-referred "
-                                  "picture (tone_mapped)"),
+               stage="curve", undo=_undo_tone, words=_tone_words, ends_search=True),
 )
 
 
@@ -454,6 +610,8 @@ def search_defects(x, ref, variants, display, opts, fit, biased=False):
     ids = raw_variant("material_ids")
     ids = ids[..., 0].astype(np.int64) if ids is not None and ids.shape == ref.shape else None
     names = raw_variant("material_names") if ids is not None else None
+    fov = raw_variant("camera_fov_y_deg")
+    fov = float(fov) if fov is not None and np.size(fov) == 1 else None
 
     def variant_image(name):
         if name not in variant_cache:
@@ -475,7 +633,8 @@ def search_defects(x, ref, variants, display, opts, fit, biased=False):
         details.setdefault("noise_floor", floor)
         if e0 <= (1.0 if biased else opts.excess) * floor or e0 < 1e-10:
             break
-        step = Step(cur_x, cur_ref, cur_x_s, cur_ref_s, e0, floor, display, opts, fit, variant_image, ids, names)
+        step = Step(cur_x, cur_ref, cur_x_s, cur_ref_s, e0, floor, display, opts, fit, variant_image, raw_variant, ids,
+                    names, fov)
         for stage in STAGES:
             if stage == "render" and \
                     e0 - min(c.error for c in step.candidates) > RENDER_UNLESS_EXPLAINED * (e0 - floor):
@@ -491,7 +650,15 @@ def search_defects(x, ref, variants, display, opts, fit, biased=False):
         accepted.append(best.diagnosis)
         details[best.diagnosis] = dict(best.info or {}, fit_error_before=e0, fit_error_after=best.error)
         cur_x, cur_ref, cur_x_s, cur_ref_s = best.x, best.ref, best.x_s, best.ref_s
+        if _hypothesis(best.diagnosis).ends_search:
+            break
     return accepted, cur_x, cur_ref, details
+
+
+def ends_with_a_fit(found):
+    """The search ended on a fitted operator: what differs after it is the operator's misfit (a real
+    renderer's view transform is no member of a family of few parameters), not a defect of its own."""
+    return bool(found) and _hypothesis(found[-1]) is not None and _hypothesis(found[-1]).ends_search
 
 
 def undoable_defects(found):

@@ -52,7 +52,7 @@ from gi_oracle.validators.image_tests import (block_bias_test, block_sums, high_
                                               pixel_z_test)
 
 from .detail import DETAIL_BAND, DETAIL_MIN_GAIN, detail_test, flat_test
-from .diagnosis import VOCABULARY, Fit, found_words, search_defects, undo_defects, undoable_defects
+from .diagnosis import VOCABULARY, Fit, ends_with_a_fit, found_words, search_defects, undo_defects, undoable_defects
 from .metrics import flip, mean_delta_e2000, one_value_share, relmse, rmse, ssim
 from .references import (BLANK_SHARE, DEFAULT_SPP, VARIANT_SPP_SHARE, VARIANTS, GradingError, Reference,
                          cache_dir, expected_size, reference_file, reference_from_file, reference_provider,
@@ -287,7 +287,7 @@ def compare(submission, reference: Reference, *, variants: Mapping | Callable | 
 
     # 6. Detail at the pixel scale: the scene's resolution rendered, not a smaller image scaled up.
     detail = None
-    if not (failed_image or blank or not_shaded):
+    if not (failed_image or blank or not_shaded or "wrong_camera" in found):  # (another view: no pixel to pixel)
         detail = detail_test(nx, nr, reference.variance, alpha=opts.alpha, quantum=quantum, as_handed_in=x)
         metrics.update(detail_gain=detail.gain if detail.testable else None,
                        detail_gain_se=detail.se if detail.testable else None,
@@ -299,6 +299,10 @@ def compare(submission, reference: Reference, *, variants: Mapping | Callable | 
     elif not_shaded:  # the residual is the missing shading, not noise
         checks[-1] = dataclasses.replace(checks[-1], passed=False, score=0, output=(
             "Not judged: the image is flat colours (not_shaded), so what differs is the missing shading, not noise."))
+    elif "wrong_camera" in found and not checks[-1].passed:  # the residual is the other view, resampled
+        checks[-1] = dataclasses.replace(checks[-1], score=0, output=(
+            "Not judged: the image is another camera's view (wrong_camera), so what differs pixel by pixel is the "
+            "view, not noise."))
     elif not checks[-1].passed:
         diagnoses.append("too_noisy")
 
@@ -518,7 +522,7 @@ def _defect_check(x, ref_c, variants, display, bits, opts, weight, unbiased, s2=
     explained = "; ".join(found_words(d, details[d]) for d in found)
     check = Check("no_systematic_defect", False, 0, POINTS["no_systematic_defect"],
                   f"A systematic defect explains the error: {explained}.")
-    return check, found + ([] if final_ok else ["biased"]), final_x, final_ref, details
+    return check, found + ([] if final_ok or ends_with_a_fit(found) else ["biased"]), final_x, final_ref, details
 
 
 def _defect_metrics(details):

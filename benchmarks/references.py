@@ -28,6 +28,9 @@ from .metrics import one_value_share
 BOUNCE_CUTS = (0, 1, 2)
 VARIANTS = ("no_shadows", "no_reflection", "no_refraction") + tuple(f"bounces_{k}" for k in BOUNCE_CUTS) + (
     "material_ids", "material_names")
+# Each light alone (`only_light_k`, the scene's point lights then its emitting materials) and none
+# (`no_lights`: ambient and background), for wrong_light; `light_names` names them.
+MAX_LIGHTS = 8  # scenes with more lights are not searched light by light
 BLANK_SHARE = 0.95  # an image this much one value shows nothing to grade
 
 
@@ -139,6 +142,38 @@ def scene_hash(path):
     return h.hexdigest()
 
 
+def _is_light_variant(variant):
+    return variant == "no_lights" or (variant or "").startswith("only_light_") and variant[11:].isdigit()
+
+
+def scene_light_names(loaded):
+    """The scene's lights, as wrong_light names them: its point lights, then its emitting materials."""
+    lights = loaded.scene.lights
+    out = [f"point light {k} at ({', '.join(f'{v:g}' for v in np.asarray(lights.position)[k])})"
+           for k in range(int(lights.count))]
+    emission = np.asarray(loaded.scene.materials.emission)
+    out += [f"emitter {loaded.material_names[m]}" for m in range(len(emission)) if np.any(emission[m] > 0)]
+    return out
+
+
+def _with_lights(loaded, keep):
+    """The loaded scene with only light `keep` (an index into scene_light_names; None: none) on."""
+    scene = loaded.scene
+    n_points = int(scene.lights.count)
+    intensity = np.array(scene.lights.intensity, copy=True)
+    emission = np.array(scene.materials.emission, copy=True)
+    emitting = [m for m in range(len(emission)) if np.any(emission[m] > 0)]
+    for k in range(n_points):
+        if k != keep:
+            intensity[k] = 0.0
+    for j, m in enumerate(emitting):
+        if n_points + j != keep:
+            emission[m] = 0.0
+    scene = scene._replace(lights=scene.lights._replace(intensity=intensity),
+                           materials=scene.materials._replace(emission=emission))
+    return loaded._replace(scene=scene)
+
+
 def scene_features(raw):
     """Which variants make sense for a scene (its raw JSON dict): no_shadows needs lights,
     no_reflection a material with kr, no_refraction one with kt."""
@@ -185,12 +220,20 @@ def material_names(scene):
     return np.array(out)
 
 
+def camera_fov_y_deg(scene):
+    """The scene camera's vertical field of view, in degrees."""
+    from gi_oracle.scenes import load_scene
+
+    tan_y = float(np.asarray(load_scene(scene).scene.camera.tan_half_fov)[1])
+    return np.array(np.degrees(2 * np.arctan(tan_y)))
+
+
 def reference_file(scene, method="whitted", variant=None, *, spp=None, seed=0, cache=None) -> Path:
     """The cache's file of `reference_provider`'s image (there once it has been rendered)."""
     from gi_oracle import __version__
     from gi_oracle.scenes import resolve_scene_path
 
-    if variant is not None and variant not in VARIANTS:
+    if variant is not None and variant not in VARIANTS and not _is_light_variant(variant):
         raise ValueError(f"unknown variant {variant!r}")
     path = resolve_scene_path(scene)
     spp = int(spp or DEFAULT_SPP.get(method, 64))
@@ -227,6 +270,9 @@ def reference_provider(scene, method="whitted", variant=None, *, spp=None, seed=
         ids = np.asarray(material_ids(astype(loaded.scene, np.float32), loaded.width, loaded.height))
         rgb, var, spp_done = np.repeat(ids[..., None], 3, axis=-1).astype(np.float32), None, 1
     else:
+        if _is_light_variant(variant):
+            loaded = _with_lights(loaded, None if variant == "no_lights" else int(variant[11:]))
+            variant = None
         features, options = _render_options(method, variant)
         result = render(loaded, method=method, spp=spp, seed=seed, features=features, progress=progress, **options)
         rgb = np.asarray(result.rgb, np.float32)
@@ -257,19 +303,39 @@ def scene_variants(scene, method, *, spp=None, seed=0, cache=None, provider=refe
         raw = load_scene(scene).raw
     except Exception:
         raw = {}
-    available = scene_features(raw) + ["material_ids", "material_names"]
+    available = scene_features(raw) + ["material_ids", "material_names", "camera_fov_y_deg"]
     if method == "path":  # lobes, not shadows (next-event estimation is the estimator's own), and bounces
         available = [v for v in available if v != "no_shadows"] + [f"bounces_{k}" for k in BOUNCE_CUTS]
     elif method == "radiosity":
-        available = ["material_ids", "material_names"]
+        available = ["material_ids", "material_names", "camera_fov_y_deg"]
     ref_spp = int(spp or DEFAULT_SPP.get(method, 64))
     vspp = max(1, ref_spp // VARIANT_SPP_SHARE)
+    lights = []
+
+    def light_names():
+        if not lights:
+            try:
+                lights.append(scene_light_names(load_scene(scene)))
+            except Exception:
+                lights.append([])
+        return lights[0]
 
     def variant(name):
+        if method != "radiosity" and (name == "light_names" or _is_light_variant(name)):
+            names = light_names()
+            if not 2 <= len(names) <= MAX_LIGHTS:
+                return None
+            if name == "light_names":
+                return np.array(names)
+            if name != "no_lights" and int(name[11:]) >= len(names):
+                return None
+            return provider(scene, method, name, spp=vspp, seed=seed + 1, cache=cache).rgb
         if name not in available:
             return None
         if name == "material_names":
             return material_names(scene)
+        if name == "camera_fov_y_deg":
+            return camera_fov_y_deg(scene)
         # the material indices are the method's own neither: one cache entry per scene
         m, s = ("whitted", 1) if name == "material_ids" else (method, vspp)
         return provider(scene, m, name, spp=s, seed=seed + 1, cache=cache).rgb
