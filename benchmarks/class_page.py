@@ -15,7 +15,8 @@ BINS = 10  # the histogram's bars: scores 0-10, 10-20, ..., 90-100 (100 in the l
 THUMB_SUFFIX = ".thumb.png"
 
 _SCRIPT = """
-document.querySelectorAll("table.sortable th").forEach(function (th, col) {
+document.querySelectorAll("table.sortable").forEach(function (table) {
+ table.querySelectorAll("th").forEach(function (th, col) {  // (the column within its own table)
   th.addEventListener("click", function () {
     var body = th.closest("table").tBodies[0], rows = Array.from(body.rows);
     var up = th.dataset.order !== "up"; th.dataset.order = up ? "up" : "down";
@@ -27,6 +28,7 @@ document.querySelectorAll("table.sortable th").forEach(function (th, col) {
     });
     rows.forEach(function (r) { body.appendChild(r); });
   });
+ });
 });
 document.getElementById("filter").addEventListener("input", function (e) {
   var q = e.target.value.toLowerCase();

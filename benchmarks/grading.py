@@ -288,7 +288,7 @@ def compare(submission, reference: Reference, *, variants: Mapping | Callable | 
     # 6. Detail at the pixel scale: the scene's resolution rendered, not a smaller image scaled up.
     detail = None
     if not (failed_image or blank or not_shaded or "wrong_camera" in found):  # (another view: no pixel to pixel)
-        detail = detail_test(nx, nr, reference.variance, alpha=opts.alpha, quantum=quantum, as_handed_in=x)
+        detail = detail_test(nx, nr, reference.variance, alpha=opts.alpha, quantum=quantum, as_handed_in=_unflipped(x, found))
         metrics.update(detail_gain=detail.gain if detail.testable else None,
                        detail_gain_se=detail.se if detail.testable else None,
                        replicated_share=detail.replicated_share)
@@ -326,6 +326,16 @@ def compare(submission, reference: Reference, *, variants: Mapping | Callable | 
         metrics["score_if_fixed"] = score_if_fixed
     return GradeResult(passed, float(score), metrics, diagnoses, checks, submission=x, reference=ref_c,
                        error_map=error_map, label=label, score_if_fixed=score_if_fixed, fixed=fixed)
+
+
+def _unflipped(x, found):
+    """x as handed in, with the flips found undone (exact, unlike an interpolated shift): the pixels
+    whose neighbours the replication test looks at, in the reference's places."""
+    if "vertical_flip" in found:
+        x = x[::-1]
+    if "horizontal_flip" in found:
+        x = x[:, ::-1]
+    return x
 
 
 def _flat_words(flat):

@@ -175,3 +175,16 @@ def test_the_correct_renders_pass(shadows, box, small_box, cache, tmp_path):
             write_image(tmp_path / f"{name}.{fmt}", img.astype(np.float32))
             result, words = grade(tmp_path / f"{name}.{fmt}", scene, cache, method)
             assert result.passed and result.diagnoses == [], (name, fmt, result.diagnoses, words)
+
+
+def test_a_flipped_render_is_a_flip_and_no_smaller_render(folder, cache, tmp_path):
+    """The replication test looked at the flipped pixels beside the reference's edges, where a flipped
+    picture has flat regions: every flip of a 64×48 Whitted render was also `low_resolution`."""
+    def small(d):
+        d["camera"]["width"], d["camera"]["height"] = 64, 48
+    scene = scene_file(folder, "shadows64", small)
+    img = rendered(scene)
+    for name, flipped in (("v", img[::-1]), ("h", img[:, ::-1])):
+        write_image(tmp_path / f"{name}.exr", flipped.astype(np.float32))
+        result, words = grade(tmp_path / f"{name}.exr", scene, cache)
+        assert result.diagnoses == [{"v": "vertical_flip", "h": "horizontal_flip"}[name]], (result.diagnoses, words)
