@@ -2,17 +2,20 @@
 
 Each hypothesis is tried against the reference: does flipping, swapping R and B, decoding sRGB,
 rescaling or shifting the submission, rendering the oracle without shadows / reflection /
-refraction or with paths cut after k bounces, rescaling one material (per channel, from the
-oracle's material-index buffer) or undoing a fitted monotone tone curve, explain most of its
-error? Errors are measured after a Gaussian blur of σ = 1 px (so noise weighs little):
+refraction or with paths cut after k bounces, zooming it as another field of view would, fitting
+it as the lights' own renders times a factor each, rescaling one material (per channel, from the
+oracle's material-index buffer) or undoing a fitted tone operator (benchmarks/tone.py), explain
+most of its error? Errors are measured after a Gaussian blur of σ = 1 px (so noise weighs little):
 E(a, b) = mean((a − b)² / (b² + ε)). A hypothesis T is accepted when it
 removes more than half of the error above the noise floor E_noise:
 E(x) − E(T x) > ½ (E(x) − E_noise), with E(x) > 2 E_noise. Accepted hypotheses are applied one
-after the other (greedy, at most three). The oracle's variants cost a render each, so they are
-looked at only when no cheap hypothesis explains nearly all of the error. A fitted tone curve
-(binned isotonic regression of μ̂ on x per channel) fits anything a gamma curve or a factor fits,
-so it is named only when every other hypothesis leaves 5 % of the excess error E(x) − E_noise
-unexplained, and the curve at most 25 % of it and less than half of what the best of them leaves.
+after the other (greedy, at most three; a fitted operator, a material or a camera ends the search,
+for what they leave is their fit's residue). The oracle's variants cost a render each, so they are
+looked at only when no cheap hypothesis explains nearly all of the error. A tone operator fits
+what a gamma curve or a factor fits, so it is named only when it leaves at most 25 % of the excess
+error E(x) − E_noise and less than half of what the best other hypothesis leaves, which must
+leave more than noise; the free curve per channel (binned isotonic regression), which fits
+anything, only where the others leave 5 % of the excess unexplained.
 
 The hypotheses are data: `HYPOTHESES`, one `Hypothesis` each (its name, what it excludes, how it
 proposes a fitted `Candidate`, its words). A new defect is one entry there and its sentence in
@@ -389,7 +392,7 @@ def _light_words(info):
 
 
 CAMERA_ZOOM = (0.75, 1.35)  # the range of tan(fov/2) ratios wrong_camera searches
-CAMERA_STEPS = 41
+CAMERA_STEPS = 25
 
 
 def _zoomed(a, zoom):
@@ -407,26 +410,47 @@ def _zoomed(a, zoom):
 
 def _propose_camera(step):
     """The field of view: the submission seen through a zoom about the image centre (a pinhole
-    camera of another field of view sees the same rays, spread otherwise over the film), the
-    zoom searched on a log grid and refined; E over the pixels both images cover."""
-    fit, lo, hi = step.fit, *CAMERA_ZOOM
+    camera of another field of view sees the same rays, spread otherwise over the film); E over the
+    pixels both images cover. The zoom is searched on a log grid over images halved in size, then
+    refined at full size by a bounded scalar search around the best."""
+    from scipy import optimize
 
-    def error(zoom):
-        moved, inside = _zoomed(step.x_s, zoom)
-        local = Fit(step.ref.shape, margin=0)
-        local.mask = fit.mask & inside[..., None]
-        return local.error(moved, step.ref_s), local
+    lo, hi = CAMERA_ZOOM
 
+    def error(x_s, ref_s, mask, zoom):
+        moved, inside = _zoomed(x_s, zoom)
+        local = Fit(ref_s.shape, margin=0)
+        local.mask = mask & inside[..., None]
+        return local.error(moved, ref_s)
+
+    def halved(a):
+        h, w = (a.shape[0] // 2) * 2, (a.shape[1] // 2) * 2
+        return a[:h:2, :w:2]
+
+    small = halved(step.x_s), halved(step.ref_s), halved(step.fit.mask)
     grid = np.geomspace(lo, hi, CAMERA_STEPS)
     grid = grid[np.abs(np.log(grid)) > np.log1p(step.opts.min_scale)]
-    errors = [error(z)[0] for z in grid]
-    k = int(np.argmin(errors))
-    fine = np.geomspace(grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)], 21)
-    zoom = min(fine, key=lambda z: error(z)[0])
-    e, local = error(zoom)
+    k = int(np.argmin([error(*small, z) for z in grid]))
+    near = (grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)])
+    best = optimize.minimize_scalar(lambda z: error(step.x_s, step.ref_s, step.fit.mask, z), bounds=near,
+                                    method="bounded", options={"xatol": 1e-3})
+    zoom = float(best.x)
     x, inside = _zoomed(step.x, zoom)
     x = np.where(inside[..., None], x, step.ref)  # (outside the view they share: not compared)
-    yield Candidate("", e, x, step.ref, _smooth(x), step.ref_s, {"zoom": float(zoom), "fov_y_deg": step.camera_fov})
+    yield Candidate("", float(best.fun), x, step.ref, _smooth(x), step.ref_s,
+                    {"zoom": zoom, "fov_y_deg": step.camera_fov})
+
+
+def _accept_camera(step, c):
+    """A zoom resamples, and resampling smooths noise: named only where it moves the picture's edges
+    by a pixel and more, explains most of the excess error (it leaves at most TONE_LEAVES of it) and
+    leaves less than half of what the best other hypothesis leaves."""
+    h, w = step.ref.shape[:2]
+    others = [o.error for o in step.candidates if o.diagnosis != "wrong_camera"]
+    e_other = min(others) if others else step.e0
+    floor = step.floor
+    return (abs(c.info["zoom"] - 1) * min(h, w) / 2 >= 1.0 and c.error - floor < TONE_LEAVES * (step.e0 - floor)
+            and TONE_PREFERENCE * (c.error - floor) < e_other - floor)
 
 
 def _camera_words(info):
@@ -547,6 +571,9 @@ def _shift_words(info):
              if v]
     if all(v.is_integer() for v in (sx, sy)):
         why = "whole pixels: its rows or columns start elsewhere than the reference's; check where the film's first pixel is"
+        if max(abs(sx), abs(sy)) == 1:
+            why += (" (an index off by one, a film counted from 1 or from the other edge: LuxCore's film, for one, "
+                    "lies a row lower than the contract's camera, docs/other_renderers.md)")
     else:
         why = "a fraction of a pixel: pixel centres are at (i + 0.5, j + 0.5), not at whole coordinates"
     return f"the image is shifted {' and '.join(moves)} against the reference's pixels ({why}) (misaligned)"
@@ -573,7 +600,7 @@ HYPOTHESES = (
     Hypothesis("missing_indirect", _reference_without(*(f"bounces_{k}" for k in BOUNCE_CUTS),
                                                       info=lambda v: {"bounces": int(v.split("_")[1])}),
                excludes=_MISSING, stage="render", words=_indirect_words),
-    Hypothesis("wrong_camera", _propose_camera, stage="render", words=_camera_words,
+    Hypothesis("wrong_camera", _propose_camera, accept=_accept_camera, words=_camera_words,
                ends_search=True),  # (what differs after the zoom is its resampling)
     Hypothesis("wrong_light", _propose_light, excludes=("exposure_scale",), stage="render", words=_light_words),
     Hypothesis("wrong_material", _propose_material, stage="render", accept=_accept_material, words=_material_words,
@@ -642,10 +669,10 @@ def search_defects(x, ref, variants, display, opts, fit, biased=False):
             for h in HYPOTHESES:
                 if h.stage == stage and h.diagnosis not in accepted and not set(h.excludes) & set(accepted):
                     step.candidates += _proposals(h, step)  # (the tone curve reads those before it)
-        best = min(step.candidates, key=lambda c: c.error)
-        judge = _hypothesis(best.diagnosis).accept
-        if not (judge(step, best) if judge else e0 - best.error > opts.explained * (e0 - floor)):
-            details["best_rejected"] = {"diagnosis": best.diagnosis, "fit_error": best.error}
+        best = _first_accepted(step)
+        if best is None:
+            least = min(step.candidates, key=lambda c: c.error)
+            details["best_rejected"] = {"diagnosis": least.diagnosis, "fit_error": least.error}
             break
         accepted.append(best.diagnosis)
         details[best.diagnosis] = dict(best.info or {}, fit_error_before=e0, fit_error_after=best.error)
@@ -653,6 +680,20 @@ def search_defects(x, ref, variants, display, opts, fit, biased=False):
         if _hypothesis(best.diagnosis).ends_search:
             break
     return accepted, cur_x, cur_ref, details
+
+
+def _first_accepted(step):
+    """The candidate of least error, judged by the global rule (E(x) − E(T x) > explained·(E(x) −
+    E_noise)); one whose hypothesis has a judge of its own is judged by it, and where refused, the
+    next is looked at."""
+    e0, floor, share = step.e0, step.floor, step.opts.explained
+    for c in sorted(step.candidates, key=lambda c: c.error):
+        judge = _hypothesis(c.diagnosis).accept
+        if judge is None:
+            return c if e0 - c.error > share * (e0 - floor) else None
+        if judge(step, c):
+            return c
+    return None
 
 
 def ends_with_a_fit(found):

@@ -102,6 +102,7 @@ class GradeOptions:
     min_scale: float = 0.03  # smallest exposure error reported
     max_shift: int = 3  # pixels searched for `misaligned`
     metrics: bool = True  # compute SSIM, FLIP, ΔE (slower)
+    score_if_fixed: bool = True  # grade the undone image now (False: GradeResult.worth_fixing() does, later)
 
 
 @dataclasses.dataclass
@@ -130,6 +131,15 @@ class GradeResult:
     label: str = ""
     score_if_fixed: float | None = None  # the score with the defects that can be undone undone
     fixed: tuple = ()  # those defects
+    # score_if_fixed put off (GradeOptions.score_if_fixed False): `worth_fixing()` computes it
+    _fix_later: object = dataclasses.field(default=None, repr=False, compare=False)
+
+    def worth_fixing(self):
+        """score_if_fixed, computed now where the grade put it off (a second grade, of the undone image)."""
+        if self._fix_later is not None:
+            self.score_if_fixed, self._fix_later = self._fix_later(), None
+            self.metrics["score_if_fixed"] = self.score_if_fixed
+        return self.score_if_fixed
 
     def to_json(self):
         """The object of docs/grading_output.md §JSON (with `score_if_fixed` where a defect can be undone)."""
@@ -148,8 +158,21 @@ class GradeResult:
             lines.append(f"capped: the checks earned {earned:.0f} points, but a failed grade scores at most "
                          f"{FAILED_CAP:.0f}/100.")
         if self.score_if_fixed is not None:
-            lines.append(f"score_if_fixed: fix {', '.join(self.fixed)} and you get {self.score_if_fixed:.0f}/100.")
+            lines.append(f"score_if_fixed: fix {', '.join(self.fixed)} and you get {self.score_if_fixed:.0f}/100"
+                         f"{self._clipped_words()}.")
         return lines
+
+    def _clipped_words(self):
+        """Why undoing a defect does not give 100 where the file's values stop at 1: what was clipped
+        cannot be undone (a float file holds radiance above 1 as it is)."""
+        x, ref = self.submission, self.reference
+        if self.score_if_fixed is None or self.score_if_fixed >= 100 or x is None or ref is None:
+            return ""
+        if not float(np.max(x)) <= 1.0 + 1e-6 or not float(np.max(ref)) > 1.05:  # (a display file: ref clipped)
+            return ""
+        share = float(np.mean(np.max(ref, axis=-1) > 1.0))
+        return (f" (the file's values stop at 1, so {100 * share:.1f} % of the pixels, whose radiance is above 1 "
+                "(the lights), stay clipped after the fix: write the radiance unclipped)")
 
     def _specifics(self, diagnosis):
         """What a diagnosis's fixed words leave out: the two sizes of a wrong resolution."""
@@ -317,15 +340,20 @@ def compare(submission, reference: Reference, *, variants: Mapping | Callable | 
         score = min(score, FAILED_CAP)
     diagnoses = list(dict.fromkeys(diagnoses))
     fixed = undoable_defects(found)  # defects of the submission's own values: score_if_fixed grades it undone
-    score_if_fixed = None
-    if fixed and not _fixing and not failed_image:
+
+    def graded_fixed():
         fixed_x = undo_defects(fixed, final_x, details)
         again = compare(dataclasses.replace(submission, rgb=np.asarray(fixed_x, np.float32)), reference,
                         variants=variants, options=dataclasses.replace(opts, metrics=False), _fixing=True)
-        score_if_fixed = max(float(again.score), float(score))
-        metrics["score_if_fixed"] = score_if_fixed
-    return GradeResult(passed, float(score), metrics, diagnoses, checks, submission=x, reference=ref_c,
-                       error_map=error_map, label=label, score_if_fixed=score_if_fixed, fixed=fixed)
+        return max(float(again.score), float(score))
+
+    result = GradeResult(passed, float(score), metrics, diagnoses, checks, submission=x, reference=ref_c,
+                         error_map=error_map, label=label, fixed=fixed)
+    if fixed and not _fixing and not failed_image:
+        result._fix_later = graded_fixed
+        if opts.score_if_fixed:
+            result.worth_fixing()
+    return result
 
 
 def _unflipped(x, found):

@@ -188,3 +188,17 @@ def test_a_flipped_render_is_a_flip_and_no_smaller_render(folder, cache, tmp_pat
         write_image(tmp_path / f"{name}.exr", flipped.astype(np.float32))
         result, words = grade(tmp_path / f"{name}.exr", scene, cache)
         assert result.diagnoses == [{"v": "vertical_flip", "h": "horizontal_flip"}[name]], (result.diagnoses, words)
+
+
+def test_undoing_an_exact_srgb_encoding_is_worth_100_and_a_clipped_one_says_why_not(box, small_box, cache, tmp_path):
+    """Issue 33: score_if_fixed exact for an invertible fix. The sRGB curve continued above 1 is
+    undone exactly; encoded after clipping at 1, the light's radiance is lost, and the line says so."""
+    encoded = np.where(box <= 0.0031308, 12.92 * box, 1.055 * np.maximum(box, 0) ** (1 / 2.4) - 0.055)
+    write_image(tmp_path / "ext.exr", encoded.astype(np.float32))
+    exact, _ = grade(tmp_path / "ext.exr", small_box, cache, "path")
+    assert exact.diagnoses == ["gamma_encoded"] and exact.score_if_fixed == 100
+    assert exact.explain()[-1] == "score_if_fixed: fix gamma_encoded and you get 100/100."
+    write_image(tmp_path / "clip.exr", np.minimum(encoded, 1.0).astype(np.float32))
+    clipped, _ = grade(tmp_path / "clip.exr", small_box, cache, "path")
+    assert clipped.diagnoses == ["gamma_encoded"] and clipped.score_if_fixed < 100
+    assert "stay clipped after the fix: write the radiance unclipped" in clipped.explain()[-1]

@@ -45,5 +45,23 @@ def test_five_writes_give_five_verdicts_and_say_what_changed(tmp_path, monkeypat
     assert verdicts[0].startswith("PASSED 100/100") and "vertical_flip" in verdicts[1]
     assert verdicts[2].startswith("PASSED") and "vertical_flip" in verdicts[2].split("[")[1] and "gone" in verdicts[2]
     assert "exposure_scale" in verdicts[3] and "exposure_scale is gone" in verdicts[4]
+    assert any("score_if_fixed: fix exposure_scale and you get 100/100" in line for line in seen), seen
     assert '<meta http-equiv="refresh"' in report.read_text()
     assert subprocess.run(["pgrep", "-s", str(proc.pid)], capture_output=True).stdout == b""  # nothing left running
+
+
+def test_the_verdict_comes_before_what_fixing_is_worth(tmp_path):
+    """grade --watch grades with score_if_fixed put off, so the verdict is printed after one grade, not
+    two; GradeResult.worth_fixing() then gives what the default grade gives."""
+    from builders import mc, synthetic_image, synthetic_reference
+    from gi_oracle.benchmarks.grading import GradeOptions, compare
+
+    truth = synthetic_image()
+    reference = synthetic_reference(truth)
+    dim = np.asarray(mc(truth, 16, seed=3) * 0.5, np.float32)
+    now = compare(dim, reference, options=GradeOptions(metrics=False))
+    later = compare(dim, reference, options=GradeOptions(metrics=False, score_if_fixed=False))
+    assert later.diagnoses == now.diagnoses == ["exposure_scale"] and later.score == now.score
+    assert later.score_if_fixed is None and "score_if_fixed" not in later.to_json()
+    assert later.worth_fixing() == now.score_if_fixed == 100 and later.to_json()["score_if_fixed"] == 100
+    assert later.explain() == now.explain()

@@ -178,6 +178,8 @@ def watch(args, options, grading, reports):
     image = args.watch
     if not (args.report or args.json or args.gradescope):  # the terminal shows no metric: none is computed
         options = dataclasses.replace(options, metrics=False)  # (HDR-FLIP alone is ~0.4 s of a 256² grade)
+    # The verdict first; what fixing is worth (a second grade, of the undone image) a moment later.
+    options = dataclasses.replace(options, score_if_fixed=False)
     ref, variants = _reference(args, grading)
     size = (ref.rgb.shape[1], ref.rgb.shape[0])
     print(f"gi-oracle grade --watch: {image} against {ref.label}; Ctrl-C to stop", flush=True)
@@ -191,6 +193,7 @@ def watch(args, options, grading, reports):
         except grading.ImageError as e:
             result = ungraded_result(e, label=path)
         print(_watch_line(result, last[-1] if last else None, time.perf_counter() - start), flush=True)
+        result.worth_fixing()  # (before the words: some depend on it)
         for line in result.explain():
             print(f"  - {line}", flush=True)
         if args.report:
