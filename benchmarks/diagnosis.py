@@ -322,17 +322,30 @@ def _propose_exposure(step):
         yield step.candidate(np.clip(scaled, 0, 1) if step.display else scaled, info={"factor": k})
 
 
+def _rolled_errors(fit, x_s, ref_s):
+    """E(roll(x_s, (dy, dx)), ref_s) for every whole-pixel shift at once, indexed [dy, dx] (negative
+    shifts from the end): E's sum Σ m·w·(x[p − d] − r[p])², w = 1/(r² + ε), is
+    Σ m·w·x²[p − d] − 2 Σ m·w·r·x[p − d] + Σ m·w·r², two circular cross-correlations (by FFT)."""
+    eps = (0.1 * max(float(np.mean(ref_s)), 1e-6)) ** 2
+    w = np.broadcast_to(fit.mask, ref_s.shape) / (ref_s ** 2 + eps)
+    shape = ref_s.shape[:2]
+
+    def correlation(f, g):  # Σ_p f[p] g[p − d], summed over the channels
+        spectrum = np.fft.rfft2(f, axes=(0, 1)) * np.conj(np.fft.rfft2(g, axes=(0, 1)))
+        return np.fft.irfft2(spectrum, s=shape, axes=(0, 1)).sum(axis=-1)
+
+    total = correlation(w, x_s ** 2) - 2 * correlation(w * ref_s, x_s) + float(np.sum(w * ref_s ** 2))
+    return total / (ref_s.shape[2] * int(fit.mask.sum()))
+
+
 def _propose_shift(step):
     """The best integer shift within opts.max_shift, refined by half pixels around it and around
     no shift; E is that of the blurred image shifted (the blur commutes with the shift)."""
     fit, x_s, ref_s, reach = step.fit, step.x_s, step.ref_s, step.opts.max_shift
-    best = None
-    for dy in range(-reach, reach + 1):
-        for dx in range(-reach, reach + 1):
-            if dy or dx:
-                e = fit.error(_shifted(x_s, dy, dx), ref_s)
-                best = min(best or (e, dy, dx), (e, dy, dx))
-    _, by, bx = best
+    rolled = _rolled_errors(fit, x_s, ref_s)
+    _, by, bx = min((rolled[dy, dx], dy, dx) for dy in range(-reach, reach + 1) for dx in range(-reach, reach + 1)
+                    if dy or dx)
+    best = (fit.error(_shifted(x_s, by, bx), ref_s), by, bx)
     spectrum = np.fft.fft2(x_s, axes=(0, 1))  # once for the half-pixel shifts below
     for cy, cx in {(by, bx), (0, 0)}:
         for hy in (-0.5, 0.0, 0.5):

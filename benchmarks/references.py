@@ -320,7 +320,14 @@ def scene_variants(scene, method, *, spp=None, seed=0, cache=None, provider=refe
                 lights.append([])
         return lights[0]
 
+    kept = {}  # each variant read (or rendered) once per grader: a class or a watch asks again and again
+
     def variant(name):
+        if name not in kept:
+            kept[name] = _variant(name)
+        return kept[name]
+
+    def _variant(name):
         if method != "radiosity" and (name == "light_names" or _is_light_variant(name)):
             names = light_names()
             if not 2 <= len(names) <= MAX_LIGHTS:
