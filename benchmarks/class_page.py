@@ -179,7 +179,8 @@ def check_class_page(rows, reports, title="gi-oracle check --class"):
             laws = [p for p in fn.get("properties", []) if p.get("required", True)]
             held = sum(1 for p in laws if p.get("passed"))
             failed = [p["name"] for p in laws if p.get("status") == "failed"]
-            text = f"{held}/{len(laws)}"
+            # (no law judged: a required function not defined, or one that failed before any law)
+            text = f"{held}/{len(laws)}" if laws else ("not defined" if fn.get("status") == "absent" else "failed")
             if fn.get("passed"):
                 cells.append(f"<td class='ok' data-status='passed' data-held='{held}' data-laws='{len(laws)}'>{text}</td>")
             else:

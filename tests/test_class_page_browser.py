@@ -494,7 +494,10 @@ def test_the_check_page_shows_functions_by_students(checked):
             if cell["status"] == "absent":
                 assert cell["href"] is None and cell["shown"] == "–"
                 continue
-            assert cell["shown"] == f"{cell['held']}/{cell['laws']}"
+            if cell["laws"] == "0":  # no law judged: a required function not defined, or failed before any law
+                assert cell["status"] == "failed" and cell["shown"] in ("not defined", "failed"), cell
+            else:
+                assert cell["shown"] == f"{cell['held']}/{cell['laws']}"
             assert (cell["status"] == "passed") == (cell["href"] is None)
             if cell["status"] == "passed":
                 assert cell["held"] == cell["laws"] != "0"
