@@ -552,8 +552,9 @@ def _defect_check(x, ref_c, variants, display, bits, opts, weight, unbiased, s2=
     found, final_x, final_ref, details = search_defects(x, ref_c, variants, display, opts, fit, biased=not unbiased)
     if not found:
         check = Check("no_systematic_defect", True, POINTS["no_systematic_defect"], POINTS["no_systematic_defect"],
-                      "No flip, channel swap, gamma encoding, exposure factor, shift or missing "
-                      "shadows/reflection/refraction explains the differences.")
+                      "No flip, channel swap, gamma encoding, exposure factor, shift, tone curve, field of view, "
+                      "light, material or missing shadows/reflection/refraction/indirect light explains the "
+                      "differences.")
         return check, [] if unbiased else ["biased"], final_x, final_ref, details
     moved = any(d in found for d in ("vertical_flip", "horizontal_flip", "misaligned"))
     _, _, final_ok, _ = _bias_test(final_x, final_ref, None if moved else weight, display, bits, opts, s2)
