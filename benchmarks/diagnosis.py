@@ -234,8 +234,8 @@ class Candidate(NamedTuple):
 class Step:
     """One step of the greedy search: the submission and reference with the defects accepted so far
     undone (blurred: x_s, ref_s), their error e0 and noise floor, and the candidates proposed so far.
-    `variant(name)`: the oracle's render without a feature, or None (`variant_names(name)`: a variant
-    that is no image, such as `light_names`); `ids`: the oracle's material
+    `variant(name)`: the oracle's render without a feature, or None (clipped as the file is;
+    `raw_variant(name)`: as rendered, or what is no image, such as `light_names`); `ids`: the oracle's material
     index per pixel (−1: background), or None, and `names` the materials' names."""
 
     x: np.ndarray
@@ -248,7 +248,7 @@ class Step:
     opts: object
     fit: Fit
     variant: Callable
-    variant_names: Callable
+    raw_variant: Callable
     ids: np.ndarray | None
     names: object
     camera_fov: float | None = None  # the scene camera's vertical field of view in degrees, where known
@@ -368,12 +368,12 @@ def _propose_light(step):
     """One light's intensity off by a factor: the submission fitted, by weighted least squares on
     the blurred images, as the oracle's image with no light (ambient, background) plus each light's
     own contribution times a factor c_k (the image is linear in each light's intensity)."""
-    names = step.variant_names("light_names")
+    names = step.raw_variant("light_names")
     if names is None or len(names) < 2:
         return
     # (as rendered, not clipped: the sum is linear; a file's clipped pixels are left out of the fit)
-    none = step.variant_names("no_lights")
-    alone = [step.variant_names(f"only_light_{k}") for k in range(len(names))]
+    none = step.raw_variant("no_lights")
+    alone = [step.raw_variant(f"only_light_{k}") for k in range(len(names))]
     if none is None or any(a is None or a.shape != step.ref.shape for a in alone) or none.shape != step.ref.shape:
         return
     none, alone = np.asarray(none, np.float64), [np.asarray(a, np.float64) for a in alone]

@@ -109,12 +109,28 @@ def _mitsuba_bsdf(mat):
     if mat["dielectric"]:
         return (f'<bsdf type="dielectric"><float name="int_ior" value="{_num(mat["ior"])}"/>'
                 '<float name="ext_ior" value="1"/></bsdf>')
+    if max(mat["mirror"]) > 0 and max(mat["albedo"]) > 0:
+        return _mitsuba_mixed(mat)
     if max(mat["mirror"]) > 0:
         return (f'<bsdf type="conductor"><string name="material" value="none"/>'
                 f'<rgb name="specular_reflectance" value="{_triple(mat["mirror"])}"/></bsdf>')
     # both sides of a surface reflect in the oracle; Mitsuba's diffuse reflects on the front alone
     return (f'<bsdf type="twosided"><bsdf type="diffuse"><rgb name="reflectance" value="{_triple(mat["albedo"])}"/>'
             '</bsdf></bsdf>')
+
+
+def _mitsuba_mixed(mat):
+    """A Lambertian lobe and a mirror lobe, which the oracle sums (it picks one per bounce in
+    proportion to its mean reflectance): Mitsuba's blend (1 − w)·f0 + w·f1 with w = M/(A + M) and
+    each lobe divided by its weight (A, M the lobes' mean reflectances)."""
+    a, m = sum(mat["albedo"]) / 3, sum(mat["mirror"]) / 3
+    w = m / (a + m)
+    diffuse = [v / (1 - w) for v in mat["albedo"]]
+    mirror = [v / w for v in mat["mirror"]]
+    return (f'<bsdf type="twosided"><bsdf type="blendbsdf"><float name="weight" value="{_num(w)}"/>'
+            f'<bsdf type="diffuse"><rgb name="reflectance" value="{_triple(diffuse)}"/></bsdf>'
+            f'<bsdf type="conductor"><string name="material" value="none"/>'
+            f'<rgb name="specular_reflectance" value="{_triple(mirror)}"/></bsdf></bsdf></bsdf>')
 
 
 def _mitsuba_emitter(mat):
@@ -128,10 +144,6 @@ def to_mitsuba(loaded, folder, stem, spp=256):
     integrator without a depth limit, as `--method path` reads none), and STEM_shapes/k.obj, one per
     polygon (its front: Mitsuba's face normal of the same winding)."""
     d = description(loaded)
-    for i, light in enumerate(d["point_lights"]):
-        if light["falloff"] != "inverse_square":
-            raise ExportError(f"point_lights[{i}].falloff: 'none' has no Mitsuba equivalent (its point light "
-                              "falls off as 1/d²)")
     if d["camera"]["aperture_radius"] > 0:
         raise ExportError("camera.aperture: Mitsuba's thin lens is not exported yet; export a pinhole camera")
     folder = Path(folder)
@@ -169,11 +181,19 @@ def to_mitsuba(loaded, folder, stem, spp=256):
                    '</shape>')
     for light in d["point_lights"]:
         x, y, z = light["position"]
-        xml.append(f'  <emitter type="point"><point name="position" x="{_num(x)}" y="{_num(y)}" z="{_num(z)}"/>'
+        kind = "point" if light["falloff"] == "inverse_square" else "point_nofalloff"
+        xml.append(f'  <emitter type="{kind}"><point name="position" x="{_num(x)}" y="{_num(y)}" z="{_num(z)}"/>'
                    f'<rgb name="intensity" value="{_triple(light["intensity"])}"/></emitter>')
     xml.append("</scene>")
     path = folder / f"{stem}.xml"
     path.write_text("\n".join(xml) + "\n", encoding="utf-8")
+    if any(light["falloff"] != "inverse_square" for light in d["point_lights"]):
+        # Mitsuba's point light falls off as 1/d²: the one that does not is a plugin, registered by
+        # STEM_render.py, which renders the scene (`mitsuba STEM.xml` alone cannot load it)
+        render = folder / f"{stem}_render.py"
+        render.write_text((Path(__file__).parent / "data" / "mitsuba_render.py").read_text(encoding="utf-8"),
+                          encoding="utf-8")
+        written.append(render)
     return [path, *written]
 
 

@@ -15,7 +15,7 @@ import pytest
 from PIL import Image as PILImage
 
 from gi_oracle.benchmarks import grading
-from gi_oracle.images import read_image, write_image
+from gi_oracle.images import write_image
 from gi_oracle.reference.render import render
 from gi_oracle.scenes import load_scene, resolve_scene_path
 from view_transforms import OPERATORS

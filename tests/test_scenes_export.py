@@ -1,6 +1,5 @@
 """`gi-oracle scenes export`: a scene as another renderer reads it. Mitsuba 3 (the test extra) renders
-the export of each bundled scene it can represent, and that image passes `grade --method path` as
-it is; what it cannot represent is refused in one line (issue 33)."""
+the export of each bundled scene, and that image passes `grade --method path` as it is (issue 33)."""
 
 import json
 import subprocess
@@ -15,7 +14,6 @@ from gi_oracle.scenes import load_scene
 from gi_oracle.scenes.loader import resolve_scene_path
 
 W, H = 64, 48
-NO_FALLOFF = ["reflection", "refraction", "shadows", "whitted_1980"]  # point lights of falloff "none"
 
 # the image goes out through NumPy: Mitsuba 3.9.1's own EXR writer deadlocks in a process allowed one
 # core (`taskset 1`, OpenEXR's thread pool waits on itself), as a pinned test worker may be
@@ -60,12 +58,44 @@ def test_mitsubas_render_of_the_export_passes_the_grade_as_it_is(tmp_path, monke
     assert code == 0 and "PASSED: 100/100" in out, out
 
 
-@pytest.mark.parametrize("name", NO_FALLOFF)
-def test_a_light_mitsuba_cannot_represent_is_refused_in_one_line(tmp_path, capsys, name):
-    assert main(["scenes", "export", name, "--to", "mitsuba", "-o", str(tmp_path)]) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "].falloff: 'none' has no Mitsuba equivalent" in err and "Traceback" not in err
-    assert not list(tmp_path.glob("*.xml"))
+# the scene's own render script registers the light that does not fall off (Mitsuba's falls off as 1/d²)
+RENDER_WITH_PLUGIN = """
+import runpy
+import sys
+import numpy as np
+runpy.run_path(sys.argv[3])["register"]("scalar_rgb")
+import mitsuba as mi
+np.save(sys.argv[2], np.array(mi.render(mi.load_file(sys.argv[1]))))
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name, spp", [("reflection", 1024), ("refraction", 256), ("shadows", 256),
+                                       ("whitted_1980", 256)])
+def test_the_whitted_scenes_export_renders_in_mitsuba_with_its_light_and_passes(tmp_path, monkeypatch, capsys, name,
+                                                                                spp):
+    """Their point lights of falloff `none` are `point_nofalloff`, a plugin STEM_render.py registers;
+    a mirror with a diffuse lobe is Mitsuba's blend of the two. (reflection: Mitsuba samples its
+    constant background light, the oracle's path does not; its 256 spp are as noisy as 1.6 of ours.)"""
+    monkeypatch.setenv("GI_ORACLE_CACHE", str(tmp_path / "cache"))
+    scene = small(tmp_path, name)
+    assert main(["scenes", "export", str(scene), "--to", "mitsuba", "-o", str(tmp_path / "mi"), "--spp", str(spp)]) == 0
+    xml, plugin = next((tmp_path / "mi").glob("*.xml")), tmp_path / "mi" / f"{name}_render.py"
+    assert plugin.is_file() and 'type="point_nofalloff"' in xml.read_text()
+    done = subprocess.run([sys.executable, "-c", RENDER_WITH_PLUGIN, str(xml), str(tmp_path / "mitsuba.npy"),
+                           str(plugin)], capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stderr[-2000:]
+    write_image(tmp_path / "mitsuba.exr", np.load(tmp_path / "mitsuba.npy")[..., :3])
+    capsys.readouterr()
+    code = main(["grade", "--image", str(tmp_path / "mitsuba.exr"), "--scene", str(scene), "--method", "path",
+                 "--spp", "64", "--no-metrics"])
+    out = capsys.readouterr().out
+    assert code == 0 and "PASSED: 100/100" in out, out
+
+
+def test_a_scene_with_inverse_square_lights_alone_needs_no_plugin(tmp_path):
+    assert main(["scenes", "export", "cornell_spheres", "--to", "mitsuba", "-o", str(tmp_path)]) == 0
+    assert not list(tmp_path.glob("*_render.py")) and 'type="point"' in next(tmp_path.glob("*.xml")).read_text()
 
 
 def test_the_json_export_holds_the_geometry_the_oracle_uses(tmp_path):

@@ -182,8 +182,10 @@ def watch(args, options, grading, reports):
     options = dataclasses.replace(options, score_if_fixed=False)
     ref, variants = _reference(args, grading)
     size = (ref.rgb.shape[1], ref.rgb.shape[0])
-    import scipy.optimize  # noqa: F401 (what a failed grade's search imports: here, before the first write)
-    import scipy.stats  # noqa: F401
+    import importlib
+
+    for module in ("scipy.optimize", "scipy.stats"):  # what a failed grade's search imports: here, before any write
+        importlib.import_module(module)
     print(f"gi-oracle grade --watch: {image} against {ref.label}; Ctrl-C to stop", flush=True)
     last = []
 
