@@ -299,13 +299,34 @@ def _reversed(axis):
     return lambda step: [step.candidate(step.x[index])]
 
 
+GAMMA_TABLE_STEP = 1.0 / 1024  # the largest half step of a gamma lookup table undone (1024 entries or more)
+
+
+def _table_offset(dec, ref, fit):
+    """The constant per channel, at most GAMMA_TABLE_STEP, that E's least squares adds to a decoded
+    image: an encoder's lookup table that rounds its input down to its steps (LuxCore's
+    GAMMA_CORRECTION: 4096 entries) leaves the decoded values half a step low, which weighs on the
+    darkest materials alone."""
+    dec_s, ref_s = _smooth(dec), _smooth(ref)
+    eps = (0.1 * max(float(np.mean(ref_s)), 1e-6)) ** 2
+    w = np.broadcast_to(fit.mask, ref_s.shape) / (ref_s ** 2 + eps)
+    c = np.sum(w * (ref_s - dec_s), axis=(0, 1)) / np.maximum(np.sum(w, axis=(0, 1)), 1e-30)
+    return np.clip(c, -GAMMA_TABLE_STEP, GAMMA_TABLE_STEP)
+
+
 def _propose_gamma(step):
     # Encoded values in [0, 1] were clipped for display: compare with the clipped reference.
     clipped = step.display or float(step.x.max()) <= 1.0 + 1e-4
     ref_for = np.clip(step.ref, 0.0, 1.0) if clipped and not step.display else None
     dec = srgb_decode(step.x) if clipped else _srgb_decode_extended(step.x)
     yield step.candidate(dec, ref_for, info={"curve": "sRGB"})
-    yield step.candidate(np.maximum(step.x, 0) ** 2.2, ref_for, info={"curve": "gamma 2.2"})
+    power = np.maximum(step.x, 0) ** 2.2
+    yield step.candidate(power, ref_for, info={"curve": "gamma 2.2"})
+    if not step.display:  # (a float file: an encoder's table, not the file's own code values)
+        for decoded, curve in ((dec, "sRGB"), (power, "gamma 2.2")):
+            offset = _table_offset(decoded, step.ref if ref_for is None else ref_for, step.fit)
+            if np.any(offset != 0):
+                yield step.candidate(decoded + offset, ref_for, info={"curve": curve, "table_offset": offset.tolist()})
     if step.display == "srgb":  # a file encoded by a pure power 2.2 where the sRGB curve was due
         yield step.candidate(srgb_encode(np.clip(step.x, 0, 1)) ** 2.2,
                              info={"curve": "gamma 2.2", "instead_of": "the sRGB curve"})

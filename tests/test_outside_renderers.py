@@ -34,6 +34,9 @@ EXPECTED = {
     "cycles_red_wall.exr": (BOX, ["wrong_material"], r"red \(left_wall\) is 1\.[6-9][0-9]? of the reference"),
     "lux_red_mild.exr": (BOX, ["wrong_material"], r"red \(left_wall\) is 0\.(7[5-9]|8[0-5]) of the reference in R"),
     "lux_gamma22.exr": (BOX, ["gamma_encoded"], r"gamma 2\.2-encoded instead of linear"),
+    # LuxCore's own 4096-entry gamma table rounds its input down: dark values half a step low (the
+    # trial's spurious wrong_material on the red wall's blue)
+    "lux_gamma22_table.exr": (BOX, ["gamma_encoded"], r"gamma 2\.2-encoded instead of linear"),
     "lux_point_light_4pi.exr": (SPHERES, ["wrong_light"], r"point light 0 at .* is 0\.0[7-9][0-9]* times its "
                                                           r"intensity \(1/\(4π\)"),
 }

@@ -373,6 +373,8 @@ def run_lux(box: dict, spheres: dict, out: Path, spp: int, only: set[str] | None
             # power 1/2.2 of the radiance, clamped to [0, 1] as the plugin always does
             "lux_gamma22.exr": ([{"type": "GAMMA_CORRECTION", "value": 2.2,
                                   "table.size": 1 << 24}], "exr"),
+            # ... and with LuxCore's own table, as a student gets it
+            "lux_gamma22_table.exr": ([{"type": "GAMMA_CORRECTION", "value": 2.2}], "exr"),
         }))
     if want("lux_red_mild"):
         red = box["materials"][material_index(box, "red")]["albedo"]
