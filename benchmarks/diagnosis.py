@@ -251,7 +251,6 @@ class Step:
     raw_variant: Callable
     ids: np.ndarray | None
     names: object
-    camera_fov: float | None = None  # the scene camera's vertical field of view in degrees, where known
     candidates: list = dataclasses.field(default_factory=list)
 
     def candidate(self, x=None, ref=None, info=None):
@@ -472,8 +471,9 @@ def _propose_camera(step):
     zoom = float(best.x)
     x, inside = _zoomed(step.x, zoom)
     x = np.where(inside[..., None], x, step.ref)  # (outside the view they share: not compared)
+    fov = step.raw_variant("camera_fov_y_deg")  # (the scene's, for the words)
     yield Candidate("", float(best.fun), x, step.ref, _smooth(x), step.ref_s,
-                    {"zoom": zoom, "fov_y_deg": step.camera_fov})
+                    {"zoom": zoom, "fov_y_deg": float(fov) if fov is not None and np.size(fov) == 1 else None})
 
 
 def _accept_camera(step, c):
@@ -672,8 +672,6 @@ def search_defects(x, ref, variants, display, opts, fit, biased=False):
     ids = raw_variant("material_ids")
     ids = ids[..., 0].astype(np.int64) if ids is not None and ids.shape == ref.shape else None
     names = raw_variant("material_names") if ids is not None else None
-    fov = raw_variant("camera_fov_y_deg")
-    fov = float(fov) if fov is not None and np.size(fov) == 1 else None
 
     def variant_image(name):
         if name not in variant_cache:
@@ -696,7 +694,7 @@ def search_defects(x, ref, variants, display, opts, fit, biased=False):
         if e0 <= (1.0 if biased else opts.excess) * floor or e0 < 1e-10:
             break
         step = Step(cur_x, cur_ref, cur_x_s, cur_ref_s, e0, floor, display, opts, fit, variant_image, raw_variant, ids,
-                    names, fov)
+                    names)
         for stage in STAGES:
             if stage == "render" and \
                     e0 - min(c.error for c in step.candidates) > RENDER_UNLESS_EXPLAINED * (e0 - floor):

@@ -22,7 +22,6 @@ clipped to white keeps the clip's value).
 from __future__ import annotations
 
 import numpy as np
-from scipy import optimize
 
 from gi_oracle.images import srgb_decode, srgb_encode
 
@@ -150,6 +149,8 @@ def undo_operator(x, family, params, display):
 def fit_operators(x_s, ref_s, mask, display):
     """Each family fitted to x_s ≈ D(T(ref_s)) on a fixed sample of the mask's pixels (smoothed images,
     relative residuals with E's ε): {family: parameters}."""
+    from scipy import optimize  # (a correct image is graded without it)
+
     inside = np.flatnonzero(mask[..., 0])
     if inside.size < 16:
         return {}
