@@ -99,9 +99,17 @@ class Fit:
         self.mask[m:h - m, m:w - m] = True
 
     def error(self, a_s, b_s):
-        eps = (0.1 * max(float(np.mean(b_s)), 1e-6)) ** 2
-        e = (a_s - b_s) ** 2 / (b_s ** 2 + eps)
+        e = (a_s - b_s) ** 2 / (b_s ** 2 + self.eps(b_s))
         return float(np.mean(e, axis=2, keepdims=True)[self.mask].mean())
+
+    @staticmethod
+    def eps(b_s):
+        """E's ε: (a tenth of b's mean)², so dark pixels weigh as the image's tenth-brightest do."""
+        return (0.1 * max(float(np.mean(b_s)), 1e-6)) ** 2
+
+    def weights(self, b_s):
+        """E's weight of each pixel and channel, inside the margin: 1/(b² + ε), 0 outside."""
+        return np.broadcast_to(self.mask, b_s.shape) / (b_s ** 2 + self.eps(b_s))
 
     def noise_floor(self, a, b, b_s):
         """Expected E from pixel noise alone: the noise variance, from the local median of the
@@ -307,8 +315,7 @@ def _table_offset(dec, ref, fit):
     GAMMA_CORRECTION: 4096 entries) leaves the decoded values half a step low, which weighs on the
     darkest materials alone."""
     dec_s, ref_s = _smooth(dec), _smooth(ref)
-    eps = (0.1 * max(float(np.mean(ref_s)), 1e-6)) ** 2
-    w = np.broadcast_to(fit.mask, ref_s.shape) / (ref_s ** 2 + eps)
+    w = fit.weights(ref_s)
     c = np.sum(w * (ref_s - dec_s), axis=(0, 1)) / np.maximum(np.sum(w, axis=(0, 1)), 1e-30)
     return np.clip(c, -GAMMA_TABLE_STEP, GAMMA_TABLE_STEP)
 
@@ -347,8 +354,7 @@ def _rolled_errors(fit, x_s, ref_s):
     """E(roll(x_s, (dy, dx)), ref_s) for every whole-pixel shift at once, indexed [dy, dx] (negative
     shifts from the end): E's sum Σ m·w·(x[p − d] − r[p])², w = 1/(r² + ε), is
     Σ m·w·x²[p − d] − 2 Σ m·w·r·x[p − d] + Σ m·w·r², two circular cross-correlations (by FFT)."""
-    eps = (0.1 * max(float(np.mean(ref_s)), 1e-6)) ** 2
-    w = np.broadcast_to(fit.mask, ref_s.shape) / (ref_s ** 2 + eps)
+    w = fit.weights(ref_s)
     shape = ref_s.shape[:2]
 
     def correlation(f, g):  # Σ_p f[p] g[p − d], summed over the channels
@@ -402,8 +408,7 @@ def _propose_light(step):
     m = np.broadcast_to(step.fit.mask, step.x_s.shape)
     if step.display:
         m = m & (step.x_s < 0.98)
-    eps = (0.1 * max(float(np.mean(step.ref_s)), 1e-6)) ** 2
-    w = np.sqrt(1.0 / (step.ref_s ** 2 + eps))[m]
+    w = np.sqrt(step.fit.weights(step.ref_s))[m]
     design = np.stack([p[m] * w for p in parts], axis=1)
     c, *_ = np.linalg.lstsq(design, (step.x_s - base)[m] * w, rcond=None)
     off = np.abs(c - 1)
@@ -476,16 +481,21 @@ def _propose_camera(step):
                     {"zoom": zoom, "fov_y_deg": float(fov) if fov is not None and np.size(fov) == 1 else None})
 
 
+def _explains_most(step, error, e_other):
+    """The rule for a fitted explanation, which would explain a little of anything: it leaves at most
+    TONE_LEAVES of the excess error and less than half (1/TONE_PREFERENCE) of what the best other
+    hypothesis leaves."""
+    floor = step.floor
+    return error - floor < TONE_LEAVES * (step.e0 - floor) and TONE_PREFERENCE * (error - floor) < e_other - floor
+
+
 def _accept_camera(step, c):
     """A zoom resamples, and resampling smooths noise: named only where it moves the picture's edges
-    by a pixel and more, explains most of the excess error (it leaves at most TONE_LEAVES of it) and
-    leaves less than half of what the best other hypothesis leaves."""
+    by a pixel and more and explains most of the error (`_explains_most`)."""
     h, w = step.ref.shape[:2]
     others = [o.error for o in step.candidates if o.diagnosis != "wrong_camera"]
-    e_other = min(others) if others else step.e0
-    floor = step.floor
-    return (abs(c.info["zoom"] - 1) * min(h, w) / 2 >= 1.0 and c.error - floor < TONE_LEAVES * (step.e0 - floor)
-            and TONE_PREFERENCE * (c.error - floor) < e_other - floor)
+    return abs(c.info["zoom"] - 1) * min(h, w) / 2 >= 1.0 and \
+        _explains_most(step, c.error, min(others) if others else step.e0)
 
 
 def _camera_words(info):
@@ -560,7 +570,7 @@ def _propose_tone_curve(step):
     if not options:
         return
     best = min(options, key=lambda c: c.error)
-    if best.error - floor < TONE_LEAVES * (e0 - floor) and TONE_PREFERENCE * (best.error - floor) < e_other - floor:
+    if _explains_most(step, best.error, e_other):
         yield best
 
 

@@ -143,32 +143,32 @@ def scene_hash(path):
 
 
 def _is_light_variant(variant):
-    return variant == "no_lights" or (variant or "").startswith("only_light_") and variant[11:].isdigit()
+    return variant == "no_lights" or ((variant or "").startswith("only_light_") and variant[11:].isdigit())
+
+
+def _scene_lights(loaded):
+    """The scene's lights in wrong_light's order: ("point", k) for its point lights, then
+    ("emitter", m) for its emitting materials."""
+    emission = np.asarray(loaded.scene.materials.emission)
+    return ([("point", k) for k in range(int(loaded.scene.lights.count))] +
+            [("emitter", m) for m in range(len(emission)) if np.any(emission[m] > 0)])
 
 
 def scene_light_names(loaded):
-    """The scene's lights, as wrong_light names them: its point lights, then its emitting materials."""
-    lights = loaded.scene.lights
-    out = [f"point light {k} at ({', '.join(f'{v:g}' for v in np.asarray(lights.position)[k])})"
-           for k in range(int(lights.count))]
-    emission = np.asarray(loaded.scene.materials.emission)
-    out += [f"emitter {loaded.material_names[m]}" for m in range(len(emission)) if np.any(emission[m] > 0)]
-    return out
+    """The scene's lights, as wrong_light names them."""
+    position = np.asarray(loaded.scene.lights.position)
+    return [f"point light {i} at ({', '.join(f'{v:g}' for v in position[i])})" if kind == "point"
+            else f"emitter {loaded.material_names[i]}" for kind, i in _scene_lights(loaded)]
 
 
 def _with_lights(loaded, keep):
-    """The loaded scene with only light `keep` (an index into scene_light_names; None: none) on."""
+    """The loaded scene with only light `keep` (an index into _scene_lights; None: none) on."""
     scene = loaded.scene
-    n_points = int(scene.lights.count)
     intensity = np.array(scene.lights.intensity, copy=True)
     emission = np.array(scene.materials.emission, copy=True)
-    emitting = [m for m in range(len(emission)) if np.any(emission[m] > 0)]
-    for k in range(n_points):
-        if k != keep:
-            intensity[k] = 0.0
-    for j, m in enumerate(emitting):
-        if n_points + j != keep:
-            emission[m] = 0.0
+    for j, (kind, i) in enumerate(_scene_lights(loaded)):
+        if j != keep:
+            (intensity if kind == "point" else emission)[i] = 0.0
     scene = scene._replace(lights=scene.lights._replace(intensity=intensity),
                            materials=scene.materials._replace(emission=emission))
     return loaded._replace(scene=scene)
@@ -310,16 +310,6 @@ def scene_variants(scene, method, *, spp=None, seed=0, cache=None, provider=refe
         available = ["material_ids", "material_names", "camera_fov_y_deg"]
     ref_spp = int(spp or DEFAULT_SPP.get(method, 64))
     vspp = max(1, ref_spp // VARIANT_SPP_SHARE)
-    lights = []
-
-    def light_names():
-        if not lights:
-            try:
-                lights.append(scene_light_names(load_scene(scene)))
-            except Exception:
-                lights.append([])
-        return lights[0]
-
     kept = {}  # each variant read (or rendered) once per grader: a class or a watch asks again and again
 
     def variant(name):
@@ -328,13 +318,15 @@ def scene_variants(scene, method, *, spp=None, seed=0, cache=None, provider=refe
         return kept[name]
 
     def _variant(name):
-        if method != "radiosity" and (name == "light_names" or _is_light_variant(name)):
-            names = light_names()
-            if not 2 <= len(names) <= MAX_LIGHTS:
+        if method != "radiosity" and name == "light_names":
+            try:
+                names = scene_light_names(load_scene(scene))
+            except Exception:
                 return None
-            if name == "light_names":
-                return np.array(names)
-            if name != "no_lights" and int(name[11:]) >= len(names):
+            return np.array(names) if 2 <= len(names) <= MAX_LIGHTS else None
+        if method != "radiosity" and _is_light_variant(name):
+            names = variant("light_names")  # (kept: the scene is read once for them)
+            if names is None or (name != "no_lights" and int(name[11:]) >= len(names)):
                 return None
             return provider(scene, method, name, spp=vspp, seed=seed + 1, cache=cache).rgb
         if name not in available:
