@@ -36,9 +36,9 @@ import jax
 import jax.numpy as jnp
 
 from .camera import pixel_coordinates, primary_rays
-from .cone_coverage import sphere_coverage, triangle_coverage
+from .cone_coverage import Coverage, sphere_coverage, triangle_coverage, triangle_side
 from .film import RenderResult, finite_image
-from .execution import trees
+from .execution import compact, trees
 from .intersection import Hit, closest_hit
 from .sphere import intersect_sphere
 from .optics import normalize
@@ -50,8 +50,9 @@ K_SURFACES = 4  # surfaces blended per cone: the K that cover most of it
 SLIVER = 1e-6  # coverage below this is the closed forms' round-off, not a surface
 FULL = 1.0 - 1e-5  # a coverage this close to 1 is the whole cone (the closed forms round off to ~1e-7)
 CANDIDATES = 16  # triangles per cone whose coverage is computed: those whose bounds come nearest its axis
-CHUNK = 256  # cones shaded per step of a level
-TILE_PIXELS = 1 << 13
+CHUNK = 1024  # cones shaded per step of a level
+COVERAGE_BLOCK = 32  # cones whose candidates' closed forms are computed at once (those a plain side leaves open)
+TILE_PIXELS = 1 << 15
 CAPACITY_PER_PIXEL = 8  # node slots per pixel a tile starts with; doubled while a tile overflows
 NODE_BUDGET = 1 << 22
 
@@ -125,7 +126,8 @@ def surfaces_met(scene: Scene, cones: Cones, k=K_SURFACES) -> Blend:
 
     A cheap bound first: a triangle can meet the cone only if its bounding sphere (centroid, farthest
     vertex) comes within the cone's radius of the axis, δ − R ≤ max |ρ| over the sphere's depths;
-    the CANDIDATES triangles that come nearest are the ones whose coverage is computed in closed form."""
+    the CANDIDATES triangles that come nearest are the ones whose coverage is computed: 1 or 0 where
+    the disc lies plainly inside one or beyond one of its edges (triangle_side), else in closed form."""
     o, d, r0, s = cones
     e1, e2 = orthonormal_basis(d)
     z_near = scene.epsilon
@@ -137,9 +139,9 @@ def surfaces_met(scene: Scene, cones: Cones, k=K_SURFACES) -> Blend:
     bound = jnp.sqrt(jnp.max(jnp.stack([jnp.sum((v - centroid) ** 2, -1) for v in (v0, v1, v2)]), axis=0))
     bcast = lambda x: x[:, None]
 
-    rel = centroid[None] - bcast(o)  # (n, T, 3)
-    t_c = jnp.sum(rel * bcast(d), -1)
-    delta = jnp.sqrt(jnp.maximum(jnp.sum(rel * rel, -1) - t_c * t_c, 0.0))
+    rel = [centroid[None, :, a] - o[:, a, None] for a in range(3)]  # (n, T) each: no axis of 3 in the lanes
+    t_c = rel[0] * d[:, 0, None] + rel[1] * d[:, 1, None] + rel[2] * d[:, 2, None]
+    delta = jnp.sqrt(jnp.maximum(rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2] - t_c * t_c, 0.0))
     rho_max = jnp.maximum(jnp.abs(bcast(r0) + bcast(s) * (t_c - bound)), jnp.abs(bcast(r0) + bcast(s) * (t_c + bound)))
     margin = delta - bound - rho_max
     may = valid[None] & (margin <= 0) & (t_c + bound > z_near)
@@ -147,7 +149,7 @@ def surfaces_met(scene: Scene, cones: Cones, k=K_SURFACES) -> Blend:
     _, ids = jax.lax.top_k(jnp.where(may, -margin, -jnp.inf), c)  # (n, c)
     candidate = jnp.take_along_axis(may, ids, axis=-1)
     cv0, cv1, cv2, cn = v0[ids], v1[ids], v2[ids], normal[ids]
-    cov = triangle_coverage(cv0, cv1, cv2, bcast(o), bcast(d), bcast(e1), bcast(e2), bcast(r0), bcast(s), z_near)
+    cov = _candidate_coverage(cv0, cv1, cv2, candidate, cones, e1, e2, z_near)
     depth = _plane_depth(cv0, cn, bcast(o), bcast(d), cov.centroid, cones, e1, e2)
     # a cone leaving a plane (reflected, transmitted) starts ε off it, its cross-section of radius
     # r0 ≫ ε half through it: the plane it leaves, and those it shares, are behind its lines
@@ -170,6 +172,26 @@ def surfaces_met(scene: Scene, cones: Cones, k=K_SURFACES) -> Blend:
                   for x in merged]
     cov_k, cen_k, ids_k = _nearest_first(*_largest_k(*merged, k))
     return blend(cov_k, cen_k, ids_k, total)
+
+
+def _candidate_coverage(v0, v1, v2, candidate, cones, e1, e2, z_near) -> Coverage:
+    """The candidates' coverage (n, c): 1 or 0 where the disc lies inside a triangle or beyond an
+    edge's line (triangle_side), the clipped closed form for every candidate of the cones where that
+    leaves one open."""
+    b = lambda x: x[:, None]
+    side = triangle_side(v0, v1, v2, b(cones.origin), b(cones.axis), b(e1), b(e2), b(cones.radius), b(cones.spread),
+                         z_near)
+    open_ = candidate & ~side.inside & ~side.outside
+
+    def closed(v0, v1, v2, o, d, e1, e2, r0, s):
+        b = lambda x: x[:, None]
+        return triangle_coverage(v0, v1, v2, b(o), b(d), b(e1), b(e2), b(r0), b(s), z_near)
+
+    cov = compact.where_needed(jnp.any(open_, axis=-1), closed,
+                               (v0, v1, v2, cones.origin, cones.axis, e1, e2, cones.radius, cones.spread),
+                               block=COVERAGE_BLOCK)
+    fraction = jnp.where(open_, cov.fraction, jnp.where(candidate & side.inside, 1.0, 0.0))
+    return Coverage(fraction.astype(v0.dtype), jnp.where(open_[..., None], cov.centroid, 0.0))
 
 
 def blend(cov, cen, ids, total=None) -> Blend:
@@ -406,14 +428,17 @@ def trace_cones(scene: Scene, cones: Cones, max_depth: int, features: Features =
 
 # --- the image ------------------------------------------------------------------------------------
 
-@functools.partial(jax.jit, static_argnames=("max_depth", "features", "capacity", "k"))
-def _cone_tile(scene, pixels, width, height, max_depth, features, capacity, k):
+def trace_pixels(scene, pixels, width, height, *, max_depth, features, capacity, k=K_SURFACES):
+    """The pixels' cone trees (pixels: flat indices into a width × height image): per pixel its
+    value and, as a fourth column, 1 where every cone of its tree saw one surface whole; with the
+    overflow flag, the node slots needed and the depth reached (reference.execution.trees)."""
     i, j = pixel_coordinates(pixels, width)
     dtype = scene.camera.position.dtype
     cones = pixel_cones(scene.camera, i, j, width.astype(dtype), height.astype(dtype))
     tree = trace_cones(scene, cones, max_depth, features, capacity, k)
     P = pixels.shape[0]
-    return tree.value[:P], tree.whole[:P], tree.overflow, tree.needed
+    values = jnp.concatenate([tree.value[:P], tree.whole[:P, None].astype(tree.value.dtype)], axis=-1)
+    return values, tree.overflow, tree.needed, tree.depth
 
 
 def render_cones(scene: Scene, *, width, height, max_depth, features: Features = Features(), k=K_SURFACES,
@@ -427,19 +452,10 @@ def render_cones(scene: Scene, *, width, height, max_depth, features: Features =
 def cone_image(scene: Scene, *, width, height, max_depth, features: Features = Features(), k=K_SURFACES,
                progress=True):
     """The cone-traced image (H, W, 3) and where every cone of a pixel's tree saw one surface whole
-    (H, W) bool: there the pixel is the Whitted centre ray's.
-
-    Pixels go in tiles of TILE_PIXELS on the first device; a tile whose trees overflow their node
-    slots is traced again with twice the slots (kept for the rest of the image)."""
+    (H, W) bool: there the pixel is the Whitted centre ray's. The pixels' trees are traced in tiles
+    over the local devices, as Whitted's (reference.execution.trees)."""
     require_finite_depth(max_depth)
-    n = width * height
-    tile = max(1, min(n, TILE_PIXELS))
-
-    def tile_call(px, capacity):
-        rgb, whole, overflow, needed = _cone_tile(scene, px, jnp.int32(width), jnp.int32(height), int(max_depth),
-                                                  features, capacity, int(k))
-        return (rgb, whole), overflow, needed
-
-    rgb, whole = trees.trace_on_one_device(tile_call, n, tile, max(CAPACITY_PER_PIXEL * tile, 1024), NODE_BUDGET,
-                                           max_depth, progress, desc="cones")
-    return finite_image(rgb, height, width), whole.reshape(height, width)
+    trace = functools.partial(trace_pixels, k=int(k))
+    values = trees.trace_image(f"cones_{int(k)}", trace, scene, width, height, max_depth, features, progress,
+                               tile_pixels=TILE_PIXELS, capacity_per_pixel=CAPACITY_PER_PIXEL, budget=NODE_BUDGET)
+    return finite_image(values[:, :3], height, width), values[:, 3].reshape(height, width) > 0.5

@@ -24,6 +24,7 @@ where the cone sees the surface. Segments are computed from their heights (diffe
 inputs, never of large areas) so that a small cone against a large sphere keeps its precision.
 """
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -172,8 +173,9 @@ def _clip(poly, count, f):
     cand = jnp.stack([crossing, e], axis=-2).reshape(poly.shape[:-2] + (2 * M, 4))
     flags = jnp.stack([valid & (e_in != s_in), valid & e_in], axis=-1).reshape(poly.shape[:-2] + (2 * M,))
     pos = jnp.cumsum(flags, axis=-1) - 1
-    place = (flags[..., None] & (pos[..., None] == slots)).astype(poly.dtype)  # (..., 2M, M)
-    return jnp.einsum("...jm,...jc->...mc", place, cand), jnp.sum(flags, axis=-1)
+    place = flags[..., None] & (pos[..., None] == slots)  # (..., 2M, M): candidate j goes to slot m
+    packed = jnp.sum(jnp.where(place[..., None], cand[..., :, None, :], 0.0), axis=-3)
+    return packed, jnp.sum(flags, axis=-1)
 
 
 def triangle_coverage(v0, v1, v2, o, d, e1, e2, r0, s, z_near) -> Coverage:
@@ -184,22 +186,75 @@ def triangle_coverage(v0, v1, v2, o, d, e1, e2, r0, s, z_near) -> Coverage:
     origin (z ≥ z_near) and to the square |x|, |y| ≤ BOX·w around the disc, which leaves the disc's
     part unchanged and keeps every coordinate of the area's sum small (a floor that runs behind
     the eye projects to points without bound)."""
+    x, y, z, w = _homogeneous(v0, v1, v2, o, d, e1, e2, r0, s)
+    near = _clipped_area(jnp.stack([x, y, z, w], axis=-1), z_near)
+    # a focusing cone (s < 0) crosses its apex at ρ = 0 and widens again, its image turned over:
+    # the part beyond the apex is the same clipping of (−x, −y, z, −w) (the same u, with w > 0)
+    flipped = jnp.stack([-x, -y, z, -w], axis=-1)
+    # (a widening cone, s ≥ 0, has w > 0 at every depth in front: nothing lies beyond)
+    beyond = jax.lax.cond(jnp.any(w < 0), lambda p: _clipped_area(p, z_near),
+                          lambda p: jax.tree_util.tree_map(jnp.zeros_like, near), flipped)
+    area, moment = near[0] + beyond[0], near[1] + beyond[1]
+    fraction = jnp.clip(jnp.abs(area) / jnp.pi, 0.0, 1.0)
+    centroid = jnp.where((area != 0)[..., None], moment / jnp.where(area != 0, area, 1.0)[..., None], 0.0)
+    return Coverage(fraction, centroid)
+
+
+def _homogeneous(v0, v1, v2, o, d, e1, e2, r0, s):
+    """The triangles' vertices in the cone's homogeneous coordinates x, y, z, w (each (..., 3))."""
     vs = jnp.stack(jnp.broadcast_arrays(v0, v1, v2), axis=-2)  # (..., 3, 3)
     rel = vs - o[..., None, :]
     z = jnp.sum(rel * d[..., None, :], axis=-1)
     x = jnp.sum(rel * e1[..., None, :], axis=-1)
     y = jnp.sum(rel * e2[..., None, :], axis=-1)
     w = jnp.asarray(r0)[..., None] + jnp.asarray(s)[..., None] * z
-    near = _clipped_area(jnp.stack([x, y, z, w], axis=-1), z_near)
-    # a focusing cone (s < 0) crosses its apex at ρ = 0 and widens again, its image turned over:
-    # the part beyond the apex is the same clipping of (−x, −y, z, −w) (the same u, with w > 0)
-    flipped = jnp.stack([-x, -y, z, -w], axis=-1)
-    beyond = jax.lax.cond(jnp.any(w < 0), lambda p: _clipped_area(p, z_near),  # only where a cone focuses
-                          lambda p: jax.tree_util.tree_map(jnp.zeros_like, near), flipped)
-    area, moment = near[0] + beyond[0], near[1] + beyond[1]
-    fraction = jnp.clip(jnp.abs(area) / jnp.pi, 0.0, 1.0)
-    centroid = jnp.where((area != 0)[..., None], moment / jnp.where(area != 0, area, 1.0)[..., None], 0.0)
-    return Coverage(fraction, centroid)
+    return x, y, z, w
+
+
+class Side(NamedTuple):
+    """Where the cone's disc lies against a triangle, where that is plain without the clipped sum."""
+
+    inside: jnp.ndarray  # (...,) the disc lies inside the triangle: coverage 1, centroid 0
+    outside: jnp.ndarray  # (...,) the disc lies beyond one edge's line: coverage 0
+
+
+SIDE_MARGIN = 1e-3  # of the disc's radius: nearer an edge's line than this, the closed form decides
+
+
+def triangle_side(v0, v1, v2, o, d, e1, e2, r0, s, z_near) -> Side:
+    """Whether the disc lies inside the triangle, or beyond one of its edges' lines, for triangles
+    wholly in front of the cone (every vertex at z ≥ z_near and w > 0, so the whole triangle, w being
+    linear, projects without turning over). The projected edge through vertices P_i, P_j
+    (P = (x, y, w)) is the line L = P_i × P_j, L·(u, 1) = 0; the third vertex lies on the side of
+    sign D, D = det(P_0, P_1, P_2), and the disc's centre at distance |L_z| / |(L_x, L_y)| from it.
+    Both answers leave SIDE_MARGIN and the rounding of L_z; a triangle neither inside nor beyond an
+    edge (a disc across an edge or near a corner), partly behind, or seen edge-on is neither."""
+    p = [_vertex(v, o, d, e1, e2, r0, s) for v in (v0, v1, v2)]  # (x, y, z, w) of each vertex
+    in_front = functools.reduce(jnp.logical_and, [(z >= z_near) & (w > 0) for _, _, z, w in p])
+    edges = [(p[0], p[1]), (p[1], p[2]), (p[2], p[0])]
+    lines = [(yi * wj - wi * yj, wi * xj - xi * wj, xi * yj - yi * xj) for (xi, yi, _, wi), (xj, yj, _, wj) in edges]
+    (lx, ly, lz), (x2, y2, _, w2) = lines[0], p[2]
+    det = lx * x2 + ly * y2 + lz * w2
+    eps = jnp.finfo(det.dtype).eps
+    oriented = jnp.abs(det) > 64 * eps * (jnp.abs(lx * x2) + jnp.abs(ly * y2) + jnp.abs(lz * w2))
+    sign = jnp.where(det > 0, 1.0, -1.0).astype(det.dtype)
+    inside, outside = in_front & oriented, jnp.zeros_like(in_front)
+    for ((xi, yi, _, wi), (xj, yj, _, wj)), (lx, ly, lz) in zip(edges, lines):
+        size = lambda a_i, b_j, b_i, a_j: jnp.abs(a_i * b_j) + jnp.abs(b_i * a_j)
+        normal = jnp.sqrt(lx * lx + ly * ly) + 8 * eps * (size(yi, wj, wi, yj) + size(wi, xj, xi, wj))
+        reach = (1.0 + SIDE_MARGIN) * normal + 8 * eps * size(xi, yj, yi, xj)
+        towards = sign * lz  # the centre's side of the edge's line, positive inside
+        inside = inside & (towards >= reach)
+        outside = outside | (-towards >= reach)
+    return Side(inside, in_front & oriented & outside)
+
+
+def _vertex(v, o, d, e1, e2, r0, s):
+    """A point's homogeneous coordinates in the cone, (x, y, z, w) = (X⊥, depth, ρ(depth))."""
+    rel = v - o
+    dot = lambda a: rel[..., 0] * a[..., 0] + rel[..., 1] * a[..., 1] + rel[..., 2] * a[..., 2]
+    z = dot(d)
+    return dot(e1), dot(e2), z, r0 + s * z
 
 
 def _clipped_area(poly, z_near):

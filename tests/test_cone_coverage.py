@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from gi_oracle.reference.cone_coverage import disc_disc, polygon_coverage, segment_area, sphere_coverage, \
-    triangle_coverage
+    triangle_coverage, triangle_side
 
 
 def lens_area(r, b, delta):
@@ -121,3 +121,29 @@ def test_sphere_silhouette_from_the_eye(D, R, off):
     b0, c0 = centre[2], centre @ centre - R * R
     entry = b0 - math.sqrt(b0 * b0 - c0) if b0 * b0 > c0 else math.sqrt(c0)
     assert float(depth) == pytest.approx(entry, rel=1e-5)
+
+
+def test_the_plain_sides_agree_with_the_closed_form():
+    """triangle_side against the clipped closed form (float64) on 20,000 random cones and triangles,
+    some partly behind the cone, some focusing cones: where it says inside, the closed form covers
+    the whole disc; where it says outside, none of it. Most decided pairs are decided by it."""
+    import jax
+
+    with jax.enable_x64(True):
+        rng = np.random.default_rng(7)
+        n = 20_000
+        d, e1, e2 = (jnp.broadcast_to(jnp.asarray(a, jnp.float64), (n, 3)) for a in
+                     ([0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]))
+        r0 = jnp.asarray(rng.uniform(0, 0.05, n))
+        s = jnp.asarray(rng.choice([1.0, -1.0], n, p=[0.8, 0.2]) * rng.uniform(0.001, 0.02, n))
+        centre = np.stack([rng.normal(0, 0.05, n), rng.normal(0, 0.05, n), rng.uniform(-1, 6, n)], -1)
+        size = rng.choice([0.02, 0.2, 5.0], n)[:, None]
+        v0, v1, v2 = (jnp.asarray(centre + size * rng.normal(0, 1, (n, 3))) for _ in range(3))
+        o = jnp.zeros((n, 3))
+        side = triangle_side(v0, v1, v2, o, d, e1, e2, r0, s, 1e-4)
+        cov = triangle_coverage(v0, v1, v2, o, d, e1, e2, r0, s, 1e-4)
+        inside, outside, fraction = (np.asarray(x) for x in (side.inside, side.outside, cov.fraction))
+    assert inside.sum() > 500 and outside.sum() > 5000
+    assert not (inside & outside).any()
+    assert fraction[inside].min() > 1 - 1e-9
+    assert fraction[outside].max() < 1e-9

@@ -5,7 +5,7 @@ tile whose trees need more (`overflow`) is traced again with more room, and the 
 kept for the rest of the image. Past the node budget a tile is traced in halves (programs of
 another shape: the same values up to float rounding); a single pixel's tree past it is refused.
 
-Whitted's trees go over the local devices: a tile of devices × tile_size pixels is split into one
+Whitted's trees (and Amanatides' cone trees) go over the local devices: a tile of devices × tile_size pixels is split into one
 share per device, traced at once by one program mapped over them (`pmap` of the single-device
 program: compiled once, not once per device). A share that overflowed is traced again on its own
 device. A pixel's value does not depend on the device or the tile that traced it.
@@ -49,9 +49,9 @@ def grown_capacity(tree_needed, depth, max_depth, capacity, budget=NODE_BUDGET):
     return target if target <= budget or capacity >= budget else budget
 
 
-def tile_size(n_pixels, n_devices=1):
+def tile_size(n_pixels, n_devices=1, tile_pixels=TILE_PIXELS):
     """Pixels per device and call."""
-    return max(1, min(-(-n_pixels // n_devices), TILE_PIXELS))
+    return max(1, min(-(-n_pixels // n_devices), tile_pixels))
 
 
 @functools.lru_cache(maxsize=None)
@@ -75,18 +75,21 @@ def _tile(scene, pixels, width, height, max_depth, features, capacity, name, tra
                                                                           jnp.int32(height))
 
 
-def trace_image(name, trace, scene, width, height, max_depth, features, progress=True):
-    """Pixel values (width·height, 3) by trace(scene, pixels, width, height, *, max_depth, features,
-    capacity) -> (values, overflow, needed, depth), over the local devices in tiles (see above)."""
+def trace_image(name, trace, scene, width, height, max_depth, features, progress=True, *,
+                tile_pixels=TILE_PIXELS, capacity_per_pixel=CAPACITY_PER_PIXEL, budget=NODE_BUDGET):
+    """Pixel values (width·height, C) by trace(scene, pixels, width, height, *, max_depth, features,
+    capacity) -> (values, overflow, needed, depth), over the local devices in tiles (see above) of at
+    most `tile_pixels` per device, starting with `capacity_per_pixel` node slots per pixel, within
+    `budget` node slots for the whole process."""
     n = width * height
     devices = jax.local_devices()
-    tile = tile_size(n, len(devices))
+    tile = tile_size(n, len(devices), tile_pixels)
     # the mapped program's copies, placed once; a device's own copy only when a share is traced
     # there alone (one device, or a share that overflowed)
     replicated = replicate(scene) if len(devices) > 1 else None
     on_device = functools.cache(lambda k: jax.device_put(scene, SingleDeviceSharding(devices[k])))
-    budget = max(NODE_BUDGET // len(devices), MIN_CAPACITY)
-    capacity = [min(1 << math.ceil(math.log2(max(CAPACITY_PER_PIXEL * tile, MIN_CAPACITY))), budget)]
+    budget = max(budget // len(devices), MIN_CAPACITY)
+    capacity = [min(1 << math.ceil(math.log2(max(capacity_per_pixel * tile, MIN_CAPACITY))), budget)]
 
     def share(k, px):
         """Pixel values of the share px on device k: traced again with more capacity while the
@@ -122,22 +125,3 @@ def trace_image(name, trace, scene, width, height, max_depth, features, progress
         return np.concatenate([share(k, shares[k]) if overflow[k] else rgb[k] for k in range(len(devices))])
 
     return run_tiles(fn, n, tile * len(devices), progress, desc=name)
-
-
-def trace_on_one_device(tile_call, n, tile, capacity, budget, max_depth, progress=True, desc="cones",
-                        what="a tile's cone trees"):
-    """tile_call(pixels, capacity) -> (outputs, overflow, needed) over the image in tiles of `tile`
-    pixels on the first device, the capacity doubled (at least to what was needed) while a tile
-    overflows, up to `budget` (past it: too_deep(`what`)); the outputs (NumPy) of every tile, concatenated."""
-    room = [capacity]
-
-    def fn(px):
-        while True:
-            outputs, overflow, needed = tile_call(px, room[0])
-            if not bool(overflow):
-                return tuple(np.asarray(x) for x in outputs)
-            if room[0] >= budget:
-                raise too_deep(what, budget, max_depth)
-            room[0] = min(1 << math.ceil(math.log2(max(2 * room[0], int(needed)))), budget)
-
-    return run_tiles(fn, n, tile, progress, desc=desc)
