@@ -5,12 +5,12 @@
 Per scene, each run a fresh process as a user runs it, with one warm compilation cache
 ($GI_ORACLE_CACHE of its own, filled by an untimed first run of each command):
 - cones: `render SCENE --sampler cone --width W --height H`;
-- 16 rays per pixel: `render SCENE --width 4W --height 4H` (Whitted's centre ray of each of the
-  4×4 sub-pixels of a pixel), the 4×4 blocks averaged;
+- 16 rays per pixel: `render SCENE --spp 16 --width W --height H` (Whitted's centre ray of each of
+  the 4×4 sub-pixels of a pixel, averaged);
 - the centre ray: `render SCENE --width W --height H`.
 The runs are interleaved; their medians are printed with the ratio cones / 16 rays (at most 1:
 the cones are no slower). The error of each image against the box-filtered pixel, the mean of
-16×16 sub-pixel centre rays (a render at 16W × 16H), is the mean |difference| over the channels,
+16×16 sub-pixel centre rays (`--spp 256`), is the mean |difference| over the channels,
 on every pixel and on the pixels where the centre ray is off it by more than 1 % (where
 anti-aliasing matters; tests/test_cone.py's criterion).
 """
@@ -42,11 +42,6 @@ def _render(scene, out, width, height, env, *extra):
     return time.perf_counter() - start
 
 
-def _box(rgb, k):
-    h, w, c = rgb.shape
-    return rgb.reshape(h // k, k, w // k, k, c).mean(axis=(1, 3))
-
-
 def _errors(image, truth, aliased):
     err = np.abs(image - truth).mean(-1)
     return float(err.mean()), float(err[aliased].mean()) if aliased.any() else float("nan")
@@ -66,19 +61,16 @@ def main(argv=None):
         env = dict(os.environ, GI_ORACLE_CACHE=str(root / "cache"))
         print(f"{width}×{height}, {args.runs} runs each, interleaved, load {os.getloadavg()[0]:.2f}")
         for scene in args.scenes.split(","):
-            commands = {"cones": (width, height, "--sampler", "cone"), "16 rays": (4 * width, 4 * height),
-                        "centre ray": (width, height)}
+            commands = {"cones": ("--sampler", "cone"), "16 rays": ("--spp", "16"), "centre ray": ()}
             times = {name: [] for name in commands}
             for run in range(args.runs + 1):  # the first fills the cache, untimed
-                for name, (w, h, *extra) in commands.items():
-                    seconds = _render(scene, root / f"{name}.exr", w, h, env, *extra)
+                for name, extra in commands.items():
+                    seconds = _render(scene, root / f"{name}.exr", width, height, env, *extra)
                     if run:
                         times[name].append(seconds)
-            _render(scene, root / "truth.exr", 16 * width, 16 * height, env)
-            truth = _box(read_image(root / "truth.exr").rgb, 16)
-            images = {"cones": read_image(root / "cones.exr").rgb,
-                      "16 rays": _box(read_image(root / "16 rays.exr").rgb, 4),
-                      "centre ray": read_image(root / "centre ray.exr").rgb}
+            _render(scene, root / "truth.exr", width, height, env, "--spp", "256")
+            truth = read_image(root / "truth.exr").rgb
+            images = {name: read_image(root / f"{name}.exr").rgb for name in commands}
             centre_err = np.abs(images["centre ray"] - truth).mean(-1)
             aliased = centre_err > 0.01 * np.maximum(truth.mean(-1), 0.05)
             median = {name: statistics.median(t) for name, t in times.items()}

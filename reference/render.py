@@ -5,6 +5,8 @@ scene shape, whatever its resolution. Precision is per call (`film.precision_sco
 Amanatides' cones are imported when asked for: a path-traced render's process does not load them.
 """
 
+import math
+
 import numpy as np
 
 from gi_oracle.methods import METHODS
@@ -29,6 +31,9 @@ def render(loaded, method="whitted", *, spp=None, seed=0, width=None, height=Non
                             f"not {method}")
     width = int(width or loaded.width)
     height = int(height or loaded.height)
+    if method == "whitted" and (sampler in ("jitter", "adaptive") or sampler != "cone" and (spp or 1) > 1):
+        return supersampled_whitted(loaded, spp=spp, sampler=sampler, width=width, height=height,
+                                    precision=precision, features=features, progress=progress)
     if (width, height) != (loaded.width, loaded.height):
         from gi_oracle.scenes import scene_from_dict
 
@@ -54,3 +59,20 @@ def render(loaded, method="whitted", *, spp=None, seed=0, width=None, height=Non
                                        features=features, sampler=sampler, progress=progress, **options)
         return render_path(loaded, scene, spp=spp, seed=seed, width=width, height=height, sampler=sampler,
                            progress=progress, **options)
+
+
+def supersampled_whitted(loaded, *, spp, sampler, width, height, precision="float32", features=Features(),
+                         progress=True) -> RenderResult:
+    """Whitted's image supersampled on a grid: the centre rays of the k × k sub-pixels of every pixel
+    (spp = k²), box-filtered, that is the image at k·width × k·height with its k × k blocks averaged."""
+    if sampler not in (None, "grid"):
+        raise SamplingError(f"whitted traces fixed rays: --sampler grid (k × k rays per pixel, --spp k²) or cone, "
+                            f"not {sampler}")
+    k = math.isqrt(int(spp))
+    if k * k != int(spp):
+        raise SamplingError(f"--spp {spp}: whitted's grid has k × k rays per pixel, so spp is a square "
+                            f"(4, 9, 16, …)")
+    fine = render(loaded, "whitted", width=k * width, height=k * height, precision=precision, features=features,
+                  progress=progress)
+    rgb = fine.rgb.reshape(height, k, width, k, 3).mean(axis=(1, 3), dtype=np.float64)
+    return RenderResult(rgb.astype(np.float32), None, "whitted", k * k)

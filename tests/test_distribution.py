@@ -112,6 +112,20 @@ def test_grid_sampler_reproduces_supersampled_whitted(whitted_reference, whitted
     np.testing.assert_allclose(r.rgb.mean(axis=(0, 1)), reference.mean(axis=(0, 1)), rtol=5e-3)
 
 
+def test_whitted_with_spp_is_supersampled_on_a_grid(whitted_reference, whitted_like):
+    """`render(..., "whitted", spp=K²)`: Whitted's centre rays of the K × K sub-pixels, averaged,
+    which is the image at K× the resolution in K × K blocks; a non-square spp or a random sampler
+    is refused."""
+    reference, _ = whitted_reference
+    loaded, _ = whitted_like
+    r = render(loaded, "whitted", spp=K * K, progress=False)
+    assert r.spp == K * K and r.variance is None and r.rgb.shape == (H, W, 3)
+    np.testing.assert_allclose(r.rgb, reference, rtol=1e-6, atol=1e-7)
+    for bad in (dict(spp=8), dict(spp=4, sampler="jitter"), dict(sampler="adaptive")):
+        with pytest.raises(estimator.SamplingError):
+            render(loaded, "whitted", progress=False, **bad)
+
+
 def test_jittered_mean_converges_to_whitted(whitted_reference, whitted_like):
     reference, spread = whitted_reference
     loaded, s = whitted_like

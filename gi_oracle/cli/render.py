@@ -28,8 +28,8 @@ def add_arguments(p):
     p.add_argument("--width", type=int, default=None, help="override the camera's width")
     p.add_argument("--height", type=int, default=None, help="override the camera's height")
     p.add_argument("--sampler", choices=("grid", "jitter", "adaptive", "cone"), default=None,
-                   help="pixel sampler for distribution/path (default: jitter); cone: whitted by "
-                        "Amanatides' cones, one per pixel")
+                   help="pixel sampler for distribution/path (default: jitter); with --method whitted: "
+                        "grid, k×k rays per pixel (--spp k²), or cone, Amanatides' cones, one per pixel")
     p.add_argument("--precision", choices=("float32", "float64"), default="float32")
     p.add_argument("--patch-size", type=float, default=None, help="radiosity: largest patch edge (scene units)")
     p.add_argument("--solver", choices=("jacobi", "gauss-seidel", "progressive"), default=None,
@@ -122,7 +122,7 @@ def time_estimate(loaded, method, spp=None) -> float:
     if method not in SECONDS_PER_SAMPLE:
         return 0.0
 
-    samples = loaded.width * loaded.height * (1 if method == "whitted" else (spp or DEFAULT_SPP))
+    samples = loaded.width * loaded.height * ((spp or 1) if method == "whitted" else (spp or DEFAULT_SPP))
     triangles = len(loaded.polygons)
     lights = int(loaded.scene.lights.count)
     work = (1 + SPHERE_COST * len(loaded.spheres) + LIGHT_COST * lights
