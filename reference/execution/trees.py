@@ -49,9 +49,9 @@ def grown_capacity(tree_needed, depth, max_depth, capacity, budget=NODE_BUDGET):
     return target if target <= budget or capacity >= budget else budget
 
 
-def tile_size(n_pixels, n_devices=1, tile_pixels=TILE_PIXELS):
+def tile_size(n_pixels, n_devices=1, tile_pixels=None):
     """Pixels per device and call."""
-    return max(1, min(-(-n_pixels // n_devices), tile_pixels))
+    return max(1, min(-(-n_pixels // n_devices), TILE_PIXELS if tile_pixels is None else tile_pixels))
 
 
 @functools.lru_cache(maxsize=None)
@@ -76,11 +76,15 @@ def _tile(scene, pixels, width, height, max_depth, features, capacity, name, tra
 
 
 def trace_image(name, trace, scene, width, height, max_depth, features, progress=True, *,
-                tile_pixels=TILE_PIXELS, capacity_per_pixel=CAPACITY_PER_PIXEL, budget=NODE_BUDGET):
+                tile_pixels=None, capacity_per_pixel=None, budget=None):
     """Pixel values (width·height, C) by trace(scene, pixels, width, height, *, max_depth, features,
     capacity) -> (values, overflow, needed, depth), over the local devices in tiles (see above) of at
     most `tile_pixels` per device, starting with `capacity_per_pixel` node slots per pixel, within
-    `budget` node slots for the whole process."""
+    `budget` node slots for the whole process (None: this module's TILE_PIXELS, CAPACITY_PER_PIXEL
+    and NODE_BUDGET)."""
+    tile_pixels = TILE_PIXELS if tile_pixels is None else tile_pixels
+    capacity_per_pixel = CAPACITY_PER_PIXEL if capacity_per_pixel is None else capacity_per_pixel
+    budget = NODE_BUDGET if budget is None else budget
     n = width * height
     devices = jax.local_devices()
     tile = tile_size(n, len(devices), tile_pixels)
