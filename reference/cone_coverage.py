@@ -191,8 +191,8 @@ def triangle_coverage(v0, v1, v2, o, d, e1, e2, r0, s, z_near) -> Coverage:
     # a focusing cone (s < 0) crosses its apex at ρ = 0 and widens again, its image turned over:
     # the part beyond the apex is the same clipping of (−x, −y, z, −w) (the same u, with w > 0)
     flipped = jnp.stack([-x, -y, z, -w], axis=-1)
-    # (a widening cone, s ≥ 0, has w > 0 at every depth in front: nothing lies beyond)
-    beyond = jax.lax.cond(jnp.any(w < 0), lambda p: _clipped_area(p, z_near),
+    # (only where a cone focuses: a widening one, s ≥ 0, has w > 0 at every depth in front)
+    beyond = jax.lax.cond(jnp.any(w < 0) & jnp.any(jnp.asarray(s) < 0), lambda p: _clipped_area(p, z_near),
                           lambda p: jax.tree_util.tree_map(jnp.zeros_like, near), flipped)
     area, moment = near[0] + beyond[0], near[1] + beyond[1]
     fraction = jnp.clip(jnp.abs(area) / jnp.pi, 0.0, 1.0)
