@@ -31,7 +31,7 @@ import numpy as np
 from scipy import ndimage
 
 from gi_oracle.images import srgb_decode, srgb_encode
-from gi_oracle.validators.image_tests import high_pass
+from gi_oracle.validators.image_tests import local_noise_variance
 
 from . import tone
 from .references import BOUNCE_CUTS
@@ -114,8 +114,7 @@ class Fit:
     def noise_floor(self, a, b, b_s):
         """Expected E from pixel noise alone: the noise variance, from the local median of the
         high-pass residual (robust to edges), shrunk by the blur's Σ G² = 1/(4πσ²)."""
-        d2 = high_pass(a - b) ** 2
-        var = ndimage.median_filter(d2, size=(5, 5, 1), mode="nearest") / (0.45494 * 8.0 / 9.0)
+        var = local_noise_variance(a - b)
         eps = (0.1 * max(float(np.mean(b_s)), 1e-6)) ** 2
         e = var / (4 * np.pi) / (b_s ** 2 + eps)
         return float(np.mean(e, axis=2, keepdims=True)[self.mask].mean())

@@ -48,7 +48,7 @@ import numpy as np
 from scipy import ndimage
 
 from gi_oracle.images import Image, ImageError, read_image, srgb_encode
-from gi_oracle.validators.image_tests import (block_bias_test, block_sums, high_pass, noise_ratio,
+from gi_oracle.validators.image_tests import (block_bias_test, block_sums, local_noise_variance, noise_ratio,
                                               pixel_z_test)
 
 from .detail import DETAIL_BAND, DETAIL_MIN_GAIN, detail_test, flat_test
@@ -509,7 +509,7 @@ def _bias_weight(x, ref, ref_c, bad, display):
     expected value is not near the clipping point (clipping noise there biases the mean)."""
     weight = ~bad.any(axis=-1, keepdims=True)
     if display:
-        local_sigma = np.sqrt(ndimage.median_filter(high_pass(x - ref_c) ** 2, size=(5, 5, 1)) / (0.45494 * 8 / 9))
+        local_sigma = np.sqrt(local_noise_variance(x - ref_c, mode="reflect"))
         weight = weight & ~(np.abs(ref - 1.0) < 3.0 * local_sigma + 1e-6).any(axis=-1, keepdims=True)
     return weight[..., 0]
 
@@ -602,8 +602,7 @@ def _deterministic_noise(x, ref_c, weight, display, bits, ref):
     """(σ, allowed), relative to the reference's mean radiance: the residual's noise, from the local
     median of its high-pass square (robust to edges, where another renderer's sampling differs),
     against DETERMINISTIC_NOISE plus the file's rounding."""
-    d2 = high_pass(x - ref_c) ** 2
-    local = ndimage.median_filter(d2, size=(5, 5, 1), mode="nearest") / (0.45494 * 8 / 9)
+    local = local_noise_variance(x - ref_c)
     keep = np.ones(local.shape[:2], bool) if weight is None else np.asarray(weight, bool)
     mean = max(float(np.mean(np.abs(ref_c))), 1e-12)
     if not keep.any():

@@ -51,6 +51,7 @@ import warnings
 from typing import NamedTuple
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 from scipy import ndimage
 
 from .statistics import StatisticsInputError, normal_isf, normal_sf, sidak_alpha, student_t_sf
@@ -356,6 +357,29 @@ def high_pass(a):
     a = np.asarray(a, np.float64)
     size = (3, 3) + (1,) * (a.ndim - 2)
     return a - ndimage.uniform_filter(a, size=size, mode="reflect")
+
+
+CHI2_1_MEDIAN = 0.45494  # the median of a χ²₁ variable, in units of its mean
+_PADDING = {"nearest": "edge", "reflect": "symmetric"}  # scipy.ndimage's boundary modes, as numpy.pad names them
+
+
+def local_median(a, size=5, mode="nearest"):
+    """The median of each channel over the size×size pixels around each pixel (scipy.ndimage's
+    median_filter with size=(size, size, 1), the same values, a third of its time: a partial sort
+    of the windows at once)."""
+    r, k = size // 2, size * size
+    padded = np.pad(a, ((r, r), (r, r), (0, 0)), mode=_PADDING[mode])
+    out = np.empty(a.shape, np.result_type(a))
+    for c in range(a.shape[2]):
+        windows = sliding_window_view(padded[..., c], (size, size)).reshape(a.shape[0], a.shape[1], k)
+        out[..., c] = np.partition(windows, k // 2, axis=-1)[..., k // 2]
+    return out
+
+
+def local_noise_variance(residual, mode="nearest"):
+    """σ² of a residual's pixel noise, per pixel and channel: med₅ₓ₅(d²) / (0.45494·8/9), d its high
+    pass (variance (8/9)·σ²) and 0.45494 the median of χ²₁ (a median: robust to edges and fireflies)."""
+    return local_median(high_pass(residual) ** 2, 5, mode) / (CHI2_1_MEDIAN * 8.0 / 9.0)
 
 
 def noise_ratio(image, reference, per_sample_variance, *, reference_variance=None, mask=None, cap=8.0):
