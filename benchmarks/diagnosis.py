@@ -435,15 +435,24 @@ CAMERA_STEPS = 25
 
 def _zoomed(a, zoom):
     """a as a camera of `zoom` times its tan(fov/2) would have seen the reference's view: the pixel
-    at p (centre c) is a's pixel at c + (p − c)/zoom, bilinear; (the image, the pixels it covers)."""
-    h, w = a.shape[:2]
-    rows, cols = np.mgrid[0:h, 0:w].astype(np.float64)
-    cy, cx = (h - 1) / 2, (w - 1) / 2
-    r, c = cy + (rows - cy) / zoom, cx + (cols - cx) / zoom
-    inside = (r >= 0) & (r <= h - 1) & (c >= 0) & (c <= w - 1)
-    out = np.stack([ndimage.map_coordinates(a[..., k], [r, c], order=1, mode="nearest") for k in range(a.shape[2])],
-                   axis=-1)
-    return out, inside
+    at p (centre c) is a's pixel at c + (p − c)/zoom, bilinear; (the image, the pixels it covers).
+    The zoom moves rows and columns apart, so the bilinear weights are two linear interpolations,
+    along the rows and then along the columns."""
+    (r0, r1, tr, rows_in), (c0, c1, tc, cols_in) = _zoomed_axis(a.shape[0], zoom), _zoomed_axis(a.shape[1], zoom)
+    rows = a[r0] * (1 - tr)[:, None, None] + a[r1] * tr[:, None, None]
+    out = rows[:, c0] * (1 - tc)[None, :, None] + rows[:, c1] * tc[None, :, None]
+    return out, rows_in[:, None] & cols_in[None, :]
+
+
+def _zoomed_axis(n, zoom):
+    """Along an axis of n pixels, where each pixel of the zoomed view falls: (the indices of its lower
+    and upper neighbours, the weight of the upper one, whether it falls inside the image)."""
+    c = (n - 1) / 2
+    p = c + (np.arange(n, dtype=np.float64) - c) / zoom
+    inside = (p >= 0) & (p <= n - 1)
+    p = np.clip(p, 0.0, n - 1)  # (outside: the edge pixel, as not compared)
+    lower = np.minimum(np.floor(p).astype(np.int64), max(n - 2, 0))
+    return lower, np.minimum(lower + 1, n - 1), p - lower, inside
 
 
 def _propose_camera(step):
