@@ -36,7 +36,7 @@ from gi_oracle.validators.image_tests import local_noise_variance
 from . import tone
 from .references import BOUNCE_CUTS
 
-__all__ = ["VOCABULARY", "HYPOTHESES", "Hypothesis", "Candidate", "search_defects", "undoable_defects",
+__all__ = ["VOCABULARY", "HYPOTHESES", "Hypothesis", "Candidate", "PairMemo", "search_defects", "undoable_defects",
            "undo_defects", "found_words", "ends_with_a_fit", "Fit"]
 
 VOCABULARY = {
@@ -111,10 +111,11 @@ class Fit:
         """E's weight of each pixel and channel, inside the margin: 1/(b² + ε), 0 outside."""
         return np.broadcast_to(self.mask, b_s.shape) / (b_s ** 2 + self.eps(b_s))
 
-    def noise_floor(self, a, b, b_s):
+    def noise_floor(self, a, b, b_s, var=None):
         """Expected E from pixel noise alone: the noise variance, from the local median of the
-        high-pass residual (robust to edges), shrunk by the blur's Σ G² = 1/(4πσ²)."""
-        var = local_noise_variance(a - b)
+        high-pass residual (robust to edges; `var`: local_noise_variance(a − b) where already had),
+        shrunk by the blur's Σ G² = 1/(4πσ²)."""
+        var = local_noise_variance(a - b) if var is None else var
         eps = (0.1 * max(float(np.mean(b_s)), 1e-6)) ** 2
         e = var / (4 * np.pi) / (b_s ** 2 + eps)
         return float(np.mean(e, axis=2, keepdims=True)[self.mask].mean())
@@ -223,6 +224,36 @@ def _material_candidates(cur_x, cur_ref, cur_x_s, cur_ref_s, ids, names, fit):
     return out
 
 
+class PairMemo:
+    """What was computed for a pair of images (the submission and the reference as a step of the
+    search has them), kept for a second look at the same pair: the grade of the image with its
+    defects undone (score_if_fixed) looks first at the pair the first grade's search ended on,
+    value for value where the defect was a flip."""
+
+    def __init__(self):
+        self._pairs = []  # [(x, ref, {what: value})]
+
+    def of(self, x, ref):
+        """The values kept for the pair (x, ref), a dict to fill."""
+        for a, b, kept in self._pairs:
+            if a.shape == x.shape and b.shape == ref.shape and (a is x or np.array_equal(a, x)) and \
+                    (b is ref or np.array_equal(b, ref)):
+                return kept
+        self._pairs.append((x, ref, {}))
+        return self._pairs[-1][2]
+
+    def local_noise(self, x, ref):
+        """local_noise_variance(x − ref), computed once for the pair."""
+        return _local_noise(self.of(x, ref), x, ref)
+
+
+def _local_noise(kept, x, ref):
+    """local_noise_variance(x − ref), computed once for the pair whose values `kept` holds."""
+    if "local_noise" not in kept:
+        kept["local_noise"] = local_noise_variance(x - ref)
+    return kept["local_noise"]
+
+
 class Candidate(NamedTuple):
     """A fitted variant of the comparison: the submission x and the reference ref as a hypothesis
     changes them, both after the blur E is measured on (x_s, ref_s), their error E, and what was
@@ -258,6 +289,7 @@ class Step:
     raw_variant: Callable
     ids: np.ndarray | None
     names: object
+    kept: dict = dataclasses.field(default_factory=dict)  # what was computed for (x, ref): PairMemo.of
     candidates: list = dataclasses.field(default_factory=list)
 
     def candidate(self, x=None, ref=None, info=None):
@@ -542,7 +574,7 @@ def _accept_material(step, c):
     local = Fit(step.ref.shape, margin=0)
     local.mask = (step.ids == c.info["index"])[..., None] & step.fit.mask
     e_own, e_fixed = local.error(step.x_s, step.ref_s), local.error(c.x_s, c.ref_s)
-    floor_own = local.noise_floor(step.x, step.ref, step.ref_s)
+    floor_own = local.noise_floor(step.x, step.ref, step.ref_s, var=_local_noise(step.kept, step.x, step.ref))
     return c.error < step.e0 and e_own > step.opts.excess * floor_own and \
         e_own - e_fixed > step.opts.explained * (e_own - floor_own)
 
@@ -669,15 +701,22 @@ def _hypothesis(name):
 
 
 def _proposals(h, step):
-    """h's candidates, named for it."""
-    return [c._replace(diagnosis=h.diagnosis) for c in h.propose(step)]
+    """h's candidates, named for it; kept for the step's pair, but for the tone curve's, which
+    read the candidates before them."""
+    if h.stage == "curve":
+        return [c._replace(diagnosis=h.diagnosis) for c in h.propose(step)]
+    if h.diagnosis not in step.kept:
+        step.kept[h.diagnosis] = [c._replace(diagnosis=h.diagnosis) for c in h.propose(step)]
+    return step.kept[h.diagnosis]
 
 
-def search_defects(x, ref, variants, display, opts, fit, biased=False):
+def search_defects(x, ref, variants, display, opts, fit, biased=False, memo=None):
     """Greedy search over the vocabulary's hypotheses. Returns (accepted diagnoses, final image,
     final reference, details). `biased`: the block test found a bias, so a cause is looked for
-    even when E(x) is below twice the noise floor (a small defect under much noise)."""
+    even when E(x) is below twice the noise floor (a small defect under much noise). `memo`: a
+    PairMemo of a grade that looked at the same images before, under the same options and variants."""
     accepted, details = [], {}
+    memo = PairMemo() if memo is None else memo
     variant_cache = {}
 
     def raw_variant(name):
@@ -706,13 +745,14 @@ def search_defects(x, ref, variants, display, opts, fit, biased=False):
     cur_x, cur_ref, cur_x_s, cur_ref_s = x, ref, _smooth(x), _smooth(ref)
     for _ in range(3):
         e0 = fit.error(cur_x_s, cur_ref_s)
-        floor = fit.noise_floor(cur_x, cur_ref, cur_ref_s)
+        kept = memo.of(cur_x, cur_ref)
+        floor = fit.noise_floor(cur_x, cur_ref, cur_ref_s, var=_local_noise(kept, cur_x, cur_ref))
         details.setdefault("fit_error", e0)
         details.setdefault("noise_floor", floor)
         if e0 <= (1.0 if biased else opts.excess) * floor or e0 < 1e-10:
             break
         step = Step(cur_x, cur_ref, cur_x_s, cur_ref_s, e0, floor, display, opts, fit, variant_image, raw_variant, ids,
-                    names)
+                    names, kept)
         for stage in STAGES:
             if stage == "render" and \
                     e0 - min(c.error for c in step.candidates) > RENDER_UNLESS_EXPLAINED * (e0 - floor):

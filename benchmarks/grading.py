@@ -52,7 +52,8 @@ from gi_oracle.validators.image_tests import (block_bias_test, block_sums, local
                                               pixel_z_test)
 
 from .detail import DETAIL_BAND, DETAIL_MIN_GAIN, detail_test, flat_test
-from .diagnosis import VOCABULARY, Fit, ends_with_a_fit, found_words, search_defects, undo_defects, undoable_defects
+from .diagnosis import (VOCABULARY, Fit, PairMemo, ends_with_a_fit, found_words, search_defects, undo_defects,
+                        undoable_defects)
 from .metrics import flip, mean_delta_e2000, one_value_share, relmse, rmse, ssim
 from .references import (BLANK_SHARE, DEFAULT_SPP, VARIANT_SPP_SHARE, VARIANTS, GradingError, Reference,
                          cache_dir, expected_size, reference_file, reference_from_file, reference_provider,
@@ -217,7 +218,7 @@ def _json_number(v):
 # ---------------------------------------------------------------------------------------------
 
 def compare(submission, reference: Reference, *, variants: Mapping | Callable | None = None,
-            options: GradeOptions = GradeOptions(), label="", _fixing=False) -> GradeResult:
+            options: GradeOptions = GradeOptions(), label="", _fixing=False, _memo=None) -> GradeResult:
     """Judge `submission` (an `Image` or an (H, W, 3) linear array) against `reference`.
 
     variants: {'no_shadows': rgb, ...} or a function variant → rgb (or None), the oracle's image
@@ -239,6 +240,7 @@ def compare(submission, reference: Reference, *, variants: Mapping | Callable | 
     checks = [Check("resolution", True, POINTS["resolution"], POINTS["resolution"],
                     f"The image is {w}×{h} pixels, as the scene asks.")]
     diagnoses, metrics = [], {}
+    memo = PairMemo() if _memo is None else _memo  # (what score_if_fixed's grade looks at again)
 
     # 2. Finite: a NaN or infinity anywhere fails the image; filled only to say what else is wrong.
     x, bad = _fill_non_finite(x_raw)
@@ -284,7 +286,7 @@ def compare(submission, reference: Reference, *, variants: Mapping | Callable | 
                   "Not looked for: flat colours are not a render with a defect (not_shaded)."), [], x, ref_c, {})
     else:
         defect_check, found, final_x, final_ref, details = _defect_check(x, ref_c, variants, display, bits, opts,
-                                                                         weight, unbiased_check.passed, s2)
+                                                                         weight, unbiased_check.passed, s2, memo)
     diagnoses.extend(found)
     metrics.update(_defect_metrics(details))
     checks += [unbiased_check, defect_check]
@@ -300,7 +302,8 @@ def compare(submission, reference: Reference, *, variants: Mapping | Callable | 
         noise_metrics["pixel_z_share"] = z.share
     metrics.update(noise_metrics)
     metrics["equivalent_spp"] = eq_spp
-    sigma, allowed = _deterministic_noise(nx, nr, None if moved else weight, display, bits, ref)
+    sigma, allowed = _deterministic_noise(nx, nr, None if moved else weight, display, bits, ref,
+                                          memo.local_noise(nx, nr))
     metrics["noise_sigma_relative"] = sigma
     if s2 is None or not reference.spp:  # deterministic: no noise expected
         checks.append(_deterministic_noise_check(sigma, allowed))
@@ -341,17 +344,19 @@ def compare(submission, reference: Reference, *, variants: Mapping | Callable | 
     diagnoses = list(dict.fromkeys(diagnoses))
     fixed = undoable_defects(found)  # defects of the submission's own values: score_if_fixed grades it undone
 
-    def graded_fixed():
+    def graded_fixed(memo=None):
         fixed_x = undo_defects(fixed, final_x, details)
         again = compare(dataclasses.replace(submission, rgb=np.asarray(fixed_x, np.float32)), reference,
-                        variants=variants, options=dataclasses.replace(opts, metrics=False), _fixing=True)
+                        variants=variants, options=dataclasses.replace(opts, metrics=False), _fixing=True,
+                        _memo=memo)
         return max(float(again.score), float(score))
 
     result = GradeResult(passed, float(score), metrics, diagnoses, checks, submission=x, reference=ref_c,
                          error_map=error_map, label=label, fixed=fixed)
     if fixed and not _fixing and not failed_image:
         result._fix_later = graded_fixed
-        if opts.score_if_fixed:
+        if opts.score_if_fixed:  # now, with what this grade computed (put off, the memo is let go)
+            result._fix_later = lambda: graded_fixed(memo)
             result.worth_fixing()
     return result
 
@@ -546,10 +551,11 @@ def _unbiased_check(x, ref_c, weight, display, bits, opts, size, s2=None):
             evidence, gross)
 
 
-def _defect_check(x, ref_c, variants, display, bits, opts, weight, unbiased, s2=None):
+def _defect_check(x, ref_c, variants, display, bits, opts, weight, unbiased, s2=None, memo=None):
     """(the check, the diagnoses found, the submission and reference with the defects undone, details)."""
     fit = Fit(ref_c.shape, margin=2 * opts.max_shift)
-    found, final_x, final_ref, details = search_defects(x, ref_c, variants, display, opts, fit, biased=not unbiased)
+    found, final_x, final_ref, details = search_defects(x, ref_c, variants, display, opts, fit, biased=not unbiased,
+                                                        memo=memo)
     if not found:
         check = Check("no_systematic_defect", True, POINTS["no_systematic_defect"], POINTS["no_systematic_defect"],
                       "No flip, channel swap, gamma encoding, exposure factor, shift, tone curve, field of view, "
@@ -598,11 +604,12 @@ def _equivalent_spp(nx, nr, reference, s2, mask):
     return eq_spp, {"noise_ratio": rho, "equivalent_spp_at_least": bool(rho_sub <= 1.0 / reference.spp)}
 
 
-def _deterministic_noise(x, ref_c, weight, display, bits, ref):
+def _deterministic_noise(x, ref_c, weight, display, bits, ref, local=None):
     """(σ, allowed), relative to the reference's mean radiance: the residual's noise, from the local
-    median of its high-pass square (robust to edges, where another renderer's sampling differs),
-    against DETERMINISTIC_NOISE plus the file's rounding."""
-    local = local_noise_variance(x - ref_c)
+    median of its high-pass square (robust to edges, where another renderer's sampling differs;
+    `local`: local_noise_variance(x − ref_c) where already had), against DETERMINISTIC_NOISE plus
+    the file's rounding."""
+    local = local_noise_variance(x - ref_c) if local is None else local
     keep = np.ones(local.shape[:2], bool) if weight is None else np.asarray(weight, bool)
     mean = max(float(np.mean(np.abs(ref_c))), 1e-12)
     if not keep.any():
