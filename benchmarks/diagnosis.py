@@ -99,8 +99,12 @@ class Fit:
         self.mask[m:h - m, m:w - m] = True
 
     def error(self, a_s, b_s):
-        e = (a_s - b_s) ** 2 / (b_s ** 2 + self.eps(b_s))
-        return float(np.mean(e, axis=2, keepdims=True)[self.mask].mean())
+        return self.error_to(b_s)(a_s)
+
+    def error_to(self, b_s):
+        """E(·, b_s) as a function of a_s, b's denominator computed once (for a search of shifts)."""
+        den = b_s ** 2 + self.eps(b_s)
+        return lambda a_s: float(np.mean((a_s - b_s) ** 2 / den, axis=2, keepdims=True)[self.mask].mean())
 
     @staticmethod
     def eps(b_s):
@@ -122,14 +126,20 @@ class Fit:
 
 
 def _shifted(a_s, dy, dx, spectrum=None):
-    """a_s moved by (dy, dx) pixels: integers by rolling, fractions by the Fourier shift theorem
-    (`spectrum`: a_s's fft2 over its two first axes, where the caller shifts it often)."""
+    """a_s (H, W, C) moved by (dy, dx) pixels: integers by rolling, fractions by the Fourier shift
+    theorem (`spectrum`: `_spectrum(a_s)`, where the caller shifts it often)."""
     if float(dy).is_integer() and float(dx).is_integer():
         return np.roll(a_s, (int(dy), int(dx)), axis=(0, 1))
-    f = np.fft.fft2(a_s, axes=(0, 1)) if spectrum is None else spectrum
+    f = _spectrum(a_s) if spectrum is None else spectrum
     h, w = a_s.shape[:2]  # (the phases of ndimage.fourier_shift, made per axis: a fifth of its time)
     phase = np.outer(np.exp(-2j * np.pi * dy * np.fft.fftfreq(h)), np.exp(-2j * np.pi * dx * np.fft.fftfreq(w)))
-    return np.real(np.fft.ifft2(f * phase[..., None], axes=(0, 1)))
+    return np.ascontiguousarray(np.moveaxis(np.real(np.fft.ifft2(f * phase, axes=(1, 2))), 0, -1))
+
+
+def _spectrum(a):
+    """a's fft2 over its two first axes, channels first: (C, H, W), each channel's transform on
+    contiguous rows (the same values as over axes (0, 1) of a, in three quarters of the time)."""
+    return np.fft.fft2(np.moveaxis(a, -1, 0), axes=(1, 2))
 
 
 def _exposure_factor(x_s, r_s, mask, display):
@@ -403,14 +413,15 @@ def _propose_shift(step):
     rolled = _rolled_errors(fit, x_s, ref_s)
     _, by, bx = min((rolled[dy, dx], dy, dx) for dy in range(-reach, reach + 1) for dx in range(-reach, reach + 1)
                     if dy or dx)
-    best = (fit.error(_shifted(x_s, by, bx), ref_s), by, bx)
-    spectrum = np.fft.fft2(x_s, axes=(0, 1))  # once for the half-pixel shifts below
+    error = fit.error_to(ref_s)
+    best = (error(_shifted(x_s, by, bx)), by, bx)
+    spectrum = _spectrum(x_s)  # once for the half-pixel shifts below
     for cy, cx in {(by, bx), (0, 0)}:
         for hy in (-0.5, 0.0, 0.5):
             for hx in (-0.5, 0.0, 0.5):
                 dy, dx = cy + hy, cx + hx
                 if (hy or hx) and (dy or dx):
-                    e = fit.error(_shifted(x_s, dy, dx, spectrum), ref_s)
+                    e = error(_shifted(x_s, dy, dx, spectrum))
                     best = min(best, (e, dy, dx))
     e, dy, dx = best
     yield Candidate("", e, _shifted(step.x, dy, dx), step.ref, _shifted(x_s, dy, dx, spectrum), ref_s,
