@@ -15,8 +15,9 @@ the identity for float data. Three families cover the operators of practice (Y: 
   fits of practice approximate (Narkowicz 2015); Reinhard per channel is n = 1, s = 0.
 
 Each family is fitted by bounded least squares on the relative residuals that E weighs, from a
-few starting points; `undo` inverts a fitted operator per pixel wherever it is invertible (a pixel
-clipped to white keeps the clip's value).
+few starting points (each fitted on a part of the sample, the best then on all of it); `undo`
+inverts a fitted operator per pixel wherever it is invertible (a pixel clipped to white keeps the
+clip's value).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ __all__ = ["FAMILIES", "fit_operators", "apply_operator", "undo_operator", "oper
 
 LUMA = np.array([0.2126, 0.7152, 0.0722])  # Rec. 709 / linear sRGB luminance
 SAMPLE = 6000  # pixels of the comparison the parameters are fitted on
+COARSE = 4  # every COARSE-th of them: the sample each starting point is fitted on, before the best is polished
 SATURATED = 0.99  # share of an operator's bound beyond which its inverse is not sought (compressed to white)
 BINS = 64  # knots of the free curve
 
@@ -148,7 +150,9 @@ def undo_operator(x, family, params, display):
 
 def fit_operators(x_s, ref_s, mask, display):
     """Each family fitted to x_s ≈ D(T(ref_s)) on a fixed sample of the mask's pixels (smoothed images,
-    relative residuals with E's ε): {family: parameters}."""
+    relative residuals with E's ε): {family: parameters}. Each starting point is fitted on every
+    COARSE-th pixel of the sample, and the best of those fits is then polished on the whole sample
+    (a smooth curve of a few parameters: a quarter of the sample finds its basin as well)."""
     from scipy import optimize  # (a correct image is graded without it)
 
     inside = np.flatnonzero(mask[..., 0])
@@ -159,25 +163,34 @@ def fit_operators(x_s, ref_s, mask, display):
     eps = 0.1 * max(float(np.mean(xs)), 1e-6)
     scale = 1.0 / np.sqrt(xs ** 2 + eps ** 2)
     y_mean = max(float(np.mean(_luma(rs))), 1e-9)
+    coarse = [np.ascontiguousarray(a[::COARSE]) for a in (xs, rs, scale)]
     out = {}
     for family, (model, starts, bounds, _) in FAMILIES.items():
         lo, hi = bounds(y_mean)
-
-        def residual(p, model=model):
-            return ((_decode(model(rs, p), display) - xs) * scale).ravel()
-
-        best = None
-        for start in starts(y_mean):
-            start = np.clip(start, np.add(lo, 1e-9), np.subtract(hi, 1e-9))
-            try:
-                r = optimize.least_squares(residual, start, bounds=(lo, hi), max_nfev=200, x_scale="jac")
-            except (ValueError, FloatingPointError):
-                continue
-            if np.isfinite(r.cost) and (best is None or r.cost < best.cost):
-                best = r
-        if best is not None:
-            out[family] = tuple(float(v) for v in best.x)
+        found = _least_cost(optimize, _residual(model, *coarse, display), starts(y_mean), lo, hi)
+        if found is not None:
+            found = _least_cost(optimize, _residual(model, xs, rs, scale, display), [found.x], lo, hi) or found
+            out[family] = tuple(float(v) for v in found.x)
     return out
+
+
+def _residual(model, xs, rs, scale, display):
+    """The relative residuals (D(T(rs; p)) − xs)·scale, as a function of the parameters p."""
+    return lambda p: ((_decode(model(rs, p), display) - xs) * scale).ravel()
+
+
+def _least_cost(optimize, residual, starts, lo, hi):
+    """Of bounded least-squares fits from `starts`, the one of least finite cost (None: none)."""
+    best = None
+    for start in starts:
+        start = np.clip(start, np.add(lo, 1e-9), np.subtract(hi, 1e-9))
+        try:
+            r = optimize.least_squares(residual, start, bounds=(lo, hi), max_nfev=200, x_scale="jac")
+        except (ValueError, FloatingPointError):
+            continue
+        if np.isfinite(r.cost) and (best is None or r.cost < best.cost):
+            best = r
+    return best
 
 
 def operator_words(family, params):
