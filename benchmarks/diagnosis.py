@@ -131,15 +131,31 @@ def _shifted(a_s, dy, dx, spectrum=None):
     if float(dy).is_integer() and float(dx).is_integer():
         return np.roll(a_s, (int(dy), int(dx)), axis=(0, 1))
     f = _spectrum(a_s) if spectrum is None else spectrum
-    h, w = a_s.shape[:2]  # (the phases of ndimage.fourier_shift, made per axis: a fifth of its time)
-    phase = np.outer(np.exp(-2j * np.pi * dy * np.fft.fftfreq(h)), np.exp(-2j * np.pi * dx * np.fft.fftfreq(w)))
-    return np.ascontiguousarray(np.moveaxis(np.real(np.fft.ifft2(f * phase, axes=(1, 2))), 0, -1))
+    h, w = a_s.shape[:2]
+    moved = np.fft.irfft2(f * _shift_phase(h, w, dy, dx), s=(h, w), axes=(1, 2))
+    return np.ascontiguousarray(np.moveaxis(moved, 0, -1))
 
 
 def _spectrum(a):
-    """a's fft2 over its two first axes, channels first: (C, H, W), each channel's transform on
-    contiguous rows (the same values as over axes (0, 1) of a, in three quarters of the time)."""
-    return np.fft.fft2(np.moveaxis(a, -1, 0), axes=(1, 2))
+    """The real image a's spectrum over its two first axes, channels first: (C, H, W // 2 + 1)."""
+    return np.fft.rfft2(np.moveaxis(a, -1, 0), axes=(1, 2))
+
+
+def _shift_phase(h, w, dy, dx):
+    """e^(−2πi(k_y·dy + k_x·dx)) over the half spectrum of a real H×W image. The shifted image is
+    the real part of the shifted spectrum's inverse, the inverse of its Hermitian part; the two
+    differ where a frequency is its own negative (the Nyquist row and column of an even side), and
+    there the phase is its real part: cos(π·dy), cos(π·dx), cos(π(dy + dx)) at their corner."""
+    py = np.exp(-2j * np.pi * dy * np.fft.fftfreq(h))
+    px = np.exp(-2j * np.pi * dx * np.fft.fftfreq(w)[: w // 2 + 1])
+    if h % 2 == 0:
+        py[h // 2] = np.cos(np.pi * dy)
+    if w % 2 == 0:
+        px[w // 2] = np.cos(np.pi * dx)
+    phase = np.outer(py, px)  # (the phases of ndimage.fourier_shift, made per axis: a fifth of its time)
+    if h % 2 == 0 and w % 2 == 0:
+        phase[h // 2, w // 2] = np.cos(np.pi * (dy + dx))
+    return phase
 
 
 def _exposure_factor(x_s, r_s, mask, display):
