@@ -102,9 +102,14 @@ class Fit:
         return self.error_to(b_s)(a_s)
 
     def error_to(self, b_s):
-        """E(·, b_s) as a function of a_s, b's denominator computed once (for a search of shifts)."""
+        """E(·, b_s) as a function of a_s (and of the pixels compared, the margin's by default), b's
+        denominator computed once (for a search of shifts or zooms)."""
         den = b_s ** 2 + self.eps(b_s)
-        return lambda a_s: float(np.mean((a_s - b_s) ** 2 / den, axis=2, keepdims=True)[self.mask].mean())
+
+        def error(a_s, mask=None):
+            inside = self.mask if mask is None else mask
+            return float(_channel_mean((a_s - b_s) ** 2 / den)[inside[..., 0]].mean())
+        return error
 
     @staticmethod
     def eps(b_s):
@@ -122,7 +127,16 @@ class Fit:
         var = local_noise_variance(a - b) if var is None else var
         eps = (0.1 * max(float(np.mean(b_s)), 1e-6)) ** 2
         e = var / (4 * np.pi) / (b_s ** 2 + eps)
-        return float(np.mean(e, axis=2, keepdims=True)[self.mask].mean())
+        return float(_channel_mean(e)[self.mask[..., 0]].mean())
+
+
+def _channel_mean(e):
+    """The mean over the last axis (the channels), added in order: np.mean's values, without its
+    slow reduction over a short axis (a quarter of its time)."""
+    total = e[..., 0]
+    for c in range(1, e.shape[-1]):
+        total = total + e[..., c]
+    return total / e.shape[-1]
 
 
 def _shifted(a_s, dy, dx, spectrum=None):
@@ -366,12 +380,11 @@ def _reversed(axis):
 GAMMA_TABLE_STEP = 1.0 / 1024  # the largest half step of a gamma lookup table undone (1024 entries or more)
 
 
-def _table_offset(dec, ref, fit):
+def _table_offset(dec_s, ref_s, fit):
     """The constant per channel, at most GAMMA_TABLE_STEP, that E's least squares adds to a decoded
-    image: an encoder's lookup table that rounds its input down to its steps (LuxCore's
-    GAMMA_CORRECTION: 4096 entries) leaves the decoded values half a step low, which weighs on the
-    darkest materials alone."""
-    dec_s, ref_s = _smooth(dec), _smooth(ref)
+    image (dec_s, ref_s: blurred as E has them): an encoder's lookup table that rounds its input down
+    to its steps (LuxCore's GAMMA_CORRECTION: 4096 entries) leaves the decoded values half a step
+    low, which weighs on the darkest materials alone."""
     w = fit.weights(ref_s)
     c = np.sum(w * (ref_s - dec_s), axis=(0, 1)) / np.maximum(np.sum(w, axis=(0, 1)), 1e-30)
     return np.clip(c, -GAMMA_TABLE_STEP, GAMMA_TABLE_STEP)
@@ -382,14 +395,15 @@ def _propose_gamma(step):
     clipped = step.display or float(step.x.max()) <= 1.0 + 1e-4
     ref_for = np.clip(step.ref, 0.0, 1.0) if clipped and not step.display else None
     dec = srgb_decode(step.x) if clipped else _srgb_decode_extended(step.x)
-    yield step.candidate(dec, ref_for, info={"curve": "sRGB"})
-    power = np.maximum(step.x, 0) ** 2.2
-    yield step.candidate(power, ref_for, info={"curve": "gamma 2.2"})
+    decoded = [step.candidate(dec, ref_for, info={"curve": "sRGB"}),
+               step.candidate(np.maximum(step.x, 0) ** 2.2, ref_for, info={"curve": "gamma 2.2"})]
+    yield from decoded
     if not step.display:  # (a float file: an encoder's table, not the file's own code values)
-        for decoded, curve in ((dec, "sRGB"), (power, "gamma 2.2")):
-            offset = _table_offset(decoded, step.ref if ref_for is None else ref_for, step.fit)
+        for c in decoded:
+            offset = _table_offset(c.x_s, c.ref_s, step.fit)
             if np.any(offset != 0):
-                yield step.candidate(decoded + offset, ref_for, info={"curve": curve, "table_offset": offset.tolist()})
+                yield step.candidate(c.x + offset, ref_for, info={"curve": c.info["curve"],
+                                                                  "table_offset": offset.tolist()})
     if step.display == "srgb":  # a file encoded by a pure power 2.2 where the sRGB curve was due
         yield step.candidate(srgb_encode(np.clip(step.x, 0, 1)) ** 2.2,
                              info={"curve": "gamma 2.2", "instead_of": "the sRGB curve"})
@@ -523,22 +537,24 @@ def _propose_camera(step):
 
     lo, hi = CAMERA_ZOOM
 
-    def error(x_s, ref_s, mask, zoom):
-        moved, inside = _zoomed(x_s, zoom)
-        local = Fit(ref_s.shape, margin=0)
-        local.mask = mask & inside[..., None]
-        return local.error(moved, ref_s)
+    def error(x_s, ref_s, mask):  # E of the zoomed x_s, a function of the zoom
+        against = step.fit.error_to(ref_s)
+
+        def at(zoom):
+            moved, inside = _zoomed(x_s, zoom)
+            return against(moved, mask & inside[..., None])
+        return at
 
     def halved(a):
         h, w = (a.shape[0] // 2) * 2, (a.shape[1] // 2) * 2
         return a[:h:2, :w:2]
 
-    small = halved(step.x_s), halved(step.ref_s), halved(step.fit.mask)
+    small = error(halved(step.x_s), halved(step.ref_s), halved(step.fit.mask))
     grid = np.geomspace(lo, hi, CAMERA_STEPS)
     grid = grid[np.abs(np.log(grid)) > np.log1p(step.opts.min_scale)]
-    k = int(np.argmin([error(*small, z) for z in grid]))
+    k = int(np.argmin([small(z) for z in grid]))
     near = (grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)])
-    best = optimize.minimize_scalar(lambda z: error(step.x_s, step.ref_s, step.fit.mask, z), bounds=near,
+    best = optimize.minimize_scalar(error(step.x_s, step.ref_s, step.fit.mask), bounds=near,
                                     method="bounded", options={"xatol": 1e-3})
     zoom = float(best.x)
     x, inside = _zoomed(step.x, zoom)
