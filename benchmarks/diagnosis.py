@@ -32,6 +32,7 @@ from scipy import ndimage
 
 from gi_oracle.images import srgb_decode, srgb_encode
 from gi_oracle.validators.image_tests import local_noise_variance
+from gi_oracle.validators.statistics import rank_correlation
 
 from . import tone
 from .references import BOUNCE_CUTS
@@ -204,12 +205,10 @@ def tone_curve(x_s, r_s, mask, bins=64):
 def _same_order(x_s, r_s, mask):
     """A curve keeps the order of the pixels: Spearman's rank correlation of the smoothed x and μ̂
     at least TONE_RANK in every channel (a correct or tone-mapped render ≥ 0.95, a flipped one < 0.45)."""
-    from scipy import stats
-
     m = mask[..., 0]
     for c in range(x_s.shape[-1]):
         a, b = x_s[..., c][m], r_s[..., c][m]
-        if np.ptp(a) <= 0 or np.ptp(b) <= 0 or not stats.spearmanr(a, b)[0] >= TONE_RANK:
+        if np.ptp(a) <= 0 or np.ptp(b) <= 0 or not rank_correlation(a, b) >= TONE_RANK:
             return False
     return True
 

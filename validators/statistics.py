@@ -24,7 +24,8 @@ Host-side NumPy/SciPy: the functions under test may be JAX, NumPy or a student's
 called on NumPy arrays and their results read back with `np.asarray`. A walk-through on Mitsuba 3
 is docs/renderer_authors.md. scipy.stats, slow to import, is imported by the tests that need it: the
 normal and Student tails an image test takes (`normal_sf`, `normal_isf`, `student_t_sf`) are
-scipy.special's functions, the very ones scipy.stats evaluates, so a grade does not load it.
+scipy.special's functions, the very ones scipy.stats evaluates, and Spearman's rank correlation
+(`rank_correlation`) is computed here, so a grade does not load it.
 """
 
 import math
@@ -61,6 +62,26 @@ def sidak_alpha(alpha, runs):
     if runs < 1:
         raise ValueError(f"runs must be at least 1, got {runs}")
     return -np.expm1(np.log1p(-alpha) / runs)
+
+
+def rank_correlation(a, b):
+    """Spearman's ρ of two samples: Pearson's correlation of their ranks, tied values sharing the
+    mean of their ranks (as scipy.stats.spearmanr)."""
+    ra, rb = _mean_ranks(a), _mean_ranks(b)
+    ra, rb = ra - ra.mean(), rb - rb.mean()
+    return float(np.sum(ra * rb) / np.sqrt(np.sum(ra * ra) * np.sum(rb * rb)))  # (no BLAS: no threads woken)
+
+
+def _mean_ranks(a):
+    """The ranks 1 … n of a's values, a run of equal values each taking the mean of the run's ranks."""
+    a = np.ravel(np.asarray(a, np.float64))
+    order = np.argsort(a)  # (any order of equal values: they share their rank)
+    ordered = a[order]
+    first = np.flatnonzero(np.concatenate([[True], ordered[1:] != ordered[:-1]]))  # where each run starts
+    end = np.append(first[1:], a.size)
+    ranks = np.empty(a.size)
+    ranks[order] = np.repeat((first + 1 + end) / 2.0, end - first)
+    return ranks
 
 
 class StatisticsInputError(ValueError):
