@@ -264,22 +264,24 @@ def _material_candidates(cur_x, cur_ref, cur_x_s, cur_ref_s, ids, names, fit):
 
 
 class PairMemo:
-    """What was computed for a pair of images (the submission and the reference as a step of the
-    search has them), kept for a second look at the same pair: the grade of the image with its
-    defects undone (score_if_fixed) looks first at the pair the first grade's search ended on,
-    value for value where the defect was a flip."""
+    """What was computed for the pair of images (the submission and the reference, as a step of the
+    search has them) looked at last, kept for a second look at the same pair: the grade of the image
+    with its defects undone (score_if_fixed) looks first at the pair the first grade's search ended
+    on, value for value where the defect was a flip. One pair only: no other can come again, and a
+    step's candidates are images."""
 
     def __init__(self):
-        self._pairs = []  # [(x, ref, {what: value})]
+        self._pair = None  # (x, ref, {what: value})
 
     def of(self, x, ref):
-        """The values kept for the pair (x, ref), a dict to fill."""
-        for a, b, kept in self._pairs:
+        """The values kept for the pair (x, ref), a dict to fill (another pair's are let go)."""
+        if self._pair is not None:
+            a, b, kept = self._pair
             if a.shape == x.shape and b.shape == ref.shape and (a is x or np.array_equal(a, x)) and \
                     (b is ref or np.array_equal(b, ref)):
                 return kept
-        self._pairs.append((x, ref, {}))
-        return self._pairs[-1][2]
+        self._pair = (x, ref, {})
+        return self._pair[2]
 
     def local_noise(self, x, ref):
         """local_noise_variance(x − ref), computed once for the pair."""
