@@ -31,12 +31,13 @@ import numpy as np
 from scipy import ndimage
 
 from gi_oracle.images import srgb_decode, srgb_encode
-from gi_oracle.validators.image_tests import high_pass
+from gi_oracle.validators.image_tests import local_noise_variance
+from gi_oracle.validators.statistics import rank_correlation
 
 from . import tone
 from .references import BOUNCE_CUTS
 
-__all__ = ["VOCABULARY", "HYPOTHESES", "Hypothesis", "Candidate", "search_defects", "undoable_defects",
+__all__ = ["VOCABULARY", "HYPOTHESES", "Hypothesis", "Candidate", "PairMemo", "search_defects", "undoable_defects",
            "undo_defects", "found_words", "ends_with_a_fit", "Fit"]
 
 VOCABULARY = {
@@ -99,8 +100,17 @@ class Fit:
         self.mask[m:h - m, m:w - m] = True
 
     def error(self, a_s, b_s):
-        e = (a_s - b_s) ** 2 / (b_s ** 2 + self.eps(b_s))
-        return float(np.mean(e, axis=2, keepdims=True)[self.mask].mean())
+        return self.error_to(b_s)(a_s)
+
+    def error_to(self, b_s):
+        """E(·, b_s) as a function of a_s (and of the pixels compared, the margin's by default), b's
+        denominator computed once (for a search of shifts or zooms)."""
+        den = b_s ** 2 + self.eps(b_s)
+
+        def error(a_s, mask=None):
+            inside = self.mask if mask is None else mask
+            return float(_channel_mean((a_s - b_s) ** 2 / den)[inside[..., 0]].mean())
+        return error
 
     @staticmethod
     def eps(b_s):
@@ -111,25 +121,56 @@ class Fit:
         """E's weight of each pixel and channel, inside the margin: 1/(b² + ε), 0 outside."""
         return np.broadcast_to(self.mask, b_s.shape) / (b_s ** 2 + self.eps(b_s))
 
-    def noise_floor(self, a, b, b_s):
+    def noise_floor(self, a, b, b_s, var=None):
         """Expected E from pixel noise alone: the noise variance, from the local median of the
-        high-pass residual (robust to edges), shrunk by the blur's Σ G² = 1/(4πσ²)."""
-        d2 = high_pass(a - b) ** 2
-        var = ndimage.median_filter(d2, size=(5, 5, 1), mode="nearest") / (0.45494 * 8.0 / 9.0)
+        high-pass residual (robust to edges; `var`: local_noise_variance(a − b) where already had),
+        shrunk by the blur's Σ G² = 1/(4πσ²)."""
+        var = local_noise_variance(a - b) if var is None else var
         eps = (0.1 * max(float(np.mean(b_s)), 1e-6)) ** 2
         e = var / (4 * np.pi) / (b_s ** 2 + eps)
-        return float(np.mean(e, axis=2, keepdims=True)[self.mask].mean())
+        return float(_channel_mean(e)[self.mask[..., 0]].mean())
+
+
+def _channel_mean(e):
+    """The mean over the last axis (the channels), added in order: np.mean's values, without its
+    slow reduction over a short axis (a quarter of its time)."""
+    total = e[..., 0]
+    for c in range(1, e.shape[-1]):
+        total = total + e[..., c]
+    return total / e.shape[-1]
 
 
 def _shifted(a_s, dy, dx, spectrum=None):
-    """a_s moved by (dy, dx) pixels: integers by rolling, fractions by the Fourier shift theorem
-    (`spectrum`: a_s's fft2 over its two first axes, where the caller shifts it often)."""
+    """a_s (H, W, C) moved by (dy, dx) pixels: integers by rolling, fractions by the Fourier shift
+    theorem (`spectrum`: `_spectrum(a_s)`, where the caller shifts it often)."""
     if float(dy).is_integer() and float(dx).is_integer():
         return np.roll(a_s, (int(dy), int(dx)), axis=(0, 1))
-    f = np.fft.fft2(a_s, axes=(0, 1)) if spectrum is None else spectrum
-    h, w = a_s.shape[:2]  # (the phases of ndimage.fourier_shift, made per axis: a fifth of its time)
-    phase = np.outer(np.exp(-2j * np.pi * dy * np.fft.fftfreq(h)), np.exp(-2j * np.pi * dx * np.fft.fftfreq(w)))
-    return np.real(np.fft.ifft2(f * phase[..., None], axes=(0, 1)))
+    f = _spectrum(a_s) if spectrum is None else spectrum
+    h, w = a_s.shape[:2]
+    moved = np.fft.irfft2(f * _shift_phase(h, w, dy, dx), s=(h, w), axes=(1, 2))
+    return np.ascontiguousarray(np.moveaxis(moved, 0, -1))
+
+
+def _spectrum(a):
+    """The real image a's spectrum over its two first axes, channels first: (C, H, W // 2 + 1)."""
+    return np.fft.rfft2(np.moveaxis(a, -1, 0), axes=(1, 2))
+
+
+def _shift_phase(h, w, dy, dx):
+    """e^(−2πi(k_y·dy + k_x·dx)) over the half spectrum of a real H×W image. The shifted image is
+    the real part of the shifted spectrum's inverse, the inverse of its Hermitian part; the two
+    differ where a frequency is its own negative (the Nyquist row and column of an even side), and
+    there the phase is its real part: cos(π·dy), cos(π·dx), cos(π(dy + dx)) at their corner."""
+    py = np.exp(-2j * np.pi * dy * np.fft.fftfreq(h))
+    px = np.exp(-2j * np.pi * dx * np.fft.fftfreq(w)[: w // 2 + 1])
+    if h % 2 == 0:
+        py[h // 2] = np.cos(np.pi * dy)
+    if w % 2 == 0:
+        px[w // 2] = np.cos(np.pi * dx)
+    phase = np.outer(py, px)  # (the phases of ndimage.fourier_shift, made per axis: a fifth of its time)
+    if h % 2 == 0 and w % 2 == 0:
+        phase[h // 2, w // 2] = np.cos(np.pi * (dy + dx))
+    return phase
 
 
 def _exposure_factor(x_s, r_s, mask, display):
@@ -164,12 +205,10 @@ def tone_curve(x_s, r_s, mask, bins=64):
 def _same_order(x_s, r_s, mask):
     """A curve keeps the order of the pixels: Spearman's rank correlation of the smoothed x and μ̂
     at least TONE_RANK in every channel (a correct or tone-mapped render ≥ 0.95, a flipped one < 0.45)."""
-    from scipy import stats
-
     m = mask[..., 0]
     for c in range(x_s.shape[-1]):
         a, b = x_s[..., c][m], r_s[..., c][m]
-        if np.ptp(a) <= 0 or np.ptp(b) <= 0 or not stats.spearmanr(a, b)[0] >= TONE_RANK:
+        if np.ptp(a) <= 0 or np.ptp(b) <= 0 or not rank_correlation(a, b) >= TONE_RANK:
             return False
     return True
 
@@ -224,6 +263,38 @@ def _material_candidates(cur_x, cur_ref, cur_x_s, cur_ref_s, ids, names, fit):
     return out
 
 
+class PairMemo:
+    """What was computed for the pair of images (the submission and the reference, as a step of the
+    search has them) looked at last, kept for a second look at the same pair: the grade of the image
+    with its defects undone (score_if_fixed) looks first at the pair the first grade's search ended
+    on, value for value where the defect was a flip. One pair only: no other can come again, and a
+    step's candidates are images."""
+
+    def __init__(self):
+        self._pair = None  # (x, ref, {what: value})
+
+    def of(self, x, ref):
+        """The values kept for the pair (x, ref), a dict to fill (another pair's are let go)."""
+        if self._pair is not None:
+            a, b, kept = self._pair
+            if a.shape == x.shape and b.shape == ref.shape and (a is x or np.array_equal(a, x)) and \
+                    (b is ref or np.array_equal(b, ref)):
+                return kept
+        self._pair = (x, ref, {})
+        return self._pair[2]
+
+    def local_noise(self, x, ref):
+        """local_noise_variance(x − ref), computed once for the pair."""
+        return _local_noise(self.of(x, ref), x, ref)
+
+
+def _local_noise(kept, x, ref):
+    """local_noise_variance(x − ref), computed once for the pair whose values `kept` holds."""
+    if "local_noise" not in kept:
+        kept["local_noise"] = local_noise_variance(x - ref)
+    return kept["local_noise"]
+
+
 class Candidate(NamedTuple):
     """A fitted variant of the comparison: the submission x and the reference ref as a hypothesis
     changes them, both after the blur E is measured on (x_s, ref_s), their error E, and what was
@@ -259,6 +330,7 @@ class Step:
     raw_variant: Callable
     ids: np.ndarray | None
     names: object
+    kept: dict = dataclasses.field(default_factory=dict)  # what was computed for (x, ref): PairMemo.of
     candidates: list = dataclasses.field(default_factory=list)
 
     def candidate(self, x=None, ref=None, info=None):
@@ -309,12 +381,11 @@ def _reversed(axis):
 GAMMA_TABLE_STEP = 1.0 / 1024  # the largest half step of a gamma lookup table undone (1024 entries or more)
 
 
-def _table_offset(dec, ref, fit):
+def _table_offset(dec_s, ref_s, fit):
     """The constant per channel, at most GAMMA_TABLE_STEP, that E's least squares adds to a decoded
-    image: an encoder's lookup table that rounds its input down to its steps (LuxCore's
-    GAMMA_CORRECTION: 4096 entries) leaves the decoded values half a step low, which weighs on the
-    darkest materials alone."""
-    dec_s, ref_s = _smooth(dec), _smooth(ref)
+    image (dec_s, ref_s: blurred as E has them): an encoder's lookup table that rounds its input down
+    to its steps (LuxCore's GAMMA_CORRECTION: 4096 entries) leaves the decoded values half a step
+    low, which weighs on the darkest materials alone."""
     w = fit.weights(ref_s)
     c = np.sum(w * (ref_s - dec_s), axis=(0, 1)) / np.maximum(np.sum(w, axis=(0, 1)), 1e-30)
     return np.clip(c, -GAMMA_TABLE_STEP, GAMMA_TABLE_STEP)
@@ -325,14 +396,15 @@ def _propose_gamma(step):
     clipped = step.display or float(step.x.max()) <= 1.0 + 1e-4
     ref_for = np.clip(step.ref, 0.0, 1.0) if clipped and not step.display else None
     dec = srgb_decode(step.x) if clipped else _srgb_decode_extended(step.x)
-    yield step.candidate(dec, ref_for, info={"curve": "sRGB"})
-    power = np.maximum(step.x, 0) ** 2.2
-    yield step.candidate(power, ref_for, info={"curve": "gamma 2.2"})
+    decoded = [step.candidate(dec, ref_for, info={"curve": "sRGB"}),
+               step.candidate(np.maximum(step.x, 0) ** 2.2, ref_for, info={"curve": "gamma 2.2"})]
+    yield from decoded
     if not step.display:  # (a float file: an encoder's table, not the file's own code values)
-        for decoded, curve in ((dec, "sRGB"), (power, "gamma 2.2")):
-            offset = _table_offset(decoded, step.ref if ref_for is None else ref_for, step.fit)
+        for c in decoded:
+            offset = _table_offset(c.x_s, c.ref_s, step.fit)
             if np.any(offset != 0):
-                yield step.candidate(decoded + offset, ref_for, info={"curve": curve, "table_offset": offset.tolist()})
+                yield step.candidate(c.x + offset, ref_for, info={"curve": c.info["curve"],
+                                                                  "table_offset": offset.tolist()})
     if step.display == "srgb":  # a file encoded by a pure power 2.2 where the sRGB curve was due
         yield step.candidate(srgb_encode(np.clip(step.x, 0, 1)) ** 2.2,
                              info={"curve": "gamma 2.2", "instead_of": "the sRGB curve"})
@@ -372,14 +444,15 @@ def _propose_shift(step):
     rolled = _rolled_errors(fit, x_s, ref_s)
     _, by, bx = min((rolled[dy, dx], dy, dx) for dy in range(-reach, reach + 1) for dx in range(-reach, reach + 1)
                     if dy or dx)
-    best = (fit.error(_shifted(x_s, by, bx), ref_s), by, bx)
-    spectrum = np.fft.fft2(x_s, axes=(0, 1))  # once for the half-pixel shifts below
+    error = fit.error_to(ref_s)
+    best = (error(_shifted(x_s, by, bx)), by, bx)
+    spectrum = _spectrum(x_s)  # once for the half-pixel shifts below
     for cy, cx in {(by, bx), (0, 0)}:
         for hy in (-0.5, 0.0, 0.5):
             for hx in (-0.5, 0.0, 0.5):
                 dy, dx = cy + hy, cx + hx
                 if (hy or hx) and (dy or dx):
-                    e = fit.error(_shifted(x_s, dy, dx, spectrum), ref_s)
+                    e = error(_shifted(x_s, dy, dx, spectrum))
                     best = min(best, (e, dy, dx))
     e, dy, dx = best
     yield Candidate("", e, _shifted(step.x, dy, dx), step.ref, _shifted(x_s, dy, dx, spectrum), ref_s,
@@ -436,15 +509,24 @@ CAMERA_STEPS = 25
 
 def _zoomed(a, zoom):
     """a as a camera of `zoom` times its tan(fov/2) would have seen the reference's view: the pixel
-    at p (centre c) is a's pixel at c + (p − c)/zoom, bilinear; (the image, the pixels it covers)."""
-    h, w = a.shape[:2]
-    rows, cols = np.mgrid[0:h, 0:w].astype(np.float64)
-    cy, cx = (h - 1) / 2, (w - 1) / 2
-    r, c = cy + (rows - cy) / zoom, cx + (cols - cx) / zoom
-    inside = (r >= 0) & (r <= h - 1) & (c >= 0) & (c <= w - 1)
-    out = np.stack([ndimage.map_coordinates(a[..., k], [r, c], order=1, mode="nearest") for k in range(a.shape[2])],
-                   axis=-1)
-    return out, inside
+    at p (centre c) is a's pixel at c + (p − c)/zoom, bilinear; (the image, the pixels it covers).
+    The zoom moves rows and columns apart, so the bilinear weights are two linear interpolations,
+    along the rows and then along the columns."""
+    (r0, r1, tr, rows_in), (c0, c1, tc, cols_in) = _zoomed_axis(a.shape[0], zoom), _zoomed_axis(a.shape[1], zoom)
+    rows = a[r0] * (1 - tr)[:, None, None] + a[r1] * tr[:, None, None]
+    out = rows[:, c0] * (1 - tc)[None, :, None] + rows[:, c1] * tc[None, :, None]
+    return out, rows_in[:, None] & cols_in[None, :]
+
+
+def _zoomed_axis(n, zoom):
+    """Along an axis of n pixels, where each pixel of the zoomed view falls: (the indices of its lower
+    and upper neighbours, the weight of the upper one, whether it falls inside the image)."""
+    c = (n - 1) / 2
+    p = c + (np.arange(n, dtype=np.float64) - c) / zoom
+    inside = (p >= 0) & (p <= n - 1)
+    p = np.clip(p, 0.0, n - 1)  # (outside: the edge pixel, as not compared)
+    lower = np.minimum(np.floor(p).astype(np.int64), max(n - 2, 0))
+    return lower, np.minimum(lower + 1, n - 1), p - lower, inside
 
 
 def _propose_camera(step):
@@ -456,22 +538,24 @@ def _propose_camera(step):
 
     lo, hi = CAMERA_ZOOM
 
-    def error(x_s, ref_s, mask, zoom):
-        moved, inside = _zoomed(x_s, zoom)
-        local = Fit(ref_s.shape, margin=0)
-        local.mask = mask & inside[..., None]
-        return local.error(moved, ref_s)
+    def error(x_s, ref_s, mask):  # E of the zoomed x_s, a function of the zoom
+        against = step.fit.error_to(ref_s)
+
+        def at(zoom):
+            moved, inside = _zoomed(x_s, zoom)
+            return against(moved, mask & inside[..., None])
+        return at
 
     def halved(a):
         h, w = (a.shape[0] // 2) * 2, (a.shape[1] // 2) * 2
         return a[:h:2, :w:2]
 
-    small = halved(step.x_s), halved(step.ref_s), halved(step.fit.mask)
+    small = error(halved(step.x_s), halved(step.ref_s), halved(step.fit.mask))
     grid = np.geomspace(lo, hi, CAMERA_STEPS)
     grid = grid[np.abs(np.log(grid)) > np.log1p(step.opts.min_scale)]
-    k = int(np.argmin([error(*small, z) for z in grid]))
+    k = int(np.argmin([small(z) for z in grid]))
     near = (grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)])
-    best = optimize.minimize_scalar(lambda z: error(step.x_s, step.ref_s, step.fit.mask, z), bounds=near,
+    best = optimize.minimize_scalar(error(step.x_s, step.ref_s, step.fit.mask), bounds=near,
                                     method="bounded", options={"xatol": 1e-3})
     zoom = float(best.x)
     x, inside = _zoomed(step.x, zoom)
@@ -534,7 +618,7 @@ def _accept_material(step, c):
     local = Fit(step.ref.shape, margin=0)
     local.mask = (step.ids == c.info["index"])[..., None] & step.fit.mask
     e_own, e_fixed = local.error(step.x_s, step.ref_s), local.error(c.x_s, c.ref_s)
-    floor_own = local.noise_floor(step.x, step.ref, step.ref_s)
+    floor_own = local.noise_floor(step.x, step.ref, step.ref_s, var=_local_noise(step.kept, step.x, step.ref))
     return c.error < step.e0 and e_own > step.opts.excess * floor_own and \
         e_own - e_fixed > step.opts.explained * (e_own - floor_own)
 
@@ -661,15 +745,22 @@ def _hypothesis(name):
 
 
 def _proposals(h, step):
-    """h's candidates, named for it."""
-    return [c._replace(diagnosis=h.diagnosis) for c in h.propose(step)]
+    """h's candidates, named for it; kept for the step's pair, but for the tone curve's, which
+    read the candidates before them."""
+    if h.stage == "curve":
+        return [c._replace(diagnosis=h.diagnosis) for c in h.propose(step)]
+    if h.diagnosis not in step.kept:
+        step.kept[h.diagnosis] = [c._replace(diagnosis=h.diagnosis) for c in h.propose(step)]
+    return step.kept[h.diagnosis]
 
 
-def search_defects(x, ref, variants, display, opts, fit, biased=False):
+def search_defects(x, ref, variants, display, opts, fit, biased=False, memo=None):
     """Greedy search over the vocabulary's hypotheses. Returns (accepted diagnoses, final image,
     final reference, details). `biased`: the block test found a bias, so a cause is looked for
-    even when E(x) is below twice the noise floor (a small defect under much noise)."""
+    even when E(x) is below twice the noise floor (a small defect under much noise). `memo`: a
+    PairMemo of a grade that looked at the same images before, under the same options and variants."""
     accepted, details = [], {}
+    memo = PairMemo() if memo is None else memo
     variant_cache = {}
 
     def raw_variant(name):
@@ -698,13 +789,14 @@ def search_defects(x, ref, variants, display, opts, fit, biased=False):
     cur_x, cur_ref, cur_x_s, cur_ref_s = x, ref, _smooth(x), _smooth(ref)
     for _ in range(3):
         e0 = fit.error(cur_x_s, cur_ref_s)
-        floor = fit.noise_floor(cur_x, cur_ref, cur_ref_s)
+        kept = memo.of(cur_x, cur_ref)
+        floor = fit.noise_floor(cur_x, cur_ref, cur_ref_s, var=_local_noise(kept, cur_x, cur_ref))
         details.setdefault("fit_error", e0)
         details.setdefault("noise_floor", floor)
         if e0 <= (1.0 if biased else opts.excess) * floor or e0 < 1e-10:
             break
         step = Step(cur_x, cur_ref, cur_x_s, cur_ref_s, e0, floor, display, opts, fit, variant_image, raw_variant, ids,
-                    names)
+                    names, kept)
         for stage in STAGES:
             if stage == "render" and \
                     e0 - min(c.error for c in step.candidates) > RENDER_UNLESS_EXPLAINED * (e0 - floor):
