@@ -6,6 +6,12 @@ from pathlib import Path
 
 import pytest
 
+# One BLAS thread per test process, set before NumPy is first imported: the xdist workers are the
+# parallelism, and two workers' BLAS threads each on two cores made the grading tests' least-squares
+# fits several times slower (the class workers of `grade --class` run one thread for the same reason).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+
 # One persistent JAX compilation cache for every test process: the xdist workers and the CLI
 # subprocesses compile the same functions, and most of the suite's time is compilation. Set before
 # JAX is imported; subprocesses inherit it through the environment.

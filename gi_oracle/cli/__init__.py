@@ -52,6 +52,13 @@ def _end_after_exit_handlers():
 # registered before any import that may register a handler of its own: atexit runs them last-in first-out
 atexit.register(_end_after_exit_handlers)
 
+# One BLAS thread, set before NumPy loads its BLAS: a grade's NumPy work is small fits and long
+# vectors, where BLAS threads on a shared 2-core machine cost far more than they give (a failed
+# grade's tone fits took several times longer), and a class's workers are its parallelism. A user's
+# own setting stands.
+for _blas in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_blas, "1")
+
 from gi_oracle import timings  # the command's stages are timed from its import ($GI_ORACLE_TIMINGS)
 from gi_oracle import runtime
 from gi_oracle.runtime import DEVICE_FLAG, VECTOR_FLAG, VECTOR_WIDTH, cache_root, cores, xla_flags  # noqa: F401
