@@ -201,7 +201,10 @@ def triangle_coverage(v0, v1, v2, o, d, e1, e2, r0, s, z_near) -> Coverage:
 
 
 def _homogeneous(v0, v1, v2, o, d, e1, e2, r0, s):
-    """The triangles' vertices in the cone's homogeneous coordinates x, y, z, w (each (..., 3))."""
+    """The triangles' vertices in the cone's homogeneous coordinates x, y, z, w (each (..., 3)).
+    `_vertex` gives the same per vertex, with no axis of 3 in the lanes (a twentieth of the time
+    in triangle_side); the closed form keeps these sums, whose float32 rounding its tests were
+    written against."""
     vs = jnp.stack(jnp.broadcast_arrays(v0, v1, v2), axis=-2)  # (..., 3, 3)
     rel = vs - o[..., None, :]
     z = jnp.sum(rel * d[..., None, :], axis=-1)
