@@ -14,17 +14,13 @@ and how many passed (a check that the class was graded as built).
 import argparse
 import os
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-
-def _gi_oracle():
-    here = Path(sys.executable).parent / "gi-oracle"
-    return [str(here)] if here.is_file() else [sys.executable, "-m", "gi_oracle"]
+from .grade_timing import gi_oracle_command
 
 
 def _run(command, env):
@@ -35,13 +31,19 @@ def _run(command, env):
     return time.perf_counter() - start, done.stdout
 
 
-MISTAKES = {"vertical_flip": lambda rgb: rgb[::-1], "srgb_encoded": None, "half_as_bright": lambda rgb: 0.5 * rgb,
-            "mirrored": lambda rgb: rgb[:, ::-1]}
+def _srgb_encoded(rgb):
+    from gi_oracle.images import srgb_encode
+
+    return srgb_encode(rgb)
+
+
+MISTAKES = {"vertical_flip": lambda rgb: rgb[::-1], "srgb_encoded": _srgb_encoded,
+            "half_as_bright": lambda rgb: 0.5 * rgb, "mirrored": lambda rgb: rgb[:, ::-1]}
 
 
 def build_class(folder, renders, students, wrong, seed=0):
     """N images in `folder`, s000.exr …: renders in turn, a share `wrong` of them with a mistake."""
-    from gi_oracle.images import srgb_encode, write_image
+    from gi_oracle.images import write_image
 
     rng = np.random.default_rng(seed)
     folder.mkdir(parents=True, exist_ok=True)
@@ -50,9 +52,7 @@ def build_class(folder, renders, students, wrong, seed=0):
     for k in range(students):
         rgb = renders[k % len(renders)]
         mistake = names[k % len(names)] if rng.uniform() < wrong else None
-        if mistake == "srgb_encoded":
-            rgb = srgb_encode(rgb)
-        elif mistake:
+        if mistake:
             rgb = MISTAKES[mistake](rgb)
         write_image(folder / f"s{k:03d}.exr", np.ascontiguousarray(rgb, np.float32))
         made.append(mistake)
@@ -76,11 +76,11 @@ def main(argv=None):
         renders = []
         for seed in (1, 2, 3):
             out = root / f"render{seed}.exr"
-            _run([*_gi_oracle(), "render", args.scene, "--method", args.method, "--spp", str(max(args.spp // 4, 1)),
+            _run([*gi_oracle_command(), "render", args.scene, "--method", args.method, "--spp", str(max(args.spp // 4, 1)),
                   "--seed", str(seed), "-o", str(out), "--no-progress"], env)
             renders.append(read_image(out).rgb)
         made = build_class(root / "class", renders, args.students, args.wrong)
-        grade = [*_gi_oracle(), "grade", "--scene", args.scene, "--method", args.method, "--spp", str(args.spp)]
+        grade = [*gi_oracle_command(), "grade", "--scene", args.scene, "--method", args.method, "--spp", str(args.spp)]
         _run([*grade, "--image", str(root / "class" / "s000.exr"), "--no-metrics"], env)  # the reference, cached
         jobs = ["--jobs", str(args.jobs)] if args.jobs else []
         print(f"{args.students} students ({sum(m is not None for m in made)} with a mistake), {args.scene} by "

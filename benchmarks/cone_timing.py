@@ -19,21 +19,17 @@ import argparse
 import os
 import statistics
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-
-def _gi_oracle():
-    here = Path(sys.executable).parent / "gi-oracle"
-    return [str(here)] if here.is_file() else [sys.executable, "-m", "gi_oracle"]
+from .grade_timing import gi_oracle_command
 
 
 def _render(scene, out, width, height, env, *extra):
-    command = [*_gi_oracle(), "render", scene, "--width", str(width), "--height", str(height), "-o", str(out),
+    command = [*gi_oracle_command(), "render", scene, "--width", str(width), "--height", str(height), "-o", str(out),
                "--no-progress", *extra]
     start = time.perf_counter()
     done = subprocess.run(command, env=env, capture_output=True, text=True)

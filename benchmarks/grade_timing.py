@@ -25,7 +25,8 @@ from pathlib import Path
 HEAVY = ("jax", "pyvista", "scipy.stats", "matplotlib", "colour")
 
 
-def _gi_oracle():
+def gi_oracle_command():
+    """The `gi-oracle` command of this interpreter's installation, as a user runs it."""
     here = Path(sys.executable).parent / "gi-oracle"
     return [str(here)] if here.is_file() else [sys.executable, "-m", "gi_oracle"]
 
@@ -60,7 +61,7 @@ def main(argv=None):
         env = dict(os.environ, PATH=str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", ""))
         env.pop("GI_ORACLE_CACHE", None)
         kit = root / "autograder.zip"
-        subprocess.run([*_gi_oracle(), "autograder", "gradescope", "--scene", args.scene, "--method", args.method,
+        subprocess.run([*gi_oracle_command(), "autograder", "gradescope", "--scene", args.scene, "--method", args.method,
                         "--spp", str(args.spp), "--image", "render", "-o", str(kit)], env=env, capture_output=True, text=True)
         if not kit.is_file():
             raise SystemExit("gi-oracle autograder could not build the kit")
@@ -81,7 +82,7 @@ def main(argv=None):
         grade_env = dict(env, GI_ORACLE_CACHE=str(root / "source" / "cache"))
         grade = ["grade", "--image", str(root / "submission" / "render.exr"), "--scene", args.scene,
                  "--method", args.method, "--spp", str(args.spp)]
-        grade_times = _timed([*_gi_oracle(), *grade], grade_env, args.runs)
+        grade_times = _timed([*gi_oracle_command(), *grade], grade_env, args.runs)
         heavy = _imports(grade, grade_env)
         shutil.rmtree(root / "results", ignore_errors=True)
     print(f"{args.scene} by {args.method}, {args.spp} spp reference, {args.runs} runs each (score of the kit run: "

@@ -178,14 +178,12 @@ def _candidate_coverage(v0, v1, v2, candidate, cones, e1, e2, z_near) -> Coverag
     """The candidates' coverage (n, c): 1 or 0 where the disc lies inside a triangle or beyond an
     edge's line (triangle_side), the clipped closed form for every candidate of the cones where that
     leaves one open."""
-    b = lambda x: x[:, None]
-    side = triangle_side(v0, v1, v2, b(cones.origin), b(cones.axis), b(e1), b(e2), b(cones.radius), b(cones.spread),
-                         z_near)
+    across = lambda *per_cone: [x[:, None] for x in per_cone]  # one cone's values for each of its candidates
+    side = triangle_side(v0, v1, v2, *across(cones.origin, cones.axis, e1, e2, cones.radius, cones.spread), z_near)
     open_ = candidate & ~side.inside & ~side.outside
 
     def closed(v0, v1, v2, o, d, e1, e2, r0, s):
-        b = lambda x: x[:, None]
-        return triangle_coverage(v0, v1, v2, b(o), b(d), b(e1), b(e2), b(r0), b(s), z_near)
+        return triangle_coverage(v0, v1, v2, *across(o, d, e1, e2, r0, s), z_near)
 
     cov = compact.where_needed(jnp.any(open_, axis=-1), closed,
                                (v0, v1, v2, cones.origin, cones.axis, e1, e2, cones.radius, cones.spread),

@@ -52,13 +52,6 @@ def _end_after_exit_handlers():
 # registered before any import that may register a handler of its own: atexit runs them last-in first-out
 atexit.register(_end_after_exit_handlers)
 
-# One BLAS thread, set before NumPy loads its BLAS: a grade's NumPy work is small fits and long
-# vectors, where BLAS threads on a shared 2-core machine cost far more than they give (a failed
-# grade's tone fits took several times longer), and a class's workers are its parallelism. A user's
-# own setting stands.
-for _blas in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_blas, "1")
-
 from gi_oracle import timings  # the command's stages are timed from its import ($GI_ORACLE_TIMINGS)
 from gi_oracle import runtime
 from gi_oracle.runtime import DEVICE_FLAG, VECTOR_FLAG, VECTOR_WIDTH, cache_root, cores, xla_flags  # noqa: F401
@@ -170,12 +163,23 @@ def start_processes(args, argv):
 def main(argv=None) -> int:
     """Run one command: `argv` (a list) returns its exit code; None reads this process's command line
     (the `gi-oracle` command, `python -m gi_oracle`) and ends the process with the code (`end_now`)."""
+    if argv is None:  # a command of its own: the process is ours to set up (a Python caller's is not)
+        _one_blas_thread()
     timings.begin()
     code = _command(argv)
     timings.write()
     if argv is None:
         end_now(code)
     return code
+
+
+def _one_blas_thread():
+    """One BLAS thread unless the user set one, before NumPy loads its BLAS: a grade's NumPy work is
+    small fits and long vectors, where BLAS threads on a shared 2-core machine cost far more than
+    they give (a failed grade's tone fits took several times longer), and a class's workers are its
+    parallelism."""
+    for name in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(name, "1")
 
 
 def _command(argv) -> int:
