@@ -184,11 +184,24 @@ def median_stages(runs):
     return {n: round(float(np.median([run.get(n, 0.0) for run in runs])), 3) for n in names}
 
 
-def ours(scene, size, spp, out, cache, devices=None, python=None, label="ours"):
-    """Wall time of `gi-oracle render SCENE --method path` in a process of its own (by `python`, this
-    interpreter unless given), its stages kept in STAGES."""
+def _environment(cache, resident=None):
+    """The environment of a `gi-oracle` command of the bench's: its own cache, and the resident
+    process of the folder `resident` (gi-oracle serve), or none."""
     env = {k: v for k, v in os.environ.items() if k not in ("JAX_COMPILATION_CACHE_DIR", "XLA_FLAGS")}
     env["GI_ORACLE_CACHE"] = str(cache)
+    if resident is None:
+        env["GI_ORACLE_RESIDENT"] = "0"
+    else:
+        env.pop("GI_ORACLE_RESIDENT", None)
+        env["XDG_RUNTIME_DIR"] = str(resident)
+    return env
+
+
+def ours(scene, size, spp, out, cache, devices=None, python=None, label="ours", resident=None):
+    """Wall time of `gi-oracle render SCENE --method path` in a process of its own (by `python`, this
+    interpreter unless given; handed to the resident process of `resident` if given), its stages
+    kept in STAGES."""
+    env = _environment(cache, resident)
     timings_file = Path(out).with_suffix(".timings.json")
     timings_file.unlink(missing_ok=True)
     env["GI_ORACLE_TIMINGS"] = str(timings_file)
@@ -204,6 +217,41 @@ def ours(scene, size, spp, out, cache, devices=None, python=None, label="ours"):
     CPU.setdefault(run, []).append(round(cpu, 2))
     _stages(run, wall, timings_file)
     return wall
+
+
+class Resident:
+    """`gi-oracle serve` for the bench's renders: its socket in `folder`, the bench's cache."""
+
+    def __init__(self, folder, cache):
+        from gi_oracle.runtime import resident
+
+        folder.mkdir(mode=0o700, exist_ok=True)
+        self.folder, self.env = folder, _environment(cache, folder)
+        self.path = resident.socket_path(self.env)
+        self.log = open(folder / "serve.log", "w")
+        self.process = subprocess.Popen([sys.executable, "-m", "gi_oracle", "serve", "--idle-timeout", "30"],
+                                        env=self.env, cwd=folder, stdout=self.log, stderr=subprocess.STDOUT)
+        deadline = time.monotonic() + 120
+        while resident.status(self.path) is None:
+            if self.process.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"gi-oracle serve did not start: {(folder / 'serve.log').read_text()[-500:]}")
+            time.sleep(0.1)
+
+    def served(self):
+        from gi_oracle.runtime import resident
+
+        found = resident.status(self.path)
+        return found["served"] if found else None
+
+    def close(self):
+        from gi_oracle.runtime import resident
+
+        resident.stop(self.path)
+        try:
+            self.process.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+        self.log.close()
 
 
 def can_run_gi_oracle(python):
@@ -279,26 +327,39 @@ def head_to_head(scene, size, spp, repeat, use_mitsuba, baseline=None):
         folder = Path(tmp)
         out = folder / "ours.exr"
         row["ours_cold_s"] = round(ours(scene, size, spp, out, folder / "cache"), 2)
-        warm, one, theirs, base = [], [], [], []
+        warm, one, theirs, base, kept = [], [], [], [], []
         if baseline:  # its first run fills its own cache
             ours(scene, size, spp, folder / "baseline.exr", folder / "baseline-cache", python=baseline, label="baseline")
-        for _ in range(repeat):
-            warm.append(round(ours(scene, size, spp, out, folder / "cache"), 2))
-            if baseline:
-                base.append(round(ours(scene, size, spp, folder / "baseline.exr", folder / "baseline-cache",
-                                       python=baseline, label="baseline"), 2))
-            if description is not None:
-                wall, image = mitsuba(python, description, folder)
-                theirs.append(round(wall, 2))
-            one.append(round(ours(scene, size, spp, out, folder / "cache", devices=1), 2))
+        server = Resident(folder / "run", folder / "cache")
+        try:
+            ours(scene, size, spp, folder / "resident.exr", folder / "cache", label="resident_first", resident=server.folder)
+            for _ in range(repeat):
+                warm.append(round(ours(scene, size, spp, out, folder / "cache"), 2))
+                kept.append(round(ours(scene, size, spp, folder / "resident.exr", folder / "cache", label="resident",
+                                       resident=server.folder), 2))
+                if baseline:
+                    base.append(round(ours(scene, size, spp, folder / "baseline.exr", folder / "baseline-cache",
+                                           python=baseline, label="baseline"), 2))
+                if description is not None:
+                    wall, image = mitsuba(python, description, folder)
+                    theirs.append(round(wall, 2))
+                one.append(round(ours(scene, size, spp, out, folder / "cache", devices=1), 2))
+            served = server.served()
+        finally:
+            server.close()
         mine = np.asarray(read_image(out).rgb, np.float64)
-        row.update(ours_warm_s=warm, ours_warm_one_device_s=one)
+        if served != repeat + 1:
+            raise RuntimeError(f"gi-oracle serve served {served} of the {repeat + 1} renders handed to it")
+        if not np.array_equal(np.asarray(read_image(folder / "resident.exr").rgb, np.float64), mine):
+            raise RuntimeError("the resident process's render differs from the command's own")
+        row.update(ours_warm_s=warm, ours_warm_one_device_s=one, ours_resident_s=kept)
         row["cold_over_warm"] = round(min(warm) / row["ours_cold_s"], 3)
         row["cores_speedup"] = round(min(one) / min(warm), 3)
         if theirs:
             row["mitsuba_s"] = theirs
             row["speed_vs_mitsuba_warm"] = round(min(theirs) / min(warm), 3)
             row["speed_vs_mitsuba_cold"] = round(min(theirs) / row["ours_cold_s"], 3)
+            row["speed_vs_mitsuba_resident"] = round(min(theirs) / min(kept), 3)
             row["agreement"] = agreement(mine[..., :3], image)
         else:
             row["mitsuba_s"] = None
@@ -310,6 +371,7 @@ def head_to_head(scene, size, spp, repeat, use_mitsuba, baseline=None):
     warm_stages = STAGES.get("ours_all", [])[1:]  # the warm runs (the first filled the cache)
     row["ours_warm_stages_s"] = median_stages(warm_stages) if warm_stages else None
     row["mitsuba_stages_s"] = median_stages(STAGES["mitsuba"]) if STAGES.get("mitsuba") else None
+    row["ours_resident_stages_s"] = median_stages(STAGES["resident_all"]) if STAGES.get("resident_all") else None
     STAGES.clear()
     row["load_after"] = round(load(), 2)
     return row
@@ -386,14 +448,17 @@ def main(argv=None):
             print(f"  gi-oracle render, warm cache    {min(h['ours_warm_s']):7.2f} s   (second/first {h['cold_over_warm']})")
             print(f"  same, one device                {min(h['ours_warm_one_device_s']):7.2f} s   "
                   f"({h['cores_speedup']}× faster on {h['cores']} devices)")
+            print(f"  same, by `gi-oracle serve`      {min(h['ours_resident_s']):7.2f} s   (the same image, bit for bit)")
             if h["mitsuba_s"]:
                 print(f"  Mitsuba 3 scalar_rgb            {min(h['mitsuba_s']):7.2f} s   speed ratio (Mitsuba time / ours): "
-                      f"{h['speed_vs_mitsuba_warm']} warm, {h['speed_vs_mitsuba_cold']} cold")
+                      f"{h['speed_vs_mitsuba_warm']} warm, {h['speed_vs_mitsuba_cold']} cold, "
+                      f"{h['speed_vs_mitsuba_resident']} by gi-oracle serve")
                 print(f"  agreement: 8×8 blocks median |rel| {h['agreement']['block_median_rel']}, "
                       f"mean ratio {h['agreement']['mean_ratio']}")
             else:
                 print("  Mitsuba 3: not installed (pip install mitsuba) or not applicable")
-            for who, key in (("ours, warm", "ours_warm_stages_s"), ("Mitsuba 3", "mitsuba_stages_s")):
+            for who, key in (("ours, warm", "ours_warm_stages_s"), ("ours, by gi-oracle serve", "ours_resident_stages_s"),
+                             ("Mitsuba 3", "mitsuba_stages_s")):
                 if h.get(key):
                     shown = ", ".join(f"{name} {seconds:.2f}" for name, seconds in h[key].items())
                     print(f"  where a warm run's time goes, {who} (s, medians): {shown}")

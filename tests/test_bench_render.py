@@ -23,6 +23,12 @@ def test_a_baseline_installation_is_raced_warm_and_its_time_over_ours_reported()
     assert all(s >= 0 for s in stages.values())
     assert sum(stages.values()) == pytest.approx(row["ours_warm_s"][0], abs=0.02)
     assert row["mitsuba_stages_s"] is None
+    # the same render handed to a resident `gi-oracle serve` (head_to_head checks its image is ours, bit
+    # for bit): its programs were kept there by the first render, so none is loaded
+    assert len(row["ours_resident_s"]) == 1
+    kept = row["ours_resident_stages_s"]
+    assert "programs" not in kept and kept["render"] > 0
+    assert sum(kept.values()) == pytest.approx(row["ours_resident_s"][0], abs=0.02)
 
 
 def test_a_baseline_that_cannot_run_gi_oracle_is_a_usage_error(tmp_path, capsys):

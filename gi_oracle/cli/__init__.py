@@ -68,6 +68,7 @@ COMMANDS = {
     "bench": "benchmarks: intersect, rays, score, render, radiosity",
     "autograder": "write a Gradescope autograder zip or a PrairieLearn question that grades with this gi-oracle",
     "cluster": "a Dask cluster for grade|check --class --scheduler: make its TLS certificates (cluster certs DIR)",
+    "serve": "a resident process that renders this user's `gi-oracle render` commands, so that they skip JAX's start-up",
 }
 
 
@@ -111,7 +112,7 @@ ONE_DEVICE_BENCHMARKS = ("intersect", "rays", "score")
 # radiosity is left asynchronous: its kernels then run as one program mapped over the devices
 # (reference.execution.spread), compiled once rather than once per device; grade sets it when it
 # renders a reference (a grade whose reference is cached does not import JAX)
-INLINE_DISPATCH_COMMANDS = ("render", "tree", "bench")
+INLINE_DISPATCH_COMMANDS = ("render", "tree", "bench", "serve")
 INLINE_DISPATCH_BENCHMARKS = ("intersect", "rays", "score", "render")
 
 
@@ -165,12 +166,25 @@ def main(argv=None) -> int:
     (the `gi-oracle` command, `python -m gi_oracle`) and ends the process with the code (`end_now`)."""
     if argv is None:  # a command of its own: the process is ours to set up (a Python caller's is not)
         _one_blas_thread()
+        handed = _to_resident_process(sys.argv[1:])
+        if handed is not None:
+            end_now(handed)
     timings.begin()
     code = _command(argv)
     timings.write()
     if argv is None:
         end_now(code)
     return code
+
+
+def _to_resident_process(argv):
+    """The exit code of `argv` run by a resident `gi-oracle serve`, None where it runs here
+    (gi_oracle.runtime.resident)."""
+    if argv[:1] != ["render"]:  # the only command handed over: nothing more is imported for the others
+        return None
+    from gi_oracle.runtime import resident
+
+    return resident.forward(argv)
 
 
 def _one_blas_thread():
