@@ -252,7 +252,8 @@ def grid_offsets(n, dtype=jnp.float32):
 def grid_offset(sample_index, n, dtype=jnp.float32):
     """The sub-pixel offset of sample `sample_index` on the n×n grid of centres."""
     s = jnp.asarray(sample_index)
-    return jnp.stack([(s % n + 0.5) / n, (s // n + 0.5) / n], axis=-1).astype(dtype)
+    inverse = 1 / jnp.asarray(n, dtype)  # a product, not a quotient: see jittered_offset
+    return jnp.stack([(s % n + 0.5) * inverse, (s // n + 0.5) * inverse], axis=-1).astype(dtype)
 
 
 def jittered_offset(u, sample_index, n):
@@ -262,8 +263,11 @@ def jittered_offset(u, sample_index, n):
     u = jnp.asarray(u)
     s = jnp.asarray(sample_index)[..., None]
     cell = jnp.concatenate([s % n, (s // n) % n], axis=-1).astype(u.dtype)
+    # times 1/n, not over n: XLA turned the quotient by a traced n into this product in one compiled
+    # program and not in another (one device's jit against the devices' pmap: the images differed)
+    inverse = 1 / jnp.asarray(n, u.dtype)
     # stay inside [0, 1): (n−1 + u)/n can round up to 1 in float32
-    return jnp.minimum((cell + u) / n, jnp.asarray(1.0, u.dtype) - jnp.finfo(u.dtype).epsneg)
+    return jnp.minimum((cell + u) * inverse, jnp.asarray(1.0, u.dtype) - jnp.finfo(u.dtype).epsneg)
 
 
 # --- keys -------------------------------------------------------------------------------------

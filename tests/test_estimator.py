@@ -55,6 +55,41 @@ def test_same_image_bit_for_bit_on_one_and_four_devices(tmp_path):
     assert np.mean(other.rgb != one.rgb) > 0.5
 
 
+STRATA = textwrap.dedent("""
+    import json, sys
+    import jax, numpy as np
+    from gi_oracle import runtime; runtime.configure()
+    from gi_oracle.reference.render import render
+    from gi_oracle.scenes import load_scene
+    cases, out = json.loads(sys.argv[1])
+    images = [render(load_scene(scene, w, h), method, spp=spp, seed=1, sampler=sampler, progress=False).rgb
+              for scene, w, h, method, spp, sampler in cases]
+    np.savez(out, *images, devices=len(jax.local_devices()))
+""")
+
+
+@pytest.mark.slow
+def test_a_stratified_pass_of_any_side_is_the_same_on_one_and_two_devices(tmp_path):
+    """spp = 9: strata of side 3, where (s mod n + u)/n is no exact binary fraction. The one-device
+    program (jit) and the mapped one (pmap) are compiled apart, and XLA rewrote a division by the
+    traced side into a product by its reciprocal in one of them: the image differed in its last
+    bits between one device and two (issue 34's session found it at 121 spp). Both now multiply by
+    the reciprocal themselves."""
+    cases = [("cornell_box", 12, 10, "path", 9, "jitter"), ("cornell_box", 12, 10, "path", 9, "grid"),
+             ("cornell_box", 12, 10, "distribution", 9, "jitter")]
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    out = tmp_path / "two.npz"
+    done = subprocess.run([sys.executable, "-c", STRATA, json.dumps([cases, str(out)])], env=env, capture_output=True,
+                          text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    two = np.load(out)
+    assert int(two["devices"]) == 2
+    for k, (scene, w, h, method, spp, sampler) in enumerate(cases):
+        one = render(load_scene(scene, w, h), method, spp=spp, seed=1, sampler=sampler, progress=False).rgb
+        assert np.array_equal(one, two[f"arr_{k}"]), (f"{method} {sampler}: {int(np.sum(one != two[f'arr_{k}']))} "
+                                                     f"values differ")
+
+
 def test_a_pixel_does_not_depend_on_its_tile_or_lane():
     """Pixels estimated in another order, so in other lanes and tiles: the same values, bit for bit."""
     loaded = load_scene(SCENE, W, H)
