@@ -8,7 +8,11 @@ another shape: the same values up to float rounding); a single pixel's tree past
 Whitted's trees (and Amanatides' cone trees) go over the local devices: a tile of devices × tile_size pixels is split into one
 share per device, traced at once by one program mapped over them (`pmap` of the single-device
 program: compiled once, not once per device). A share that overflowed is traced again on its own
-device. A pixel's value does not depend on the device or the tile that traced it.
+device. A pixel's value does not depend on the device or the tile that traced it, within one
+program shape: an image of at least devices × TILE_PIXELS pixels is traced in tiles of TILE_PIXELS
+on any number of devices, the same bit for bit. A smaller image is cut into one share per device,
+programs of other shapes whose code XLA rounds otherwise: one device and two differ in the last
+bits there (154 of cornell_spheres' 2,700 pixels at 60×45, by at most 2.5e-6).
 """
 
 import functools
