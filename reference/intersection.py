@@ -10,8 +10,8 @@ searched (tiles of rays, brute force or the BVH).
 
 These are pure functions of arrays, correct under any trace and on one device. Called from Python
 (outside a trace) they compile the traversal once per shape (jax.jit); a runtime may take such
-calls instead (reference.execution.install): gi_oracle.runtime.rays deals them over the
-devices, with the same hits bit for bit.
+calls instead, and those traced in the caller's own jax.jit (reference.execution.install):
+gi_oracle.runtime.rays deals them over the devices, with the same hits bit for bit.
 """
 
 from typing import NamedTuple
@@ -58,6 +58,11 @@ _jitted = jax.jit(traversal.hits, static_argnums=(6,))
 
 def _hits(scene, o, d, t_min, t_max, time, any_hit) -> Hit:
     if any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves((scene, o, d, t_min, t_max, time))):
+        calls = execution.traced_ray_calls()
+        if calls is not None:
+            return calls(scene, o, d, t_min, t_max, time, any_hit)
+        # a scene of NumPy arrays closed over by the caller's program: indexed by traced values, as JAX arrays
+        scene = jax.tree_util.tree_map(jnp.asarray, scene)
         return Hit(*traversal.hits(scene, o, d, t_min, t_max, time, any_hit))
     calls = execution.ray_calls()
     if calls is not None:

@@ -356,13 +356,35 @@ def octant(dx, dy, dz):
     return ((dx < 0).astype(np.uint32) << 2) | ((dy < 0).astype(np.uint32) << 1) | (dz < 0).astype(np.uint32)
 
 
+COHERENCE_BITS = 15  # the coherent order's key: the direction's octant (3), the origin's Morton code (3 bits an axis), |direction|'s (1 bit an axis)
+
+
+def coherence_key(o, d, lo, hi, xp=jnp):
+    """The key (uint32, COHERENCE_BITS bits) that puts rays of similar origin and direction side by
+    side: the direction's octant, then a coarse Morton code of the origin in the box [lo, hi], then
+    one of the direction's magnitudes (a tile's rays need to share a region and a rough direction,
+    no more: finer codes measured no faster); `xp` the array module (NumPy for the host's sort)."""
+    origin = morton(o, lo, hi, 3, xp)
+    direction = morton(xp.abs(d), 0.0, 1.0, 1, xp)
+    return (octant(d[..., 0], d[..., 1], d[..., 2]) << 12) | (origin << 3) | direction
+
+
 def coherent_order(o, d):
-    """A permutation that puts rays of similar origin and direction side by side: by direction octant,
-    then the Morton code of the origin, then that of the direction (a stable sort)."""
-    origin = morton(o, jnp.min(o, 0), jnp.max(o, 0), 9) | (octant(d[:, 0], d[:, 1], d[:, 2]) << 27)
-    direction = morton(d, -1.0, 1.0, 10)
-    _, _, order = jax.lax.sort((origin, direction, jnp.arange(o.shape[0], dtype=jnp.int32)), num_keys=2)
-    return order
+    """A permutation that puts rays of similar origin and direction side by side (`coherence_key`),
+    ties in their order (a stable sort). Each pass sorts one uint32 per ray, a digit of the key above
+    the ray's position (XLA sorts a lone array of integers several times faster than keys with a
+    payload), least significant digit first, so that a call of any size sorts the whole key."""
+    n = o.shape[0]
+    index_bits = max(1, (n - 1).bit_length())
+    digit = 32 - index_bits
+    key = coherence_key(o, d, jnp.min(o, 0), jnp.max(o, 0)).astype(jnp.uint32)
+    position = jnp.arange(n, dtype=jnp.uint32)
+    order = position
+    for low in range(0, COHERENCE_BITS, digit):
+        part = (key[order] >> low) & jnp.uint32((1 << min(digit, COHERENCE_BITS - low)) - 1)
+        packed = jax.lax.sort((part << index_bits) | position)
+        order = order[packed & jnp.uint32((1 << index_bits) - 1)]
+    return order.astype(jnp.int32)
 
 
 def flat_hits(scene, o, d, t_min, t_max, time, any_hit, sort_rays=SORT_RAYS):

@@ -13,7 +13,7 @@ configuration, where the user's own settings do not name it already:
   program kept whatever its compile time or size, so a program compiles once per user, not per run;
 - the oracle's programs kept across processes (`programs`: traced, lowered and compiled once);
 - `closest_hit` and `occluded` called from Python dealing their rays over the devices, the scene
-  placed on them once (`rays`);
+  placed on them once, and so do those traced in the user's own `jax.jit` (`rays`);
 - radiosity solutions and their views kept on disk for the next process (`solutions`).
 XLA reads its flags when its CPU backend starts: once it has, nothing can be changed, and `describe`
 says so. A flag the user's own XLA_FLAGS names is never changed (a device count asked for aside),
@@ -92,7 +92,7 @@ def configure(devices=None, environ=None) -> bool:
         from gi_oracle.reference import execution  # imports no JAX: what it installs loads it when first used
 
         execution.install(_kept("persistent_jit"), _kept("persistent_pmap"), ray_calls=_dealt_hits,
-                          store=_KeptSolutions())
+                          store=_KeptSolutions(), traced_ray_calls=_traced_hits)
     return True
 
 
@@ -122,6 +122,13 @@ def _dealt_hits(*args):
     from . import rays
 
     return rays.hits(*args)
+
+
+def _traced_hits(*args):
+    """closest_hit / occluded traced in the user's own jax.jit, their rays dealt over the devices there (`rays.traced_hits`)."""
+    from . import rays
+
+    return rays.traced_hits(*args)
 
 
 def describe() -> str:

@@ -12,6 +12,9 @@ on the host, where it is cheapest, and its tiles are dealt to every device.
   part of an image (the mesh) is shared by every device; a call of fewer than SPREAD_MIN_TILES
   tiles runs on one device. On an accelerator the rays stay where they are, on one device.
 - The programs are compiled once and kept across processes (gi_oracle/runtime/programs.py).
+- Traced inside the user's own jax.jit (`traced_hits`), a closed-over scene is placed once with its
+  constants, and the rays are sorted and dealt in the trace, the devices running one program
+  (shard_map) as a call from Python does.
 
 Each ray's hit depends on that ray alone, so the hits are the traversal's bit for bit, on any number
 of devices (tests/test_intersection_calls.py, tests/test_speed_devices.py).
@@ -23,14 +26,15 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, PartitionSpec
 
-from gi_oracle.reference import intersection
+from gi_oracle.reference import intersection, traversal
 from gi_oracle.reference.execution import devices
 from gi_oracle.runtime import programs
 from gi_oracle.reference.bvh import BRUTE_FORCE_MAX_TRIANGLES
 from gi_oracle.reference.intersection import Hit
 from gi_oracle.reference.traversal import (RAY_TILE, SORT_RAYS, TRIANGLE_CHUNK, SceneConstants,  # noqa: F401
-                                           flat_constants, flat_hits, flat_hits_with, morton, octant)
+                                           coherence_key, flat_constants, flat_hits, flat_hits_with)
 from gi_oracle.reference.triangle import TriangleConstants
 
 SPREAD_MIN_TILES = 5  # a call of fewer whole tiles runs on one device: a program mapped over the devices costs more to call
@@ -105,6 +109,70 @@ def hits(scene, o, d, t_min, t_max, time, any_hit) -> Hit:
     return Hit(*(jnp.asarray(x.reshape(batch + x.shape[1:])) for x in out))
 
 
+def traced_hits(scene, o, d, t_min, t_max, time, any_hit) -> Hit:
+    """The traversal's Hit of rays traced in the user's own program (jax.jit). A scene the program
+    closes over is placed once and its `scene_constants` made once, not at every run; on a CPU of
+    several devices a call of SPREAD_MIN_TILES tiles or more has its mesh's rays put in a coherent
+    order, its tiles dealt to the devices (tile b to device b mod k) and run there as one program
+    (shard_map), and the hits gathered back in the caller's order: the traversal's bit for bit."""
+    constants = None
+    if _traced(scene):
+        scene = jax.tree_util.tree_map(jnp.asarray, scene)
+    else:
+        with jax.ensure_compile_time_eval():  # placed now, not staged into the caller's program
+            scene, constants = _placed_scene(scene, 1)
+    dtype = jnp.asarray(o).dtype
+    batch, rays = _flat_rays(jnp, o, d, t_max, time, dtype)
+    n = rays[0].shape[0]
+    k = _traced_devices(n // RAY_TILE, (scene, o, d, t_min, t_max, time))
+    if k == 1:
+        return Hit(*traversal.hits(scene, o, d, t_min, t_max, time, any_hit, constants=constants))
+    if constants is None:
+        constants = traversal.scene_constants(scene)
+    order = None
+    if SORT_RAYS and scene.tri_v0.shape[0] > BRUTE_FORCE_MAX_TRIANGLES:
+        order = traversal.coherent_order(rays[0], rays[1])
+        rays = [None if x is None else x[order] for x in rays]
+    share = -(-n // (k * RAY_TILE)) * RAY_TILE  # whole tiles on every device
+    pad = k * share - n
+    # padding rays point along +z and end at once (t_max 0), as the traversal's own
+    fills = (0.0, jnp.array([0.0, 0.0, 1.0], dtype), 0.0, 0.0)
+    rays = [None if x is None else devices.deal(
+        jnp.concatenate([x, jnp.broadcast_to(jnp.asarray(fill, dtype), (pad,) + x.shape[1:])]), k, RAY_TILE, jnp)
+        for x, fill in zip(rays, fills)]
+
+    def on_a_device(scene, constants, t_min, o, d, t_max, *time):
+        return flat_hits_with(scene, constants, o[0], d[0], t_min, t_max[0], time[0][0] if time else None, any_hit)
+
+    mesh = Mesh(np.array(jax.local_devices()[:k]), ("rays",))
+    shares = [x for x in rays if x is not None]
+    run = jax.shard_map(on_a_device, mesh=mesh, out_specs=PartitionSpec("rays"), check_vma=False,
+                        in_specs=(PartitionSpec(),) * 3 + (PartitionSpec("rays"),) * len(shares))
+    out = run(scene, constants, jnp.asarray(t_min, dtype), *shares)
+    out = [devices.undeal(x, k, RAY_TILE, jnp)[:n] for x in out]
+    if order is not None:  # back to the caller's order
+        out = [jnp.zeros_like(x).at[order].set(x) for x in out]
+    return Hit(*(x.reshape(batch + x.shape[1:]) for x in out))
+
+
+def _traced_devices(tiles, arrays):
+    """How many devices a traced call of `tiles` whole tiles is dealt to: the local CPU devices,
+    where the call is traced by jax.jit alone (one process, no vmap, grad, pmap or shard_map around
+    it, which would map the spread program again), else 1."""
+    from jax._src import core
+    from jax._src.interpreters import partial_eval
+
+    k = jax.local_device_count()
+    if jax.default_backend() != "cpu" or k == 1 or tiles < SPREAD_MIN_TILES or jax.process_count() > 1:
+        return 1
+    tracers = [x for x in jax.tree_util.tree_leaves(arrays) if isinstance(x, jax.core.Tracer)]
+    if not all(isinstance(x, partial_eval.DynamicJaxprTracer) for x in tracers):
+        return 1
+    if not jax.sharding.get_abstract_mesh().empty or core.nonempty_axis_env():
+        return 1
+    return min(k, tiles)
+
+
 def _flat_rays(xp, o, d, t_max, time, dtype):
     """(batch shape, [o (n, 3), d (n, 3), t_max (n,), time (n,) or None]) of a call's rays in `dtype`,
     `xp` the array module (NumPy for the host's own work, jax.numpy on an accelerator)."""
@@ -126,13 +194,12 @@ def _unsorted(xs, order):
 
 
 def _coherent_order_host(o, d):
-    """The permutation (NumPy) that puts rays of one direction octant and nearby origins side by side:
-    a stable radix sort of a 15-bit key, the octant and a 4-bit-per-axis Morton code of the origin
-    (what decides a tile of RAY_TILE rays out of tens of thousands; the order within a tile does not
-    matter, its rays step together). Every ray's hit depends on that ray alone, so an order changes
-    the time of a call, never its hits."""
+    """The permutation (NumPy) that puts rays of similar origin and direction side by side: a stable
+    radix sort of the traversal's `coherence_key` (what decides a tile of RAY_TILE rays out of tens
+    of thousands; the order within a tile does not matter, its rays step together). Every ray's hit
+    depends on that ray alone, so an order changes the time of a call, never its hits."""
     by_axis = np.ascontiguousarray(o.T)  # NumPy's min along the long axis of an (N, 3) array is slow
-    code = morton(o, by_axis.min(axis=1), by_axis.max(axis=1), 4, xp=np) | (octant(d[:, 0], d[:, 1], d[:, 2]) << 12)
+    code = coherence_key(o, d, by_axis.min(axis=1), by_axis.max(axis=1), xp=np)
     return np.argsort(code.astype(np.uint16), kind="stable")  # 16 bits: NumPy's radix sort
 
 

@@ -47,23 +47,30 @@ def plain_pmap(name, fn, static=(), mapped=(1,)):
     return call
 
 
-_makers = {"jit": plain_jit, "pmap": plain_pmap, "rays": None, "store": None}  # gi_oracle.runtime.configure() installs its own
+_makers = {"jit": plain_jit, "pmap": plain_pmap, "rays": None, "traced_rays": None, "store": None}  # gi_oracle.runtime.configure() installs its own
 
 
-def install(jit_maker, pmap_maker, ray_calls=None, store=None):
+def install(jit_maker, pmap_maker, ray_calls=None, store=None, traced_ray_calls=None):
     """Make the programs named from now on (and those named before, at their next call) by these;
     `ray_calls(scene, o, d, t_min, t_max, time, any_hit) -> Hit` runs every call of
     intersection.closest_hit and occluded made from Python, outside a trace (None: the traversal,
     jitted). It must give the traversal's hits bit for bit, as the runtime's dealing over devices does.
+    `traced_ray_calls`, with the same arguments, runs those traced inside the caller's own program
+    (jax.jit), its arrays tracers (None: the traversal, traced there), bit for bit alike.
     `store` keeps radiosity solutions and views for the next process (its methods: `solution(key,
     loaded)`, `keep_solution(key, solution)`, `view(key)`, `keep_view(key, image)`; None: nothing
     leaves the process)."""
-    _makers.update(jit=jit_maker, pmap=pmap_maker, rays=ray_calls, store=store)
+    _makers.update(jit=jit_maker, pmap=pmap_maker, rays=ray_calls, traced_rays=traced_ray_calls, store=store)
 
 
 def ray_calls():
     """What runs a call of closest_hit / occluded from Python (`install`), None for the traversal."""
     return _makers["rays"]
+
+
+def traced_ray_calls():
+    """What runs a call of closest_hit / occluded traced in the caller's program (`install`), None for the traversal."""
+    return _makers["traced_rays"]
 
 
 def store():

@@ -7,19 +7,20 @@ part of each region of the image and none waits for another.
 import numpy as np
 
 
-def deal(x, k, unit=1):
+def deal(x, k, unit=1, xp=np):
     """Rows x (k·m·unit, ...) dealt to k devices, (k, m·unit, ...): block b of `unit` rows to device
     b mod k. Neighbouring rows (pixels, rays) cost alike, so every device gets its part of each
-    region and none waits for another."""
-    x = np.asarray(x)
+    region and none waits for another. `xp`: the array module (jax.numpy inside a trace)."""
+    x = xp.asarray(x)
     blocks = x.shape[0] // (k * unit)
     dealt = x.reshape((blocks, k, unit) + x.shape[1:]).swapaxes(0, 1)
-    return np.ascontiguousarray(dealt.reshape((k, blocks * unit) + x.shape[1:]))
+    dealt = dealt.reshape((k, blocks * unit) + x.shape[1:])
+    return np.ascontiguousarray(dealt) if xp is np else dealt
 
 
-def undeal(rows, k, unit=1):
+def undeal(rows, k, unit=1, xp=np):
     """Rows of `deal`'s shares one device's after another, (k·m·unit, ...), back in their order."""
-    rows = np.asarray(rows)
+    rows = xp.asarray(rows)
     return rows.reshape((k, -1, unit) + rows.shape[1:]).swapaxes(0, 1).reshape(rows.shape)
 
 
