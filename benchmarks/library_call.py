@@ -18,8 +18,8 @@ XLA's flags can no longer be set, and the header's configuration line says so. `
 leaves that call out: reference.intersection's closest_hit / occluded, the traversal jitted on one
 device. `--inside-jit` also times the calls traced inside the user's own program,
 `jax.jit(lambda o, d: closest_hit(scene, o, d))` (the scene closed over, as a user writes it),
-interleaved with the plain calls: its column and its ratio to the plain call. The machine's load average is printed with the figures: compare the ratios of one run on a
-quiet machine.
+interleaved with the plain calls: its column and its ratio to the plain call. The machine's load
+average is printed with the figures: compare the ratios of one run on a quiet machine.
 """
 
 import argparse
@@ -122,7 +122,7 @@ def main(argv=None):
     scenes += [(f"torus_{n}", n) for n in (int(s) for s in args.meshes.split(",") if s)]
     embree = E.Embree()
     results = []
-    jit_head = f"{'in-jit s':>10}{'×embree':>9}{'×plain':>8}{'agree %':>9}" if args.inside_jit else ""
+    jit_head = f"{'in-jit s':>10}{'×embree':>9}{'×plain':>8}{'agree %':>9}{'first s':>9}" if args.inside_jit else ""
     print(f"{'scene':<14}{'triangles':>10} {'kind':<8}{'oracle s':>10}{'cpu s':>8}{'embree s':>10}{'×embree':>9}"
           f"{'agree %':>9}{'first s':>9}{jit_head}")
     for name, n in scenes:
@@ -142,7 +142,7 @@ def main(argv=None):
             # the user's own program: the scene closed over, the rays its arguments
             in_jit = _call(closest_hit, occluded, scene, rays.any_hit, o, d, t_max, jax.jit) if args.inside_jit else None
             answer, first, _ = _once(oracle)  # compiles
-            answer_jit = _once(in_jit)[0] if in_jit else None
+            answer_jit, first_jit, _ = _once(in_jit) if in_jit else (None, None, None)
             ref, _, _ = _once(lambda: embree.run(rays))
             best_e, best_o, cpu_o, best_j = np.inf, np.inf, np.inf, np.inf
             for _ in range(args.repeat):  # interleaved: a burst of load falls on all
@@ -160,9 +160,9 @@ def main(argv=None):
             jit_cols = ""
             if in_jit:
                 row.update(in_jit_s=best_j, in_jit_vs_embree=best_e / best_j, in_jit_vs_plain=best_o / best_j,
-                           in_jit_agreement=float(R.agreement(rays, ref, answer_jit).mean()))
+                           in_jit_agreement=float(R.agreement(rays, ref, answer_jit).mean()), in_jit_first_s=first_jit)
                 jit_cols = (f"{best_j:>10.4f}{row['in_jit_vs_embree']:>9.3f}{row['in_jit_vs_plain']:>8.3f}"
-                            f"{100 * row['in_jit_agreement']:>9.2f}")
+                            f"{100 * row['in_jit_agreement']:>9.2f}{first_jit:>9.1f}")
             results.append(row)
             print(f"{name:<14}{row['triangles']:>10} {kind:<8}{best_o:>10.4f}{cpu_o:>8.3f}{best_e:>10.4f}"
                   f"{row['vs_embree']:>9.3f}{100 * agree:>9.2f}{first:>9.1f}{jit_cols}", flush=True)

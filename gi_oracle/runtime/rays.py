@@ -14,7 +14,7 @@ on the host, where it is cheapest, and its tiles are dealt to every device.
 - The programs are compiled once and kept across processes (gi_oracle/runtime/programs.py).
 - Traced inside the user's own jax.jit (`traced_hits`), a closed-over scene is placed once with its
   constants, and the rays are sorted and dealt in the trace, the devices running one program
-  (shard_map) as a call from Python does.
+  (shard_map) as a call from Python does; a scene passed in stays on the program's one device.
 
 Each ray's hit depends on that ray alone, so the hits are the traversal's bit for bit, on any number
 of devices (tests/test_intersection_calls.py, tests/test_speed_devices.py).
@@ -111,24 +111,23 @@ def hits(scene, o, d, t_min, t_max, time, any_hit) -> Hit:
 
 def traced_hits(scene, o, d, t_min, t_max, time, any_hit) -> Hit:
     """The traversal's Hit of rays traced in the user's own program (jax.jit). A scene the program
-    closes over is placed once and its `scene_constants` made once, not at every run; on a CPU of
-    several devices a call of SPREAD_MIN_TILES tiles or more has its mesh's rays put in a coherent
-    order, its tiles dealt to the devices (tile b to device b mod k) and run there as one program
-    (shard_map), and the hits gathered back in the caller's order: the traversal's bit for bit."""
-    constants = None
+    closes over (`jax.jit(lambda o, d: closest_hit(scene, o, d))`) is placed once and its
+    `scene_constants` made once, not at every run, and on a CPU of several devices a call of
+    SPREAD_MIN_TILES tiles or more has its mesh's rays put in a coherent order, its tiles dealt to
+    the devices (tile b to device b mod k) and run there as one program (shard_map), the hits
+    gathered back in the caller's order: the traversal's bit for bit. The program then runs on all
+    the local devices (its results are theirs). A scene passed in as an argument is traced where it
+    is, on the program's one device (the oracle's own programs pass theirs so, and keep their device)."""
     if _traced(scene):
-        scene = jax.tree_util.tree_map(jnp.asarray, scene)
-    else:
-        with jax.ensure_compile_time_eval():  # placed now, not staged into the caller's program
-            scene, constants = _placed_scene(scene, 1)
+        return Hit(*traversal.hits(jax.tree_util.tree_map(jnp.asarray, scene), o, d, t_min, t_max, time, any_hit))
+    with jax.ensure_compile_time_eval():  # placed now, not staged into the caller's program
+        scene, constants = _placed_scene(scene, 1)
     dtype = jnp.asarray(o).dtype
     batch, rays = _flat_rays(jnp, o, d, t_max, time, dtype)
     n = rays[0].shape[0]
-    k = _traced_devices(n // RAY_TILE, (scene, o, d, t_min, t_max, time))
+    k = _traced_devices(n // RAY_TILE, (o, d, t_min, t_max, time))
     if k == 1:
         return Hit(*traversal.hits(scene, o, d, t_min, t_max, time, any_hit, constants=constants))
-    if constants is None:
-        constants = traversal.scene_constants(scene)
     order = None
     if SORT_RAYS and scene.tri_v0.shape[0] > BRUTE_FORCE_MAX_TRIANGLES:
         order = traversal.coherent_order(rays[0], rays[1])
