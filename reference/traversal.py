@@ -7,11 +7,12 @@ tile) form (reference/triangle.py) and against every sphere (reference/sphere.py
 
 - a small scene (at most BRUTE_FORCE_MAX_TRIANGLES triangles) is brute force over chunks of
   TRIANGLE_CHUNK triangles in Morton order, a chunk skipped when no ray of the tile meets its box;
-- a mesh goes through the BVH (reference/bvh.py) without a stack: each tile's rays step together
-  down skip pointers (Smits 1998), the rays that reach a leaf are queued and their leaves tested a
-  queue at a time, gathered side by side, and the last rays still walking are gathered into
-  narrower tiles (WALK_WIDTHS), so that neither the leaf tests nor the tail of a walk run over idle
-  lanes.
+- a mesh goes through the BVH (reference/bvh.py) without a stack: a tile's rays walk first as one
+  packet while coherent (one node for all of them, PACKET_MIN), then each ray on from there down
+  skip pointers (Smits 1998), the rays stepping together; the rays that reach a leaf are queued and
+  their leaves tested a queue at a time, gathered side by side, and the last rays still walking are
+  gathered into narrower tiles (WALK_WIDTHS), so that neither the leaf tests nor the tail of a walk
+  run over idle lanes.
 
 What depends on the triangles alone (the rows of `triangle_constants`, the Morton order, the chunks'
 boxes) is `scene_constants`, made once per call, not per ray. Each ray's hit depends on that ray
@@ -36,6 +37,7 @@ ACCELERATOR_RAY_TILE = 65536  # on a GPU, tiles run one after another too: each 
 TRIANGLE_CHUNK = 32  # triangles tested at once against a tile: (32 × RAY_TILE) arrays, skipped together
 LEAF_BATCH = 0.5  # fraction of the rays still going that must hold a leaf before leaves are tested (or a full queue)
 LEAF_QUEUE = 128  # most rays whose leaves are tested at once, gathered side by side: (16 × 128) dense work
+PACKET_MIN = 0.5  # a tile walks as one packet while, at each node some of its rays enter, at least this fraction do
 WALK_WIDTHS = (128, 32)  # once no more rays than these are going, they walk on gathered into a tile this wide (queue: a quarter)
 
 
@@ -202,6 +204,60 @@ def _bvh_walk(tris, bvh, rays: _Walkers, state, t_min, any_hit, queue, until):
     return jax.lax.while_loop(live, round_, state)
 
 
+def _packet_walk(tris, bvh, rays: _Walkers, mine, octant_, best, t_min, any_hit):
+    """The tile's rays of one octant (`mine`) walking the BVH as one packet while coherent: one node
+    for all of them (its box broadcast, no gathers), a node entered when any of them enters it, a
+    leaf's triangles tested at once for those of them that enter it (LEAF_SIZE × tile). It stops at
+    the first node that some but fewer than PACKET_MIN of the rays still going enter. A ray enters
+    a leaf only if it enters every box around it, so the packet tests for each ray the leaves its
+    own walk would, in the same order, with the same arithmetic (rows gathered per ray): every node
+    before the stop is done for every ray, which walks on from there alone. Returns (node, best)."""
+    n_nodes = bvh.count.shape[0]
+    n_tri = tris.rows.shape[0]
+    hit_link, miss_link = bvh.hit[octant_], bvh.miss[octant_]
+    slots = jnp.arange(LEAF_SIZE, dtype=jnp.int32)
+
+    def live(best):
+        return mine & ~(any_hit & (best[0] < rays.t_max))
+
+    def to_leaf(state):
+        node, _, best, coherent = state
+        at = jnp.minimum(node, n_nodes - 1)
+        lanes = live(best) & (_slab(rays.frame.o, rays.inv_d, bvh.lo[at][:, None], bvh.hi[at][:, None], best[0])
+                              < best[0])
+        entered, going = jnp.sum(lanes), jnp.sum(live(best))
+        coherent = (entered == 0) | (entered >= PACKET_MIN * going)
+        leaf = coherent & (entered > 0) & (bvh.count[at] > 0)
+        step = coherent & ~leaf
+        node = jnp.where(step, jnp.where(entered > 0, hit_link[at], miss_link[at]), node)
+        return node, jnp.where(leaf, lanes, False), best, coherent
+
+    def searching(state):
+        node, lanes, _, coherent = state
+        return (node < n_nodes) & coherent & ~jnp.any(lanes)
+
+    def round_(state):
+        node, lanes, best, coherent = jax.lax.while_loop(searching, to_leaf, state)
+        at = jnp.minimum(node, n_nodes - 1)
+        k = jnp.minimum(bvh.first[at] + slots, n_tri - 1)
+        ok = (slots < bvh.count[at])[:, None] & lanes[None]
+        # the rows gathered for every ray, as a ray's own walk gathers them: the same arithmetic, the same t
+        k = jnp.broadcast_to(k[:, None], ok.shape)
+        hit, t, *_ = intersect_triangles(rays.frame, _per_ray(tris, k), rays.time, t_min, best[0])
+        new_t, new_prim = _nearest(hit & ok, t, k, *best)
+        best = (new_t.astype(best[0].dtype), new_prim)  # (a float64 scene's t, kept as the rays' own)
+        done = jnp.any(lanes)  # the leaf tested: on past it (a leaf's hit link is its miss link)
+        return jnp.where(done, miss_link[at], node), jnp.zeros_like(lanes), best, coherent
+
+    def walking(state):
+        node, _, _, coherent = state
+        return (node < n_nodes) & coherent
+
+    state = (jnp.int32(0), jnp.zeros(mine.shape, bool), best, jnp.bool_(True))
+    node, _, best, _ = jax.lax.while_loop(walking, round_, state)
+    return node, best
+
+
 def _bvh_tile(tris: TriangleConstants, bvh, frame: RayFrame, d, time, t_min, best_t, best_prim, any_hit):
     """Closest (any, for shadow rays) hit of each ray of the tile through the BVH, without a stack:
     each ray walks the nodes depth first, nearer child first for its direction's octant, down into
@@ -210,9 +266,11 @@ def _bvh_tile(tris: TriangleConstants, bvh, frame: RayFrame, d, time, t_min, bes
     is what a tile of lanes stepping together under XLA wants. A ray that reaches a leaf waits there
     until a queue's worth of rays (or LEAF_BATCH of those still going) hold one; then up to a queue
     of them, gathered side by side, have their leaves tested at once (the rest keep theirs for the
-    next test). The walk of a tile has a long tail (a few rays graze many boxes); once no more than
-    a narrower width's rays are still going, they are gathered into that width and walk on there
-    (WALK_WIDTHS), the steps and leaf tests of the tail costing a fraction of the whole tile's.
+    next test). Before that the tile's rays of its commonest octant walk as one packet while coherent
+    (_packet_walk), and each walks on alone from where the packet stopped. The walk of a tile has a
+    long tail (a few rays graze many boxes); once no more than a narrower width's rays are still
+    going, they are gathered into that width and walk on there (WALK_WIDTHS), the steps and leaf
+    tests of the tail costing a fraction of the whole tile's.
     Each ray's walk depends on that ray alone, not on the others of its tile."""
     n_nodes = bvh.count.shape[0]
     ray_octant = octant(d[0], d[1], d[2]).astype(jnp.int32)
@@ -238,7 +296,11 @@ def _bvh_tile(tris: TriangleConstants, bvh, frame: RayFrame, d, time, t_min, bes
         best = (best[0].at[put].set(sub_best[0], mode="drop"), best[1].at[put].set(sub_best[1], mode="drop"))
         return node, leaf, best
 
-    state = (jnp.zeros(n_rays, jnp.int32), jnp.full(n_rays, -1, jnp.int32), (best_t, best_prim))
+    # the octant most of the tile's rays share walks first as a packet (the rays are sorted by octant first)
+    packet = jnp.argmax(jnp.sum(ray_octant[None] == jnp.arange(8, dtype=jnp.int32)[:, None], axis=1)).astype(jnp.int32)
+    mine = ray_octant == packet
+    start, best = _packet_walk(tris, bvh, rays, mine, packet, (best_t, best_prim), t_min, any_hit)
+    state = (jnp.where(mine, start, 0), jnp.full(n_rays, -1, jnp.int32), best)
     return walk(0, rays, state)[-1]
 
 
