@@ -158,18 +158,19 @@ def _traced_devices(tiles, arrays):
     """How many devices a traced call of `tiles` whole tiles is dealt to: the local CPU devices,
     where the call is traced by jax.jit alone (one process, no vmap, grad, pmap or shard_map around
     it, which would map the spread program again), else 1."""
-    from jax._src import core
-    from jax._src.interpreters import partial_eval
-
     k = jax.local_device_count()
     if jax.default_backend() != "cpu" or k == 1 or tiles < SPREAD_MIN_TILES or jax.process_count() > 1:
         return 1
-    tracers = [x for x in jax.tree_util.tree_leaves(arrays) if isinstance(x, jax.core.Tracer)]
-    if not all(isinstance(x, partial_eval.DynamicJaxprTracer) for x in tracers):
+    try:  # JAX's own internals tell a plain jit's trace apart: another JAX that lacks them runs on one device
+        from jax._src import core
+        from jax._src.interpreters import partial_eval
+
+        tracers = [x for x in jax.tree_util.tree_leaves(arrays) if isinstance(x, jax.core.Tracer)]
+        plain = all(isinstance(x, partial_eval.DynamicJaxprTracer) for x in tracers)
+        plain = plain and jax.sharding.get_abstract_mesh().empty and not core.nonempty_axis_env()
+    except (ImportError, AttributeError):
         return 1
-    if not jax.sharding.get_abstract_mesh().empty or core.nonempty_axis_env():
-        return 1
-    return min(k, tiles)
+    return min(k, tiles) if plain else 1
 
 
 def _flat_rays(xp, o, d, t_max, time, dtype):
