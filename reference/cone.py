@@ -36,7 +36,7 @@ import jax
 import jax.numpy as jnp
 
 from .camera import pixel_coordinates, primary_rays
-from .cone_coverage import Coverage, sphere_coverage, triangle_coverage, triangle_side
+from .cone_coverage import Coverage, covered, sphere_coverage, triangle_part, triangle_side
 from .film import RenderResult, finite_image
 from .execution import compact, trees
 from .intersection import Hit, closest_hit
@@ -51,7 +51,7 @@ SLIVER = 1e-6  # coverage below this is the closed forms' round-off, not a surfa
 FULL = 1.0 - 1e-5  # a coverage this close to 1 is the whole cone (the closed forms round off to ~1e-7)
 CANDIDATES = 16  # triangles per cone whose coverage is computed: those whose bounds come nearest its axis
 CHUNK = 1024  # cones shaded per step of a level
-COVERAGE_BLOCK = 32  # cones whose candidates' closed forms are computed at once (those a plain side leaves open)
+COVERAGE_BLOCK = 512  # closed forms computed at once (of the candidates a plain side leaves open)
 TILE_PIXELS = 1 << 15
 CAPACITY_PER_PIXEL = 8  # node slots per pixel a tile starts with; doubled while a tile overflows
 NODE_BUDGET = 1 << 22
@@ -176,18 +176,22 @@ def surfaces_met(scene: Scene, cones: Cones, k=K_SURFACES) -> Blend:
 
 def _candidate_coverage(v0, v1, v2, candidate, cones, e1, e2, z_near) -> Coverage:
     """The candidates' coverage (n, c): 1 or 0 where the disc lies inside a triangle or beyond an
-    edge's line (triangle_side), the clipped closed form for every candidate of the cones where that
-    leaves one open."""
+    edge's line (triangle_side), else the clipped closed form, computed for those pairs alone: its
+    part before the cone's focus, and its part beyond where the triangle reaches there."""
     across = lambda *per_cone: [x[:, None] for x in per_cone]  # one cone's values for each of its candidates
-    side = triangle_side(v0, v1, v2, *across(cones.origin, cones.axis, e1, e2, cones.radius, cones.spread), z_near)
+    cone = across(cones.origin, cones.axis, e1, e2, cones.radius, cones.spread)
+    side = triangle_side(v0, v1, v2, *cone, z_near)
     open_ = candidate & ~side.inside & ~side.outside
+    parts = jnp.stack([open_, open_ & side.far], axis=-1)  # (n, c, 2): before the focus, beyond it
+    each_part = lambda x: jnp.broadcast_to(x[:, :, None], parts.shape + x.shape[2:])
+    beyond = jnp.broadcast_to(jnp.asarray([False, True]), parts.shape)
 
-    def closed(v0, v1, v2, o, d, e1, e2, r0, s):
-        return triangle_coverage(v0, v1, v2, *across(o, d, e1, e2, r0, s), z_near)
+    def closed(v0, v1, v2, o, d, e1, e2, r0, s, beyond):
+        return triangle_part(v0, v1, v2, o, d, e1, e2, r0, s, z_near, beyond)
 
-    cov = compact.where_needed(jnp.any(open_, axis=-1), closed,
-                               (v0, v1, v2, cones.origin, cones.axis, e1, e2, cones.radius, cones.spread),
-                               block=COVERAGE_BLOCK)
+    area, moment = compact.where_needed(parts, closed, [each_part(x) for x in (v0, v1, v2, *cone)] + [beyond],
+                                        block=COVERAGE_BLOCK)
+    cov = covered(area[..., 0] + area[..., 1], moment[..., 0, :] + moment[..., 1, :])
     fraction = jnp.where(open_, cov.fraction, jnp.where(candidate & side.inside, 1.0, 0.0))
     return Coverage(fraction.astype(v0.dtype), jnp.where(open_[..., None], cov.centroid, 0.0))
 

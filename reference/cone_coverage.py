@@ -135,8 +135,11 @@ def polygon_coverage(points) -> Coverage:
     """Coverage of the unit disc by the polygon whose directed edges are points[..., k, 0] →
     points[..., k, 1] (k edges, any winding; a zero-length edge adds nothing)."""
     area, moment = edge_piece(points[..., 0, :], points[..., 1, :])
-    area = jnp.sum(area, axis=-1)
-    moment = jnp.sum(moment, axis=-2)
+    return covered(jnp.sum(area, axis=-1), jnp.sum(moment, axis=-2))
+
+
+def covered(area, moment) -> Coverage:
+    """The Coverage of a region of the unit disc of signed area `area` (...,) and first moment `moment` (..., 2)."""
     fraction = jnp.clip(jnp.abs(area) / jnp.pi, 0.0, 1.0)
     centroid = jnp.where((area != 0)[..., None], moment / jnp.where(area != 0, area, 1.0)[..., None], 0.0)
     return Coverage(fraction, centroid)
@@ -186,18 +189,24 @@ def triangle_coverage(v0, v1, v2, o, d, e1, e2, r0, s, z_near) -> Coverage:
     origin (z ≥ z_near) and to the square |x|, |y| ≤ BOX·w around the disc, which leaves the disc's
     part unchanged and keeps every coordinate of the area's sum small (a floor that runs behind
     the eye projects to points without bound)."""
-    x, y, z, w = _homogeneous(v0, v1, v2, o, d, e1, e2, r0, s)
-    near = _clipped_area(jnp.stack([x, y, z, w], axis=-1), z_near)
-    # a focusing cone (s < 0) crosses its apex at ρ = 0 and widens again, its image turned over:
-    # the part beyond the apex is the same clipping of (−x, −y, z, −w) (the same u, with w > 0)
-    flipped = jnp.stack([-x, -y, z, -w], axis=-1)
+    near = triangle_part(v0, v1, v2, o, d, e1, e2, r0, s, z_near, beyond=False)
     # (only where a cone focuses: a widening one, s ≥ 0, has w > 0 at every depth in front)
-    beyond = jax.lax.cond(jnp.any(w < 0) & jnp.any(jnp.asarray(s) < 0), lambda p: _clipped_area(p, z_near),
-                          lambda p: jax.tree_util.tree_map(jnp.zeros_like, near), flipped)
-    area, moment = near[0] + beyond[0], near[1] + beyond[1]
-    fraction = jnp.clip(jnp.abs(area) / jnp.pi, 0.0, 1.0)
-    centroid = jnp.where((area != 0)[..., None], moment / jnp.where(area != 0, area, 1.0)[..., None], 0.0)
-    return Coverage(fraction, centroid)
+    _, _, _, w = _homogeneous(v0, v1, v2, o, d, e1, e2, r0, s)
+    beyond = jax.lax.cond(jnp.any(w < 0) & jnp.any(jnp.asarray(s) < 0),
+                          lambda: triangle_part(v0, v1, v2, o, d, e1, e2, r0, s, z_near, beyond=True),
+                          lambda: jax.tree_util.tree_map(jnp.zeros_like, near))
+    return covered(near[0] + beyond[0], near[1] + beyond[1])
+
+
+def triangle_part(v0, v1, v2, o, d, e1, e2, r0, s, z_near, beyond):
+    """Signed area and first moment of the unit disc covered by the triangles' part before the cone's
+    focus (beyond False) or beyond it (True; broadcasting): their sum is triangle_coverage's.
+    A focusing cone (s < 0) crosses its apex at ρ = 0 and widens again, its image turned over:
+    the part beyond the apex is the same clipping of (−x, −y, z, −w) (the same u, with w > 0)."""
+    x, y, z, w = _homogeneous(v0, v1, v2, o, d, e1, e2, r0, s)
+    beyond = jnp.asarray(beyond)[..., None, None]
+    poly = jnp.where(beyond, jnp.stack([-x, -y, z, -w], axis=-1), jnp.stack([x, y, z, w], axis=-1))
+    return _clipped_area(poly, z_near)
 
 
 def _homogeneous(v0, v1, v2, o, d, e1, e2, r0, s):
@@ -219,21 +228,31 @@ class Side(NamedTuple):
 
     inside: jnp.ndarray  # (...,) the disc lies inside the triangle: coverage 1, centroid 0
     outside: jnp.ndarray  # (...,) the disc lies beyond one edge's line: coverage 0
+    far: jnp.ndarray  # (...,) the triangle reaches beyond a focusing cone's focus (a vertex at w < 0): its part there counts
 
 
 SIDE_MARGIN = 1e-3  # of the disc's radius: nearer an edge's line than this, the closed form decides
 
 
 def triangle_side(v0, v1, v2, o, d, e1, e2, r0, s, z_near) -> Side:
-    """Whether the disc lies inside the triangle, or beyond one of its edges' lines, for triangles
-    wholly in front of the cone (every vertex at z ≥ z_near and w > 0, so the whole triangle, w being
-    linear, projects without turning over). The projected edge through vertices P_i, P_j
-    (P = (x, y, w)) is the line L = P_i × P_j, L·(u, 1) = 0; the third vertex lies on the side of
-    sign D, D = det(P_0, P_1, P_2), and the disc's centre at distance |L_z| / |(L_x, L_y)| from it.
-    Both answers leave SIDE_MARGIN and the rounding of L_z; a triangle neither inside nor beyond an
-    edge (a disc across an edge or near a corner), partly behind, or seen edge-on is neither."""
+    """Whether the disc lies inside the triangle, or beyond one of its edges' lines. The projected
+    edge through vertices P_i, P_j (P = (x, y, w)) is the line L = P_i × P_j, L·(u, 1) = 0; the
+    third vertex lies on the side of sign D, D = det(P_0, P_1, P_2), and the disc's centre at
+    distance |L_z| / |(L_x, L_y)| from it. Both answers leave SIDE_MARGIN and the rounding of L_z;
+    a disc across an edge or near a corner, or a triangle seen edge-on (D = 0), is neither.
+
+    In (x, y, w), L is the plane through the apex and the edge, and the triangle lies on D's side
+    of all three: the cone's point w·(u, 1) is on it only if sign(D)·L·(u, 1) has the sign of w
+    for every edge. Before a focus (w > 0) no point is where one edge has every (u, 1) of the disc
+    on the other side; beyond it (w < 0: a focusing cone's far side), where one has every (u, 1)
+    on the triangle's side; a widening cone has no point beyond (w < 0 is behind its apex), and a
+    triangle wholly on one side of the focus needs no answer for the other. Inside: a triangle
+    wholly in front (every vertex at z ≥ z_near) and on one side of the focus, with the disc on
+    the inner side of its three edges there."""
     p = [_vertex(v, o, d, e1, e2, r0, s) for v in (v0, v1, v2)]  # (x, y, z, w) of each vertex
-    in_front = functools.reduce(jnp.logical_and, [(z >= z_near) & (w > 0) for _, _, z, w in p])
+    every = lambda conditions: functools.reduce(jnp.logical_and, conditions)
+    in_front = every([z >= z_near for _, _, z, _ in p])
+    before, beyond = every([w > 0 for *_, w in p]), every([w < 0 for *_, w in p])
     edges = [(p[0], p[1]), (p[1], p[2]), (p[2], p[0])]
     lines = [(yi * wj - wi * yj, wi * xj - xi * wj, xi * yj - yi * xj) for (xi, yi, _, wi), (xj, yj, _, wj) in edges]
     (lx, ly, lz), (x2, y2, _, w2) = lines[0], p[2]
@@ -241,15 +260,21 @@ def triangle_side(v0, v1, v2, o, d, e1, e2, r0, s, z_near) -> Side:
     eps = jnp.finfo(det.dtype).eps
     oriented = jnp.abs(det) > 64 * eps * (jnp.abs(lx * x2) + jnp.abs(ly * y2) + jnp.abs(lz * w2))
     sign = jnp.where(det > 0, 1.0, -1.0).astype(det.dtype)
-    inside, outside = in_front & oriented, jnp.zeros_like(in_front)
+    # the disc wholly on the triangle's side of each edge (inner) or wholly on the other (outer)
+    inner, outer = [], []
     for ((xi, yi, _, wi), (xj, yj, _, wj)), (lx, ly, lz) in zip(edges, lines):
         size = lambda a_i, b_j, b_i, a_j: jnp.abs(a_i * b_j) + jnp.abs(b_i * a_j)
         normal = jnp.sqrt(lx * lx + ly * ly) + 8 * eps * (size(yi, wj, wi, yj) + size(wi, xj, xi, wj))
         reach = (1.0 + SIDE_MARGIN) * normal + 8 * eps * size(xi, yj, yi, xj)
-        towards = sign * lz  # the centre's side of the edge's line, positive inside
-        inside = inside & (towards >= reach)
-        outside = outside | (-towards >= reach)
-    return Side(inside, in_front & oriented & outside)
+        towards = sign * lz  # the centre's side of the edge's line, positive on the triangle's
+        inner.append(towards >= reach)
+        outer.append(-towards >= reach)
+    widening = jnp.asarray(s) >= 0
+    none_before = beyond | functools.reduce(jnp.logical_or, outer)
+    none_beyond = before | widening | functools.reduce(jnp.logical_or, inner)
+    inside = in_front & ((before & every(inner)) | (beyond & every(outer)))
+    far = ~widening & functools.reduce(jnp.logical_or, [w < 0 for *_, w in p])
+    return Side(oriented & inside, oriented & none_before & none_beyond, far)
 
 
 def _vertex(v, o, d, e1, e2, r0, s):

@@ -147,3 +147,37 @@ def test_the_plain_sides_agree_with_the_closed_form():
     assert not (inside & outside).any()
     assert fraction[inside].min() > 1 - 1e-9
     assert fraction[outside].max() < 1e-9
+
+
+def test_the_plain_sides_beyond_a_focus_and_behind_the_origin():
+    """triangle_side where the triangle is not wholly before the cone: focusing cones (their focus at
+    depth 1 to 3) against triangles before, across and beyond the focus, and widening cones against
+    triangles reaching behind their origin; against the clipped closed form (float64) on 20,000
+    pairs of each. Each answer stands for many of the pairs it is new for: beyond an edge for
+    triangles beyond the focus or partly behind, inside for triangles wholly beyond the focus."""
+    import jax
+
+    with jax.enable_x64(True):
+        rng = np.random.default_rng(11)
+        n = 20_000
+        d, e1, e2 = (jnp.broadcast_to(jnp.asarray(a, jnp.float64), (n, 3)) for a in
+                     ([0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]))
+        o = jnp.zeros((n, 3))
+        r0 = rng.uniform(0.005, 0.05, n)
+        focusing = jnp.asarray(-r0 / rng.uniform(1.0, 3.0, n))  # s = −r0 / (the focus's depth)
+        widening = jnp.asarray(rng.uniform(0.001, 0.02, n))
+        for s, depths in ((focusing, (0.2, 6.0)), (widening, (-3.0, 4.0))):
+            centre = np.stack([rng.normal(0, 0.03, n), rng.normal(0, 0.03, n), rng.uniform(*depths, n)], -1)
+            size = rng.choice([0.01, 0.1, 2.0], n)[:, None]
+            v0, v1, v2 = (jnp.asarray(centre + size * rng.normal(0, 1, (n, 3))) for _ in range(3))
+            args = (v0, v1, v2, o, d, e1, e2, jnp.asarray(r0), s, 1e-4)
+            side, cov = triangle_side(*args), triangle_coverage(*args)
+            inside, outside, fraction = (np.asarray(x) for x in (side.inside, side.outside, cov.fraction))
+            z = np.stack([np.asarray(v)[:, 2] for v in (v0, v1, v2)], -1)
+            w = np.asarray(r0)[:, None] + np.asarray(s)[:, None] * z
+            new = ~(np.all(z >= 1e-4, -1) & np.all(w > 0, -1))  # triangle_side decided none of these before
+            assert not (inside & outside).any()
+            assert fraction[inside].min() > 1 - 1e-9 and fraction[outside].max() < 1e-9
+            assert (outside & new).sum() > 4000
+            if s is focusing:
+                assert (inside & new).sum() > 400
