@@ -177,12 +177,13 @@ def surfaces_met(scene: Scene, cones: Cones, k=K_SURFACES) -> Blend:
 def _candidate_coverage(v0, v1, v2, candidate, cones, e1, e2, z_near) -> Coverage:
     """The candidates' coverage (n, c): 1 or 0 where the disc lies inside a triangle or beyond an
     edge's line (triangle_side), else the clipped closed form, computed for those pairs alone: its
-    part before the cone's focus, and its part beyond where the triangle reaches there."""
+    parts before the cone's focus and beyond it, each where the triangle reaches there (elsewhere
+    the part's clipped polygon is empty: its area is 0)."""
     across = lambda *per_cone: [x[:, None] for x in per_cone]  # one cone's values for each of its candidates
     cone = across(cones.origin, cones.axis, e1, e2, cones.radius, cones.spread)
     side = triangle_side(v0, v1, v2, *cone, z_near)
     open_ = candidate & ~side.inside & ~side.outside
-    parts = jnp.stack([open_, open_ & side.far], axis=-1)  # (n, c, 2): before the focus, beyond it
+    parts = jnp.stack([open_ & side.near, open_ & side.far], axis=-1)  # (n, c, 2): before the focus, beyond it
     each_part = lambda x: jnp.broadcast_to(x[:, :, None], parts.shape + x.shape[2:])
     beyond = jnp.broadcast_to(jnp.asarray([False, True]), parts.shape)
 

@@ -228,10 +228,12 @@ class Side(NamedTuple):
 
     inside: jnp.ndarray  # (...,) the disc lies inside the triangle: coverage 1, centroid 0
     outside: jnp.ndarray  # (...,) the disc lies beyond one edge's line: coverage 0
-    far: jnp.ndarray  # (...,) the triangle reaches beyond a focusing cone's focus (a vertex at w < 0): its part there counts
+    near: jnp.ndarray  # (...,) the triangle reaches before the cone's focus (a vertex at w > 0): its part there counts
+    far: jnp.ndarray  # (...,) it reaches beyond a focusing cone's focus (a vertex at w < 0): its part there counts
 
 
 SIDE_MARGIN = 1e-3  # of the disc's radius: nearer an edge's line than this, the closed form decides
+BEHIND_MARGIN = 1.25  # inside a triangle that runs behind: its nearest point seen at least this far past z_near's w
 
 
 def triangle_side(v0, v1, v2, o, d, e1, e2, r0, s, z_near) -> Side:
@@ -246,9 +248,9 @@ def triangle_side(v0, v1, v2, o, d, e1, e2, r0, s, z_near) -> Side:
     for every edge. Before a focus (w > 0) no point is where one edge has every (u, 1) of the disc
     on the other side; beyond it (w < 0: a focusing cone's far side), where one has every (u, 1)
     on the triangle's side; a widening cone has no point beyond (w < 0 is behind its apex), and a
-    triangle wholly on one side of the focus needs no answer for the other. Inside: a triangle
-    wholly in front (every vertex at z ≥ z_near) and on one side of the focus, with the disc on
-    the inner side of its three edges there."""
+    triangle wholly on one side of the focus needs no answer for the other. Inside: the disc on
+    the inner side of the three edges, of a triangle wholly in front (every vertex at z ≥ z_near)
+    on one side of the focus, or of any triangle where a widening cone meets it in front."""
     p = [_vertex(v, o, d, e1, e2, r0, s) for v in (v0, v1, v2)]  # (x, y, z, w) of each vertex
     every = lambda conditions: functools.reduce(jnp.logical_and, conditions)
     in_front = every([z >= z_near for _, _, z, _ in p])
@@ -261,9 +263,10 @@ def triangle_side(v0, v1, v2, o, d, e1, e2, r0, s, z_near) -> Side:
     oriented = jnp.abs(det) > 64 * eps * (jnp.abs(lx * x2) + jnp.abs(ly * y2) + jnp.abs(lz * w2))
     sign = jnp.where(det > 0, 1.0, -1.0).astype(det.dtype)
     # the disc wholly on the triangle's side of each edge (inner) or wholly on the other (outer)
-    inner, outer = [], []
+    inner, outer, rounding = [], [], 0.0
     for ((xi, yi, _, wi), (xj, yj, _, wj)), (lx, ly, lz) in zip(edges, lines):
         size = lambda a_i, b_j, b_i, a_j: jnp.abs(a_i * b_j) + jnp.abs(b_i * a_j)
+        rounding = rounding + 8 * eps * (size(yi, wj, wi, yj) + size(wi, xj, xi, wj) + size(xi, yj, yi, xj))
         normal = jnp.sqrt(lx * lx + ly * ly) + 8 * eps * (size(yi, wj, wi, yj) + size(wi, xj, xi, wj))
         reach = (1.0 + SIDE_MARGIN) * normal + 8 * eps * size(xi, yj, yi, xj)
         towards = sign * lz  # the centre's side of the edge's line, positive on the triangle's
@@ -273,8 +276,17 @@ def triangle_side(v0, v1, v2, o, d, e1, e2, r0, s, z_near) -> Side:
     none_before = beyond | functools.reduce(jnp.logical_or, outer)
     none_beyond = before | widening | functools.reduce(jnp.logical_or, inner)
     inside = in_front & ((before & every(inner)) | (beyond & every(outer)))
+    # a widening cone's line through u meets the triangle's plane (N·P = D, N = the lines' sum) at
+    # w = D / N·(u, 1), least at D / (sign(D)·N_z + |N_xy|) where every line is inside: there at z ≥
+    # z_near (w ≥ r0 + s·z_near) however far behind its vertices run (a floor behind the eye)
+    n_x, n_y, n_z = (sum(component) for component in zip(*lines))
+    farthest = jnp.abs(n_z) + jnp.sqrt(n_x * n_x + n_y * n_y) + rounding
+    w_near = jnp.asarray(r0) + jnp.asarray(s) * z_near
+    ahead = (jnp.asarray(s) > 0) & (jnp.abs(det) >= BEHIND_MARGIN * w_near * farthest)
+    inside = inside | (ahead & every(inner))
+    near = functools.reduce(jnp.logical_or, [w > 0 for *_, w in p])
     far = ~widening & functools.reduce(jnp.logical_or, [w < 0 for *_, w in p])
-    return Side(oriented & inside, oriented & none_before & none_beyond, far)
+    return Side(oriented & inside, oriented & none_before & none_beyond, near, far)
 
 
 def _vertex(v, o, d, e1, e2, r0, s):

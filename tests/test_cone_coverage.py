@@ -154,7 +154,8 @@ def test_the_plain_sides_beyond_a_focus_and_behind_the_origin():
     depth 1 to 3) against triangles before, across and beyond the focus, and widening cones against
     triangles reaching behind their origin; against the clipped closed form (float64) on 20,000
     pairs of each. Each answer stands for many of the pairs it is new for: beyond an edge for
-    triangles beyond the focus or partly behind, inside for triangles wholly beyond the focus."""
+    triangles beyond the focus or partly behind, inside for triangles wholly beyond the focus and
+    for triangles partly behind a widening cone that meets them in front."""
     import jax
 
     with jax.enable_x64(True):
@@ -179,5 +180,4 @@ def test_the_plain_sides_beyond_a_focus_and_behind_the_origin():
             assert not (inside & outside).any()
             assert fraction[inside].min() > 1 - 1e-9 and fraction[outside].max() < 1e-9
             assert (outside & new).sum() > 4000
-            if s is focusing:
-                assert (inside & new).sum() > 400
+            assert (inside & new).sum() > (400 if s is focusing else 100)
