@@ -233,7 +233,7 @@ class Side(NamedTuple):
 
 
 SIDE_MARGIN = 1e-3  # of the disc's radius: nearer an edge's line than this, the closed form decides
-BEHIND_MARGIN = 1.25  # inside a triangle that runs behind: its nearest point seen at least this far past z_near's w
+BEHIND_MARGIN = 1.25  # inside a triangle running behind: where the cone's lines meet it at w ≥ this × w(z_near)
 
 
 def triangle_side(v0, v1, v2, o, d, e1, e2, r0, s, z_near) -> Side:
@@ -253,6 +253,7 @@ def triangle_side(v0, v1, v2, o, d, e1, e2, r0, s, z_near) -> Side:
     on one side of the focus, or of any triangle where a widening cone meets it in front."""
     p = [_vertex(v, o, d, e1, e2, r0, s) for v in (v0, v1, v2)]  # (x, y, z, w) of each vertex
     every = lambda conditions: functools.reduce(jnp.logical_and, conditions)
+    some = lambda conditions: functools.reduce(jnp.logical_or, conditions)
     in_front = every([z >= z_near for _, _, z, _ in p])
     before, beyond = every([w > 0 for *_, w in p]), every([w < 0 for *_, w in p])
     edges = [(p[0], p[1]), (p[1], p[2]), (p[2], p[0])]
@@ -266,26 +267,26 @@ def triangle_side(v0, v1, v2, o, d, e1, e2, r0, s, z_near) -> Side:
     inner, outer, rounding = [], [], 0.0
     for ((xi, yi, _, wi), (xj, yj, _, wj)), (lx, ly, lz) in zip(edges, lines):
         size = lambda a_i, b_j, b_i, a_j: jnp.abs(a_i * b_j) + jnp.abs(b_i * a_j)
-        rounding = rounding + 8 * eps * (size(yi, wj, wi, yj) + size(wi, xj, xi, wj) + size(xi, yj, yi, xj))
-        normal = jnp.sqrt(lx * lx + ly * ly) + 8 * eps * (size(yi, wj, wi, yj) + size(wi, xj, xi, wj))
-        reach = (1.0 + SIDE_MARGIN) * normal + 8 * eps * size(xi, yj, yi, xj)
+        rounding_xy, rounding_z = 8 * eps * (size(yi, wj, wi, yj) + size(wi, xj, xi, wj)), 8 * eps * size(xi, yj, yi, xj)
+        rounding = rounding + rounding_xy + rounding_z
+        normal = jnp.sqrt(lx * lx + ly * ly) + rounding_xy
+        reach = (1.0 + SIDE_MARGIN) * normal + rounding_z
         towards = sign * lz  # the centre's side of the edge's line, positive on the triangle's
         inner.append(towards >= reach)
         outer.append(-towards >= reach)
     widening = jnp.asarray(s) >= 0
-    none_before = beyond | functools.reduce(jnp.logical_or, outer)
-    none_beyond = before | widening | functools.reduce(jnp.logical_or, inner)
+    none_before = beyond | some(outer)
+    none_beyond = before | widening | some(inner)
     inside = in_front & ((before & every(inner)) | (beyond & every(outer)))
     # a widening cone's line through u meets the triangle's plane (N·P = D, N = the lines' sum) at
-    # w = D / N·(u, 1), least at D / (sign(D)·N_z + |N_xy|) where every line is inside: there at z ≥
-    # z_near (w ≥ r0 + s·z_near) however far behind its vertices run (a floor behind the eye)
+    # w = D / N·(u, 1), least at |D| / (sign(D)·N_z + |N_xy|) where every line is inside: there at
+    # z ≥ z_near (w ≥ r0 + s·z_near) however far behind its vertices run (a floor behind the eye)
     n_x, n_y, n_z = (sum(component) for component in zip(*lines))
     farthest = jnp.abs(n_z) + jnp.sqrt(n_x * n_x + n_y * n_y) + rounding
     w_near = jnp.asarray(r0) + jnp.asarray(s) * z_near
     ahead = (jnp.asarray(s) > 0) & (jnp.abs(det) >= BEHIND_MARGIN * w_near * farthest)
     inside = inside | (ahead & every(inner))
-    near = functools.reduce(jnp.logical_or, [w > 0 for *_, w in p])
-    far = ~widening & functools.reduce(jnp.logical_or, [w < 0 for *_, w in p])
+    near, far = some([w > 0 for *_, w in p]), ~widening & some([w < 0 for *_, w in p])
     return Side(oriented & inside, oriented & none_before & none_beyond, near, far)
 
 
