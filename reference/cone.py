@@ -178,7 +178,7 @@ def _candidate_coverage(v0, v1, v2, candidate, cones, e1, e2, z_near) -> Coverag
     """The candidates' coverage (n, c): 1 or 0 where the disc lies inside a triangle or beyond an
     edge's line (triangle_side), else the clipped closed form, computed for those pairs alone: its
     parts before the cone's focus and beyond it, each where the triangle reaches there (elsewhere
-    the part's clipped polygon is empty: its area is 0)."""
+    the part's clipped polygon is empty: its area is 0 but for round-off)."""
     across = lambda *per_cone: [x[:, None] for x in per_cone]  # one cone's values for each of its candidates
     cone = across(cones.origin, cones.axis, e1, e2, cones.radius, cones.spread)
     side = triangle_side(v0, v1, v2, *cone, z_near)

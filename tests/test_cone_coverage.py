@@ -9,8 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gi_oracle.reference.cone_coverage import disc_disc, polygon_coverage, segment_area, sphere_coverage, \
-    triangle_coverage, triangle_side
+from gi_oracle.reference.cone_coverage import covered, disc_disc, polygon_coverage, segment_area, sphere_coverage, \
+    triangle_coverage, triangle_part, triangle_side
 
 
 def lens_area(r, b, delta):
@@ -181,3 +181,36 @@ def test_the_plain_sides_beyond_a_focus_and_behind_the_origin():
             assert fraction[inside].min() > 1 - 1e-9 and fraction[outside].max() < 1e-9
             assert (outside & new).sum() > 4000
             assert (inside & new).sum() > (400 if s is focusing else 100)
+
+
+def test_the_parts_a_triangle_reaches_add_up_to_its_coverage():
+    """The closed form as the cone tracer runs it: the part before a focusing cone's focus where
+    the triangle has a vertex there (Side.near), the part beyond where it has one beyond
+    (Side.far), and nothing else, is triangle_coverage (float64, 20,000 focusing cones against
+    triangles before, across and beyond their focus): a part the triangle does not reach is empty
+    but for round-off."""
+    import jax
+
+    with jax.enable_x64(True):
+        rng = np.random.default_rng(5)
+        n = 20_000
+        d, e1, e2 = (jnp.broadcast_to(jnp.asarray(a, jnp.float64), (n, 3)) for a in
+                     ([0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]))
+        r0 = rng.uniform(0.005, 0.05, n)
+        s = jnp.asarray(-r0 / rng.uniform(1.0, 3.0, n))
+        centre = np.stack([rng.normal(0, 0.03, n), rng.normal(0, 0.03, n), rng.uniform(0.2, 6.0, n)], -1)
+        size = rng.choice([0.01, 0.1, 2.0], n)[:, None]
+        v0, v1, v2 = (jnp.asarray(centre + size * rng.normal(0, 1, (n, 3))) for _ in range(3))
+        args = (v0, v1, v2, jnp.zeros((n, 3)), d, e1, e2, jnp.asarray(r0), s, 1e-4)
+        side = triangle_side(*args)
+        (a_near, m_near), (a_far, m_far) = (triangle_part(*args, beyond=b) for b in (False, True))
+        kept = covered(jnp.where(side.near, a_near, 0.0) + jnp.where(side.far, a_far, 0.0),
+                       jnp.where(side.near[:, None], m_near, 0.0) + jnp.where(side.far[:, None], m_far, 0.0))
+        whole = triangle_coverage(*args)
+        near, far = np.asarray(side.near), np.asarray(side.far)
+    assert (near & far).sum() > 2000 and (~near).sum() > 2000 and (~far).sum() > 2000
+    fraction = np.asarray(whole.fraction)
+    assert np.allclose(np.asarray(kept.fraction), fraction, rtol=0, atol=1e-12)
+    seen = fraction > 1e-9  # below, the empty part's round-off (1e-17) is all there is, its centroid anywhere
+    assert seen.sum() > 2000
+    assert np.allclose(np.asarray(kept.centroid)[seen], np.asarray(whole.centroid)[seen], atol=1e-9)
