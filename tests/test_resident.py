@@ -219,3 +219,26 @@ def test_stop_and_idle_end_it(tmp_path):
     assert _gi_oracle(["serve", "--status"], env, tmp_path).returncode == 1
     assert _gi_oracle(["serve", "--stop"], env, tmp_path).returncode == 1
     assert _gi_oracle(["serve", "--idle-timeout", "0"], env, tmp_path).returncode == 2
+
+
+def _greeted(server, request):
+    """What `server` answers `request` (its acceptor's part alone, over a socket pair)."""
+    ours, theirs = socket.socketpair()
+    with ours, theirs:
+        resident.send(theirs, request)
+        try:
+            server._greet(ours)
+        except ZeroDivisionError:
+            return "raised"
+        return resident.receive(theirs)
+
+
+def test_a_busy_or_failing_refusal_leaves_it_serving():
+    server = resident.Server(Path("/nonexistent/serve.sock"), run=None, parse=lambda argv: 1 / 0, idle_s=1)
+    request = {"fingerprint": server.fingerprint, "settings": {}, "argv": ["render", "x"]}
+    server._busy = True
+    assert _greeted(server, request) == {"accepted": False, "reason": "busy with another command"}
+    server._busy = False
+    server.settings = resident.configured({})  # the request's environment: nothing set
+    assert _greeted(server, request) == "raised"  # the parser failed: the acceptor closes that caller
+    assert server._busy is False and server._commands.empty()  # ... and takes the next one

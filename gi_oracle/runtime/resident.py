@@ -324,7 +324,7 @@ class Server:
                 return
             try:
                 self._greet(conn)
-            except (OSError, ValueError, EOFError):
+            except Exception:  # noqa: BLE001 -- a caller's bad request, or a refusal that failed: that caller runs its own
                 conn.close()
 
     def _greet(self, conn):
@@ -346,15 +346,22 @@ class Server:
             return
         with self._lock:
             busy, self._busy = self._busy, True
-        reason = "busy with another command" if busy else self.refusal(request)
-        if reason is not None:
-            if not busy:
-                with self._lock:
-                    self._busy = False
-            send(conn, {"accepted": False, "reason": reason})
+        if busy:
+            send(conn, {"accepted": False, "reason": "busy with another command"})
             conn.close()
             return
-        send(conn, {"accepted": True})
+        try:
+            reason = self.refusal(request)
+            send(conn, {"accepted": reason is None, "reason": reason})
+        except BaseException:
+            with self._lock:
+                self._busy = False
+            raise
+        if reason is not None:
+            with self._lock:
+                self._busy = False
+            conn.close()
+            return
         conn.settimeout(None)
         self._commands.put((conn, request))
 
@@ -362,7 +369,11 @@ class Server:
         started = time.perf_counter()
         lock = threading.Lock()
         out, err = (_Stream(conn, lock, key, tty) for key, tty in zip(("out", "err"), request["tty"]))
-        saved = os.getcwd(), sys.stdout, sys.stderr, {k: os.environ.get(k) for k in PER_COMMAND + ("COLUMNS",)}
+        try:
+            home = os.getcwd()
+        except OSError:  # the folder it was started in is gone
+            home = "/"
+        saved = home, sys.stdout, sys.stderr, {k: os.environ.get(k) for k in PER_COMMAND + ("COLUMNS",)}
         umask = os.umask(int(request["umask"]))
         code = 2
         try:
