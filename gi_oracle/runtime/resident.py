@@ -193,6 +193,9 @@ def forward(argv, environ=os.environ, stdout=None, stderr=None):
             sock.settimeout(None)
         except (OSError, ValueError, EOFError):
             return None
+        except KeyboardInterrupt:
+            print("gi-oracle: interrupted", file=stderr)
+            return 130
         try:
             while True:
                 message = receive(sock)
