@@ -42,6 +42,8 @@ from pathlib import Path
 
 import numpy as np
 
+from gi_oracle.runtime import resident
+
 DEFAULT_CASES = "path:cornell_box,distribution:cornell_box,whitted:whitted_1980"
 
 MITSUBA = textwrap.dedent("""
@@ -223,8 +225,6 @@ class Resident:
     """`gi-oracle serve` for the bench's renders: its socket in `folder`, the bench's cache."""
 
     def __init__(self, folder, cache):
-        from gi_oracle.runtime import resident
-
         folder.mkdir(mode=0o700, exist_ok=True)
         self.folder, self.env = folder, _environment(cache, folder)
         self.path = resident.socket_path(self.env)
@@ -238,14 +238,10 @@ class Resident:
             time.sleep(0.1)
 
     def served(self):
-        from gi_oracle.runtime import resident
-
         found = resident.status(self.path)
         return found["served"] if found else None
 
     def close(self):
-        from gi_oracle.runtime import resident
-
         resident.stop(self.path)
         try:
             self.process.wait(timeout=60)

@@ -242,3 +242,17 @@ def test_a_busy_or_failing_refusal_leaves_it_serving():
     server.settings = resident.configured({})  # the request's environment: nothing set
     assert _greeted(server, request) == "raised"  # the parser failed: the acceptor closes that caller
     assert server._busy is False and server._commands.empty()  # ... and takes the next one
+
+
+def test_an_abbreviated_option_of_several_processes_is_refused_there():
+    """argparse takes a prefix of an option: the caller's check of the full names lets `--coord`
+    through, and the resident process, which parses the line as the command does, refuses it."""
+    from gi_oracle.cli import serve
+
+    argv = ["render", "cornell_box", "-o", "x.exr", "--coord", "localhost:1234", "--num", "2", "--process", "0"]
+    assert resident.handed_over(argv, {})
+    server = resident.Server(Path("/nonexistent/serve.sock"), run=None, parse=serve._parse, idle_s=1)
+    request = {"fingerprint": server.fingerprint, "settings": resident.settings(os.environ), "argv": argv}
+    server.settings = resident.configured(os.environ)
+    assert server.refusal(request) == "one process of several"
+    assert server.refusal({**request, "argv": argv[:4]}) is None

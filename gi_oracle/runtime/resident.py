@@ -52,7 +52,8 @@ PER_COMMAND = ("GI_ORACLE_TIMINGS", "GI_ORACLE_DEBUG")  # what the caller's envi
 SETTINGS = ("GI_ORACLE_", "JAX_", "XLA_", "OMP_", "OPENBLAS_", "MKL_")  # not TF_: JAX sets its log level itself
 SETTINGS_NAMES = ("HOME", "XDG_CACHE_HOME", "TMPDIR")
 SEVERAL_PROCESSES = ("SLURM_", "OMPI_", "PMI_")  # a process of a multi-process job: never handed over
-DISTRIBUTED_OPTIONS = ("--coordinator", "--num-processes", "--process-id")
+SEVERAL_PROCESSES_ARGUMENTS = ("coordinator", "num_processes", "process_id")  # render's options of a multi-process run
+DISTRIBUTED_OPTIONS = tuple("--" + name.replace("_", "-") for name in SEVERAL_PROCESSES_ARGUMENTS)
 LIBRARIES = ("jax", "jaxlib", "numpy", "OpenEXR", "colour")  # what a render runs on, besides gi-oracle
 PACKAGES = ("gi_oracle", "gi_oracle.reference", "gi_oracle.scenes", "gi_oracle.validators", "gi_oracle.benchmarks")
 HELLO_TIMEOUT_S = 10.0  # the most a caller waits for the resident process to take or refuse its command
@@ -253,8 +254,9 @@ class Server:
     """The resident process: `run(argv) -> int` (the command line's main) for one command at a time,
     taken on `path` by a thread of its own; serve() returns when stopped or idle for `idle_s`."""
 
-    def __init__(self, path: Path, run, parse, idle_s, log=sys.stderr):
-        self.path, self.run, self.parse, self.idle_s, self.log = path, run, parse, idle_s, log
+    def __init__(self, path: Path, run, parse, idle_s, log=None):
+        self.path, self.run, self.parse, self.idle_s = path, run, parse, idle_s
+        self.log = sys.stderr if log is None else log  # the process's own stderr, not a command's
         self.fingerprint = install_fingerprint()
         self.settings = settings(os.environ)
         self.served = 0
@@ -273,8 +275,12 @@ class Server:
             names = sorted(k for k in set(theirs) | set(self.settings) if theirs.get(k) != self.settings.get(k))
             return f"another environment: {', '.join(names)}"
         args = self.parse(request.get("argv", []))
-        if args is not None and getattr(args, "method", None) == "radiosity":
+        if args is None:
+            return None  # the command says what is wrong with its line, as it would where it was started
+        if getattr(args, "method", None) == "radiosity":
             return "radiosity sets JAX up otherwise"
+        if any(getattr(args, name, None) is not None for name in SEVERAL_PROCESSES_ARGUMENTS):
+            return "one process of several"  # the caller's check reads the options' full names; argparse takes prefixes
         return None
 
     def listen(self):
